@@ -1,0 +1,67 @@
+"""Every bad input gets a ValueError or TypeError that names what was expected and what came."""
+
+import numpy as np
+import pytest
+
+import wfrecon as wfr
+
+G = wfr.Geometry("hudgin", 5)  # sx (5, 4), sy (4, 5)
+SX, SY = np.zeros((5, 4)), np.zeros((4, 5))
+
+
+def lsq():
+    return wfr.LeastSquares(G)
+
+
+def nan_at(a, idx):
+    a = a.copy()
+    a[idx] = np.nan
+    return a
+
+
+CASES = [
+    # (description, callable, exception, message pattern)
+    ("unknown kind", lambda: wfr.Geometry("zernike", 5), ValueError, r"unknown geometry kind 'zernike'.*fried"),
+    ("kind not a string", lambda: wfr.Geometry(3, 5), TypeError, r"kind: expected a geometry name.*got int"),
+    ("n float", lambda: wfr.Geometry("fried", 5.5), TypeError, r"n: expected an integer >= 2.*got float 5.5"),
+    ("n bool", lambda: wfr.Geometry("fried", True), TypeError, r"n: expected an integer.*got bool"),
+    ("n string", lambda: wfr.Geometry("fried", "8"), TypeError, r"n: expected an integer.*got str"),
+    ("n too small", lambda: wfr.Geometry("fried", 1), ValueError, r"n: expected an integer >= 2.*got 1"),
+    ("n negative", lambda: wfr.Geometry("fried", -4), ValueError, r"got -4"),
+    ("pitch zero", lambda: wfr.Geometry("fried", 4, pitch=0.0), ValueError, r"pitch: expected a finite number > 0, got 0"),
+    ("pitch negative", lambda: wfr.Geometry("fried", 4, pitch=-1), ValueError, r"pitch.*got -1"),
+    ("pitch inf", lambda: wfr.Geometry("fried", 4, pitch=float("inf")), ValueError, r"pitch.*got inf"),
+    ("pitch nan", lambda: wfr.Geometry("fried", 4, pitch=float("nan")), ValueError, r"pitch.*got NaN"),
+    ("pitch string", lambda: wfr.Geometry("fried", 4, pitch="1"), TypeError, r"pitch.*got str"),
+    ("mask shape", lambda: wfr.Geometry("fried", 4, mask=np.ones((4, 5), bool)), ValueError, r"mask: expected shape \(4, 4\), got \(4, 5\)"),
+    ("mask no slope", lambda: wfr.Geometry("fried", 4, mask=np.eye(4, dtype=bool)), ValueError, r"mask.*no valid slope"),
+    ("mask all false", lambda: wfr.Geometry("hudgin", 4, mask=np.zeros((4, 4), bool)), ValueError, r"no valid slope"),
+    ("mask non-binary", lambda: wfr.Geometry("fried", 4, mask=np.full((4, 4), 0.5)), ValueError, r"mask.*got a value 0.5"),
+    ("mask strings", lambda: wfr.Geometry("fried", 2, mask=[["a", "b"], ["c", "d"]]), TypeError, r"mask.*dtype"),
+    ("unknown method", lambda: wfr.LeastSquares(G, method="qr"), ValueError, r"unknown least-squares method 'qr'.*dense"),
+    ("method not str", lambda: wfr.LeastSquares(G, method=1), TypeError, r"method"),
+    ("geometry not a Geometry", lambda: wfr.LeastSquares("hudgin"), TypeError, r"geometry: expected a wfrecon.Geometry, got str"),
+    ("sx wrong shape", lambda: lsq().reconstruct(np.zeros((4, 4)), SY), ValueError, r"sx \(hudgin, N=5\): expected shape \(5, 4\).*got \(4, 4\)"),
+    ("sy wrong shape", lambda: lsq().reconstruct(SX, np.zeros((5, 5))), ValueError, r"sy .*expected shape \(4, 5\).*got \(5, 5\)"),
+    ("sx 1-D", lambda: lsq().reconstruct(np.zeros(20), SY), ValueError, r"sx: expected shape .*got \(20,\)"),
+    ("sx complex", lambda: lsq().reconstruct(SX.astype(complex), SY), TypeError, r"sx: expected a real float array.*complex128"),
+    ("sx strings", lambda: lsq().reconstruct(np.full((5, 4), "a"), SY), TypeError, r"sx: expected a real float array.*<U1"),
+    ("sx None", lambda: lsq().reconstruct(None, SY), TypeError, r"sx: expected a real float array.*got None"),
+    ("sy object", lambda: lsq().reconstruct(SX, object()), TypeError, r"sy: expected a real float array.*object"),
+    ("sx bool", lambda: lsq().reconstruct(SX.astype(bool), SY), TypeError, r"sx.*bool"),
+    ("sx nan", lambda: lsq().reconstruct(nan_at(SX, (1, 1)), SY), ValueError, r"sx \(inside the mask\): expected finite values, got 1 NaN"),
+    ("sy inf", lambda: lsq().reconstruct(SX, SY + np.inf), ValueError, r"sy \(inside the mask\): expected finite values, got 20"),
+    ("frame counts", lambda: lsq().reconstruct(np.zeros((3, 5, 4)), np.zeros((2, 4, 5))), ValueError, r"sy: expected the same number of frames as sx \(3\), got 2"),
+    ("frame ndim mismatch", lambda: lsq().reconstruct(SX, np.zeros((1, 4, 5))), ValueError, r"sy: expected .*2 dimensions like sx"),
+    ("out shape", lambda: lsq().reconstruct(SX, SY, out=np.zeros((4, 4))), ValueError, r"out: expected shape \(5, 5\), got \(4, 4\)"),
+    ("out stack shape", lambda: lsq().reconstruct(SX[None], SY[None], out=np.zeros((2, 5, 5))), ValueError, r"out: expected shape \(1, 5, 5\)"),
+    ("out dtype", lambda: lsq().reconstruct(SX, SY, out=np.zeros((5, 5), np.float32)), TypeError, r"out: expected a float64 numpy array, got an array of dtype float32"),
+    ("out list", lambda: lsq().reconstruct(SX, SY, out=[[0.0] * 5] * 5), TypeError, r"out: expected a float64 numpy array, got list"),
+    ("out read-only", lambda: lsq().reconstruct(SX, SY, out=np.broadcast_to(np.zeros(5), (5, 5))), ValueError, r"out: expected a writeable array"),
+]
+
+
+@pytest.mark.parametrize("desc,call,exc,pattern", CASES, ids=[c[0] for c in CASES])
+def test_bad_input(desc, call, exc, pattern):
+    with pytest.raises(exc, match=pattern):
+        call()

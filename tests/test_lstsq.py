@@ -1,0 +1,207 @@
+"""Least squares: exact identities against the operators and numpy's pinv."""
+
+import numpy as np
+import pytest
+
+import wfrecon as wfr
+from conftest import split_slopes, stack_slopes
+
+KINDS = ["fried", "hudgin", "southwell"]
+
+
+def two_piece_mask(n):
+    m = np.zeros((n, n), bool)
+    k = max(2, n // 2 - 1)
+    m[:k, :k] = True
+    m[n // 2 + 1 :, 2:] = True
+    return m
+
+
+MASKS = {
+    "full": lambda n: None,
+    "circle": lambda n: wfr.circular_mask(n),
+    "annulus": lambda n: wfr.circular_mask(n, obstruction=0.3),
+    "two-pieces": two_piece_mask,
+}
+
+
+def project_out_null_space(g, phase):
+    """Remove the null-space part using an SVD of the dense A (independent of wfrecon's Z)."""
+    A, _ = g.operators()
+    _, s, vt = np.linalg.svd(A.toarray())
+    rank = int((s > 1e-9 * s.max()).sum())
+    null = vt[rank:]
+    v = phase[g.mask]
+    return v - null.T @ (null @ v)
+
+
+@pytest.mark.parametrize("kind", ["fried", "hudgin"])
+@pytest.mark.parametrize("mask", ["full", "circle", "two-pieces"])
+@pytest.mark.parametrize("n", [4, 7, 12])
+def test_phase_in_range_of_A_comes_back(kind, mask, n, rng):
+    g = wfr.Geometry(kind, n, mask=MASKS[mask](n), pitch=0.37)
+    A, _ = g.operators()
+    truth = rng.normal(size=(n, n))
+    sx, sy = split_slopes(g, A @ truth[g.mask])
+    est = wfr.LeastSquares(g).reconstruct(sx, sy)
+    expected = project_out_null_space(g, truth)
+    err = np.linalg.norm(est[g.mask] - expected) / np.linalg.norm(expected)
+    assert err < 1e-10
+    assert np.all(np.isnan(est[~g.mask]))
+
+
+@pytest.mark.parametrize("n", [3, 8, 15])
+def test_southwell_exact_for_quadratic_gradients(n):
+    """For a quadratic phase the exact point gradients satisfy eq. 3 exactly (D s = A phase)."""
+    h = 0.5
+    y, x = np.mgrid[0:n, 0:n] * h
+    a, b, c, d, e = 0.3, -1.1, 0.7, 2.0, -0.4
+    phase = a * x**2 + b * x * y + c * y**2 + d * x + e * y
+    sx = 2 * a * x + b * y + d
+    sy = b * x + 2 * c * y + e
+    g = wfr.Geometry("southwell", n, pitch=h)
+    A, D = g.operators()
+    np.testing.assert_allclose(A @ phase.ravel(), D @ np.concatenate([sx.ravel(), sy.ravel()]), atol=1e-12)
+    est = wfr.LeastSquares(g).reconstruct(sx, sy)
+    expected = phase - phase.mean()
+    assert np.linalg.norm(est - expected) / np.linalg.norm(expected) < 1e-10
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_piston_gives_zero_slopes(kind):
+    g = wfr.Geometry(kind, 6, pitch=2.0)
+    A, _ = g.operators()
+    assert np.abs(A @ np.full(36, 3.7)).max() < 1e-14
+
+
+@pytest.mark.parametrize("n", [4, 5, 8])
+def test_null_spaces(n):
+    """Fried: the null space is exactly {piston, checkerboard}; Hudgin, Southwell: piston."""
+    checker = ((np.indices((n, n)).sum(0) % 2) * 2 - 1).ravel().astype(float)
+    piston = np.ones(n * n)
+    for kind in KINDS:
+        A, _ = wfr.Geometry(kind, n).operators()
+        s = np.linalg.svd(A.toarray(), compute_uv=False)
+        rank = int((s > 1e-10 * s.max()).sum())
+        expected_null = [piston, checker] if kind == "fried" else [piston]
+        assert n * n - rank == len(expected_null), kind
+        for v in expected_null:
+            assert np.abs(A @ v).max() < 1e-13
+        if kind != "fried":
+            assert np.abs(A @ checker).max() > 0.1
+        z = wfr.Geometry(kind, n).null_space()
+        basis = np.linalg.qr(np.array(expected_null).T)[0]
+        np.testing.assert_allclose(z @ z.T, basis @ basis.T, atol=1e-12)
+
+
+@pytest.mark.parametrize("kind", KINDS)
+@pytest.mark.parametrize("mask", list(MASKS))
+@pytest.mark.parametrize("n", [3, 6, 10])
+def test_equals_numpy_pinv(kind, mask, n, rng):
+    m = MASKS[mask](n)
+    try:
+        g = wfr.Geometry(kind, n, mask=m, pitch=1.3)
+    except ValueError:
+        pytest.skip("mask leaves no slope at this size")
+    A, D = g.operators()
+    reference = np.linalg.pinv(A.toarray()) @ D.toarray()
+    lsq = wfr.LeastSquares(g)
+    np.testing.assert_allclose(lsq.matrix(), reference, atol=1e-10 * np.abs(reference).max())
+    s = rng.normal(size=g.n_slopes)  # inconsistent slopes: a genuine least-squares problem
+    sx, sy = split_slopes(g, s)
+    est = lsq.reconstruct(sx, sy)
+    np.testing.assert_allclose(est[g.mask], reference @ s, atol=1e-10 * np.abs(reference @ s).max())
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_noise_propagation_matches_pinv(kind):
+    g = wfr.Geometry(kind, 7, mask=wfr.circular_mask(7), pitch=0.5)
+    A, D = g.operators()
+    R = np.linalg.pinv(A.toarray()) @ D.toarray()
+    expected = np.trace(R @ R.T) / g.n_phase
+    assert abs(wfr.LeastSquares(g).noise_propagation() - expected) < 1e-12 * expected
+
+
+@pytest.mark.parametrize("n", [4, 9, 16])
+def test_hudgin_noise_propagation_analytic(n):
+    """Full-square Hudgin: R Rᵀ = pinv(AᵀA), the Neumann Laplacian diagonalised by the DCT,
+    eigenvalues (4 sin²(πk/2N) + 4 sin²(πl/2N)) / h²; so trace = h² Σ_{(k,l)≠0} 1/λ."""
+    h = 0.8
+    k = np.arange(n)
+    lam = 4 * np.sin(np.pi * k / (2 * n)) ** 2
+    lam2 = lam[:, None] + lam[None, :]
+    expected = h**2 * np.sum(1.0 / lam2.ravel()[1:]) / n**2
+    got = wfr.LeastSquares(wfr.Geometry("hudgin", n, pitch=h)).noise_propagation()
+    assert abs(got - expected) < 1e-12 * expected
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_dtypes_orders_and_views_give_the_same_result(kind, rng):
+    g = wfr.Geometry(kind, 8)
+    lsq = wfr.LeastSquares(g)
+    (xr, xc), (yr, yc) = g.slope_shapes
+    sx = rng.normal(size=(xr, xc))
+    sy = rng.normal(size=(yr, yc))
+    ref = lsq.reconstruct(sx, sy)
+    assert ref.dtype == np.float64 and ref.flags.c_contiguous
+    f32 = lsq.reconstruct(sx.astype(np.float32), sy.astype(np.float32))
+    ref32 = lsq.reconstruct(sx.astype(np.float32).astype(np.float64), sy.astype(np.float32).astype(np.float64))
+    np.testing.assert_array_equal(f32, ref32)
+    np.testing.assert_array_equal(lsq.reconstruct(np.asfortranarray(sx), np.asfortranarray(sy)), ref)
+    big_x = np.zeros((2 * xr, 3 * xc))
+    big_x[::2, ::3] = sx
+    reversed_y = sy[::-1, ::-1].copy()[::-1, ::-1]  # negative strides
+    assert reversed_y.strides[0] < 0
+    np.testing.assert_array_equal(lsq.reconstruct(big_x[::2, ::3], reversed_y), ref)
+    np.testing.assert_array_equal(lsq.reconstruct(sx.tolist(), sy), ref)
+
+
+def test_frame_stacks_and_out(rng):
+    g = wfr.Geometry("fried", 9, mask=wfr.circular_mask(9))
+    lsq = wfr.LeastSquares(g)
+    sx = rng.normal(size=(5, 8, 8))
+    sy = rng.normal(size=(5, 8, 8))
+    stack = lsq.reconstruct(sx, sy)
+    assert stack.shape == (5, 9, 9)
+    for f in range(5):
+        np.testing.assert_allclose(stack[f], lsq.reconstruct(sx[f], sy[f]), rtol=0, atol=1e-13, equal_nan=True)
+    out = np.empty((5, 9, 9))
+    assert lsq.reconstruct(sx, sy, out=out) is out
+    np.testing.assert_array_equal(out, stack)
+    one = np.empty((9, 9))
+    assert lsq.reconstruct(sx[0], sy[0], out=one) is one
+    assert np.isnan(one[~g.mask]).all() and np.isfinite(one[g.mask]).all()
+    # Slopes outside the mask are ignored, even when NaN.
+    mx, my = g.slope_masks()
+    sx_nan, sy_nan = sx[0].copy(), sy[0].copy()
+    sx_nan[~mx] = np.nan
+    sy_nan[~my] = np.inf
+    np.testing.assert_array_equal(lsq.reconstruct(sx_nan, sy_nan), one)
+
+
+def test_zero_frames():
+    g = wfr.Geometry("hudgin", 4)
+    out = wfr.LeastSquares(g).reconstruct(np.zeros((0, 4, 3)), np.zeros((0, 3, 4)))
+    assert out.shape == (0, 4, 4)
+
+
+def test_stacked_convention_matches_operators(rng):
+    """The stacked slope vector is concatenate([sx[valid], sy[valid]]) in C order."""
+    g = wfr.Geometry("hudgin", 6, mask=wfr.circular_mask(6))
+    A, D = g.operators()
+    p = rng.normal(size=(6, 6))
+    sx, sy = split_slopes(g, A @ p[g.mask])
+    # Hudgin sx[r, c] = p[r, c+1] - p[r, c] where both are valid
+    mx, _ = g.slope_masks()
+    np.testing.assert_allclose(sx[mx], (p[:, 1:] - p[:, :-1])[mx], atol=1e-14)
+    np.testing.assert_allclose(stack_slopes(g, sx, sy), A @ p[g.mask], atol=1e-14)
+
+
+def test_memory_limit_refuses_before_allocating():
+    g = wfr.Geometry("hudgin", 200)
+    with pytest.raises(wfr.MemoryLimitError, match=r"would need \d+ bytes.*Fourier"):
+        wfr.LeastSquares(g, method="dense")
+    assert issubclass(wfr.MemoryLimitError, ValueError)
+    with pytest.raises(wfr.MemoryLimitError):
+        wfr.LeastSquares(wfr.Geometry("hudgin", 10), memory_limit=1000)
+    wfr.LeastSquares(wfr.Geometry("hudgin", 10), memory_limit=10**8)
