@@ -1,17 +1,28 @@
 //! Least-squares ("vector matrix multiply") reconstruction: the minimum-norm solution of
 //! A phase = D slopes, phase = pinv(A) D s.
 //!
-//! Dense build: with Z an orthonormal basis of the null space of A (known exactly from the
-//! geometry, see `Geometry::null_space_groups`), M = AᵀA + c ZZᵀ is symmetric positive
-//! definite and M⁻¹Aᵀ = pinv(A) for any c > 0: Aᵀb lies in range(Aᵀ) = Z⊥, where M acts as
-//! AᵀA. So R = M⁻¹ (AᵀD), from one faer Cholesky factorization of M and its inverse
-//! (about n³ flops for n phase points), then a sparse product (AᵀD has a few entries per
-//! column). c = 1/h² puts the null-space eigenvalues on the scale of AᵀA's.
+//! Both methods factorize one small sparse system once. The null space of A is known
+//! exactly from the geometry (`Geometry::null_space_groups`: piston per connected piece,
+//! for Fried also waffle). Grounding one phase point per group (dropping its column of A)
+//! leaves A_g with full column rank and the same range as A, so the normal matrix
+//! A_gᵀA_g is symmetric positive definite and sparse (5 to 9 entries per row). faer's sparse
+//! Cholesky with an AMD fill-reducing ordering factorizes it in milliseconds. Its solution is
+//! *a* least-squares solution; removing each group's mean (projecting onto the complement
+//! of the null space) makes it the minimum-norm one, pinv(A) D s.
+//!
+//! * `dense`: R = pinv(A) D, column by column from multi-right-hand-side solves of the
+//!   factorization (about 4 nnz(L) flops per column), then one matrix product per frame.
+//! * `sparse`: no R; each frame is one sparse forward/back substitution, O(nnz(L)).
 
 use crate::error::{Result, WfError};
-use crate::geometry::Geometry;
+use crate::geometry::{Csr, Geometry, NONE};
+use faer::dyn_stack::{MemBuffer, MemStack, StackReq};
 use faer::linalg::matmul::matmul;
-use faer::{Accum, Mat, MatMut, MatRef, Par, Side};
+use faer::sparse::linalg::cholesky::{
+    CholeskySymbolicParams, LltRef, SymbolicCholesky, SymmetricOrdering, factorize_symbolic_cholesky,
+};
+use faer::sparse::{SparseColMat, Triplet};
+use faer::{Accum, Conj, MatMut, MatRef, Par, Side};
 use ndarray::{ArrayView3, ArrayViewMut3};
 use rayon::prelude::*;
 use std::str::FromStr;
@@ -20,11 +31,24 @@ use std::sync::Mutex;
 /// Default ceiling on the memory a dense build may allocate: 2 GiB.
 pub const DEFAULT_MEMORY_LIMIT: u64 = 2 << 30;
 
+/// Right-hand sides solved together while building a dense R.
+const BUILD_BATCH: usize = 128;
+
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Method {
     Dense,
     Sparse,
     Auto,
+}
+
+impl Method {
+    pub fn name(self) -> &'static str {
+        match self {
+            Method::Dense => "dense",
+            Method::Sparse => "sparse",
+            Method::Auto => "auto",
+        }
+    }
 }
 
 impl FromStr for Method {
@@ -43,12 +67,130 @@ impl FromStr for Method {
     }
 }
 
-/// Peak bytes of a dense build: the normal matrix and its Cholesky factor, then the factor
-/// and the inverse, then the inverse and R (n x m).
+/// Bytes of the dense reconstructor R (n_phase x n_slopes float64) plus the build's
+/// per-thread batches; the sparse factorization is small beside it.
 pub fn dense_build_bytes(g: &Geometry) -> u64 {
     let n = g.n_phase() as u64;
     let m = g.n_slopes() as u64;
-    8 * (2 * n * n).max(n * n + n * m)
+    let threads = rayon::current_num_threads() as u64;
+    8 * (n * m + threads * 2 * n * BUILD_BATCH as u64)
+}
+
+/// The grounded normal equations A_gᵀA_g x = A_gᵀ D s, factorized once.
+struct GroundedNormal {
+    /// System unknown i is valid phase point (column of A) `order[i]`; the first `n_free`
+    /// are the free points, the rest the grounded representatives (one per group).
+    order: Vec<usize>,
+    n_free: usize,
+    groups: Vec<Vec<usize>>,
+    a: Csr,
+    d: Csr,
+    symbolic: SymbolicCholesky<usize>,
+    values: Vec<f64>,
+}
+
+impl GroundedNormal {
+    fn new(g: &Geometry) -> Result<Self> {
+        let (a, d) = g.operators();
+        let groups = g.null_space_groups();
+        let n = g.n_phase();
+        let mut grounded = vec![false; n];
+        for group in &groups {
+            grounded[group[0]] = true;
+        }
+        let mut order: Vec<usize> = (0..n).filter(|&i| !grounded[i]).collect();
+        let n_free = order.len();
+        order.extend(groups.iter().map(|grp| grp[0]));
+        let mut position = vec![NONE; n];
+        for (i, &p) in order[..n_free].iter().enumerate() {
+            position[p] = i;
+        }
+        let mut triplets = Vec::new();
+        for k in 0..a.nrows {
+            for (i, ai) in a.row(k) {
+                for (j, aj) in a.row(k) {
+                    let (pi, pj) = (position[i], position[j]);
+                    if pi != NONE && pj != NONE && pi >= pj {
+                        triplets.push(Triplet::new(pi, pj, ai * aj));
+                    }
+                }
+            }
+        }
+        let numerical = |what: &str, e: &dyn std::fmt::Debug| WfError::Numerical(format!("{what}: {e:?}"));
+        let normal = SparseColMat::<usize, f64>::try_new_from_triplets(n_free, n_free, &triplets)
+            .map_err(|e| numerical("assembling the normal matrix", &e))?;
+        let symbolic = factorize_symbolic_cholesky(
+            normal.symbolic(),
+            Side::Lower,
+            SymmetricOrdering::Amd,
+            CholeskySymbolicParams::default(),
+        )
+        .map_err(|e| numerical("ordering the normal matrix", &e))?;
+        let mut values = vec![0.0; symbolic.len_val()];
+        let par = Par::rayon(0);
+        let mut mem = MemBuffer::try_new(symbolic.factorize_numeric_llt_scratch::<f64>(par, Default::default()))
+            .map_err(|e| numerical("allocating the factorization", &e))?;
+        symbolic
+            .factorize_numeric_llt(
+                &mut values,
+                normal.as_ref(),
+                Side::Lower,
+                Default::default(),
+                par,
+                MemStack::new(&mut mem),
+                Default::default(),
+            )
+            .map_err(|e| numerical("Cholesky of the grounded normal matrix", &e))?;
+        Ok(GroundedNormal {
+            order,
+            n_free,
+            groups,
+            a,
+            d,
+            symbolic,
+            values,
+        })
+    }
+
+    fn llt(&self) -> LltRef<'_, usize, f64> {
+        LltRef::new(&self.symbolic, &self.values)
+    }
+
+    fn solve_scratch(&self, ncols: usize) -> StackReq {
+        self.symbolic.solve_in_place_scratch::<f64>(ncols, Par::Seq)
+    }
+
+    /// `x` (n_free x k, column-major) := solution for right-hand sides `x`, sequentially.
+    fn solve_in_place(&self, x: &mut [f64], k: usize, stack: &mut MemStack) {
+        self.llt().solve_in_place_with_conj(
+            Conj::No,
+            MatMut::from_column_major_slice_mut(x, self.n_free, k),
+            Par::Seq,
+            stack,
+        );
+    }
+
+    /// Phase on the valid points from the grounded solution `x` (system order): grounded
+    /// points get 0, then each null-space group loses its mean (the minimum-norm solution).
+    fn finish(&self, x: &[f64], phase: &mut [f64]) {
+        for (&p, &v) in self.order[..self.n_free].iter().zip(x) {
+            phase[p] = v;
+        }
+        for &p in &self.order[self.n_free..] {
+            phase[p] = 0.0;
+        }
+        remove_group_means(&self.groups, phase);
+    }
+}
+
+/// Subtracts the mean over each group: the projection onto the complement of the null space.
+pub(crate) fn remove_group_means(groups: &[Vec<usize>], phase: &mut [f64]) {
+    for group in groups {
+        let mean = group.iter().map(|&i| phase[i]).sum::<f64>() / group.len() as f64;
+        for &i in group {
+            phase[i] -= mean;
+        }
+    }
 }
 
 /// Per-call scratch, kept so that a call with `out=` allocates nothing once warmed up.
@@ -56,12 +198,16 @@ pub fn dense_build_bytes(g: &Geometry) -> u64 {
 struct Scratch {
     slopes: Vec<f64>,
     phase: Vec<f64>,
+    rows: Vec<f64>,
+    rhs: Vec<f64>,
+    stack: Option<MemBuffer>,
 }
 
 pub struct LeastSquares {
     geometry: Geometry,
     method: Method,
-    /// The reconstructor R, n_phase x n_slopes, column-major.
+    normal: GroundedNormal,
+    /// Dense method: R, n_phase x n_slopes, column-major. Empty for the sparse method.
     r: Vec<f64>,
     scratch: Mutex<Scratch>,
 }
@@ -70,16 +216,11 @@ impl LeastSquares {
     pub fn new(g: &Geometry, method: Method, memory_limit: u64) -> Result<Self> {
         let needed = dense_build_bytes(g);
         let method = match method {
-            Method::Auto | Method::Dense => Method::Dense,
-            Method::Sparse => {
-                return Err(WfError::invalid(
-                    "method",
-                    "'dense' or 'auto' (the sparse solver is not built yet)",
-                    "'sparse'",
-                ));
-            }
+            Method::Auto if needed <= memory_limit.min(DEFAULT_MEMORY_LIMIT) / 4 => Method::Dense,
+            Method::Auto => Method::Sparse,
+            other => other,
         };
-        if needed > memory_limit {
+        if method == Method::Dense && needed > memory_limit {
             return Err(WfError::MemoryLimit {
                 what: format!(
                     "a dense {} reconstructor with {} phase points and {} slopes",
@@ -89,13 +230,15 @@ impl LeastSquares {
                 ),
                 needed,
                 limit: memory_limit,
-                alternative: "wfrecon.Fourier".to_string(),
+                alternative: "method='sparse' (same solution, no matrix) or wfrecon.Fourier".to_string(),
             });
         }
-        let r = dense_reconstructor(g)?;
+        let normal = GroundedNormal::new(g)?;
+        let r = if method == Method::Dense { dense_reconstructor(g, &normal)? } else { Vec::new() };
         Ok(LeastSquares {
             geometry: g.clone(),
             method,
+            normal,
             r,
             scratch: Mutex::new(Scratch::default()),
         })
@@ -104,19 +247,37 @@ impl LeastSquares {
     pub fn geometry(&self) -> &Geometry {
         &self.geometry
     }
+    /// The method in use ("auto" resolved).
     pub fn method(&self) -> Method {
         self.method
     }
+    /// Entries of the sparse Cholesky factor.
+    pub fn factor_nnz(&self) -> usize {
+        self.normal.values.len()
+    }
 
-    /// R = pinv(A) D as a column-major view (n_phase x n_slopes).
-    pub fn matrix(&self) -> MatRef<'_, f64> {
-        MatRef::from_column_major_slice(&self.r, self.geometry.n_phase(), self.geometry.n_slopes())
+    /// R = pinv(A) D as a column-major view (n_phase x n_slopes); dense method only.
+    pub fn dense_matrix(&self) -> Option<MatRef<'_, f64>> {
+        (self.method == Method::Dense)
+            .then(|| MatRef::from_column_major_slice(&self.r, self.geometry.n_phase(), self.geometry.n_slopes()))
+    }
+
+    /// R computed on request (for the sparse method this solves n_slopes systems).
+    pub fn matrix(&self) -> Result<Vec<f64>> {
+        match self.method {
+            Method::Dense => Ok(self.r.clone()),
+            _ => dense_reconstructor(&self.geometry, &self.normal),
+        }
     }
 
     /// Noise propagation: trace(R Rᵀ) / n_phase, the mean phase variance per point for
     /// unit-variance white slope noise.
-    pub fn noise_propagation(&self) -> f64 {
-        self.r.iter().map(|v| v * v).sum::<f64>() / self.geometry.n_phase() as f64
+    pub fn noise_propagation(&self) -> Result<f64> {
+        let sum_sq = match self.method {
+            Method::Dense => self.r.iter().map(|v| v * v).sum::<f64>(),
+            _ => self.matrix()?.iter().map(|v| v * v).sum::<f64>(),
+        };
+        Ok(sum_sq / self.geometry.n_phase() as f64)
     }
 
     /// Reconstructs each frame of (F, ...) slope stacks into `out` (F, N, N).
@@ -127,26 +288,49 @@ impl LeastSquares {
         let (n, m) = (g.n_phase(), g.n_slopes());
         let mut guard = self.scratch.lock().unwrap_or_else(|e| e.into_inner());
         let scratch = &mut *guard;
-        if scratch.slopes.len() < m * frames {
-            scratch.slopes.resize(m * frames, 0.0);
-        }
-        if scratch.phase.len() < n * frames {
-            scratch.phase.resize(n * frames, 0.0);
-        }
+        grow(&mut scratch.slopes, m * frames);
+        grow(&mut scratch.phase, n * frames);
         let s = &mut scratch.slopes[..m * frames];
         for (f, col) in s.chunks_exact_mut(m).enumerate() {
             g.gather_slopes(&sx, &sy, f, col);
         }
         let p = &mut scratch.phase[..n * frames];
-        let par = if (n * m * frames) > 1 << 20 { Par::rayon(0) } else { Par::Seq };
-        matmul(
-            MatMut::from_column_major_slice_mut(p, n, frames),
-            Accum::Replace,
-            self.matrix(),
-            MatRef::from_column_major_slice(s, m, frames),
-            1.0,
-            par,
-        );
+        match self.method {
+            Method::Dense => {
+                let par = if (n * m * frames) > 1 << 20 { Par::rayon(0) } else { Par::Seq };
+                matmul(
+                    MatMut::from_column_major_slice_mut(p, n, frames),
+                    Accum::Replace,
+                    self.dense_matrix().expect("dense"),
+                    MatRef::from_column_major_slice(s, m, frames),
+                    1.0,
+                    par,
+                );
+            }
+            _ => {
+                let nrm = &self.normal;
+                grow(&mut scratch.rows, nrm.a.nrows);
+                grow(&mut scratch.rhs, n);
+                let req = nrm.solve_scratch(1);
+                if scratch.stack.as_ref().is_none_or(|b| b.len() < req.unaligned_bytes_required()) {
+                    scratch.stack = Some(MemBuffer::new(req));
+                }
+                let stack = MemStack::new(scratch.stack.as_mut().expect("stack"));
+                for (scol, pcol) in s.chunks_exact(m).zip(p.chunks_exact_mut(n)) {
+                    let rows = &mut scratch.rows[..nrm.a.nrows];
+                    let rhs = &mut scratch.rhs[..n];
+                    nrm.d.matvec(scol, rows);
+                    nrm.a.rmatvec(rows, rhs);
+                    // rhs is indexed by phase point; the system wants system order.
+                    for (i, &pnt) in nrm.order[..nrm.n_free].iter().enumerate() {
+                        pcol[i] = rhs[pnt];
+                    }
+                    nrm.solve_in_place(&mut pcol[..nrm.n_free], 1, stack);
+                    rhs[..nrm.n_free].copy_from_slice(&pcol[..nrm.n_free]);
+                    nrm.finish(&rhs[..nrm.n_free], pcol);
+                }
+            }
+        }
         for (f, col) in p.chunks_exact(n).enumerate() {
             g.scatter_phase(col, &mut out, f);
         }
@@ -154,43 +338,43 @@ impl LeastSquares {
     }
 }
 
-/// R = (AᵀA + ZZᵀ/h²)⁻¹ AᵀD, column-major.
-fn dense_reconstructor(g: &Geometry) -> Result<Vec<f64>> {
-    let (a, d) = g.operators();
+fn grow(v: &mut Vec<f64>, len: usize) {
+    if v.len() < len {
+        v.resize(len, 0.0);
+    }
+}
+
+/// R = pinv(A) D, column-major, in batches of right-hand sides solved in parallel.
+fn dense_reconstructor(g: &Geometry, normal: &GroundedNormal) -> Result<Vec<f64>> {
     let (n, m) = (g.n_phase(), g.n_slopes());
-    let mut normal = Mat::<f64>::zeros(n, n);
-    for k in 0..a.nrows {
-        for (i, ai) in a.row(k) {
-            for (j, aj) in a.row(k) {
-                normal[(i, j)] += ai * aj;
-            }
-        }
+    let b_cols = normal.a.transpose_times(&normal.d);
+    let mut position = vec![NONE; n];
+    for (i, &p) in normal.order[..normal.n_free].iter().enumerate() {
+        position[p] = i;
     }
-    let c = 1.0 / (g.pitch * g.pitch);
-    for group in g.null_space_groups() {
-        let w = c / group.len() as f64;
-        for &i in &group {
-            for &j in &group {
-                normal[(i, j)] += w;
-            }
-        }
-    }
-    let llt = normal
-        .llt(Side::Lower)
-        .map_err(|e| WfError::Numerical(format!("Cholesky of the normal matrix failed: {e:?}")))?;
-    drop(normal);
-    let inverse = faer::linalg::solvers::DenseSolveCore::inverse(&llt);
-    drop(llt);
-    let b_cols = a.transpose_times(&d);
+    let nf = normal.n_free;
     let mut r = vec![0.0; n * m];
-    r.par_chunks_mut(n).zip(b_cols.par_iter()).for_each(|(rcol, bcol)| {
-        for &(i, b) in bcol {
-            let icol = inverse.col_as_slice(i);
-            for (dst, &v) in rcol.iter_mut().zip(icol) {
-                *dst += b * v;
-            }
-        }
-    });
+    r.par_chunks_mut(n * BUILD_BATCH)
+        .zip(b_cols.par_chunks(BUILD_BATCH))
+        .for_each_init(
+            || (vec![0.0; nf * BUILD_BATCH], MemBuffer::new(normal.solve_scratch(BUILD_BATCH))),
+            |(x, mem), (rblock, bblock)| {
+                let k = bblock.len();
+                let x = &mut x[..nf * k];
+                x.fill(0.0);
+                for (xcol, bcol) in x.chunks_exact_mut(nf).zip(bblock) {
+                    for &(i, v) in bcol {
+                        if position[i] != NONE {
+                            xcol[position[i]] += v;
+                        }
+                    }
+                }
+                normal.solve_in_place(x, k, MemStack::new(mem));
+                for (rcol, xcol) in rblock.chunks_exact_mut(n).zip(x.chunks_exact(nf)) {
+                    normal.finish(xcol, rcol);
+                }
+            },
+        );
     Ok(r)
 }
 
@@ -211,14 +395,6 @@ mod tests {
             .collect()
     }
 
-    fn remove_null_space(g: &Geometry, p: &mut [f64]) {
-        for group in g.null_space_groups() {
-            let mean = group.iter().map(|&i| p[i]).sum::<f64>() / group.len() as f64;
-            for &i in &group {
-                p[i] -= mean;
-            }
-        }
-    }
 
     #[test]
     fn fried_and_hudgin_recover_a_phase_in_the_range_of_a() {
@@ -229,16 +405,18 @@ mod tests {
             let mut truth = lcg(3, n * n);
             let mut slopes = vec![0.0; a.nrows];
             a.matvec(&truth, &mut slopes);
-            remove_null_space(&g, &mut truth);
+            remove_group_means(&g.null_space_groups(), &mut truth);
             let ((xr, xc), (yr, yc)) = g.slope_shapes();
             let sx = Array3::from_shape_vec((1, xr, xc), slopes[..xr * xc].to_vec()).unwrap();
             let sy = Array3::from_shape_vec((1, yr, yc), slopes[xr * xc..].to_vec()).unwrap();
-            let lsq = LeastSquares::new(&g, Method::Dense, DEFAULT_MEMORY_LIMIT).unwrap();
-            let mut out = Array3::zeros((1, n, n));
-            lsq.reconstruct(sx.view(), sy.view(), out.view_mut()).unwrap();
-            let err = out.iter().zip(&truth).map(|(a, b)| (a - b).powi(2)).sum::<f64>().sqrt();
-            let norm = truth.iter().map(|v| v * v).sum::<f64>().sqrt();
-            assert!(err / norm < 1e-10, "{kind:?}: relative error {}", err / norm);
+            for method in [Method::Dense, Method::Sparse] {
+                let lsq = LeastSquares::new(&g, method, DEFAULT_MEMORY_LIMIT).unwrap();
+                let mut out = Array3::zeros((1, n, n));
+                lsq.reconstruct(sx.view(), sy.view(), out.view_mut()).unwrap();
+                let err = out.iter().zip(&truth).map(|(a, b)| (a - b).powi(2)).sum::<f64>().sqrt();
+                let norm = truth.iter().map(|v| v * v).sum::<f64>().sqrt();
+                assert!(err / norm < 1e-10, "{kind:?} {method:?}: relative error {}", err / norm);
+            }
         }
     }
 

@@ -370,11 +370,7 @@ impl PyLeastSquares {
     }
     #[getter]
     fn method(&self) -> &'static str {
-        match self.inner.method() {
-            Method::Dense => "dense",
-            Method::Sparse => "sparse",
-            Method::Auto => "auto",
-        }
+        self.inner.method().name()
     }
 
     /// Phase (N, N) from sx, sy, or a stack (F, N, N) from stacks (F, ...). NaN outside the
@@ -392,17 +388,26 @@ impl PyLeastSquares {
         reconstruct_with(py, inner.geometry(), sx, sy, out, move |sx, sy, out| inner.reconstruct(sx, sy, out))
     }
 
-    /// The reconstructor matrix R = pinv(A) @ D, shape (n_phase, n_slopes).
-    fn matrix<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray2<f64>> {
-        let r = self.inner.matrix();
-        let data: Vec<f64> = (0..r.ncols()).flat_map(|j| r.col(j).iter().copied().collect::<Vec<_>>()).collect();
-        let a = Array2::from_shape_vec((r.nrows(), r.ncols()).f(), data).expect("shape");
-        PyArray2::from_owned_array(py, a)
+    /// The reconstructor matrix R = pinv(A) @ D, shape (n_phase, n_slopes), Fortran order.
+    /// The sparse method computes it on request (n_slopes solves).
+    fn matrix<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray2<f64>>> {
+        let inner = &self.inner;
+        let data = run_detached(py, move || inner.matrix())?;
+        let g = inner.geometry();
+        let a = Array2::from_shape_vec((g.n_phase(), g.n_slopes()).f(), data).expect("shape");
+        Ok(PyArray2::from_owned_array(py, a))
     }
 
     /// trace(R Rᵀ) / n_phase: mean phase variance per point for unit white slope noise.
-    fn noise_propagation(&self) -> f64 {
-        self.inner.noise_propagation()
+    fn noise_propagation(&self, py: Python<'_>) -> PyResult<f64> {
+        let inner = &self.inner;
+        run_detached(py, move || inner.noise_propagation())
+    }
+
+    /// Entries of the sparse Cholesky factor of the grounded normal matrix.
+    #[getter]
+    fn factor_nnz(&self) -> usize {
+        self.inner.factor_nnz()
     }
 
     fn __repr__(&self) -> String {

@@ -38,12 +38,13 @@ def project_out_null_space(g, phase):
 @pytest.mark.parametrize("kind", ["fried", "hudgin"])
 @pytest.mark.parametrize("mask", ["full", "circle", "two-pieces"])
 @pytest.mark.parametrize("n", [4, 7, 12])
-def test_phase_in_range_of_A_comes_back(kind, mask, n, rng):
+@pytest.mark.parametrize("method", ["dense", "sparse"])
+def test_phase_in_range_of_A_comes_back(kind, mask, n, method, rng):
     g = wfr.Geometry(kind, n, mask=MASKS[mask](n), pitch=0.37)
     A, _ = g.operators()
     truth = rng.normal(size=(n, n))
     sx, sy = split_slopes(g, A @ truth[g.mask])
-    est = wfr.LeastSquares(g).reconstruct(sx, sy)
+    est = wfr.LeastSquares(g, method=method).reconstruct(sx, sy)
     expected = project_out_null_space(g, truth)
     err = np.linalg.norm(est[g.mask] - expected) / np.linalg.norm(expected)
     assert err < 1e-10
@@ -97,7 +98,8 @@ def test_null_spaces(n):
 @pytest.mark.parametrize("kind", KINDS)
 @pytest.mark.parametrize("mask", list(MASKS))
 @pytest.mark.parametrize("n", [3, 6, 10])
-def test_equals_numpy_pinv(kind, mask, n, rng):
+@pytest.mark.parametrize("method", ["dense", "sparse"])
+def test_equals_numpy_pinv(kind, mask, n, method, rng):
     m = MASKS[mask](n)
     try:
         g = wfr.Geometry(kind, n, mask=m, pitch=1.3)
@@ -105,16 +107,20 @@ def test_equals_numpy_pinv(kind, mask, n, rng):
         pytest.skip("mask leaves no slope at this size")
     A, D = g.operators()
     reference = np.linalg.pinv(A.toarray()) @ D.toarray()
-    lsq = wfr.LeastSquares(g)
+    lsq = wfr.LeastSquares(g, method=method)
+    assert lsq.method == method
     np.testing.assert_allclose(lsq.matrix(), reference, atol=1e-10 * np.abs(reference).max())
     s = rng.normal(size=g.n_slopes)  # inconsistent slopes: a genuine least-squares problem
     sx, sy = split_slopes(g, s)
     est = lsq.reconstruct(sx, sy)
     np.testing.assert_allclose(est[g.mask], reference @ s, atol=1e-10 * np.abs(reference @ s).max())
+    stack = lsq.reconstruct(np.stack([sx, 2 * sx]), np.stack([sy, 2 * sy]))
+    np.testing.assert_allclose(stack[1][g.mask], 2 * (reference @ s), atol=1e-9 * np.abs(reference @ s).max())
 
 
 @pytest.mark.parametrize("kind", KINDS)
 def test_noise_propagation_matches_pinv(kind):
+    """trace(R Rᵀ)/n from wfrecon's R against numpy's pinv of the dense A."""
     g = wfr.Geometry(kind, 7, mask=wfr.circular_mask(7), pitch=0.5)
     A, D = g.operators()
     R = np.linalg.pinv(A.toarray()) @ D.toarray()
@@ -156,9 +162,10 @@ def test_dtypes_orders_and_views_give_the_same_result(kind, rng):
     np.testing.assert_array_equal(lsq.reconstruct(sx.tolist(), sy), ref)
 
 
-def test_frame_stacks_and_out(rng):
+@pytest.mark.parametrize("method", ["dense", "sparse"])
+def test_frame_stacks_and_out(method, rng):
     g = wfr.Geometry("fried", 9, mask=wfr.circular_mask(9))
-    lsq = wfr.LeastSquares(g)
+    lsq = wfr.LeastSquares(g, method=method)
     sx = rng.normal(size=(5, 8, 8))
     sy = rng.normal(size=(5, 8, 8))
     stack = lsq.reconstruct(sx, sy)
@@ -203,5 +210,18 @@ def test_memory_limit_refuses_before_allocating():
         wfr.LeastSquares(g, method="dense")
     assert issubclass(wfr.MemoryLimitError, ValueError)
     with pytest.raises(wfr.MemoryLimitError):
-        wfr.LeastSquares(wfr.Geometry("hudgin", 10), memory_limit=1000)
+        wfr.LeastSquares(wfr.Geometry("hudgin", 10), method="dense", memory_limit=1000)
     wfr.LeastSquares(wfr.Geometry("hudgin", 10), memory_limit=10**8)
+
+
+def test_sparse_equals_dense_at_larger_n(rng):
+    g = wfr.Geometry("southwell", 40, mask=wfr.circular_mask(40, obstruction=0.2))
+    dense, sparse = wfr.LeastSquares(g, method="dense"), wfr.LeastSquares(g, method="sparse")
+    sx, sy = rng.normal(size=(2, 3, 40, 40))
+    a, b = dense.reconstruct(sx, sy), sparse.reconstruct(sx, sy)
+    np.testing.assert_allclose(b[:, g.mask], a[:, g.mask], atol=1e-8 * np.abs(a[:, g.mask]).max())
+
+
+def test_auto_picks_dense_when_small_and_sparse_when_large():
+    assert wfr.LeastSquares(wfr.Geometry("hudgin", 8)).method == "dense"
+    assert wfr.LeastSquares(wfr.Geometry("hudgin", 128)).method == "sparse"

@@ -1,0 +1,105 @@
+"""Side-by-side timings of wfrecon against the numpy/scipy way, in one process.
+
+    OPENBLAS_NUM_THREADS=1 python benches/compare.py [--quick] [--only lsq,fourier,...]
+
+Prints medians and ratios (baseline time / wfrecon time: > 1 means wfrecon is faster).
+OPENBLAS_NUM_THREADS is forced to 1 before numpy loads: threaded OpenBLAS thrashes on these
+2-core machines, and a one-thread BLAS is the honest baseline for a per-frame loop.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import statistics
+import time
+
+os.environ["OPENBLAS_NUM_THREADS"] = "1"
+
+import numpy as np  # noqa: E402
+
+import wfrecon as wfr  # noqa: E402
+
+
+def median_time(fn, repeat: int, warmup: int = 1) -> float:
+    for _ in range(warmup):
+        fn()
+    samples = []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        fn()
+        samples.append(time.perf_counter() - t0)
+    return statistics.median(samples)
+
+
+def fmt(t: float) -> str:
+    if t >= 1:
+        return f"{t:.2f} s"
+    if t >= 1e-3:
+        return f"{t * 1e3:.2f} ms"
+    return f"{t * 1e6:.1f} µs"
+
+
+ROWS: list[tuple[str, str, float, float]] = []
+
+
+def row(what: str, size: str, ours: float, theirs: float, baseline: str) -> None:
+    ROWS.append((what, size, ours, theirs))
+    print(f"| {what} | {size} | {fmt(ours)} | {baseline} {fmt(theirs)} | {theirs / ours:.1f}x |", flush=True)
+
+
+def slopes_for(g: wfr.Geometry, rng, frames: int | None = None):
+    (xr, xc), (yr, yc) = g.slope_shapes
+    lead = () if frames is None else (frames,)
+    return rng.normal(size=lead + (xr, xc)), rng.normal(size=lead + (yr, yc))
+
+
+def bench_lsq(quick: bool) -> None:
+    rng = np.random.default_rng(0)
+    sizes = [16, 32] if quick else [16, 32, 48]
+    for n in sizes:
+        g = wfr.Geometry("hudgin", n)
+        A, D = g.operators()
+        Ad, Dd = A.toarray(), D.toarray()
+        reps = 3 if n >= 48 else 5
+        ours = median_time(lambda: wfr.LeastSquares(g, method="dense"), reps)
+        theirs = median_time(lambda: np.linalg.pinv(Ad) @ Dd, reps if n < 48 else 1, warmup=0 if n >= 48 else 1)
+        row("dense build, hudgin", f"N={n}", ours, theirs, "numpy.linalg.pinv")
+    if not quick:
+        g = wfr.Geometry("hudgin", 64)
+        ours = median_time(lambda: wfr.LeastSquares(g, method="dense"), 3)
+        print(f"| dense build, hudgin | N=64 | {fmt(ours)} | (numpy pinv not run: minutes) | |", flush=True)
+    for n in [16, 32] if quick else [16, 32, 48, 64]:
+        g = wfr.Geometry("hudgin", n)
+        lsq = wfr.LeastSquares(g, method="dense")
+        R = np.ascontiguousarray(lsq.matrix())
+        sx, sy = slopes_for(g, rng)
+        s = np.concatenate([sx.ravel(), sy.ravel()])
+        out = np.empty((n, n))
+        reps = 50 if n <= 32 else 20
+        ours = median_time(lambda: lsq.reconstruct(sx, sy, out=out), reps, warmup=3)
+        theirs = median_time(lambda: R @ s, reps, warmup=3)
+        row("per-frame R @ s, hudgin", f"N={n}", ours, theirs, "numpy R @ s")
+
+
+SECTIONS = {"lsq": bench_lsq}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--quick", action="store_true", help="small sizes only (a smoke run)")
+    ap.add_argument("--only", default=",".join(SECTIONS), help=f"comma-separated sections: {','.join(SECTIONS)}")
+    args = ap.parse_args()
+    print(f"wfrecon {wfr.__version__}, numpy {np.__version__}, {platform.processor() or platform.machine()}, "
+          f"{os.cpu_count()} cores, OPENBLAS_NUM_THREADS={os.environ['OPENBLAS_NUM_THREADS']}\n")
+    print("| what | size | wfrecon | baseline | ratio |")
+    print("|---|---|---|---|---|")
+    for name in args.only.split(","):
+        if name not in SECTIONS:
+            raise SystemExit(f"unknown section {name!r}: expected one of {', '.join(SECTIONS)}")
+        SECTIONS[name](args.quick)
+
+
+if __name__ == "__main__":
+    main()
