@@ -157,6 +157,10 @@ pub struct Geometry {
     ey_points: Vec<usize>,
     /// True when the mask excludes at least one phase point.
     masked: bool,
+    /// (row, col) of the valid phase points, sx and sy, for the per-frame loops.
+    phase_rc: Vec<(u32, u32)>,
+    sx_rc: Vec<(u32, u32)>,
+    sy_rc: Vec<(u32, u32)>,
 }
 
 pub const NONE: usize = usize::MAX;
@@ -237,10 +241,18 @@ impl Geometry {
                 }
             }
         }
+        let ((_, xc), (_, yc)) = match kind {
+            Kind::Fried => ((0, n - 1), (0, n - 1)),
+            Kind::Hudgin => ((0, n - 1), (0, n)),
+            Kind::Southwell => ((0, n), (0, n)),
+        };
         let g = Geometry {
             kind,
             n,
             pitch,
+            phase_rc: row_col(&phase_points, n),
+            sx_rc: row_col(&sx_points, xc),
+            sy_rc: row_col(&sy_points, yc),
             mask,
             phase_points,
             phase_column,
@@ -419,9 +431,8 @@ impl Geometry {
         groups
     }
 
-    /// Checks a stack of slope frames (F, rows, cols) against this geometry and returns F.
-    /// Slopes outside the mask are ignored, so only valid slopes must be finite.
-    pub fn check_slopes(&self, sx: &ArrayView3<f64>, sy: &ArrayView3<f64>) -> Result<usize> {
+    /// Checks the shapes of a stack of slope frames (F, rows, cols) and returns F.
+    pub fn check_slope_shapes(&self, sx: &ArrayView3<f64>, sy: &ArrayView3<f64>) -> Result<usize> {
         let ((xr, xc), (yr, yc)) = self.slope_shapes();
         let kind = self.kind.name();
         let frames = sx.shape()[0];
@@ -446,22 +457,20 @@ impl Geometry {
                 format!("{} frames", sy.shape()[0]),
             ));
         }
-        for (name, arr, points) in [("sx", sx, &self.sx_points), ("sy", sy, &self.sy_points)] {
-            let cols = arr.shape()[2];
+        Ok(frames)
+    }
+
+    /// Checks shapes, and that every valid slope is finite (slopes outside the mask are
+    /// ignored, so they may be anything); returns the number of frames.
+    pub fn check_slopes(&self, sx: &ArrayView3<f64>, sy: &ArrayView3<f64>) -> Result<usize> {
+        let frames = self.check_slope_shapes(sx, sy)?;
+        for (name, arr, points) in [("sx", sx, &self.sx_rc), ("sy", sy, &self.sy_rc)] {
             let mut bad = 0usize;
-            for f in 0..frames {
-                let frame = arr.index_axis(ndarray::Axis(0), f);
-                for &k in points.iter() {
-                    if !frame[[k / cols, k % cols]].is_finite() {
-                        bad += 1;
-                    }
-                }
+            for frame in arr.outer_iter() {
+                bad += points.iter().filter(|&&(r, c)| !frame[[r as usize, c as usize]].is_finite()).count();
             }
             if bad > 0 {
-                return Err(WfError::NonFinite {
-                    what: format!("{name} (inside the mask)"),
-                    count: bad,
-                });
+                return Err(non_finite(name, bad));
             }
         }
         Ok(frames)
@@ -476,29 +485,49 @@ impl Geometry {
         Ok(())
     }
 
-    /// Copies the valid slopes of frame `f` into `s` (valid sx then valid sy).
-    pub fn gather_slopes(&self, sx: &ArrayView3<f64>, sy: &ArrayView3<f64>, f: usize, s: &mut [f64]) {
-        let (xc, yc) = (sx.shape()[2], sy.shape()[2]);
-        let nx = self.sx_points.len();
-        for (dst, &k) in s[..nx].iter_mut().zip(&self.sx_points) {
-            *dst = sx[[f, k / xc, k % xc]];
+    /// Copies the valid slopes of frame `f` into `s` (valid sx then valid sy), checking
+    /// that they are finite.
+    pub fn gather_slopes(&self, sx: &ArrayView3<f64>, sy: &ArrayView3<f64>, f: usize, s: &mut [f64]) -> Result<()> {
+        let nx = self.sx_rc.len();
+        let (fx, fy) = (sx.index_axis(ndarray::Axis(0), f), sy.index_axis(ndarray::Axis(0), f));
+        for (dst, &(r, c)) in s[..nx].iter_mut().zip(&self.sx_rc) {
+            *dst = fx[[r as usize, c as usize]];
         }
-        for (dst, &k) in s[nx..].iter_mut().zip(&self.sy_points) {
-            *dst = sy[[f, k / yc, k % yc]];
+        for (dst, &(r, c)) in s[nx..].iter_mut().zip(&self.sy_rc) {
+            *dst = fy[[r as usize, c as usize]];
         }
+        if !s.iter().all(|v| v.is_finite()) {
+            let bad_x = s[..nx].iter().filter(|v| !v.is_finite()).count();
+            return Err(if bad_x > 0 {
+                non_finite("sx", bad_x)
+            } else {
+                non_finite("sy", s[nx..].iter().filter(|v| !v.is_finite()).count())
+            });
+        }
+        Ok(())
     }
 
     /// Writes the valid phase values `p` of frame `f` into `out`, NaN outside the mask.
     pub fn scatter_phase(&self, p: &[f64], out: &mut ArrayViewMut3<f64>, f: usize) {
-        let n = self.n;
         let mut frame = out.index_axis_mut(ndarray::Axis(0), f);
         if self.masked {
             frame.fill(f64::NAN);
         }
-        for (&v, &k) in p.iter().zip(&self.phase_points) {
-            frame[[k / n, k % n]] = v;
+        for (&v, &(r, c)) in p.iter().zip(&self.phase_rc) {
+            frame[[r as usize, c as usize]] = v;
         }
     }
+}
+
+fn non_finite(name: &str, count: usize) -> WfError {
+    WfError::NonFinite {
+        what: format!("{name} (inside the mask)"),
+        count,
+    }
+}
+
+fn row_col(points: &[usize], cols: usize) -> Vec<(u32, u32)> {
+    points.iter().map(|&k| ((k / cols) as u32, (k % cols) as u32)).collect()
 }
 
 pub fn fmt_shape(shape: &[usize]) -> String {

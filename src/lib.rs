@@ -4,6 +4,7 @@
 //! the PyO3 binding module that maturin builds into `wfrecon._core`.
 
 pub mod error;
+pub mod fourier;
 pub mod geometry;
 pub mod lstsq;
 
@@ -12,4 +13,5 @@ mod python;
 
 pub use error::{Result, WfError};
 pub use geometry::{Csr, Geometry, Kind};
+pub use fourier::{Boundary, Fourier};
 pub use lstsq::{LeastSquares, Method};

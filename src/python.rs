@@ -2,9 +2,10 @@
 //! Python exceptions, and panics caught so that none crosses into Python.
 
 use crate::error::WfError;
+use crate::fourier::{Boundary, Fourier};
 use crate::geometry::{Csr, Geometry, Kind};
 use crate::lstsq::{DEFAULT_MEMORY_LIMIT, LeastSquares, Method};
-use ndarray::{Array2, ArrayView3, ArrayViewD, ArrayViewMut3, Axis, Ix3, ShapeBuilder};
+use ndarray::{Array2, ArrayView3, ArrayViewD, ArrayViewMut3, Axis, Ix3};
 use numpy::{
     PyArray2, PyArrayDescrMethods, PyArrayDyn, PyArrayMethods, PyReadonlyArrayDyn, PyUntypedArray,
     PyUntypedArrayMethods,
@@ -388,13 +389,13 @@ impl PyLeastSquares {
         reconstruct_with(py, inner.geometry(), sx, sy, out, move |sx, sy, out| inner.reconstruct(sx, sy, out))
     }
 
-    /// The reconstructor matrix R = pinv(A) @ D, shape (n_phase, n_slopes), Fortran order.
+    /// The reconstructor matrix R = pinv(A) @ D, shape (n_phase, n_slopes).
     /// The sparse method computes it on request (n_slopes solves).
     fn matrix<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray2<f64>>> {
         let inner = &self.inner;
         let data = run_detached(py, move || inner.matrix())?;
         let g = inner.geometry();
-        let a = Array2::from_shape_vec((g.n_phase(), g.n_slopes()).f(), data).expect("shape");
+        let a = Array2::from_shape_vec((g.n_phase(), g.n_slopes()), data).expect("shape");
         Ok(PyArray2::from_owned_array(py, a))
     }
 
@@ -416,10 +417,93 @@ impl PyLeastSquares {
     }
 }
 
+/// Fourier reconstructor: O(N² log N) per frame, FFT plans and filters made once.
+/// boundary: "periodic" | "extension" (default) | "mirror" | "gerchberg" (with
+/// `iterations`). Masks need "extension" or "gerchberg".
+#[pyclass(name = "Fourier", module = "wfrecon", frozen)]
+pub struct PyFourier {
+    inner: Fourier,
+    geometry: Py<PyGeometry>,
+}
+
+#[pymethods]
+impl PyFourier {
+    #[new]
+    #[pyo3(signature = (geometry, boundary=None, iterations=None),
+           text_signature = "(geometry, boundary='extension', iterations=10)")]
+    fn new(py: Python<'_>, geometry: &Bound<'_, PyAny>, boundary: Option<&Bound<'_, PyAny>>, iterations: Option<&Bound<'_, PyAny>>) -> PyResult<Self> {
+        let geometry = geometry.cast::<PyGeometry>().map_err(|_| {
+            PyErr::from(WfError::wrong_type("geometry", "a wfrecon.Geometry", type_name(geometry)))
+        })?;
+        let boundary: Boundary = match boundary {
+            None => Boundary::Extension,
+            Some(b) => extract_str(b, "boundary", "'periodic', 'extension', 'mirror' or 'gerchberg'")?.parse()?,
+        };
+        let expected = "an integer >= 0 (Gerchberg iterations)";
+        let iterations: i64 = match iterations {
+            None => 10,
+            Some(it) if it.is_instance_of::<pyo3::types::PyBool>() => {
+                return Err(WfError::wrong_type("iterations", expected, "bool").into());
+            }
+            Some(it) => it
+                .extract()
+                .map_err(|_| PyErr::from(WfError::wrong_type("iterations", expected, type_name(it))))?,
+        };
+        if iterations < 0 {
+            return Err(WfError::invalid("iterations", expected, iterations.to_string()).into());
+        }
+        let g = geometry.get().inner.clone();
+        let inner = run_detached(py, move || Fourier::new(&g, boundary, iterations as usize))?;
+        Ok(PyFourier {
+            inner,
+            geometry: geometry.clone().unbind(),
+        })
+    }
+
+    #[getter]
+    fn geometry(&self, py: Python<'_>) -> Py<PyGeometry> {
+        self.geometry.clone_ref(py)
+    }
+    #[getter]
+    fn boundary(&self) -> &'static str {
+        self.inner.boundary().name()
+    }
+    #[getter]
+    fn iterations(&self) -> usize {
+        self.inner.iterations()
+    }
+    /// Side of the periodic grid the FFTs run on (N, or 2N for "mirror").
+    #[getter]
+    fn grid(&self) -> usize {
+        self.inner.grid()
+    }
+
+    /// Phase (N, N) from sx, sy, or a stack (F, N, N) from stacks (F, ...), as
+    /// LeastSquares.reconstruct. With boundary="periodic", Fried and Hudgin slopes may also
+    /// be given on the full periodic (N, N) grid, wrap-around differences included.
+    #[pyo3(signature = (sx, sy, out=None))]
+    fn reconstruct<'py>(
+        &self,
+        py: Python<'py>,
+        sx: &Bound<'py, PyAny>,
+        sy: &Bound<'py, PyAny>,
+        out: Option<&Bound<'py, PyAny>>,
+    ) -> PyResult<Bound<'py, PyAny>> {
+        let inner = &self.inner;
+        reconstruct_with(py, inner.geometry(), sx, sy, out, move |sx, sy, out| inner.reconstruct(sx, sy, out))
+    }
+
+    fn __repr__(&self) -> String {
+        let g = self.inner.geometry();
+        format!("Fourier({:?} N={}, boundary={:?})", g.kind.name(), g.n, self.boundary())
+    }
+}
+
 #[pymodule]
 fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<PyGeometry>()?;
     m.add_class::<PyLeastSquares>()?;
+    m.add_class::<PyFourier>()?;
     m.add("MemoryLimitError", m.py().get_type::<MemoryLimitError>())?;
     m.add("DEFAULT_MEMORY_LIMIT", DEFAULT_MEMORY_LIMIT)?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;

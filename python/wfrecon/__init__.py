@@ -9,6 +9,7 @@ phase per unit length (a slope times the pitch is a phase difference); NaN outsi
 
 from ._core import (
     DEFAULT_MEMORY_LIMIT,
+    Fourier,
     Geometry,
     LeastSquares,
     MemoryLimitError,
@@ -18,6 +19,7 @@ from .pupil import circular_mask
 
 __all__ = [
     "DEFAULT_MEMORY_LIMIT",
+    "Fourier",
     "Geometry",
     "LeastSquares",
     "MemoryLimitError",
