@@ -83,7 +83,50 @@ def bench_lsq(quick: bool) -> None:
         row("per-frame R @ s, hudgin", f"N={n}", ours, theirs, "numpy R @ s")
 
 
-SECTIONS = {"lsq": bench_lsq}
+def numpy_fourier_hudgin(n, h=1.0):
+    """The periodic Hudgin filter (paper eq. 7) the numpy way, plans and filter precomputed."""
+    u = 2 * np.pi * np.fft.fftfreq(n)
+    ex = np.exp(1j * u)[None, :] - 1
+    ey = np.exp(1j * u)[:, None] - 1
+    den = np.abs(ex) ** 2 + np.abs(ey) ** 2
+    den[0, 0] = 1.0
+    fx, fy = h * np.conj(ex) / den, h * np.conj(ey) / den
+    fx[0, 0] = fy[0, 0] = 0.0
+    pad_x = np.zeros((n, n))
+    pad_y = np.zeros((n, n))
+
+    def reconstruct(sx, sy):
+        pad_x[:, : n - 1] = sx
+        pad_y[: n - 1, :] = sy
+        return np.fft.ifft2(fx * np.fft.fft2(pad_x) + fy * np.fft.fft2(pad_y)).real
+
+    return reconstruct
+
+
+def bench_fourier(quick: bool) -> None:
+    rng = np.random.default_rng(1)
+    for n in [64, 128] if quick else [64, 128, 256, 512]:
+        g = wfr.Geometry("hudgin", n)
+        sx, sy = slopes_for(g, rng)
+        out = np.empty((n, n))
+        reps = 200 if n <= 128 else 30
+        ref = numpy_fourier_hudgin(n)
+        per = wfr.Fourier(g, boundary="periodic")
+        assert np.allclose(per.reconstruct(sx, sy), ref(sx, sy) - ref(sx, sy).mean(), atol=1e-9)
+        ours = median_time(lambda: per.reconstruct(sx, sy, out=out), reps, warmup=5)
+        theirs = median_time(lambda: ref(sx, sy), reps, warmup=5)
+        row("Fourier periodic, hudgin, per frame", f"N={n}", ours, theirs, "numpy.fft")
+        ext = wfr.Fourier(g, boundary="extension")
+        t_ext = median_time(lambda: ext.reconstruct(sx, sy, out=out), reps, warmup=5)
+        row("Fourier extension, hudgin, per frame", f"N={n}", t_ext, theirs, "numpy.fft periodic")
+        frames = 32 if n <= 128 else 8
+        sxs, sys_ = slopes_for(g, rng, frames)
+        outs = np.empty((frames, n, n))
+        t_stack = median_time(lambda: ext.reconstruct(sxs, sys_, out=outs), max(reps // frames, 5), warmup=1) / frames
+        row(f"Fourier extension, stack of {frames}, per frame", f"N={n}", t_stack, t_ext, "single frames")
+
+
+SECTIONS = {"lsq": bench_lsq, "fourier": bench_fourier}
 
 
 def main() -> None:

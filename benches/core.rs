@@ -7,7 +7,7 @@ use ndarray::Array3;
 use std::hint::black_box;
 use std::time::Duration;
 use wfrecon::lstsq::DEFAULT_MEMORY_LIMIT;
-use wfrecon::{Geometry, Kind, LeastSquares, Method};
+use wfrecon::{Boundary, Fourier, Geometry, Kind, LeastSquares, Method};
 
 const KINDS: [Kind; 3] = [Kind::Fried, Kind::Hudgin, Kind::Southwell];
 
@@ -59,5 +59,23 @@ fn reconstruct(c: &mut Criterion) {
     group.finish();
 }
 
-criterion_group!(benches, assembly, build, reconstruct);
+fn fourier(c: &mut Criterion) {
+    let mut group = c.benchmark_group("fourier");
+    for kind in KINDS {
+        for n in [16, 64, 128, 256] {
+            for boundary in [Boundary::Periodic, Boundary::Extension] {
+                let g = Geometry::new(kind, n, None, 1.0).unwrap();
+                let f = Fourier::new(&g, boundary, 10).unwrap();
+                let (sx, sy) = slopes(&g, 1);
+                let mut out = Array3::zeros((1, n, n));
+                group.bench_function(BenchmarkId::new(format!("{}/{}", kind.name(), boundary.name()), n), |b| {
+                    b.iter(|| f.reconstruct(sx.view(), sy.view(), out.view_mut()).unwrap())
+                });
+            }
+        }
+    }
+    group.finish();
+}
+
+criterion_group!(benches, assembly, build, reconstruct, fourier);
 criterion_main!(benches);

@@ -45,9 +45,9 @@
 //! piece, for Fried also waffle), as `LeastSquares` does, and NaN outside the mask.
 
 use crate::error::{Result, WfError};
-use crate::geometry::{Geometry, Kind, fmt_shape};
-use crate::lstsq::remove_group_means;
-use ndarray::{Array2, ArrayView2, ArrayView3, ArrayViewMut3, Axis};
+use crate::geometry::{Geometry, Kind, NullSpace, fmt_shape};
+use ndarray::{ArrayView2, ArrayView3, ArrayViewMut3, Axis};
+use realfft::{ComplexToReal, RealFftPlanner};
 use rustfft::num_complex::Complex64;
 use rustfft::{Fft, FftPlanner};
 use std::f64::consts::PI;
@@ -93,20 +93,56 @@ impl FromStr for Boundary {
     }
 }
 
-/// One measured slope: input position (row, col) -> torus index, with a sign.
+/// One measured slope: flat C-order index in its input frame -> torus index, with a sign.
 #[derive(Clone, Copy)]
 struct Known {
-    r: u32,
-    c: u32,
+    src: u32,
     dst: u32,
     sign: f64,
 }
 
 /// How to lay one slope field (x into the real part, or y into the imaginary part) on the
 /// torus: measured entries, then copies, then loop-closing corrections.
+/// Measured slopes `src..src+len` of the input frame going to torus entries
+/// `dst, dst+step, ...` (step ±1): runs make the per-frame copy a straight loop.
+#[derive(Clone, Copy, Debug)]
+struct Run {
+    src: u32,
+    dst: u32,
+    len: u32,
+    step: i32,
+    sign: f64,
+}
+
+fn runs(known: &[Known]) -> Vec<Run> {
+    let mut out: Vec<Run> = Vec::new();
+    for k in known {
+        if let Some(last) = out.last_mut() {
+            let next_dst = last.dst as i64 + last.step as i64 * last.len as i64;
+            let step_ok = last.len == 1 || next_dst == k.dst as i64;
+            let step = if last.len == 1 { k.dst as i64 - last.dst as i64 } else { last.step as i64 };
+            if k.src == last.src + last.len && k.sign == last.sign && step_ok && step.abs() == 1 {
+                last.step = step as i32;
+                last.len += 1;
+                continue;
+            }
+        }
+        out.push(Run {
+            src: k.src,
+            dst: k.dst,
+            len: 1,
+            step: 1,
+            sign: k.sign,
+        });
+    }
+    out
+}
+
 #[derive(Default)]
 struct FieldPlan {
     known: Vec<Known>,
+    /// `known` as runs (built by `Plan::new`).
+    runs: Vec<Run>,
     /// (dst, src, sign): dst := sign * src, applied after `known`, in order.
     copies: Vec<(u32, u32, f64)>,
     /// For each loop (row of x-slopes, column of y-slopes): its members and the entries
@@ -119,6 +155,14 @@ struct FieldPlan {
 struct Plan {
     x: FieldPlan,
     y: FieldPlan,
+}
+
+impl Plan {
+    fn new(mut x: FieldPlan, mut y: FieldPlan) -> Plan {
+        x.runs = runs(&x.known);
+        y.runs = runs(&y.known);
+        Plan { x, y }
+    }
 }
 
 /// Model used on the torus: which transfer functions Gx, Gy.
@@ -136,10 +180,17 @@ struct Scratch {
     /// Gerchberg: model slopes of the current estimate.
     model: Vec<Complex64>,
     fft: Vec<Complex64>,
-    /// Southwell edge averages, (N, N-1) and (N-1, N).
-    ex: Array2<f64>,
-    ey: Array2<f64>,
-    phase: Vec<f64>,
+    /// Half spectrum, P rows of P/2 + 1, for the real-output inverse along x.
+    half: Vec<Complex64>,
+    /// The phase on the torus, P x P.
+    grid: Vec<f64>,
+    c2r: Vec<Complex64>,
+    /// C-order copies of strided input frames; Southwell edge averages.
+    sx: Vec<f64>,
+    sy: Vec<f64>,
+    ex: Vec<f64>,
+    ey: Vec<f64>,
+    means: Vec<f64>,
 }
 
 pub struct Fourier {
@@ -150,18 +201,20 @@ pub struct Fourier {
     p: usize,
     fwd: Arc<dyn Fft<f64>>,
     inv: Arc<dyn Fft<f64>>,
+    /// Real-output inverse along x (half the work of a complex one).
+    inv_real: Arc<dyn ComplexToReal<f64>>,
     /// Filters in the transposed spectrum layout (index kx * P + ky), 1/P² included:
     /// Φ̂(k) = Ẑ(k) fa(k) + conj(Ẑ(-k)) fb(k) with Ẑ the transform of sx + i sy.
     fa: Vec<Complex64>,
     fb: Vec<Complex64>,
     /// Model slopes from the phase spectrum, (Gx + i Gy) / h (Gerchberg only).
     model_slopes: Vec<Complex64>,
-    /// -k index in the transposed layout.
-    neg: Vec<u32>,
     plan: Plan,
     /// Plan for periodic input of full shape (N, N) (Fried and Hudgin, periodic only).
     full_plan: Option<Plan>,
-    groups: Vec<Vec<usize>>,
+    null_space: NullSpace,
+    /// Torus index of each valid phase point.
+    torus_index: Vec<u32>,
     scratch: Mutex<Scratch>,
 }
 
@@ -219,7 +272,6 @@ impl Fourier {
         let mut fa = vec![Complex64::default(); p * p];
         let mut fb = vec![Complex64::default(); p * p];
         let mut model_slopes = vec![Complex64::default(); p * p];
-        let mut neg = vec![0u32; p * p];
         let i = Complex64::new(0.0, 1.0);
         for kx in 0..p {
             for ky in 0..p {
@@ -230,7 +282,6 @@ impl Fourier {
                 fb[idx] = (fx + i * fy) * (0.5 * scale);
                 let (gx, gy) = transfer(model, u, v);
                 model_slopes[idx] = (gx + i * gy) / g.pitch;
-                neg[idx] = (((p - kx) % p) * p + (p - ky) % p) as u32;
             }
         }
         let plan = match boundary {
@@ -238,16 +289,24 @@ impl Fourier {
             _ => torus_plan(g, model, boundary != Boundary::Periodic),
         };
         let full_plan = (boundary == Boundary::Periodic && g.kind != Kind::Southwell).then(|| full_periodic_plan(n));
+        let inv_real = RealFftPlanner::<f64>::new().plan_fft_inverse(p);
         let scratch_len = fwd.get_inplace_scratch_len().max(inv.get_inplace_scratch_len());
+        let zeros = |len: usize| vec![Complex64::default(); len];
         let scratch = Scratch {
-            buf: vec![Complex64::default(); p * p],
-            tmp: vec![Complex64::default(); p * p],
-            model: if boundary == Boundary::Gerchberg { vec![Complex64::default(); p * p] } else { Vec::new() },
-            fft: vec![Complex64::default(); scratch_len],
-            ex: Array2::zeros((n, n - 1)),
-            ey: Array2::zeros((n - 1, n)),
-            phase: vec![0.0; g.n_phase()],
+            buf: zeros(p * p),
+            tmp: zeros(p * p),
+            model: if boundary == Boundary::Gerchberg { zeros(p * p) } else { Vec::new() },
+            fft: zeros(scratch_len),
+            half: zeros(p * (p / 2 + 1)),
+            grid: vec![0.0; p * p],
+            c2r: zeros(inv_real.get_scratch_len()),
+            sx: Vec::new(),
+            sy: Vec::new(),
+            ex: vec![0.0; n * (n - 1)],
+            ey: vec![0.0; n * (n - 1)],
+            means: Vec::new(),
         };
+        let torus_index = g.phase_points().iter().map(|&k| ((k / n) * p + k % n) as u32).collect();
         Ok(Fourier {
             geometry: g.clone(),
             boundary,
@@ -256,13 +315,14 @@ impl Fourier {
             p,
             fwd,
             inv,
+            inv_real,
             fa,
             fb,
             model_slopes,
-            neg,
             plan,
             full_plan,
-            groups: g.null_space_groups(),
+            null_space: g.null_space(),
+            torus_index,
             scratch: Mutex::new(scratch),
         })
     }
@@ -286,7 +346,7 @@ impl Fourier {
         let g = &self.geometry;
         let n = g.n;
         let full = self.full_plan.is_some() && sx.shape()[1..] == [n, n] && sy.shape()[1..] == [n, n];
-        let frames = if full { check_full(&sx, &sy, n)? } else { g.check_slopes(&sx, &sy)? };
+        let frames = if full { check_full_shapes(&sx, &sy)? } else { g.check_slope_shapes(&sx, &sy)? };
         g.check_out(&out, frames)?;
         let plan = if full { self.full_plan.as_ref().expect("full plan") } else { &self.plan };
         let mut guard = self.scratch.lock().unwrap_or_else(|e| e.into_inner());
@@ -294,43 +354,83 @@ impl Fourier {
         let averaged = g.kind == Kind::Southwell && self.model == Model::Hudgin;
         for f in 0..frames {
             let (fx, fy) = (sx.index_axis(Axis(0), f), sy.index_axis(Axis(0), f));
-            if averaged {
-                for ((r, c), v) in s.ex.indexed_iter_mut() {
-                    *v = 0.5 * (fx[[r, c]] + fx[[r, c + 1]]);
+            let mut x = std::mem::take(&mut s.sx);
+            let mut y = std::mem::take(&mut s.sy);
+            let (xs, ys) = (c_order(fx, &mut x), c_order(fy, &mut y));
+            let finite = if averaged {
+                // eq. 3's left side: edge averages of the point slopes, then Hudgin.
+                let (mut ex, mut ey) = (std::mem::take(&mut s.ex), std::mem::take(&mut s.ey));
+                for r in 0..n {
+                    for c in 0..n - 1 {
+                        ex[r * (n - 1) + c] = 0.5 * (xs[r * n + c] + xs[r * n + c + 1]);
+                    }
                 }
-                for ((r, c), v) in s.ey.indexed_iter_mut() {
-                    *v = 0.5 * (fy[[r, c]] + fy[[r + 1, c]]);
+                for r in 0..n - 1 {
+                    for c in 0..n {
+                        ey[r * n + c] = 0.5 * (ys[r * n + c] + ys[(r + 1) * n + c]);
+                    }
                 }
-                // Move the edge arrays out so `frame` can borrow the rest of the scratch.
-                let ex = std::mem::replace(&mut s.ex, Array2::zeros((0, 0)));
-                let ey = std::mem::replace(&mut s.ey, Array2::zeros((0, 0)));
-                self.frame(plan, ex.view(), ey.view(), s);
-                s.ex = ex;
-                s.ey = ey;
+                let finite = self.frame(plan, &ex, &ey, s);
+                (s.ex, s.ey) = (ex, ey);
+                finite
             } else {
-                self.frame(plan, fx, fy, s);
+                self.frame(plan, xs, ys, s)
+            };
+            (s.sx, s.sy) = (x, y);
+            if !finite {
+                // Slow path for the message: which array, how many values.
+                if full {
+                    check_full_finite(&sx, &sy, n)?;
+                } else {
+                    g.check_slopes(&sx, &sy)?;
+                }
+                return Err(WfError::Numerical("non-finite slopes".into()));
             }
-            let frame_phase = &mut s.phase;
-            for (dst, &k) in frame_phase.iter_mut().zip(g.phase_points()) {
-                *dst = s.buf[(k / n) * self.p + k % n].re;
-            }
-            remove_group_means(&self.groups, frame_phase);
-            g.scatter_phase(frame_phase, &mut out, f);
+            self.write_phase(s, out.index_axis_mut(Axis(0), f));
         }
         Ok(())
     }
 
-    /// One frame: lay the slopes on the torus, filter, and leave the phase in `s.buf`.
-    fn frame(&self, plan: &Plan, sx: ArrayView2<f64>, sy: ArrayView2<f64>, s: &mut Scratch) {
-        lay_slopes(plan, sx, sy, &mut s.buf);
+    /// The phase at the valid points of the torus grid, unseen modes removed, into `out`
+    /// (N, N), NaN outside the mask.
+    fn write_phase(&self, s: &mut Scratch, mut out: ndarray::ArrayViewMut2<f64>) {
+        let g = &self.geometry;
+        let grid = &s.grid;
+        let ti = &self.torus_index;
+        self.null_space.means(|i| grid[ti[i] as usize], &mut s.means);
+        if g.is_masked() {
+            out.fill(f64::NAN);
+        }
+        let value = |i: usize| grid[ti[i] as usize] - self.null_space.mean_of(&s.means, i);
+        match out.as_slice_mut() {
+            Some(o) => {
+                for (i, &k) in g.phase_points().iter().enumerate() {
+                    o[k] = value(i);
+                }
+            }
+            None => {
+                let n = g.n;
+                for (i, &k) in g.phase_points().iter().enumerate() {
+                    out[[k / n, k % n]] = value(i);
+                }
+            }
+        }
+    }
+
+    /// One frame: lay the slopes on the torus, filter, and leave the phase in `s.grid`.
+    /// Returns false when a measured slope is not finite.
+    fn frame(&self, plan: &Plan, sx: &[f64], sy: &[f64], s: &mut Scratch) -> bool {
+        if !lay_slopes(plan, sx, sy, &mut s.buf) {
+            return false;
+        }
         let iterations = if self.boundary == Boundary::Gerchberg { self.iterations } else { 0 };
         for _ in 0..iterations {
-            self.phase_spectrum(s);
+            self.phase_spectrum(s, self.p);
             // Model slopes of the estimate, back in space, replace the unmeasured ones.
             for (t, m) in s.tmp.iter_mut().zip(&self.model_slopes) {
                 *t *= m;
             }
-            self.inverse(s);
+            self.inverse_complex(s);
             s.model.copy_from_slice(&s.buf);
             lay_slopes(plan, sx, sy, &mut s.buf);
             for &k in &plan.x.unknown {
@@ -340,32 +440,74 @@ impl Fourier {
                 s.buf[k as usize].im = s.model[k as usize].im;
             }
         }
-        self.phase_spectrum(s);
-        self.inverse(s);
+        self.phase_spectrum(s, self.p / 2 + 1);
+        self.inverse_real(s);
+        true
     }
 
-    /// s.buf (torus slopes, row-major) -> s.tmp (phase spectrum, transposed layout).
-    fn phase_spectrum(&self, s: &mut Scratch) {
+    /// s.buf (torus slopes, row-major) -> s.tmp (phase spectrum, transposed layout
+    /// [kx][ky]), for the first `rows` values of kx.
+    fn phase_spectrum(&self, s: &mut Scratch, rows: usize) {
         let p = self.p;
         self.fwd.process_with_scratch(&mut s.buf, &mut s.fft);
         transpose::transpose(&s.buf, &mut s.tmp, p, p);
         self.fwd.process_with_scratch(&mut s.tmp, &mut s.fft);
-        for (k, dst) in s.buf.iter_mut().enumerate() {
-            *dst = s.tmp[k] * self.fa[k] + s.tmp[self.neg[k] as usize].conj() * self.fb[k];
+        // Φ̂(k) = Ẑ(k) fa(k) + conj(Ẑ(-k)) fb(k); -k = ((p - kx) % p, (p - ky) % p).
+        for kx in 0..rows {
+            let nkx = (p - kx) % p;
+            let (z, zn) = (&s.tmp[kx * p..(kx + 1) * p], &s.tmp[nkx * p..(nkx + 1) * p]);
+            let (fa, fb) = (&self.fa[kx * p..(kx + 1) * p], &self.fb[kx * p..(kx + 1) * p]);
+            let o = &mut s.buf[kx * p..(kx + 1) * p];
+            o[0] = z[0] * fa[0] + zn[0].conj() * fb[0];
+            for ky in 1..p {
+                o[ky] = z[ky] * fa[ky] + zn[p - ky].conj() * fb[ky];
+            }
         }
         std::mem::swap(&mut s.buf, &mut s.tmp);
     }
 
-    /// s.tmp (spectrum, transposed layout) -> s.buf (space, row-major).
-    fn inverse(&self, s: &mut Scratch) {
+    /// s.tmp (spectrum, transposed layout) -> s.buf (complex field, row-major).
+    fn inverse_complex(&self, s: &mut Scratch) {
         let p = self.p;
         self.inv.process_with_scratch(&mut s.tmp, &mut s.fft);
         transpose::transpose(&s.tmp, &mut s.buf, p, p);
         self.inv.process_with_scratch(&mut s.buf, &mut s.fft);
     }
+
+    /// s.tmp (Hermitian spectrum, transposed layout, rows kx = 0..=P/2 used) -> s.grid
+    /// (real phase, row-major): complex inverse along y on the half spectrum, then a
+    /// real-output inverse along x.
+    fn inverse_real(&self, s: &mut Scratch) {
+        let p = self.p;
+        let h = p / 2 + 1;
+        self.inv.process_with_scratch(&mut s.tmp[..h * p], &mut s.fft);
+        transpose::transpose(&s.tmp[..h * p], &mut s.half, p, h);
+        for (row, out) in s.half.chunks_exact_mut(h).zip(s.grid.chunks_exact_mut(p)) {
+            // Exactly real in theory at kx = 0 (and P/2 for even P); drop the rounding.
+            row[0].im = 0.0;
+            if p % 2 == 0 {
+                row[h - 1].im = 0.0;
+            }
+            self.inv_real
+                .process_with_scratch(row, out, &mut s.c2r)
+                .expect("buffer sizes fixed at construction");
+        }
+    }
 }
 
-fn check_full(sx: &ArrayView3<f64>, sy: &ArrayView3<f64>, n: usize) -> Result<usize> {
+/// The frame as a C-order slice: itself when contiguous, else copied into `buf`.
+fn c_order<'a>(frame: ArrayView2<'a, f64>, buf: &'a mut Vec<f64>) -> &'a [f64] {
+    match frame.to_slice() {
+        Some(slice) => slice,
+        None => {
+            buf.clear();
+            buf.extend(frame.iter().copied());
+            buf
+        }
+    }
+}
+
+fn check_full_shapes(sx: &ArrayView3<f64>, sy: &ArrayView3<f64>) -> Result<usize> {
     let frames = sx.shape()[0];
     if sy.shape()[0] != frames {
         return Err(WfError::invalid(
@@ -374,6 +516,10 @@ fn check_full(sx: &ArrayView3<f64>, sy: &ArrayView3<f64>, n: usize) -> Result<us
             format!("{} frames ({})", sy.shape()[0], fmt_shape(sy.shape())),
         ));
     }
+    Ok(frames)
+}
+
+fn check_full_finite(sx: &ArrayView3<f64>, sy: &ArrayView3<f64>, n: usize) -> Result<()> {
     for (name, a) in [("sx", sx), ("sy", sy)] {
         let bad = a.iter().filter(|v| !v.is_finite()).count();
         if bad > 0 {
@@ -383,17 +529,30 @@ fn check_full(sx: &ArrayView3<f64>, sy: &ArrayView3<f64>, n: usize) -> Result<us
             });
         }
     }
-    Ok(frames)
+    Ok(())
 }
 
 /// Writes the measured slopes, copies and loop corrections of `plan` into `buf`.
-fn lay_slopes(plan: &Plan, sx: ArrayView2<f64>, sy: ArrayView2<f64>, buf: &mut [Complex64]) {
+/// Returns false if a measured slope is not finite.
+fn lay_slopes(plan: &Plan, sx: &[f64], sy: &[f64], buf: &mut [Complex64]) -> bool {
     buf.iter_mut().for_each(|z| *z = Complex64::default());
-    for k in &plan.x.known {
-        buf[k.dst as usize].re = k.sign * sx[[k.r as usize, k.c as usize]];
-    }
-    for k in &plan.y.known {
-        buf[k.dst as usize].im = k.sign * sy[[k.r as usize, k.c as usize]];
+    // v - v is 0 for finite v and NaN otherwise: one sum checks them all.
+    let mut check = 0.0;
+    for (runs, src, imag) in [(&plan.x.runs, sx, false), (&plan.y.runs, sy, true)] {
+        for run in runs {
+            let values = &src[run.src as usize..(run.src + run.len) as usize];
+            let mut d = run.dst as isize;
+            for &v in values {
+                check += v - v;
+                let z = &mut buf[d as usize];
+                if imag {
+                    z.im = run.sign * v;
+                } else {
+                    z.re = run.sign * v;
+                }
+                d += run.step as isize;
+            }
+        }
     }
     for &(d, src, sign) in &plan.x.copies {
         buf[d as usize].re = sign * buf[src as usize].re;
@@ -415,6 +574,7 @@ fn lay_slopes(plan: &Plan, sx: ArrayView2<f64>, sy: ArrayView2<f64>, buf: &mut [
             buf[r as usize].im += share;
         }
     }
+    check == 0.0
 }
 
 /// Full periodic input (N, N): every torus slope measured.
@@ -422,15 +582,14 @@ fn full_periodic_plan(n: usize) -> Plan {
     let field = || FieldPlan {
         known: (0..n * n)
             .map(|k| Known {
-                r: (k / n) as u32,
-                c: (k % n) as u32,
+                src: k as u32,
                 dst: k as u32,
                 sign: 1.0,
             })
             .collect(),
         ..Default::default()
     };
-    Plan { x: field(), y: field() }
+    Plan::new(field(), field())
 }
 
 /// P = N torus. Measured slopes (the geometry's valid ones; Southwell+Hudgin model: the
@@ -451,8 +610,7 @@ fn torus_plan(g: &Geometry, model: Model, extend: bool) -> Plan {
             .map(|&k| {
                 let (r, c) = (k / cols, k % cols);
                 Known {
-                    r: r as u32,
-                    c: c as u32,
+                    src: k as u32,
                     dst: (r * n + c) as u32,
                     sign: 1.0,
                 }
@@ -469,7 +627,7 @@ fn torus_plan(g: &Geometry, model: Model, extend: bool) -> Plan {
     };
     extension_fill(&mut x, n, false, extend);
     extension_fill(&mut y, n, true, extend);
-    Plan { x, y }
+    Plan::new(x, y)
 }
 
 /// The extension method on one field of an n x n torus. For x-slopes (`transposed` false)
@@ -525,10 +683,10 @@ fn mirror_plan(g: &Geometry) -> Plan {
     let at = |r: usize, c: usize| (r * p + c) as u32;
     let mut x = FieldPlan::default();
     let mut y = FieldPlan::default();
-    let push = |f: &mut FieldPlan, r: usize, c: usize, dst: u32, sign: f64| {
+    // (r, c) of an input field with `cols` columns.
+    let push = |f: &mut FieldPlan, r: usize, c: usize, cols: usize, dst: u32, sign: f64| {
         f.known.push(Known {
-            r: r as u32,
-            c: c as u32,
+            src: (r * cols + c) as u32,
             dst,
             sign,
         })
@@ -540,8 +698,8 @@ fn mirror_plan(g: &Geometry) -> Plan {
                 for c in 0..m {
                     let (rr, cc) = (p - 2 - r, p - 2 - c);
                     for (dr, dc, sxs, sys) in [(r, c, 1.0, 1.0), (r, cc, -1.0, 1.0), (rr, c, 1.0, -1.0), (rr, cc, -1.0, -1.0)] {
-                        push(&mut x, r, c, at(dr, dc), sxs);
-                        push(&mut y, r, c, at(dr, dc), sys);
+                        push(&mut x, r, c, m, at(dr, dc), sxs);
+                        push(&mut y, r, c, m, at(dr, dc), sys);
                     }
                 }
             }
@@ -565,7 +723,7 @@ fn mirror_plan(g: &Geometry) -> Plan {
                 for c in 0..n - 1 {
                     let (rr, cc) = (p - 1 - r, p - 2 - c);
                     for (dr, dc, sign) in [(r, c, 1.0), (r, cc, -1.0), (rr, c, 1.0), (rr, cc, -1.0)] {
-                        push(&mut x, r, c, at(dr, dc), sign);
+                        push(&mut x, r, c, n - 1, at(dr, dc), sign);
                     }
                 }
             }
@@ -573,19 +731,19 @@ fn mirror_plan(g: &Geometry) -> Plan {
                 for c in 0..n {
                     let (rr, cc) = (p - 2 - r, p - 1 - c);
                     for (dr, dc, sign) in [(r, c, 1.0), (rr, c, -1.0), (r, cc, 1.0), (rr, cc, -1.0)] {
-                        push(&mut y, r, c, at(dr, dc), sign);
+                        push(&mut y, r, c, n, at(dr, dc), sign);
                     }
                 }
             }
         }
     }
-    Plan { x, y }
+    Plan::new(x, y)
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use ndarray::Array3;
+    use ndarray::{Array2, Array3};
 
     /// Band-limited periodic phase on an n-torus.
     fn periodic_phase(n: usize) -> Array2<f64> {

@@ -431,6 +431,20 @@ impl Geometry {
         groups
     }
 
+    /// The null space as a label per valid phase point (see `null_space_groups`).
+    pub fn null_space(&self) -> NullSpace {
+        let groups = self.null_space_groups();
+        let mut label = vec![0u32; self.n_phase()];
+        let mut inv_count = Vec::with_capacity(groups.len());
+        for (g, group) in groups.iter().enumerate() {
+            for &i in group {
+                label[i] = g as u32;
+            }
+            inv_count.push(1.0 / group.len() as f64);
+        }
+        NullSpace { label, inv_count }
+    }
+
     /// Checks the shapes of a stack of slope frames (F, rows, cols) and returns F.
     pub fn check_slope_shapes(&self, sx: &ArrayView3<f64>, sy: &ArrayView3<f64>) -> Result<usize> {
         let ((xr, xc), (yr, yc)) = self.slope_shapes();
@@ -528,6 +542,63 @@ fn non_finite(name: &str, count: usize) -> WfError {
 
 fn row_col(points: &[usize], cols: usize) -> Vec<(u32, u32)> {
     points.iter().map(|&k| ((k / cols) as u32, (k % cols) as u32)).collect()
+}
+
+/// Null-space groups as labels, for removing the unseen modes from a phase in two passes.
+#[derive(Clone, Debug)]
+pub struct NullSpace {
+    label: Vec<u32>,
+    inv_count: Vec<f64>,
+}
+
+impl NullSpace {
+    pub fn groups(&self) -> usize {
+        self.inv_count.len()
+    }
+
+    /// Means of `value(i)` over each group, into `means` (resized to the group count).
+    pub fn means(&self, value: impl Fn(usize) -> f64, means: &mut Vec<f64>) {
+        means.clear();
+        means.resize(self.inv_count.len(), 0.0);
+        if self.inv_count.len() <= 2 {
+            // Piston, or piston and waffle: sums in registers, not a loop-carried store.
+            let (mut s0, mut s1) = (0.0, 0.0);
+            for (i, &l) in self.label.iter().enumerate() {
+                let v = value(i);
+                if l == 0 {
+                    s0 += v;
+                } else {
+                    s1 += v;
+                }
+            }
+            means[0] = s0;
+            if let Some(m) = means.get_mut(1) {
+                *m = s1;
+            }
+        } else {
+            for (i, &l) in self.label.iter().enumerate() {
+                means[l as usize] += value(i);
+            }
+        }
+        for (m, w) in means.iter_mut().zip(&self.inv_count) {
+            *m *= w;
+        }
+    }
+
+    /// Group mean to subtract from valid phase point `i`.
+    #[inline]
+    pub fn mean_of(&self, means: &[f64], i: usize) -> f64 {
+        means[self.label[i] as usize]
+    }
+
+    /// Projects `phase` (valid points) onto the complement of the null space: the
+    /// minimum-norm representative.
+    pub fn remove(&self, phase: &mut [f64], means: &mut Vec<f64>) {
+        self.means(|i| phase[i], means);
+        for (v, &l) in phase.iter_mut().zip(&self.label) {
+            *v -= means[l as usize];
+        }
+    }
 }
 
 pub fn fmt_shape(shape: &[usize]) -> String {

@@ -15,7 +15,7 @@
 //! * `sparse`: no R; each frame is one sparse forward/back substitution, O(nnz(L)).
 
 use crate::error::{Result, WfError};
-use crate::geometry::{Csr, Geometry, NONE};
+use crate::geometry::{Csr, Geometry, NONE, NullSpace};
 use faer::dyn_stack::{MemBuffer, MemStack, StackReq};
 use faer::linalg::matmul::matmul;
 use faer::sparse::linalg::cholesky::{
@@ -82,7 +82,7 @@ struct GroundedNormal {
     /// are the free points, the rest the grounded representatives (one per group).
     order: Vec<usize>,
     n_free: usize,
-    groups: Vec<Vec<usize>>,
+    null_space: NullSpace,
     a: Csr,
     d: Csr,
     symbolic: SymbolicCholesky<usize>,
@@ -144,7 +144,7 @@ impl GroundedNormal {
         Ok(GroundedNormal {
             order,
             n_free,
-            groups,
+            null_space: g.null_space(),
             a,
             d,
             symbolic,
@@ -172,24 +172,14 @@ impl GroundedNormal {
 
     /// Phase on the valid points from the grounded solution `x` (system order): grounded
     /// points get 0, then each null-space group loses its mean (the minimum-norm solution).
-    fn finish(&self, x: &[f64], phase: &mut [f64]) {
+    fn finish(&self, x: &[f64], phase: &mut [f64], means: &mut Vec<f64>) {
         for (&p, &v) in self.order[..self.n_free].iter().zip(x) {
             phase[p] = v;
         }
         for &p in &self.order[self.n_free..] {
             phase[p] = 0.0;
         }
-        remove_group_means(&self.groups, phase);
-    }
-}
-
-/// Subtracts the mean over each group: the projection onto the complement of the null space.
-pub(crate) fn remove_group_means(groups: &[Vec<usize>], phase: &mut [f64]) {
-    for group in groups {
-        let mean = group.iter().map(|&i| phase[i]).sum::<f64>() / group.len() as f64;
-        for &i in group {
-            phase[i] -= mean;
-        }
+        self.null_space.remove(phase, means);
     }
 }
 
@@ -200,6 +190,7 @@ struct Scratch {
     phase: Vec<f64>,
     rows: Vec<f64>,
     rhs: Vec<f64>,
+    means: Vec<f64>,
     stack: Option<MemBuffer>,
 }
 
@@ -330,7 +321,7 @@ impl LeastSquares {
                     }
                     nrm.solve_in_place(&mut pcol[..nrm.n_free], 1, stack);
                     rhs[..nrm.n_free].copy_from_slice(&pcol[..nrm.n_free]);
-                    nrm.finish(&rhs[..nrm.n_free], pcol);
+                    nrm.finish(&rhs[..nrm.n_free], pcol, &mut scratch.means);
                 }
             }
         }
@@ -361,8 +352,8 @@ fn dense_reconstructor(g: &Geometry, normal: &GroundedNormal) -> Result<Vec<f64>
     r.par_chunks_mut(n * BUILD_BATCH)
         .zip(b_cols.par_chunks(BUILD_BATCH))
         .for_each_init(
-            || (vec![0.0; nf * BUILD_BATCH], MemBuffer::new(normal.solve_scratch(BUILD_BATCH))),
-            |(x, mem), (rblock, bblock)| {
+            || (vec![0.0; nf * BUILD_BATCH], MemBuffer::new(normal.solve_scratch(BUILD_BATCH)), Vec::new()),
+            |(x, mem, means), (rblock, bblock)| {
                 let k = bblock.len();
                 let x = &mut x[..nf * k];
                 x.fill(0.0);
@@ -375,7 +366,7 @@ fn dense_reconstructor(g: &Geometry, normal: &GroundedNormal) -> Result<Vec<f64>
                 }
                 normal.solve_in_place(x, k, MemStack::new(mem));
                 for (rcol, xcol) in rblock.chunks_exact_mut(n).zip(x.chunks_exact(nf)) {
-                    normal.finish(xcol, rcol);
+                    normal.finish(xcol, rcol, means);
                 }
             },
         );
@@ -411,7 +402,7 @@ mod tests {
             let mut truth = lcg(3, n * n);
             let mut slopes = vec![0.0; a.nrows];
             a.matvec(&truth, &mut slopes);
-            remove_group_means(&g.null_space_groups(), &mut truth);
+            g.null_space().remove(&mut truth, &mut Vec::new());
             let ((xr, xc), (yr, yc)) = g.slope_shapes();
             let sx = Array3::from_shape_vec((1, xr, xc), slopes[..xr * xc].to_vec()).unwrap();
             let sy = Array3::from_shape_vec((1, yr, yc), slopes[xr * xc..].to_vec()).unwrap();
