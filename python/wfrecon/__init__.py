@@ -15,7 +15,10 @@ from ._core import (
     MemoryLimitError,
     __version__,
 )
+from . import metrics, screens
+from .metrics import correlation, residual_rms, strehl
 from .pupil import circular_mask
+from .sensor import ShackHartmann
 
 __all__ = [
     "DEFAULT_MEMORY_LIMIT",
@@ -24,5 +27,11 @@ __all__ = [
     "LeastSquares",
     "MemoryLimitError",
     "__version__",
+    "ShackHartmann",
     "circular_mask",
+    "correlation",
+    "metrics",
+    "residual_rms",
+    "screens",
+    "strehl",
 ]

@@ -1,0 +1,154 @@
+"""Side-by-side timings of wfrecon against the numpy/scipy way, in one process.
+
+    wfrecon bench [--quick] [--only lsq,fourier]      (or: python benches/compare.py ...)
+
+Prints medians and ratios (baseline time / wfrecon time: > 1 means wfrecon is faster).
+OPENBLAS_NUM_THREADS is forced to 1 before numpy loads: threaded OpenBLAS thrashes on these
+2-core machines, and a one-thread BLAS is the honest baseline for a per-frame loop.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import statistics
+import time
+
+os.environ["OPENBLAS_NUM_THREADS"] = "1"  # effective only if numpy is not loaded yet
+
+import numpy as np  # noqa: E402
+
+import wfrecon as wfr  # noqa: E402
+
+
+def median_time(fn, repeat: int, warmup: int = 1) -> float:
+    for _ in range(warmup):
+        fn()
+    samples = []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        fn()
+        samples.append(time.perf_counter() - t0)
+    return statistics.median(samples)
+
+
+def fmt(t: float) -> str:
+    if t >= 1:
+        return f"{t:.2f} s"
+    if t >= 1e-3:
+        return f"{t * 1e3:.2f} ms"
+    return f"{t * 1e6:.1f} µs"
+
+
+ROWS: list[tuple[str, str, float, float]] = []
+
+
+def row(what: str, size: str, ours: float, theirs: float, baseline: str) -> None:
+    ROWS.append((what, size, ours, theirs))
+    print(f"| {what} | {size} | {fmt(ours)} | {baseline} {fmt(theirs)} | {theirs / ours:.1f}x |", flush=True)
+
+
+def slopes_for(g: wfr.Geometry, rng, frames: int | None = None):
+    (xr, xc), (yr, yc) = g.slope_shapes
+    lead = () if frames is None else (frames,)
+    return rng.normal(size=lead + (xr, xc)), rng.normal(size=lead + (yr, yc))
+
+
+def bench_lsq(quick: bool) -> None:
+    rng = np.random.default_rng(0)
+    sizes = [16, 32] if quick else [16, 32, 48]
+    for n in sizes:
+        g = wfr.Geometry("hudgin", n)
+        A, D = g.operators()
+        Ad, Dd = A.toarray(), D.toarray()
+        reps = 3 if n >= 48 else 5
+        ours = median_time(lambda: wfr.LeastSquares(g, method="dense"), reps)
+        theirs = median_time(lambda: np.linalg.pinv(Ad) @ Dd, reps if n < 48 else 1, warmup=0 if n >= 48 else 1)
+        row("dense build, hudgin", f"N={n}", ours, theirs, "numpy.linalg.pinv")
+    if not quick:
+        g = wfr.Geometry("hudgin", 64)
+        ours = median_time(lambda: wfr.LeastSquares(g, method="dense"), 3)
+        print(f"| dense build, hudgin | N=64 | {fmt(ours)} | (numpy pinv not run: minutes) | |", flush=True)
+    for n in [16, 32] if quick else [16, 32, 48, 64]:
+        g = wfr.Geometry("hudgin", n)
+        lsq = wfr.LeastSquares(g, method="dense")
+        R = np.ascontiguousarray(lsq.matrix())
+        sx, sy = slopes_for(g, rng)
+        s = np.concatenate([sx.ravel(), sy.ravel()])
+        out = np.empty((n, n))
+        reps = 50 if n <= 32 else 20
+        ours = median_time(lambda: lsq.reconstruct(sx, sy, out=out), reps, warmup=3)
+        theirs = median_time(lambda: R @ s, reps, warmup=3)
+        row("per-frame R @ s, hudgin", f"N={n}", ours, theirs, "numpy R @ s")
+
+
+def numpy_fourier_hudgin(n, h=1.0):
+    """The periodic Hudgin filter (paper eq. 7) the numpy way, plans and filter precomputed."""
+    u = 2 * np.pi * np.fft.fftfreq(n)
+    ex = np.exp(1j * u)[None, :] - 1
+    ey = np.exp(1j * u)[:, None] - 1
+    den = np.abs(ex) ** 2 + np.abs(ey) ** 2
+    den[0, 0] = 1.0
+    fx, fy = h * np.conj(ex) / den, h * np.conj(ey) / den
+    fx[0, 0] = fy[0, 0] = 0.0
+    pad_x = np.zeros((n, n))
+    pad_y = np.zeros((n, n))
+
+    def reconstruct(sx, sy):
+        pad_x[:, : n - 1] = sx
+        pad_y[: n - 1, :] = sy
+        return np.fft.ifft2(fx * np.fft.fft2(pad_x) + fy * np.fft.fft2(pad_y)).real
+
+    return reconstruct
+
+
+def bench_fourier(quick: bool) -> None:
+    rng = np.random.default_rng(1)
+    for n in [64, 128] if quick else [64, 128, 256, 512]:
+        g = wfr.Geometry("hudgin", n)
+        sx, sy = slopes_for(g, rng)
+        out = np.empty((n, n))
+        reps = 200 if n <= 128 else 30
+        ref = numpy_fourier_hudgin(n)
+        per = wfr.Fourier(g, boundary="periodic")
+        assert np.allclose(per.reconstruct(sx, sy), ref(sx, sy) - ref(sx, sy).mean(), atol=1e-9)
+        ours = median_time(lambda: per.reconstruct(sx, sy, out=out), reps, warmup=5)
+        theirs = median_time(lambda: ref(sx, sy), reps, warmup=5)
+        row("Fourier periodic, hudgin, per frame", f"N={n}", ours, theirs, "numpy.fft")
+        ext = wfr.Fourier(g, boundary="extension")
+        t_ext = median_time(lambda: ext.reconstruct(sx, sy, out=out), reps, warmup=5)
+        row("Fourier extension, hudgin, per frame", f"N={n}", t_ext, theirs, "numpy.fft periodic")
+        frames = 32 if n <= 128 else 8
+        sxs, sys_ = slopes_for(g, rng, frames)
+        outs = np.empty((frames, n, n))
+        t_stack = median_time(lambda: ext.reconstruct(sxs, sys_, out=outs), max(reps // frames, 5), warmup=1) / frames
+        row(f"Fourier extension, stack of {frames}, per frame", f"N={n}", t_stack, t_ext, "single frames")
+
+
+SECTIONS = {"lsq": bench_lsq, "fourier": bench_fourier}
+
+
+def main(argv=None) -> None:
+    ap = argparse.ArgumentParser(prog="wfrecon bench", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--quick", action="store_true", help="small sizes only (a smoke run)")
+    ap.add_argument("--only", default=",".join(SECTIONS), help=f"comma-separated sections: {','.join(SECTIONS)}")
+    args = ap.parse_args(argv)
+    try:
+        from threadpoolctl import threadpool_limits
+
+        threadpool_limits(1)  # numpy may already be loaded (wfrecon bench): limit BLAS threads now
+    except ImportError:
+        pass
+    print(f"wfrecon {wfr.__version__}, numpy {np.__version__}, {platform.processor() or platform.machine()}, "
+          f"{os.cpu_count()} cores, OPENBLAS_NUM_THREADS={os.environ['OPENBLAS_NUM_THREADS']}\n")
+    print("| what | size | wfrecon | baseline | ratio |")
+    print("|---|---|---|---|---|")
+    for name in args.only.split(","):
+        if name not in SECTIONS:
+            raise SystemExit(f"unknown section {name!r}: expected one of {', '.join(SECTIONS)}")
+        SECTIONS[name](args.quick)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,200 @@
+"""`wfrecon paper`: the paper's Monte Carlo study (Figs. 3-6) and a summary beside its numbers.
+
+* Fig. 3: least squares, three geometries, correlation against N = 2..30 at M = 12.
+* Fig. 4: Fourier likewise, the paper's periodic boundary and our default (extension).
+* Fig. 5: Fourier at N = 20 against M.
+* Fig. 6: the best least squares (Southwell) against the best Fourier (Hudgin).
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+import time
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+
+from .study import GEOMETRIES, Sweep, read_results, run_study
+
+PAPER_M = 12
+PAPER_N_RANGE = tuple(range(2, 31))
+FIG5_N = 20
+FIG5_M = tuple(range(2, 31, 2))
+BOUNDARIES = ("periodic", "extension")
+
+# What the paper's text quotes (its conclusions), for the summary.
+PAPER_QUOTES = [
+    ("lsq", "southwell", "", "~85 %"),
+    ("lsq", "fried", "", "~75 %"),
+    ("lsq", "hudgin", "", "~75 %"),
+    ("fourier", "hudgin", "periodic", "~78 %"),
+    ("fourier", "southwell", "periodic", "~79 %"),
+]
+
+
+def sweeps(trials: int) -> list[Sweep]:
+    return [
+        Sweep(methods=("lsq", "fourier"), boundaries=BOUNDARIES, n=PAPER_N_RANGE, m=(PAPER_M,), trials=trials),
+        Sweep(methods=("fourier",), boundaries=BOUNDARIES, n=(FIG5_N,), m=FIG5_M, trials=trials),
+    ]
+
+
+def aggregate(rows: list[dict]) -> dict:
+    """(method, geometry, boundary, n, m) -> (mean, std, count) of the correlation."""
+    groups = defaultdict(list)
+    for r in rows:
+        groups[(r["method"], r["geometry"], r["boundary"], int(r["n"]), int(r["m"]))].append(float(r["correlation"]))
+    return {k: (float(np.nanmean(v)), float(np.nanstd(v)), len(v)) for k, v in groups.items()}
+
+
+def _curve(stats, method, geometry, boundary, ns=None, ms=None):
+    xs, mean, std = [], [], []
+    for (me, ge, bo, n, m), (mu, sd, _) in sorted(stats.items(), key=lambda kv: (kv[0][3], kv[0][4])):
+        if (me, ge, bo) != (method, geometry, boundary):
+            continue
+        if ns is not None and (n not in ns or m != PAPER_M):
+            continue
+        if ms is not None and (m not in ms or n != FIG5_N):
+            continue
+        xs.append(n if ns is not None else m)
+        mean.append(mu)
+        std.append(sd)
+    return np.array(xs), np.array(mean), np.array(std)
+
+
+COLOURS = {"fried": "tab:blue", "hudgin": "tab:orange", "southwell": "tab:green"}
+
+
+def make_figures(stats: dict, out: Path, trials: int) -> list[Path]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    paths = []
+
+    def finish(fig, ax, name, title, xlabel):
+        ax.set_title(title)
+        ax.set_xlabel(xlabel)
+        ax.set_ylabel("correlation (true vs reconstructed phase)")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8, loc="lower right")
+        fig.tight_layout()
+        path = out / name
+        fig.savefig(path, dpi=120)
+        plt.close(fig)
+        paths.append(path)
+
+    def band(ax, x, mu, sd, **kw):
+        line = ax.plot(x, mu, marker="o", ms=3, **kw)[0]
+        ax.fill_between(x, mu - sd, np.minimum(mu + sd, 1), color=line.get_color(), alpha=0.12)
+
+    fig, ax = plt.subplots(figsize=(6.4, 4.4))
+    for g in GEOMETRIES:
+        band(ax, *_curve(stats, "lsq", g, "", ns=PAPER_N_RANGE), label=f"least squares, {g}", color=COLOURS[g])
+    finish(fig, ax, "fig3.png", f"Fig. 3: least squares, M = {PAPER_M} ({trials} trials, mean ± std)", "N (phase points per side)")
+
+    fig, ax = plt.subplots(figsize=(6.4, 4.4))
+    for g in GEOMETRIES:
+        for b, style in [("periodic", "--"), ("extension", "-")]:
+            x, mu, sd = _curve(stats, "fourier", g, b, ns=PAPER_N_RANGE)
+            band(ax, x, mu, sd, ls=style, color=COLOURS[g], label=f"Fourier {b}, {g}")
+    finish(fig, ax, "fig4.png", f"Fig. 4: Fourier, M = {PAPER_M} (dashed: paper's periodic)", "N (phase points per side)")
+
+    fig, ax = plt.subplots(figsize=(6.4, 4.4))
+    for g in GEOMETRIES:
+        for b, style in [("periodic", "--"), ("extension", "-")]:
+            x, mu, sd = _curve(stats, "fourier", g, b, ms=FIG5_M)
+            band(ax, x, mu, sd, ls=style, color=COLOURS[g], label=f"Fourier {b}, {g}")
+    finish(fig, ax, "fig5.png", f"Fig. 5: Fourier at N = {FIG5_N} against phase randomness M", "M (phase randomness)")
+
+    fig, ax = plt.subplots(figsize=(6.4, 4.4))
+    band(ax, *_curve(stats, "lsq", "southwell", "", ns=PAPER_N_RANGE), label="least squares, southwell", color="tab:green")
+    for b, style in [("periodic", "--"), ("extension", "-")]:
+        x, mu, sd = _curve(stats, "fourier", "hudgin", b, ns=PAPER_N_RANGE)
+        band(ax, x, mu, sd, ls=style, color="tab:orange", label=f"Fourier {b}, hudgin")
+    finish(fig, ax, "fig6.png", f"Fig. 6: best least squares against best Fourier, M = {PAPER_M}", "N (phase points per side)")
+    return paths
+
+
+def write_summary(stats: dict, out: Path, trials: int, seconds: float, workers_note: str) -> Path:
+    def at(method, geometry, boundary, n, m=PAPER_M):
+        v = stats.get((method, geometry, boundary, n, m))
+        return f"{v[0]:.3f} ± {v[1]:.3f}" if v else "–"
+
+    def peak(method, geometry, boundary):
+        x, mu, _ = _curve(stats, method, geometry, boundary, ns=PAPER_N_RANGE)
+        if not len(x):
+            return "–"
+        i = int(np.nanargmax(mu))
+        return f"{mu[i]:.3f} at N = {x[i]}"
+
+    lines = [
+        "# wfrecon paper: summary",
+        "",
+        f"{trials} trials per point, phase randomness M = {PAPER_M} unless stated, ideal noiseless sensor, "
+        f"run time {seconds:.1f} s ({workers_note}).",
+        "",
+        "Correlation between the true phase (the screen at the phase points) and the reconstruction, mean ± std over trials.",
+        "",
+        "| method | geometry | boundary | paper (quoted) | ours at N = 12 | ours at N = 20 | ours at N = 30 | ours, best N |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    quoted = {(m, g, b): q for m, g, b, q in PAPER_QUOTES}
+    combos = [("lsq", g, "") for g in GEOMETRIES] + [("fourier", g, b) for b in BOUNDARIES for g in GEOMETRIES]
+    for m, g, b in combos:
+        lines.append(
+            f"| {m} | {g} | {b or '–'} | {quoted.get((m, g, b), '–')} | {at(m, g, b, 12)} | {at(m, g, b, 20)} "
+            f"| {at(m, g, b, 30)} | {peak(m, g, b)} |"
+        )
+    lines += [
+        "",
+        f"Fig. 5 (Fourier, N = {FIG5_N}): correlation at M = {FIG5_M[0]}, 10, 20, {FIG5_M[-1]}:",
+        "",
+        "| geometry | boundary | " + " | ".join(f"M = {mm}" for mm in (FIG5_M[0], 10, 20, FIG5_M[-1])) + " |",
+        "|---|---|" + "---|" * 4,
+    ]
+    for b in BOUNDARIES:
+        for g in GEOMETRIES:
+            lines.append(f"| {g} | {b} | " + " | ".join(at("fourier", g, b, FIG5_N, mm) for mm in (FIG5_M[0], 10, 20, FIG5_M[-1])) + " |")
+    lines += [
+        "",
+        "## Where and why we differ from the paper",
+        "",
+        "* **Least squares keeps improving with N.** The paper finds least squares best when N matches M and "
+        "worse beyond. With an ideal sensor (spot shift = exact mean gradient over the lenslet) and the exact "
+        "minimum-norm solution, more samples of the same smooth screen can only help: every geometry climbs "
+        "towards 1 as N grows past M (see fig3.png). The paper's peak is most likely a property of its simulation "
+        "(for example a screen regenerated at the resolution of each sensor, or a reconstruction that is not the "
+        "minimum-norm solution), not of least squares.",
+        "* **The geometry ranking at small N** follows the sensor model: Southwell slopes sit at the phase points "
+        "and average over the same cells, Fried and Hudgin slopes straddle points; at N close to M the screen "
+        "varies within a lenslet and the averaging relation (eq. 3) is an approximation for all of them.",
+        "* **Fourier: the boundary matters more than the geometry.** The paper's periodic treatment (missing "
+        "wrap-around slopes taken as zero) loses accuracy on a square aperture; the extension method recovers "
+        "it (fig4.png). For Hudgin on the full square the extension method is exact for any phase, so Fourier "
+        "Hudgin with extension equals least squares here.",
+        "* **Quoted paper numbers** are read from its conclusions (~85 % etc.) without the N at which they hold; "
+        "the columns above give ours at three N and at the best N.",
+        "",
+        "Figures: fig3.png, fig4.png, fig5.png, fig6.png. Raw trials: results.csv; parameters and versions: meta.json.",
+        "",
+    ]
+    path = out / "summary.md"
+    path.write_text("\n".join(lines))
+    return path
+
+
+def run_paper(out, *, trials=100, seed=0, workers=None, executor=None, resume=False, progress=True) -> dict:
+    out = Path(out)
+    started = time.perf_counter()
+    csv_path = run_study(sweeps(trials), out, seed=seed, workers=workers, executor=executor, resume=resume,
+                         progress=progress, label="paper")
+    seconds = time.perf_counter() - started
+    stats = aggregate(read_results(csv_path))
+    figures = make_figures(stats, out, trials)
+    note = "dask executor" if executor is not None else f"{workers or 'all'} local worker(s)"
+    summary = write_summary(stats, out, trials, seconds, note)
+    return {"csv": csv_path, "figures": figures, "summary": summary, "seconds": seconds}

@@ -1,0 +1,186 @@
+"""Random phase screens, in radians, as numpy arrays.
+
+* :func:`phase_randomness` -- the paper's screens: M x M independent standard Gaussian
+  numbers spread over the sensor aperture and interpolated into a smooth surface. The
+  coherence length goes as aperture / M.
+* :func:`von_karman` -- physical turbulence (Kolmogorov when ``L0`` is infinite): FFT
+  screens with subharmonic low-frequency compensation, on a padded grid so that the
+  periodicity of the FFT does not shorten the structure function at large lags.
+* :func:`structure_function` and :func:`von_karman_structure_function` to check them.
+
+Every random function takes ``rng``: None, an integer seed or a ``numpy.random.Generator``.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import scipy.interpolate
+import scipy.special
+
+
+def _generator(rng) -> np.random.Generator:
+    if isinstance(rng, np.random.Generator):
+        return rng
+    if rng is None or isinstance(rng, (int, np.integer, np.random.SeedSequence)):
+        return np.random.default_rng(rng)
+    raise TypeError(f"rng: expected None, an integer seed or a numpy Generator, got {type(rng).__name__}")
+
+
+def _positive_int(value, name: str, minimum: int = 1) -> int:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < minimum:
+        raise ValueError(f"{name}: expected an integer >= {minimum}, got {value!r}")
+    return int(value)
+
+
+def _positive_float(value, name: str, allow_inf: bool = False) -> float:
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise TypeError(f"{name}: expected a number > 0, got {type(value).__name__}") from None
+    if not (v > 0 and (np.isfinite(v) or (allow_inf and v == np.inf))):
+        raise ValueError(f"{name}: expected a {'positive number or inf' if allow_inf else 'finite number > 0'}, got {value!r}")
+    return v
+
+
+def phase_randomness(m: int, samples: int, *, rng=None, order: int = 3) -> np.ndarray:
+    """The paper's "phase randomness" screen, sampled on ``samples x samples`` points.
+
+    M x M independent standard Gaussian numbers sit at the centres of an M x M grid of
+    square cells covering the sensor aperture (node (i, j) at ``((j + 1/2)/M, (i + 1/2)/M)``
+    in units of the aperture side). An interpolating spline of degree ``order`` (bicubic by
+    default; ``min(order, M - 1)`` for M < 4) through the nodes, extended to the aperture
+    edges, is evaluated on a uniform lattice that includes both edges: sample k sits at
+    ``k / (samples - 1)``. A larger M means a shorter coherence length (~ aperture / M).
+    Values are in radians with unit variance at the nodes.
+    """
+    m = _positive_int(m, "m")
+    samples = _positive_int(samples, "samples", 2)
+    order = _positive_int(order, "order")
+    nodes = _generator(rng).standard_normal((m, m))
+    return _interpolate_nodes(nodes, samples, order)
+
+
+def _interpolate_nodes(nodes: np.ndarray, samples: int, order: int) -> np.ndarray:
+    m = nodes.shape[0]
+    if m == 1:
+        return np.full((samples, samples), nodes[0, 0])
+    k = min(order, m - 1)
+    centres = (np.arange(m) + 0.5) / m
+    spline = scipy.interpolate.RectBivariateSpline(centres, centres, nodes, bbox=[0, 1, 0, 1], kx=k, ky=k, s=0)
+    x = np.linspace(0.0, 1.0, samples)
+    return spline(x, x)
+
+
+_VK_B = 2 ** (-5 / 6) * math.gamma(11 / 6) / math.pi ** (8 / 3) * (24 / 5 * math.gamma(6 / 5)) ** (5 / 6)
+_KOLMOGOROV = 2 * (24 / 5 * math.gamma(6 / 5)) ** (5 / 6)  # 6.8839
+
+
+def von_karman_structure_function(r, r0: float, L0: float = np.inf) -> np.ndarray:
+    """Phase structure function D(r) = 2 [B(0) - B(r)] in rad² of von Kármán turbulence, with
+    B(r) = (L0/r0)^(5/3) 2^(-5/6) Γ(11/6) / π^(8/3) [24/5 Γ(6/5)]^(5/6) x^(5/6) K_{5/6}(x),
+    x = 2π r / L0; Kolmogorov's 6.88 (r/r0)^(5/3) when L0 is infinite."""
+    r = np.asarray(r, dtype=float)
+    if np.isinf(L0):
+        return _KOLMOGOROV * (r / r0) ** (5 / 3)
+    x = 2 * np.pi * np.maximum(r, 1e-300) / L0
+    b0 = _VK_B * 2 ** (-1 / 6) * math.gamma(5 / 6)
+    b = _VK_B * x ** (5 / 6) * scipy.special.kv(5 / 6, x)
+    return np.where(r > 0, 2 * (L0 / r0) ** (5 / 3) * (b0 - b), 0.0)
+
+
+def von_karman_psd(f, r0: float, L0: float = np.inf) -> np.ndarray:
+    """Phase power spectral density 0.023 r0^(-5/3) (f² + 1/L0²)^(-11/6), rad² m², f in cycles/m."""
+    f = np.asarray(f, dtype=float)
+    return 0.023 * r0 ** (-5 / 3) * (f**2 + (0.0 if np.isinf(L0) else 1.0 / L0**2)) ** (-11 / 6)
+
+
+def von_karman(
+    n: int,
+    *,
+    pixel_scale: float,
+    r0: float,
+    L0: float = np.inf,
+    subharmonics: bool = True,
+    rng=None,
+    pad: int = 2,
+    levels: int = 8,
+) -> np.ndarray:
+    """An n x n von Kármán phase screen in radians (Kolmogorov when ``L0`` is infinite).
+
+    ``pixel_scale`` is the sample spacing in metres, ``r0`` the Fried parameter and ``L0``
+    the outer scale, both in metres. The screen is synthesised by FFT on a grid ``pad``
+    times larger and cropped: an FFT screen is periodic, which pulls its structure function
+    down at lags approaching its size. With ``subharmonics`` the lowest FFT cell is replaced
+    by ``levels`` levels of 3 x 3 subharmonics (Lane et al. 1992; Johansson & Gavel 1994).
+    With the defaults (pad 2, 3 levels) the structure function over many screens matches
+    :func:`von_karman_structure_function` within a few percent from 2 pixels to n/2
+    (see the tests; the unpadded screens of common packages fall 5-20 % short at large lags).
+    """
+    n = _positive_int(n, "n", 2)
+    dx = _positive_float(pixel_scale, "pixel_scale")
+    r0 = _positive_float(r0, "r0")
+    L0 = _positive_float(L0, "L0", allow_inf=True)
+    pad = _positive_int(pad, "pad")
+    levels = _positive_int(levels, "levels", 0)
+    gen = _generator(rng)
+    size = n * pad
+    df = 1.0 / (size * dx)
+    fx = np.fft.fftfreq(size, dx)
+    f = np.hypot(fx[None, :], fx[:, None])
+    f[0, 0] = 1.0
+    amplitude = np.sqrt(von_karman_psd(f, r0, L0)) * df
+    amplitude[0, 0] = 0.0
+    if subharmonics:
+        # The 3 x 3 innermost FFT cells join the subharmonics (level 0), where the
+        # spectrum is too steep for one sample at a cell's centre.
+        amplitude[np.ix_([0, 1, -1], [0, 1, -1])] = 0.0
+    coeffs = (gen.standard_normal((size, size)) + 1j * gen.standard_normal((size, size))) * amplitude
+    screen = np.fft.ifft2(coeffs).real[:n, :n] * (size * size)
+    if subharmonics:
+        screen += _subharmonics(n, dx, df, r0, L0, levels, gen)
+    return screen
+
+
+def _subharmonics(n, dx, df, r0, L0, levels, gen) -> np.ndarray:
+    """Low frequencies as sinusoids: levels p = 0 .. levels of 3 x 3 cells of side df/3^p
+    around the origin (the centre cell of each level is the next level). Each cell's
+    frequency is drawn uniformly inside the cell and its power is the PSD there times
+    the cell area, so the expected structure function is the integral of the PSD over
+    the cell at every lag (a single sample at the centre is biased where the spectrum is
+    steep, the reason unpadded Kolmogorov screens fall short)."""
+    x = np.arange(n) * dx
+    cells = np.array([(i, j) for i in (-1, 0, 1) for j in (-1, 0, 1) if (i, j) != (0, 0)], dtype=float)
+    scale = df / 3.0 ** np.arange(levels + 1)
+    k = len(cells) * len(scale)
+    fy = ((cells[None, :, 0] + gen.uniform(-0.5, 0.5, (len(scale), len(cells)))) * scale[:, None]).ravel()
+    fx = ((cells[None, :, 1] + gen.uniform(-0.5, 0.5, (len(scale), len(cells)))) * scale[:, None]).ravel()
+    area = np.repeat(scale, len(cells))
+    amp = np.sqrt(von_karman_psd(np.hypot(fx, fy), r0, L0)) * area
+    c = (gen.standard_normal(k) + 1j * gen.standard_normal(k)) * amp
+    # Sum of Re(c e^{2πi(fx x + fy y)}) as one real (n, 2k) @ (2k, n) product.
+    ey = np.exp(2j * np.pi * np.outer(x, fy)) * c
+    ex = np.exp(2j * np.pi * np.outer(x, fx))
+    low = ey.real @ ex.real.T - ey.imag @ ex.imag.T
+    return low - low.mean()
+
+
+def structure_function(screens, max_lag: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Empirical structure function of a screen or a stack of screens (F, n, n).
+
+    Averages (φ(x + r) - φ(x))² over positions, screens, and the x and y directions, for
+    integer lags r = 1 .. max_lag (default n // 2). Returns (lags, D) with lags in pixels.
+    """
+    s = np.asarray(screens, dtype=float)
+    if s.ndim == 2:
+        s = s[None]
+    n = min(s.shape[1:])
+    max_lag = n // 2 if max_lag is None else max_lag
+    lags = np.arange(1, max_lag + 1)
+    d = np.empty(lags.size)
+    for k, r in enumerate(lags):
+        dx = s[:, :, r:] - s[:, :, :-r]
+        dy = s[:, r:, :] - s[:, :-r, :]
+        d[k] = 0.5 * (np.mean(dx**2) + np.mean(dy**2))
+    return lags, d

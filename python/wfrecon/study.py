@@ -1,0 +1,359 @@
+"""Monte Carlo studies: screens -> sensor -> reconstructors -> scores, swept over parameters.
+
+A study is a set of trials, one CSV row each: (method, geometry, boundary, screen, n, m,
+r0, trial) and the scores. Trials sharing a screen (same screen parameters, n and trial)
+run together as a *unit*, so every method and geometry sees the same screen.
+
+Reproducibility: a screen's randomness derives from the seed and the screen's own
+parameters (phase randomness: m and trial; von Kármán: r0, n and trial) and slope noise
+from those plus the geometry, through ``numpy.random.SeedSequence``, never from the order
+of work. So results do not depend on the order, the worker count or the machine.
+
+Durability: rows are appended to ``OUT/results.csv`` as units finish (one write and flush
+per unit, by the single process that owns the file). A run killed at any moment loses at
+most the units in flight; ``resume=True`` drops a torn last line, skips the rows already
+there and computes only the missing ones, so the file ends with exactly the rows of an
+uninterrupted run (row order may differ: units finish in any order).
+"""
+
+from __future__ import annotations
+
+import concurrent.futures as cf
+import csv
+import functools
+import json
+import math
+import multiprocessing
+import os
+import platform
+import sys
+import time
+import zlib
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from . import _core, metrics, screens
+from .sensor import ShackHartmann
+
+COLUMNS = [
+    "method", "geometry", "boundary", "screen", "n", "m", "r0", "trial",
+    "noise", "correlation", "rms", "strehl",
+]
+KEY_COLUMNS = COLUMNS[:8]
+METHODS = ("lsq", "fourier")
+GEOMETRIES = ("fried", "hudgin", "southwell")
+BOUNDARIES = ("periodic", "extension", "mirror", "gerchberg")
+SCREENS = ("phase-randomness", "von-karman")
+
+
+@dataclass(frozen=True)
+class Sweep:
+    """A cartesian sweep. ``m`` applies to phase-randomness screens, ``r0`` (metres, over an
+    aperture of ``aperture`` metres with outer scale ``L0``) to von Kármán screens.
+    ``boundaries`` apply to the Fourier method; least squares has none."""
+
+    methods: tuple[str, ...] = ("lsq", "fourier")
+    geometries: tuple[str, ...] = GEOMETRIES
+    boundaries: tuple[str, ...] = ("extension",)
+    n: tuple[int, ...] = tuple(range(2, 31))
+    m: tuple[int, ...] = (12,)
+    r0: tuple[float, ...] = (0.1,)
+    screen: str = "phase-randomness"
+    trials: int = 100
+    noise: float = 0.0
+    oversample: int = 8
+    aperture: float = 1.0
+    L0: float = math.inf
+    gerchberg_iterations: int = 10
+
+    def __post_init__(self):
+        for name, values, allowed in [
+            ("method", self.methods, METHODS),
+            ("geometry", self.geometries, GEOMETRIES),
+            ("boundary", self.boundaries, BOUNDARIES),
+        ]:
+            if not values:
+                raise ValueError(f"{name}: expected at least one of {', '.join(allowed)}, got none")
+            for v in values:
+                if v not in allowed:
+                    raise ValueError(f"unknown {name} {v!r}: expected one of {', '.join(allowed)}")
+        if self.screen not in SCREENS:
+            raise ValueError(f"unknown screen {self.screen!r}: expected one of {', '.join(SCREENS)}")
+        if not self.n or any(isinstance(v, bool) or not isinstance(v, int) or v < 2 for v in self.n):
+            raise ValueError(f"n: expected integers >= 2, got {list(self.n)}")
+        if self.screen == "phase-randomness" and (not self.m or any(not isinstance(v, int) or v < 1 for v in self.m)):
+            raise ValueError(f"m: expected integers >= 1, got {list(self.m)}")
+        if self.screen == "von-karman" and (not self.r0 or any(not (v > 0 and math.isfinite(v)) for v in self.r0)):
+            raise ValueError(f"r0: expected finite numbers > 0 (metres), got {list(self.r0)}")
+        if not isinstance(self.trials, int) or self.trials < 1:
+            raise ValueError(f"trials: expected an integer >= 1, got {self.trials!r}")
+        if not (self.noise >= 0 and math.isfinite(self.noise)):
+            raise ValueError(f"noise: expected a finite number >= 0, got {self.noise!r}")
+
+    def screen_values(self) -> list[tuple[int | str, float | str]]:
+        if self.screen == "phase-randomness":
+            return [(m, "") for m in self.m]
+        return [("", r0) for r0 in self.r0]
+
+    def combos(self) -> list[tuple[str, str, str]]:
+        out = []
+        for method in self.methods:
+            for geometry in self.geometries:
+                for boundary in (self.boundaries if method == "fourier" else ("",)):
+                    out.append((method, geometry, boundary))
+        return out
+
+
+@dataclass(frozen=True)
+class Unit:
+    """Trials sharing one screen: all combos for (screen, n, m, r0, trial)."""
+
+    screen: str
+    n: int
+    m: int | str
+    r0: float | str
+    trial: int
+    combos: tuple[tuple[str, str, str], ...]
+    settings: tuple = field(default=())  # (noise, oversample, aperture, L0, iterations, seed)
+
+    def key(self, combo) -> tuple:
+        return row_key(*combo, self.screen, self.n, self.m, self.r0, self.trial)
+
+
+def row_key(method, geometry, boundary, screen, n, m, r0, trial) -> tuple:
+    """The identity of a row, in the string form it has in the CSV."""
+    return (str(method), str(geometry), str(boundary), str(screen), str(n), str(m), _fmt(r0), str(trial))
+
+
+def _fmt(v) -> str:
+    if isinstance(v, str):
+        return v
+    return repr(float(v))
+
+
+def plan_units(sweeps: list[Sweep], seed: int) -> list[Unit]:
+    """Units of the union of sweeps, trials shared by several sweeps counted once."""
+    grouped: dict[tuple, dict] = {}
+    for sw in sweeps:
+        settings = (sw.noise, sw.oversample, sw.aperture, sw.L0, sw.gerchberg_iterations, seed)
+        for m, r0 in sw.screen_values():
+            for n in sw.n:
+                for trial in range(sw.trials):
+                    k = (sw.screen, n, m, r0, trial, settings)
+                    grouped.setdefault(k, {}).update(dict.fromkeys(sw.combos()))
+    return [
+        Unit(screen, n, m, r0, trial, tuple(combos), settings)
+        for (screen, n, m, r0, trial, settings), combos in grouped.items()
+    ]
+
+
+def _code(text: str) -> int:
+    return zlib.crc32(text.encode())
+
+
+def _rng(seed: int, *parts) -> np.random.Generator:
+    """A generator determined by the seed and the given parameters alone."""
+    ints = [seed]
+    for p in parts:
+        if isinstance(p, str):
+            ints.append(_code(p))
+        elif isinstance(p, float):
+            ints.append(_code(repr(p)))
+        else:
+            ints.append(int(p))
+    return np.random.default_rng(np.random.SeedSequence(ints))
+
+
+@functools.lru_cache(maxsize=256)
+def _reconstructor(method: str, kind: str, n: int, pitch: float, boundary: str, iterations: int):
+    g = _core.Geometry(kind, n, pitch=pitch)
+    if method == "lsq":
+        return _core.LeastSquares(g)
+    return _core.Fourier(g, boundary=boundary, iterations=iterations)
+
+
+def run_unit(unit: Unit) -> list[dict]:
+    """Runs one unit; returns its rows (dicts with COLUMNS)."""
+    noise, oversample, aperture, L0, iterations, seed = unit.settings
+    n = unit.n
+    samples = n * oversample + 1
+    if unit.screen == "phase-randomness":
+        pitch = 1.0
+        screen = screens.phase_randomness(unit.m, samples, rng=_rng(seed, "phase-randomness", unit.m, unit.trial))
+    else:
+        pitch = aperture / n
+        screen = screens.von_karman(
+            samples, pixel_scale=pitch / oversample, r0=unit.r0, L0=L0,
+            rng=_rng(seed, "von-karman", float(unit.r0), n, unit.trial),
+        )
+    rows = []
+    truth = None
+    by_geometry: dict[str, tuple] = {}
+    for method, kind, boundary in unit.combos:
+        if kind not in by_geometry:
+            g = _core.Geometry(kind, n, pitch=pitch)
+            sh = ShackHartmann(g, oversample=oversample, noise=noise,
+                               rng=_rng(seed, "noise", unit.screen, unit.m, _fmt(unit.r0), n, unit.trial, kind))
+            by_geometry[kind] = sh.slopes(screen)
+            if truth is None:
+                truth = sh.truth(screen)
+        sx, sy = by_geometry[kind]
+        est = _reconstructor(method, kind, n, pitch, boundary, iterations).reconstruct(sx, sy)
+        rms = metrics.residual_rms(truth, est)
+        rows.append({
+            "method": method, "geometry": kind, "boundary": boundary, "screen": unit.screen,
+            "n": n, "m": unit.m, "r0": unit.r0, "trial": unit.trial, "noise": noise,
+            "correlation": metrics.correlation(truth, est), "rms": rms, "strehl": math.exp(-rms * rms),
+        })
+    return rows
+
+
+def run_units(units: list[Unit]) -> list[dict]:
+    """Worker entry point: a chunk of units."""
+    return [row for unit in units for row in run_unit(unit)]
+
+
+def _init_worker():
+    # One Rust thread per worker process: the processes already fill the cores.
+    os.environ.setdefault("RAYON_NUM_THREADS", "1")
+
+
+def _csv_line(row: dict) -> str:
+    values = []
+    for c in COLUMNS:
+        v = row[c]
+        values.append(_fmt(v) if isinstance(v, float) else str(v))
+    return ",".join(values) + "\n"
+
+
+def read_results(path: Path, repair: bool = False) -> list[dict]:
+    """Rows of a results.csv. With ``repair``, a torn last line (no newline: the run was
+    killed mid-write) is cut off the file first."""
+    if not path.exists():
+        return []
+    data = path.read_bytes()
+    end = data.rfind(b"\n") + 1
+    if repair and end < len(data):
+        with open(path, "r+b") as f:
+            f.truncate(end)
+    text = data[:end].decode()
+    return list(csv.DictReader(text.splitlines()))
+
+
+def versions() -> dict:
+    import scipy
+
+    return {
+        "wfrecon": _core.__version__, "numpy": np.__version__, "scipy": scipy.__version__,
+        "python": platform.python_version(), "platform": platform.platform(),
+    }
+
+
+class StudyError(ValueError):
+    """A study that cannot start as asked (existing results, mismatched parameters)."""
+
+
+def run_study(
+    sweeps: list[Sweep] | Sweep,
+    out: str | os.PathLike,
+    *,
+    seed: int = 0,
+    workers: int | None = None,
+    executor: cf.Executor | None = None,
+    resume: bool = False,
+    progress: bool = True,
+    label: str = "study",
+) -> Path:
+    """Runs the sweeps into ``out/results.csv`` (+ ``meta.json``); returns the CSV path.
+
+    ``workers``: local processes (default: all cores; 1 runs in this process).
+    ``executor``: any concurrent.futures.Executor instead, e.g. a dask.distributed
+    ``client.get_executor()``. ``resume``: complete an interrupted run in ``out``.
+    """
+    sweeps = [sweeps] if isinstance(sweeps, Sweep) else list(sweeps)
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise ValueError(f"seed: expected an integer >= 0, got {seed!r}")
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    csv_path, meta_path = out / "results.csv", out / "meta.json"
+    parameters = {"label": label, "seed": seed, "sweeps": [_jsonable(asdict(s)) for s in sweeps]}
+    if csv_path.exists() and not resume:
+        raise StudyError(f"{csv_path} already exists: pass --resume to complete it, or choose another --out")
+    if resume and meta_path.exists():
+        previous = json.loads(meta_path.read_text())
+        if previous.get("parameters") != parameters:
+            raise StudyError(f"{out} holds a study with other parameters (see {meta_path}); resume with the same ones")
+    units = plan_units(sweeps, seed)
+    done = {tuple(r[c] for c in KEY_COLUMNS) for r in read_results(csv_path, repair=True)}
+    todo = []
+    for u in units:
+        missing = tuple(c for c in u.combos if u.key(c) not in done)
+        if missing:
+            todo.append(Unit(u.screen, u.n, u.m, u.r0, u.trial, missing, u.settings))
+    meta = {"parameters": parameters, "versions": versions(), "command": sys.argv,
+            "units": len(units), "rows": sum(len(u.combos) for u in units)}
+    meta_path.write_text(json.dumps(meta, indent=2) + "\n")
+    new_file = not csv_path.exists() or csv_path.stat().st_size == 0
+    bar = _progress(len(units), len(units) - len(todo), label, progress)
+    started = time.perf_counter()
+    with open(csv_path, "a", newline="") as f:
+        if new_file:
+            f.write(",".join(COLUMNS) + "\n")
+            f.flush()
+        for rows, count in _execute(todo, workers, executor):
+            f.write("".join(_csv_line(r) for r in rows))
+            f.flush()
+            bar.update(count)
+    bar.close()
+    meta["seconds"] = round(time.perf_counter() - started, 3)
+    meta_path.write_text(json.dumps(meta, indent=2) + "\n")
+    return csv_path
+
+
+def _jsonable(d: dict) -> dict:
+    return {k: (list(v) if isinstance(v, tuple) else ("inf" if v == math.inf else v)) for k, v in d.items()}
+
+
+def _execute(units: list[Unit], workers: int | None, executor: cf.Executor | None):
+    """Yields (rows, units done) as chunks finish."""
+    if not units:
+        return
+    if executor is None and (workers or os.cpu_count() or 1) <= 1:
+        for u in units:
+            yield run_unit(u), 1
+        return
+    n_workers = workers or os.cpu_count() or 1
+    size = max(1, min(64, len(units) // (n_workers * 8) or 1))
+    # Keep units of one N together: a worker then reuses its reconstructors.
+    units = sorted(units, key=lambda u: (u.n, str(u.m), str(u.r0), u.trial))
+    chunks = [units[i : i + size] for i in range(0, len(units), size)]
+    own = executor is None
+    if own:
+        executor = cf.ProcessPoolExecutor(
+            max_workers=n_workers, mp_context=multiprocessing.get_context("spawn"), initializer=_init_worker
+        )
+    try:
+        futures = {executor.submit(run_units, c): len(c) for c in chunks}
+        for fut in cf.as_completed(futures):
+            yield fut.result(), futures[fut]
+    finally:
+        if own:
+            executor.shutdown(wait=False, cancel_futures=True)
+
+
+class _NoBar:
+    def update(self, n):
+        pass
+
+    def close(self):
+        pass
+
+
+def _progress(total, initial, label, enabled):
+    if not enabled:
+        return _NoBar()
+    from tqdm import tqdm
+
+    return tqdm(total=total, initial=initial, desc=label, unit="screen", dynamic_ncols=True, file=sys.stderr)
