@@ -52,6 +52,7 @@ use rustfft::num_complex::Complex64;
 use rustfft::{Fft, FftPlanner};
 use std::f64::consts::PI;
 use std::str::FromStr;
+use rayon::prelude::*;
 use std::sync::{Arc, Mutex};
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -215,7 +216,9 @@ pub struct Fourier {
     null_space: NullSpace,
     /// Torus index of each valid phase point.
     torus_index: Vec<u32>,
-    scratch: Mutex<Scratch>,
+    /// Scratch for each thread that reconstructed at once (a pool: after warm-up a call
+    /// allocates nothing).
+    scratch: Mutex<Vec<Scratch>>,
 }
 
 /// Gx, Gy of the torus model at (u, v).
@@ -290,22 +293,6 @@ impl Fourier {
         };
         let full_plan = (boundary == Boundary::Periodic && g.kind != Kind::Southwell).then(|| full_periodic_plan(n));
         let inv_real = RealFftPlanner::<f64>::new().plan_fft_inverse(p);
-        let scratch_len = fwd.get_inplace_scratch_len().max(inv.get_inplace_scratch_len());
-        let zeros = |len: usize| vec![Complex64::default(); len];
-        let scratch = Scratch {
-            buf: zeros(p * p),
-            tmp: zeros(p * p),
-            model: if boundary == Boundary::Gerchberg { zeros(p * p) } else { Vec::new() },
-            fft: zeros(scratch_len),
-            half: zeros(p * (p / 2 + 1)),
-            grid: vec![0.0; p * p],
-            c2r: zeros(inv_real.get_scratch_len()),
-            sx: Vec::new(),
-            sy: Vec::new(),
-            ex: vec![0.0; n * (n - 1)],
-            ey: vec![0.0; n * (n - 1)],
-            means: Vec::new(),
-        };
         let torus_index = g.phase_points().iter().map(|&k| ((k / n) * p + k % n) as u32).collect();
         Ok(Fourier {
             geometry: g.clone(),
@@ -323,7 +310,7 @@ impl Fourier {
             full_plan,
             null_space: g.null_space(),
             torus_index,
-            scratch: Mutex::new(scratch),
+            scratch: Mutex::new(Vec::new()),
         })
     }
 
@@ -341,7 +328,37 @@ impl Fourier {
         self.p
     }
 
-    /// Reconstructs each frame of (F, ...) slope stacks into `out` (F, N, N).
+    fn new_scratch(&self) -> Scratch {
+        let (n, p) = (self.geometry.n, self.p);
+        let zeros = |len: usize| vec![Complex64::default(); len];
+        let scratch_len = self.fwd.get_inplace_scratch_len().max(self.inv.get_inplace_scratch_len());
+        Scratch {
+            buf: zeros(p * p),
+            tmp: zeros(p * p),
+            model: if self.boundary == Boundary::Gerchberg { zeros(p * p) } else { Vec::new() },
+            fft: zeros(scratch_len),
+            half: zeros(p * (p / 2 + 1)),
+            grid: vec![0.0; p * p],
+            c2r: zeros(self.inv_real.get_scratch_len()),
+            sx: Vec::new(),
+            sy: Vec::new(),
+            ex: vec![0.0; n * (n - 1)],
+            ey: vec![0.0; n * (n - 1)],
+            means: Vec::new(),
+        }
+    }
+
+    /// Runs `work` with a scratch from the pool (a new one if every one is in use).
+    fn with_scratch<T>(&self, work: impl FnOnce(&mut Scratch) -> T) -> T {
+        let taken = self.scratch.lock().unwrap_or_else(|e| e.into_inner()).pop();
+        let mut s = taken.unwrap_or_else(|| self.new_scratch());
+        let result = work(&mut s);
+        self.scratch.lock().unwrap_or_else(|e| e.into_inner()).push(s);
+        result
+    }
+
+    /// Reconstructs each frame of (F, ...) slope stacks into `out` (F, N, N). Stacks are
+    /// split over the rayon threads, each with its own scratch.
     pub fn reconstruct(&self, sx: ArrayView3<f64>, sy: ArrayView3<f64>, mut out: ArrayViewMut3<f64>) -> Result<()> {
         let g = &self.geometry;
         let n = g.n;
@@ -349,10 +366,36 @@ impl Fourier {
         let frames = if full { check_full_shapes(&sx, &sy)? } else { g.check_slope_shapes(&sx, &sy)? };
         g.check_out(&out, frames)?;
         let plan = if full { self.full_plan.as_ref().expect("full plan") } else { &self.plan };
-        let mut guard = self.scratch.lock().unwrap_or_else(|e| e.into_inner());
-        let s = &mut *guard;
+        // Threads only when each gets real work (a 32 x 32 frame is ~10 µs).
+        let threads = if frames * self.p * self.p >= 1 << 13 { rayon::current_num_threads().min(frames) } else { 1 };
+        if threads <= 1 {
+            return self.with_scratch(|s| self.frames(plan, full, &sx, &sy, out.view_mut(), 0, s));
+        }
+        let per = frames.div_ceil(threads);
+        let parts: Vec<_> = out.axis_chunks_iter_mut(Axis(0), per).enumerate().collect();
+        parts
+            .into_par_iter()
+            .map(|(i, part)| self.with_scratch(|s| self.frames(plan, full, &sx, &sy, part, i * per, s)))
+            .collect::<Result<Vec<()>>>()?;
+        Ok(())
+    }
+
+    /// Frames `first ..` into `out` (as many as `out` holds), sequentially.
+    #[allow(clippy::too_many_arguments)]
+    fn frames(
+        &self,
+        plan: &Plan,
+        full: bool,
+        sx: &ArrayView3<f64>,
+        sy: &ArrayView3<f64>,
+        mut out: ArrayViewMut3<f64>,
+        first: usize,
+        s: &mut Scratch,
+    ) -> Result<()> {
+        let g = &self.geometry;
+        let n = g.n;
         let averaged = g.kind == Kind::Southwell && self.model == Model::Hudgin;
-        for f in 0..frames {
+        for (f, out_frame) in (first..).zip(out.outer_iter_mut()) {
             let (fx, fy) = (sx.index_axis(Axis(0), f), sy.index_axis(Axis(0), f));
             let mut x = std::mem::take(&mut s.sx);
             let mut y = std::mem::take(&mut s.sy);
@@ -380,13 +423,13 @@ impl Fourier {
             if !finite {
                 // Slow path for the message: which array, how many values.
                 if full {
-                    check_full_finite(&sx, &sy, n)?;
+                    check_full_finite(sx, sy, n)?;
                 } else {
-                    g.check_slopes(&sx, &sy)?;
+                    g.check_slopes(sx, sy)?;
                 }
                 return Err(WfError::Numerical("non-finite slopes".into()));
             }
-            self.write_phase(s, out.index_axis_mut(Axis(0), f));
+            self.write_phase(s, out_frame);
         }
         Ok(())
     }

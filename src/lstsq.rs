@@ -170,6 +170,19 @@ impl GroundedNormal {
         );
     }
 
+    /// One frame: valid slopes `s` -> minimum-norm phase on the valid points `phase`.
+    fn solve_frame(&self, s: &[f64], phase: &mut [f64], ws: &mut SolverScratch) {
+        self.d.matvec(s, &mut ws.rows);
+        self.a.rmatvec(&ws.rows, &mut ws.rhs);
+        // rhs is indexed by phase point; the system wants system order.
+        for (dst, &pnt) in phase.iter_mut().zip(&self.order[..self.n_free]) {
+            *dst = ws.rhs[pnt];
+        }
+        self.solve_in_place(&mut phase[..self.n_free], 1, MemStack::new(&mut ws.stack));
+        ws.rhs[..self.n_free].copy_from_slice(&phase[..self.n_free]);
+        self.finish(&ws.rhs[..self.n_free], phase, &mut ws.means);
+    }
+
     /// Phase on the valid points from the grounded solution `x` (system order): grounded
     /// points get 0, then each null-space group loses its mean (the minimum-norm solution).
     fn finish(&self, x: &[f64], phase: &mut [f64], means: &mut Vec<f64>) {
@@ -188,10 +201,14 @@ impl GroundedNormal {
 struct Scratch {
     slopes: Vec<f64>,
     phase: Vec<f64>,
+}
+
+/// Per-thread scratch of the sparse per-frame solve.
+struct SolverScratch {
     rows: Vec<f64>,
     rhs: Vec<f64>,
     means: Vec<f64>,
-    stack: Option<MemBuffer>,
+    stack: MemBuffer,
 }
 
 pub struct LeastSquares {
@@ -203,6 +220,8 @@ pub struct LeastSquares {
     /// Empty for the sparse method.
     r: Vec<f64>,
     scratch: Mutex<Scratch>,
+    /// A pool: one per thread that solved at once.
+    solver_scratch: Mutex<Vec<SolverScratch>>,
 }
 
 impl LeastSquares {
@@ -234,6 +253,7 @@ impl LeastSquares {
             normal,
             r,
             scratch: Mutex::new(Scratch::default()),
+            solver_scratch: Mutex::new(Vec::new()),
         })
     }
 
@@ -274,6 +294,19 @@ impl LeastSquares {
         Ok(sum_sq / self.geometry.n_phase() as f64)
     }
 
+    fn with_solver_scratch<T>(&self, work: impl FnOnce(&mut SolverScratch) -> T) -> T {
+        let taken = self.solver_scratch.lock().unwrap_or_else(|e| e.into_inner()).pop();
+        let mut ws = taken.unwrap_or_else(|| SolverScratch {
+            rows: vec![0.0; self.normal.a.nrows],
+            rhs: vec![0.0; self.geometry.n_phase()],
+            means: Vec::new(),
+            stack: MemBuffer::new(self.normal.solve_scratch(1)),
+        });
+        let result = work(&mut ws);
+        self.solver_scratch.lock().unwrap_or_else(|e| e.into_inner()).push(ws);
+        result
+    }
+
     /// Reconstructs each frame of (F, ...) slope stacks into `out` (F, N, N).
     pub fn reconstruct(&self, sx: ArrayView3<f64>, sy: ArrayView3<f64>, mut out: ArrayViewMut3<f64>) -> Result<()> {
         let g = &self.geometry;
@@ -302,27 +335,17 @@ impl LeastSquares {
                 );
             }
             _ => {
-                let nrm = &self.normal;
-                grow(&mut scratch.rows, nrm.a.nrows);
-                grow(&mut scratch.rhs, n);
-                let req = nrm.solve_scratch(1);
-                if scratch.stack.as_ref().is_none_or(|b| b.len() < req.unaligned_bytes_required()) {
-                    scratch.stack = Some(MemBuffer::new(req));
-                }
-                let stack = MemStack::new(scratch.stack.as_mut().expect("stack"));
-                for (scol, pcol) in s.chunks_exact(m).zip(p.chunks_exact_mut(n)) {
-                    let rows = &mut scratch.rows[..nrm.a.nrows];
-                    let rhs = &mut scratch.rhs[..n];
-                    nrm.d.matvec(scol, rows);
-                    nrm.a.rmatvec(rows, rhs);
-                    // rhs is indexed by phase point; the system wants system order.
-                    for (i, &pnt) in nrm.order[..nrm.n_free].iter().enumerate() {
-                        pcol[i] = rhs[pnt];
-                    }
-                    nrm.solve_in_place(&mut pcol[..nrm.n_free], 1, stack);
-                    rhs[..nrm.n_free].copy_from_slice(&pcol[..nrm.n_free]);
-                    nrm.finish(&rhs[..nrm.n_free], pcol, &mut scratch.means);
-                }
+                // Frames are independent solves: split them over the rayon threads when
+                // each gets a few (a solve at N = 32 is ~50 µs).
+                let threads = if frames * n >= 1 << 13 { rayon::current_num_threads().min(frames) } else { 1 };
+                let per = frames.div_ceil(threads.max(1));
+                s.par_chunks(m * per).zip(p.par_chunks_mut(n * per)).for_each(|(sc, pc)| {
+                    self.with_solver_scratch(|ws| {
+                        for (scol, pcol) in sc.chunks_exact(m).zip(pc.chunks_exact_mut(n)) {
+                            self.normal.solve_frame(scol, pcol, ws);
+                        }
+                    })
+                });
             }
         }
         for (f, col) in p.chunks_exact(n).enumerate() {
@@ -338,40 +361,64 @@ fn grow(v: &mut Vec<f64>, len: usize) {
     }
 }
 
-/// R = pinv(A) D, row-major: columns in batches of right-hand sides solved in parallel,
-/// then one in-place transpose.
+/// R = pinv(A) D, row-major, built row by row. With Y = E M_g⁻¹ B_g (E embeds the free
+/// points, grounded rows zero) and M_g symmetric, the row of a free point at system
+/// position q is (M_g⁻¹ e_q)ᵀ B_g: one solve per phase point (n of them, fewer than the
+/// m slopes) and a sparse product. Rows are independent, so batches run in parallel.
+/// Then R = P Y with P the null-space projector: each group's mean row is subtracted.
 fn dense_reconstructor(g: &Geometry, normal: &GroundedNormal) -> Result<Vec<f64>> {
     let (n, m) = (g.n_phase(), g.n_slopes());
-    let b_cols = normal.a.transpose_times(&normal.d);
+    let nf = normal.n_free;
     let mut position = vec![NONE; n];
-    for (i, &p) in normal.order[..normal.n_free].iter().enumerate() {
+    for (i, &p) in normal.order[..nf].iter().enumerate() {
         position[p] = i;
     }
-    let nf = normal.n_free;
+    // B_g = A_gᵀ D column by column, as (system position, value) pairs.
+    let b_cols: Vec<Vec<(u32, f64)>> = normal
+        .a
+        .transpose_times(&normal.d)
+        .into_iter()
+        .map(|col| col.into_iter().filter(|&(i, _)| position[i] != NONE).map(|(i, v)| (position[i] as u32, v)).collect())
+        .collect();
     let mut r = vec![0.0; n * m];
-    r.par_chunks_mut(n * BUILD_BATCH)
-        .zip(b_cols.par_chunks(BUILD_BATCH))
-        .for_each_init(
-            || (vec![0.0; nf * BUILD_BATCH], MemBuffer::new(normal.solve_scratch(BUILD_BATCH)), Vec::new()),
-            |(x, mem, means), (rblock, bblock)| {
-                let k = bblock.len();
-                let x = &mut x[..nf * k];
-                x.fill(0.0);
-                for (xcol, bcol) in x.chunks_exact_mut(nf).zip(bblock) {
-                    for &(i, v) in bcol {
-                        if position[i] != NONE {
-                            xcol[position[i]] += v;
-                        }
-                    }
+    r.par_chunks_mut(m * BUILD_BATCH).enumerate().for_each_init(
+        || (vec![0.0; nf * BUILD_BATCH], MemBuffer::new(normal.solve_scratch(BUILD_BATCH))),
+        |(x, mem), (block, rows)| {
+            let first = block * BUILD_BATCH;
+            let free: Vec<(usize, usize)> = (first..first + rows.len() / m)
+                .filter(|&p| position[p] != NONE)
+                .map(|p| (p - first, position[p]))
+                .collect();
+            let k = free.len();
+            let x = &mut x[..nf * k];
+            x.fill(0.0);
+            for (col, &(_, q)) in free.iter().enumerate() {
+                x[col * nf + q] = 1.0;
+            }
+            normal.solve_in_place(x, k, MemStack::new(mem));
+            for (xcol, &(local, _)) in x.chunks_exact(nf).zip(&free) {
+                for (dst, bcol) in rows[local * m..(local + 1) * m].iter_mut().zip(&b_cols) {
+                    *dst = bcol.iter().map(|&(q, v)| v * xcol[q as usize]).sum();
                 }
-                normal.solve_in_place(x, k, MemStack::new(mem));
-                for (rcol, xcol) in rblock.chunks_exact_mut(n).zip(x.chunks_exact(nf)) {
-                    normal.finish(xcol, rcol, means);
-                }
-            },
-        );
-    let mut scratch = vec![0.0; n.max(m)];
-    transpose::transpose_inplace(&mut r, &mut scratch, n, m);
+            }
+        },
+    );
+    // Projection: subtract each group's mean row (groups of one are grounded rows, zero).
+    for group in g.null_space_groups().into_iter().filter(|grp| grp.len() > 1) {
+        let w = 1.0 / group.len() as f64;
+        let mut mean = vec![0.0; m];
+        for &p in &group {
+            for (acc, v) in mean.iter_mut().zip(&r[p * m..(p + 1) * m]) {
+                *acc += v;
+            }
+        }
+        mean.iter_mut().for_each(|v| *v *= w);
+        for &p in &group {
+            for (v, mu) in r[p * m..(p + 1) * m].iter_mut().zip(&mean) {
+                *v -= mu;
+            }
+        }
+    }
     Ok(r)
 }
 

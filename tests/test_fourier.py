@@ -285,3 +285,23 @@ ERRORS = [
 def test_fourier_bad_input(call, exc, pattern):
     with pytest.raises(exc, match=pattern):
         call()
+
+
+@pytest.mark.parametrize("make", [
+    lambda g: wfr.Fourier(g, boundary="extension"),
+    lambda g: wfr.Fourier(g, boundary="gerchberg", iterations=2),
+    lambda g: wfr.LeastSquares(g, method="sparse"),
+    lambda g: wfr.LeastSquares(g, method="dense"),
+])
+def test_threaded_stacks_equal_single_frames(make, rng):
+    """Large stacks are split over threads, each with its own scratch: same numbers."""
+    g = wfr.Geometry("fried", 33, mask=wfr.circular_mask(33))
+    rec = make(g)
+    sx, sy = rng.normal(size=(2, 17, 32, 32))
+    stack = rec.reconstruct(sx, sy)
+    for i in (0, 8, 16):
+        np.testing.assert_allclose(stack[i], rec.reconstruct(sx[i], sy[i]), rtol=0, atol=1e-12, equal_nan=True)
+    bad = sx.copy()
+    bad[12, 16, 16] = np.nan
+    with pytest.raises(ValueError, match="expected finite values, got 1"):
+        rec.reconstruct(bad, sy)

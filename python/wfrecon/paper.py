@@ -169,13 +169,21 @@ def write_summary(stats: dict, out: Path, trials: int, seconds: float, workers_n
         "towards 1 as N grows past M (see fig3.png). The paper's peak is most likely a property of its simulation "
         "(for example a screen regenerated at the resolution of each sensor, or a reconstruction that is not the "
         "minimum-norm solution), not of least squares.",
-        "* **The geometry ranking at small N** follows the sensor model: Southwell slopes sit at the phase points "
-        "and average over the same cells, Fried and Hudgin slopes straddle points; at N close to M the screen "
-        "varies within a lenslet and the averaging relation (eq. 3) is an approximation for all of them.",
+        "* **Southwell is the worst geometry at N <= M, not the best.** Our spot shifts are mean gradients over "
+        "a lenslet. Hudgin and Fried lenslets straddle the phase points, so along the slope direction they "
+        "measure the phase difference between the points exactly. Southwell lenslets sit on the points and eq. 3 "
+        "only models the difference as the average of two neighbouring slopes: for a spatial frequency k that "
+        "average is cos(kh/2) times the true difference, which falls below 1 as soon as the screen varies within "
+        "a lenslet and turns negative past kh = π, hence the negative correlations at N < M. The paper's ~85 % "
+        "for Southwell suggests point gradients (not lenslet means) or another slope model.",
+        "* **Correlation does not see gain errors.** Pearson correlation ignores scale: the periodic Fourier "
+        "reconstruction of a tilt has the right shape at 1/N of the amplitude and scores 1.000 (Fig. 5, M = 2). "
+        "results.csv also holds the residual RMS and the Maréchal Strehl of every trial.",
         "* **Fourier: the boundary matters more than the geometry.** The paper's periodic treatment (missing "
         "wrap-around slopes taken as zero) loses accuracy on a square aperture; the extension method recovers "
         "it (fig4.png). For Hudgin on the full square the extension method is exact for any phase, so Fourier "
-        "Hudgin with extension equals least squares here.",
+        "Hudgin with extension equals least squares here. The periodic curves peak near N = M and fall beyond, "
+        "the 'small peaking' the paper reports: the zero wrap-around slopes, not the sampling, cause it.",
         "* **Quoted paper numbers** are read from its conclusions (~85 % etc.) without the N at which they hold; "
         "the columns above give ours at three N and at the best N.",
         "",

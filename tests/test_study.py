@@ -1,0 +1,175 @@
+"""Studies and the command line: reproducibility, resume after a kill, Dask, end-to-end runs."""
+
+import csv
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from wfrecon import study
+from wfrecon.study import Sweep, Unit, read_results, run_study
+
+SMALL = Sweep(methods=("lsq", "fourier"), boundaries=("periodic", "extension"), n=(4, 9, 16), m=(6, 12), trials=3)
+
+
+def sorted_rows(path):
+    lines = Path(path).read_text().splitlines()
+    return lines[0], sorted(lines[1:])
+
+
+def test_rows_and_columns(tmp_path):
+    path = run_study(SMALL, tmp_path / "a", seed=1, workers=1, progress=False)
+    rows = read_results(path)
+    # 3 n x 2 m x 3 trials x (3 lsq + 3 geometries x 2 boundaries)
+    assert len(rows) == 3 * 2 * 3 * 9
+    assert list(rows[0]) == study.COLUMNS
+    keys = {tuple(r[c] for c in study.KEY_COLUMNS) for r in rows}
+    assert len(keys) == len(rows)
+    assert all(-1 <= float(r["correlation"]) <= 1 for r in rows)
+
+
+def test_results_do_not_depend_on_order_or_workers(tmp_path):
+    one = run_study(SMALL, tmp_path / "one", seed=7, workers=1, progress=False)
+    two = run_study(SMALL, tmp_path / "two", seed=7, workers=2, progress=False)
+    assert sorted_rows(one) == sorted_rows(two)
+    other_seed = run_study(SMALL, tmp_path / "seed8", seed=8, workers=1, progress=False)
+    assert sorted_rows(one) != sorted_rows(other_seed)
+    # A trial alone, outside any sweep, gives its row of the sweep.
+    unit = Unit("phase-randomness", 9, 6, "", 2, (("lsq", "southwell", ""),), (0.0, 8, 1.0, float("inf"), 10, 7))
+    (row,) = study.run_unit(unit)
+    match = [r for r in read_results(one) if (r["n"], r["m"], r["trial"], r["method"], r["geometry"]) == ("9", "6", "2", "lsq", "southwell")]
+    assert float(match[0]["correlation"]) == row["correlation"]
+
+
+def test_screen_shared_across_n_methods_and_geometries():
+    """Common random numbers: the same phase-randomness screen for every N at one (M, trial)."""
+    from wfrecon import screens
+
+    a = screens.phase_randomness(12, 33, rng=study._rng(0, "phase-randomness", 12, 5))
+    b = screens.phase_randomness(12, 33, rng=study._rng(0, "phase-randomness", 12, 5))
+    np.testing.assert_array_equal(a, b)
+
+
+def test_least_squares_reaches_099_at_n30_m12():
+    """An ideal sensor reconstructs smooth screens almost perfectly: at N = 30, M = 12 every
+    geometry's least squares correlates >= 0.99 with the truth."""
+    combos = tuple(("lsq", g, "") for g in study.GEOMETRIES)
+    for trial in range(5):
+        rows = study.run_unit(Unit("phase-randomness", 30, 12, "", trial, combos, (0.0, 8, 1.0, float("inf"), 10, 0)))
+        for r in rows:
+            assert r["correlation"] >= 0.99, r
+
+
+def test_existing_results_are_never_overwritten(tmp_path):
+    run_study(SMALL, tmp_path, seed=1, workers=1, progress=False)
+    with pytest.raises(study.StudyError, match="already exists.*--resume"):
+        run_study(SMALL, tmp_path, seed=1, workers=1, progress=False)
+    with pytest.raises(study.StudyError, match="other parameters"):
+        run_study(SMALL, tmp_path, seed=2, workers=1, progress=False, resume=True)
+
+
+def test_resume_repairs_a_torn_line_and_fills_gaps(tmp_path):
+    ref = run_study(SMALL, tmp_path / "ref", seed=3, workers=1, progress=False)
+    part = tmp_path / "part"
+    path = run_study(SMALL, part, seed=3, workers=1, progress=False)
+    lines = path.read_text().splitlines(keepends=True)
+    # Keep the header, drop every third row, and leave half a line at the end.
+    kept = [lines[0]] + [l for i, l in enumerate(lines[1:]) if i % 3] + [lines[5][: len(lines[5]) // 2]]
+    path.write_text("".join(kept))
+    run_study(SMALL, part, seed=3, workers=2, progress=False, resume=True)
+    assert sorted_rows(path) == sorted_rows(ref)
+
+
+def wfrecon_cmd(*args):
+    return [sys.executable, "-m", "wfrecon.cli", *args]
+
+
+def test_kill_and_resume_a_real_run(tmp_path):
+    args = ["sweep", "--method", "lsq,fourier", "--boundary", "periodic,extension,gerchberg", "--n", "8:30",
+            "--m", "8,12", "--trials", "6", "--seed", "5", "--workers", "2", "--no-progress"]
+    ref = tmp_path / "ref"
+    subprocess.run(wfrecon_cmd(*args, "--out", str(ref)), check=True, capture_output=True)
+    out = tmp_path / "killed"
+    proc = subprocess.Popen(wfrecon_cmd(*args, "--out", str(out)), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                            start_new_session=True)
+    csv_path = out / "results.csv"
+    deadline = time.time() + 120
+    while time.time() < deadline:
+        if csv_path.exists() and csv_path.read_text().count("\n") > 40:
+            break
+        time.sleep(0.02)
+    os.killpg(proc.pid, signal.SIGKILL)  # the command and its worker processes, mid-run
+    proc.wait()
+    partial = csv_path.read_text().count("\n")
+    total = (ref / "results.csv").read_text().count("\n")
+    assert 40 < partial < total, (partial, total)
+    done = subprocess.run(wfrecon_cmd(*args, "--out", str(out), "--resume"), capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
+    assert sorted_rows(csv_path) == sorted_rows(ref / "results.csv")
+
+
+def test_dask_local_cluster_matches_local_processes(tmp_path):
+    distributed = pytest.importorskip("distributed")
+    local = run_study(SMALL, tmp_path / "local", seed=4, workers=1, progress=False)
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
+                                  dashboard_address=None) as cluster, distributed.Client(cluster) as client:
+        remote = run_study(SMALL, tmp_path / "dask", seed=4, executor=client.get_executor(), progress=False)
+    assert sorted_rows(local) == sorted_rows(remote)
+
+
+def test_cli_paper_end_to_end(tmp_path):
+    out = tmp_path / "paper"
+    done = subprocess.run(wfrecon_cmd("paper", "--trials", "2", "--out", str(out), "--workers", "2", "--no-progress"),
+                          capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
+    for name in ["results.csv", "meta.json", "summary.md", "fig3.png", "fig4.png", "fig5.png", "fig6.png"]:
+        assert (out / name).stat().st_size > 0, name
+    summary = (out / "summary.md").read_text()
+    assert "~85 %" in summary and "| lsq | southwell |" in summary
+    rows = read_results(out / "results.csv")
+    assert {r["boundary"] for r in rows if r["method"] == "fourier"} == {"periodic", "extension"}
+    assert {int(r["n"]) for r in rows} == set(range(2, 31))
+
+
+@pytest.mark.parametrize("args,message", [
+    (["sweep", "--n", "30:2"], "empty"),
+    (["sweep", "--geometry", "zernike"], "unknown 'zernike'"),
+    (["sweep", "--trials", "0"], "expected an integer >= 1"),
+    (["sweep", "--method", "svd"], "unknown 'svd'"),
+    (["reconstruct", "missing.npz", "--geometry", "fried"], "no such file"),
+    (["reconstruct", "x.npz", "--geometry", "shack"], "invalid choice"),
+    (["paper", "--dask", "tcp://127.0.0.1:1"], "cannot reach the dask scheduler"),
+    (["frobnicate"], "invalid choice"),
+])
+def test_cli_bad_arguments_one_line_exit_2(args, message, tmp_path):
+    done = subprocess.run(wfrecon_cmd(*args, *(["--out", str(tmp_path / "o")] if args[0] in ("sweep", "paper") else [])),
+                          capture_output=True, text=True, cwd=tmp_path)
+    assert done.returncode == 2
+    assert message in done.stderr
+    assert "Traceback" not in done.stderr and len(done.stderr.strip().splitlines()) == 1, done.stderr
+
+
+def test_cli_reconstruct_npz_and_npy(tmp_path):
+    import wfrecon as wfr
+
+    g = wfr.Geometry("hudgin", 6)
+    A, _ = g.operators()
+    p = np.random.default_rng(0).normal(size=(6, 6))
+    s = A @ p.ravel()
+    sx, sy = s[:30].reshape(6, 5), s[30:].reshape(5, 6)
+    np.savez(tmp_path / "s.npz", sx=sx, sy=sy)
+    np.save(tmp_path / "s.npy", s)
+    for src, extra in [("s.npz", []), ("s.npy", ["--n", "6"])]:
+        out = tmp_path / f"{src}.phase.npy"
+        done = subprocess.run(wfrecon_cmd("reconstruct", str(tmp_path / src), "--geometry", "hudgin", "--out", str(out), *extra),
+                              capture_output=True, text=True)
+        assert done.returncode == 0, done.stderr
+        np.testing.assert_allclose(np.load(out), p - p.mean(), atol=1e-10)
+    done = subprocess.run(wfrecon_cmd("reconstruct", str(tmp_path / "s.npy"), "--geometry", "hudgin", "--n", "7"),
+                          capture_output=True, text=True, cwd=tmp_path)
+    assert done.returncode == 2 and "expected 84 stacked slopes" in done.stderr
