@@ -201,6 +201,8 @@ impl GroundedNormal {
 struct Scratch {
     slopes: Vec<f64>,
     phase: Vec<f64>,
+    slopes32: Vec<f32>,
+    phase32: Vec<f32>,
 }
 
 /// Per-thread scratch of the sparse per-frame solve.
@@ -219,6 +221,9 @@ pub struct LeastSquares {
     /// a run of contiguous dot products: 1.4x faster than column-major at small N).
     /// Empty for the sparse method.
     r: Vec<f64>,
+    /// Dense float32 path: R in single precision instead (half the memory traffic per
+    /// frame); `r` is then empty.
+    r32: Vec<f32>,
     scratch: Mutex<Scratch>,
     /// A pool: one per thread that solved at once.
     solver_scratch: Mutex<Vec<SolverScratch>>,
@@ -226,6 +231,12 @@ pub struct LeastSquares {
 
 impl LeastSquares {
     pub fn new(g: &Geometry, method: Method, memory_limit: u64) -> Result<Self> {
+        Self::with_precision(g, method, memory_limit, false)
+    }
+
+    /// `single`: keep the dense R in float32 for the per-frame product (results within
+    /// float32 accuracy of float64). No effect on the sparse method.
+    pub fn with_precision(g: &Geometry, method: Method, memory_limit: u64, single: bool) -> Result<Self> {
         let needed = dense_build_bytes(g);
         let method = match method {
             Method::Auto if needed <= memory_limit.min(DEFAULT_MEMORY_LIMIT) / 4 => Method::Dense,
@@ -246,12 +257,14 @@ impl LeastSquares {
             });
         }
         let normal = GroundedNormal::new(g)?;
-        let r = if method == Method::Dense { dense_reconstructor(g, &normal)? } else { Vec::new() };
+        let mut r = if method == Method::Dense { dense_reconstructor(g, &normal)? } else { Vec::new() };
+        let r32 = if single && method == Method::Dense { std::mem::take(&mut r).into_iter().map(|v| v as f32).collect() } else { Vec::new() };
         Ok(LeastSquares {
             geometry: g.clone(),
             method,
             normal,
             r,
+            r32,
             scratch: Mutex::new(Scratch::default()),
             solver_scratch: Mutex::new(Vec::new()),
         })
@@ -264,6 +277,10 @@ impl LeastSquares {
     pub fn method(&self) -> Method {
         self.method
     }
+    /// True for the float32 dense path.
+    pub fn single_precision(&self) -> bool {
+        !self.r32.is_empty()
+    }
     /// Entries of the sparse Cholesky factor.
     pub fn factor_nnz(&self) -> usize {
         self.normal.values.len()
@@ -271,7 +288,7 @@ impl LeastSquares {
 
     /// R = pinv(A) D (n_phase x n_slopes); dense method only.
     pub fn dense_matrix(&self) -> Option<MatRef<'_, f64>> {
-        (self.method == Method::Dense).then(|| {
+        (self.method == Method::Dense && self.r32.is_empty()).then(|| {
             MatRef::from_column_major_slice(&self.r, self.geometry.n_slopes(), self.geometry.n_phase()).transpose()
         })
     }
@@ -279,6 +296,7 @@ impl LeastSquares {
     /// R, row-major, computed on request for the sparse method (n_slopes solves).
     pub fn matrix(&self) -> Result<Vec<f64>> {
         match self.method {
+            Method::Dense if !self.r32.is_empty() => Ok(self.r32.iter().map(|&v| v as f64).collect()),
             Method::Dense => Ok(self.r.clone()),
             _ => dense_reconstructor(&self.geometry, &self.normal),
         }
@@ -288,7 +306,7 @@ impl LeastSquares {
     /// unit-variance white slope noise.
     pub fn noise_propagation(&self) -> Result<f64> {
         let sum_sq = match self.method {
-            Method::Dense => self.r.iter().map(|v| v * v).sum::<f64>(),
+            Method::Dense if self.r32.is_empty() => self.r.iter().map(|v| v * v).sum::<f64>(),
             _ => self.matrix()?.iter().map(|v| v * v).sum::<f64>(),
         };
         Ok(sum_sq / self.geometry.n_phase() as f64)
@@ -323,7 +341,26 @@ impl LeastSquares {
         }
         let p = &mut scratch.phase[..n * frames];
         match self.method {
+            Method::Dense if !self.r32.is_empty() => {
+                let (s32, p32) = (&mut scratch.slopes32, &mut scratch.phase32);
+                s32.clear();
+                s32.extend(s.iter().map(|&v| v as f32));
+                p32.resize(n * frames, 0.0);
+                let par = if (n * m * frames) >= 1 << 18 { Par::rayon(0) } else { Par::Seq };
+                matmul(
+                    MatMut::from_column_major_slice_mut(&mut p32[..], n, frames),
+                    Accum::Replace,
+                    MatRef::from_column_major_slice(&self.r32, m, n).transpose(),
+                    MatRef::from_column_major_slice(&s32[..], m, frames),
+                    1.0f32,
+                    par,
+                );
+                for (dst, &v) in p.iter_mut().zip(p32.iter()) {
+                    *dst = v as f64;
+                }
+            }
             Method::Dense => {
+                // Memory-bound; two threads pay off once R is a few MB.
                 let par = if (n * m * frames) > 1 << 20 { Par::rayon(0) } else { Par::Seq };
                 matmul(
                     MatMut::from_column_major_slice_mut(p, n, frames),

@@ -347,9 +347,15 @@ pub struct PyLeastSquares {
 #[pymethods]
 impl PyLeastSquares {
     #[new]
-    #[pyo3(signature = (geometry, method=None, memory_limit=DEFAULT_MEMORY_LIMIT),
-           text_signature = "(geometry, method='auto', memory_limit=2**31)")]
-    fn new(py: Python<'_>, geometry: &Bound<'_, PyAny>, method: Option<&Bound<'_, PyAny>>, memory_limit: u64) -> PyResult<Self> {
+    #[pyo3(signature = (geometry, method=None, memory_limit=DEFAULT_MEMORY_LIMIT, dtype=None),
+           text_signature = "(geometry, method='auto', memory_limit=2**31, dtype='float64')")]
+    fn new(
+        py: Python<'_>,
+        geometry: &Bound<'_, PyAny>,
+        method: Option<&Bound<'_, PyAny>>,
+        memory_limit: u64,
+        dtype: Option<&Bound<'_, PyAny>>,
+    ) -> PyResult<Self> {
         let geometry = geometry.cast::<PyGeometry>().map_err(|_| {
             PyErr::from(WfError::wrong_type("geometry", "a wfrecon.Geometry", type_name(geometry)))
         })?;
@@ -357,8 +363,19 @@ impl PyLeastSquares {
             None => Method::Auto,
             Some(m) => extract_str(m, "method", "'dense', 'sparse' or 'auto'")?.parse()?,
         };
+        let single = match dtype {
+            None => false,
+            Some(d) => {
+                let name = d.str()?.to_string();
+                match name.as_str() {
+                    "float64" | "<class 'numpy.float64'>" | "<class 'float'>" => false,
+                    "float32" | "<class 'numpy.float32'>" => true,
+                    _ => return Err(WfError::invalid("dtype", "'float64' or 'float32' (the dense R's precision)", name).into()),
+                }
+            }
+        };
         let g = geometry.get().inner.clone();
-        let inner = run_detached(py, move || LeastSquares::new(&g, method, memory_limit))?;
+        let inner = run_detached(py, move || LeastSquares::with_precision(&g, method, memory_limit, single))?;
         Ok(PyLeastSquares {
             inner,
             geometry: geometry.clone().unbind(),
@@ -403,6 +420,12 @@ impl PyLeastSquares {
     fn noise_propagation(&self, py: Python<'_>) -> PyResult<f64> {
         let inner = &self.inner;
         run_detached(py, move || inner.noise_propagation())
+    }
+
+    /// "float32" for the single-precision dense path, else "float64".
+    #[getter]
+    fn dtype(&self) -> &'static str {
+        if self.inner.single_precision() { "float32" } else { "float64" }
     }
 
     /// Entries of the sparse Cholesky factor of the grounded normal matrix.

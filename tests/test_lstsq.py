@@ -225,3 +225,18 @@ def test_sparse_equals_dense_at_larger_n(rng):
 def test_auto_picks_dense_when_small_and_sparse_when_large():
     assert wfr.LeastSquares(wfr.Geometry("hudgin", 8)).method == "dense"
     assert wfr.LeastSquares(wfr.Geometry("hudgin", 128)).method == "sparse"
+
+
+def test_float32_dense_path_within_float32_accuracy(rng):
+    g = wfr.Geometry("southwell", 24, mask=wfr.circular_mask(24))
+    ref = wfr.LeastSquares(g, method="dense")
+    single = wfr.LeastSquares(g, method="dense", dtype="float32")
+    assert (ref.dtype, single.dtype) == ("float64", "float32")
+    sx, sy = rng.normal(size=(2, 5, 24, 24))
+    a, b = ref.reconstruct(sx, sy), single.reconstruct(sx, sy)
+    scale = np.abs(a[:, g.mask]).max()
+    err = np.abs(a[:, g.mask] - b[:, g.mask]).max() / scale
+    assert 1e-9 < err < 1e-5  # float32 rounding, not float64, and not worse
+    np.testing.assert_allclose(single.matrix(), ref.matrix().astype(np.float32), rtol=0, atol=0)
+    with pytest.raises(ValueError, match="dtype: expected 'float64' or 'float32'"):
+        wfr.LeastSquares(g, dtype="float16")

@@ -126,7 +126,73 @@ def bench_fourier(quick: bool) -> None:
         row(f"Fourier extension, stack of {frames}, per frame", f"N={n}", t_stack, t_ext, "single frames")
 
 
-SECTIONS = {"lsq": bench_lsq, "fourier": bench_fourier}
+def grounded_normal(g):
+    """scipy's view of the same problem: the grounded normal matrix A_gᵀA_g (first point of
+    each null-space group pinned) and the right-hand-side operator A_gᵀD."""
+    A, D = g.operators()
+    z = g.null_space()
+    pinned = {int(np.flatnonzero(z[:, k])[0]) for k in range(z.shape[1])}
+    keep = np.array([i for i in range(g.n_phase) if i not in pinned])
+    Ag = A[:, keep]
+    return (Ag.T @ Ag).tocsc(), (Ag.T @ D).tocsr(), keep
+
+
+def bench_dense_vs_scipy(quick: bool) -> None:
+    import scipy.linalg
+
+    for n in [24, 40] if quick else [24, 40, 64]:
+        g = wfr.Geometry("hudgin", n)
+        M, B, _ = grounded_normal(g)
+        Md, Bd = M.toarray(), B.toarray()
+
+        def scipy_way():
+            factor = scipy.linalg.cho_factor(Md, lower=True, check_finite=False)
+            return scipy.linalg.cho_solve(factor, Bd, check_finite=False)
+
+        ours = median_time(lambda: wfr.LeastSquares(g, method="dense"), 3)
+        theirs = median_time(scipy_way, 3 if n < 64 else 1, warmup=1 if n < 64 else 0)
+        row("dense build, hudgin", f"N={n}", ours, theirs, "scipy cho_factor+cho_solve")
+
+
+def bench_sparse(quick: bool) -> None:
+    import scipy.sparse.linalg
+
+    rng = np.random.default_rng(2)
+    for n in [64, 128] if quick else [64, 128, 256]:
+        g = wfr.Geometry("hudgin", n)
+        t0 = time.perf_counter()
+        lsq = wfr.LeastSquares(g, method="sparse")
+        build = time.perf_counter() - t0
+        M, B, _ = grounded_normal(g)
+        t0 = time.perf_counter()
+        lu = scipy.sparse.linalg.splu(M)
+        build_lu = time.perf_counter() - t0
+        row("sparse build (factorization)", f"N={n}", build, build_lu, "scipy splu")
+        sx, sy = slopes_for(g, rng)
+        s = np.concatenate([sx.ravel(), sy.ravel()])
+        out = np.empty((n, n))
+        reps = 30 if n <= 128 else 10
+        ours = median_time(lambda: lsq.reconstruct(sx, sy, out=out), reps, warmup=2)
+        theirs = median_time(lambda: lu.solve(B @ s), reps, warmup=2)
+        row("sparse per-frame solve", f"N={n}", ours, theirs, "scipy splu.solve")
+
+
+def bench_screens(quick: bool) -> None:
+    try:
+        from aotools.turbulence.phasescreen import ft_sh_phase_screen
+    except ImportError:
+        print("| von Kármán screen | - | (aotools not installed: pip install aotools) | | |", flush=True)
+        return
+    from . import screens
+
+    for n in [256] if quick else [256, 1024]:
+        ours = median_time(lambda: screens.von_karman(n, pixel_scale=0.01, r0=0.1, L0=20.0, rng=1), 3)
+        theirs = median_time(lambda: ft_sh_phase_screen(0.1, n, 0.01, 20.0, 0.001), 3)
+        row("von Kármán screen with subharmonics", f"{n}²", ours, theirs, "aotools ft_sh_phase_screen")
+
+
+SECTIONS = {"lsq": bench_lsq, "dense": bench_dense_vs_scipy, "sparse": bench_sparse, "fourier": bench_fourier,
+            "screens": bench_screens}
 
 
 def main(argv=None) -> None:
