@@ -1,6 +1,7 @@
-//! Criterion benchmarks of the Rust core: operator assembly, dense reconstructor build and
-//! per-frame reconstruction for each geometry. `cargo bench`, or e.g.
-//! `cargo bench -- build/hudgin` for one group.
+//! Criterion benchmarks of the Rust core, every geometry: operator assembly, dense
+//! reconstructor build and per-frame product (N = 16..64), sparse factorization and
+//! per-frame solve (N = 16..256), Fourier per frame (N = 16..256). `cargo bench`, or e.g.
+//! `cargo bench -- sparse/hudgin` for one group.
 
 use criterion::{BenchmarkId, Criterion, criterion_group, criterion_main};
 use ndarray::Array3;
@@ -77,5 +78,25 @@ fn fourier(c: &mut Criterion) {
     group.finish();
 }
 
-criterion_group!(benches, assembly, build, reconstruct, fourier);
+fn sparse(c: &mut Criterion) {
+    let mut group = c.benchmark_group("sparse");
+    group.sample_size(20);
+    for kind in KINDS {
+        for n in [16, 64, 128, 256] {
+            let g = Geometry::new(kind, n, None, 1.0).unwrap();
+            group.bench_with_input(BenchmarkId::new(format!("{}/build", kind.name()), n), &g, |b, g| {
+                b.iter(|| black_box(LeastSquares::new(g, Method::Sparse, DEFAULT_MEMORY_LIMIT).unwrap()))
+            });
+            let lsq = LeastSquares::new(&g, Method::Sparse, DEFAULT_MEMORY_LIMIT).unwrap();
+            let (sx, sy) = slopes(&g, 1);
+            let mut out = Array3::zeros((1, n, n));
+            group.bench_function(BenchmarkId::new(format!("{}/frame", kind.name()), n), |b| {
+                b.iter(|| lsq.reconstruct(sx.view(), sy.view(), out.view_mut()).unwrap())
+            });
+        }
+    }
+    group.finish();
+}
+
+criterion_group!(benches, assembly, build, reconstruct, sparse, fourier);
 criterion_main!(benches);

@@ -101,16 +101,22 @@ fn as_stack<'a>(view: ArrayViewD<'a, f64>, what: &str, expected: String) -> PyRe
     }
 }
 
-fn extract_n(obj: &Bound<'_, PyAny>) -> PyResult<usize> {
-    let expected = "an integer >= 2 (phase points per side)";
+/// An integer >= `min` (bool is not an integer here).
+fn extract_int(obj: &Bound<'_, PyAny>, what: &str, expected: &str, min: i64) -> PyResult<usize> {
     if obj.is_instance_of::<pyo3::types::PyBool>() {
-        return Err(WfError::wrong_type("n", expected, "bool").into());
+        return Err(WfError::wrong_type(what, expected, "bool").into());
     }
     match obj.extract::<i64>() {
-        Ok(v) if v >= 2 => Ok(v as usize),
-        Ok(v) => Err(WfError::invalid("n", expected, v.to_string()).into()),
-        Err(_) => Err(WfError::wrong_type("n", expected, format!("{} {}", type_name(obj), obj.repr()?)).into()),
+        Ok(v) if v >= min => Ok(v as usize),
+        Ok(v) => Err(WfError::invalid(what, expected, v.to_string()).into()),
+        Err(_) => Err(WfError::wrong_type(what, expected, format!("{} {}", type_name(obj), obj.repr()?)).into()),
     }
+}
+
+fn extract_geometry<'py>(obj: &Bound<'py, PyAny>) -> PyResult<Bound<'py, PyGeometry>> {
+    obj.cast::<PyGeometry>()
+        .cloned()
+        .map_err(|_| WfError::wrong_type("geometry", "a wfrecon.Geometry", type_name(obj)).into())
 }
 
 fn extract_str<'py>(obj: &Bound<'py, PyAny>, what: &str, expected: &str) -> PyResult<String> {
@@ -178,7 +184,7 @@ impl PyGeometry {
         pitch: Option<&Bound<'_, PyAny>>,
     ) -> PyResult<Self> {
         let kind: Kind = extract_str(kind, "kind", "a geometry name: 'fried', 'hudgin' or 'southwell'")?.parse()?;
-        let n = extract_n(n)?;
+        let n = extract_int(n, "n", "an integer >= 2 (phase points per side)", 2)?;
         let pitch: f64 = match pitch {
             None => 1.0,
             Some(p) => p
@@ -356,9 +362,7 @@ impl PyLeastSquares {
         memory_limit: u64,
         dtype: Option<&Bound<'_, PyAny>>,
     ) -> PyResult<Self> {
-        let geometry = geometry.cast::<PyGeometry>().map_err(|_| {
-            PyErr::from(WfError::wrong_type("geometry", "a wfrecon.Geometry", type_name(geometry)))
-        })?;
+        let geometry = extract_geometry(geometry)?;
         let method: Method = match method {
             None => Method::Auto,
             Some(m) => extract_str(m, "method", "'dense', 'sparse' or 'auto'")?.parse()?,
@@ -378,7 +382,7 @@ impl PyLeastSquares {
         let inner = run_detached(py, move || LeastSquares::with_precision(&g, method, memory_limit, single))?;
         Ok(PyLeastSquares {
             inner,
-            geometry: geometry.clone().unbind(),
+            geometry: geometry.unbind(),
         })
     }
 
@@ -455,31 +459,20 @@ impl PyFourier {
     #[pyo3(signature = (geometry, boundary=None, iterations=None),
            text_signature = "(geometry, boundary='extension', iterations=10)")]
     fn new(py: Python<'_>, geometry: &Bound<'_, PyAny>, boundary: Option<&Bound<'_, PyAny>>, iterations: Option<&Bound<'_, PyAny>>) -> PyResult<Self> {
-        let geometry = geometry.cast::<PyGeometry>().map_err(|_| {
-            PyErr::from(WfError::wrong_type("geometry", "a wfrecon.Geometry", type_name(geometry)))
-        })?;
+        let geometry = extract_geometry(geometry)?;
         let boundary: Boundary = match boundary {
             None => Boundary::Extension,
             Some(b) => extract_str(b, "boundary", "'periodic', 'extension', 'mirror' or 'gerchberg'")?.parse()?,
         };
-        let expected = "an integer >= 0 (Gerchberg iterations)";
-        let iterations: i64 = match iterations {
+        let iterations = match iterations {
             None => 10,
-            Some(it) if it.is_instance_of::<pyo3::types::PyBool>() => {
-                return Err(WfError::wrong_type("iterations", expected, "bool").into());
-            }
-            Some(it) => it
-                .extract()
-                .map_err(|_| PyErr::from(WfError::wrong_type("iterations", expected, type_name(it))))?,
+            Some(it) => extract_int(it, "iterations", "an integer >= 0 (Gerchberg iterations)", 0)?,
         };
-        if iterations < 0 {
-            return Err(WfError::invalid("iterations", expected, iterations.to_string()).into());
-        }
         let g = geometry.get().inner.clone();
-        let inner = run_detached(py, move || Fourier::new(&g, boundary, iterations as usize))?;
+        let inner = run_detached(py, move || Fourier::new(&g, boundary, iterations))?;
         Ok(PyFourier {
             inner,
-            geometry: geometry.clone().unbind(),
+            geometry: geometry.unbind(),
         })
     }
 
