@@ -21,6 +21,7 @@ use faer::linalg::matmul::matmul;
 use faer::sparse::linalg::cholesky::{
     CholeskySymbolicParams, LltRef, SymbolicCholesky, SymmetricOrdering, factorize_symbolic_cholesky,
 };
+use faer::sparse::linalg::SupernodalThreshold;
 use faer::sparse::{SparseColMat, Triplet};
 use faer::{Accum, Conj, MatMut, MatRef, Par, Side};
 use ndarray::{ArrayView3, ArrayViewMut3};
@@ -90,7 +91,10 @@ struct GroundedNormal {
 }
 
 impl GroundedNormal {
-    fn new(g: &Geometry) -> Result<Self> {
+    /// `simplicial`: a column-by-column factor, whose single right-hand-side solve is faster
+    /// than the supernodal one's (the sparse method); the supernodal factor solves blocks of
+    /// right-hand sides with dense kernels (the dense build).
+    fn new(g: &Geometry, simplicial: bool) -> Result<Self> {
         let (a, d) = g.operators();
         let groups = g.null_space_groups();
         let n = g.n_phase();
@@ -123,7 +127,14 @@ impl GroundedNormal {
             normal.symbolic(),
             Side::Lower,
             SymmetricOrdering::Amd,
-            CholeskySymbolicParams::default(),
+            CholeskySymbolicParams {
+                supernodal_flop_ratio_threshold: if simplicial {
+                    SupernodalThreshold::FORCE_SIMPLICIAL
+                } else {
+                    SupernodalThreshold::AUTO
+                },
+                ..Default::default()
+            },
         )
         .map_err(|e| numerical("ordering the normal matrix", &e))?;
         let mut values = vec![0.0; symbolic.len_val()];
@@ -256,7 +267,10 @@ impl LeastSquares {
                 alternative: "method='sparse' (same solution, no matrix) or wfrecon.Fourier".to_string(),
             });
         }
-        let normal = GroundedNormal::new(g)?;
+        // Measured here (Hudgin, one frame): supernodal 1.25 ms vs simplicial 2.07 ms at
+        // N = 128, but 12.5 ms vs 7.3 ms at N = 256, where the factor leaves the caches.
+        let simplicial = method == Method::Sparse && g.n_phase() > 1 << 15;
+        let normal = GroundedNormal::new(g, simplicial)?;
         let mut r = if method == Method::Dense { dense_reconstructor(g, &normal)? } else { Vec::new() };
         let r32 = if single && method == Method::Dense { std::mem::take(&mut r).into_iter().map(|v| v as f32).collect() } else { Vec::new() };
         Ok(LeastSquares {

@@ -240,3 +240,19 @@ def test_float32_dense_path_within_float32_accuracy(rng):
     np.testing.assert_allclose(single.matrix(), ref.matrix().astype(np.float32), rtol=0, atol=0)
     with pytest.raises(ValueError, match="dtype: expected 'float64' or 'float32'"):
         wfr.LeastSquares(g, dtype="float16")
+
+
+def test_sparse_simplicial_path_at_large_n(rng):
+    """Above 32768 phase points the sparse method switches to a simplicial factor: still exact."""
+    n = 200
+    g = wfr.Geometry("hudgin", n, mask=wfr.circular_mask(n, diameter=n + 20))
+    assert g.n_phase > 1 << 15
+    A, _ = g.operators()
+    truth = rng.normal(size=g.n_phase)
+    mx, my = g.slope_masks()
+    s = A @ truth
+    sx = np.zeros(mx.shape); sx[mx] = s[: mx.sum()]
+    sy = np.zeros(my.shape); sy[my] = s[mx.sum():]
+    est = wfr.LeastSquares(g, method="sparse").reconstruct(sx, sy)
+    expected = truth - truth.mean()
+    assert np.linalg.norm(est[g.mask] - expected) / np.linalg.norm(expected) < 1e-8
