@@ -53,7 +53,8 @@ use rustfft::{Fft, FftPlanner};
 use std::f64::consts::PI;
 use std::str::FromStr;
 use rayon::prelude::*;
-use std::sync::{Arc, Mutex};
+use crate::pool::Pool;
+use std::sync::Arc;
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Boundary {
@@ -218,7 +219,7 @@ pub struct Fourier {
     torus_index: Vec<u32>,
     /// Scratch for each thread that reconstructed at once (a pool: after warm-up a call
     /// allocates nothing).
-    scratch: Mutex<Vec<Scratch>>,
+    scratch: Pool<Scratch>,
 }
 
 /// Gx, Gy of the torus model at (u, v).
@@ -310,7 +311,7 @@ impl Fourier {
             full_plan,
             null_space: g.null_space(),
             torus_index,
-            scratch: Mutex::new(Vec::new()),
+            scratch: Pool::default(),
         })
     }
 
@@ -348,13 +349,8 @@ impl Fourier {
         }
     }
 
-    /// Runs `work` with a scratch from the pool (a new one if every one is in use).
     fn with_scratch<T>(&self, work: impl FnOnce(&mut Scratch) -> T) -> T {
-        let taken = self.scratch.lock().unwrap_or_else(|e| e.into_inner()).pop();
-        let mut s = taken.unwrap_or_else(|| self.new_scratch());
-        let result = work(&mut s);
-        self.scratch.lock().unwrap_or_else(|e| e.into_inner()).push(s);
-        result
+        self.scratch.with(|| self.new_scratch(), work)
     }
 
     /// Reconstructs each frame of (F, ...) slope stacks into `out` (F, N, N). Stacks are

@@ -7,6 +7,7 @@ pub mod error;
 pub mod fourier;
 pub mod geometry;
 pub mod lstsq;
+mod pool;
 
 #[cfg(feature = "python")]
 mod python;

@@ -16,6 +16,7 @@
 
 use crate::error::{Result, WfError};
 use crate::geometry::{Csr, Geometry, NONE, NullSpace};
+use crate::pool::Pool;
 use faer::dyn_stack::{MemBuffer, MemStack, StackReq};
 use faer::linalg::matmul::matmul;
 use faer::sparse::linalg::cholesky::{
@@ -236,8 +237,8 @@ pub struct LeastSquares {
     /// frame); `r` is then empty.
     r32: Vec<f32>,
     scratch: Mutex<Scratch>,
-    /// A pool: one per thread that solved at once.
-    solver_scratch: Mutex<Vec<SolverScratch>>,
+    /// One per thread that solved at once.
+    solver_scratch: Pool<SolverScratch>,
 }
 
 impl LeastSquares {
@@ -280,7 +281,7 @@ impl LeastSquares {
             r,
             r32,
             scratch: Mutex::new(Scratch::default()),
-            solver_scratch: Mutex::new(Vec::new()),
+            solver_scratch: Pool::default(),
         })
     }
 
@@ -327,16 +328,13 @@ impl LeastSquares {
     }
 
     fn with_solver_scratch<T>(&self, work: impl FnOnce(&mut SolverScratch) -> T) -> T {
-        let taken = self.solver_scratch.lock().unwrap_or_else(|e| e.into_inner()).pop();
-        let mut ws = taken.unwrap_or_else(|| SolverScratch {
+        let make = || SolverScratch {
             rows: vec![0.0; self.normal.a.nrows],
             rhs: vec![0.0; self.geometry.n_phase()],
             means: Vec::new(),
             stack: MemBuffer::new(self.normal.solve_scratch(1)),
-        });
-        let result = work(&mut ws);
-        self.solver_scratch.lock().unwrap_or_else(|e| e.into_inner()).push(ws);
-        result
+        };
+        self.solver_scratch.with(make, work)
     }
 
     /// Reconstructs each frame of (F, ...) slope stacks into `out` (F, N, N).
