@@ -185,10 +185,21 @@ def bench_screens(quick: bool) -> None:
         return
     from . import screens
 
+    def accuracy(make, count):
+        """Worst |D/D_theory - 1| over lags 2..32 px of `count` 64 x 64 screens, L0 = 10 m."""
+        st = np.array([make(i) for i in range(count)])
+        lags, d = screens.structure_function(st)
+        return np.max(np.abs(d[1:] / screens.von_karman_structure_function(lags[1:] * 0.02, 0.1, 10.0) - 1))
+
+    count = 200 if quick else 1000
+    theirs_err = accuracy(lambda i: ft_sh_phase_screen(0.1, 64, 0.02, 10.0, 1e-6, seed=i), count)
     for n in [256] if quick else [256, 1024]:
-        ours = median_time(lambda: screens.von_karman(n, pixel_scale=0.01, r0=0.1, L0=20.0, rng=1), 3)
         theirs = median_time(lambda: ft_sh_phase_screen(0.1, n, 0.01, 20.0, 0.001), 3)
-        row("von Kármán screen with subharmonics", f"{n}²", ours, theirs, "aotools ft_sh_phase_screen")
+        for pad in (1, 2):
+            err = accuracy(lambda i: screens.von_karman(64, pixel_scale=0.02, r0=0.1, L0=10.0, rng=i, pad=pad), count)
+            ours = median_time(lambda: screens.von_karman(n, pixel_scale=0.01, r0=0.1, L0=20.0, rng=1, pad=pad), 5)
+            row(f"von Kármán screen, pad {pad} (worst D error {err:.1%}; aotools {theirs_err:.1%})", f"{n}²",
+                ours, theirs, "aotools ft_sh_phase_screen")
 
 
 SECTIONS = {"lsq": bench_lsq, "dense": bench_dense_vs_scipy, "sparse": bench_sparse, "fourier": bench_fourier,
