@@ -165,11 +165,19 @@ pub struct Geometry {
 
 pub const NONE: usize = usize::MAX;
 
+/// Largest N accepted: 16384² phase points already take gigabytes in any reconstructor;
+/// beyond, allocations would fail (and abort) rather than raise.
+pub const MAX_N: usize = 16384;
+
 impl Geometry {
     /// `mask`: N*N booleans in C order (valid phase points), or None for the full square.
     pub fn new(kind: Kind, n: usize, mask: Option<&[bool]>, pitch: f64) -> Result<Self> {
-        if n < 2 {
-            return Err(WfError::invalid("n", "an integer >= 2 (phase points per side)", n.to_string()));
+        if !(2..=MAX_N).contains(&n) {
+            return Err(WfError::invalid(
+                "n",
+                format!("an integer from 2 to {MAX_N} (phase points per side)"),
+                n.to_string(),
+            ));
         }
         if !(pitch.is_finite() && pitch > 0.0) {
             return Err(WfError::invalid("pitch", "a finite number > 0", pitch.to_string()));

@@ -236,6 +236,7 @@ pub struct LeastSquares {
     /// Dense float32 path: R in single precision instead (half the memory traffic per
     /// frame); `r` is then empty.
     r32: Vec<f32>,
+    memory_limit: u64,
     scratch: Mutex<Scratch>,
     /// One per thread that solved at once.
     solver_scratch: Pool<SolverScratch>,
@@ -255,18 +256,8 @@ impl LeastSquares {
             Method::Auto => Method::Sparse,
             other => other,
         };
-        if method == Method::Dense && needed > memory_limit {
-            return Err(WfError::MemoryLimit {
-                what: format!(
-                    "a dense {} reconstructor with {} phase points and {} slopes",
-                    g.kind.name(),
-                    g.n_phase(),
-                    g.n_slopes()
-                ),
-                needed,
-                limit: memory_limit,
-                alternative: "method='sparse' (same solution, no matrix) or wfrecon.Fourier".to_string(),
-            });
+        if method == Method::Dense {
+            check_dense_memory(g, memory_limit, "method='sparse' (same solution, no matrix) or wfrecon.Fourier")?;
         }
         // Measured here (Hudgin, one frame): supernodal 1.25 ms vs simplicial 2.07 ms at
         // N = 128, but 12.5 ms vs 7.3 ms at N = 256, where the factor leaves the caches.
@@ -280,6 +271,7 @@ impl LeastSquares {
             normal,
             r,
             r32,
+            memory_limit,
             scratch: Mutex::new(Scratch::default()),
             solver_scratch: Pool::default(),
         })
@@ -308,8 +300,12 @@ impl LeastSquares {
         })
     }
 
-    /// R, row-major, computed on request for the sparse method (n_slopes solves).
+    /// R, row-major, computed on request for the sparse method (n_phase solves), within
+    /// the memory limit.
     pub fn matrix(&self) -> Result<Vec<f64>> {
+        if self.method == Method::Sparse {
+            check_dense_memory(&self.geometry, self.memory_limit, "the sparse reconstruct() without the matrix")?;
+        }
         match self.method {
             Method::Dense if !self.r32.is_empty() => Ok(self.r32.iter().map(|&v| v as f64).collect()),
             Method::Dense => Ok(self.r.clone()),
@@ -402,6 +398,19 @@ impl LeastSquares {
         }
         Ok(())
     }
+}
+
+fn check_dense_memory(g: &Geometry, limit: u64, alternative: &str) -> Result<()> {
+    let needed = dense_build_bytes(g);
+    if needed > limit {
+        return Err(WfError::MemoryLimit {
+            what: format!("a dense {} reconstructor with {} phase points and {} slopes", g.kind.name(), g.n_phase(), g.n_slopes()),
+            needed,
+            limit,
+            alternative: alternative.to_string(),
+        });
+    }
+    Ok(())
 }
 
 fn grow(v: &mut Vec<f64>, len: usize) {

@@ -184,7 +184,7 @@ impl PyGeometry {
         pitch: Option<&Bound<'_, PyAny>>,
     ) -> PyResult<Self> {
         let kind: Kind = extract_str(kind, "kind", "a geometry name: 'fried', 'hudgin' or 'southwell'")?.parse()?;
-        let n = extract_int(n, "n", "an integer >= 2 (phase points per side)", 2)?;
+        let n = extract_int(n, "n", "an integer from 2 to 16384 (phase points per side)", 2)?;
         let pitch: f64 = match pitch {
             None => 1.0,
             Some(p) => p
@@ -353,15 +353,19 @@ pub struct PyLeastSquares {
 #[pymethods]
 impl PyLeastSquares {
     #[new]
-    #[pyo3(signature = (geometry, method=None, memory_limit=DEFAULT_MEMORY_LIMIT, dtype=None),
+    #[pyo3(signature = (geometry, method=None, memory_limit=None, dtype=None),
            text_signature = "(geometry, method='auto', memory_limit=2**31, dtype='float64')")]
     fn new(
         py: Python<'_>,
         geometry: &Bound<'_, PyAny>,
         method: Option<&Bound<'_, PyAny>>,
-        memory_limit: u64,
+        memory_limit: Option<&Bound<'_, PyAny>>,
         dtype: Option<&Bound<'_, PyAny>>,
     ) -> PyResult<Self> {
+        let memory_limit = match memory_limit {
+            None => DEFAULT_MEMORY_LIMIT,
+            Some(l) => extract_int(l, "memory_limit", "a number of bytes >= 0", 0)? as u64,
+        };
         let geometry = extract_geometry(geometry)?;
         let method: Method = match method {
             None => Method::Auto,
