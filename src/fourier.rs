@@ -435,6 +435,25 @@ impl Fourier {
     fn write_phase(&self, s: &mut Scratch, mut out: ndarray::ArrayViewMut2<f64>) {
         let g = &self.geometry;
         let grid = &s.grid;
+        if !g.is_masked() && self.p == g.n && self.null_space.groups() == 1 {
+            if let Some(o) = out.as_slice_mut() {
+                // The full square with piston only (Hudgin, Southwell): grid and output
+                // coincide point for point; two vectorised passes.
+                let mut lanes = [0.0f64; 8];
+                let chunks = grid.chunks_exact(8);
+                let tail: f64 = chunks.remainder().iter().sum();
+                for c in chunks {
+                    for k in 0..8 {
+                        lanes[k] += c[k];
+                    }
+                }
+                let mean = (lanes.iter().sum::<f64>() + tail) / grid.len() as f64;
+                for (dst, &v) in o.iter_mut().zip(grid) {
+                    *dst = v - mean;
+                }
+                return;
+            }
+        }
         let ti = &self.torus_index;
         self.null_space.means(|i| grid[ti[i] as usize], &mut s.means);
         if g.is_masked() {
@@ -575,21 +594,23 @@ fn check_full_finite(sx: &ArrayView3<f64>, sy: &ArrayView3<f64>, n: usize) -> Re
 /// Returns false if a measured slope is not finite.
 fn lay_slopes(plan: &Plan, sx: &[f64], sy: &[f64], buf: &mut [Complex64]) -> bool {
     buf.iter_mut().for_each(|z| *z = Complex64::default());
-    // v - v is 0 for finite v and NaN otherwise: one sum checks them all.
-    let mut check = 0.0;
+    // A boolean OR has no latency chain (a float sum would), so this check is ~free.
+    let mut bad = false;
     for (runs, src, imag) in [(&plan.x.runs, sx, false), (&plan.y.runs, sy, true)] {
         for run in runs {
             let values = &src[run.src as usize..(run.src + run.len) as usize];
-            let mut d = run.dst as isize;
-            for &v in values {
-                check += v - v;
-                let z = &mut buf[d as usize];
-                if imag {
-                    z.im = run.sign * v;
-                } else {
-                    z.re = run.sign * v;
+            bad |= values.iter().fold(false, |b, v| b | !v.is_finite());
+            if run.step == 1 {
+                let d = run.dst as usize;
+                for (z, &v) in buf[d..d + values.len()].iter_mut().zip(values) {
+                    *part(z, imag) = run.sign * v;
                 }
-                d += run.step as isize;
+            } else {
+                let mut d = run.dst as isize;
+                for &v in values {
+                    *part(&mut buf[d as usize], imag) = run.sign * v;
+                    d += run.step as isize;
+                }
             }
         }
     }
@@ -613,7 +634,12 @@ fn lay_slopes(plan: &Plan, sx: &[f64], sy: &[f64], buf: &mut [Complex64]) -> boo
             buf[r as usize].im += share;
         }
     }
-    check == 0.0
+    !bad
+}
+
+#[inline(always)]
+fn part(z: &mut Complex64, imag: bool) -> &mut f64 {
+    if imag { &mut z.im } else { &mut z.re }
 }
 
 /// Full periodic input (N, N): every torus slope measured.

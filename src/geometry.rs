@@ -569,19 +569,26 @@ impl NullSpace {
         means.clear();
         means.resize(self.inv_count.len(), 0.0);
         if self.inv_count.len() <= 2 {
-            // Piston, or piston and waffle: sums in registers, not a loop-carried store.
-            let (mut s0, mut s1) = (0.0, 0.0);
-            for (i, &l) in self.label.iter().enumerate() {
-                let v = value(i);
-                if l == 0 {
-                    s0 += v;
-                } else {
-                    s1 += v;
+            // Piston, or piston and waffle: sums in registers (not a loop-carried store),
+            // four partial sums each so that the adds do not wait on one another.
+            let (mut a, mut b) = ([0.0f64; 4], [0.0f64; 4]);
+            let chunks = self.label.len() / 4;
+            for c in 0..chunks {
+                for k in 0..4 {
+                    let i = 4 * c + k;
+                    let v = value(i);
+                    let in_second = if self.label[i] == 0 { 0.0 } else { 1.0 };
+                    b[k] += v * in_second;
+                    a[k] += v - v * in_second;
                 }
             }
-            means[0] = s0;
+            for i in 4 * chunks..self.label.len() {
+                let v = value(i);
+                if self.label[i] == 0 { a[0] += v } else { b[0] += v }
+            }
+            means[0] = a.iter().sum();
             if let Some(m) = means.get_mut(1) {
-                *m = s1;
+                *m = b.iter().sum();
             }
         } else {
             for (i, &l) in self.label.iter().enumerate() {
