@@ -1,6 +1,5 @@
 """Studies and the command line: reproducibility, resume after a kill, Dask, end-to-end runs."""
 
-import csv
 import os
 import signal
 import subprocess

@@ -8,8 +8,6 @@
 
 from __future__ import annotations
 
-import csv
-import math
 import time
 from collections import defaultdict
 from pathlib import Path
