@@ -303,9 +303,6 @@ impl Geometry {
     pub fn phase_points(&self) -> &[usize] {
         &self.phase_points
     }
-    pub fn phase_column(&self) -> &[usize] {
-        &self.phase_column
-    }
     pub fn sx_points(&self) -> &[usize] {
         &self.sx_points
     }
