@@ -94,25 +94,24 @@ def make_figures(stats: dict, out: Path, trials: int) -> list[Path]:
         band(ax, *_curve(stats, "lsq", g, "", ns=PAPER_N_RANGE), label=f"least squares, {g}", color=COLOURS[g])
     finish(fig, ax, "fig3.png", f"Fig. 3: least squares, M = {PAPER_M} ({trials} trials, mean ± std)", "N (phase points per side)")
 
+    def fourier_curves(ax, geometries, **select):
+        """Periodic (dashed) and extension (solid) Fourier curves, one colour per geometry."""
+        for g in geometries:
+            for b, style in [("periodic", "--"), ("extension", "-")]:
+                x, mu, sd = _curve(stats, "fourier", g, b, **select)
+                band(ax, x, mu, sd, ls=style, color=COLOURS[g], label=f"Fourier {b}, {g}")
+
     fig, ax = plt.subplots(figsize=(6.4, 4.4))
-    for g in GEOMETRIES:
-        for b, style in [("periodic", "--"), ("extension", "-")]:
-            x, mu, sd = _curve(stats, "fourier", g, b, ns=PAPER_N_RANGE)
-            band(ax, x, mu, sd, ls=style, color=COLOURS[g], label=f"Fourier {b}, {g}")
+    fourier_curves(ax, GEOMETRIES, ns=PAPER_N_RANGE)
     finish(fig, ax, "fig4.png", f"Fig. 4: Fourier, M = {PAPER_M} (dashed: paper's periodic)", "N (phase points per side)")
 
     fig, ax = plt.subplots(figsize=(6.4, 4.4))
-    for g in GEOMETRIES:
-        for b, style in [("periodic", "--"), ("extension", "-")]:
-            x, mu, sd = _curve(stats, "fourier", g, b, ms=FIG5_M)
-            band(ax, x, mu, sd, ls=style, color=COLOURS[g], label=f"Fourier {b}, {g}")
+    fourier_curves(ax, GEOMETRIES, ms=FIG5_M)
     finish(fig, ax, "fig5.png", f"Fig. 5: Fourier at N = {FIG5_N} against phase randomness M", "M (phase randomness)")
 
     fig, ax = plt.subplots(figsize=(6.4, 4.4))
-    band(ax, *_curve(stats, "lsq", "southwell", "", ns=PAPER_N_RANGE), label="least squares, southwell", color="tab:green")
-    for b, style in [("periodic", "--"), ("extension", "-")]:
-        x, mu, sd = _curve(stats, "fourier", "hudgin", b, ns=PAPER_N_RANGE)
-        band(ax, x, mu, sd, ls=style, color="tab:orange", label=f"Fourier {b}, hudgin")
+    band(ax, *_curve(stats, "lsq", "southwell", "", ns=PAPER_N_RANGE), label="least squares, southwell", color=COLOURS["southwell"])
+    fourier_curves(ax, ["hudgin"], ns=PAPER_N_RANGE)
     finish(fig, ax, "fig6.png", f"Fig. 6: best least squares against best Fourier, M = {PAPER_M}", "N (phase points per side)")
     return paths
 
