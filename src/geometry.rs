@@ -68,7 +68,7 @@ pub struct Csr {
 }
 
 impl Csr {
-    fn with_cols(ncols: usize) -> Self {
+    pub(crate) fn with_cols(ncols: usize) -> Self {
         Csr {
             nrows: 0,
             ncols,
@@ -78,7 +78,7 @@ impl Csr {
         }
     }
 
-    fn push_row(&mut self, entries: &[(usize, f64)]) {
+    pub(crate) fn push_row(&mut self, entries: &[(usize, f64)]) {
         for &(j, v) in entries {
             self.indices.push(j);
             self.data.push(v);
@@ -509,13 +509,10 @@ impl Geometry {
     pub fn gather_slopes(&self, sx: &ArrayView3<f64>, sy: &ArrayView3<f64>, f: usize, s: &mut [f64]) -> Result<()> {
         let nx = self.sx_rc.len();
         let (fx, fy) = (sx.index_axis(ndarray::Axis(0), f), sy.index_axis(ndarray::Axis(0), f));
-        for (dst, &(r, c)) in s[..nx].iter_mut().zip(&self.sx_rc) {
-            *dst = fx[[r as usize, c as usize]];
-        }
-        for (dst, &(r, c)) in s[nx..].iter_mut().zip(&self.sy_rc) {
-            *dst = fy[[r as usize, c as usize]];
-        }
-        if !s.iter().all(|v| v.is_finite()) {
+        let (sx_dst, sy_dst) = s.split_at_mut(nx);
+        gather(&fx, &self.sx_points, &self.sx_rc, sx_dst);
+        gather(&fy, &self.sy_points, &self.sy_rc, sy_dst);
+        if !all_finite(s) {
             let bad_x = s[..nx].iter().filter(|v| !v.is_finite()).count();
             return Err(if bad_x > 0 {
                 non_finite("sx", bad_x)
@@ -532,10 +529,53 @@ impl Geometry {
         if self.masked {
             frame.fill(f64::NAN);
         }
-        for (&v, &(r, c)) in p.iter().zip(&self.phase_rc) {
-            frame[[r as usize, c as usize]] = v;
+        match frame.as_slice_mut() {
+            // Contiguous output (the usual case): flat offsets, or one copy if all valid.
+            Some(flat) if flat.len() == p.len() => flat.copy_from_slice(p),
+            Some(flat) => {
+                for (&v, &k) in p.iter().zip(&self.phase_points) {
+                    flat[k] = v;
+                }
+            }
+            None => {
+                for (&v, &(r, c)) in p.iter().zip(&self.phase_rc) {
+                    frame[[r as usize, c as usize]] = v;
+                }
+            }
         }
     }
+}
+
+/// dst[k] = frame at valid point k (`points` flat, ascending; `rc` the same as (row, col)).
+fn gather(frame: &ndarray::ArrayView2<f64>, points: &[usize], rc: &[(u32, u32)], dst: &mut [f64]) {
+    match frame.as_slice() {
+        Some(flat) if flat.len() == dst.len() => dst.copy_from_slice(flat),
+        Some(flat) => {
+            for (d, &k) in dst.iter_mut().zip(points) {
+                *d = flat[k];
+            }
+        }
+        None => {
+            for (d, &(r, c)) in dst.iter_mut().zip(rc) {
+                *d = frame[[r as usize, c as usize]];
+            }
+        }
+    }
+}
+
+/// True if no value is NaN or infinite: v - v is 0 for finite v and NaN otherwise, and
+/// four running sums (no early exit) let the loop vectorize.
+fn all_finite(s: &[f64]) -> bool {
+    let mut acc = [0.0f64; 4];
+    let chunks = s.chunks_exact(4);
+    let rest = chunks.remainder();
+    for c in chunks {
+        for k in 0..4 {
+            acc[k] += c[k] - c[k];
+        }
+    }
+    let tail: f64 = rest.iter().map(|v| v - v).sum();
+    (acc[0] + acc[1] + acc[2] + acc[3] + tail) == 0.0
 }
 
 fn non_finite(name: &str, count: usize) -> WfError {
@@ -595,6 +635,12 @@ impl NullSpace {
         for (m, w) in means.iter_mut().zip(&self.inv_count) {
             *m *= w;
         }
+    }
+
+    /// The same groups over a subset of the points, reordered: entry k is point
+    /// `points[k]` (the group sizes, and so the means' weights, stay those of all points).
+    pub fn permuted(&self, points: &[usize]) -> NullSpace {
+        NullSpace { label: points.iter().map(|&p| self.label[p]).collect(), inv_count: self.inv_count.clone() }
     }
 
     /// Group mean to subtract from valid phase point `i`.

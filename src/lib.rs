@@ -8,6 +8,7 @@ pub mod fourier;
 pub mod geometry;
 pub mod lstsq;
 mod pool;
+mod supernodal;
 
 #[cfg(feature = "python")]
 mod python;

@@ -12,17 +12,19 @@
 //!
 //! * `dense`: R = pinv(A) D, column by column from multi-right-hand-side solves of the
 //!   factorization (about 4 nnz(L) flops per column), then one matrix product per frame.
-//! * `sparse`: no R; each frame is one sparse forward/back substitution, O(nnz(L)).
+//! * `sparse`: no R; each frame is one sparse forward/back substitution, O(nnz(L)), with
+//!   the kernels of `supernodal.rs` (one large frame's solve split over two threads).
 
 use crate::error::{Result, WfError};
 use crate::geometry::{Csr, Geometry, NONE, NullSpace};
 use crate::pool::Pool;
+use crate::supernodal::SupernodalFactor;
 use faer::dyn_stack::{MemBuffer, MemStack, StackReq};
 use faer::linalg::matmul::matmul;
 use faer::sparse::linalg::cholesky::{
     CholeskySymbolicParams, LltRef, SymbolicCholesky, SymmetricOrdering, factorize_symbolic_cholesky,
 };
-use faer::sparse::linalg::SupernodalThreshold;
+use faer::sparse::linalg::{SupernodalThreshold, SymbolicSupernodalParams};
 use faer::sparse::{SparseColMat, Triplet};
 use faer::{Accum, Conj, MatMut, MatRef, Par, Side};
 use ndarray::{ArrayView3, ArrayViewMut3};
@@ -89,13 +91,56 @@ struct GroundedNormal {
     d: Csr,
     symbolic: SymbolicCholesky<usize>,
     values: Vec<f64>,
+    /// Sparse method: the per-frame solve's layout of the factor, and A_gᵀ D with its rows
+    /// in factor order (slopes -> right-hand side in one product, no permutation).
+    frames: Option<FrameSolve>,
+}
+
+struct FrameSolve {
+    factor: SupernodalFactor,
+    /// A_gᵀ D, row k for factor column k.
+    rhs: PaddedRows,
+    /// Factor column k is phase point `points[k]`.
+    points: Vec<usize>,
+    /// The null-space groups in factor order (grounded points, which are 0, left out).
+    null_space: NullSpace,
+}
+
+/// A sparse matrix by rows, every row padded to the same length with zero weights (the
+/// rows of A_gᵀ D have 2 to 8 entries): no row pointers to read, 32-bit column indices.
+struct PaddedRows {
+    width: usize,
+    indices: Vec<u32>,
+    data: Vec<f64>,
+}
+
+impl PaddedRows {
+    fn new(rows: &[&[(usize, f64)]]) -> Self {
+        let width = rows.iter().map(|r| r.len()).max().unwrap_or(0).max(1);
+        let (mut indices, mut data) = (Vec::with_capacity(width * rows.len()), Vec::with_capacity(width * rows.len()));
+        for row in rows {
+            for k in 0..width {
+                let (j, v) = row.get(k).copied().unwrap_or((0, 0.0));
+                indices.push(j as u32);
+                data.push(v);
+            }
+        }
+        PaddedRows { width, indices, data }
+    }
+
+    /// y = (self @ x)[rows]
+    fn matvec_rows(&self, x: &[f64], rows: std::ops::Range<usize>, y: &mut [f64]) {
+        let span = rows.start * self.width..rows.end * self.width;
+        let entries = self.indices[span.clone()].chunks_exact(self.width).zip(self.data[span].chunks_exact(self.width));
+        for (yi, (idx, val)) in y.iter_mut().zip(entries) {
+            *yi = idx.iter().zip(val).map(|(&j, v)| v * x[j as usize]).sum();
+        }
+    }
 }
 
 impl GroundedNormal {
-    /// `simplicial`: a column-by-column factor, whose single right-hand-side solve is faster
-    /// than the supernodal one's (the sparse method); the supernodal factor solves blocks of
-    /// right-hand sides with dense kernels (the dense build).
-    fn new(g: &Geometry, simplicial: bool) -> Result<Self> {
+    /// `per_frame`: set up the one-right-hand-side solve of the sparse method too.
+    fn new(g: &Geometry, per_frame: bool) -> Result<Self> {
         let (a, d) = g.operators();
         let groups = g.null_space_groups();
         let n = g.n_phase();
@@ -129,11 +174,16 @@ impl GroundedNormal {
             Side::Lower,
             SymmetricOrdering::Amd,
             CholeskySymbolicParams {
-                supernodal_flop_ratio_threshold: if simplicial {
-                    SupernodalThreshold::FORCE_SIMPLICIAL
+                supernodal_flop_ratio_threshold: if per_frame {
+                    SupernodalThreshold::FORCE_SUPERNODAL
                 } else {
                     SupernodalThreshold::AUTO
                 },
+                // Relaxed supernodes (faer's default) pad the factor with zeros to make
+                // bigger dense blocks, which pays for blocks of right-hand sides (the
+                // dense build) but not for one: 15-20 % more entries to read per frame,
+                // 5-20 % slower per-frame solves at N = 64..256 here.
+                supernodal_params: SymbolicSupernodalParams { relax: if per_frame { None } else { SymbolicSupernodalParams::default().relax } },
                 ..Default::default()
             },
         )
@@ -153,6 +203,19 @@ impl GroundedNormal {
                 Default::default(),
             )
             .map_err(|e| numerical("Cholesky of the grounded normal matrix", &e))?;
+        let frames = if per_frame && n_free > 0 {
+            let factor = SupernodalFactor::new(&symbolic, &values)
+                .ok_or_else(|| WfError::Numerical("expected a supernodal factor".into()))?;
+            // Factor column k is system unknown fwd[k] (faer: x_perm[k] = x[fwd[k]]).
+            let fwd = symbolic.perm().map(|p| p.arrays().0.to_vec()).unwrap_or_else(|| (0..n_free).collect());
+            let rows_by_point = d.transpose_times(&a);
+            let points: Vec<usize> = fwd.iter().map(|&k| order[k]).collect();
+            let rhs = PaddedRows::new(&points.iter().map(|&p| &rows_by_point[p][..]).collect::<Vec<_>>());
+            let null_space = g.null_space().permuted(&points);
+            Some(FrameSolve { factor, rhs, points, null_space })
+        } else {
+            None
+        };
         Ok(GroundedNormal {
             order,
             n_free,
@@ -161,6 +224,7 @@ impl GroundedNormal {
             d,
             symbolic,
             values,
+            frames,
         })
     }
 
@@ -183,28 +247,24 @@ impl GroundedNormal {
     }
 
     /// One frame: valid slopes `s` -> minimum-norm phase on the valid points `phase`.
-    fn solve_frame(&self, s: &[f64], phase: &mut [f64], ws: &mut SolverScratch) {
-        self.d.matvec(s, &mut ws.rows);
-        self.a.rmatvec(&ws.rows, &mut ws.rhs);
-        // rhs is indexed by phase point; the system wants system order.
-        for (dst, &pnt) in phase.iter_mut().zip(&self.order[..self.n_free]) {
-            *dst = ws.rhs[pnt];
-        }
-        self.solve_in_place(&mut phase[..self.n_free], 1, MemStack::new(&mut ws.stack));
-        ws.rhs[..self.n_free].copy_from_slice(&phase[..self.n_free]);
-        self.finish(&ws.rhs[..self.n_free], phase, &mut ws.means);
-    }
-
-    /// Phase on the valid points from the grounded solution `x` (system order): grounded
-    /// points get 0, then each null-space group loses its mean (the minimum-norm solution).
-    fn finish(&self, x: &[f64], phase: &mut [f64], means: &mut Vec<f64>) {
-        for (&p, &v) in self.order[..self.n_free].iter().zip(x) {
-            phase[p] = v;
+    /// `two_threads`: split the solve over two cores (worth it for one large frame).
+    fn solve_frame(&self, s: &[f64], phase: &mut [f64], ws: &mut SolverScratch, two_threads: bool) {
+        let Some(FrameSolve { factor, rhs, points, null_space }) = &self.frames else {
+            // Nothing free to solve for (every point grounded).
+            phase.fill(0.0);
+            return;
+        };
+        let x = &mut ws.x[..self.n_free];
+        let assemble = |rows: std::ops::Range<usize>, dst: &mut [f64]| rhs.matvec_rows(s, rows, dst);
+        factor.solve(&self.values, assemble, x, &mut ws.spare, &mut ws.rows, two_threads);
+        // Minimum norm: each group loses its mean (grounded points are 0 and count).
+        null_space.means(|k| x[k], &mut ws.means);
+        for (&p, (k, &v)) in points.iter().zip(x.iter().enumerate()) {
+            phase[p] = v - null_space.mean_of(&ws.means, k);
         }
         for &p in &self.order[self.n_free..] {
-            phase[p] = 0.0;
+            phase[p] = -self.null_space.mean_of(&ws.means, p);
         }
-        self.null_space.remove(phase, means);
     }
 }
 
@@ -219,10 +279,13 @@ struct Scratch {
 
 /// Per-thread scratch of the sparse per-frame solve.
 struct SolverScratch {
-    rows: Vec<f64>,
-    rhs: Vec<f64>,
+    /// The right-hand side, then the solution, in factor order.
+    x: Vec<f64>,
+    /// The second thread's copy of x in a split solve.
+    spare: Vec<f64>,
+    /// Each thread's gathered rows of one supernode.
+    rows: [Vec<f64>; 2],
     means: Vec<f64>,
-    stack: MemBuffer,
 }
 
 pub struct LeastSquares {
@@ -259,10 +322,7 @@ impl LeastSquares {
         if method == Method::Dense {
             check_dense_memory(g, memory_limit, "method='sparse' (same solution, no matrix) or wfrecon.Fourier")?;
         }
-        // Measured here (Hudgin, one frame): supernodal 1.25 ms vs simplicial 2.07 ms at
-        // N = 128, but 12.5 ms vs 7.3 ms at N = 256, where the factor leaves the caches.
-        let simplicial = method == Method::Sparse && g.n_phase() > 1 << 15;
-        let normal = GroundedNormal::new(g, simplicial)?;
+        let normal = GroundedNormal::new(g, method == Method::Sparse)?;
         let mut r = if method == Method::Dense { dense_reconstructor(g, &normal)? } else { Vec::new() };
         let r32 = if single && method == Method::Dense { std::mem::take(&mut r).into_iter().map(|v| v as f32).collect() } else { Vec::new() };
         Ok(LeastSquares {
@@ -291,6 +351,11 @@ impl LeastSquares {
     /// Entries of the sparse Cholesky factor.
     pub fn factor_nnz(&self) -> usize {
         self.normal.values.len()
+    }
+    /// Entries (work) of the two threads and of the sequential ancestors when one
+    /// frame's sparse solve is split over two threads.
+    pub fn split_work(&self) -> Option<[usize; 3]> {
+        self.normal.frames.as_ref().and_then(|f| f.factor.split_work())
     }
 
     /// R = pinv(A) D (n_phase x n_slopes); dense method only.
@@ -325,10 +390,10 @@ impl LeastSquares {
 
     fn with_solver_scratch<T>(&self, work: impl FnOnce(&mut SolverScratch) -> T) -> T {
         let make = || SolverScratch {
-            rows: vec![0.0; self.normal.a.nrows],
-            rhs: vec![0.0; self.geometry.n_phase()],
+            x: vec![0.0; self.normal.n_free],
+            spare: vec![0.0; self.normal.n_free],
+            rows: [Vec::new(), Vec::new()],
             means: Vec::new(),
-            stack: MemBuffer::new(self.normal.solve_scratch(1)),
         };
         self.solver_scratch.with(make, work)
     }
@@ -380,17 +445,23 @@ impl LeastSquares {
                 );
             }
             _ => {
-                // Frames are independent solves: split them over the rayon threads when
-                // each gets a few (a solve at N = 32 is ~50 µs).
-                let threads = if frames * n >= 1 << 13 { rayon::current_num_threads().min(frames) } else { 1 };
-                let per = frames.div_ceil(threads.max(1));
-                s.par_chunks(m * per).zip(p.par_chunks_mut(n * per)).for_each(|(sc, pc)| {
-                    self.with_solver_scratch(|ws| {
-                        for (scol, pcol) in sc.chunks_exact(m).zip(pc.chunks_exact_mut(n)) {
-                            self.normal.solve_frame(scol, pcol, ws);
-                        }
-                    })
-                });
+                // One frame is solved on the calling thread, its solve split over two
+                // threads when large; a stack is split into runs of frames, one run per
+                // thread, when each gets a few (a solve at N = 32 is ~40 µs).
+                if frames == 1 {
+                    let two_threads = n >= 1 << 12 && rayon::current_num_threads() > 1;
+                    self.with_solver_scratch(|ws| self.normal.solve_frame(s, p, ws, two_threads));
+                } else {
+                    let threads = if frames * n >= 1 << 13 { rayon::current_num_threads().min(frames) } else { 1 };
+                    let per = frames.div_ceil(threads);
+                    s.par_chunks(m * per).zip(p.par_chunks_mut(n * per)).for_each(|(sc, pc)| {
+                        self.with_solver_scratch(|ws| {
+                            for (scol, pcol) in sc.chunks_exact(m).zip(pc.chunks_exact_mut(n)) {
+                                self.normal.solve_frame(scol, pcol, ws, false);
+                            }
+                        })
+                    });
+                }
             }
         }
         for (f, col) in p.chunks_exact(n).enumerate() {
@@ -527,5 +598,68 @@ mod tests {
         let g = Geometry::new(Kind::Hudgin, 40, None, 1.0).unwrap();
         let err = LeastSquares::new(&g, Method::Dense, 1000).err().unwrap();
         assert!(matches!(err, WfError::MemoryLimit { needed, .. } if needed == dense_build_bytes(&g)));
+    }
+
+    /// The sparse per-frame solve at a size where it splits over two threads (full grid,
+    /// an annulus, two separate squares: a forest), run in a two-thread pool whatever
+    /// the machine: the result satisfies the normal equations Aᵀ(A φ − D s) = 0 and has no
+    /// null-space component, and a stack (frames over threads, no split) gives the same.
+    #[test]
+    fn split_sparse_solve_satisfies_the_normal_equations() {
+        let pool = rayon::ThreadPoolBuilder::new().num_threads(2).build().unwrap();
+        pool.install(check_split_solves);
+    }
+
+    fn check_split_solves() {
+        let n = 80;
+        let (r0, r1) = (6.0, 40.0);
+        let annulus: Vec<bool> = (0..n * n)
+            .map(|k| {
+                let (r, c) = ((k / n) as f64 - 39.5, (k % n) as f64 - 39.5);
+                (r0..=r1).contains(&(r * r + c * c).sqrt())
+            })
+            .collect();
+        let two_squares: Vec<bool> = (0..n * n).map(|k| (k % n) < 38 || (k % n) > 41).collect();
+        for kind in [Kind::Fried, Kind::Hudgin, Kind::Southwell] {
+            for mask in [None, Some(&annulus[..]), Some(&two_squares[..])] {
+                let g = Geometry::new(kind, n, mask, 1.0).unwrap();
+                let lsq = LeastSquares::new(&g, Method::Sparse, DEFAULT_MEMORY_LIMIT).unwrap();
+                assert!(g.n_phase() >= 1 << 12, "too small to split: {}", g.n_phase());
+                let work = lsq.split_work().expect("a split solve");
+                assert!(work[0].min(work[1]) * 4 > work.iter().sum::<usize>(), "{kind:?}: unbalanced split {work:?}");
+                let ((xr, xc), (yr, yc)) = g.slope_shapes();
+                let frames = 3;
+                let sx = Array3::from_shape_vec((frames, xr, xc), lcg(1, frames * xr * xc)).unwrap();
+                let sy = Array3::from_shape_vec((frames, yr, yc), lcg(2, frames * yr * yc)).unwrap();
+                let mut stack = Array3::zeros((frames, n, n));
+                lsq.reconstruct(sx.view(), sy.view(), stack.view_mut()).unwrap();
+                let (a, d) = g.operators();
+                let mut s = vec![0.0; g.n_slopes()];
+                let mut phase = vec![0.0; g.n_phase()];
+                for f in 0..frames {
+                    let mut one = Array3::zeros((1, n, n));
+                    let (sx1, sy1) = (sx.slice(ndarray::s![f..f + 1, .., ..]), sy.slice(ndarray::s![f..f + 1, .., ..]));
+                    lsq.reconstruct(sx1, sy1, one.view_mut()).unwrap();
+                    let diff = one.iter().zip(stack.slice(ndarray::s![f, .., ..])).map(|(x, y)| (x - y).abs()).fold(0.0, f64::max);
+                    assert!(diff < 1e-12, "{kind:?}: frame {f} alone differs from the stack by {diff}");
+                    g.gather_slopes(&sx1, &sy1, 0, &mut s).unwrap();
+                    for (v, &p) in phase.iter_mut().zip(g.phase_points()) {
+                        *v = one[[0, p / n, p % n]];
+                    }
+                    let (mut ds, mut ap) = (vec![0.0; a.nrows], vec![0.0; a.nrows]);
+                    d.matvec(&s, &mut ds);
+                    a.matvec(&phase, &mut ap);
+                    let (mut grad, mut rhs) = (vec![0.0; g.n_phase()], vec![0.0; g.n_phase()]);
+                    let resid: Vec<f64> = ap.iter().zip(&ds).map(|(x, y)| x - y).collect();
+                    a.rmatvec(&resid, &mut grad);
+                    a.rmatvec(&ds, &mut rhs);
+                    let norm = |v: &[f64]| v.iter().map(|x| x * x).sum::<f64>().sqrt();
+                    assert!(norm(&grad) < 1e-10 * norm(&rhs), "{kind:?}: |Aᵀ(Aφ − Ds)| / |AᵀDs| = {}", norm(&grad) / norm(&rhs));
+                    let mut means = Vec::new();
+                    g.null_space().means(|i| phase[i], &mut means);
+                    assert!(means.iter().all(|m| m.abs() < 1e-12), "{kind:?}: null-space means {means:?}");
+                }
+            }
+        }
     }
 }

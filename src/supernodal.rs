@@ -1,0 +1,464 @@
+//! The per-frame triangular solves of the sparse method: faer's supernodal Cholesky factor
+//! copied into a layout made for one right-hand side, with kernels written for it.
+//!
+//! Why by hand: faer's sparse solve is built for blocks of right-hand sides; with a single
+//! one it spends most of its time in per-supernode dispatch (a 2-D grid's factor has
+//! thousands of supernodes of one to a few columns). These loops read each factor entry
+//! once per pass and nothing else. And one frame can use two cores: the two largest
+//! independent subtrees of the elimination tree are solved at once (`Split`).
+
+use faer::sparse::linalg::cholesky::{SymbolicCholesky, SymbolicCholeskyRaw};
+use std::ops::Range;
+
+/// The structure of L (L Lᵀ = P M Pᵀ) in supernodal form; the values stay in faer's own
+/// array (shared with the dense build's solves, not copied). Supernode s holds `width`
+/// consecutive columns from `col`; below its diagonal block it has `rows` rows, listed in
+/// `pattern` from `pat`; its values are the (width + rows) x width column-major block at
+/// `val`, the diagonal block on top.
+pub struct SupernodalFactor {
+    n: usize,
+    nodes: Vec<Node>,
+    pattern: Vec<u32>,
+    /// 1 / L[j, j], so that the solves multiply instead of divide.
+    inv_diag: Vec<f64>,
+    split: Option<Split>,
+    /// The largest width + rows: the length of the per-thread scratch.
+    max_ld: usize,
+}
+
+/// Where supernode s lives: one small record read per visit.
+#[derive(Clone, Copy, Debug)]
+struct Node {
+    val: usize,
+    col: u32,
+    width: u32,
+    pat: u32,
+    rows: u32,
+}
+
+impl Node {
+    fn ld(self) -> usize {
+        (self.width + self.rows) as usize
+    }
+    fn entries(self) -> usize {
+        self.ld() * self.width as usize
+    }
+    fn cols(self) -> Range<usize> {
+        self.col as usize..(self.col + self.width) as usize
+    }
+}
+
+/// Two groups of supernodes whose elimination subtrees are independent (neither updates
+/// the other), and their ancestors (`top`). Each is a list of runs of consecutive
+/// supernodes, with the matching column ranges.
+#[derive(Clone, Debug)]
+struct Split {
+    runs: [Vec<Range<usize>>; 3],
+    cols: [Vec<Range<usize>>; 3],
+}
+
+const TOP: usize = 2;
+
+impl SupernodalFactor {
+    /// None when faer chose a simplicial factor, or the factor is too large for 32-bit
+    /// row indices (far beyond any memory limit).
+    pub fn new(symbolic: &SymbolicCholesky<usize>, values: &[f64]) -> Option<Self> {
+        let SymbolicCholeskyRaw::Supernodal(sn) = symbolic.raw() else { return None };
+        let (n, ns) = (sn.nrows(), sn.n_supernodes());
+        if n > u32::MAX as usize || sn.row_idx().len() > u32::MAX as usize {
+            return None;
+        }
+        let (begin, row_ptr, val) = (sn.supernode_begin(), sn.col_ptr_for_row_idx(), sn.col_ptr_for_val());
+        let end = |s: usize| if s + 1 < ns { begin[s + 1] } else { n };
+        // faer's pattern of s is row_idx[row_ptr[s]..][..rows] (row_ptr[s + 1] may leave a gap).
+        let rows_of = |s: usize| (val[s + 1] - val[s]) / (end(s) - begin[s]) - (end(s) - begin[s]);
+        let mut pattern = Vec::with_capacity(sn.row_idx().len());
+        let nodes: Vec<Node> = (0..ns)
+            .map(|s| {
+                let pat = pattern.len() as u32;
+                pattern.extend(sn.row_idx()[row_ptr[s]..][..rows_of(s)].iter().map(|&i| i as u32));
+                Node { val: val[s], col: begin[s] as u32, width: (end(s) - begin[s]) as u32, pat, rows: rows_of(s) as u32 }
+            })
+            .collect();
+        let mut inv_diag = vec![0.0; n];
+        for node in &nodes {
+            for (j, c) in node.cols().enumerate() {
+                inv_diag[c] = 1.0 / values[node.val + j * node.ld() + j];
+            }
+        }
+        let max_ld = nodes.iter().map(|nd| nd.ld()).max().unwrap_or(0);
+        let mut f = SupernodalFactor { n, nodes, pattern, inv_diag, split: None, max_ld };
+        f.split = f.find_split();
+        Some(f)
+    }
+
+    fn n_supernodes(&self) -> usize {
+        self.nodes.len()
+    }
+
+    fn rows(&self, node: Node) -> &[u32] {
+        &self.pattern[node.pat as usize..][..node.rows as usize]
+    }
+
+    /// A two-way split of the elimination tree. From the top, subtrees are cut off into
+    /// a frontier; the frontier is dealt to two threads largest first, and the largest
+    /// subtree is opened up (it joins the sequential ancestors, its children the frontier)
+    /// while that lowers the estimated time, max(thread) + ancestors, counted in entries.
+    fn find_split(&self) -> Option<Split> {
+        let ns = self.n_supernodes();
+        let mut col_owner = vec![0usize; self.n];
+        for (s, node) in self.nodes.iter().enumerate() {
+            col_owner[node.cols()].fill(s);
+        }
+        let mut children: Vec<Vec<usize>> = vec![Vec::new(); ns];
+        let mut frontier = Vec::new();
+        let mut cost: Vec<usize> = self.nodes.iter().map(|nd| nd.entries()).collect();
+        for s in 0..ns {
+            // Parent = the supernode of the first row below the diagonal block (> s).
+            match self.rows(self.nodes[s]).iter().min() {
+                Some(&i) => {
+                    let p = col_owner[i as usize];
+                    children[p].push(s);
+                    cost[p] += cost[s];
+                }
+                None => frontier.push(s),
+            }
+        }
+        let total: usize = self.nodes.iter().map(|nd| nd.entries()).sum();
+        let (mut top, mut top_cost) = (Vec::new(), 0);
+        let mut best: Option<(usize, Vec<usize>, Vec<usize>, Vec<u8>)> = None;
+        for _ in 0..256 {
+            frontier.sort_unstable_by_key(|&s| std::cmp::Reverse(cost[s]));
+            if frontier.len() >= 2 {
+                let mut bins = [0usize; 2];
+                let side: Vec<u8> = frontier
+                    .iter()
+                    .map(|&s| {
+                        let k = (bins[1] < bins[0]) as usize;
+                        bins[k] += cost[s];
+                        k as u8
+                    })
+                    .collect();
+                let t = bins[0].max(bins[1]) + top_cost;
+                if best.as_ref().is_none_or(|b| t < b.0) {
+                    best = Some((t, top.clone(), frontier.clone(), side));
+                }
+            }
+            let Some(&largest) = frontier.first() else { break };
+            if children[largest].is_empty() {
+                break;
+            }
+            frontier.swap_remove(0);
+            top.push(largest);
+            top_cost += self.nodes[largest].entries();
+            frontier.extend_from_slice(&children[largest]);
+        }
+        // Worth two threads only if it cuts the time by a fifth.
+        let (t, _, frontier, side) = best?;
+        if t * 5 > total * 4 {
+            return None;
+        }
+        let mut group = vec![TOP as u8; ns];
+        let mut stack: Vec<(usize, u8)> = frontier.iter().copied().zip(side).collect();
+        while let Some((s, k)) = stack.pop() {
+            group[s] = k;
+            stack.extend(children[s].iter().map(|&c| (c, k)));
+        }
+        let mut runs: [Vec<Range<usize>>; 3] = Default::default();
+        let mut start = 0;
+        for s in 1..=ns {
+            if s == ns || group[s] != group[start] {
+                runs[group[start] as usize].push(start..s);
+                start = s;
+            }
+        }
+        let col = |s: usize| self.nodes.get(s).map_or(self.n, |nd| nd.col as usize);
+        let cols = runs.clone().map(|r| r.into_iter().map(|r| col(r.start)..col(r.end)).collect());
+        Some(Split { runs, cols })
+    }
+
+    /// Forward substitution L y = x over the supernodes of `runs`, in place. `g` holds one
+    /// supernode's rows contiguously: [its own w columns, then its r pattern rows].
+    fn forward(&self, values: &[f64], x: &mut [f64], runs: &[Range<usize>], g: &mut [f64]) {
+        for s in runs.iter().flat_map(|r| r.clone()) {
+            let node = self.nodes[s];
+            let (c, w) = (node.col as usize, node.width as usize);
+            let rows = self.rows(node);
+            let l = &values[node.val..node.val + node.entries()];
+            match w {
+                1 => forward_narrow::<1>(l, rows, &self.inv_diag[c..c + 1], x, c),
+                2 => forward_narrow::<2>(l, rows, &self.inv_diag[c..c + 2], x, c),
+                3 => forward_narrow::<3>(l, rows, &self.inv_diag[c..c + 3], x, c),
+                4 => forward_narrow::<4>(l, rows, &self.inv_diag[c..c + 4], x, c),
+                _ => self.forward_wide(l, rows, c, w, x, g),
+            }
+        }
+    }
+
+    /// One supernode wider than four columns, through the contiguous scratch `g`.
+    fn forward_wide(&self, l: &[f64], rows: &[u32], c: usize, w: usize, x: &mut [f64], g: &mut [f64]) {
+        let ld = w + rows.len();
+        {
+            let (head, tail) = x.split_at_mut(c + w);
+            let off = c + w;
+            let xs = &mut head[c..];
+            let g = &mut g[..ld];
+            g[..w].copy_from_slice(xs);
+            g[w..].fill(0.0);
+            let inv = &self.inv_diag[c..c + w];
+            let mut j = 0;
+            // Four columns at a time: their 4 x 4 triangle first, then one fused update of
+            // the rows below (one load and store of g per four factor entries).
+            while j + 4 <= w {
+                let cols = [0, 1, 2, 3].map(|k| &l[(j + k) * ld..(j + k + 1) * ld]);
+                let v0 = g[j] * inv[j];
+                let v1 = (g[j + 1] - cols[0][j + 1] * v0) * inv[j + 1];
+                let v2 = (g[j + 2] - cols[0][j + 2] * v0 - cols[1][j + 2] * v1) * inv[j + 2];
+                let v3 = (g[j + 3] - cols[0][j + 3] * v0 - cols[1][j + 3] * v1 - cols[2][j + 3] * v2) * inv[j + 3];
+                g[j..j + 4].copy_from_slice(&[v0, v1, v2, v3]);
+                let below = j + 4;
+                for ((((gt, &a0), &a1), &a2), &a3) in g[below..]
+                    .iter_mut()
+                    .zip(&cols[0][below..])
+                    .zip(&cols[1][below..])
+                    .zip(&cols[2][below..])
+                    .zip(&cols[3][below..])
+                {
+                    *gt -= (a0 * v0 + a1 * v1) + (a2 * v2 + a3 * v3);
+                }
+                j += 4;
+            }
+            while j < w {
+                let col = &l[j * ld..(j + 1) * ld];
+                let v = g[j] * inv[j];
+                g[j] = v;
+                for (gt, &a) in g[j + 1..].iter_mut().zip(&col[j + 1..]) {
+                    *gt -= a * v;
+                }
+                j += 1;
+            }
+            xs.copy_from_slice(&g[..w]);
+            for (&i, &t) in rows.iter().zip(&g[w..]) {
+                tail[i as usize - off] += t;
+            }
+        }
+    }
+
+    /// Back substitution Lᵀ z = y over the supernodes of `runs` (visited in reverse), in place.
+    fn backward(&self, values: &[f64], x: &mut [f64], runs: &[Range<usize>], g: &mut [f64]) {
+        for s in runs.iter().rev().flat_map(|r| r.clone().rev()) {
+            let node = self.nodes[s];
+            let (c, w) = (node.col as usize, node.width as usize);
+            let rows = self.rows(node);
+            let l = &values[node.val..node.val + node.entries()];
+            match w {
+                1 => backward_narrow::<1>(l, rows, &self.inv_diag[c..c + 1], x, c),
+                2 => backward_narrow::<2>(l, rows, &self.inv_diag[c..c + 2], x, c),
+                3 => backward_narrow::<3>(l, rows, &self.inv_diag[c..c + 3], x, c),
+                4 => backward_narrow::<4>(l, rows, &self.inv_diag[c..c + 4], x, c),
+                _ => self.backward_wide(l, rows, c, w, x, g),
+            }
+        }
+    }
+
+    /// One supernode wider than four columns, through the contiguous scratch `g`.
+    fn backward_wide(&self, l: &[f64], rows: &[u32], c: usize, w: usize, x: &mut [f64], g: &mut [f64]) {
+        let ld = w + rows.len();
+        {
+            let (head, tail) = x.split_at_mut(c + w);
+            let off = c + w;
+            let xs = &mut head[c..];
+            let g = &mut g[..ld];
+            g[..w].copy_from_slice(xs);
+            for (gt, &i) in g[w..].iter_mut().zip(rows) {
+                *gt = tail[i as usize - off];
+            }
+            let inv = &self.inv_diag[c..c + w];
+            let mut j = w;
+            // Four columns at a time: their dot products with the already solved rows
+            // below share the loads of g, then the 4 x 4 triangle.
+            while j >= 4 {
+                j -= 4;
+                let cols = [0, 1, 2, 3].map(|k| &l[(j + k) * ld..(j + k + 1) * ld]);
+                let below = j + 4;
+                let [d0, d1, d2, d3] = dot4(cols.map(|col| &col[below..]), &g[below..]);
+                let v3 = (g[j + 3] - d3) * inv[j + 3];
+                let v2 = (g[j + 2] - d2 - cols[2][j + 3] * v3) * inv[j + 2];
+                let v1 = (g[j + 1] - d1 - cols[1][j + 2] * v2 - cols[1][j + 3] * v3) * inv[j + 1];
+                let v0 = (g[j] - d0 - cols[0][j + 1] * v1 - cols[0][j + 2] * v2 - cols[0][j + 3] * v3) * inv[j];
+                g[j..j + 4].copy_from_slice(&[v0, v1, v2, v3]);
+            }
+            while j > 0 {
+                j -= 1;
+                let col = &l[j * ld..(j + 1) * ld];
+                g[j] = (g[j] - dot(&col[j + 1..], &g[j + 1..])) * inv[j];
+            }
+            xs.copy_from_slice(&g[..w]);
+        }
+    }
+
+    /// x := (L Lᵀ)⁻¹ b, x in factor order, `values` the factor's; `rhs(rows, dst)` writes
+    /// b[rows] into dst (so that each thread of a split solve assembles its own part).
+    /// `spare` (length n) is the second thread's copy of x when the solve is split; `rows`
+    /// the two threads' scratch (resized here once: the loops never change a length,
+    /// because the two Vec headers share a cache line, and writing it from both threads
+    /// made the split solve no faster than one thread).
+    pub fn solve(
+        &self,
+        values: &[f64],
+        rhs: impl Fn(std::ops::Range<usize>, &mut [f64]) + Sync,
+        x: &mut [f64],
+        spare: &mut [f64],
+        rows: &mut [Vec<f64>; 2],
+        parallel: bool,
+    ) {
+        let (n, ns) = (self.n, self.n_supernodes());
+        for r in rows.iter_mut() {
+            r.resize(self.max_ld, 0.0);
+        }
+        let [t0, t1] = rows.each_mut().map(|r| &mut r[..]);
+        match &self.split {
+            Some(Split { runs, cols }) if parallel => {
+                // The second group works on `spare`: its own columns plus a private copy
+                // of the ancestors' columns, which receive both groups' updates.
+                both(
+                    || {
+                        for c in cols[0].iter().chain(&cols[TOP]) {
+                            rhs(c.clone(), &mut x[c.clone()]);
+                        }
+                        self.forward(values, x, &runs[0], t0)
+                    },
+                    || {
+                        for c in &cols[1] {
+                            rhs(c.clone(), &mut spare[c.clone()]);
+                        }
+                        for c in &cols[TOP] {
+                            spare[c.clone()].fill(0.0);
+                        }
+                        self.forward(values, spare, &runs[1], t1)
+                    },
+                );
+                for c in &cols[TOP] {
+                    for (xi, si) in x[c.clone()].iter_mut().zip(&spare[c.clone()]) {
+                        *xi += si;
+                    }
+                }
+                self.forward(values, x, &runs[TOP], t0);
+                self.backward(values, x, &runs[TOP], t0);
+                for c in &cols[TOP] {
+                    spare[c.clone()].copy_from_slice(&x[c.clone()]);
+                }
+                both(|| self.backward(values, x, &runs[0], t0), || self.backward(values, spare, &runs[1], t1));
+                for c in &cols[1] {
+                    x[c.clone()].copy_from_slice(&spare[c.clone()]);
+                }
+            }
+            _ => {
+                let all = [0..ns];
+                rhs(0..n, x);
+                self.forward(values, x, &all, t0);
+                self.backward(values, x, &all, t0);
+            }
+        }
+    }
+
+    /// The work (entries) of the two threads and of the sequential ancestors, for tests
+    /// and tuning; None if the solve does not split.
+    pub fn split_work(&self) -> Option<[usize; 3]> {
+        let work = |runs: &Vec<Range<usize>>| runs.iter().flat_map(|r| r.clone()).map(|s| self.nodes[s].entries()).sum();
+        self.split.as_ref().map(|sp| [work(&sp.runs[0]), work(&sp.runs[1]), work(&sp.runs[TOP])])
+    }
+}
+/// Forward substitution for a supernode of W columns starting at column c: solve its
+/// W x W triangle in registers, then subtract its rows' updates straight from x.
+#[inline(always)]
+fn forward_narrow<const W: usize>(l: &[f64], rows: &[u32], inv: &[f64], x: &mut [f64], c: usize) {
+    let ld = W + rows.len();
+    let mut v = [0.0; W];
+    for j in 0..W {
+        let mut t = x[c + j];
+        for k in 0..j {
+            t -= l[k * ld + j] * v[k];
+        }
+        v[j] = t * inv[j];
+    }
+    x[c..c + W].copy_from_slice(&v);
+    let cols: [&[f64]; W] = std::array::from_fn(|k| &l[k * ld + W..(k + 1) * ld]);
+    for (t, &i) in rows.iter().enumerate() {
+        let mut acc = 0.0;
+        for k in 0..W {
+            acc += cols[k][t] * v[k];
+        }
+        x[i as usize] -= acc;
+    }
+}
+
+/// Back substitution for a supernode of W columns: gather its rows' dot products, then
+/// solve the transposed W x W triangle.
+#[inline(always)]
+fn backward_narrow<const W: usize>(l: &[f64], rows: &[u32], inv: &[f64], x: &mut [f64], c: usize) {
+    let ld = W + rows.len();
+    let cols: [&[f64]; W] = std::array::from_fn(|k| &l[k * ld + W..(k + 1) * ld]);
+    let mut acc = [0.0; W];
+    for (t, &i) in rows.iter().enumerate() {
+        let xi = x[i as usize];
+        for k in 0..W {
+            acc[k] += cols[k][t] * xi;
+        }
+    }
+    let mut v = [0.0; W];
+    for j in (0..W).rev() {
+        let mut t = x[c + j] - acc[j];
+        for k in j + 1..W {
+            t -= l[j * ld + k] * v[k];
+        }
+        v[j] = t * inv[j];
+    }
+    x[c..c + W].copy_from_slice(&v);
+}
+
+/// Runs `first` on this thread and `second` on a rayon worker, and returns when both are
+/// done. Unlike rayon::join called from outside the pool (Python's thread), this wakes one
+/// worker, not two, and keeps the caller busy.
+fn both(first: impl FnOnce() + Send, second: impl FnOnce() + Send) {
+    rayon::in_place_scope(|scope| {
+        scope.spawn(|_| second());
+        first();
+    });
+}
+
+/// Four dot products against one shared vector.
+fn dot4(cols: [&[f64]; 4], g: &[f64]) -> [f64; 4] {
+    let mut acc = [[0.0; 2]; 4];
+    let len = g.len();
+    let pairs = len / 2;
+    for p in 0..pairs {
+        let (g0, g1) = (g[2 * p], g[2 * p + 1]);
+        for k in 0..4 {
+            acc[k][0] += cols[k][2 * p] * g0;
+            acc[k][1] += cols[k][2 * p + 1] * g1;
+        }
+    }
+    let mut out = acc.map(|a| a[0] + a[1]);
+    if len % 2 == 1 {
+        for k in 0..4 {
+            out[k] += cols[k][len - 1] * g[len - 1];
+        }
+    }
+    out
+}
+
+/// A dot product with four accumulators (a single one serializes on the add latency).
+fn dot(a: &[f64], b: &[f64]) -> f64 {
+    let mut acc = [0.0; 4];
+    let (ca, cb) = (a.chunks_exact(4), b.chunks_exact(4));
+    let (ra, rb) = (ca.remainder(), cb.remainder());
+    for (x, y) in ca.zip(cb) {
+        for k in 0..4 {
+            acc[k] += x[k] * y[k];
+        }
+    }
+    let tail: f64 = ra.iter().zip(rb).map(|(x, y)| x * y).sum();
+    (acc[0] + acc[1]) + (acc[2] + acc[3]) + tail
+}
+
