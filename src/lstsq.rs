@@ -27,7 +27,7 @@ use faer::sparse::linalg::cholesky::{
 use faer::sparse::linalg::{SupernodalThreshold, SymbolicSupernodalParams};
 use faer::sparse::{SparseColMat, Triplet};
 use faer::{Accum, Conj, MatMut, MatRef, Par, Side};
-use ndarray::{ArrayView3, ArrayViewMut3};
+use ndarray::{ArrayView3, ArrayViewMut3, Axis};
 use rayon::prelude::*;
 use std::str::FromStr;
 use std::sync::Mutex;
@@ -98,8 +98,8 @@ struct GroundedNormal {
 
 struct FrameSolve {
     factor: SupernodalFactor,
-    /// A_gᵀ D, row k for factor column k.
-    rhs: PaddedRows,
+    /// A_gᵀ D, row k for factor column k, read straight from the slope frames.
+    rhs: SlopeRows,
     /// Factor column k is phase point `points[k]`.
     points: Vec<usize>,
     /// The null-space groups in factor order (grounded points, which are 0, left out).
@@ -115,12 +115,15 @@ struct PaddedRows {
 }
 
 impl PaddedRows {
-    fn new(rows: &[&[(usize, f64)]]) -> Self {
-        let width = rows.iter().map(|r| r.len()).max().unwrap_or(0).max(1);
+    /// Padding repeats a column of the row, or else `valid` (a column the caller's data is
+    /// finite at), with weight 0: so a NaN shows only where it is read for real.
+    fn new(rows: &[&[(usize, f64)]], valid: usize) -> Self {
+        let width = rows.iter().map(|r| r.len()).max().unwrap_or(0);
         let (mut indices, mut data) = (Vec::with_capacity(width * rows.len()), Vec::with_capacity(width * rows.len()));
         for row in rows {
+            let pad = (row.first().map_or(valid, |e| e.0), 0.0);
             for k in 0..width {
-                let (j, v) = row.get(k).copied().unwrap_or((0, 0.0));
+                let (j, v) = row.get(k).copied().unwrap_or(pad);
                 indices.push(j as u32);
                 data.push(v);
             }
@@ -128,13 +131,50 @@ impl PaddedRows {
         PaddedRows { width, indices, data }
     }
 
-    /// y = (self @ x)[rows]
-    fn matvec_rows(&self, x: &[f64], rows: std::ops::Range<usize>, y: &mut [f64]) {
+    /// y = (self @ x)[rows], or y += that with `add`.
+    fn matvec_rows(&self, x: &[f64], rows: std::ops::Range<usize>, y: &mut [f64], add: bool) {
+        if self.width == 0 {
+            if !add {
+                y.fill(0.0);
+            }
+            return;
+        }
         let span = rows.start * self.width..rows.end * self.width;
         let entries = self.indices[span.clone()].chunks_exact(self.width).zip(self.data[span].chunks_exact(self.width));
         for (yi, (idx, val)) in y.iter_mut().zip(entries) {
-            *yi = idx.iter().zip(val).map(|(&j, v)| v * x[j as usize]).sum();
+            let v: f64 = idx.iter().zip(val).map(|(&j, v)| v * x[j as usize]).sum();
+            *yi = if add { *yi + v } else { v };
         }
+    }
+}
+
+/// A_gᵀ D split by the slope array each column comes from, with columns addressed by
+/// flat position in the (contiguous) sx and sy frames: the per-frame right-hand side is
+/// assembled from the caller's arrays without gathering the valid slopes first.
+struct SlopeRows {
+    x: PaddedRows,
+    y: PaddedRows,
+}
+
+impl SlopeRows {
+    fn new(g: &Geometry, rows: &[&[(usize, f64)]]) -> Self {
+        let nx = g.sx_points().len();
+        let part = |keep: &dyn Fn(usize) -> Option<usize>| -> Vec<Vec<(usize, f64)>> {
+            rows.iter().map(|row| row.iter().filter_map(|&(j, v)| keep(j).map(|flat| (flat, v))).collect()).collect()
+        };
+        let x = part(&|j| (j < nx).then(|| g.sx_points()[j]));
+        let y = part(&|j| (j >= nx).then(|| g.sy_points()[j - nx]));
+        fn refs(p: &[Vec<(usize, f64)>]) -> Vec<&[(usize, f64)]> {
+            p.iter().map(|r| &r[..]).collect()
+        }
+        let (vx, vy) = (g.sx_points().first().copied().unwrap_or(0), g.sy_points().first().copied().unwrap_or(0));
+        SlopeRows { x: PaddedRows::new(&refs(&x), vx), y: PaddedRows::new(&refs(&y), vy) }
+    }
+
+    /// dst = (A_gᵀ D s)[rows] for the frames `sx`, `sy` (flat, row-major).
+    fn rows(&self, sx: &[f64], sy: &[f64], rows: std::ops::Range<usize>, dst: &mut [f64]) {
+        self.x.matvec_rows(sx, rows.clone(), dst, false);
+        self.y.matvec_rows(sy, rows, dst, true);
     }
 }
 
@@ -210,7 +250,7 @@ impl GroundedNormal {
             let fwd = symbolic.perm().map(|p| p.arrays().0.to_vec()).unwrap_or_else(|| (0..n_free).collect());
             let rows_by_point = d.transpose_times(&a);
             let points: Vec<usize> = fwd.iter().map(|&k| order[k]).collect();
-            let rhs = PaddedRows::new(&points.iter().map(|&p| &rows_by_point[p][..]).collect::<Vec<_>>());
+            let rhs = SlopeRows::new(g, &points.iter().map(|&p| &rows_by_point[p][..]).collect::<Vec<_>>());
             let null_space = g.null_space().permuted(&points);
             Some(FrameSolve { factor, rhs, points, null_space })
         } else {
@@ -246,25 +286,31 @@ impl GroundedNormal {
         );
     }
 
-    /// One frame: valid slopes `s` -> minimum-norm phase on the valid points `phase`.
-    /// `two_threads`: split the solve over two cores (worth it for one large frame).
-    fn solve_frame(&self, s: &[f64], phase: &mut [f64], ws: &mut SolverScratch, two_threads: bool) {
+    /// One frame: slope frames `sx`, `sy` (flat, row-major, all points) -> minimum-norm
+    /// phase on the valid points `phase`. `two_threads`: split the solve over two cores
+    /// (worth it for one large frame). False if the result is not finite, which is how a
+    /// NaN or infinite valid slope shows (every slope reaches some group's mean).
+    fn solve_frame(&self, sx: &[f64], sy: &[f64], phase: &mut [f64], ws: &mut SolverScratch, two_threads: bool) -> bool {
         let Some(FrameSolve { factor, rhs, points, null_space }) = &self.frames else {
             // Nothing free to solve for (every point grounded).
             phase.fill(0.0);
-            return;
+            return true;
         };
         let x = &mut ws.x[..self.n_free];
-        let assemble = |rows: std::ops::Range<usize>, dst: &mut [f64]| rhs.matvec_rows(s, rows, dst);
+        let assemble = |rows: std::ops::Range<usize>, dst: &mut [f64]| rhs.rows(sx, sy, rows, dst);
         factor.solve(&self.values, assemble, x, &mut ws.spare, &mut ws.rows, two_threads);
         // Minimum norm: each group loses its mean (grounded points are 0 and count).
         null_space.means(|k| x[k], &mut ws.means);
+        if !ws.means.iter().all(|m| m.is_finite()) {
+            return false;
+        }
         for (&p, (k, &v)) in points.iter().zip(x.iter().enumerate()) {
             phase[p] = v - null_space.mean_of(&ws.means, k);
         }
         for &p in &self.order[self.n_free..] {
             phase[p] = -self.null_space.mean_of(&ws.means, p);
         }
+        true
     }
 }
 
@@ -408,10 +454,12 @@ impl LeastSquares {
         let scratch = &mut *guard;
         grow(&mut scratch.slopes, m * frames);
         grow(&mut scratch.phase, n * frames);
-        let s = &mut scratch.slopes[..m * frames];
-        for (f, col) in s.chunks_exact_mut(m).enumerate() {
-            g.gather_slopes(&sx, &sy, f, col)?;
+        if self.method == Method::Dense {
+            for (f, col) in scratch.slopes[..m * frames].chunks_exact_mut(m).enumerate() {
+                g.gather_slopes(&sx, &sy, f, col)?;
+            }
         }
+        let s = &scratch.slopes[..m * frames];
         let p = &mut scratch.phase[..n * frames];
         match self.method {
             Method::Dense if !self.r32.is_empty() => {
@@ -448,19 +496,32 @@ impl LeastSquares {
                 // One frame is solved on the calling thread, its solve split over two
                 // threads when large; a stack is split into runs of frames, one run per
                 // thread, when each gets a few (a solve at N = 32 is ~40 µs).
+                let solve = |f: usize, pcol: &mut [f64], ws: &mut SolverScratch, two_threads: bool| -> Result<()> {
+                    let (fx, fy) = (sx.index_axis(Axis(0), f), sy.index_axis(Axis(0), f));
+                    // Borrowed when contiguous row-major (the usual case), else copied once.
+                    let (fx, fy) = (fx.as_standard_layout(), fy.as_standard_layout());
+                    let (fx, fy) = (fx.as_slice().expect("standard layout"), fy.as_slice().expect("standard layout"));
+                    if self.normal.solve_frame(fx, fy, pcol, ws, two_threads) {
+                        return Ok(());
+                    }
+                    // Not finite: name the bad input (or, if the input is fine, say so).
+                    g.gather_slopes(&sx, &sy, f, &mut vec![0.0; m])?;
+                    Err(WfError::Numerical("the least-squares solution is not finite (slopes too large?)".into()))
+                };
                 if frames == 1 {
                     let two_threads = n >= 1 << 12 && rayon::current_num_threads() > 1;
-                    self.with_solver_scratch(|ws| self.normal.solve_frame(s, p, ws, two_threads));
+                    self.with_solver_scratch(|ws| solve(0, p, ws, two_threads))?;
                 } else {
                     let threads = if frames * n >= 1 << 13 { rayon::current_num_threads().min(frames) } else { 1 };
                     let per = frames.div_ceil(threads);
-                    s.par_chunks(m * per).zip(p.par_chunks_mut(n * per)).for_each(|(sc, pc)| {
+                    p.par_chunks_mut(n * per).enumerate().try_for_each(|(chunk, pc)| {
                         self.with_solver_scratch(|ws| {
-                            for (scol, pcol) in sc.chunks_exact(m).zip(pc.chunks_exact_mut(n)) {
-                                self.normal.solve_frame(scol, pcol, ws, false);
+                            for (i, pcol) in pc.chunks_exact_mut(n).enumerate() {
+                                solve(chunk * per + i, pcol, ws, false)?;
                             }
+                            Ok(())
                         })
-                    });
+                    })?;
                 }
             }
         }

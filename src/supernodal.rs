@@ -373,7 +373,8 @@ impl SupernodalFactor {
 /// W x W triangle in registers, then subtract its rows' updates straight from x.
 #[inline(always)]
 fn forward_narrow<const W: usize>(l: &[f64], rows: &[u32], inv: &[f64], x: &mut [f64], c: usize) {
-    let ld = W + rows.len();
+    let r = rows.len();
+    let ld = W + r;
     let mut v = [0.0; W];
     for j in 0..W {
         let mut t = x[c + j];
@@ -383,13 +384,19 @@ fn forward_narrow<const W: usize>(l: &[f64], rows: &[u32], inv: &[f64], x: &mut 
         v[j] = t * inv[j];
     }
     x[c..c + W].copy_from_slice(&v);
-    let cols: [&[f64]; W] = std::array::from_fn(|k| &l[k * ld + W..(k + 1) * ld]);
-    for (t, &i) in rows.iter().enumerate() {
+    if W == 1 {
+        for (&i, &a) in rows.iter().zip(&l[1..]) {
+            x[i as usize] -= a * v[0];
+        }
+        return;
+    }
+    let cols: [&[f64]; W] = std::array::from_fn(|k| &l[k * ld + W..][..r]);
+    for t in 0..r {
         let mut acc = 0.0;
         for k in 0..W {
             acc += cols[k][t] * v[k];
         }
-        x[i as usize] -= acc;
+        x[rows[t] as usize] -= acc;
     }
 }
 
@@ -397,13 +404,20 @@ fn forward_narrow<const W: usize>(l: &[f64], rows: &[u32], inv: &[f64], x: &mut 
 /// solve the transposed W x W triangle.
 #[inline(always)]
 fn backward_narrow<const W: usize>(l: &[f64], rows: &[u32], inv: &[f64], x: &mut [f64], c: usize) {
-    let ld = W + rows.len();
-    let cols: [&[f64]; W] = std::array::from_fn(|k| &l[k * ld + W..(k + 1) * ld]);
+    let r = rows.len();
+    let ld = W + r;
     let mut acc = [0.0; W];
-    for (t, &i) in rows.iter().enumerate() {
-        let xi = x[i as usize];
-        for k in 0..W {
-            acc[k] += cols[k][t] * xi;
+    if W == 1 {
+        for (&i, &a) in rows.iter().zip(&l[1..]) {
+            acc[0] += a * x[i as usize];
+        }
+    } else {
+        let cols: [&[f64]; W] = std::array::from_fn(|k| &l[k * ld + W..][..r]);
+        for t in 0..r {
+            let xi = x[rows[t] as usize];
+            for k in 0..W {
+                acc[k] += cols[k][t] * xi;
+            }
         }
     }
     let mut v = [0.0; W];

@@ -69,3 +69,26 @@ CASES = [
 def test_bad_input(desc, call, exc, pattern):
     with pytest.raises(exc, match=pattern):
         call()
+
+
+@pytest.mark.parametrize("mask", [None, "circle"])
+def test_sparse_method_names_non_finite_slopes(mask):
+    """The sparse method reads the slope arrays directly and notices a NaN or inf from the
+    result; the message must still name the array and the count, and `out` stays untouched."""
+    n = 12
+    g = wfr.Geometry("southwell", n, mask=None if mask is None else wfr.circular_mask(n))
+    lsq = wfr.LeastSquares(g, method="sparse")
+    mx, my = g.slope_masks()
+    rng = np.random.default_rng(5)
+    sx, sy = rng.normal(size=(3,) + mx.shape), rng.normal(size=(3,) + my.shape)
+    bad_x = sx.copy()
+    first, last = np.argwhere(mx)[[0, -1]]
+    bad_x[2][tuple(first)] = bad_x[2][tuple(last)] = np.nan
+    out = np.full((3, n, n), 7.0)
+    with pytest.raises(ValueError, match=r"sx \(inside the mask\): expected finite values, got 2 NaN"):
+        lsq.reconstruct(bad_x, sy, out=out)
+    bad_y = np.asfortranarray(sy[0].copy())
+    bad_y[tuple(np.argwhere(my)[3])] = -np.inf
+    with pytest.raises(ValueError, match=r"sy \(inside the mask\): expected finite values, got 1"):
+        lsq.reconstruct(sx[0], bad_y, out=out[0])
+    assert (out == 7.0).all()
