@@ -100,8 +100,9 @@ struct FrameSolve {
     factor: SupernodalFactor,
     /// A_gᵀ D, row k for factor column k, read straight from the slope frames.
     rhs: SlopeRows,
-    /// Factor column k is phase point `points[k]`.
-    points: Vec<usize>,
+    /// Phase point i is factor column `column_of[i]`; grounded points point past the end,
+    /// at a 0 kept there.
+    column_of: Vec<u32>,
     /// The null-space groups in factor order (grounded points, which are 0, left out).
     null_space: NullSpace,
 }
@@ -252,7 +253,11 @@ impl GroundedNormal {
             let points: Vec<usize> = fwd.iter().map(|&k| order[k]).collect();
             let rhs = SlopeRows::new(g, &points.iter().map(|&p| &rows_by_point[p][..]).collect::<Vec<_>>());
             let null_space = g.null_space().permuted(&points);
-            Some(FrameSolve { factor, rhs, points, null_space })
+            let mut column_of = vec![n_free as u32; n];
+            for (k, &p) in points.iter().enumerate() {
+                column_of[p] = k as u32;
+            }
+            Some(FrameSolve { factor, rhs, column_of, null_space })
         } else {
             None
         };
@@ -291,24 +296,35 @@ impl GroundedNormal {
     /// (worth it for one large frame). False if the result is not finite, which is how a
     /// NaN or infinite valid slope shows (every slope reaches some group's mean).
     fn solve_frame(&self, sx: &[f64], sy: &[f64], phase: &mut [f64], ws: &mut SolverScratch, two_threads: bool) -> bool {
-        let Some(FrameSolve { factor, rhs, points, null_space }) = &self.frames else {
+        let Some(FrameSolve { factor, rhs, column_of, null_space }) = &self.frames else {
             // Nothing free to solve for (every point grounded).
             phase.fill(0.0);
             return true;
         };
-        let x = &mut ws.x[..self.n_free];
+        let nf = self.n_free;
         let assemble = |rows: std::ops::Range<usize>, dst: &mut [f64]| rhs.rows(sx, sy, rows, dst);
-        factor.solve(&self.values, assemble, x, &mut ws.spare, &mut ws.rows, two_threads);
+        factor.solve(&self.values, assemble, &mut ws.x[..nf], &mut ws.spare, &mut ws.rows, two_threads);
         // Minimum norm: each group loses its mean (grounded points are 0 and count).
-        null_space.means(|k| x[k], &mut ws.means);
+        null_space.means(|k| ws.x[k], &mut ws.means);
         if !ws.means.iter().all(|m| m.is_finite()) {
             return false;
         }
-        for (&p, (k, &v)) in points.iter().zip(x.iter().enumerate()) {
-            phase[p] = v - null_space.mean_of(&ws.means, k);
-        }
-        for &p in &self.order[self.n_free..] {
-            phase[p] = -self.null_space.mean_of(&ws.means, p);
+        ws.x[nf] = 0.0;
+        // Gathered in phase order (not scattered in factor order), so that two threads can
+        // take a half each.
+        let (x, means, labels) = (&ws.x[..], &ws.means[..], &self.null_space);
+        let fill = |part: &mut [f64], first: usize| {
+            for (i, (v, &k)) in part.iter_mut().zip(&column_of[first..]).enumerate() {
+                *v = x[k as usize] - labels.mean_of(means, first + i);
+            }
+        };
+        let half = phase.len() / 2;
+        let (lo, hi) = phase.split_at_mut(half);
+        if two_threads {
+            crate::supernodal::both(|| fill(lo, 0), || fill(hi, half));
+        } else {
+            fill(lo, 0);
+            fill(hi, half);
         }
         true
     }
@@ -325,7 +341,8 @@ struct Scratch {
 
 /// Per-thread scratch of the sparse per-frame solve.
 struct SolverScratch {
-    /// The right-hand side, then the solution, in factor order.
+    /// The right-hand side, then the solution, in factor order (plus a 0 for the grounded
+    /// points to read).
     x: Vec<f64>,
     /// The second thread's copy of x in a split solve.
     spare: Vec<f64>,
@@ -436,7 +453,7 @@ impl LeastSquares {
 
     fn with_solver_scratch<T>(&self, work: impl FnOnce(&mut SolverScratch) -> T) -> T {
         let make = || SolverScratch {
-            x: vec![0.0; self.normal.n_free],
+            x: vec![0.0; self.normal.n_free + 1],
             spare: vec![0.0; self.normal.n_free],
             rows: [Vec::new(), Vec::new()],
             means: Vec::new(),

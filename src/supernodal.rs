@@ -434,7 +434,7 @@ fn backward_narrow<const W: usize>(l: &[f64], rows: &[u32], inv: &[f64], x: &mut
 /// Runs `first` on this thread and `second` on a rayon worker, and returns when both are
 /// done. Unlike rayon::join called from outside the pool (Python's thread), this wakes one
 /// worker, not two, and keeps the caller busy.
-fn both(first: impl FnOnce() + Send, second: impl FnOnce() + Send) {
+pub(crate) fn both(first: impl FnOnce() + Send, second: impl FnOnce() + Send) {
     rayon::in_place_scope(|scope| {
         scope.spawn(|_| second());
         first();
