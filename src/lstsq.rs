@@ -514,8 +514,8 @@ impl LeastSquares {
                 // threads when large; a stack is split into runs of frames, one run per
                 // thread, when each gets a few (a solve at N = 32 is ~40 µs).
                 let solve = |f: usize, pcol: &mut [f64], ws: &mut SolverScratch, two_threads: bool| -> Result<()> {
-                    let (fx, fy) = (sx.index_axis(Axis(0), f), sy.index_axis(Axis(0), f));
                     // Borrowed when contiguous row-major (the usual case), else copied once.
+                    let (fx, fy) = (sx.index_axis(Axis(0), f), sy.index_axis(Axis(0), f));
                     let (fx, fy) = (fx.as_standard_layout(), fy.as_standard_layout());
                     let (fx, fy) = (fx.as_slice().expect("standard layout"), fy.as_slice().expect("standard layout"));
                     if self.normal.solve_frame(fx, fy, pcol, ws, two_threads) {

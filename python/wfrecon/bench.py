@@ -158,23 +158,33 @@ def bench_sparse(quick: bool) -> None:
     import scipy.sparse.linalg
 
     rng = np.random.default_rng(2)
-    for n in [64, 128] if quick else [64, 128, 256]:
-        g = wfr.Geometry("hudgin", n)
-        t0 = time.perf_counter()
-        lsq = wfr.LeastSquares(g, method="sparse")
-        build = time.perf_counter() - t0
-        M, B, _ = grounded_normal(g)
-        t0 = time.perf_counter()
-        lu = scipy.sparse.linalg.splu(M)
-        build_lu = time.perf_counter() - t0
-        row("sparse build (factorization)", f"N={n}", build, build_lu, "scipy splu")
-        sx, sy = slopes_for(g, rng)
-        s = np.concatenate([sx.ravel(), sy.ravel()])
-        out = np.empty((n, n))
-        reps = 30 if n <= 128 else 10
-        ours = median_time(lambda: lsq.reconstruct(sx, sy, out=out), reps, warmup=2)
-        theirs = median_time(lambda: lu.solve(B @ s), reps, warmup=2)
-        row("sparse per-frame solve", f"N={n}", ours, theirs, "scipy splu.solve")
+    sizes = [64, 128] if quick else [64, 128, 256]
+    for kind in ["hudgin"] if quick else ["hudgin", "fried", "southwell"]:
+        for n in sizes if kind == "hudgin" else sizes[1:]:
+            g = wfr.Geometry(kind, n)
+            t0 = time.perf_counter()
+            lsq = wfr.LeastSquares(g, method="sparse")
+            build = time.perf_counter() - t0
+            M, B, _ = grounded_normal(g)
+            t0 = time.perf_counter()
+            lu = scipy.sparse.linalg.splu(M)
+            build_lu = time.perf_counter() - t0
+            label = "" if kind == "hudgin" else f", {kind}"
+            if kind == "hudgin":
+                row("sparse build (factorization)", f"N={n}", build, build_lu, "scipy splu")
+            sx, sy = slopes_for(g, rng)
+            s = np.concatenate([sx.ravel(), sy.ravel()])
+            out = np.empty((n, n))
+            reps = 30 if n <= 128 else 10
+            ours = median_time(lambda: lsq.reconstruct(sx, sy, out=out), reps, warmup=2)
+            theirs = median_time(lambda: lu.solve(B @ s), reps, warmup=2)
+            row(f"sparse per-frame solve{label}", f"N={n}", ours, theirs, "scipy splu.solve")
+            if kind == "hudgin" and n == sizes[-1]:
+                frames = 8
+                sxs, sys_ = slopes_for(g, rng, frames)
+                stack_out = np.empty((frames, n, n))
+                stack = median_time(lambda: lsq.reconstruct(sxs, sys_, out=stack_out), max(3, reps // 3), warmup=1)
+                row(f"sparse, stack of {frames}, per frame", f"N={n}", stack / frames, ours, "single frames")
 
 
 def bench_screens(quick: bool) -> None:
