@@ -27,7 +27,7 @@ use faer::sparse::linalg::cholesky::{
 use faer::sparse::linalg::{SupernodalThreshold, SymbolicSupernodalParams};
 use faer::sparse::{SparseColMat, Triplet};
 use faer::{Accum, Conj, MatMut, MatRef, Par, Side};
-use ndarray::{ArrayView3, ArrayViewMut3, Axis};
+use ndarray::{ArrayView2, ArrayView3, ArrayViewMut3, Axis, CowArray, Ix2};
 use rayon::prelude::*;
 use std::str::FromStr;
 use std::sync::Mutex;
@@ -293,8 +293,7 @@ impl GroundedNormal {
 
     /// One frame: slope frames `sx`, `sy` (flat, row-major, all points) -> minimum-norm
     /// phase on the valid points `phase`. `two_threads`: split the solve over two cores
-    /// (worth it for one large frame). False if the result is not finite, which is how a
-    /// NaN or infinite valid slope shows (every slope reaches some group's mean).
+    /// (worth it for one large frame). False if the result is not finite (see `finish`).
     fn solve_frame(&self, sx: &[f64], sy: &[f64], phase: &mut [f64], ws: &mut SolverScratch, two_threads: bool) -> bool {
         let Some(FrameSolve { factor, rhs, column_of, null_space }) = &self.frames else {
             // Nothing free to solve for (every point grounded).
@@ -304,15 +303,50 @@ impl GroundedNormal {
         let nf = self.n_free;
         let assemble = |rows: std::ops::Range<usize>, dst: &mut [f64]| rhs.rows(sx, sy, rows, dst);
         factor.solve(&self.values, assemble, &mut ws.x[..nf], &mut ws.spare, &mut ws.rows, two_threads);
-        // Minimum norm: each group loses its mean (grounded points are 0 and count).
-        null_space.means(|k| ws.x[k], &mut ws.means);
-        if !ws.means.iter().all(|m| m.is_finite()) {
+        self.finish(&mut ws.x, phase, &mut ws.means, column_of, null_space, two_threads)
+    }
+
+    /// K frames at once (`frames[q]` = (sx, sy) flat), into `phases` (one frame after
+    /// another): one pass over the factor for all of them.
+    fn solve_frames_block<const K: usize>(&self, frames: &[(&[f64], &[f64]); K], phases: &mut [f64], ws: &mut SolverScratch) -> bool {
+        let Some(FrameSolve { factor, rhs, column_of, null_space }) = &self.frames else {
+            phases.fill(0.0);
+            return true;
+        };
+        let nf = self.n_free;
+        ws.block.resize(nf * K, 0.0);
+        for (q, &(sx, sy)) in frames.iter().enumerate() {
+            rhs.rows(sx, sy, 0..nf, &mut ws.x[..nf]);
+            for (i, &v) in ws.x[..nf].iter().enumerate() {
+                ws.block[i * K + q] = v;
+            }
+        }
+        factor.solve_block::<K>(&self.values, &mut ws.block[..nf * K], &mut ws.rows[0]);
+        for (q, phase) in phases.chunks_exact_mut(column_of.len()).enumerate() {
+            for (i, v) in ws.x[..nf].iter_mut().enumerate() {
+                *v = ws.block[i * K + q];
+            }
+            if !self.finish(&mut ws.x, phase, &mut ws.means, column_of, null_space, false) {
+                return false;
+            }
+        }
+        true
+    }
+
+    /// The grounded solution `x` (factor order, n_free + 1 long) -> the minimum-norm phase:
+    /// each null-space group loses its mean (grounded points are 0 and count). False if
+    /// not finite, which is how a NaN or infinite valid slope shows (every slope reaches
+    /// some group's mean).
+    fn finish(&self, x: &mut [f64], phase: &mut [f64], means: &mut Vec<f64>, column_of: &[u32], null_space: &NullSpace, two_threads: bool) -> bool {
+        let nf = self.n_free;
+        null_space.means(|k| x[k], means);
+        if !means.iter().all(|m| m.is_finite()) {
             return false;
         }
-        ws.x[nf] = 0.0;
+        x[nf] = 0.0;
         // Gathered in phase order (not scattered in factor order), so that two threads can
         // take a half each.
-        let (x, means, labels) = (&ws.x[..], &ws.means[..], &self.null_space);
+        let (x, means, labels) = (&x[..], &means[..], &self.null_space);
         let fill = |part: &mut [f64], first: usize| {
             for (i, (v, &k)) in part.iter_mut().zip(&column_of[first..]).enumerate() {
                 *v = x[k as usize] - labels.mean_of(means, first + i);
@@ -348,6 +382,8 @@ struct SolverScratch {
     spare: Vec<f64>,
     /// Each thread's gathered rows of one supernode.
     rows: [Vec<f64>; 2],
+    /// A block of right-hand sides, interleaved.
+    block: Vec<f64>,
     means: Vec<f64>,
 }
 
@@ -456,9 +492,23 @@ impl LeastSquares {
             x: vec![0.0; self.normal.n_free + 1],
             spare: vec![0.0; self.normal.n_free],
             rows: [Vec::new(), Vec::new()],
+            block: Vec::new(),
             means: Vec::new(),
         };
         self.solver_scratch.with(make, work)
+    }
+
+    /// Frames f0..f0 + K of the stacks, solved as one block into `phases`.
+    fn solve_stack_block<const K: usize>(&self, sx: &ArrayView3<f64>, sy: &ArrayView3<f64>, f0: usize, phases: &mut [f64], ws: &mut SolverScratch) -> Result<()> {
+        let views: [_; K] = std::array::from_fn(|q| (standard(sx.index_axis_move(Axis(0), f0 + q)), standard(sy.index_axis_move(Axis(0), f0 + q))));
+        let flat = std::array::from_fn(|q| (views[q].0.as_slice().expect("standard"), views[q].1.as_slice().expect("standard")));
+        if self.normal.solve_frames_block::<K>(&flat, phases, ws) {
+            return Ok(());
+        }
+        for f in f0..f0 + K {
+            self.geometry.gather_slopes(sx, sy, f, &mut vec![0.0; self.geometry.n_slopes()])?;
+        }
+        Err(not_finite())
     }
 
     /// Reconstructs each frame of (F, ...) slope stacks into `out` (F, N, N).
@@ -514,27 +564,38 @@ impl LeastSquares {
                 // threads when large; a stack is split into runs of frames, one run per
                 // thread, when each gets a few (a solve at N = 32 is ~40 µs).
                 let solve = |f: usize, pcol: &mut [f64], ws: &mut SolverScratch, two_threads: bool| -> Result<()> {
-                    // Borrowed when contiguous row-major (the usual case), else copied once.
-                    let (fx, fy) = (sx.index_axis(Axis(0), f), sy.index_axis(Axis(0), f));
-                    let (fx, fy) = (fx.as_standard_layout(), fy.as_standard_layout());
+                    let (fx, fy) = (standard(sx.index_axis_move(Axis(0), f)), standard(sy.index_axis_move(Axis(0), f)));
                     let (fx, fy) = (fx.as_slice().expect("standard layout"), fy.as_slice().expect("standard layout"));
                     if self.normal.solve_frame(fx, fy, pcol, ws, two_threads) {
                         return Ok(());
                     }
                     // Not finite: name the bad input (or, if the input is fine, say so).
                     g.gather_slopes(&sx, &sy, f, &mut vec![0.0; m])?;
-                    Err(WfError::Numerical("the least-squares solution is not finite (slopes too large?)".into()))
+                    Err(not_finite())
                 };
                 if frames == 1 {
                     let two_threads = n >= 1 << 12 && rayon::current_num_threads() > 1;
                     self.with_solver_scratch(|ws| solve(0, p, ws, two_threads))?;
                 } else {
+                    // A run of frames per thread, solved in blocks of 8, then 4 (one pass
+                    // over the factor per block), then one by one.
                     let threads = if frames * n >= 1 << 13 { rayon::current_num_threads().min(frames) } else { 1 };
                     let per = frames.div_ceil(threads);
                     p.par_chunks_mut(n * per).enumerate().try_for_each(|(chunk, pc)| {
                         self.with_solver_scratch(|ws| {
-                            for (i, pcol) in pc.chunks_exact_mut(n).enumerate() {
-                                solve(chunk * per + i, pcol, ws, false)?;
+                            let (mut f, mut rest) = (chunk * per, pc);
+                            while rest.len() >= 8 * n {
+                                let (block, r) = rest.split_at_mut(8 * n);
+                                self.solve_stack_block::<8>(&sx, &sy, f, block, ws)?;
+                                (f, rest) = (f + 8, r);
+                            }
+                            if rest.len() >= 4 * n {
+                                let (block, r) = rest.split_at_mut(4 * n);
+                                self.solve_stack_block::<4>(&sx, &sy, f, block, ws)?;
+                                (f, rest) = (f + 4, r);
+                            }
+                            for (i, pcol) in rest.chunks_exact_mut(n).enumerate() {
+                                solve(f + i, pcol, ws, false)?;
                             }
                             Ok(())
                         })
@@ -547,6 +608,16 @@ impl LeastSquares {
         }
         Ok(())
     }
+}
+
+/// A frame as a contiguous row-major array: borrowed when it is one (the usual case),
+/// else copied once.
+fn standard(frame: ArrayView2<'_, f64>) -> CowArray<'_, f64, Ix2> {
+    if frame.is_standard_layout() { CowArray::from(frame) } else { CowArray::from(frame.as_standard_layout().into_owned()) }
+}
+
+fn not_finite() -> WfError {
+    WfError::Numerical("the least-squares solution is not finite (slopes too large?)".into())
 }
 
 fn check_dense_memory(g: &Geometry, limit: u64, alternative: &str) -> Result<()> {
@@ -681,7 +752,7 @@ mod tests {
     /// The sparse per-frame solve at a size where it splits over two threads (full grid,
     /// an annulus, two separate squares: a forest), run in a two-thread pool whatever
     /// the machine: the result satisfies the normal equations Aᵀ(A φ − D s) = 0 and has no
-    /// null-space component, and a stack (frames over threads, no split) gives the same.
+    /// null-space component, and a stack (blocks of frames over threads) gives the same.
     #[test]
     fn split_sparse_solve_satisfies_the_normal_equations() {
         let pool = rayon::ThreadPoolBuilder::new().num_threads(2).build().unwrap();
@@ -706,7 +777,8 @@ mod tests {
                 let work = lsq.split_work().expect("a split solve");
                 assert!(work[0].min(work[1]) * 4 > work.iter().sum::<usize>(), "{kind:?}: unbalanced split {work:?}");
                 let ((xr, xc), (yr, yc)) = g.slope_shapes();
-                let frames = 3;
+                // Two threads, 13 + 12 frames: blocks of 8 and 4, and one frame alone.
+                let frames = 25;
                 let sx = Array3::from_shape_vec((frames, xr, xc), lcg(1, frames * xr * xc)).unwrap();
                 let sy = Array3::from_shape_vec((frames, yr, yc), lcg(2, frames * yr * yc)).unwrap();
                 let mut stack = Array3::zeros((frames, n, n));
@@ -719,7 +791,8 @@ mod tests {
                     let (sx1, sy1) = (sx.slice(ndarray::s![f..f + 1, .., ..]), sy.slice(ndarray::s![f..f + 1, .., ..]));
                     lsq.reconstruct(sx1, sy1, one.view_mut()).unwrap();
                     let diff = one.iter().zip(stack.slice(ndarray::s![f, .., ..])).map(|(x, y)| (x - y).abs()).fold(0.0, f64::max);
-                    assert!(diff < 1e-12, "{kind:?}: frame {f} alone differs from the stack by {diff}");
+                    let scale = one.iter().map(|v| v.abs()).fold(0.0, f64::max);
+                    assert!(diff < 1e-12 * scale, "{kind:?}: frame {f} alone differs from the stack by {diff} (max {scale})");
                     g.gather_slopes(&sx1, &sy1, 0, &mut s).unwrap();
                     for (v, &p) in phase.iter_mut().zip(g.phase_points()) {
                         *v = one[[0, p / n, p % n]];

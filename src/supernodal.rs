@@ -362,6 +362,59 @@ impl SupernodalFactor {
         }
     }
 
+    /// x := (L Lᵀ)⁻¹ x for K right-hand sides at once, interleaved (x[i * K + q] is row i
+    /// of right-hand side q): each factor entry is read once for all K, so a stack costs
+    /// less per frame than single frames when reading the factor is the bottleneck.
+    /// Sequential; `g` is scratch.
+    pub fn solve_block<const K: usize>(&self, values: &[f64], x: &mut [f64], g: &mut Vec<f64>) {
+        g.resize(self.max_ld * K, 0.0);
+        for node in &self.nodes {
+            let (c, w, ld) = (node.col as usize, node.width as usize, node.ld());
+            let (l, rows, g) = (&values[node.val..node.val + node.entries()], self.rows(*node), &mut g[..ld * K]);
+            g[..w * K].copy_from_slice(&x[c * K..(c + w) * K]);
+            g[w * K..].fill(0.0);
+            for j in 0..w {
+                let col = &l[j * ld..(j + 1) * ld];
+                let (done, rest) = g.split_at_mut((j + 1) * K);
+                let v: [f64; K] = std::array::from_fn(|q| done[j * K + q] * self.inv_diag[c + j]);
+                done[j * K..].copy_from_slice(&v);
+                for (gt, &a) in rest.chunks_exact_mut(K).zip(&col[j + 1..]) {
+                    for q in 0..K {
+                        gt[q] -= a * v[q];
+                    }
+                }
+            }
+            x[c * K..(c + w) * K].copy_from_slice(&g[..w * K]);
+            for (&i, gt) in rows.iter().zip(g[w * K..].chunks_exact(K)) {
+                for q in 0..K {
+                    x[i as usize * K + q] += gt[q];
+                }
+            }
+        }
+        for node in self.nodes.iter().rev() {
+            let (c, w, ld) = (node.col as usize, node.width as usize, node.ld());
+            let (l, rows, g) = (&values[node.val..node.val + node.entries()], self.rows(*node), &mut g[..ld * K]);
+            g[..w * K].copy_from_slice(&x[c * K..(c + w) * K]);
+            for (&i, gt) in rows.iter().zip(g[w * K..].chunks_exact_mut(K)) {
+                gt.copy_from_slice(&x[i as usize * K..][..K]);
+            }
+            for j in (0..w).rev() {
+                let col = &l[j * ld..(j + 1) * ld];
+                let (head, solved) = g.split_at_mut((j + 1) * K);
+                let mut acc = [0.0; K];
+                for (gt, &a) in solved.chunks_exact(K).zip(&col[j + 1..]) {
+                    for q in 0..K {
+                        acc[q] += a * gt[q];
+                    }
+                }
+                for q in 0..K {
+                    head[j * K + q] = (head[j * K + q] - acc[q]) * self.inv_diag[c + j];
+                }
+            }
+            x[c * K..(c + w) * K].copy_from_slice(&g[..w * K]);
+        }
+    }
+
     /// The work (entries) of the two threads and of the sequential ancestors, for tests
     /// and tuning; None if the solve does not split.
     pub fn split_work(&self) -> Option<[usize; 3]> {

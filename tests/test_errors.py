@@ -80,11 +80,12 @@ def test_sparse_method_names_non_finite_slopes(mask):
     lsq = wfr.LeastSquares(g, method="sparse")
     mx, my = g.slope_masks()
     rng = np.random.default_rng(5)
-    sx, sy = rng.normal(size=(3,) + mx.shape), rng.normal(size=(3,) + my.shape)
+    # 9 frames: a block of 8 solved together (the bad frame among them), then one alone.
+    sx, sy = rng.normal(size=(9,) + mx.shape), rng.normal(size=(9,) + my.shape)
     bad_x = sx.copy()
     first, last = np.argwhere(mx)[[0, -1]]
     bad_x[2][tuple(first)] = bad_x[2][tuple(last)] = np.nan
-    out = np.full((3, n, n), 7.0)
+    out = np.full((9, n, n), 7.0)
     with pytest.raises(ValueError, match=r"sx \(inside the mask\): expected finite values, got 2 NaN"):
         lsq.reconstruct(bad_x, sy, out=out)
     bad_y = np.asfortranarray(sy[0].copy())

@@ -179,8 +179,8 @@ def bench_sparse(quick: bool) -> None:
             ours = median_time(lambda: lsq.reconstruct(sx, sy, out=out), reps, warmup=2)
             theirs = median_time(lambda: lu.solve(B @ s), reps, warmup=2)
             row(f"sparse per-frame solve{label}", f"N={n}", ours, theirs, "scipy splu.solve")
-            if kind == "hudgin" and n == sizes[-1]:
-                frames = 8
+            if kind == "hudgin":
+                frames = 16
                 sxs, sys_ = slopes_for(g, rng, frames)
                 stack_out = np.empty((frames, n, n))
                 stack = median_time(lambda: lsq.reconstruct(sxs, sys_, out=stack_out), max(3, reps // 3), warmup=1)
