@@ -183,7 +183,7 @@ def bench_sparse(quick: bool) -> None:
                 frames = 16
                 sxs, sys_ = slopes_for(g, rng, frames)
                 stack_out = np.empty((frames, n, n))
-                stack = median_time(lambda: lsq.reconstruct(sxs, sys_, out=stack_out), max(3, reps // 3), warmup=1)
+                stack = median_time(lambda: lsq.reconstruct(sxs, sys_, out=stack_out), reps, warmup=5)
                 row(f"sparse, stack of {frames}, per frame", f"N={n}", stack / frames, ours, "single frames")
 
 
