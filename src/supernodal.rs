@@ -1,11 +1,13 @@
-//! The per-frame triangular solves of the sparse method: faer's supernodal Cholesky factor
-//! copied into a layout made for one right-hand side, with kernels written for it.
+//! The per-frame triangular solves of the sparse method: the structure of faer's
+//! supernodal Cholesky factor laid out for one right-hand side, with kernels written for it.
 //!
 //! Why by hand: faer's sparse solve is built for blocks of right-hand sides; with a single
 //! one it spends most of its time in per-supernode dispatch (a 2-D grid's factor has
 //! thousands of supernodes of one to a few columns). These loops read each factor entry
-//! once per pass and nothing else. And one frame can use two cores: the two largest
-//! independent subtrees of the elimination tree are solved at once (`Split`).
+//! once per pass and nothing else. One frame can use two cores: the elimination tree is
+//! cut into two independent groups of subtrees, solved at once, and their common
+//! ancestors (`Split`). A stack of frames instead shares each pass over the factor among
+//! several frames (`solve_block`).
 
 use faer::sparse::linalg::cholesky::{SymbolicCholesky, SymbolicCholeskyRaw};
 use std::ops::Range;
@@ -198,49 +200,47 @@ impl SupernodalFactor {
     /// One supernode wider than four columns, through the contiguous scratch `g`.
     fn forward_wide(&self, l: &[f64], rows: &[u32], c: usize, w: usize, x: &mut [f64], g: &mut [f64]) {
         let ld = w + rows.len();
-        {
-            let (head, tail) = x.split_at_mut(c + w);
-            let off = c + w;
-            let xs = &mut head[c..];
-            let g = &mut g[..ld];
-            g[..w].copy_from_slice(xs);
-            g[w..].fill(0.0);
-            let inv = &self.inv_diag[c..c + w];
-            let mut j = 0;
-            // Four columns at a time: their 4 x 4 triangle first, then one fused update of
-            // the rows below (one load and store of g per four factor entries).
-            while j + 4 <= w {
-                let cols = [0, 1, 2, 3].map(|k| &l[(j + k) * ld..(j + k + 1) * ld]);
-                let v0 = g[j] * inv[j];
-                let v1 = (g[j + 1] - cols[0][j + 1] * v0) * inv[j + 1];
-                let v2 = (g[j + 2] - cols[0][j + 2] * v0 - cols[1][j + 2] * v1) * inv[j + 2];
-                let v3 = (g[j + 3] - cols[0][j + 3] * v0 - cols[1][j + 3] * v1 - cols[2][j + 3] * v2) * inv[j + 3];
-                g[j..j + 4].copy_from_slice(&[v0, v1, v2, v3]);
-                let below = j + 4;
-                for ((((gt, &a0), &a1), &a2), &a3) in g[below..]
-                    .iter_mut()
-                    .zip(&cols[0][below..])
-                    .zip(&cols[1][below..])
-                    .zip(&cols[2][below..])
-                    .zip(&cols[3][below..])
-                {
-                    *gt -= (a0 * v0 + a1 * v1) + (a2 * v2 + a3 * v3);
-                }
-                j += 4;
+        let (head, tail) = x.split_at_mut(c + w);
+        let off = c + w;
+        let xs = &mut head[c..];
+        let g = &mut g[..ld];
+        g[..w].copy_from_slice(xs);
+        g[w..].fill(0.0);
+        let inv = &self.inv_diag[c..c + w];
+        let mut j = 0;
+        // Four columns at a time: their 4 x 4 triangle first, then one fused update of
+        // the rows below (one load and store of g per four factor entries).
+        while j + 4 <= w {
+            let cols = [0, 1, 2, 3].map(|k| &l[(j + k) * ld..(j + k + 1) * ld]);
+            let v0 = g[j] * inv[j];
+            let v1 = (g[j + 1] - cols[0][j + 1] * v0) * inv[j + 1];
+            let v2 = (g[j + 2] - cols[0][j + 2] * v0 - cols[1][j + 2] * v1) * inv[j + 2];
+            let v3 = (g[j + 3] - cols[0][j + 3] * v0 - cols[1][j + 3] * v1 - cols[2][j + 3] * v2) * inv[j + 3];
+            g[j..j + 4].copy_from_slice(&[v0, v1, v2, v3]);
+            let below = j + 4;
+            for ((((gt, &a0), &a1), &a2), &a3) in g[below..]
+                .iter_mut()
+                .zip(&cols[0][below..])
+                .zip(&cols[1][below..])
+                .zip(&cols[2][below..])
+                .zip(&cols[3][below..])
+            {
+                *gt -= (a0 * v0 + a1 * v1) + (a2 * v2 + a3 * v3);
             }
-            while j < w {
-                let col = &l[j * ld..(j + 1) * ld];
-                let v = g[j] * inv[j];
-                g[j] = v;
-                for (gt, &a) in g[j + 1..].iter_mut().zip(&col[j + 1..]) {
-                    *gt -= a * v;
-                }
-                j += 1;
+            j += 4;
+        }
+        while j < w {
+            let col = &l[j * ld..(j + 1) * ld];
+            let v = g[j] * inv[j];
+            g[j] = v;
+            for (gt, &a) in g[j + 1..].iter_mut().zip(&col[j + 1..]) {
+                *gt -= a * v;
             }
-            xs.copy_from_slice(&g[..w]);
-            for (&i, &t) in rows.iter().zip(&g[w..]) {
-                tail[i as usize - off] += t;
-            }
+            j += 1;
+        }
+        xs.copy_from_slice(&g[..w]);
+        for (&i, &t) in rows.iter().zip(&g[w..]) {
+            tail[i as usize - off] += t;
         }
     }
 
@@ -264,37 +264,35 @@ impl SupernodalFactor {
     /// One supernode wider than four columns, through the contiguous scratch `g`.
     fn backward_wide(&self, l: &[f64], rows: &[u32], c: usize, w: usize, x: &mut [f64], g: &mut [f64]) {
         let ld = w + rows.len();
-        {
-            let (head, tail) = x.split_at_mut(c + w);
-            let off = c + w;
-            let xs = &mut head[c..];
-            let g = &mut g[..ld];
-            g[..w].copy_from_slice(xs);
-            for (gt, &i) in g[w..].iter_mut().zip(rows) {
-                *gt = tail[i as usize - off];
-            }
-            let inv = &self.inv_diag[c..c + w];
-            let mut j = w;
-            // Four columns at a time: their dot products with the already solved rows
-            // below share the loads of g, then the 4 x 4 triangle.
-            while j >= 4 {
-                j -= 4;
-                let cols = [0, 1, 2, 3].map(|k| &l[(j + k) * ld..(j + k + 1) * ld]);
-                let below = j + 4;
-                let [d0, d1, d2, d3] = dot4(cols.map(|col| &col[below..]), &g[below..]);
-                let v3 = (g[j + 3] - d3) * inv[j + 3];
-                let v2 = (g[j + 2] - d2 - cols[2][j + 3] * v3) * inv[j + 2];
-                let v1 = (g[j + 1] - d1 - cols[1][j + 2] * v2 - cols[1][j + 3] * v3) * inv[j + 1];
-                let v0 = (g[j] - d0 - cols[0][j + 1] * v1 - cols[0][j + 2] * v2 - cols[0][j + 3] * v3) * inv[j];
-                g[j..j + 4].copy_from_slice(&[v0, v1, v2, v3]);
-            }
-            while j > 0 {
-                j -= 1;
-                let col = &l[j * ld..(j + 1) * ld];
-                g[j] = (g[j] - dot(&col[j + 1..], &g[j + 1..])) * inv[j];
-            }
-            xs.copy_from_slice(&g[..w]);
+        let (head, tail) = x.split_at_mut(c + w);
+        let off = c + w;
+        let xs = &mut head[c..];
+        let g = &mut g[..ld];
+        g[..w].copy_from_slice(xs);
+        for (gt, &i) in g[w..].iter_mut().zip(rows) {
+            *gt = tail[i as usize - off];
         }
+        let inv = &self.inv_diag[c..c + w];
+        let mut j = w;
+        // Four columns at a time: their dot products with the already solved rows
+        // below share the loads of g, then the 4 x 4 triangle.
+        while j >= 4 {
+            j -= 4;
+            let cols = [0, 1, 2, 3].map(|k| &l[(j + k) * ld..(j + k + 1) * ld]);
+            let below = j + 4;
+            let [d0, d1, d2, d3] = dot4(cols.map(|col| &col[below..]), &g[below..]);
+            let v3 = (g[j + 3] - d3) * inv[j + 3];
+            let v2 = (g[j + 2] - d2 - cols[2][j + 3] * v3) * inv[j + 2];
+            let v1 = (g[j + 1] - d1 - cols[1][j + 2] * v2 - cols[1][j + 3] * v3) * inv[j + 1];
+            let v0 = (g[j] - d0 - cols[0][j + 1] * v1 - cols[0][j + 2] * v2 - cols[0][j + 3] * v3) * inv[j];
+            g[j..j + 4].copy_from_slice(&[v0, v1, v2, v3]);
+        }
+        while j > 0 {
+            j -= 1;
+            let col = &l[j * ld..(j + 1) * ld];
+            g[j] = (g[j] - dot(&col[j + 1..], &g[j + 1..])) * inv[j];
+        }
+        xs.copy_from_slice(&g[..w]);
     }
 
     /// x := (L Lᵀ)⁻¹ b, x in factor order, `values` the factor's; `rhs(rows, dst)` writes
