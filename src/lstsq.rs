@@ -132,6 +132,19 @@ impl PaddedRows {
         PaddedRows { width, indices, data }
     }
 
+    /// y += selfᵀ @ x, x given by row index.
+    fn add_transpose_times(&self, x: impl Fn(usize) -> f64, y: &mut [f64]) {
+        if self.width == 0 {
+            return;
+        }
+        for (i, (idx, val)) in self.indices.chunks_exact(self.width).zip(self.data.chunks_exact(self.width)).enumerate() {
+            let xi = x(i);
+            for (&j, &v) in idx.iter().zip(val) {
+                y[j as usize] += v * xi;
+            }
+        }
+    }
+
     /// y = (self @ x)[rows], or y += that with `add`.
     fn matvec_rows(&self, x: &[f64], rows: std::ops::Range<usize>, y: &mut [f64], add: bool) {
         if self.width == 0 {
@@ -333,6 +346,62 @@ impl GroundedNormal {
         true
     }
 
+    /// ‖R‖²_F without R (sparse method). Row q of Y = E M⁻¹ B is Y_q = Bᵀ M⁻¹ e_q (zero
+    /// for grounded points) and R = P Y subtracts each group's mean row, so with
+    /// S_g = Σ_{q in g} Y_q = Bᵀ M⁻¹ 1_g:  ‖R‖² = Σ_q ‖Y_q‖² − Σ_g ‖S_g‖² / |g|.
+    /// One solve per free point (blocks of 8, over the threads) and one per group.
+    fn streamed_sum_of_squares(&self, g: &Geometry) -> f64 {
+        let Some(FrameSolve { factor, rhs, column_of, .. }) = &self.frames else { return 0.0 };
+        const K: usize = 8;
+        let nf = self.n_free;
+        let ((xr, xc), (yr, yc)) = g.slope_shapes();
+        let (nx, ny) = (xr * xc, yr * yc);
+        // ‖Bᵀ x‖² for the K interleaved columns of `x`, through `y` (left zero).
+        let norms = |x: &[f64], y: &mut [f64]| -> [f64; K] {
+            std::array::from_fn(|q| {
+                let column = |i: usize| x[i * K + q];
+                let (yx, yy) = y.split_at_mut(nx);
+                rhs.x.add_transpose_times(column, yx);
+                rhs.y.add_transpose_times(column, yy);
+                y.iter_mut().map(|v| std::mem::take(v).powi(2)).sum()
+            })
+        };
+        let blocks = nf.div_ceil(K);
+        let total: f64 = (0..blocks)
+            .into_par_iter()
+            .map_init(
+                || (vec![0.0; nf * K], vec![0.0; nx + ny], Vec::new()),
+                |(x, y, scratch), b| {
+                    x.fill(0.0);
+                    let cols = b * K..((b + 1) * K).min(nf);
+                    for (q, k) in cols.clone().enumerate() {
+                        x[k * K + q] = 1.0;
+                    }
+                    factor.solve_block::<K>(&self.values, x, scratch);
+                    norms(x, y)[..cols.len()].iter().sum::<f64>()
+                },
+            )
+            .sum();
+        // Group sums, K groups per solve.
+        let groups: Vec<Vec<usize>> = g.null_space_groups().into_iter().filter(|grp| grp.len() > 1).collect();
+        let mut correction = 0.0;
+        let (mut x, mut y, mut scratch) = (vec![0.0; nf * K], vec![0.0; nx + ny], Vec::new());
+        for chunk in groups.chunks(K) {
+            x.fill(0.0);
+            for (q, grp) in chunk.iter().enumerate() {
+                for &p in grp {
+                    if let Some(&k) = column_of.get(p).filter(|&&k| (k as usize) < nf) {
+                        x[k as usize * K + q] = 1.0;
+                    }
+                }
+            }
+            factor.solve_block::<K>(&self.values, &mut x, &mut scratch);
+            let sq = norms(&x, &mut y);
+            correction += chunk.iter().zip(sq).map(|(grp, s)| s / grp.len() as f64).sum::<f64>();
+        }
+        total - correction
+    }
+
     /// The grounded solution `x` (factor order, n_free + 1 long) -> the minimum-norm phase:
     /// each null-space group loses its mean (grounded points are 0 and count). False if
     /// not finite, which is how a NaN or infinite valid slope shows (every slope reaches
@@ -479,10 +548,12 @@ impl LeastSquares {
 
     /// Noise propagation: trace(R Rᵀ) / n_phase, the mean phase variance per point for
     /// unit-variance white slope noise.
+    /// The sparse method streams it (no R, any size; n_phase solves, seconds at N = 128).
     pub fn noise_propagation(&self) -> Result<f64> {
         let sum_sq = match self.method {
             Method::Dense if self.r32.is_empty() => self.r.iter().map(|v| v * v).sum::<f64>(),
-            _ => self.matrix()?.iter().map(|v| v * v).sum::<f64>(),
+            Method::Dense => self.r32.iter().map(|&v| (v as f64) * (v as f64)).sum::<f64>(),
+            _ => self.normal.streamed_sum_of_squares(&self.geometry),
         };
         Ok(sum_sq / self.geometry.n_phase() as f64)
     }

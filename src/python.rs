@@ -425,6 +425,7 @@ impl PyLeastSquares {
     }
 
     /// trace(R Rᵀ) / n_phase: mean phase variance per point for unit white slope noise.
+    /// The sparse method computes it from solves, without R (n_phase solves).
     fn noise_propagation(&self, py: Python<'_>) -> PyResult<f64> {
         let inner = &self.inner;
         run_detached(py, move || inner.noise_propagation())

@@ -118,14 +118,22 @@ def test_equals_numpy_pinv(kind, mask, n, method, rng):
     np.testing.assert_allclose(stack[1][g.mask], 2 * (reference @ s), atol=1e-9 * np.abs(reference @ s).max())
 
 
+TWO_PIECES = np.ones((9, 9), bool)
+TWO_PIECES[:, 4] = False  # two 9 x 4 pieces: a piston (and for Fried a waffle) each
+
+
+@pytest.mark.parametrize("method", ["dense", "sparse"])
+@pytest.mark.parametrize("mask", ["circle", "two pieces"])
 @pytest.mark.parametrize("kind", KINDS)
-def test_noise_propagation_matches_pinv(kind):
-    """trace(R Rᵀ)/n from wfrecon's R against numpy's pinv of the dense A."""
-    g = wfr.Geometry(kind, 7, mask=wfr.circular_mask(7), pitch=0.5)
+def test_noise_propagation_matches_pinv(kind, mask, method):
+    """trace(R Rᵀ)/n against numpy's pinv of the dense A; the sparse method streams it from
+    solves (sum of row norms minus the null-space groups' mean rows), without R."""
+    m = wfr.circular_mask(7) if mask == "circle" else TWO_PIECES
+    g = wfr.Geometry(kind, m.shape[0], mask=m, pitch=0.5)
     A, D = g.operators()
     R = np.linalg.pinv(A.toarray()) @ D.toarray()
     expected = np.trace(R @ R.T) / g.n_phase
-    assert abs(wfr.LeastSquares(g).noise_propagation() - expected) < 1e-12 * expected
+    assert abs(wfr.LeastSquares(g, method=method).noise_propagation() - expected) < 1e-11 * expected
 
 
 @pytest.mark.parametrize("n", [4, 9, 16])
@@ -139,6 +147,18 @@ def test_hudgin_noise_propagation_analytic(n):
     expected = h**2 * np.sum(1.0 / lam2.ravel()[1:]) / n**2
     got = wfr.LeastSquares(wfr.Geometry("hudgin", n, pitch=h)).noise_propagation()
     assert abs(got - expected) < 1e-12 * expected
+
+
+def test_sparse_noise_propagation_needs_no_matrix():
+    """N = 72: R would take 400 MB; with a 1 MB memory limit the sparse method still
+    gives the analytic Hudgin value (see above)."""
+    n, h = 72, 1.0
+    lam = 4 * np.sin(np.pi * np.arange(n) / (2 * n)) ** 2
+    expected = h**2 * np.sum(1.0 / (lam[:, None] + lam[None, :]).ravel()[1:]) / n**2
+    lsq = wfr.LeastSquares(wfr.Geometry("hudgin", n, pitch=h), method="sparse", memory_limit=2**20)
+    with pytest.raises(wfr.MemoryLimitError):
+        lsq.matrix()
+    assert abs(lsq.noise_propagation() - expected) < 1e-10 * expected
 
 
 @pytest.mark.parametrize("kind", KINDS)
