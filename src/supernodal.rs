@@ -102,6 +102,12 @@ impl SupernodalFactor {
         &self.pattern[node.pat as usize..][..node.rows as usize]
     }
 
+    /// Supernode s: (first column, width, rows below the diagonal block, values).
+    fn parts<'v>(&self, values: &'v [f64], s: usize) -> (usize, usize, &[u32], &'v [f64]) {
+        let node = self.nodes[s];
+        (node.col as usize, node.width as usize, self.rows(node), &values[node.val..node.val + node.entries()])
+    }
+
     /// A two-way split of the elimination tree. From the top, subtrees are cut off into
     /// a frontier; the frontier is dealt to two threads largest first, and the largest
     /// subtree is opened up (it joins the sequential ancestors, its children the frontier)
@@ -183,10 +189,7 @@ impl SupernodalFactor {
     /// supernode's rows contiguously: [its own w columns, then its r pattern rows].
     fn forward(&self, values: &[f64], x: &mut [f64], runs: &[Range<usize>], g: &mut [f64]) {
         for s in runs.iter().flat_map(|r| r.clone()) {
-            let node = self.nodes[s];
-            let (c, w) = (node.col as usize, node.width as usize);
-            let rows = self.rows(node);
-            let l = &values[node.val..node.val + node.entries()];
+            let (c, w, rows, l) = self.parts(values, s);
             match w {
                 1 => forward_narrow::<1>(l, rows, &self.inv_diag[c..c + 1], x, c),
                 2 => forward_narrow::<2>(l, rows, &self.inv_diag[c..c + 2], x, c),
@@ -247,10 +250,7 @@ impl SupernodalFactor {
     /// Back substitution Lᵀ z = y over the supernodes of `runs` (visited in reverse), in place.
     fn backward(&self, values: &[f64], x: &mut [f64], runs: &[Range<usize>], g: &mut [f64]) {
         for s in runs.iter().rev().flat_map(|r| r.clone().rev()) {
-            let node = self.nodes[s];
-            let (c, w) = (node.col as usize, node.width as usize);
-            let rows = self.rows(node);
-            let l = &values[node.val..node.val + node.entries()];
+            let (c, w, rows, l) = self.parts(values, s);
             match w {
                 1 => backward_narrow::<1>(l, rows, &self.inv_diag[c..c + 1], x, c),
                 2 => backward_narrow::<2>(l, rows, &self.inv_diag[c..c + 2], x, c),
