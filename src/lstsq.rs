@@ -194,7 +194,7 @@ impl SlopeRows {
 
 impl GroundedNormal {
     /// `per_frame`: set up the one-right-hand-side solve of the sparse method too.
-    fn new(g: &Geometry, per_frame: bool) -> Result<Self> {
+    fn new(g: &Geometry, per_frame: bool, memory_limit: u64) -> Result<Self> {
         let (a, d) = g.operators();
         let groups = g.null_space_groups();
         let n = g.n_phase();
@@ -242,7 +242,21 @@ impl GroundedNormal {
             },
         )
         .map_err(|e| numerical("ordering the normal matrix", &e))?;
-        let mut values = vec![0.0; symbolic.len_val()];
+        // The factor is the one allocation that grows past the inputs (N log N-ish): checked
+        // against the memory limit, and reserved fallibly, so that a huge N is an error,
+        // not an abort.
+        let needed = 8 * symbolic.len_val() as u64;
+        if needed > memory_limit {
+            return Err(WfError::MemoryLimit {
+                what: format!("the sparse Cholesky factor ({} entries) for {} phase points", symbolic.len_val(), n),
+                needed,
+                limit: memory_limit,
+                alternative: "wfrecon.Fourier (no factorization)".into(),
+            });
+        }
+        let mut values = Vec::new();
+        values.try_reserve_exact(symbolic.len_val()).map_err(|e| numerical("allocating the factor", &e))?;
+        values.resize(symbolic.len_val(), 0.0);
         let par = Par::rayon(0);
         let mut mem = MemBuffer::try_new(symbolic.factorize_numeric_llt_scratch::<f64>(par, Default::default()))
             .map_err(|e| numerical("allocating the factorization", &e))?;
@@ -490,7 +504,7 @@ impl LeastSquares {
         if method == Method::Dense {
             check_dense_memory(g, memory_limit, "method='sparse' (same solution, no matrix) or wfrecon.Fourier")?;
         }
-        let normal = GroundedNormal::new(g, method == Method::Sparse)?;
+        let normal = GroundedNormal::new(g, method == Method::Sparse, memory_limit)?;
         let mut r = if method == Method::Dense { dense_reconstructor(g, &normal)? } else { Vec::new() };
         let r32 = if single && method == Method::Dense { std::mem::take(&mut r).into_iter().map(|v| v as f32).collect() } else { Vec::new() };
         Ok(LeastSquares {

@@ -150,12 +150,12 @@ def test_hudgin_noise_propagation_analytic(n):
 
 
 def test_sparse_noise_propagation_needs_no_matrix():
-    """N = 72: R would take 400 MB; with a 1 MB memory limit the sparse method still
-    gives the analytic Hudgin value (see above)."""
+    """N = 72: R would take 400 MB; with a 4 MB memory limit (the factor takes ~1 MB) the
+    sparse method still gives the analytic Hudgin value (see above)."""
     n, h = 72, 1.0
     lam = 4 * np.sin(np.pi * np.arange(n) / (2 * n)) ** 2
     expected = h**2 * np.sum(1.0 / (lam[:, None] + lam[None, :]).ravel()[1:]) / n**2
-    lsq = wfr.LeastSquares(wfr.Geometry("hudgin", n, pitch=h), method="sparse", memory_limit=2**20)
+    lsq = wfr.LeastSquares(wfr.Geometry("hudgin", n, pitch=h), method="sparse", memory_limit=2**22)
     with pytest.raises(wfr.MemoryLimitError):
         lsq.matrix()
     assert abs(lsq.noise_propagation() - expected) < 1e-10 * expected
@@ -276,3 +276,9 @@ def test_sparse_simplicial_path_at_large_n(rng):
     est = wfr.LeastSquares(g, method="sparse").reconstruct(sx, sy)
     expected = truth - truth.mean()
     assert np.linalg.norm(est[g.mask] - expected) / np.linalg.norm(expected) < 1e-8
+
+
+def test_sparse_factor_over_the_memory_limit_is_refused():
+    g = wfr.Geometry("hudgin", 64)
+    with pytest.raises(wfr.MemoryLimitError, match=r"sparse Cholesky factor .* for 4096 phase points"):
+        wfr.LeastSquares(g, method="sparse", memory_limit=100_000)
