@@ -68,7 +68,7 @@ pub struct Csr {
 }
 
 impl Csr {
-    pub(crate) fn with_cols(ncols: usize) -> Self {
+    fn with_cols(ncols: usize) -> Self {
         Csr {
             nrows: 0,
             ncols,
@@ -78,7 +78,7 @@ impl Csr {
         }
     }
 
-    pub(crate) fn push_row(&mut self, entries: &[(usize, f64)]) {
+    fn push_row(&mut self, entries: &[(usize, f64)]) {
         for &(j, v) in entries {
             self.indices.push(j);
             self.data.push(v);

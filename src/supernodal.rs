@@ -133,8 +133,9 @@ impl SupernodalFactor {
             }
         }
         let total: usize = self.nodes.iter().map(|nd| nd.entries()).sum();
-        let (mut top, mut top_cost) = (Vec::new(), 0);
-        let mut best: Option<(usize, Vec<usize>, Vec<usize>, Vec<u8>)> = None;
+        let mut top_cost = 0;
+        let mut best: Option<(usize, Vec<usize>, Vec<u8>)> = None;
+        // A few dozen openings find the balance on grids; the bound keeps this cheap.
         for _ in 0..256 {
             frontier.sort_unstable_by_key(|&s| std::cmp::Reverse(cost[s]));
             if frontier.len() >= 2 {
@@ -149,7 +150,7 @@ impl SupernodalFactor {
                     .collect();
                 let t = bins[0].max(bins[1]) + top_cost;
                 if best.as_ref().is_none_or(|b| t < b.0) {
-                    best = Some((t, top.clone(), frontier.clone(), side));
+                    best = Some((t, frontier.clone(), side));
                 }
             }
             let Some(&largest) = frontier.first() else { break };
@@ -157,12 +158,11 @@ impl SupernodalFactor {
                 break;
             }
             frontier.swap_remove(0);
-            top.push(largest);
             top_cost += self.nodes[largest].entries();
             frontier.extend_from_slice(&children[largest]);
         }
         // Worth two threads only if it cuts the time by a fifth.
-        let (t, _, frontier, side) = best?;
+        let (t, frontier, side) = best?;
         if t * 5 > total * 4 {
             return None;
         }
