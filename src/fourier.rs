@@ -824,14 +824,7 @@ mod tests {
         let p = periodic_phase(n);
         let sx = Array3::from_shape_fn((1, n, n), |(_, r, c)| p[[r, (c + 1) % n]] - p[[r, c]]);
         let sy = Array3::from_shape_fn((1, n, n), |(_, r, c)| p[[(r + 1) % n, c]] - p[[r, c]]);
-        let g = Geometry::new(Kind::Hudgin, n, None, 1.0).unwrap();
-        let f = Fourier::new(&g, Boundary::Periodic, 0).unwrap();
-        let mut out = Array3::zeros((1, n, n));
-        f.reconstruct(sx.view(), sy.view(), out.view_mut()).unwrap();
-        let mean = p.mean().unwrap();
-        for ((_, r, c), v) in out.indexed_iter() {
-            assert!((v - (p[[r, c]] - mean)).abs() < 1e-10);
-        }
+        assert_hudgin_recovers(&p, &sx, &sy, Boundary::Periodic);
     }
 
     #[test]
@@ -840,13 +833,19 @@ mod tests {
         let p = Array2::from_shape_fn((n, n), |(r, c)| ((r * 7 + c * 3) as f64 * 0.61).sin() + 0.02 * (r * c) as f64);
         let sx = Array3::from_shape_fn((1, n, n - 1), |(_, r, c)| p[[r, c + 1]] - p[[r, c]]);
         let sy = Array3::from_shape_fn((1, n - 1, n), |(_, r, c)| p[[r + 1, c]] - p[[r, c]]);
+        assert_hudgin_recovers(&p, &sx, &sy, Boundary::Extension);
+    }
+
+    /// Hudgin slopes `sx`, `sy` of phase `p` come back as `p` less its mean, to 1e-10.
+    fn assert_hudgin_recovers(p: &Array2<f64>, sx: &Array3<f64>, sy: &Array3<f64>, boundary: Boundary) {
+        let n = p.nrows();
         let g = Geometry::new(Kind::Hudgin, n, None, 1.0).unwrap();
-        let f = Fourier::new(&g, Boundary::Extension, 0).unwrap();
+        let f = Fourier::new(&g, boundary, 0).unwrap();
         let mut out = Array3::zeros((1, n, n));
         f.reconstruct(sx.view(), sy.view(), out.view_mut()).unwrap();
         let mean = p.mean().unwrap();
         for ((_, r, c), v) in out.indexed_iter() {
-            assert!((v - (p[[r, c]] - mean)).abs() < 1e-10);
+            assert!((v - (p[[r, c]] - mean)).abs() < 1e-10, "{boundary:?} at ({r}, {c})");
         }
     }
 }

@@ -590,10 +590,20 @@ impl LeastSquares {
         if self.normal.solve_frames_block::<K>(&flat, phases, ws) {
             return Ok(());
         }
-        for f in f0..f0 + K {
-            self.geometry.gather_slopes(sx, sy, f, &mut vec![0.0; self.geometry.n_slopes()])?;
+        Err(self.non_finite_error(sx, sy, f0..f0 + K))
+    }
+
+    /// The error for frames whose sparse solution came out non-finite: the bad slopes
+    /// named (the check the dense path makes up front), or, if every slope is finite, a
+    /// numerical error.
+    fn non_finite_error(&self, sx: &ArrayView3<f64>, sy: &ArrayView3<f64>, frames: std::ops::Range<usize>) -> WfError {
+        let mut s = vec![0.0; self.geometry.n_slopes()];
+        for f in frames {
+            if let Err(e) = self.geometry.gather_slopes(sx, sy, f, &mut s) {
+                return e;
+            }
         }
-        Err(not_finite())
+        WfError::Numerical("the least-squares solution is not finite (slopes too large?)".into())
     }
 
     /// Reconstructs each frame of (F, ...) slope stacks into `out` (F, N, N).
@@ -654,9 +664,7 @@ impl LeastSquares {
                     if self.normal.solve_frame(fx, fy, pcol, ws, two_threads) {
                         return Ok(());
                     }
-                    // Not finite: name the bad input (or, if the input is fine, say so).
-                    g.gather_slopes(&sx, &sy, f, &mut vec![0.0; m])?;
-                    Err(not_finite())
+                    Err(self.non_finite_error(&sx, &sy, f..f + 1))
                 };
                 if frames == 1 {
                     let two_threads = n >= 1 << 12 && rayon::current_num_threads() > 1;
@@ -699,10 +707,6 @@ impl LeastSquares {
 /// else copied once.
 fn standard(frame: ArrayView2<'_, f64>) -> CowArray<'_, f64, Ix2> {
     if frame.is_standard_layout() { CowArray::from(frame) } else { CowArray::from(frame.as_standard_layout().into_owned()) }
-}
-
-fn not_finite() -> WfError {
-    WfError::Numerical("the least-squares solution is not finite (slopes too large?)".into())
 }
 
 fn check_dense_memory(g: &Geometry, limit: u64, alternative: &str) -> Result<()> {
