@@ -46,14 +46,14 @@
 
 use crate::error::{Result, WfError};
 use crate::geometry::{Geometry, Kind, NullSpace, fmt_shape};
+use crate::pool::Pool;
 use ndarray::{ArrayView2, ArrayView3, ArrayViewMut3, Axis};
+use rayon::prelude::*;
 use realfft::{ComplexToReal, RealFftPlanner};
 use rustfft::num_complex::Complex64;
 use rustfft::{Fft, FftPlanner};
 use std::f64::consts::PI;
 use std::str::FromStr;
-use rayon::prelude::*;
-use crate::pool::Pool;
 use std::sync::Arc;
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -129,13 +129,7 @@ fn runs(known: &[Known]) -> Vec<Run> {
                 continue;
             }
         }
-        out.push(Run {
-            src: k.src,
-            dst: k.dst,
-            len: 1,
-            step: 1,
-            sign: k.sign,
-        });
+        out.push(Run { src: k.src, dst: k.dst, len: 1, step: 1, sign: k.sign });
     }
     out
 }
@@ -255,10 +249,7 @@ impl Fourier {
         if g.is_masked() && !boundary.accepts_mask() {
             return Err(WfError::invalid(
                 "mask",
-                format!(
-                    "no mask with boundary '{}' (masks need boundary 'extension' or 'gerchberg')",
-                    boundary.name()
-                ),
+                format!("no mask with boundary '{}' (masks need boundary 'extension' or 'gerchberg')", boundary.name()),
                 format!("a mask with {} of {} valid points", g.n_phase(), g.n * g.n),
             ));
         }
@@ -546,9 +537,7 @@ impl Fourier {
             if p % 2 == 0 {
                 row[h - 1].im = 0.0;
             }
-            self.inv_real
-                .process_with_scratch(row, out, &mut s.c2r)
-                .expect("buffer sizes fixed at construction");
+            self.inv_real.process_with_scratch(row, out, &mut s.c2r).expect("buffer sizes fixed at construction");
         }
     }
 }
@@ -581,10 +570,7 @@ fn check_full_finite(sx: &ArrayView3<f64>, sy: &ArrayView3<f64>, n: usize) -> Re
     for (name, a) in [("sx", sx), ("sy", sy)] {
         let bad = a.iter().filter(|v| !v.is_finite()).count();
         if bad > 0 {
-            return Err(WfError::NonFinite {
-                what: format!("{name} (periodic, {n}x{n})"),
-                count: bad,
-            });
+            return Err(WfError::NonFinite { what: format!("{name} (periodic, {n}x{n})"), count: bad });
         }
     }
     Ok(())
@@ -645,13 +631,7 @@ fn part(z: &mut Complex64, imag: bool) -> &mut f64 {
 /// Full periodic input (N, N): every torus slope measured.
 fn full_periodic_plan(n: usize) -> Plan {
     let field = || FieldPlan {
-        known: (0..n * n)
-            .map(|k| Known {
-                src: k as u32,
-                dst: k as u32,
-                sign: 1.0,
-            })
-            .collect(),
+        known: (0..n * n).map(|k| Known { src: k as u32, dst: k as u32, sign: 1.0 }).collect(),
         ..Default::default()
     };
     Plan::new(field(), field())
@@ -674,22 +654,12 @@ fn torus_plan(g: &Geometry, model: Model, extend: bool) -> Plan {
         pts.iter()
             .map(|&k| {
                 let (r, c) = (k / cols, k % cols);
-                Known {
-                    src: k as u32,
-                    dst: (r * n + c) as u32,
-                    sign: 1.0,
-                }
+                Known { src: k as u32, dst: (r * n + c) as u32, sign: 1.0 }
             })
             .collect()
     };
-    let mut x = FieldPlan {
-        known: known(xs, xc),
-        ..Default::default()
-    };
-    let mut y = FieldPlan {
-        known: known(ys, yc),
-        ..Default::default()
-    };
+    let mut x = FieldPlan { known: known(xs, xc), ..Default::default() };
+    let mut y = FieldPlan { known: known(ys, yc), ..Default::default() };
     extension_fill(&mut x, n, false, extend);
     extension_fill(&mut y, n, true, extend);
     Plan::new(x, y)
@@ -727,11 +697,8 @@ fn extension_fill(field: &mut FieldPlan, n: usize, transposed: bool, extend: boo
     for line in 0..n {
         let members: Vec<u32> = (0..n).map(|a| idx(line, a) as u32).collect();
         let gaps: Vec<u32> = members.iter().copied().filter(|&k| gap[k as usize]).collect();
-        let receivers = if gaps.is_empty() {
-            members.iter().copied().filter(|&k| !measured[k as usize]).collect()
-        } else {
-            gaps
-        };
+        let receivers =
+            if gaps.is_empty() { members.iter().copied().filter(|&k| !measured[k as usize]).collect() } else { gaps };
         if !receivers.is_empty() {
             field.loops.push((members, receivers));
         }
@@ -750,11 +717,7 @@ fn mirror_plan(g: &Geometry) -> Plan {
     let mut y = FieldPlan::default();
     // (r, c) of an input field with `cols` columns.
     let push = |f: &mut FieldPlan, r: usize, c: usize, cols: usize, dst: u32, sign: f64| {
-        f.known.push(Known {
-            src: (r * cols + c) as u32,
-            dst,
-            sign,
-        })
+        f.known.push(Known { src: (r * cols + c) as u32, dst, sign })
     };
     match g.kind {
         Kind::Fried => {
@@ -762,7 +725,9 @@ fn mirror_plan(g: &Geometry) -> Plan {
             for r in 0..m {
                 for c in 0..m {
                     let (rr, cc) = (p - 2 - r, p - 2 - c);
-                    for (dr, dc, sxs, sys) in [(r, c, 1.0, 1.0), (r, cc, -1.0, 1.0), (rr, c, 1.0, -1.0), (rr, cc, -1.0, -1.0)] {
+                    for (dr, dc, sxs, sys) in
+                        [(r, c, 1.0, 1.0), (r, cc, -1.0, 1.0), (rr, c, 1.0, -1.0), (rr, cc, -1.0, -1.0)]
+                    {
                         push(&mut x, r, c, m, at(dr, dc), sxs);
                         push(&mut y, r, c, m, at(dr, dc), sys);
                     }

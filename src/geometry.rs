@@ -69,13 +69,7 @@ pub struct Csr {
 
 impl Csr {
     fn with_cols(ncols: usize) -> Self {
-        Csr {
-            nrows: 0,
-            ncols,
-            indptr: vec![0],
-            indices: Vec::new(),
-            data: Vec::new(),
-        }
+        Csr { nrows: 0, ncols, indptr: vec![0], indices: Vec::new(), data: Vec::new() }
     }
 
     fn push_row(&mut self, entries: &[(usize, f64)]) {
@@ -185,11 +179,7 @@ impl Geometry {
         let mask: Vec<bool> = match mask {
             Some(m) => {
                 if m.len() != n * n {
-                    return Err(WfError::shape(
-                        "mask",
-                        format!("({n}, {n})"),
-                        format!("{} elements", m.len()),
-                    ));
+                    return Err(WfError::shape("mask", format!("({n}, {n})"), format!("{} elements", m.len())));
                 }
                 m.to_vec()
             }
@@ -339,21 +329,11 @@ impl Geometry {
                 let w = 0.5 / h;
                 for &k in &self.sx_points {
                     let (r, c) = (k / (n - 1), k % (n - 1));
-                    a.push_row(&[
-                        (col(r, c), -w),
-                        (col(r, c + 1), w),
-                        (col(r + 1, c), -w),
-                        (col(r + 1, c + 1), w),
-                    ]);
+                    a.push_row(&[(col(r, c), -w), (col(r, c + 1), w), (col(r + 1, c), -w), (col(r + 1, c + 1), w)]);
                 }
                 for &k in &self.sy_points {
                     let (r, c) = (k / (n - 1), k % (n - 1));
-                    a.push_row(&[
-                        (col(r, c), -w),
-                        (col(r, c + 1), -w),
-                        (col(r + 1, c), w),
-                        (col(r + 1, c + 1), w),
-                    ]);
+                    a.push_row(&[(col(r, c), -w), (col(r, c + 1), -w), (col(r + 1, c), w), (col(r + 1, c + 1), w)]);
                 }
             }
             Kind::Hudgin => {
@@ -579,10 +559,7 @@ fn all_finite(s: &[f64]) -> bool {
 }
 
 fn non_finite(name: &str, count: usize) -> WfError {
-    WfError::NonFinite {
-        what: format!("{name} (inside the mask)"),
-        count,
-    }
+    WfError::NonFinite { what: format!("{name} (inside the mask)"), count }
 }
 
 fn row_col(points: &[usize], cols: usize) -> Vec<(u32, u32)> {
@@ -661,11 +638,7 @@ impl NullSpace {
 
 pub fn fmt_shape(shape: &[usize]) -> String {
     let parts: Vec<String> = shape.iter().map(|s| s.to_string()).collect();
-    if parts.len() == 1 {
-        format!("({},)", parts[0])
-    } else {
-        format!("({})", parts.join(", "))
-    }
+    if parts.len() == 1 { format!("({},)", parts[0]) } else { format!("({})", parts.join(", ")) }
 }
 
 struct UnionFind {
@@ -674,9 +647,7 @@ struct UnionFind {
 
 impl UnionFind {
     fn new(n: usize) -> Self {
-        UnionFind {
-            parent: (0..n).collect(),
-        }
+        UnionFind { parent: (0..n).collect() }
     }
     fn find(&mut self, mut i: usize) -> usize {
         while self.parent[i] != i {

@@ -14,6 +14,6 @@ mod supernodal;
 mod python;
 
 pub use error::{Result, WfError};
-pub use geometry::{Csr, Geometry, Kind};
 pub use fourier::{Boundary, Fourier};
+pub use geometry::{Csr, Geometry, Kind};
 pub use lstsq::{LeastSquares, Method};

@@ -137,7 +137,8 @@ impl PaddedRows {
         if self.width == 0 {
             return;
         }
-        for (i, (idx, val)) in self.indices.chunks_exact(self.width).zip(self.data.chunks_exact(self.width)).enumerate() {
+        for (i, (idx, val)) in self.indices.chunks_exact(self.width).zip(self.data.chunks_exact(self.width)).enumerate()
+        {
             let xi = x(i);
             for (&j, &v) in idx.iter().zip(val) {
                 y[j as usize] += v * xi;
@@ -237,7 +238,9 @@ impl GroundedNormal {
                 // bigger dense blocks, which pays for blocks of right-hand sides (the
                 // dense build) but not for one: 15-20 % more entries to read per frame,
                 // 5-20 % slower per-frame solves at N = 64..256 here.
-                supernodal_params: SymbolicSupernodalParams { relax: if per_frame { None } else { SymbolicSupernodalParams::default().relax } },
+                supernodal_params: SymbolicSupernodalParams {
+                    relax: if per_frame { None } else { SymbolicSupernodalParams::default().relax },
+                },
                 ..Default::default()
             },
         )
@@ -288,16 +291,7 @@ impl GroundedNormal {
         } else {
             None
         };
-        Ok(GroundedNormal {
-            order,
-            n_free,
-            null_space: g.null_space(),
-            a,
-            d,
-            symbolic,
-            values,
-            frames,
-        })
+        Ok(GroundedNormal { order, n_free, null_space: g.null_space(), a, d, symbolic, values, frames })
     }
 
     fn llt(&self) -> LltRef<'_, usize, f64> {
@@ -321,7 +315,14 @@ impl GroundedNormal {
     /// One frame: slope frames `sx`, `sy` (flat, row-major, all points) -> minimum-norm
     /// phase on the valid points `phase`. `two_threads`: split the solve over two cores
     /// (worth it for one large frame). False if the result is not finite (see `finish`).
-    fn solve_frame(&self, sx: &[f64], sy: &[f64], phase: &mut [f64], ws: &mut SolverScratch, two_threads: bool) -> bool {
+    fn solve_frame(
+        &self,
+        sx: &[f64],
+        sy: &[f64],
+        phase: &mut [f64],
+        ws: &mut SolverScratch,
+        two_threads: bool,
+    ) -> bool {
         let Some(FrameSolve { factor, rhs, column_of, null_space }) = &self.frames else {
             // Nothing free to solve for (every point grounded).
             phase.fill(0.0);
@@ -335,7 +336,12 @@ impl GroundedNormal {
 
     /// K frames at once (`frames[q]` = (sx, sy) flat), into `phases` (one frame after
     /// another): one pass over the factor for all of them.
-    fn solve_frames_block<const K: usize>(&self, frames: &[(&[f64], &[f64]); K], phases: &mut [f64], ws: &mut SolverScratch) -> bool {
+    fn solve_frames_block<const K: usize>(
+        &self,
+        frames: &[(&[f64], &[f64]); K],
+        phases: &mut [f64],
+        ws: &mut SolverScratch,
+    ) -> bool {
         let Some(FrameSolve { factor, rhs, column_of, null_space }) = &self.frames else {
             phases.fill(0.0);
             return true;
@@ -420,7 +426,15 @@ impl GroundedNormal {
     /// each null-space group loses its mean (grounded points are 0 and count). False if
     /// not finite, which is how a NaN or infinite valid slope shows (every slope reaches
     /// some group's mean).
-    fn finish(&self, x: &mut [f64], phase: &mut [f64], means: &mut Vec<f64>, column_of: &[u32], null_space: &NullSpace, two_threads: bool) -> bool {
+    fn finish(
+        &self,
+        x: &mut [f64],
+        phase: &mut [f64],
+        means: &mut Vec<f64>,
+        column_of: &[u32],
+        null_space: &NullSpace,
+        two_threads: bool,
+    ) -> bool {
         let nf = self.n_free;
         null_space.means(|k| x[k], means);
         if !means.iter().all(|m| m.is_finite()) {
@@ -506,7 +520,11 @@ impl LeastSquares {
         }
         let normal = GroundedNormal::new(g, method == Method::Sparse, memory_limit)?;
         let mut r = if method == Method::Dense { dense_reconstructor(g, &normal)? } else { Vec::new() };
-        let r32 = if single && method == Method::Dense { std::mem::take(&mut r).into_iter().map(|v| v as f32).collect() } else { Vec::new() };
+        let r32 = if single && method == Method::Dense {
+            std::mem::take(&mut r).into_iter().map(|v| v as f32).collect()
+        } else {
+            Vec::new()
+        };
         Ok(LeastSquares {
             geometry: g.clone(),
             method,
@@ -584,9 +602,20 @@ impl LeastSquares {
     }
 
     /// Frames f0..f0 + K of the stacks, solved as one block into `phases`.
-    fn solve_stack_block<const K: usize>(&self, sx: &ArrayView3<f64>, sy: &ArrayView3<f64>, f0: usize, phases: &mut [f64], ws: &mut SolverScratch) -> Result<()> {
-        let views: [_; K] = std::array::from_fn(|q| (standard(sx.index_axis_move(Axis(0), f0 + q)), standard(sy.index_axis_move(Axis(0), f0 + q))));
-        let flat = std::array::from_fn(|q| (views[q].0.as_slice().expect("standard"), views[q].1.as_slice().expect("standard")));
+    fn solve_stack_block<const K: usize>(
+        &self,
+        sx: &ArrayView3<f64>,
+        sy: &ArrayView3<f64>,
+        f0: usize,
+        phases: &mut [f64],
+        ws: &mut SolverScratch,
+    ) -> Result<()> {
+        let views: [_; K] = std::array::from_fn(|q| {
+            (standard(sx.index_axis_move(Axis(0), f0 + q)), standard(sy.index_axis_move(Axis(0), f0 + q)))
+        });
+        let flat = std::array::from_fn(|q| {
+            (views[q].0.as_slice().expect("standard"), views[q].1.as_slice().expect("standard"))
+        });
         if self.normal.solve_frames_block::<K>(&flat, phases, ws) {
             return Ok(());
         }
@@ -706,14 +735,23 @@ impl LeastSquares {
 /// A frame as a contiguous row-major array: borrowed when it is one (the usual case),
 /// else copied once.
 fn standard(frame: ArrayView2<'_, f64>) -> CowArray<'_, f64, Ix2> {
-    if frame.is_standard_layout() { CowArray::from(frame) } else { CowArray::from(frame.as_standard_layout().into_owned()) }
+    if frame.is_standard_layout() {
+        CowArray::from(frame)
+    } else {
+        CowArray::from(frame.as_standard_layout().into_owned())
+    }
 }
 
 fn check_dense_memory(g: &Geometry, limit: u64, alternative: &str) -> Result<()> {
     let needed = dense_build_bytes(g);
     if needed > limit {
         return Err(WfError::MemoryLimit {
-            what: format!("a dense {} reconstructor with {} phase points and {} slopes", g.kind.name(), g.n_phase(), g.n_slopes()),
+            what: format!(
+                "a dense {} reconstructor with {} phase points and {} slopes",
+                g.kind.name(),
+                g.n_phase(),
+                g.n_slopes()
+            ),
             needed,
             limit,
             alternative: alternative.to_string(),
@@ -745,7 +783,9 @@ fn dense_reconstructor(g: &Geometry, normal: &GroundedNormal) -> Result<Vec<f64>
         .a
         .transpose_times(&normal.d)
         .into_iter()
-        .map(|col| col.into_iter().filter(|&(i, _)| position[i] != NONE).map(|(i, v)| (position[i] as u32, v)).collect())
+        .map(|col| {
+            col.into_iter().filter(|&(i, _)| position[i] != NONE).map(|(i, v)| (position[i] as u32, v)).collect()
+        })
         .collect();
     let mut r = vec![0.0; n * m];
     r.par_chunks_mut(m * BUILD_BATCH).enumerate().for_each_init(
@@ -805,7 +845,6 @@ mod tests {
             })
             .collect()
     }
-
 
     #[test]
     fn fried_and_hudgin_recover_a_phase_in_the_range_of_a() {
@@ -879,9 +918,16 @@ mod tests {
                     let mut one = Array3::zeros((1, n, n));
                     let (sx1, sy1) = (sx.slice(ndarray::s![f..f + 1, .., ..]), sy.slice(ndarray::s![f..f + 1, .., ..]));
                     lsq.reconstruct(sx1, sy1, one.view_mut()).unwrap();
-                    let diff = one.iter().zip(stack.slice(ndarray::s![f, .., ..])).map(|(x, y)| (x - y).abs()).fold(0.0, f64::max);
+                    let diff = one
+                        .iter()
+                        .zip(stack.slice(ndarray::s![f, .., ..]))
+                        .map(|(x, y)| (x - y).abs())
+                        .fold(0.0, f64::max);
                     let scale = one.iter().map(|v| v.abs()).fold(0.0, f64::max);
-                    assert!(diff < 1e-12 * scale, "{kind:?}: frame {f} alone differs from the stack by {diff} (max {scale})");
+                    assert!(
+                        diff < 1e-12 * scale,
+                        "{kind:?}: frame {f} alone differs from the stack by {diff} (max {scale})"
+                    );
                     g.gather_slopes(&sx1, &sy1, 0, &mut s).unwrap();
                     for (v, &p) in phase.iter_mut().zip(g.phase_points()) {
                         *v = one[[0, p / n, p % n]];
@@ -894,7 +940,11 @@ mod tests {
                     a.rmatvec(&resid, &mut grad);
                     a.rmatvec(&ds, &mut rhs);
                     let norm = |v: &[f64]| v.iter().map(|x| x * x).sum::<f64>().sqrt();
-                    assert!(norm(&grad) < 1e-10 * norm(&rhs), "{kind:?}: |Aᵀ(Aφ − Ds)| / |AᵀDs| = {}", norm(&grad) / norm(&rhs));
+                    assert!(
+                        norm(&grad) < 1e-10 * norm(&rhs),
+                        "{kind:?}: |Aᵀ(Aφ − Ds)| / |AᵀDs| = {}",
+                        norm(&grad) / norm(&rhs)
+                    );
                     let mut means = Vec::new();
                     g.null_space().means(|i| phase[i], &mut means);
                     assert!(means.iter().all(|m| m.abs() < 1e-12), "{kind:?}: null-space means {means:?}");

@@ -120,8 +120,7 @@ fn extract_geometry<'py>(obj: &Bound<'py, PyAny>) -> PyResult<Bound<'py, PyGeome
 }
 
 fn extract_str<'py>(obj: &Bound<'py, PyAny>, what: &str, expected: &str) -> PyResult<String> {
-    obj.extract::<String>()
-        .map_err(|_| WfError::wrong_type(what, expected, type_name(obj)).into())
+    obj.extract::<String>().map_err(|_| WfError::wrong_type(what, expected, type_name(obj)).into())
 }
 
 fn extract_mask(obj: &Bound<'_, PyAny>, n: usize) -> PyResult<Vec<bool>> {
@@ -158,9 +157,7 @@ fn csr_to_scipy<'py>(py: Python<'py>, m: &Csr) -> PyResult<Bound<'py, PyAny>> {
     let data = numpy::PyArray1::from_slice(py, &m.data);
     let indices: Vec<i64> = m.indices.iter().map(|&i| i as i64).collect();
     let indptr: Vec<i64> = m.indptr.iter().map(|&i| i as i64).collect();
-    let args = (
-        (data, numpy::PyArray1::from_vec(py, indices), numpy::PyArray1::from_vec(py, indptr)),
-    );
+    let args = ((data, numpy::PyArray1::from_vec(py, indices), numpy::PyArray1::from_vec(py, indptr)),);
     let kwargs = pyo3::types::PyDict::new(py);
     kwargs.set_item("shape", (m.nrows, m.ncols))?;
     sparse.getattr("csr_array")?.call(args, Some(&kwargs))
@@ -195,9 +192,7 @@ impl PyGeometry {
             Some(m) if !m.is_none() => Some(extract_mask(m, n)?),
             _ => None,
         };
-        Ok(PyGeometry {
-            inner: Arc::new(Geometry::new(kind, n, mask.as_deref(), pitch)?),
-        })
+        Ok(PyGeometry { inner: Arc::new(Geometry::new(kind, n, mask.as_deref(), pitch)?) })
     }
 
     /// "fried", "hudgin" or "southwell".
@@ -273,11 +268,8 @@ impl PyGeometry {
     }
     fn __repr__(&self) -> String {
         let g = &self.inner;
-        let mask = if g.is_masked() {
-            format!(", mask=<{} of {} points>", g.n_phase(), g.n * g.n)
-        } else {
-            String::new()
-        };
+        let mask =
+            if g.is_masked() { format!(", mask=<{} of {} points>", g.n_phase(), g.n * g.n) } else { String::new() };
         format!("Geometry({:?}, {}{mask}, pitch={})", g.kind.name(), g.n, g.pitch)
     }
 }
@@ -311,14 +303,21 @@ fn reconstruct_with<'py>(
         Some(o) if !o.is_none() => {
             let arr = o.cast::<PyArrayDyn<f64>>().map_err(|_| {
                 let got = match o.cast::<PyUntypedArray>() {
-                    Ok(u) => format!("an array of dtype {}", u.dtype().str().map(|s| s.to_string()).unwrap_or_default()),
+                    Ok(u) => {
+                        format!("an array of dtype {}", u.dtype().str().map(|s| s.to_string()).unwrap_or_default())
+                    }
                     Err(_) => type_name(o),
                 };
                 PyErr::from(WfError::wrong_type("out", "a float64 numpy array", got))
             })?;
             let expected = if single { vec![n, n] } else { vec![frames, n, n] };
             if arr.shape() != expected.as_slice() {
-                return Err(WfError::shape("out", crate::geometry::fmt_shape(&expected), crate::geometry::fmt_shape(arr.shape())).into());
+                return Err(WfError::shape(
+                    "out",
+                    crate::geometry::fmt_shape(&expected),
+                    crate::geometry::fmt_shape(arr.shape()),
+                )
+                .into());
             }
             o.clone()
         }
@@ -332,9 +331,9 @@ fn reconstruct_with<'py>(
     };
     {
         let out_arr = out_obj.cast::<PyArrayDyn<f64>>()?;
-        let mut rw = out_arr
-            .try_readwrite()
-            .map_err(|e| PyErr::from(WfError::invalid("out", "a writeable array not shared with the inputs", e.to_string())))?;
+        let mut rw = out_arr.try_readwrite().map_err(|e| {
+            PyErr::from(WfError::invalid("out", "a writeable array not shared with the inputs", e.to_string()))
+        })?;
         let out_view = rw.as_array_mut();
         let out_view = if single { out_view.insert_axis(Axis(0)) } else { out_view };
         let out_view = out_view.into_dimensionality::<Ix3>().expect("3-D");
@@ -378,16 +377,20 @@ impl PyLeastSquares {
                 match name.as_str() {
                     "float64" | "<class 'numpy.float64'>" | "<class 'float'>" => false,
                     "float32" | "<class 'numpy.float32'>" => true,
-                    _ => return Err(WfError::invalid("dtype", "'float64' or 'float32' (the dense R's precision)", name).into()),
+                    _ => {
+                        return Err(WfError::invalid(
+                            "dtype",
+                            "'float64' or 'float32' (the dense R's precision)",
+                            name,
+                        )
+                        .into());
+                    }
                 }
             }
         };
         let g = geometry.get().inner.clone();
         let inner = run_detached(py, move || LeastSquares::with_precision(&g, method, memory_limit, single))?;
-        Ok(PyLeastSquares {
-            inner,
-            geometry: geometry.unbind(),
-        })
+        Ok(PyLeastSquares { inner, geometry: geometry.unbind() })
     }
 
     #[getter]
@@ -463,7 +466,12 @@ impl PyFourier {
     #[new]
     #[pyo3(signature = (geometry, boundary=None, iterations=None),
            text_signature = "(geometry, boundary='extension', iterations=10)")]
-    fn new(py: Python<'_>, geometry: &Bound<'_, PyAny>, boundary: Option<&Bound<'_, PyAny>>, iterations: Option<&Bound<'_, PyAny>>) -> PyResult<Self> {
+    fn new(
+        py: Python<'_>,
+        geometry: &Bound<'_, PyAny>,
+        boundary: Option<&Bound<'_, PyAny>>,
+        iterations: Option<&Bound<'_, PyAny>>,
+    ) -> PyResult<Self> {
         let geometry = extract_geometry(geometry)?;
         let boundary: Boundary = match boundary {
             None => Boundary::Extension,
@@ -475,10 +483,7 @@ impl PyFourier {
         };
         let g = geometry.get().inner.clone();
         let inner = run_detached(py, move || Fourier::new(&g, boundary, iterations))?;
-        Ok(PyFourier {
-            inner,
-            geometry: geometry.unbind(),
-        })
+        Ok(PyFourier { inner, geometry: geometry.unbind() })
     }
 
     #[getter]

@@ -79,7 +79,13 @@ impl SupernodalFactor {
             .map(|s| {
                 let pat = pattern.len() as u32;
                 pattern.extend(sn.row_idx()[row_ptr[s]..][..rows_of(s)].iter().map(|&i| i as u32));
-                Node { val: val[s], col: begin[s] as u32, width: (end(s) - begin[s]) as u32, pat, rows: rows_of(s) as u32 }
+                Node {
+                    val: val[s],
+                    col: begin[s] as u32,
+                    width: (end(s) - begin[s]) as u32,
+                    pat,
+                    rows: rows_of(s) as u32,
+                }
             })
             .collect();
         let mut inv_diag = vec![0.0; n];
@@ -416,7 +422,8 @@ impl SupernodalFactor {
     /// The work (entries) of the two threads and of the sequential ancestors, for tests
     /// and tuning; None if the solve does not split.
     pub fn split_work(&self) -> Option<[usize; 3]> {
-        let work = |runs: &Vec<Range<usize>>| runs.iter().flat_map(|r| r.clone()).map(|s| self.nodes[s].entries()).sum();
+        let work =
+            |runs: &Vec<Range<usize>>| runs.iter().flat_map(|r| r.clone()).map(|s| self.nodes[s].entries()).sum();
         self.split.as_ref().map(|sp| [work(&sp.runs[0]), work(&sp.runs[1]), work(&sp.runs[TOP])])
     }
 }
@@ -526,4 +533,3 @@ fn dot(a: &[f64], b: &[f64]) -> f64 {
     let tail: f64 = ra.iter().zip(rb).map(|(x, y)| x * y).sum();
     (acc[0] + acc[1]) + (acc[2] + acc[3]) + tail
 }
-
