@@ -7,7 +7,7 @@ use criterion::{BenchmarkId, Criterion, criterion_group, criterion_main};
 use ndarray::Array3;
 use std::hint::black_box;
 use std::time::Duration;
-use wfrecon::lstsq::DEFAULT_MEMORY_LIMIT;
+use wfrecon::tuning::DEFAULT_MEMORY_LIMIT;
 use wfrecon::{Boundary, Fourier, Geometry, Kind, LeastSquares, Method};
 
 const KINDS: [Kind; 3] = [Kind::Fried, Kind::Hudgin, Kind::Southwell];
@@ -66,7 +66,7 @@ fn fourier(c: &mut Criterion) {
         for n in [16, 64, 128, 256] {
             for boundary in [Boundary::Periodic, Boundary::Extension] {
                 let g = Geometry::new(kind, n, None, 1.0).unwrap();
-                let f = Fourier::new(&g, boundary, 10).unwrap();
+                let f = Fourier::new(&g, boundary, None).unwrap();
                 let (sx, sy) = slopes(&g, 1);
                 let mut out = Array3::zeros((1, n, n));
                 group.bench_function(BenchmarkId::new(format!("{}/{}", kind.name(), boundary.name()), n), |b| {

@@ -1,13 +1,16 @@
 //! The one error type of wfrecon. The binding layer maps `Type` to `TypeError`,
-//! `MemoryLimit` to `wfrecon.MemoryLimitError` (a `ValueError`) and everything else to
-//! `ValueError`. Every message says what was expected and what came.
+//! `MemoryLimit` to `wfrecon.MemoryLimitError` (a `ValueError`), `OutOfMemory` to
+//! `MemoryError`, `Interrupted` to the exception the signal handler raised
+//! (KeyboardInterrupt), `Numerical` to `RuntimeError` (a failure on valid input: a bug to
+//! report) and every other variant to `ValueError`. Every message says what was expected
+//! and what came.
 
 use std::fmt;
 
 #[derive(Debug, Clone, PartialEq)]
 pub enum WfError {
-    /// A name (geometry kind, method, boundary) that is not one of the known ones.
-    UnknownName { what: &'static str, expected: &'static str, got: String },
+    /// A name (geometry kind, method, boundary, filter) that is not one of the known ones.
+    UnknownName { what: &'static str, expected: &'static [&'static str], got: String },
     /// A value of the right type but outside its domain (N < 2, pitch <= 0, ...).
     InvalidValue { what: String, expected: String, got: String },
     /// An array of the wrong shape.
@@ -16,9 +19,13 @@ pub enum WfError {
     NonFinite { what: String, count: usize },
     /// A value of the wrong type or dtype.
     Type { what: String, expected: String, got: String },
-    /// A dense build refused before allocating.
+    /// Work refused before allocating because it would exceed the caller's memory limit.
     MemoryLimit { what: String, needed: u64, limit: u64, alternative: String },
-    /// A factorization that failed although the input was valid (should not happen).
+    /// An allocation the system refused (within the limit, but the machine has less).
+    OutOfMemory { what: String, bytes: u64 },
+    /// Long work stopped because the caller asked (Ctrl-C in Python).
+    Interrupted,
+    /// A computation that failed although the input was valid (should not happen).
     Numerical(String),
 }
 
@@ -38,7 +45,30 @@ impl WfError {
     }
 }
 
-fn human_bytes(b: u64) -> String {
+/// Reserves room for `additional` more items, or `OutOfMemory` naming `what` if the system
+/// refuses (a plain `Vec` growth would abort the process instead).
+pub fn try_reserve<T>(v: &mut Vec<T>, additional: usize, what: &str) -> Result<()> {
+    let bytes = (additional as u64).saturating_mul(std::mem::size_of::<T>() as u64);
+    v.try_reserve_exact(additional).map_err(|_| WfError::OutOfMemory { what: what.to_string(), bytes })
+}
+
+/// A vector of `len` copies of `value`, fallibly allocated (see `try_reserve`).
+pub fn try_filled<T: Clone>(len: usize, value: T, what: &str) -> Result<Vec<T>> {
+    let mut v = Vec::new();
+    try_reserve(&mut v, len, what)?;
+    v.resize(len, value);
+    Ok(v)
+}
+
+/// An exact-size iterator collected into a fallibly allocated vector.
+pub fn try_collect<T>(items: impl ExactSizeIterator<Item = T>, what: &str) -> Result<Vec<T>> {
+    let mut v = Vec::new();
+    try_reserve(&mut v, items.len(), what)?;
+    v.extend(items);
+    Ok(v)
+}
+
+pub(crate) fn human_bytes(b: u64) -> String {
     let gib = b as f64 / (1u64 << 30) as f64;
     if gib >= 1.0 { format!("{gib:.2} GiB") } else { format!("{:.1} MiB", b as f64 / (1u64 << 20) as f64) }
 }
@@ -47,14 +77,11 @@ impl fmt::Display for WfError {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match self {
             WfError::UnknownName { what, expected, got } => {
-                write!(f, "unknown {what} '{got}': expected one of {expected}")
+                let names: Vec<String> = expected.iter().map(|n| format!("'{n}'")).collect();
+                write!(f, "unknown {what} '{got}': expected one of {}", names.join(", "))
             }
-            WfError::InvalidValue { what, expected, got } => {
-                write!(f, "{what}: expected {expected}, got {got}")
-            }
-            WfError::Shape { what, expected, got } => {
-                write!(f, "{what}: expected shape {expected}, got {got}")
-            }
+            WfError::InvalidValue { what, expected, got } => write!(f, "{what}: expected {expected}, got {got}"),
+            WfError::Shape { what, expected, got } => write!(f, "{what}: expected shape {expected}, got {got}"),
             WfError::NonFinite { what, count } => {
                 write!(f, "{what}: expected finite values, got {count} NaN or infinite value(s)")
             }
@@ -66,7 +93,11 @@ impl fmt::Display for WfError {
                 human_bytes(*needed),
                 human_bytes(*limit)
             ),
-            WfError::Numerical(msg) => write!(f, "numerical failure: {msg}"),
+            WfError::OutOfMemory { what, bytes } => {
+                write!(f, "{what}: the system refused {bytes} bytes ({})", human_bytes(*bytes))
+            }
+            WfError::Interrupted => write!(f, "interrupted"),
+            WfError::Numerical(msg) => write!(f, "numerical failure (please report): {msg}"),
         }
     }
 }

@@ -17,6 +17,15 @@
 //!   waffle frequency (P/2, P/2). This is the filter of Poyneer, Gavel & Brase, JOSA A 19,
 //!   2100 (2002). The paper's printed eq. 8 pairs conj(e^{iu} - 1) with (e^{iv} + 1) instead
 //!   of its conjugate and has 2 where 4 belongs, so it does not invert eq. 1 (a test shows it).
+//! * Fried with `Filter::ModifiedHudgin` (Poyneer, Gavel & Brase 2002; FTR's `mod_hud`):
+//!   a Fried x-slope is taken as the Hudgin difference half a pitch below the cell's top
+//!   row, Gx = e^{iv/2} (e^{iu} - 1), Gy = e^{iu/2} (e^{iv} - 1), with u, v taken in
+//!   [-π, π) and Gx zeroed on the row v = -π, Gy on the column u = -π (there e^{iv/2} has
+//!   no Hermitian partner; zeroing keeps the phase real). |Gx|² + |Gy|² is Hudgin's: it
+//!   vanishes only at (0, 0) and, through the zeroing, at waffle, so near-waffle noise is
+//!   not amplified as the least-squares Fried filter's 1/|G| does. The price is a model
+//!   error (the half-pitch shift is exact only for band-limited phase), measured in the
+//!   tests and the README.
 //! * Southwell (eq. 3, `Periodic`): the averaged relation (Ŝx (1 + e^{iu}) / 2 = (e^{iu} - 1) Φ̂ / h)
 //!   is a least-squares problem with a = e^{iu} - 1 and d = (1 + e^{iu}) / 2; its normal
 //!   equations give Φ̂ = h (conj(ax) dx Ŝx + conj(ay) dy Ŝy) / (|ax|² + |ay|²), i.e.
@@ -28,69 +37,78 @@
 //! Boundaries (how the unknown wrap-around and out-of-mask slopes are filled):
 //! * `Periodic`: as the paper did, missing slopes are zero. Also accepts slopes of the full
 //!   periodic shape (N, N) for Fried and Hudgin, wrap-around included. No mask.
-//! * `Extension` (default): Poyneer's extension method. x-slopes are copied along y (down
-//!   their column) from the nearest measured one, y-slopes along x; then in each row of
-//!   x-slopes (column of y-slopes) the slopes in the gap, where a whole column (row) has no
-//!   measurement, share the value that makes the row (column) sum zero, so every loop
+//! * `Extension` (default): Poyneer's extension method. x-slopes are extended along y
+//!   (down their column) from the nearest measured one, y-slopes along x; then in each row
+//!   of x-slopes (column of y-slopes) the slopes in the gap, where a whole column (row) has
+//!   no measurement, share the value that makes the row (column) sum zero, so every loop
 //!   around the torus closes. Exact on the full square for Hudgin and Southwell, for any
 //!   phase. Accepts masks.
+//!   - Hudgin (and Southwell's edge differences): an extended slope is a copy of the
+//!     nearest measured one in its column (row); the copies are curl-free.
+//!   - Fried: a cell slope averages the Hudgin differences of its two rows (columns), so a
+//!     plain copy puts the last measured cell's average where the boundary row's own
+//!     difference belongs (a first-order error, amplified near waffle by the Fried
+//!     filter). Fried copies are instead the boundary row's difference itself, estimated
+//!     with the curl-free relation dx[r+1] - dx[r] = dy[c+1] - dy[c]:
+//!     `dx_edge = sx[r', c] ± ∂x sy[r', c] / 2` (+ below the last measured row r', - above
+//!     the first), ∂x sy the central difference of the measured neighbours (one-sided at an
+//!     end, 0 without one), and y-slopes likewise with ∂y sx. Where the torus wraps, an
+//!     entry equally far from measured rows on both sides (the seam row of the full square)
+//!     takes the mean of both estimates. Measured on bicubic screens and the ideal sensor
+//!     (mean correlation, 40 screens each; the README has the table): N = 16, M = 12:
+//!     0.968 against 0.937 for plain copies, 0.748 for the seam filled with the mean of its
+//!     neighbours without closing the loops, 0.981 for least squares; N = 30, M = 12:
+//!     0.998 against 0.979 (least squares 0.999).
 //! * `Mirror`: even extension of the phase to a 2N x 2N grid (a cosine-transform solve).
 //!   For Hudgin and Southwell on the full square this is exactly the least-squares
 //!   solution. For Fried the seam cells' slopes along the seam are not measured and are
 //!   copied from the neighbouring cell (approximate). No mask.
 //! * `Gerchberg`: start from `Extension`, then `iterations` times replace every unmeasured
-//!   slope by the slope of the current estimate and reconstruct again. Accepts masks.
+//!   slope by the slope of the current estimate (the geometry's own model, whatever the
+//!   filter) and reconstruct again. Accepts masks.
 //!
 //! Output: the phase at the valid points with the modes no slope sees removed (piston per
 //! piece, for Fried also waffle), as `LeastSquares` does, and NaN outside the mask.
 
-use crate::error::{Result, WfError};
-use crate::geometry::{Geometry, Kind, NullSpace, fmt_shape};
+use crate::error::{Result, WfError, try_filled};
+use crate::geometry::{Geometry, fmt_shape};
+use crate::names::Kind;
+pub use crate::names::{Boundary, Filter};
+use crate::null_space::NullSpace;
+use crate::par::{self, NEVER, Stop};
 use crate::pool::Pool;
+use crate::tuning::{DEFAULT_ITERATIONS, DEFAULT_MEMORY_LIMIT, MAX_ITERATIONS, STACK_PARALLEL_MIN};
 use ndarray::{ArrayView2, ArrayView3, ArrayViewMut3, Axis};
-use rayon::prelude::*;
 use realfft::{ComplexToReal, RealFftPlanner};
 use rustfft::num_complex::Complex64;
 use rustfft::{Fft, FftPlanner};
 use std::f64::consts::PI;
-use std::str::FromStr;
 use std::sync::Arc;
 
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Boundary {
-    Periodic,
-    Extension,
-    Mirror,
-    Gerchberg,
-}
-
 impl Boundary {
-    pub fn name(self) -> &'static str {
-        match self {
-            Boundary::Periodic => "periodic",
-            Boundary::Extension => "extension",
-            Boundary::Mirror => "mirror",
-            Boundary::Gerchberg => "gerchberg",
-        }
-    }
     pub fn accepts_mask(self) -> bool {
         matches!(self, Boundary::Extension | Boundary::Gerchberg)
     }
 }
 
-impl FromStr for Boundary {
-    type Err = WfError;
-    fn from_str(s: &str) -> Result<Self> {
-        match s.to_ascii_lowercase().as_str() {
-            "periodic" => Ok(Boundary::Periodic),
-            "extension" => Ok(Boundary::Extension),
-            "mirror" => Ok(Boundary::Mirror),
-            "gerchberg" => Ok(Boundary::Gerchberg),
-            _ => Err(WfError::UnknownName {
-                what: "Fourier boundary",
-                expected: "'periodic', 'extension', 'mirror', 'gerchberg'",
-                got: s.to_string(),
-            }),
+/// How to build a `Fourier`.
+#[derive(Clone, Copy, Debug)]
+pub struct Options {
+    pub boundary: Boundary,
+    /// Gerchberg iterations (None: the default); refused with any other boundary.
+    pub iterations: Option<usize>,
+    pub filter: Filter,
+    /// Bytes the filters, plan and FFT buffers may take; refused before allocating.
+    pub memory_limit: u64,
+}
+
+impl Default for Options {
+    fn default() -> Self {
+        Options {
+            boundary: Boundary::Extension,
+            iterations: None,
+            filter: Filter::LeastSquares,
+            memory_limit: DEFAULT_MEMORY_LIMIT,
         }
     }
 }
@@ -103,8 +121,6 @@ struct Known {
     sign: f64,
 }
 
-/// How to lay one slope field (x into the real part, or y into the imaginary part) on the
-/// torus: measured entries, then copies, then loop-closing corrections.
 /// Measured slopes `src..src+len` of the input frame going to torus entries
 /// `dst, dst+step, ...` (step ±1): runs make the per-frame copy a straight loop.
 #[derive(Clone, Copy, Debug)]
@@ -134,18 +150,45 @@ fn runs(known: &[Known]) -> Vec<Run> {
     out
 }
 
+/// One term of an extended slope: `weight` times torus entry `src` of the x field (real
+/// part) or, with `other`, of the other field.
+#[derive(Clone, Copy, Debug)]
+struct Term {
+    src: u32,
+    other: bool,
+    weight: f64,
+}
+
+/// How to lay one slope field (x into the real part, or y into the imaginary part) on the
+/// torus: measured entries, then extended entries, then loop-closing corrections.
 #[derive(Default)]
 struct FieldPlan {
     known: Vec<Known>,
     /// `known` as runs (built by `Plan::new`).
     runs: Vec<Run>,
-    /// (dst, src, sign): dst := sign * src, applied after `known`, in order.
-    copies: Vec<(u32, u32, f64)>,
+    /// Extended entries: (dst, range of `terms`): dst := Σ weight * src, applied after
+    /// `known` (the terms read measured entries only).
+    copies: Vec<(u32, std::ops::Range<u32>)>,
+    terms: Vec<Term>,
     /// For each loop (row of x-slopes, column of y-slopes): its members and the entries
     /// that take the correction (each gets -sum / receivers.len()).
     loops: Vec<(Vec<u32>, Vec<u32>)>,
     /// Torus entries not measured (Gerchberg replaces them).
     unknown: Vec<u32>,
+}
+
+impl FieldPlan {
+    /// dst := Σ terms.
+    fn extend(&mut self, dst: u32, terms: impl IntoIterator<Item = Term>) {
+        let start = self.terms.len() as u32;
+        self.terms.extend(terms);
+        self.copies.push((dst, start..self.terms.len() as u32));
+    }
+
+    /// dst := src of the same field.
+    fn copy(&mut self, dst: u32, src: u32) {
+        self.extend(dst, [Term { src, other: false, weight: 1.0 }]);
+    }
 }
 
 struct Plan {
@@ -161,13 +204,16 @@ impl Plan {
     }
 }
 
-/// Model used on the torus: which transfer functions Gx, Gy.
+/// Transfer functions on the torus: the geometry's forward model (the plan's extension,
+/// Gerchberg's model slopes), or the model the filter inverts.
 #[derive(Clone, Copy, PartialEq, Eq, Debug)]
 enum Model {
     Hudgin,
     Fried,
     /// Southwell's averaged relation solved directly (periodic boundary only).
     Southwell,
+    /// Fried slopes as half-pitch-shifted Hudgin differences (filter only).
+    ModifiedHudgin,
 }
 
 struct Scratch {
@@ -192,7 +238,9 @@ struct Scratch {
 pub struct Fourier {
     geometry: Geometry,
     boundary: Boundary,
+    filter: Filter,
     iterations: usize,
+    /// The geometry's forward model on the torus (what the plan extends).
     model: Model,
     p: usize,
     fwd: Arc<dyn Fft<f64>>,
@@ -216,79 +264,155 @@ pub struct Fourier {
     scratch: Pool<Scratch>,
 }
 
-/// Gx, Gy of the torus model at (u, v).
-fn transfer(model: Model, u: f64, v: f64) -> (Complex64, Complex64) {
-    let e = |t: f64| Complex64::new(t.cos(), t.sin());
+/// e^{it}
+fn cis(t: f64) -> Complex64 {
+    Complex64::new(t.cos(), t.sin())
+}
+
+/// The frequency 2π k / P in [-π, π) (numpy's fftfreq times 2π).
+fn centred(k: usize, p: usize) -> f64 {
+    let k = if 2 * k >= p { k as f64 - p as f64 } else { k as f64 };
+    2.0 * PI * k / p as f64
+}
+
+/// Gx, Gy of a torus model at grid frequency (kx, ky) on a P-torus.
+fn transfer(model: Model, kx: usize, ky: usize, p: usize) -> (Complex64, Complex64) {
+    let (u, v) = (2.0 * PI * kx as f64 / p as f64, 2.0 * PI * ky as f64 / p as f64);
     let one = Complex64::new(1.0, 0.0);
     match model {
-        Model::Hudgin | Model::Southwell => (e(u) - one, e(v) - one),
-        Model::Fried => ((e(u) - one) * (one + e(v)) * 0.5, (e(v) - one) * (one + e(u)) * 0.5),
+        Model::Hudgin | Model::Southwell => (cis(u) - one, cis(v) - one),
+        Model::Fried => ((cis(u) - one) * (one + cis(v)) * 0.5, (cis(v) - one) * (one + cis(u)) * 0.5),
+        Model::ModifiedHudgin => {
+            let (u, v) = (centred(kx, p), centred(ky, p));
+            let nyquist = |k: usize| p.is_multiple_of(2) && 2 * k == p;
+            let zero = Complex64::new(0.0, 0.0);
+            let gx = if nyquist(ky) { zero } else { cis(v / 2.0) * (cis(u) - one) };
+            let gy = if nyquist(kx) { zero } else { cis(u / 2.0) * (cis(v) - one) };
+            (gx, gy)
+        }
     }
 }
 
-/// The filters Fx, Fy with Φ̂ = Fx Ŝx + Fy Ŝy (pitch h, no 1/P²).
-fn filters(model: Model, u: f64, v: f64, h: f64) -> (Complex64, Complex64) {
-    let (gx, gy) = transfer(model, u, v);
+/// The filters Fx, Fy with Φ̂ = Fx Ŝx + Fy Ŝy (pitch h, no 1/P²) of the model the filter
+/// inverts.
+fn filters(model: Model, kx: usize, ky: usize, p: usize, h: f64) -> (Complex64, Complex64) {
+    let (gx, gy) = transfer(model, kx, ky, p);
     let den = gx.norm_sqr() + gy.norm_sqr();
     if den < 1e-12 {
         return (Complex64::new(0.0, 0.0), Complex64::new(0.0, 0.0));
     }
     match model {
         Model::Southwell => {
+            let (u, v) = (2.0 * PI * kx as f64 / p as f64, 2.0 * PI * ky as f64 / p as f64);
             let one = Complex64::new(1.0, 0.0);
-            let e = |t: f64| Complex64::new(t.cos(), t.sin());
-            let (dx, dy) = ((one + e(u)) * 0.5, (one + e(v)) * 0.5);
+            let (dx, dy) = ((one + cis(u)) * 0.5, (one + cis(v)) * 0.5);
             (gx.conj() * dx * (h / den), gy.conj() * dy * (h / den))
         }
         _ => (gx.conj() * (h / den), gy.conj() * (h / den)),
     }
 }
 
+/// Bytes of a Fourier reconstructor on a P-torus: filters (and model slopes), the plans,
+/// and one scratch per thread (the pool grows to the number of threads calling at once).
+fn fourier_bytes(g: &Geometry, p: usize, gerchberg: bool) -> u64 {
+    let (p2, n2) = ((p * p) as u64, (g.n() * g.n()) as u64);
+    let filters = 16 * p2 * if gerchberg { 3 } else { 2 };
+    let plans = 2 * 24 * n2 + 4 * n2;
+    let scratch = 16 * p2 * if gerchberg { 3 } else { 2 } + 8 * p2 + 8 * p2 + 32 * n2;
+    filters + plans + scratch * rayon::current_num_threads().max(1) as u64
+}
+
 impl Fourier {
-    pub fn new(g: &Geometry, boundary: Boundary, iterations: usize) -> Result<Self> {
+    pub fn new(g: &Geometry, boundary: Boundary, iterations: Option<usize>) -> Result<Self> {
+        Self::build(g, &Options { boundary, iterations, ..Default::default() })
+    }
+
+    pub fn build(g: &Geometry, options: &Options) -> Result<Self> {
+        let Options { boundary, filter, memory_limit, .. } = *options;
         if g.is_masked() && !boundary.accepts_mask() {
             return Err(WfError::invalid(
                 "mask",
                 format!("no mask with boundary '{}' (masks need boundary 'extension' or 'gerchberg')", boundary.name()),
-                format!("a mask with {} of {} valid points", g.n_phase(), g.n * g.n),
+                format!("a mask with {} of {} valid points", g.n_phase(), g.n() * g.n()),
             ));
         }
-        let n = g.n;
-        let model = match (g.kind, boundary) {
+        let iterations = match (boundary, options.iterations) {
+            (Boundary::Gerchberg, None) => DEFAULT_ITERATIONS,
+            (Boundary::Gerchberg, Some(it)) if it <= MAX_ITERATIONS => it,
+            (Boundary::Gerchberg, Some(it)) => {
+                return Err(WfError::invalid(
+                    "iterations",
+                    format!("an integer from 0 to {MAX_ITERATIONS} (Gerchberg iterations)"),
+                    it.to_string(),
+                ));
+            }
+            (_, None) => 0,
+            (_, Some(it)) => {
+                return Err(WfError::invalid(
+                    "iterations",
+                    "no iterations with this boundary (they apply to boundary='gerchberg' only)",
+                    format!("iterations={it} with boundary '{}'", boundary.name()),
+                ));
+            }
+        };
+        if filter == Filter::ModifiedHudgin && g.kind() != Kind::Fried {
+            return Err(WfError::invalid(
+                "filter",
+                format!("'least-squares' for {} slopes ('modified-hudgin' is for Fried slopes)", g.kind().name()),
+                "'modified-hudgin'",
+            ));
+        }
+        let n = g.n();
+        let model = match (g.kind(), boundary) {
             (Kind::Fried, _) => Model::Fried,
             (Kind::Southwell, Boundary::Periodic) => Model::Southwell,
             _ => Model::Hudgin,
         };
+        let inverted = if filter == Filter::ModifiedHudgin { Model::ModifiedHudgin } else { model };
         let p = if boundary == Boundary::Mirror { 2 * n } else { n };
+        let needed = fourier_bytes(g, p, boundary == Boundary::Gerchberg);
+        if needed > memory_limit {
+            return Err(WfError::MemoryLimit {
+                what: format!("a Fourier reconstructor on a {p} x {p} grid (filters, plan and FFT buffers)"),
+                needed,
+                limit: memory_limit,
+                alternative: "a smaller N".into(),
+            });
+        }
         let mut planner = FftPlanner::new();
         let fwd = planner.plan_fft_forward(p);
         let inv = planner.plan_fft_inverse(p);
         let scale = 1.0 / (p * p) as f64;
-        let mut fa = vec![Complex64::default(); p * p];
-        let mut fb = vec![Complex64::default(); p * p];
-        let mut model_slopes = vec![Complex64::default(); p * p];
+        let zero = Complex64::default();
+        let mut fa = try_filled(p * p, zero, "the Fourier filters")?;
+        let mut fb = try_filled(p * p, zero, "the Fourier filters")?;
+        let gerchberg = boundary == Boundary::Gerchberg;
+        let mut model_slopes = if gerchberg { try_filled(p * p, zero, "the Fourier model")? } else { Vec::new() };
         let i = Complex64::new(0.0, 1.0);
+        let h = g.pitch();
         for kx in 0..p {
             for ky in 0..p {
                 let idx = kx * p + ky;
-                let (u, v) = (2.0 * PI * kx as f64 / p as f64, 2.0 * PI * ky as f64 / p as f64);
-                let (fx, fy) = filters(model, u, v, g.pitch);
+                let (fx, fy) = filters(inverted, kx, ky, p, h);
                 fa[idx] = (fx - i * fy) * (0.5 * scale);
                 fb[idx] = (fx + i * fy) * (0.5 * scale);
-                let (gx, gy) = transfer(model, u, v);
-                model_slopes[idx] = (gx + i * gy) / g.pitch;
+                if gerchberg {
+                    let (gx, gy) = transfer(model, kx, ky, p);
+                    model_slopes[idx] = (gx + i * gy) / h;
+                }
             }
         }
         let plan = match boundary {
             Boundary::Mirror => mirror_plan(g),
             _ => torus_plan(g, model, boundary != Boundary::Periodic),
         };
-        let full_plan = (boundary == Boundary::Periodic && g.kind != Kind::Southwell).then(|| full_periodic_plan(n));
+        let full_plan = (boundary == Boundary::Periodic && g.kind() != Kind::Southwell).then(|| full_periodic_plan(n));
         let inv_real = RealFftPlanner::<f64>::new().plan_fft_inverse(p);
-        let torus_index = g.phase_points().iter().map(|&k| ((k / n) * p + k % n) as u32).collect();
+        let torus_index = g.phase_points().iter().map(|&k| ((k as usize / n) * p + k as usize % n) as u32).collect();
         Ok(Fourier {
             geometry: g.clone(),
             boundary,
+            filter,
             iterations,
             model,
             p,
@@ -300,7 +424,7 @@ impl Fourier {
             model_slopes,
             plan,
             full_plan,
-            null_space: g.null_space(),
+            null_space: g.null_space_labels()?,
             torus_index,
             scratch: Pool::default(),
         })
@@ -312,6 +436,10 @@ impl Fourier {
     pub fn boundary(&self) -> Boundary {
         self.boundary
     }
+    pub fn filter(&self) -> Filter {
+        self.filter
+    }
+    /// Gerchberg iterations (0 for the other boundaries).
     pub fn iterations(&self) -> usize {
         self.iterations
     }
@@ -321,7 +449,7 @@ impl Fourier {
     }
 
     fn new_scratch(&self) -> Scratch {
-        let (n, p) = (self.geometry.n, self.p);
+        let (n, p) = (self.geometry.n(), self.p);
         let zeros = |len: usize| vec![Complex64::default(); len];
         let scratch_len = self.fwd.get_inplace_scratch_len().max(self.inv.get_inplace_scratch_len());
         Scratch {
@@ -340,31 +468,35 @@ impl Fourier {
         }
     }
 
-    fn with_scratch<T>(&self, work: impl FnOnce(&mut Scratch) -> T) -> T {
-        self.scratch.with(|| self.new_scratch(), work)
+    /// Reconstructs each frame of (F, ...) slope stacks into `out` (F, N, N).
+    pub fn reconstruct(&self, sx: ArrayView3<f64>, sy: ArrayView3<f64>, out: ArrayViewMut3<f64>) -> Result<()> {
+        self.reconstruct_until(sx, sy, out, NEVER)
     }
 
-    /// Reconstructs each frame of (F, ...) slope stacks into `out` (F, N, N). Stacks are
-    /// split over the rayon threads, each with its own scratch.
-    pub fn reconstruct(&self, sx: ArrayView3<f64>, sy: ArrayView3<f64>, mut out: ArrayViewMut3<f64>) -> Result<()> {
+    /// `reconstruct`, asking `stop` between frames and Gerchberg iterations. Stacks are
+    /// split into one run of frames per thread, each with its own scratch.
+    pub fn reconstruct_until(
+        &self,
+        sx: ArrayView3<f64>,
+        sy: ArrayView3<f64>,
+        mut out: ArrayViewMut3<f64>,
+        stop: Stop,
+    ) -> Result<()> {
         let g = &self.geometry;
-        let n = g.n;
+        let n = g.n();
         let full = self.full_plan.is_some() && sx.shape()[1..] == [n, n] && sy.shape()[1..] == [n, n];
         let frames = if full { check_full_shapes(&sx, &sy)? } else { g.check_slope_shapes(&sx, &sy)? };
         g.check_out(&out, frames)?;
-        let plan = if full { self.full_plan.as_ref().expect("full plan") } else { &self.plan };
-        // Threads only when each gets real work (a 32 x 32 frame is ~10 µs).
-        let threads = if frames * self.p * self.p >= 1 << 13 { rayon::current_num_threads().min(frames) } else { 1 };
-        if threads <= 1 {
-            return self.with_scratch(|s| self.frames(plan, full, &sx, &sy, out.view_mut(), 0, s));
+        if frames == 0 {
+            return Ok(());
         }
+        let plan = if full { self.full_plan.as_ref().expect("full plan") } else { &self.plan };
+        let threads = par::threads_for(frames * self.p * self.p, STACK_PARALLEL_MIN, frames);
         let per = frames.div_ceil(threads);
-        let parts: Vec<_> = out.axis_chunks_iter_mut(Axis(0), per).enumerate().collect();
-        parts
-            .into_par_iter()
-            .map(|(i, part)| self.with_scratch(|s| self.frames(plan, full, &sx, &sy, part, i * per, s)))
-            .collect::<Result<Vec<()>>>()?;
-        Ok(())
+        let runs = out.axis_chunks_iter_mut(Axis(0), per).enumerate();
+        par::for_each(runs, threads, stop, |(i, part)| {
+            self.scratch.with(|| self.new_scratch(), |s| self.frames(plan, full, &sx, &sy, part, i * per, s, stop))
+        })
     }
 
     /// Frames `first ..` into `out` (as many as `out` holds), sequentially.
@@ -378,16 +510,18 @@ impl Fourier {
         mut out: ArrayViewMut3<f64>,
         first: usize,
         s: &mut Scratch,
+        stop: Stop,
     ) -> Result<()> {
         let g = &self.geometry;
-        let n = g.n;
-        let averaged = g.kind == Kind::Southwell && self.model == Model::Hudgin;
+        let n = g.n();
+        let averaged = g.kind() == Kind::Southwell && self.model == Model::Hudgin;
         for (f, out_frame) in (first..).zip(out.outer_iter_mut()) {
+            par::check(stop)?;
             let (fx, fy) = (sx.index_axis(Axis(0), f), sy.index_axis(Axis(0), f));
             let mut x = std::mem::take(&mut s.sx);
             let mut y = std::mem::take(&mut s.sy);
             let (xs, ys) = (c_order(fx, &mut x), c_order(fy, &mut y));
-            let finite = if averaged {
+            let done = if averaged {
                 // eq. 3's left side: edge averages of the point slopes, then Hudgin.
                 let (mut ex, mut ey) = (std::mem::take(&mut s.ex), std::mem::take(&mut s.ey));
                 for r in 0..n {
@@ -400,14 +534,14 @@ impl Fourier {
                         ey[r * n + c] = 0.5 * (ys[r * n + c] + ys[(r + 1) * n + c]);
                     }
                 }
-                let finite = self.frame(plan, &ex, &ey, s);
+                let done = self.frame(plan, &ex, &ey, s, stop);
                 (s.ex, s.ey) = (ex, ey);
-                finite
+                done
             } else {
-                self.frame(plan, xs, ys, s)
+                self.frame(plan, xs, ys, s, stop)
             };
             (s.sx, s.sy) = (x, y);
-            if !finite {
+            if !done? {
                 // Slow path for the message: which array, how many values.
                 if full {
                     check_full_finite(sx, sy, n)?;
@@ -426,24 +560,26 @@ impl Fourier {
     fn write_phase(&self, s: &mut Scratch, mut out: ndarray::ArrayViewMut2<f64>) {
         let g = &self.geometry;
         let grid = &s.grid;
-        if !g.is_masked() && self.p == g.n && self.null_space.groups() == 1 {
-            if let Some(o) = out.as_slice_mut() {
-                // The full square with piston only (Hudgin, Southwell): grid and output
-                // coincide point for point; two vectorised passes.
-                let mut lanes = [0.0f64; 8];
-                let chunks = grid.chunks_exact(8);
-                let tail: f64 = chunks.remainder().iter().sum();
-                for c in chunks {
-                    for k in 0..8 {
-                        lanes[k] += c[k];
-                    }
+        if !g.is_masked()
+            && self.p == g.n()
+            && self.null_space.groups() == 1
+            && let Some(o) = out.as_slice_mut()
+        {
+            // The full square with piston only (Hudgin, Southwell): grid and output
+            // coincide point for point; two vectorised passes.
+            let mut lanes = [0.0f64; 8];
+            let chunks = grid.chunks_exact(8);
+            let tail: f64 = chunks.remainder().iter().sum();
+            for c in chunks {
+                for k in 0..8 {
+                    lanes[k] += c[k];
                 }
-                let mean = (lanes.iter().sum::<f64>() + tail) / grid.len() as f64;
-                for (dst, &v) in o.iter_mut().zip(grid) {
-                    *dst = v - mean;
-                }
-                return;
             }
+            let mean = (lanes.iter().sum::<f64>() + tail) / grid.len() as f64;
+            for (dst, &v) in o.iter_mut().zip(grid) {
+                *dst = v - mean;
+            }
+            return;
         }
         let ti = &self.torus_index;
         self.null_space.means(|i| grid[ti[i] as usize], &mut s.means);
@@ -454,26 +590,26 @@ impl Fourier {
         match out.as_slice_mut() {
             Some(o) => {
                 for (i, &k) in g.phase_points().iter().enumerate() {
-                    o[k] = value(i);
+                    o[k as usize] = value(i);
                 }
             }
             None => {
-                let n = g.n;
+                let n = g.n();
                 for (i, &k) in g.phase_points().iter().enumerate() {
-                    out[[k / n, k % n]] = value(i);
+                    out[[k as usize / n, k as usize % n]] = value(i);
                 }
             }
         }
     }
 
     /// One frame: lay the slopes on the torus, filter, and leave the phase in `s.grid`.
-    /// Returns false when a measured slope is not finite.
-    fn frame(&self, plan: &Plan, sx: &[f64], sy: &[f64], s: &mut Scratch) -> bool {
+    /// Ok(false) when a measured slope is not finite.
+    fn frame(&self, plan: &Plan, sx: &[f64], sy: &[f64], s: &mut Scratch, stop: Stop) -> Result<bool> {
         if !lay_slopes(plan, sx, sy, &mut s.buf) {
-            return false;
+            return Ok(false);
         }
-        let iterations = if self.boundary == Boundary::Gerchberg { self.iterations } else { 0 };
-        for _ in 0..iterations {
+        for _ in 0..self.iterations {
+            par::check(stop)?;
             self.phase_spectrum(s, self.p);
             // Model slopes of the estimate, back in space, replace the unmeasured ones.
             for (t, m) in s.tmp.iter_mut().zip(&self.model_slopes) {
@@ -491,7 +627,7 @@ impl Fourier {
         }
         self.phase_spectrum(s, self.p / 2 + 1);
         self.inverse_real(s);
-        true
+        Ok(true)
     }
 
     /// s.buf (torus slopes, row-major) -> s.tmp (phase spectrum, transposed layout
@@ -534,7 +670,7 @@ impl Fourier {
         for (row, out) in s.half.chunks_exact_mut(h).zip(s.grid.chunks_exact_mut(p)) {
             // Exactly real in theory at kx = 0 (and P/2 for even P); drop the rounding.
             row[0].im = 0.0;
-            if p % 2 == 0 {
+            if p.is_multiple_of(2) {
                 row[h - 1].im = 0.0;
             }
             self.inv_real.process_with_scratch(row, out, &mut s.c2r).expect("buffer sizes fixed at construction");
@@ -576,8 +712,8 @@ fn check_full_finite(sx: &ArrayView3<f64>, sy: &ArrayView3<f64>, n: usize) -> Re
     Ok(())
 }
 
-/// Writes the measured slopes, copies and loop corrections of `plan` into `buf`.
-/// Returns false if a measured slope is not finite.
+/// Writes the measured slopes, extended entries and loop corrections of `plan` into
+/// `buf`. Returns false if a measured slope is not finite.
 fn lay_slopes(plan: &Plan, sx: &[f64], sy: &[f64], buf: &mut [Complex64]) -> bool {
     buf.iter_mut().for_each(|z| *z = Complex64::default());
     // A boolean OR has no latency chain (a float sum would), so this check is ~free.
@@ -600,24 +736,22 @@ fn lay_slopes(plan: &Plan, sx: &[f64], sy: &[f64], buf: &mut [Complex64]) -> boo
             }
         }
     }
-    for &(d, src, sign) in &plan.x.copies {
-        buf[d as usize].re = sign * buf[src as usize].re;
-    }
-    for &(d, src, sign) in &plan.y.copies {
-        buf[d as usize].im = sign * buf[src as usize].im;
-    }
-    for (members, receivers) in &plan.x.loops {
-        let sum: f64 = members.iter().map(|&m| buf[m as usize].re).sum();
-        let share = -sum / receivers.len() as f64;
-        for &r in receivers {
-            buf[r as usize].re += share;
+    for (field, imag) in [(&plan.x, false), (&plan.y, true)] {
+        for (dst, terms) in &field.copies {
+            let value: f64 = field.terms[terms.start as usize..terms.end as usize]
+                .iter()
+                .map(|t| t.weight * if t.other != imag { buf[t.src as usize].im } else { buf[t.src as usize].re })
+                .sum();
+            *part(&mut buf[*dst as usize], imag) = value;
         }
     }
-    for (members, receivers) in &plan.y.loops {
-        let sum: f64 = members.iter().map(|&m| buf[m as usize].im).sum();
-        let share = -sum / receivers.len() as f64;
-        for &r in receivers {
-            buf[r as usize].im += share;
+    for (field, imag) in [(&plan.x, false), (&plan.y, true)] {
+        for (members, receivers) in &field.loops {
+            let sum: f64 = members.iter().map(|&m| *part(&mut buf[m as usize], imag)).sum();
+            let share = -sum / receivers.len() as f64;
+            for &r in receivers {
+                *part(&mut buf[r as usize], imag) += share;
+            }
         }
     }
     !bad
@@ -641,61 +775,112 @@ fn full_periodic_plan(n: usize) -> Plan {
 /// valid edges of the averaged slopes) sit at the torus index of their (row, col); with
 /// `extend`, the extension method fills the rest.
 fn torus_plan(g: &Geometry, model: Model, extend: bool) -> Plan {
-    let n = g.n;
-    let ((_, xc), (_, yc)) = match (g.kind, model) {
+    let n = g.n();
+    let ((_, xc), (_, yc)) = match (g.kind(), model) {
         (Kind::Southwell, Model::Hudgin) => ((n, n - 1), (n - 1, n)),
         _ => g.slope_shapes(),
     };
-    let (xs, ys) = match (g.kind, model) {
+    let (xs, ys) = match (g.kind(), model) {
         (Kind::Southwell, Model::Hudgin) => g.edge_points(),
         _ => (g.sx_points(), g.sy_points()),
     };
-    let known = |pts: &[usize], cols: usize| -> Vec<Known> {
+    let known = |pts: &[u32], cols: usize| -> Vec<Known> {
         pts.iter()
             .map(|&k| {
-                let (r, c) = (k / cols, k % cols);
-                Known { src: k as u32, dst: (r * n + c) as u32, sign: 1.0 }
+                let (r, c) = (k as usize / cols, k as usize % cols);
+                Known { src: k, dst: (r * n + c) as u32, sign: 1.0 }
             })
             .collect()
     };
     let mut x = FieldPlan { known: known(xs, xc), ..Default::default() };
     let mut y = FieldPlan { known: known(ys, yc), ..Default::default() };
-    extension_fill(&mut x, n, false, extend);
-    extension_fill(&mut y, n, true, extend);
+    let measured = |field: &FieldPlan| {
+        let mut m = vec![false; n * n];
+        field.known.iter().for_each(|k| m[k.dst as usize] = true);
+        m
+    };
+    let (mx, my) = (measured(&x), measured(&y));
+    let fried = model == Model::Fried;
+    extension_fill(&mut x, n, false, extend, &mx, fried.then_some(&my[..]));
+    extension_fill(&mut y, n, true, extend, &my, fried.then_some(&mx[..]));
     Plan::new(x, y)
 }
 
-/// The extension method on one field of an n x n torus. For x-slopes (`transposed` false)
-/// loops are rows and the extension runs along columns; for y-slopes the other way round.
-fn extension_fill(field: &mut FieldPlan, n: usize, transposed: bool, extend: bool) {
+/// The extension method on one field of an n x n torus (see the module notes). For
+/// x-slopes (`transposed` false) loops are rows and the extension runs along columns; for
+/// y-slopes the other way round. `measured` marks this field's measured entries; `cross`,
+/// for Fried, the other field's, whose differences along a line turn a cell average into
+/// the boundary row's own difference.
+fn extension_fill(
+    field: &mut FieldPlan,
+    n: usize,
+    transposed: bool,
+    extend: bool,
+    measured: &[bool],
+    cross: Option<&[bool]>,
+) {
     // idx(line, along): torus index of entry `along` of loop `line`.
-    let idx = |line: usize, along: usize| if transposed { along * n + line } else { line * n + along };
-    let mut measured = vec![false; n * n];
-    for k in &field.known {
-        measured[k.dst as usize] = true;
-    }
+    let idx = |line: usize, along: usize| (if transposed { along * n + line } else { line * n + along }) as u32;
     field.unknown = (0..n * n).filter(|&k| !measured[k]).map(|k| k as u32).collect();
     if !extend {
         return;
     }
-    // Extension across loops: entry (line, along) copies the nearest measured entry of the
-    // same `along` (a column of x-slopes), searching the other lines.
+    // Extension across loops: entry (line, along) takes the nearest measured entry of the
+    // same `along` on the other lines (around the torus; both when equally near).
     let mut gap = vec![false; n * n];
     for along in 0..n {
-        let have: Vec<usize> = (0..n).filter(|&line| measured[idx(line, along)]).collect();
+        let have: Vec<usize> = (0..n).filter(|&line| measured[idx(line, along) as usize]).collect();
         for line in 0..n {
             let d = idx(line, along);
-            if measured[d] {
+            if measured[d as usize] {
                 continue;
             }
-            match have.iter().min_by_key(|&&l| (l as isize - line as isize).unsigned_abs()) {
-                Some(&src_line) => field.copies.push((d as u32, idx(src_line, along) as u32, 1.0)),
-                None => gap[d] = true,
+            let Some(cross) = cross else {
+                // Hudgin-like: a plain copy of the nearest measured entry of the column.
+                match have.iter().min_by_key(|&&l| (l as isize - line as isize).unsigned_abs()) {
+                    Some(&l) => field.copy(d, idx(l, along)),
+                    None => gap[d as usize] = true,
+                }
+                continue;
+            };
+            // Fried: the nearest measured lines around the torus (both when equally near),
+            // each with +1 if `line` lies after it, -1 if before.
+            let after = |l: usize| (line + n - l) % n;
+            let before = |l: usize| (l + n - line) % n;
+            let Some(near) = have.iter().map(|&l| after(l).min(before(l))).min() else {
+                gap[d as usize] = true;
+                continue;
+            };
+            let mut sources: Vec<(usize, f64)> = Vec::new();
+            for &l in &have {
+                if after(l) == near {
+                    sources.push((l, 1.0));
+                } else if before(l) == near {
+                    sources.push((l, -1.0));
+                }
             }
+            let w = 1.0 / sources.len() as f64;
+            let mut terms = Vec::new();
+            for &(l, side) in &sources {
+                terms.push(Term { src: idx(l, along), other: false, weight: w });
+                // ± half the other field's difference along `along`, on line l.
+                let neighbour = |a: Option<usize>| a.filter(|&a| a < n && cross[idx(l, a) as usize]);
+                let (lo, hi) = (neighbour(along.checked_sub(1)), neighbour(Some(along + 1)));
+                let (scale, a, b) = match (lo, hi) {
+                    (Some(lo), Some(hi)) => (0.5, lo, hi),
+                    (None, Some(hi)) if cross[idx(l, along) as usize] => (1.0, along, hi),
+                    (Some(lo), None) if cross[idx(l, along) as usize] => (1.0, lo, along),
+                    _ => continue,
+                };
+                let half = 0.5 * side * w * scale;
+                terms.push(Term { src: idx(l, b), other: true, weight: half });
+                terms.push(Term { src: idx(l, a), other: true, weight: -half });
+            }
+            field.extend(d, terms);
         }
     }
     for line in 0..n {
-        let members: Vec<u32> = (0..n).map(|a| idx(line, a) as u32).collect();
+        let members: Vec<u32> = (0..n).map(|a| idx(line, a)).collect();
         let gaps: Vec<u32> = members.iter().copied().filter(|&k| gap[k as usize]).collect();
         let receivers =
             if gaps.is_empty() { members.iter().copied().filter(|&k| !measured[k as usize]).collect() } else { gaps };
@@ -710,7 +895,7 @@ fn extension_fill(field: &mut FieldPlan, n: usize, transposed: bool, extend: boo
 /// the seam differences are zero. Fried: cells mirror likewise; the seam cells' slope
 /// across the seam is zero and the one along it is copied from the adjacent cell.
 fn mirror_plan(g: &Geometry) -> Plan {
-    let n = g.n;
+    let n = g.n();
     let p = 2 * n;
     let at = |r: usize, c: usize| (r * p + c) as u32;
     let mut x = FieldPlan::default();
@@ -719,7 +904,7 @@ fn mirror_plan(g: &Geometry) -> Plan {
     let push = |f: &mut FieldPlan, r: usize, c: usize, cols: usize, dst: u32, sign: f64| {
         f.known.push(Known { src: (r * cols + c) as u32, dst, sign })
     };
-    match g.kind {
+    match g.kind() {
         Kind::Fried => {
             let m = n - 1; // cells per side
             for r in 0..m {
@@ -740,8 +925,8 @@ fn mirror_plan(g: &Geometry) -> Plan {
             for r in 0..p {
                 for c in 0..p {
                     match (seam(r), seam(c)) {
-                        (false, true) => y.copies.push((at(r, c), at(r, neighbour(c)), 1.0)),
-                        (true, false) => x.copies.push((at(r, c), at(neighbour(r), c), 1.0)),
+                        (false, true) => y.copy(at(r, c), at(r, neighbour(c))),
+                        (true, false) => x.copy(at(r, c), at(neighbour(r), c)),
                         _ => {}
                     }
                 }
@@ -805,7 +990,7 @@ mod tests {
     fn assert_hudgin_recovers(p: &Array2<f64>, sx: &Array3<f64>, sy: &Array3<f64>, boundary: Boundary) {
         let n = p.nrows();
         let g = Geometry::new(Kind::Hudgin, n, None, 1.0).unwrap();
-        let f = Fourier::new(&g, boundary, 0).unwrap();
+        let f = Fourier::new(&g, boundary, None).unwrap();
         let mut out = Array3::zeros((1, n, n));
         f.reconstruct(sx.view(), sy.view(), out.view_mut()).unwrap();
         let mean = p.mean().unwrap();

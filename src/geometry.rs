@@ -19,43 +19,16 @@
 //! (N-1, N) grid of vertical edges, each in C order; D averages the two slopes of an edge.
 //! Columns of A are the valid phase points in C order; columns of D the valid slopes
 //! (valid sx then valid sy).
+//!
+//! The geometry keeps only the mask and the flat indices of what is valid (32-bit: N² <
+//! 2³²), allocated fallibly: at N = 16384 it holds 3.5 GB (Hudgin) and a refused allocation
+//! is an error, not an abort.
 
-use crate::error::{Result, WfError};
-use ndarray::{ArrayView3, ArrayViewMut3};
-use std::str::FromStr;
-
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
-pub enum Kind {
-    Fried,
-    Hudgin,
-    Southwell,
-}
-
-impl Kind {
-    pub fn name(self) -> &'static str {
-        match self {
-            Kind::Fried => "fried",
-            Kind::Hudgin => "hudgin",
-            Kind::Southwell => "southwell",
-        }
-    }
-}
-
-impl FromStr for Kind {
-    type Err = WfError;
-    fn from_str(s: &str) -> Result<Self> {
-        match s.to_ascii_lowercase().as_str() {
-            "fried" => Ok(Kind::Fried),
-            "hudgin" => Ok(Kind::Hudgin),
-            "southwell" | "shack-hartmann" => Ok(Kind::Southwell),
-            _ => Err(WfError::UnknownName {
-                what: "geometry kind",
-                expected: "'fried', 'hudgin', 'southwell'",
-                got: s.to_string(),
-            }),
-        }
-    }
-}
+use crate::error::{Result, WfError, try_collect, try_filled, try_reserve};
+pub use crate::names::Kind;
+use crate::null_space::{NullSpace, UnionFind};
+use crate::tuning::MAX_N;
+use ndarray::{ArrayView2, ArrayView3, ArrayViewMut2, ArrayViewMut3, Axis};
 
 /// A sparse matrix in compressed sparse row form (the layout of scipy's csr_array).
 #[derive(Clone, Debug, Default)]
@@ -68,8 +41,14 @@ pub struct Csr {
 }
 
 impl Csr {
-    fn with_cols(ncols: usize) -> Self {
-        Csr { nrows: 0, ncols, indptr: vec![0], indices: Vec::new(), data: Vec::new() }
+    /// An empty matrix with room for `rows` rows of `per_row` entries, reserved fallibly.
+    fn with_capacity(ncols: usize, rows: usize, per_row: usize, what: &str) -> Result<Self> {
+        let mut m = Csr { nrows: 0, ncols, indptr: Vec::new(), indices: Vec::new(), data: Vec::new() };
+        try_reserve(&mut m.indptr, rows + 1, what)?;
+        try_reserve(&mut m.indices, rows * per_row, what)?;
+        try_reserve(&mut m.data, rows * per_row, what)?;
+        m.indptr.push(0);
+        Ok(m)
     }
 
     fn push_row(&mut self, entries: &[(usize, f64)]) {
@@ -131,37 +110,36 @@ impl Csr {
     }
 }
 
-/// One of the three geometries on an N x N phase grid with an optional mask.
+/// One of the three geometries on an N x N phase grid with an optional mask. Immutable:
+/// everything derived from the kind, N, the mask and the pitch is made in `new`.
 #[derive(Clone, Debug)]
 pub struct Geometry {
-    pub kind: Kind,
-    pub n: usize,
-    pub pitch: f64,
+    kind: Kind,
+    n: usize,
+    pitch: f64,
     /// Valid phase points, N*N in C order.
     mask: Vec<bool>,
-    /// Flat indices of the valid phase points (C order).
-    phase_points: Vec<usize>,
-    /// For each of the N*N phase points its column in A, or NONE.
-    phase_column: Vec<usize>,
-    /// Flat indices (into sx, sy of shapes `slope_shapes()`) of the valid slopes.
-    sx_points: Vec<usize>,
-    sy_points: Vec<usize>,
-    /// Southwell only: valid x-equations (flat into (N, N-1)) and y-equations (into (N-1, N)).
-    ex_points: Vec<usize>,
-    ey_points: Vec<usize>,
     /// True when the mask excludes at least one phase point.
     masked: bool,
-    /// (row, col) of the valid phase points, sx and sy, for the per-frame loops.
-    phase_rc: Vec<(u32, u32)>,
-    sx_rc: Vec<(u32, u32)>,
-    sy_rc: Vec<(u32, u32)>,
+    /// Flat indices of the valid phase points (C order): column k of A is phase_points[k].
+    phase_points: Vec<u32>,
+    /// Flat indices (into sx, sy of shapes `slope_shapes()`) of the valid slopes.
+    sx_points: Vec<u32>,
+    sy_points: Vec<u32>,
+    /// Southwell only: valid x-equations (flat into (N, N-1)) and y-equations (into (N-1, N)).
+    ex_points: Vec<u32>,
+    ey_points: Vec<u32>,
 }
 
-pub const NONE: usize = usize::MAX;
-
-/// Largest N accepted: 16384² phase points already take gigabytes in any reconstructor;
-/// beyond, allocations would fail (and abort) rather than raise.
-pub const MAX_N: usize = 16384;
+/// Flat indices k < `len` with `keep(k)`, counted first so that the vector is allocated
+/// once, exactly and fallibly.
+fn indices_where(len: usize, keep: impl Fn(usize) -> bool, what: &str) -> Result<Vec<u32>> {
+    let count = (0..len).filter(|&k| keep(k)).count();
+    let mut v = Vec::new();
+    try_reserve(&mut v, count, what)?;
+    v.extend((0..len).filter(|&k| keep(k)).map(|k| k as u32));
+    Ok(v)
+}
 
 impl Geometry {
     /// `mask`: N*N booleans in C order (valid phase points), or None for the full square.
@@ -177,89 +155,45 @@ impl Geometry {
             return Err(WfError::invalid("pitch", "a finite number > 0", pitch.to_string()));
         }
         let mask: Vec<bool> = match mask {
-            Some(m) => {
-                if m.len() != n * n {
-                    return Err(WfError::shape("mask", format!("({n}, {n})"), format!("{} elements", m.len())));
-                }
-                m.to_vec()
+            Some(m) if m.len() != n * n => {
+                return Err(WfError::shape("mask", format!("({n}, {n})"), format!("{} elements", m.len())));
             }
-            None => vec![true; n * n],
+            Some(m) => try_collect(m.iter().copied(), "the geometry's mask")?,
+            None => try_filled(n * n, true, "the geometry's mask")?,
         };
-        let masked = mask.iter().any(|v| !v);
-        let phase_points: Vec<usize> = (0..n * n).filter(|&i| mask[i]).collect();
-        let mut phase_column = vec![NONE; n * n];
-        for (col, &p) in phase_points.iter().enumerate() {
-            phase_column[p] = col;
-        }
         let ok = |r: usize, c: usize| mask[r * n + c];
-        let (mut sx_points, mut sy_points, mut ex_points, mut ey_points) = (vec![], vec![], vec![], vec![]);
-        match kind {
+        let what = "the geometry's valid points";
+        // Edges between horizontal neighbours (flat into (N, N-1)) and vertical ones (into
+        // (N-1, N)) whose two ends are valid: Hudgin's slopes, Southwell's equations.
+        let horizontal =
+            || indices_where(n * (n - 1), |k| ok(k / (n - 1), k % (n - 1)) && ok(k / (n - 1), k % (n - 1) + 1), what);
+        let vertical = || indices_where((n - 1) * n, |k| ok(k / n, k % n) && ok(k / n + 1, k % n), what);
+        let phase_points = indices_where(n * n, |k| mask[k], what)?;
+        let (sx_points, sy_points, ex_points, ey_points) = match kind {
             Kind::Fried => {
-                for r in 0..n - 1 {
-                    for c in 0..n - 1 {
-                        if ok(r, c) && ok(r, c + 1) && ok(r + 1, c) && ok(r + 1, c + 1) {
-                            sx_points.push(r * (n - 1) + c);
-                        }
-                    }
-                }
-                sy_points = sx_points.clone();
+                let m = n - 1;
+                let cells = indices_where(
+                    m * m,
+                    |k| {
+                        let (r, c) = (k / m, k % m);
+                        ok(r, c) && ok(r, c + 1) && ok(r + 1, c) && ok(r + 1, c + 1)
+                    },
+                    what,
+                )?;
+                let copy = try_collect(cells.iter().copied(), what)?;
+                (cells, copy, Vec::new(), Vec::new())
             }
-            Kind::Hudgin => {
-                for r in 0..n {
-                    for c in 0..n - 1 {
-                        if ok(r, c) && ok(r, c + 1) {
-                            sx_points.push(r * (n - 1) + c);
-                        }
-                    }
-                }
-                for r in 0..n - 1 {
-                    for c in 0..n {
-                        if ok(r, c) && ok(r + 1, c) {
-                            sy_points.push(r * n + c);
-                        }
-                    }
-                }
-            }
+            Kind::Hudgin => (horizontal()?, vertical()?, Vec::new(), Vec::new()),
             Kind::Southwell => {
-                sx_points = phase_points.clone();
-                sy_points = phase_points.clone();
-                for r in 0..n {
-                    for c in 0..n - 1 {
-                        if ok(r, c) && ok(r, c + 1) {
-                            ex_points.push(r * (n - 1) + c);
-                        }
-                    }
-                }
-                for r in 0..n - 1 {
-                    for c in 0..n {
-                        if ok(r, c) && ok(r + 1, c) {
-                            ey_points.push(r * n + c);
-                        }
-                    }
-                }
+                let (sx, sy) = (
+                    try_collect(phase_points.iter().copied(), what)?,
+                    try_collect(phase_points.iter().copied(), what)?,
+                );
+                (sx, sy, horizontal()?, vertical()?)
             }
-        }
-        let ((_, xc), (_, yc)) = match kind {
-            Kind::Fried => ((0, n - 1), (0, n - 1)),
-            Kind::Hudgin => ((0, n - 1), (0, n)),
-            Kind::Southwell => ((0, n), (0, n)),
         };
-        let g = Geometry {
-            kind,
-            n,
-            pitch,
-            phase_rc: row_col(&phase_points, n),
-            sx_rc: row_col(&sx_points, xc),
-            sy_rc: row_col(&sy_points, yc),
-            mask,
-            phase_points,
-            phase_column,
-            sx_points,
-            sy_points,
-            ex_points,
-            ey_points,
-            masked,
-        };
+        let masked = phase_points.len() < n * n;
+        let g = Geometry { kind, n, pitch, mask, masked, phase_points, sx_points, sy_points, ex_points, ey_points };
         if g.n_equations() == 0 {
             return Err(WfError::invalid(
                 "mask",
@@ -270,6 +204,17 @@ impl Geometry {
         Ok(g)
     }
 
+    pub fn kind(&self) -> Kind {
+        self.kind
+    }
+    /// Phase points per side.
+    pub fn n(&self) -> usize {
+        self.n
+    }
+    /// The pitch h: slopes are phase per unit length, h times a slope a phase difference.
+    pub fn pitch(&self) -> f64 {
+        self.pitch
+    }
     pub fn phase_shape(&self) -> (usize, usize) {
         (self.n, self.n)
     }
@@ -290,17 +235,20 @@ impl Geometry {
     pub fn is_masked(&self) -> bool {
         self.masked
     }
-    pub fn phase_points(&self) -> &[usize] {
+    /// Flat indices of the valid phase points, C order.
+    pub fn phase_points(&self) -> &[u32] {
         &self.phase_points
     }
-    pub fn sx_points(&self) -> &[usize] {
+    /// Flat indices of the valid sx (into `slope_shapes().0`).
+    pub fn sx_points(&self) -> &[u32] {
         &self.sx_points
     }
-    pub fn sy_points(&self) -> &[usize] {
+    /// Flat indices of the valid sy (into `slope_shapes().1`).
+    pub fn sy_points(&self) -> &[u32] {
         &self.sy_points
     }
     /// Southwell: valid x-edges (flat into (N, N-1)) and y-edges (into (N-1, N)).
-    pub fn edge_points(&self) -> (&[usize], &[usize]) {
+    pub fn edge_points(&self) -> (&[u32], &[u32]) {
         (&self.ex_points, &self.ey_points)
     }
     pub fn n_phase(&self) -> usize {
@@ -317,48 +265,67 @@ impl Geometry {
         }
     }
 
-    /// The sparse operators (A, D) of eq. 4: A phase = D slopes.
-    pub fn operators(&self) -> (Csr, Csr) {
+    /// For each of the N*N phase points its column in A, or u32::MAX if not valid.
+    fn phase_columns(&self) -> Result<Vec<u32>> {
+        let mut column = try_filled(self.n * self.n, u32::MAX, "the geometry's phase columns")?;
+        for (col, &p) in self.phase_points.iter().enumerate() {
+            column[p as usize] = col as u32;
+        }
+        Ok(column)
+    }
+
+    /// The sparse operators (A, D) of eq. 4 at the geometry's pitch: A phase = D slopes.
+    pub fn operators(&self) -> Result<(Csr, Csr)> {
+        self.operators_at(self.pitch)
+    }
+
+    /// A and D as if the pitch were `h` (least squares builds at h = 1 and scales the
+    /// result, so that extreme pitches do not reach the factorization).
+    pub fn operators_at(&self, h: f64) -> Result<(Csr, Csr)> {
         let n = self.n;
-        let h = self.pitch;
-        let col = |r: usize, c: usize| self.phase_column[r * n + c];
-        let mut a = Csr::with_cols(self.n_phase());
-        let mut d = Csr::with_cols(self.n_slopes());
+        let column = self.phase_columns()?;
+        let col = |r: usize, c: usize| column[r * n + c] as usize;
+        let rows = self.n_equations();
+        let what = "the operators A and D";
+        let per_row = if self.kind == Kind::Fried { 4 } else { 2 };
+        let mut a = Csr::with_capacity(self.n_phase(), rows, per_row, what)?;
+        let d_per_row = if self.kind == Kind::Southwell { 2 } else { 1 };
+        let mut d = Csr::with_capacity(self.n_slopes(), rows, d_per_row, what)?;
+        let (w, m) = (1.0 / h, n - 1);
         match self.kind {
             Kind::Fried => {
-                let w = 0.5 / h;
+                let w = 0.5 * w;
                 for &k in &self.sx_points {
-                    let (r, c) = (k / (n - 1), k % (n - 1));
+                    let (r, c) = (k as usize / m, k as usize % m);
                     a.push_row(&[(col(r, c), -w), (col(r, c + 1), w), (col(r + 1, c), -w), (col(r + 1, c + 1), w)]);
                 }
                 for &k in &self.sy_points {
-                    let (r, c) = (k / (n - 1), k % (n - 1));
+                    let (r, c) = (k as usize / m, k as usize % m);
                     a.push_row(&[(col(r, c), -w), (col(r, c + 1), -w), (col(r + 1, c), w), (col(r + 1, c + 1), w)]);
                 }
             }
-            Kind::Hudgin => {
-                for &k in &self.sx_points {
-                    let (r, c) = (k / (n - 1), k % (n - 1));
-                    a.push_row(&[(col(r, c), -1.0 / h), (col(r, c + 1), 1.0 / h)]);
-                }
-                for &k in &self.sy_points {
-                    let (r, c) = (k / n, k % n);
-                    a.push_row(&[(col(r, c), -1.0 / h), (col(r + 1, c), 1.0 / h)]);
-                }
-            }
-            Kind::Southwell => {
-                // Slope columns of D: sx at valid point p is column phase_column[p]; sy is
-                // offset by the number of valid sx.
+            Kind::Hudgin | Kind::Southwell => {
+                let (xs, ys) = if self.kind == Kind::Hudgin {
+                    (&self.sx_points, &self.sy_points)
+                } else {
+                    (&self.ex_points, &self.ey_points)
+                };
+                // Southwell: sx at valid point p is column col(p) of D; sy is offset by the
+                // number of valid sx.
                 let off = self.sx_points.len();
-                for &k in &self.ex_points {
-                    let (r, c) = (k / (n - 1), k % (n - 1));
-                    a.push_row(&[(col(r, c), -1.0 / h), (col(r, c + 1), 1.0 / h)]);
-                    d.push_row(&[(col(r, c), 0.5), (col(r, c + 1), 0.5)]);
+                for &k in xs {
+                    let (r, c) = (k as usize / m, k as usize % m);
+                    a.push_row(&[(col(r, c), -w), (col(r, c + 1), w)]);
+                    if self.kind == Kind::Southwell {
+                        d.push_row(&[(col(r, c), 0.5), (col(r, c + 1), 0.5)]);
+                    }
                 }
-                for &k in &self.ey_points {
-                    let (r, c) = (k / n, k % n);
-                    a.push_row(&[(col(r, c), -1.0 / h), (col(r + 1, c), 1.0 / h)]);
-                    d.push_row(&[(off + col(r, c), 0.5), (off + col(r + 1, c), 0.5)]);
+                for &k in ys {
+                    let (r, c) = (k as usize / n, k as usize % n);
+                    a.push_row(&[(col(r, c), -w), (col(r + 1, c), w)]);
+                    if self.kind == Kind::Southwell {
+                        d.push_row(&[(off + col(r, c), 0.5), (off + col(r + 1, c), 0.5)]);
+                    }
                 }
             }
         }
@@ -367,7 +334,7 @@ impl Geometry {
                 d.push_row(&[(i, 1.0)]);
             }
         }
-        (a, d)
+        Ok((a, d))
     }
 
     /// The null space of A as groups of A's columns: the null space is spanned by the
@@ -376,14 +343,15 @@ impl Geometry {
     /// differences across its diagonals, so the groups are the pieces of the graph joining
     /// diagonal corners of valid cells: piston and waffle on the full square.
     /// Valid phase points no slope sees form groups of one.
-    pub fn null_space_groups(&self) -> Vec<Vec<usize>> {
+    pub fn null_space_groups(&self) -> Result<Vec<Vec<usize>>> {
         let n = self.n;
         let mut uf = UnionFind::new(self.n_phase());
-        let col = |r: usize, c: usize| self.phase_column[r * n + c];
+        let column = self.phase_columns()?;
+        let col = |r: usize, c: usize| column[r * n + c] as usize;
         match self.kind {
             Kind::Fried => {
                 for &k in &self.sx_points {
-                    let (r, c) = (k / (n - 1), k % (n - 1));
+                    let (r, c) = (k as usize / (n - 1), k as usize % (n - 1));
                     uf.union(col(r, c), col(r + 1, c + 1));
                     uf.union(col(r, c + 1), col(r + 1, c));
                 }
@@ -394,40 +362,31 @@ impl Geometry {
                     _ => (&self.ex_points, &self.ey_points),
                 };
                 for &k in xs {
-                    let (r, c) = (k / (n - 1), k % (n - 1));
+                    let (r, c) = (k as usize / (n - 1), k as usize % (n - 1));
                     uf.union(col(r, c), col(r, c + 1));
                 }
                 for &k in ys {
-                    let (r, c) = (k / n, k % n);
+                    let (r, c) = (k as usize / n, k as usize % n);
                     uf.union(col(r, c), col(r + 1, c));
                 }
             }
         }
-        let mut root_group = vec![NONE; self.n_phase()];
+        let mut root_group = vec![usize::MAX; self.n_phase()];
         let mut groups: Vec<Vec<usize>> = Vec::new();
         for i in 0..self.n_phase() {
             let r = uf.find(i);
-            if root_group[r] == NONE {
+            if root_group[r] == usize::MAX {
                 root_group[r] = groups.len();
                 groups.push(Vec::new());
             }
             groups[root_group[r]].push(i);
         }
-        groups
+        Ok(groups)
     }
 
-    /// The null space as a label per valid phase point (see `null_space_groups`).
-    pub fn null_space(&self) -> NullSpace {
-        let groups = self.null_space_groups();
-        let mut label = vec![0u32; self.n_phase()];
-        let mut inv_count = Vec::with_capacity(groups.len());
-        for (g, group) in groups.iter().enumerate() {
-            for &i in group {
-                label[i] = g as u32;
-            }
-            inv_count.push(1.0 / group.len() as f64);
-        }
-        NullSpace { label, inv_count }
+    /// The null space as a group label per valid phase point (see `null_space_groups`).
+    pub fn null_space_labels(&self) -> Result<NullSpace> {
+        Ok(NullSpace::from_groups(&self.null_space_groups()?, self.n_phase()))
     }
 
     /// Checks the shapes of a stack of slope frames (F, rows, cols) and returns F.
@@ -463,10 +422,11 @@ impl Geometry {
     /// ignored, so they may be anything); returns the number of frames.
     pub fn check_slopes(&self, sx: &ArrayView3<f64>, sy: &ArrayView3<f64>) -> Result<usize> {
         let frames = self.check_slope_shapes(sx, sy)?;
-        for (name, arr, points) in [("sx", sx, &self.sx_rc), ("sy", sy, &self.sy_rc)] {
+        let ((_, xc), (_, yc)) = self.slope_shapes();
+        for (name, arr, points, cols) in [("sx", sx, &self.sx_points, xc), ("sy", sy, &self.sy_points, yc)] {
             let mut bad = 0usize;
             for frame in arr.outer_iter() {
-                bad += points.iter().filter(|&&(r, c)| !frame[[r as usize, c as usize]].is_finite()).count();
+                bad += points.iter().filter(|&&k| !frame[[k as usize / cols, k as usize % cols]].is_finite()).count();
             }
             if bad > 0 {
                 return Err(non_finite(name, bad));
@@ -484,15 +444,35 @@ impl Geometry {
         Ok(())
     }
 
-    /// Copies the valid slopes of frame `f` into `s` (valid sx then valid sy), checking
-    /// that they are finite.
+    /// The stacked valid-slope vector of frame `f`: valid sx then valid sy, each in C
+    /// order, into `s` (n_slopes long). Values are copied as they are.
+    pub fn stack_frame(&self, sx: &ArrayView3<f64>, sy: &ArrayView3<f64>, f: usize, s: &mut [f64]) {
+        let ((_, xc), (_, yc)) = self.slope_shapes();
+        let (sx_dst, sy_dst) = s.split_at_mut(self.sx_points.len());
+        gather(&sx.index_axis(Axis(0), f), &self.sx_points, xc, sx_dst);
+        gather(&sy.index_axis(Axis(0), f), &self.sy_points, yc, sy_dst);
+    }
+
+    /// The inverse of `stack_frame`: the valid slopes of `s` into the frames `sx`, `sy`,
+    /// NaN where a slope is not valid.
+    pub fn split_frame(&self, s: &[f64], mut sx: ArrayViewMut2<f64>, mut sy: ArrayViewMut2<f64>) {
+        let ((_, xc), (_, yc)) = self.slope_shapes();
+        let (s_x, s_y) = s.split_at(self.sx_points.len());
+        let place = |frame: &mut ArrayViewMut2<f64>, values: &[f64], points: &[u32], cols: usize| {
+            frame.fill(f64::NAN);
+            for (&v, &k) in values.iter().zip(points) {
+                frame[[k as usize / cols, k as usize % cols]] = v;
+            }
+        };
+        place(&mut sx, s_x, &self.sx_points, xc);
+        place(&mut sy, s_y, &self.sy_points, yc);
+    }
+
+    /// `stack_frame`, checking that every valid slope is finite.
     pub fn gather_slopes(&self, sx: &ArrayView3<f64>, sy: &ArrayView3<f64>, f: usize, s: &mut [f64]) -> Result<()> {
-        let nx = self.sx_rc.len();
-        let (fx, fy) = (sx.index_axis(ndarray::Axis(0), f), sy.index_axis(ndarray::Axis(0), f));
-        let (sx_dst, sy_dst) = s.split_at_mut(nx);
-        gather(&fx, &self.sx_points, &self.sx_rc, sx_dst);
-        gather(&fy, &self.sy_points, &self.sy_rc, sy_dst);
+        self.stack_frame(sx, sy, f, s);
         if !all_finite(s) {
+            let nx = self.sx_points.len();
             let bad_x = s[..nx].iter().filter(|v| !v.is_finite()).count();
             return Err(if bad_x > 0 {
                 non_finite("sx", bad_x)
@@ -505,163 +485,58 @@ impl Geometry {
 
     /// Writes the valid phase values `p` of frame `f` into `out`, NaN outside the mask.
     pub fn scatter_phase(&self, p: &[f64], out: &mut ArrayViewMut3<f64>, f: usize) {
-        let mut frame = out.index_axis_mut(ndarray::Axis(0), f);
+        let mut frame = out.index_axis_mut(Axis(0), f);
         if self.masked {
             frame.fill(f64::NAN);
         }
+        let n = self.n;
         match frame.as_slice_mut() {
             // Contiguous output (the usual case): flat offsets, or one copy if all valid.
             Some(flat) if flat.len() == p.len() => flat.copy_from_slice(p),
             Some(flat) => {
                 for (&v, &k) in p.iter().zip(&self.phase_points) {
-                    flat[k] = v;
+                    flat[k as usize] = v;
                 }
             }
             None => {
-                for (&v, &(r, c)) in p.iter().zip(&self.phase_rc) {
-                    frame[[r as usize, c as usize]] = v;
+                for (&v, &k) in p.iter().zip(&self.phase_points) {
+                    frame[[k as usize / n, k as usize % n]] = v;
                 }
             }
         }
     }
 }
 
-/// dst[k] = frame at valid point k (`points` flat, ascending; `rc` the same as (row, col)).
-fn gather(frame: &ndarray::ArrayView2<f64>, points: &[usize], rc: &[(u32, u32)], dst: &mut [f64]) {
+/// dst[i] = frame at valid point i (`points` flat indices into a frame of `cols` columns).
+fn gather(frame: &ArrayView2<f64>, points: &[u32], cols: usize, dst: &mut [f64]) {
     match frame.as_slice() {
         Some(flat) if flat.len() == dst.len() => dst.copy_from_slice(flat),
         Some(flat) => {
             for (d, &k) in dst.iter_mut().zip(points) {
-                *d = flat[k];
+                *d = flat[k as usize];
             }
         }
         None => {
-            for (d, &(r, c)) in dst.iter_mut().zip(rc) {
-                *d = frame[[r as usize, c as usize]];
+            for (d, &k) in dst.iter_mut().zip(points) {
+                *d = frame[[k as usize / cols, k as usize % cols]];
             }
         }
     }
 }
 
-/// True if no value is NaN or infinite: v - v is 0 for finite v and NaN otherwise, and
-/// four running sums (no early exit) let the loop vectorize.
+/// True if no value is NaN or infinite. A boolean OR has no latency chain (an early exit
+/// or a float sum would), so the loop vectorizes.
 fn all_finite(s: &[f64]) -> bool {
-    let mut acc = [0.0f64; 4];
-    let chunks = s.chunks_exact(4);
-    let rest = chunks.remainder();
-    for c in chunks {
-        for k in 0..4 {
-            acc[k] += c[k] - c[k];
-        }
-    }
-    let tail: f64 = rest.iter().map(|v| v - v).sum();
-    (acc[0] + acc[1] + acc[2] + acc[3] + tail) == 0.0
+    !s.iter().fold(false, |bad, v| bad | !v.is_finite())
 }
 
 fn non_finite(name: &str, count: usize) -> WfError {
     WfError::NonFinite { what: format!("{name} (inside the mask)"), count }
 }
 
-fn row_col(points: &[usize], cols: usize) -> Vec<(u32, u32)> {
-    points.iter().map(|&k| ((k / cols) as u32, (k % cols) as u32)).collect()
-}
-
-/// Null-space groups as labels, for removing the unseen modes from a phase in two passes.
-#[derive(Clone, Debug)]
-pub struct NullSpace {
-    label: Vec<u32>,
-    inv_count: Vec<f64>,
-}
-
-impl NullSpace {
-    pub fn groups(&self) -> usize {
-        self.inv_count.len()
-    }
-
-    /// Means of `value(i)` over each group, into `means` (resized to the group count).
-    pub fn means(&self, value: impl Fn(usize) -> f64, means: &mut Vec<f64>) {
-        means.clear();
-        means.resize(self.inv_count.len(), 0.0);
-        if self.inv_count.len() <= 2 {
-            // Piston, or piston and waffle: sums in registers (not a loop-carried store),
-            // four partial sums each so that the adds do not wait on one another.
-            let (mut a, mut b) = ([0.0f64; 4], [0.0f64; 4]);
-            let chunks = self.label.len() / 4;
-            for c in 0..chunks {
-                for k in 0..4 {
-                    let i = 4 * c + k;
-                    let v = value(i);
-                    let in_second = if self.label[i] == 0 { 0.0 } else { 1.0 };
-                    b[k] += v * in_second;
-                    a[k] += v - v * in_second;
-                }
-            }
-            for i in 4 * chunks..self.label.len() {
-                let v = value(i);
-                if self.label[i] == 0 { a[0] += v } else { b[0] += v }
-            }
-            means[0] = a.iter().sum();
-            if let Some(m) = means.get_mut(1) {
-                *m = b.iter().sum();
-            }
-        } else {
-            for (i, &l) in self.label.iter().enumerate() {
-                means[l as usize] += value(i);
-            }
-        }
-        for (m, w) in means.iter_mut().zip(&self.inv_count) {
-            *m *= w;
-        }
-    }
-
-    /// The same groups over a subset of the points, reordered: entry k is point
-    /// `points[k]` (the group sizes, and so the means' weights, stay those of all points).
-    pub fn permuted(&self, points: &[usize]) -> NullSpace {
-        NullSpace { label: points.iter().map(|&p| self.label[p]).collect(), inv_count: self.inv_count.clone() }
-    }
-
-    /// Group mean to subtract from valid phase point `i`.
-    #[inline]
-    pub fn mean_of(&self, means: &[f64], i: usize) -> f64 {
-        means[self.label[i] as usize]
-    }
-
-    /// Projects `phase` (valid points) onto the complement of the null space: the
-    /// minimum-norm representative.
-    pub fn remove(&self, phase: &mut [f64], means: &mut Vec<f64>) {
-        self.means(|i| phase[i], means);
-        for (v, &l) in phase.iter_mut().zip(&self.label) {
-            *v -= means[l as usize];
-        }
-    }
-}
-
 pub fn fmt_shape(shape: &[usize]) -> String {
     let parts: Vec<String> = shape.iter().map(|s| s.to_string()).collect();
     if parts.len() == 1 { format!("({},)", parts[0]) } else { format!("({})", parts.join(", ")) }
-}
-
-struct UnionFind {
-    parent: Vec<usize>,
-}
-
-impl UnionFind {
-    fn new(n: usize) -> Self {
-        UnionFind { parent: (0..n).collect() }
-    }
-    fn find(&mut self, mut i: usize) -> usize {
-        while self.parent[i] != i {
-            self.parent[i] = self.parent[self.parent[i]];
-            i = self.parent[i];
-        }
-        i
-    }
-    fn union(&mut self, a: usize, b: usize) {
-        let (ra, rb) = (self.find(a), self.find(b));
-        if ra != rb {
-            self.parent[ra.max(rb)] = ra.min(rb);
-        }
-    }
 }
 
 #[cfg(test)]
@@ -682,7 +557,7 @@ mod tests {
     fn shapes_and_counts() {
         for (kind, rows) in [(Kind::Fried, 2 * 16), (Kind::Hudgin, 2 * 20), (Kind::Southwell, 2 * 20)] {
             let g = Geometry::new(kind, 5, None, 1.0).unwrap();
-            let (a, d) = g.operators();
+            let (a, d) = g.operators().unwrap();
             assert_eq!(a.nrows, rows);
             assert_eq!(a.ncols, 25);
             assert_eq!(d.nrows, rows);
@@ -694,15 +569,15 @@ mod tests {
     fn piston_has_zero_slopes_and_fried_waffle_is_unseen() {
         for kind in [Kind::Fried, Kind::Hudgin, Kind::Southwell] {
             let g = Geometry::new(kind, 6, None, 0.5).unwrap();
-            let (a, _) = g.operators();
+            let (a, _) = g.operators().unwrap();
             let mut y = vec![1.0; a.nrows];
             a.matvec(&vec![3.0; 36], &mut y);
             assert!(y.iter().all(|v| v.abs() < 1e-14));
-            let groups = g.null_space_groups();
+            let groups = g.null_space_groups().unwrap();
             assert_eq!(groups.len(), if kind == Kind::Fried { 2 } else { 1 });
         }
         let g = Geometry::new(Kind::Fried, 6, None, 1.0).unwrap();
-        let (a, _) = g.operators();
+        let (a, _) = g.operators().unwrap();
         let waffle: Vec<f64> = (0..36).map(|k| if (k / 6 + k % 6) % 2 == 0 { 1.0 } else { -1.0 }).collect();
         let mut y = vec![1.0; a.nrows];
         a.matvec(&waffle, &mut y);
@@ -715,7 +590,7 @@ mod tests {
         // (s(x) + s(x+1))/2 = p(x+1) - p(x) holds exactly for quadratics.
         let n = 5;
         let g = Geometry::new(Kind::Southwell, n, None, 1.0).unwrap();
-        let (a, d) = g.operators();
+        let (a, d) = g.operators().unwrap();
         let p: Vec<f64> = (0..n * n)
             .map(|k| {
                 let (y, x) = ((k / n) as f64, (k % n) as f64);
@@ -741,11 +616,11 @@ mod tests {
         }
         let h = Geometry::new(Kind::Hudgin, 5, Some(&mask), 1.0).unwrap();
         assert_eq!(h.n_slopes(), 8);
-        assert_eq!(h.null_space_groups().len(), 2);
+        assert_eq!(h.null_space_groups().unwrap().len(), 2);
         let f = Geometry::new(Kind::Fried, 5, Some(&mask), 1.0).unwrap();
         assert_eq!(f.n_slopes(), 4);
-        assert_eq!(f.null_space_groups().len(), 4);
-        let (a, _) = f.operators();
+        assert_eq!(f.null_space_groups().unwrap().len(), 4);
+        let (a, _) = f.operators().unwrap();
         assert_eq!(dense(&a)[0], vec![-0.5, 0.5, -0.5, 0.5, 0.0, 0.0, 0.0, 0.0]);
     }
 
@@ -758,7 +633,5 @@ mod tests {
         let mut lonely = vec![false; 16];
         lonely[5] = true;
         assert!(Geometry::new(Kind::Fried, 4, Some(&lonely), 1.0).is_err());
-        assert!("zernike".parse::<Kind>().is_err());
-        assert_eq!("Fried".parse::<Kind>().unwrap(), Kind::Fried);
     }
 }

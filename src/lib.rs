@@ -1,19 +1,32 @@
 //! wfrecon: wavefront reconstruction from slope measurements.
 //!
-//! Pure Rust core (geometry, least squares, Fourier); the optional `python` feature adds
-//! the PyO3 binding module that maturin builds into `wfrecon._core`.
+//! Pure Rust core, one concept per file: the names users pass (`names`), limits and
+//! tuning constants (`tuning`), geometries and their operators (`geometry`, `null_space`),
+//! least squares (`grounded` factorization, `dense` reconstructor, `frame_solve` with its
+//! `supernodal` kernels, the `lstsq` front), Fourier reconstructors (`fourier`), parallel
+//! loops that can be interrupted (`par`, `pool`) and the one error type (`error`). The
+//! optional `python` feature adds the PyO3 binding module that maturin builds into
+//! `wfrecon._core`.
 
+pub mod dense;
 pub mod error;
 pub mod fourier;
+mod frame_solve;
 pub mod geometry;
+mod grounded;
 pub mod lstsq;
+pub mod names;
+mod null_space;
+pub mod par;
 mod pool;
 mod supernodal;
+pub mod tuning;
 
 #[cfg(feature = "python")]
 mod python;
 
 pub use error::{Result, WfError};
-pub use fourier::{Boundary, Fourier};
-pub use geometry::{Csr, Geometry, Kind};
-pub use lstsq::{LeastSquares, Method};
+pub use fourier::Fourier;
+pub use geometry::{Csr, Geometry};
+pub use lstsq::LeastSquares;
+pub use names::{Boundary, Filter, Kind, Method};

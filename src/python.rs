@@ -1,27 +1,37 @@
 //! The PyO3 layer: numpy in and out, the GIL released around work, `WfError` mapped to
-//! Python exceptions, and panics caught so that none crosses into Python.
+//! Python exceptions, Ctrl-C noticed by long work, and panics caught so that none crosses
+//! into Python.
 
 use crate::error::WfError;
-use crate::fourier::{Boundary, Fourier};
-use crate::geometry::{Csr, Geometry, Kind};
-use crate::lstsq::{DEFAULT_MEMORY_LIMIT, LeastSquares, Method};
-use ndarray::{Array2, ArrayView3, ArrayViewD, ArrayViewMut3, Axis, Ix3};
+use crate::fourier::{self, Fourier};
+use crate::geometry::{Csr, Geometry, fmt_shape};
+use crate::lstsq::{self, LeastSquares};
+use crate::names::{Boundary, Filter, Kind, Method};
+use crate::par::Stop;
+use crate::tuning::{DEFAULT_ITERATIONS, DEFAULT_MEMORY_LIMIT, MAX_ITERATIONS, MAX_N};
+use ndarray::{Array2, Array3, ArrayView3, ArrayViewD, ArrayViewMut3, Axis, Ix3};
 use numpy::{
-    PyArray2, PyArrayDescrMethods, PyArrayDyn, PyArrayMethods, PyReadonlyArrayDyn, PyUntypedArray,
+    PyArray1, PyArray2, PyArrayDescrMethods, PyArrayDyn, PyArrayMethods, PyReadonlyArrayDyn, PyUntypedArray,
     PyUntypedArrayMethods,
 };
-use pyo3::exceptions::{PyRuntimeError, PyTypeError, PyValueError};
+use pyo3::exceptions::{PyKeyboardInterrupt, PyMemoryError, PyRuntimeError, PyTypeError, PyValueError};
 use pyo3::prelude::*;
-use pyo3::types::PyTuple;
+use pyo3::types::{PyBool, PyFloat, PyInt, PyTuple};
 use std::panic::{AssertUnwindSafe, catch_unwind};
-use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
 
 pyo3::create_exception!(
     wfrecon,
     MemoryLimitError,
     PyValueError,
-    "A dense build refused before allocating because it would exceed the memory limit."
+    "Work refused before allocating because it would exceed the memory limit (memory_limit=)."
 );
+
+/// How often long work on the calling thread looks for Ctrl-C (Python's signal handlers
+/// run only when asked, and only on the main thread).
+const INTERRUPT_CHECK: Duration = Duration::from_millis(20);
 
 impl From<WfError> for PyErr {
     fn from(e: WfError) -> PyErr {
@@ -29,17 +39,51 @@ impl From<WfError> for PyErr {
         match e {
             WfError::Type { .. } => PyTypeError::new_err(msg),
             WfError::MemoryLimit { .. } => MemoryLimitError::new_err(msg),
+            WfError::OutOfMemory { .. } => PyMemoryError::new_err(msg),
+            WfError::Interrupted => PyKeyboardInterrupt::new_err(msg),
             WfError::Numerical(_) => PyRuntimeError::new_err(msg),
             _ => PyValueError::new_err(msg),
         }
     }
 }
 
-/// Runs `f` without the GIL and turns a panic into a RuntimeError.
-fn run_detached<T: Send>(py: Python<'_>, f: impl FnOnce() -> Result<T, WfError> + Send) -> PyResult<T> {
-    let result = py.detach(|| catch_unwind(AssertUnwindSafe(f)));
+/// Runs `f` without the GIL, handing it a `Stop` that turns Ctrl-C into an early return
+/// (the exception the signal handler raised is what Python sees), and turns a panic into
+/// a RuntimeError. The check runs on the calling thread (the one Python's handlers run
+/// on), at most every `INTERRUPT_CHECK`; other threads see the flag it sets.
+fn run_detached<T: Send>(py: Python<'_>, f: impl FnOnce(Stop) -> Result<T, WfError> + Send) -> PyResult<T> {
+    let caller = std::thread::current().id();
+    let raised: Mutex<Option<PyErr>> = Mutex::new(None);
+    let stopped = AtomicBool::new(false);
+    let last_check = Mutex::new(Instant::now());
+    let stop = || {
+        if stopped.load(Ordering::Relaxed) {
+            return true;
+        }
+        if std::thread::current().id() != caller {
+            return false;
+        }
+        let mut last = last_check.lock().unwrap_or_else(|e| e.into_inner());
+        if last.elapsed() < INTERRUPT_CHECK {
+            return false;
+        }
+        *last = Instant::now();
+        match Python::attach(|py| py.check_signals()) {
+            Ok(()) => false,
+            Err(e) => {
+                *raised.lock().unwrap_or_else(|e| e.into_inner()) = Some(e);
+                stopped.store(true, Ordering::Relaxed);
+                true
+            }
+        }
+    };
+    let result = py.detach(|| catch_unwind(AssertUnwindSafe(|| f(&stop))));
     match result {
-        Ok(r) => r.map_err(PyErr::from),
+        Ok(Ok(v)) => Ok(v),
+        Ok(Err(WfError::Interrupted)) => {
+            Err(raised.into_inner().unwrap_or_else(|e| e.into_inner()).unwrap_or_else(|| WfError::Interrupted.into()))
+        }
+        Ok(Err(e)) => Err(e.into()),
         Err(payload) => {
             let msg = payload
                 .downcast_ref::<String>()
@@ -97,30 +141,8 @@ fn as_stack<'a>(view: ArrayViewD<'a, f64>, what: &str, expected: String) -> PyRe
     match view.ndim() {
         2 => Ok(view.insert_axis(Axis(0)).into_dimensionality::<Ix3>().expect("3-D")),
         3 => Ok(view.into_dimensionality::<Ix3>().expect("3-D")),
-        _ => Err(WfError::shape(what, expected, crate::geometry::fmt_shape(view.shape())).into()),
+        _ => Err(WfError::shape(what, expected, fmt_shape(view.shape())).into()),
     }
-}
-
-/// An integer >= `min` (bool is not an integer here).
-fn extract_int(obj: &Bound<'_, PyAny>, what: &str, expected: &str, min: i64) -> PyResult<usize> {
-    if obj.is_instance_of::<pyo3::types::PyBool>() {
-        return Err(WfError::wrong_type(what, expected, "bool").into());
-    }
-    match obj.extract::<i64>() {
-        Ok(v) if v >= min => Ok(v as usize),
-        Ok(v) => Err(WfError::invalid(what, expected, v.to_string()).into()),
-        Err(_) => Err(WfError::wrong_type(what, expected, format!("{} {}", type_name(obj), obj.repr()?)).into()),
-    }
-}
-
-fn extract_geometry<'py>(obj: &Bound<'py, PyAny>) -> PyResult<Bound<'py, PyGeometry>> {
-    obj.cast::<PyGeometry>()
-        .cloned()
-        .map_err(|_| WfError::wrong_type("geometry", "a wfrecon.Geometry", type_name(obj)).into())
-}
-
-fn extract_str<'py>(obj: &Bound<'py, PyAny>, what: &str, expected: &str) -> PyResult<String> {
-    obj.extract::<String>().map_err(|_| WfError::wrong_type(what, expected, type_name(obj)).into())
 }
 
 fn extract_mask(obj: &Bound<'_, PyAny>, n: usize) -> PyResult<Vec<bool>> {
@@ -131,7 +153,7 @@ fn extract_mask(obj: &Bound<'_, PyAny>, n: usize) -> PyResult<Vec<bool>> {
         .map_err(|_| PyErr::from(WfError::wrong_type("mask", expected, type_name(obj))))?;
     let untyped = array.cast::<PyUntypedArray>()?;
     if untyped.shape() != [n, n] {
-        return Err(WfError::shape("mask", format!("({n}, {n})"), crate::geometry::fmt_shape(untyped.shape())).into());
+        return Err(WfError::shape("mask", format!("({n}, {n})"), fmt_shape(untyped.shape())).into());
     }
     let kind = untyped.dtype().kind();
     if !matches!(kind, b'b' | b'i' | b'u' | b'f') {
@@ -163,11 +185,109 @@ fn csr_to_scipy<'py>(py: Python<'py>, m: &Csr) -> PyResult<Bound<'py, PyAny>> {
     sparse.getattr("csr_array")?.call(args, Some(&kwargs))
 }
 
+/// An integer >= `min` (bool is not an integer here).
+fn extract_int(obj: &Bound<'_, PyAny>, what: &str, expected: &str, min: i64) -> PyResult<usize> {
+    if obj.is_instance_of::<PyBool>() {
+        return Err(WfError::wrong_type(what, expected, "bool").into());
+    }
+    match obj.extract::<i64>() {
+        Ok(v) if v >= min => Ok(v as usize),
+        Ok(v) => Err(WfError::invalid(what, expected, v.to_string()).into()),
+        Err(_) if obj.is_instance_of::<PyInt>() => {
+            Err(WfError::invalid(what, expected, obj.repr()?.to_string()).into())
+        }
+        Err(_) => Err(WfError::wrong_type(what, expected, format!("{} {}", type_name(obj), obj.repr()?)).into()),
+    }
+}
+
+/// A number of bytes: an integer >= 0 of any size (beyond 2⁶⁴ it means "no limit"), or a
+/// whole float such as 1e9.
+fn extract_bytes(obj: Option<&Bound<'_, PyAny>>) -> PyResult<u64> {
+    let Some(obj) = obj else { return Ok(DEFAULT_MEMORY_LIMIT) };
+    let (what, expected) = ("memory_limit", "a whole number of bytes >= 0 (e.g. 2**31 or 4e9)");
+    if obj.is_instance_of::<PyBool>() {
+        return Err(WfError::wrong_type(what, expected, "bool").into());
+    }
+    if obj.is_instance_of::<PyFloat>() {
+        let v: f64 = obj.extract()?;
+        if !(v.is_finite() && v >= 0.0 && v.fract() == 0.0) {
+            return Err(WfError::invalid(what, expected, obj.repr()?.to_string()).into());
+        }
+        return Ok(if v >= u64::MAX as f64 { u64::MAX } else { v as u64 });
+    }
+    match obj.extract::<u64>() {
+        Ok(v) => Ok(v),
+        Err(_) if obj.is_instance_of::<PyInt>() || obj.hasattr("__index__")? => {
+            if obj.lt(0)? {
+                Err(WfError::invalid(what, expected, obj.repr()?.to_string()).into())
+            } else {
+                Ok(u64::MAX)
+            }
+        }
+        Err(_) => Err(WfError::wrong_type(what, expected, type_name(obj)).into()),
+    }
+}
+
+fn extract_geometry<'py>(obj: &Bound<'py, PyAny>) -> PyResult<Bound<'py, PyGeometry>> {
+    obj.cast::<PyGeometry>()
+        .cloned()
+        .map_err(|_| WfError::wrong_type("geometry", "a wfrecon.Geometry", type_name(obj)).into())
+}
+
+/// One of the names of `T` (case-insensitive), or `default` when not given.
+fn extract_name<T: std::str::FromStr<Err = WfError>>(
+    obj: Option<&Bound<'_, PyAny>>,
+    what: &str,
+    names: &[&str],
+    default: T,
+) -> PyResult<T> {
+    let Some(obj) = obj.filter(|o| !o.is_none()) else { return Ok(default) };
+    let expected = format!("one of {}", names.iter().map(|n| format!("'{n}'")).collect::<Vec<_>>().join(", "));
+    let text: String = obj.extract().map_err(|_| PyErr::from(WfError::wrong_type(what, expected, type_name(obj))))?;
+    Ok(text.parse()?)
+}
+
+/// float64 or float32, given any way numpy.dtype understands ("float32", np.float32,
+/// np.dtype("f4"), float).
+fn extract_single(obj: Option<&Bound<'_, PyAny>>) -> PyResult<bool> {
+    let Some(obj) = obj.filter(|o| !o.is_none()) else { return Ok(false) };
+    let expected = "'float64' or 'float32' (the precision of the dense R)";
+    let np = obj.py().import("numpy")?;
+    let dtype = np.call_method1("dtype", (obj,)).map_err(|_| {
+        PyErr::from(WfError::invalid("dtype", expected, obj.repr().map(|r| r.to_string()).unwrap_or_default()))
+    })?;
+    match dtype.getattr("name")?.extract::<String>()?.as_str() {
+        "float64" => Ok(false),
+        "float32" => Ok(true),
+        other => Err(WfError::invalid("dtype", expected, format!("'{other}'")).into()),
+    }
+}
+
 /// Sampling geometry on an N x N phase grid: kind "fried", "hudgin" or "southwell", an
-/// optional boolean (N, N) mask of valid phase points and the pitch h.
+/// optional boolean (N, N) mask of valid phase points and the pitch h (metres, or any
+/// length unit: slopes are then phase per that unit). Immutable.
 #[pyclass(name = "Geometry", module = "wfrecon", frozen)]
 pub struct PyGeometry {
     inner: Arc<Geometry>,
+}
+
+impl PyGeometry {
+    /// (F, rows, cols) views of slope arrays given as 2-D frames or 3-D stacks, and
+    /// whether they were single frames (the shapes are the reconstructor's to check:
+    /// periodic Fourier also takes full (N, N) slopes).
+    fn slope_stacks<'py>(
+        &self,
+        sx: &'py PyReadonlyArrayDyn<'py, f64>,
+        sy: &'py PyReadonlyArrayDyn<'py, f64>,
+    ) -> PyResult<(ArrayView3<'py, f64>, ArrayView3<'py, f64>, bool)> {
+        let ((xr, xc), (yr, yc)) = self.inner.slope_shapes();
+        let sx_view = as_stack(sx.as_array(), "sx", format!("({xr}, {xc}) or (frames, {xr}, {xc})"))?;
+        let sy_view = as_stack(sy.as_array(), "sy", format!("({yr}, {yc}) or (frames, {yr}, {yc})"))?;
+        if sy.ndim() != sx.ndim() {
+            return Err(WfError::shape("sy", format!("{} dimensions like sx", sx.ndim()), fmt_shape(sy.shape())).into());
+        }
+        Ok((sx_view, sy_view, sx.ndim() == 2))
+    }
 }
 
 #[pymethods]
@@ -175,38 +295,45 @@ impl PyGeometry {
     #[new]
     #[pyo3(signature = (kind, n, mask=None, pitch=None), text_signature = "(kind, n, mask=None, pitch=1.0)")]
     fn new(
+        py: Python<'_>,
         kind: &Bound<'_, PyAny>,
         n: &Bound<'_, PyAny>,
         mask: Option<&Bound<'_, PyAny>>,
         pitch: Option<&Bound<'_, PyAny>>,
     ) -> PyResult<Self> {
-        let kind: Kind = extract_str(kind, "kind", "a geometry name: 'fried', 'hudgin' or 'southwell'")?.parse()?;
-        let n = extract_int(n, "n", "an integer from 2 to 16384 (phase points per side)", 2)?;
+        let kind: Kind = extract_name(Some(kind), "kind", Kind::NAMES, Kind::Fried)?;
+        let n = extract_int(n, "n", &format!("an integer from 2 to {MAX_N} (phase points per side)"), 2)?;
         let pitch: f64 = match pitch {
             None => 1.0,
+            Some(p) if p.is_instance_of::<PyBool>() => {
+                return Err(WfError::wrong_type("pitch", "a finite number > 0", "bool").into());
+            }
             Some(p) => p
                 .extract()
                 .map_err(|_| PyErr::from(WfError::wrong_type("pitch", "a finite number > 0", type_name(p))))?,
         };
         let mask = match mask {
-            Some(m) if !m.is_none() => Some(extract_mask(m, n)?),
+            Some(m) if !m.is_none() => Some(extract_mask(m, n.min(MAX_N))?),
             _ => None,
         };
-        Ok(PyGeometry { inner: Arc::new(Geometry::new(kind, n, mask.as_deref(), pitch)?) })
+        let inner = run_detached(py, move |_| Geometry::new(kind, n, mask.as_deref(), pitch))?;
+        Ok(PyGeometry { inner: Arc::new(inner) })
     }
 
     /// "fried", "hudgin" or "southwell".
     #[getter]
     fn kind(&self) -> &'static str {
-        self.inner.kind.name()
+        self.inner.kind().name()
     }
+    /// Phase points per side.
     #[getter]
     fn n(&self) -> usize {
-        self.inner.n
+        self.inner.n()
     }
+    /// The pitch h: a slope times h is a phase difference.
     #[getter]
     fn pitch(&self) -> f64 {
-        self.inner.pitch
+        self.inner.pitch()
     }
     /// (N, N)
     #[getter]
@@ -218,10 +345,10 @@ impl PyGeometry {
     fn slope_shapes(&self) -> ((usize, usize), (usize, usize)) {
         self.inner.slope_shapes()
     }
-    /// Boolean (N, N) array of valid phase points.
+    /// Boolean (N, N) array of valid phase points (a copy).
     #[getter]
     fn mask<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray2<bool>> {
-        let n = self.inner.n;
+        let n = self.inner.n();
         let a = Array2::from_shape_vec((n, n), self.inner.mask().to_vec()).expect("n*n");
         PyArray2::from_owned_array(py, a)
     }
@@ -231,10 +358,10 @@ impl PyGeometry {
         let mut mx = Array2::from_elem((xr, xc), false);
         let mut my = Array2::from_elem((yr, yc), false);
         for &k in self.inner.sx_points() {
-            mx[[k / xc, k % xc]] = true;
+            mx[[k as usize / xc, k as usize % xc]] = true;
         }
         for &k in self.inner.sy_points() {
-            my[[k / yc, k % yc]] = true;
+            my[[k as usize / yc, k as usize % yc]] = true;
         }
         (PyArray2::from_owned_array(py, mx), PyArray2::from_owned_array(py, my))
     }
@@ -248,15 +375,73 @@ impl PyGeometry {
     fn n_slopes(&self) -> usize {
         self.inner.n_slopes()
     }
+    /// The stacked valid-slope vector: concatenate([sx[valid], sy[valid]]), each in C
+    /// order, shape (n_slopes,); for stacks (F, ...) of frames, (F, n_slopes). The layout
+    /// of A, D and LeastSquares.matrix().
+    fn stack_slopes<'py>(
+        &self,
+        py: Python<'py>,
+        sx: &Bound<'py, PyAny>,
+        sy: &Bound<'py, PyAny>,
+    ) -> PyResult<Bound<'py, PyAny>> {
+        let (sx_arr, sy_arr) = (as_f64_array(sx, "sx")?, as_f64_array(sy, "sy")?);
+        let (sx_view, sy_view, single) = self.slope_stacks(&sx_arr, &sy_arr)?;
+        self.inner.check_slope_shapes(&sx_view, &sy_view)?;
+        let (frames, m) = (sx_view.shape()[0], self.inner.n_slopes());
+        let mut out = Array2::<f64>::zeros((frames, m));
+        for (f, mut row) in out.outer_iter_mut().enumerate() {
+            self.inner.stack_frame(&sx_view, &sy_view, f, row.as_slice_mut().expect("C order"));
+        }
+        Ok(if single {
+            PyArray1::from_owned_array(py, out.index_axis_move(Axis(0), 0)).into_any()
+        } else {
+            PyArray2::from_owned_array(py, out).into_any()
+        })
+    }
+    /// The inverse of stack_slopes: (sx, sy) from a stacked valid-slope vector (n_slopes,)
+    /// or a stack of them (F, n_slopes), NaN where a slope is not valid.
+    fn split_slopes<'py>(&self, py: Python<'py>, slopes: &Bound<'py, PyAny>) -> PyResult<Bound<'py, PyTuple>> {
+        let arr = as_f64_array(slopes, "slopes")?;
+        let view = arr.as_array();
+        let m = self.inner.n_slopes();
+        let stack = match view.ndim() {
+            1 | 2 if view.shape().last() == Some(&m) => {
+                view.to_shape((view.len() / m.max(1), m)).expect("contiguous reshape").into_owned()
+            }
+            _ => {
+                let expected = format!("({m},) or (frames, {m}) (the geometry's n_slopes)");
+                return Err(WfError::shape("slopes", expected, fmt_shape(view.shape())).into());
+            }
+        };
+        let ((xr, xc), (yr, yc)) = self.inner.slope_shapes();
+        let frames = stack.nrows();
+        let mut sx = Array3::<f64>::zeros((frames, xr, xc));
+        let mut sy = Array3::<f64>::zeros((frames, yr, yc));
+        for f in 0..frames {
+            let row = stack.row(f);
+            let values = row.as_slice().expect("owned C order");
+            self.inner.split_frame(values, sx.index_axis_mut(Axis(0), f), sy.index_axis_mut(Axis(0), f));
+        }
+        let wrap = |a: Array3<f64>| -> Bound<'py, PyAny> {
+            if view.ndim() == 1 {
+                PyArray2::from_owned_array(py, a.index_axis_move(Axis(0), 0)).into_any()
+            } else {
+                numpy::PyArray3::from_owned_array(py, a).into_any()
+            }
+        };
+        PyTuple::new(py, [wrap(sx), wrap(sy)])
+    }
     /// (A, D) of the paper's eq. 4 as scipy.sparse.csr_array: A @ phase = D @ slopes, with
-    /// phase the valid phase points in C order and slopes the valid sx then valid sy.
+    /// phase the valid phase points in C order and slopes the stacked valid-slope vector.
     fn operators<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyTuple>> {
-        let (a, d) = self.inner.operators();
+        let inner = &self.inner;
+        let (a, d) = run_detached(py, move |_| inner.operators())?;
         PyTuple::new(py, [csr_to_scipy(py, &a)?, csr_to_scipy(py, &d)?])
     }
-    /// Orthonormal basis (n_phase, k) of the null space of A: the modes no slope sees.
-    fn null_space<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray2<f64>> {
-        let groups = self.inner.null_space_groups();
+    /// Orthonormal basis (n_phase, k) of the null space of A: the modes no slope sees
+    /// (piston per piece of the mask; for Fried also waffle per piece).
+    fn null_space<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray2<f64>>> {
+        let groups = self.inner.null_space_groups()?;
         let mut z = Array2::<f64>::zeros((self.inner.n_phase(), groups.len()));
         for (j, group) in groups.iter().enumerate() {
             let w = 1.0 / (group.len() as f64).sqrt();
@@ -264,41 +449,68 @@ impl PyGeometry {
                 z[[i, j]] = w;
             }
         }
-        PyArray2::from_owned_array(py, z)
+        Ok(PyArray2::from_owned_array(py, z))
     }
     fn __repr__(&self) -> String {
         let g = &self.inner;
         let mask =
-            if g.is_masked() { format!(", mask=<{} of {} points>", g.n_phase(), g.n * g.n) } else { String::new() };
-        format!("Geometry({:?}, {}{mask}, pitch={})", g.kind.name(), g.n, g.pitch)
+            if g.is_masked() { format!(", mask=<{} of {} points>", g.n_phase(), g.n() * g.n()) } else { String::new() };
+        format!("Geometry({:?}, {}{mask}, pitch={})", g.kind().name(), g.n(), g.pitch())
     }
 }
 
-/// The slope/out handling shared by every reconstructor's `reconstruct`.
-fn reconstruct_with<'py>(
+/// What the binding needs of a reconstructor: its geometry and an interruptible
+/// reconstruct.
+trait Reconstructor: Sync {
+    fn geometry(&self) -> &Geometry;
+    fn run(&self, sx: ArrayView3<f64>, sy: ArrayView3<f64>, out: ArrayViewMut3<f64>, stop: Stop)
+    -> Result<(), WfError>;
+}
+
+impl Reconstructor for LeastSquares {
+    fn geometry(&self) -> &Geometry {
+        self.geometry()
+    }
+    fn run(
+        &self,
+        sx: ArrayView3<f64>,
+        sy: ArrayView3<f64>,
+        out: ArrayViewMut3<f64>,
+        stop: Stop,
+    ) -> Result<(), WfError> {
+        self.reconstruct_until(sx, sy, out, stop)
+    }
+}
+
+impl Reconstructor for Fourier {
+    fn geometry(&self) -> &Geometry {
+        self.geometry()
+    }
+    fn run(
+        &self,
+        sx: ArrayView3<f64>,
+        sy: ArrayView3<f64>,
+        out: ArrayViewMut3<f64>,
+        stop: Stop,
+    ) -> Result<(), WfError> {
+        self.reconstruct_until(sx, sy, out, stop)
+    }
+}
+
+/// Every reconstructor's `reconstruct`: slopes in (2-D frames or 3-D stacks, any real
+/// dtype and layout), `out` checked or made, the work run without the GIL.
+fn reconstruct_py<'py>(
     py: Python<'py>,
-    g: &Geometry,
+    geometry: &Py<PyGeometry>,
+    rec: &impl Reconstructor,
     sx: &Bound<'py, PyAny>,
     sy: &Bound<'py, PyAny>,
     out: Option<&Bound<'py, PyAny>>,
-    work: impl FnOnce(ArrayView3<f64>, ArrayView3<f64>, ArrayViewMut3<f64>) -> Result<(), WfError> + Send,
 ) -> PyResult<Bound<'py, PyAny>> {
-    let ((xr, xc), (yr, yc)) = g.slope_shapes();
-    let sx_arr = as_f64_array(sx, "sx")?;
-    let sy_arr = as_f64_array(sy, "sy")?;
-    let sx_view = as_stack(sx_arr.as_array(), "sx", format!("({xr}, {xc}) or (frames, {xr}, {xc})"))?;
-    let sy_view = as_stack(sy_arr.as_array(), "sy", format!("({yr}, {yc}) or (frames, {yr}, {yc})"))?;
-    let single = sx_arr.ndim() == 2;
-    if sy_arr.ndim() != sx_arr.ndim() {
-        return Err(WfError::shape(
-            "sy",
-            format!("{} dimensions like sx", sx_arr.ndim()),
-            crate::geometry::fmt_shape(sy_arr.shape()),
-        )
-        .into());
-    }
+    let (sx_arr, sy_arr) = (as_f64_array(sx, "sx")?, as_f64_array(sy, "sy")?);
+    let (sx_view, sy_view, single) = geometry.get().slope_stacks(&sx_arr, &sy_arr)?;
     let frames = sx_view.shape()[0];
-    let n = g.n;
+    let n = rec.geometry().n();
     let out_obj: Bound<'py, PyAny> = match out {
         Some(o) if !o.is_none() => {
             let arr = o.cast::<PyArrayDyn<f64>>().map_err(|_| {
@@ -312,22 +524,12 @@ fn reconstruct_with<'py>(
             })?;
             let expected = if single { vec![n, n] } else { vec![frames, n, n] };
             if arr.shape() != expected.as_slice() {
-                return Err(WfError::shape(
-                    "out",
-                    crate::geometry::fmt_shape(&expected),
-                    crate::geometry::fmt_shape(arr.shape()),
-                )
-                .into());
+                return Err(WfError::shape("out", fmt_shape(&expected), fmt_shape(arr.shape())).into());
             }
             o.clone()
         }
-        _ => {
-            if single {
-                PyArray2::<f64>::zeros(py, [n, n], false).into_any()
-            } else {
-                numpy::PyArray3::<f64>::zeros(py, [frames, n, n], false).into_any()
-            }
-        }
+        _ if single => PyArray2::<f64>::zeros(py, [n, n], false).into_any(),
+        _ => numpy::PyArray3::<f64>::zeros(py, [frames, n, n], false).into_any(),
     };
     {
         let out_arr = out_obj.cast::<PyArrayDyn<f64>>()?;
@@ -337,12 +539,13 @@ fn reconstruct_with<'py>(
         let out_view = rw.as_array_mut();
         let out_view = if single { out_view.insert_axis(Axis(0)) } else { out_view };
         let out_view = out_view.into_dimensionality::<Ix3>().expect("3-D");
-        run_detached(py, move || work(sx_view, sy_view, out_view))?;
+        run_detached(py, move |stop| rec.run(sx_view, sy_view, out_view, stop))?;
     }
     Ok(out_obj)
 }
 
-/// Least-squares reconstructor: the minimum-norm solution pinv(A) @ D @ s.
+/// Least-squares reconstructor: the minimum-norm solution pinv(A) @ D @ s, in the units
+/// of the slopes times the pitch (rad for slopes in rad per pitch unit).
 #[pyclass(name = "LeastSquares", module = "wfrecon", frozen)]
 pub struct PyLeastSquares {
     inner: LeastSquares,
@@ -353,7 +556,7 @@ pub struct PyLeastSquares {
 impl PyLeastSquares {
     #[new]
     #[pyo3(signature = (geometry, method=None, memory_limit=None, dtype=None),
-           text_signature = "(geometry, method='auto', memory_limit=2**31, dtype='float64')")]
+           text_signature = "(geometry, method='auto', memory_limit=2147483648, dtype='float64')")]
     fn new(
         py: Python<'_>,
         geometry: &Bound<'_, PyAny>,
@@ -361,35 +564,14 @@ impl PyLeastSquares {
         memory_limit: Option<&Bound<'_, PyAny>>,
         dtype: Option<&Bound<'_, PyAny>>,
     ) -> PyResult<Self> {
-        let memory_limit = match memory_limit {
-            None => DEFAULT_MEMORY_LIMIT,
-            Some(l) => extract_int(l, "memory_limit", "a number of bytes >= 0", 0)? as u64,
-        };
         let geometry = extract_geometry(geometry)?;
-        let method: Method = match method {
-            None => Method::Auto,
-            Some(m) => extract_str(m, "method", "'dense', 'sparse' or 'auto'")?.parse()?,
-        };
-        let single = match dtype {
-            None => false,
-            Some(d) => {
-                let name = d.str()?.to_string();
-                match name.as_str() {
-                    "float64" | "<class 'numpy.float64'>" | "<class 'float'>" => false,
-                    "float32" | "<class 'numpy.float32'>" => true,
-                    _ => {
-                        return Err(WfError::invalid(
-                            "dtype",
-                            "'float64' or 'float32' (the dense R's precision)",
-                            name,
-                        )
-                        .into());
-                    }
-                }
-            }
+        let options = lstsq::Options {
+            method: extract_name(method, "method", Method::NAMES, Method::Auto)?,
+            memory_limit: extract_bytes(memory_limit)?,
+            single: extract_single(dtype)?,
         };
         let g = geometry.get().inner.clone();
-        let inner = run_detached(py, move || LeastSquares::with_precision(&g, method, memory_limit, single))?;
+        let inner = run_detached(py, move |stop| LeastSquares::build(&g, &options, stop))?;
         Ok(PyLeastSquares { inner, geometry: geometry.unbind() })
     }
 
@@ -397,6 +579,7 @@ impl PyLeastSquares {
     fn geometry(&self, py: Python<'_>) -> Py<PyGeometry> {
         self.geometry.clone_ref(py)
     }
+    /// "dense" or "sparse" ("auto" resolved).
     #[getter]
     fn method(&self) -> &'static str {
         self.inner.method().name()
@@ -413,28 +596,30 @@ impl PyLeastSquares {
         sy: &Bound<'py, PyAny>,
         out: Option<&Bound<'py, PyAny>>,
     ) -> PyResult<Bound<'py, PyAny>> {
-        let inner = &self.inner;
-        reconstruct_with(py, inner.geometry(), sx, sy, out, move |sx, sy, out| inner.reconstruct(sx, sy, out))
+        reconstruct_py(py, &self.geometry, &self.inner, sx, sy, out)
     }
 
-    /// The reconstructor matrix R = pinv(A) @ D, shape (n_phase, n_slopes).
-    /// The sparse method computes it on request (n_slopes solves).
+    /// The reconstructor matrix R = pinv(A) @ D, shape (n_phase, n_slopes), acting on the
+    /// stacked valid-slope vector (Geometry.stack_slopes). The sparse method computes it
+    /// on request (n_phase solves), within the memory limit.
     fn matrix<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray2<f64>>> {
         let inner = &self.inner;
-        let data = run_detached(py, move || inner.matrix())?;
+        let data = run_detached(py, move |stop| inner.matrix(stop))?;
         let g = inner.geometry();
         let a = Array2::from_shape_vec((g.n_phase(), g.n_slopes()), data).expect("shape");
         Ok(PyArray2::from_owned_array(py, a))
     }
 
-    /// trace(R Rᵀ) / n_phase: mean phase variance per point for unit white slope noise.
-    /// The sparse method computes it from solves, without R (n_phase solves).
+    /// trace(R Rᵀ) / n_phase: mean phase variance per point (rad²) for white slope noise of
+    /// unit variance (1 (rad / pitch unit)²). The sparse method computes it from solves,
+    /// without R (n_phase solves).
     fn noise_propagation(&self, py: Python<'_>) -> PyResult<f64> {
         let inner = &self.inner;
-        run_detached(py, move || inner.noise_propagation())
+        run_detached(py, move |stop| inner.noise_propagation(stop))
     }
 
-    /// "float32" for the single-precision dense path, else "float64".
+    /// "float32" for the single-precision dense R (outputs are float64 either way), else
+    /// "float64".
     #[getter]
     fn dtype(&self) -> &'static str {
         if self.inner.single_precision() { "float32" } else { "float64" }
@@ -448,13 +633,14 @@ impl PyLeastSquares {
 
     fn __repr__(&self) -> String {
         let g = self.inner.geometry();
-        format!("LeastSquares({:?} N={}, method={:?})", g.kind.name(), g.n, self.method())
+        format!("LeastSquares({:?} N={}, method={:?})", g.kind().name(), g.n(), self.method())
     }
 }
 
 /// Fourier reconstructor: O(N² log N) per frame, FFT plans and filters made once.
 /// boundary: "periodic" | "extension" (default) | "mirror" | "gerchberg" (with
-/// `iterations`). Masks need "extension" or "gerchberg".
+/// `iterations`, default 10). Masks need "extension" or "gerchberg". filter (Fried only):
+/// "least-squares" (default) or "modified-hudgin".
 #[pyclass(name = "Fourier", module = "wfrecon", frozen)]
 pub struct PyFourier {
     inner: Fourier,
@@ -464,25 +650,29 @@ pub struct PyFourier {
 #[pymethods]
 impl PyFourier {
     #[new]
-    #[pyo3(signature = (geometry, boundary=None, iterations=None),
-           text_signature = "(geometry, boundary='extension', iterations=10)")]
+    #[pyo3(signature = (geometry, boundary=None, iterations=None, filter=None, memory_limit=None),
+           text_signature = "(geometry, boundary='extension', iterations=None, filter='least-squares', memory_limit=2147483648)")]
     fn new(
         py: Python<'_>,
         geometry: &Bound<'_, PyAny>,
         boundary: Option<&Bound<'_, PyAny>>,
         iterations: Option<&Bound<'_, PyAny>>,
+        filter: Option<&Bound<'_, PyAny>>,
+        memory_limit: Option<&Bound<'_, PyAny>>,
     ) -> PyResult<Self> {
         let geometry = extract_geometry(geometry)?;
-        let boundary: Boundary = match boundary {
-            None => Boundary::Extension,
-            Some(b) => extract_str(b, "boundary", "'periodic', 'extension', 'mirror' or 'gerchberg'")?.parse()?,
-        };
-        let iterations = match iterations {
-            None => 10,
-            Some(it) => extract_int(it, "iterations", "an integer >= 0 (Gerchberg iterations)", 0)?,
+        let expected = format!("an integer from 0 to {MAX_ITERATIONS} (Gerchberg iterations)");
+        let options = fourier::Options {
+            boundary: extract_name(boundary, "boundary", Boundary::NAMES, Boundary::Extension)?,
+            iterations: iterations
+                .filter(|i| !i.is_none())
+                .map(|i| extract_int(i, "iterations", &expected, 0))
+                .transpose()?,
+            filter: extract_name(filter, "filter", Filter::NAMES, Filter::LeastSquares)?,
+            memory_limit: extract_bytes(memory_limit)?,
         };
         let g = geometry.get().inner.clone();
-        let inner = run_detached(py, move || Fourier::new(&g, boundary, iterations))?;
+        let inner = run_detached(py, move |_| Fourier::build(&g, &options))?;
         Ok(PyFourier { inner, geometry: geometry.unbind() })
     }
 
@@ -494,6 +684,12 @@ impl PyFourier {
     fn boundary(&self) -> &'static str {
         self.inner.boundary().name()
     }
+    /// "least-squares" or "modified-hudgin".
+    #[getter]
+    fn filter(&self) -> &'static str {
+        self.inner.filter().name()
+    }
+    /// Gerchberg iterations (0 for the other boundaries).
     #[getter]
     fn iterations(&self) -> usize {
         self.inner.iterations()
@@ -515,13 +711,18 @@ impl PyFourier {
         sy: &Bound<'py, PyAny>,
         out: Option<&Bound<'py, PyAny>>,
     ) -> PyResult<Bound<'py, PyAny>> {
-        let inner = &self.inner;
-        reconstruct_with(py, inner.geometry(), sx, sy, out, move |sx, sy, out| inner.reconstruct(sx, sy, out))
+        reconstruct_py(py, &self.geometry, &self.inner, sx, sy, out)
     }
 
     fn __repr__(&self) -> String {
         let g = self.inner.geometry();
-        format!("Fourier({:?} N={}, boundary={:?})", g.kind.name(), g.n, self.boundary())
+        format!(
+            "Fourier({:?} N={}, boundary={:?}, filter={:?})",
+            g.kind().name(),
+            g.n(),
+            self.boundary(),
+            self.filter()
+        )
     }
 }
 
@@ -532,6 +733,14 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<PyFourier>()?;
     m.add("MemoryLimitError", m.py().get_type::<MemoryLimitError>())?;
     m.add("DEFAULT_MEMORY_LIMIT", DEFAULT_MEMORY_LIMIT)?;
+    m.add("MAX_N", MAX_N)?;
+    m.add("DEFAULT_ITERATIONS", DEFAULT_ITERATIONS)?;
+    m.add("MAX_ITERATIONS", MAX_ITERATIONS)?;
+    // The names each argument accepts, for the package, the CLI and the tests to read.
+    m.add("GEOMETRIES", PyTuple::new(m.py(), Kind::NAMES)?)?;
+    m.add("METHODS", PyTuple::new(m.py(), Method::NAMES)?)?;
+    m.add("BOUNDARIES", PyTuple::new(m.py(), Boundary::NAMES)?)?;
+    m.add("FILTERS", PyTuple::new(m.py(), Filter::NAMES)?)?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     Ok(())
 }

@@ -9,6 +9,8 @@
 //! ancestors (`Split`). A stack of frames instead shares each pass over the factor among
 //! several frames (`solve_block`).
 
+use crate::par::both;
+use crate::tuning::{SPLIT_MAX_TIME_FRACTION, SPLIT_SEARCH_STEPS};
 use faer::sparse::linalg::cholesky::{SymbolicCholesky, SymbolicCholeskyRaw};
 use std::ops::Range;
 
@@ -142,7 +144,7 @@ impl SupernodalFactor {
         let mut top_cost = 0;
         let mut best: Option<(usize, Vec<usize>, Vec<u8>)> = None;
         // A few dozen openings find the balance on grids; the bound keeps this cheap.
-        for _ in 0..256 {
+        for _ in 0..SPLIT_SEARCH_STEPS {
             frontier.sort_unstable_by_key(|&s| std::cmp::Reverse(cost[s]));
             if frontier.len() >= 2 {
                 let mut bins = [0usize; 2];
@@ -167,9 +169,9 @@ impl SupernodalFactor {
             top_cost += self.nodes[largest].entries();
             frontier.extend_from_slice(&children[largest]);
         }
-        // Worth two threads only if it cuts the time by a fifth.
+        // Worth two threads only if it cuts the time enough.
         let (t, frontier, side) = best?;
-        if t * 5 > total * 4 {
+        if t as f64 > SPLIT_MAX_TIME_FRACTION * total as f64 {
             return None;
         }
         let mut group = vec![TOP as u8; ns];
@@ -358,6 +360,8 @@ impl SupernodalFactor {
                 }
             }
             _ => {
+                // One run of every supernode (the same form as a split's runs).
+                #[allow(clippy::single_range_in_vec_init)]
                 let all = [0..ns];
                 rhs(0..n, x);
                 self.forward(values, x, &all, t0);
@@ -487,16 +491,6 @@ fn backward_narrow<const W: usize>(l: &[f64], rows: &[u32], inv: &[f64], x: &mut
         v[j] = t * inv[j];
     }
     x[c..c + W].copy_from_slice(&v);
-}
-
-/// Runs `first` on this thread and `second` on a rayon worker, and returns when both are
-/// done. Unlike rayon::join called from outside the pool (Python's thread), this wakes one
-/// worker, not two, and keeps the caller busy.
-pub(crate) fn both(first: impl FnOnce() + Send, second: impl FnOnce() + Send) {
-    rayon::in_place_scope(|scope| {
-        scope.spawn(|_| second());
-        first();
-    });
 }
 
 /// Four dot products against one shared vector.

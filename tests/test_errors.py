@@ -22,7 +22,7 @@ def nan_at(a, idx):
 CASES = [
     # (description, callable, exception, message pattern)
     ("unknown kind", lambda: wfr.Geometry("zernike", 5), ValueError, r"unknown geometry kind 'zernike'.*fried"),
-    ("kind not a string", lambda: wfr.Geometry(3, 5), TypeError, r"kind: expected a geometry name.*got int"),
+    ("kind not a string", lambda: wfr.Geometry(3, 5), TypeError, r"kind: expected one of 'fried', 'hudgin', 'southwell', got int"),
     ("n float", lambda: wfr.Geometry("fried", 5.5), TypeError, r"n: expected an integer from 2 to 16384.*got float 5.5"),
     ("n bool", lambda: wfr.Geometry("fried", True), TypeError, r"n: expected an integer.*got bool"),
     ("n string", lambda: wfr.Geometry("fried", "8"), TypeError, r"n: expected an integer.*got str"),
@@ -40,8 +40,8 @@ CASES = [
     ("mask non-binary", lambda: wfr.Geometry("fried", 4, mask=np.full((4, 4), 0.5)), ValueError, r"mask.*got a value 0.5"),
     ("mask strings", lambda: wfr.Geometry("fried", 2, mask=[["a", "b"], ["c", "d"]]), TypeError, r"mask.*dtype"),
     ("unknown method", lambda: wfr.LeastSquares(G, method="qr"), ValueError, r"unknown least-squares method 'qr'.*dense"),
-    ("memory_limit negative", lambda: wfr.LeastSquares(G, memory_limit=-1), ValueError, r"memory_limit: expected a number of bytes >= 0, got -1"),
-    ("memory_limit str", lambda: wfr.LeastSquares(G, memory_limit="2G"), TypeError, r"memory_limit: expected a number of bytes.*got str"),
+    ("memory_limit negative", lambda: wfr.LeastSquares(G, memory_limit=-1), ValueError, r"memory_limit: expected a whole number of bytes >= 0.*got -1"),
+    ("memory_limit str", lambda: wfr.LeastSquares(G, memory_limit="2G"), TypeError, r"memory_limit: expected a whole number of bytes.*got str"),
     ("sparse matrix too big", lambda: wfr.LeastSquares(wfr.Geometry("hudgin", 128), method="sparse").matrix(), wfr.MemoryLimitError, r"would need \d+ bytes"),
     ("method not str", lambda: wfr.LeastSquares(G, method=1), TypeError, r"method"),
     ("geometry not a Geometry", lambda: wfr.LeastSquares("hudgin"), TypeError, r"geometry: expected a wfrecon.Geometry, got str"),

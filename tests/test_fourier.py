@@ -104,13 +104,9 @@ def slopes_of(g, p, gx, gy):
     if g.kind == "southwell":
         return gx, gy
     A, _ = g.operators()
-    s = A @ p[g.mask]
-    mx, my = g.slope_masks()
-    sx = np.zeros(mx.shape)
-    sy = np.zeros(my.shape)
-    sx[mx] = s[: mx.sum()]
-    sy[my] = s[mx.sum():]
-    return sx, sy
+    # Zeros (not split_slopes' NaN) where a slope is not valid: the noise scale below is
+    # taken over the whole arrays.
+    return tuple(np.nan_to_num(s) for s in g.split_slopes(A @ p[g.mask]))
 
 
 def test_hudgin_extension_exact_for_any_phase(rng):
@@ -213,12 +209,23 @@ def pupil_errors(kind, noise, trials=10, n=24, seed=11):
     return np.mean(errs, axis=0)
 
 
-@pytest.mark.parametrize("kind", KINDS)
+@pytest.mark.parametrize("kind", ["hudgin", "southwell"])
 def test_gerchberg_beats_extension_on_a_circular_pupil(kind):
     """Gerchberg converges to the masked least-squares solution, the best linear unbiased
-    estimate under white noise: with noisy slopes it beats extension in every geometry."""
+    estimate under white noise: with noisy slopes it beats extension (plain copies)."""
     ext, ger, lsq = pupil_errors(kind, noise=0.2)
     assert ger < 0.97 * ext, (ext, ger)
+    assert abs(ger - lsq) < 0.02 * lsq, (ger, lsq)
+
+
+def test_fried_extension_beats_least_squares_under_noise():
+    """A finding, kept as a test: the Fried extension (boundary differences estimated from
+    the curl-free relation) on a circular pupil with noisy slopes has a lower error than
+    least squares and Gerchberg (measured 0.109 against 0.115 and 0.114): the Fried
+    least-squares inverse amplifies near-waffle noise, the extended torus field less so.
+    Gerchberg still converges to least squares."""
+    ext, ger, lsq = pupil_errors("fried", noise=0.2)
+    assert ext < 0.97 * lsq and ext < 0.97 * ger, (ext, ger, lsq)
     assert abs(ger - lsq) < 0.02 * lsq, (ger, lsq)
 
 
@@ -241,7 +248,7 @@ def test_hudgin_extension_is_exact_on_a_circular_pupil():
 def test_masked_output_and_stacks(kind, boundary, rng):
     n = 12
     g = wfr.Geometry(kind, n, mask=wfr.circular_mask(n, obstruction=0.25))
-    f = wfr.Fourier(g, boundary=boundary, iterations=3)
+    f = wfr.Fourier(g, boundary=boundary, iterations=3 if boundary == "gerchberg" else None)
     (xr, xc), (yr, yc) = g.slope_shapes
     sx, sy = rng.normal(size=(4, xr, xc)), rng.normal(size=(4, yr, yc))
     stack = f.reconstruct(sx, sy)
@@ -269,7 +276,7 @@ ERRORS = [
     (lambda: wfr.Fourier(wfr.Geometry("hudgin", 8), boundary=3), TypeError, r"boundary: expected"),
     (lambda: wfr.Fourier(wfr.Geometry("hudgin", 8, mask=wfr.circular_mask(8)), boundary="periodic"), ValueError, r"mask: expected no mask with boundary 'periodic'.*extension"),
     (lambda: wfr.Fourier(wfr.Geometry("fried", 8, mask=wfr.circular_mask(8)), boundary="mirror"), ValueError, r"mask.*'mirror'"),
-    (lambda: wfr.Fourier(wfr.Geometry("fried", 8), boundary="gerchberg", iterations=-1), ValueError, r"iterations: expected an integer >= 0.*got -1"),
+    (lambda: wfr.Fourier(wfr.Geometry("fried", 8), boundary="gerchberg", iterations=-1), ValueError, r"iterations: expected an integer from 0 to 10000.*got -1"),
     (lambda: wfr.Fourier(wfr.Geometry("fried", 8), boundary="gerchberg", iterations=2.5), TypeError, r"iterations.*float"),
     (lambda: wfr.Fourier("fried"), TypeError, r"geometry: expected a wfrecon.Geometry"),
     (lambda: wfr.Fourier(wfr.Geometry("fried", 8)).reconstruct(np.zeros((8, 8)), np.zeros((7, 7))), ValueError, r"sx \(fried, N=8\): expected shape \(7, 7\)"),

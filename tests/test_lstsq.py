@@ -4,7 +4,6 @@ import numpy as np
 import pytest
 
 import wfrecon as wfr
-from conftest import split_slopes, stack_slopes
 
 KINDS = ["fried", "hudgin", "southwell"]
 
@@ -43,7 +42,7 @@ def test_phase_in_range_of_A_comes_back(kind, mask, n, method, rng):
     g = wfr.Geometry(kind, n, mask=MASKS[mask](n), pitch=0.37)
     A, _ = g.operators()
     truth = rng.normal(size=(n, n))
-    sx, sy = split_slopes(g, A @ truth[g.mask])
+    sx, sy = g.split_slopes(A @ truth[g.mask])
     est = wfr.LeastSquares(g, method=method).reconstruct(sx, sy)
     expected = project_out_null_space(g, truth)
     err = np.linalg.norm(est[g.mask] - expected) / np.linalg.norm(expected)
@@ -111,7 +110,7 @@ def test_equals_numpy_pinv(kind, mask, n, method, rng):
     assert lsq.method == method
     np.testing.assert_allclose(lsq.matrix(), reference, atol=1e-10 * np.abs(reference).max())
     s = rng.normal(size=g.n_slopes)  # inconsistent slopes: a genuine least-squares problem
-    sx, sy = split_slopes(g, s)
+    sx, sy = g.split_slopes(s)
     est = lsq.reconstruct(sx, sy)
     np.testing.assert_allclose(est[g.mask], reference @ s, atol=1e-10 * np.abs(reference @ s).max())
     stack = lsq.reconstruct(np.stack([sx, 2 * sx]), np.stack([sy, 2 * sy]))
@@ -217,11 +216,11 @@ def test_stacked_convention_matches_operators(rng):
     g = wfr.Geometry("hudgin", 6, mask=wfr.circular_mask(6))
     A, D = g.operators()
     p = rng.normal(size=(6, 6))
-    sx, sy = split_slopes(g, A @ p[g.mask])
+    sx, sy = g.split_slopes(A @ p[g.mask])
     # Hudgin sx[r, c] = p[r, c+1] - p[r, c] where both are valid
     mx, _ = g.slope_masks()
     np.testing.assert_allclose(sx[mx], (p[:, 1:] - p[:, :-1])[mx], atol=1e-14)
-    np.testing.assert_allclose(stack_slopes(g, sx, sy), A @ p[g.mask], atol=1e-14)
+    np.testing.assert_allclose(g.stack_slopes(sx, sy), A @ p[g.mask], atol=1e-14)
 
 
 def test_memory_limit_refuses_before_allocating():
@@ -262,17 +261,15 @@ def test_float32_dense_path_within_float32_accuracy(rng):
         wfr.LeastSquares(g, dtype="float16")
 
 
-def test_sparse_simplicial_path_at_large_n(rng):
-    """Above 32768 phase points the sparse method switches to a simplicial factor: still exact."""
+def test_sparse_exact_at_large_n(rng):
+    """The sparse method on 35 thousand phase points (a pupil wider than the grid, so its
+    corners are cut): a phase in the range of A comes back to 1e-8."""
     n = 200
     g = wfr.Geometry("hudgin", n, mask=wfr.circular_mask(n, diameter=n + 20))
     assert g.n_phase > 1 << 15
     A, _ = g.operators()
     truth = rng.normal(size=g.n_phase)
-    mx, my = g.slope_masks()
-    s = A @ truth
-    sx = np.zeros(mx.shape); sx[mx] = s[: mx.sum()]
-    sy = np.zeros(my.shape); sy[my] = s[mx.sum():]
+    sx, sy = g.split_slopes(A @ truth)
     est = wfr.LeastSquares(g, method="sparse").reconstruct(sx, sy)
     expected = truth - truth.mean()
     assert np.linalg.norm(est[g.mask] - expected) / np.linalg.norm(expected) < 1e-8
@@ -280,5 +277,5 @@ def test_sparse_simplicial_path_at_large_n(rng):
 
 def test_sparse_factor_over_the_memory_limit_is_refused():
     g = wfr.Geometry("hudgin", 64)
-    with pytest.raises(wfr.MemoryLimitError, match=r"sparse Cholesky factor .* for 4096 phase points"):
+    with pytest.raises(wfr.MemoryLimitError, match=r"sparse Cholesky factorization for 4096 phase points"):
         wfr.LeastSquares(g, method="sparse", memory_limit=100_000)

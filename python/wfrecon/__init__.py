@@ -1,36 +1,36 @@
 """wfrecon: wavefront reconstruction from slope measurements.
 
-Geometries (Fried, Hudgin, Southwell) with masks, exact least-squares and Fourier
-reconstructors in Rust, and the simulation around them (screens, sensor, scores, studies).
+The package follows the data: ``screens`` (random phase, radians) -> ``Geometry`` and
+``pupil`` (where phase and slopes sit) -> ``sensor`` (slopes from a screen) ->
+``reconstructors`` (slopes -> phase, in Rust) -> ``metrics`` (scores) -> ``study`` and
+``paper`` (Monte Carlo studies) -> ``cli`` (the ``wfrecon`` command).
+
 Conventions: arrays ``[row, col] = [y, x]`` in C order; phase (N, N); slopes ``sx`` along x
 (axis 1) and ``sy`` along y (axis 0) with the shapes of ``Geometry.slope_shapes``; slopes in
 phase per unit length (a slope times the pitch is a phase difference); NaN outside the mask.
 """
 
-from ._core import (
-    DEFAULT_MEMORY_LIMIT,
-    Fourier,
-    Geometry,
-    LeastSquares,
-    MemoryLimitError,
-    __version__,
-)
-from . import metrics, screens
+from . import metrics, reconstructors, screens
+from ._core import GEOMETRIES, MAX_N, Geometry, __version__
 from .metrics import correlation, residual_rms, strehl
 from .pupil import circular_mask
+from .reconstructors import DEFAULT_MEMORY_LIMIT, Fourier, LeastSquares, MemoryLimitError
 from .sensor import ShackHartmann
 
 __all__ = [
     "DEFAULT_MEMORY_LIMIT",
+    "GEOMETRIES",
+    "MAX_N",
     "Fourier",
     "Geometry",
     "LeastSquares",
     "MemoryLimitError",
-    "__version__",
     "ShackHartmann",
+    "__version__",
     "circular_mask",
     "correlation",
     "metrics",
+    "reconstructors",
     "residual_rms",
     "screens",
     "strehl",

@@ -1,18 +1,29 @@
-"""Type stubs for the Rust extension module wfrecon._core."""
+"""Type stubs for the Rust extension module wfrecon._core (checked by mypy.stubtest)."""
 
-from typing import Literal, overload
+from typing import Final, Literal
 
 import numpy as np
 import numpy.typing as npt
 import scipy.sparse
 
-__version__: str
-DEFAULT_MEMORY_LIMIT: int
+__version__: Final[str]
+DEFAULT_MEMORY_LIMIT: Final[int]
+MAX_N: Final[int]
+DEFAULT_ITERATIONS: Final[int]
+MAX_ITERATIONS: Final[int]
+GEOMETRIES: Final[tuple[str, ...]]
+METHODS: Final[tuple[str, ...]]
+BOUNDARIES: Final[tuple[str, ...]]
+FILTERS: Final[tuple[str, ...]]
 
 class MemoryLimitError(ValueError): ...
 
 _Kind = Literal["fried", "hudgin", "southwell"]
+_Method = Literal["dense", "sparse", "auto"]
+_Boundary = Literal["periodic", "extension", "mirror", "gerchberg"]
+_Filter = Literal["least-squares", "modified-hudgin"]
 _Array = npt.ArrayLike
+_Phase = npt.NDArray[np.float64]
 
 class Geometry:
     def __init__(self, kind: _Kind, n: int, mask: _Array | None = None, pitch: float = 1.0) -> None: ...
@@ -33,6 +44,8 @@ class Geometry:
     @property
     def n_slopes(self) -> int: ...
     def slope_masks(self) -> tuple[npt.NDArray[np.bool_], npt.NDArray[np.bool_]]: ...
+    def stack_slopes(self, sx: _Array, sy: _Array) -> npt.NDArray[np.float64]: ...
+    def split_slopes(self, slopes: _Array) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]: ...
     def operators(self) -> tuple[scipy.sparse.csr_array, scipy.sparse.csr_array]: ...
     def null_space(self) -> npt.NDArray[np.float64]: ...
 
@@ -40,9 +53,9 @@ class LeastSquares:
     def __init__(
         self,
         geometry: Geometry,
-        method: Literal["dense", "sparse", "auto"] = "auto",
-        memory_limit: int = ...,
-        dtype: Literal["float64", "float32"] | type = "float64",
+        method: _Method = "auto",
+        memory_limit: int | float = 2147483648,
+        dtype: object = "float64",
     ) -> None: ...
     @property
     def geometry(self) -> Geometry: ...
@@ -52,9 +65,7 @@ class LeastSquares:
     def dtype(self) -> Literal["float64", "float32"]: ...
     @property
     def factor_nnz(self) -> int: ...
-    def reconstruct(
-        self, sx: _Array, sy: _Array, out: npt.NDArray[np.float64] | None = None
-    ) -> npt.NDArray[np.float64]: ...
+    def reconstruct(self, sx: _Array, sy: _Array, out: _Phase | None = None) -> _Phase: ...
     def matrix(self) -> npt.NDArray[np.float64]: ...
     def noise_propagation(self) -> float: ...
 
@@ -62,17 +73,19 @@ class Fourier:
     def __init__(
         self,
         geometry: Geometry,
-        boundary: Literal["periodic", "extension", "mirror", "gerchberg"] = "extension",
-        iterations: int = 10,
+        boundary: _Boundary = "extension",
+        iterations: int | None = None,
+        filter: _Filter = "least-squares",
+        memory_limit: int | float = 2147483648,
     ) -> None: ...
     @property
     def geometry(self) -> Geometry: ...
     @property
-    def boundary(self) -> Literal["periodic", "extension", "mirror", "gerchberg"]: ...
+    def boundary(self) -> _Boundary: ...
+    @property
+    def filter(self) -> _Filter: ...
     @property
     def iterations(self) -> int: ...
     @property
     def grid(self) -> int: ...
-    def reconstruct(
-        self, sx: _Array, sy: _Array, out: npt.NDArray[np.float64] | None = None
-    ) -> npt.NDArray[np.float64]: ...
+    def reconstruct(self, sx: _Array, sy: _Array, out: _Phase | None = None) -> _Phase: ...

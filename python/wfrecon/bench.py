@@ -3,8 +3,9 @@
     wfrecon bench [--quick] [--only lsq,fourier]      (or: python benches/compare.py ...)
 
 Prints medians and ratios (baseline time / wfrecon time: > 1 means wfrecon is faster).
-OPENBLAS_NUM_THREADS is forced to 1 before numpy loads: threaded OpenBLAS thrashes on these
-2-core machines, and a one-thread BLAS is the honest baseline for a per-frame loop.
+BLAS is limited to one thread (threadpoolctl; benches/compare.py also sets
+OPENBLAS_NUM_THREADS=1 before numpy loads): threaded OpenBLAS thrashes on these 2-core
+machines, and a one-thread BLAS is the honest baseline for a per-frame loop.
 """
 
 from __future__ import annotations
@@ -15,11 +16,9 @@ import platform
 import statistics
 import time
 
-os.environ["OPENBLAS_NUM_THREADS"] = "1"  # effective only if numpy is not loaded yet
+import numpy as np
 
-import numpy as np  # noqa: E402
-
-import wfrecon as wfr  # noqa: E402
+import wfrecon as wfr
 
 
 def median_time(fn, repeat: int, warmup: int = 1) -> float:
@@ -221,19 +220,24 @@ def main(argv=None) -> None:
     ap.add_argument("--quick", action="store_true", help="small sizes only (a smoke run)")
     ap.add_argument("--only", default=",".join(SECTIONS), help=f"comma-separated sections: {','.join(SECTIONS)}")
     args = ap.parse_args(argv)
+    names = [s for s in args.only.split(",") if s]
+    unknown = [s for s in names if s not in SECTIONS]
+    if unknown or not names:
+        ap.error(f"--only: unknown section {unknown[0]!r}: expected some of {', '.join(SECTIONS)}" if unknown
+                 else f"--only: expected some of {', '.join(SECTIONS)}")
+    blas = "BLAS threads: not limited (threadpoolctl missing)"
     try:
         from threadpoolctl import threadpool_limits
 
         threadpool_limits(1)  # numpy may already be loaded (wfrecon bench): limit BLAS threads now
+        blas = "BLAS threads: 1"
     except ImportError:
         pass
     print(f"wfrecon {wfr.__version__}, numpy {np.__version__}, {platform.processor() or platform.machine()}, "
-          f"{os.cpu_count()} cores, OPENBLAS_NUM_THREADS={os.environ['OPENBLAS_NUM_THREADS']}\n")
+          f"{os.cpu_count()} cores, {blas}\n")
     print("| what | size | wfrecon | baseline | ratio |")
     print("|---|---|---|---|---|")
-    for name in args.only.split(","):
-        if name not in SECTIONS:
-            raise SystemExit(f"unknown section {name!r}: expected one of {', '.join(SECTIONS)}")
+    for name in names:
         SECTIONS[name](args.quick)
 
 

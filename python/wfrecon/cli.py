@@ -1,6 +1,8 @@
 """The `wfrecon` command: paper | sweep | reconstruct | bench.
 
-Bad arguments get one line on stderr and exit code 2, never a traceback.
+Exit codes: 0 done; 2 bad input (arguments, files, parameters that cannot work), with one
+line on stderr saying what was expected and what came; 1 anything else (a failure that is
+not the user's: the message, and the traceback with --debug); 130 interrupted.
 """
 
 from __future__ import annotations
@@ -8,13 +10,16 @@ from __future__ import annotations
 import argparse
 import math
 import sys
+import zipfile
 from pathlib import Path
 
 import numpy as np
 
+from . import _core
+
 
 class UsageError(Exception):
-    pass
+    """Bad input the command has validated: exit 2 with the message."""
 
 
 class _Parser(argparse.ArgumentParser):
@@ -38,9 +43,20 @@ def int_range(text: str) -> tuple[int, ...]:
         else:
             values = tuple(int(p) for p in text.split(","))
     except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an integer, a list like 12,16 or a range like 2:30[:step], got {text!r}") from None
+        raise argparse.ArgumentTypeError(
+            f"expected an integer, a list like 12,16 or a range like 2:30[:step], got {text!r}"
+        ) from None
     if not values:
         raise argparse.ArgumentTypeError(f"range {text!r} is empty (start after stop)")
+    return values
+
+
+def n_range(text: str) -> tuple[int, ...]:
+    """int_range within the geometry's 2 .. MAX_N."""
+    values = int_range(text)
+    bad = [v for v in values if not 2 <= v <= _core.MAX_N]
+    if bad:
+        raise argparse.ArgumentTypeError(f"expected phase points per side from 2 to {_core.MAX_N}, got {bad[0]}")
     return values
 
 
@@ -52,6 +68,22 @@ def float_list(text: str) -> tuple[float, ...]:
     if any(not (v > 0 and math.isfinite(v)) for v in values):
         raise argparse.ArgumentTypeError(f"expected finite numbers > 0, got {text!r}")
     return values
+
+
+def number(minimum: float, *, strict: bool, allow_inf: bool = False, what: str = "a number"):
+    """A float >= minimum (> with `strict`), finite unless `allow_inf`."""
+
+    def parse(text: str) -> float:
+        try:
+            v = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected {what}, got {text!r}") from None
+        bound = f"> {minimum:g}" if strict else f">= {minimum:g}"
+        if math.isnan(v) or (v <= minimum if strict else v < minimum) or (math.isinf(v) and not allow_inf):
+            raise argparse.ArgumentTypeError(f"expected {what} {bound}{' or inf' if allow_inf else ''}, got {text!r}")
+        return v
+
+    return parse
 
 
 def name_list(allowed):
@@ -95,57 +127,73 @@ def _add_run_options(p, default_out):
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from . import study
+    from . import bench, study
 
-    parser = _Parser(prog="wfrecon", description="Wavefront reconstruction from slopes: the paper's study, sweeps, reconstruction of real data.")
-    parser.add_argument("--version", action="version", version=f"wfrecon {_version()}")
+    parser = _Parser(
+        prog="wfrecon",
+        description="Wavefront reconstruction from slopes: the paper's study, sweeps, reconstruction of real data.",
+        epilog="Exit codes: 0 done, 2 bad input, 1 failure (--debug shows the traceback), 130 interrupted.",
+    )
+    parser.add_argument("--version", action="version", version=f"wfrecon {_core.__version__}")
+    parser.add_argument("--debug", action="store_true", help="on a failure, show the Python traceback")
     sub = parser.add_subparsers(dest="command", metavar="{paper,sweep,reconstruct,bench}", parser_class=_Parser)
 
-    p = sub.add_parser("paper", help="reproduce the paper's Figs. 3-6 (results.csv, fig3..6.png, summary.md)",
-                       description="Reproduce Roopashree, Vyas & Prasad's Monte Carlo study: least squares and Fourier "
-                                   "(periodic and extension) in the three geometries against N = 2..30 at M = 12, and "
-                                   "Fourier at N = 20 against M. Writes results.csv, meta.json, fig3.png..fig6.png and summary.md.")
+    p = sub.add_parser(
+        "paper",
+        help="reproduce the paper's Figs. 3-6 (results.csv, fig3..6.png, summary.md)",
+        description="Reproduce Roopashree, Vyas & Prasad's Monte Carlo study: least squares and Fourier "
+        "(periodic and extension) in the three geometries against N = 2..30 at M = 12, and "
+        "Fourier at N = 20 against M. Writes results.csv, meta.json, fig3.png..fig6.png and summary.md.",
+    )
     _add_run_options(p, "results/paper")
 
-    p = sub.add_parser("sweep", help="a custom Monte Carlo sweep into OUT/results.csv",
-                       description="Sweep methods x geometries x boundaries x N x (M or r0) x trials; one CSV row per trial.")
-    p.add_argument("--method", type=name_list(study.METHODS), default=("lsq", "fourier"), help="lsq,fourier")
-    p.add_argument("--geometry", type=name_list(study.GEOMETRIES), default=study.GEOMETRIES, help="fried,hudgin,southwell")
-    p.add_argument("--boundary", type=name_list(study.BOUNDARIES), default=("extension",), help="Fourier boundaries: periodic,extension,mirror,gerchberg")
-    p.add_argument("--n", type=int_range, default=tuple(range(2, 31)), help="phase points per side: 2:30[:step] or 8,16 (default 2:30)")
+    p = sub.add_parser(
+        "sweep",
+        help="a custom Monte Carlo sweep into OUT/results.csv",
+        description="Sweep methods x geometries x boundaries x N x (M or r0) x trials; one CSV row per trial.",
+    )
+    p.add_argument("--method", type=name_list(study.METHODS), default=study.METHODS, help="lsq,fourier")
+    p.add_argument("--geometry", type=name_list(study.GEOMETRIES), default=study.GEOMETRIES, help=",".join(study.GEOMETRIES))
+    p.add_argument("--boundary", type=name_list(study.BOUNDARIES), default=("extension",),
+                   help=f"Fourier boundaries: {','.join(study.BOUNDARIES)} (default extension)")
+    p.add_argument("--n", type=n_range, default=tuple(range(2, 31)),
+                   help=f"phase points per side: 2:30[:step] or 8,16 (2 to {_core.MAX_N}; default 2:30)")
     p.add_argument("--m", type=int_range, default=(12,), help="phase randomness M for phase-randomness screens (default 12)")
     p.add_argument("--screen", choices=study.SCREENS, default="phase-randomness", help="screen model (default phase-randomness)")
     p.add_argument("--r0", type=float_list, default=(0.1,), help="von Karman r0 in metres, e.g. 0.05,0.1 (default 0.1)")
-    p.add_argument("--L0", type=float, default=math.inf, help="von Karman outer scale in metres (default inf: Kolmogorov)")
-    p.add_argument("--aperture", type=float, default=1.0, help="aperture side in metres for von Karman screens (default 1)")
-    p.add_argument("--noise", type=float, default=0.0, help="white slope noise, std in phase per pitch-length (default 0)")
-    p.add_argument("--iterations", type=nonnegative_int, default=10, help="Gerchberg iterations (default 10)")
+    p.add_argument("--L0", type=number(0, strict=True, allow_inf=True, what="an outer scale in metres"), default=math.inf,
+                   help="von Karman outer scale in metres (default inf: Kolmogorov)")
+    p.add_argument("--aperture", type=number(0, strict=True, what="an aperture side in metres"), default=1.0,
+                   help="aperture side in metres for von Karman screens (default 1)")
+    p.add_argument("--noise", type=number(0, strict=False, what="a slope-noise standard deviation"), default=0.0,
+                   help="white slope noise, standard deviation in rad per pitch unit (default 0)")
+    p.add_argument("--iterations", type=int_at_least(0), default=None,
+                   help=f"Gerchberg iterations, with --boundary gerchberg (default {_core.DEFAULT_ITERATIONS})")
     _add_run_options(p, "results/sweep")
 
-    p = sub.add_parser("reconstruct", help="reconstruct a phase from measured slopes in a .npz or .npy file",
-                       description="SLOPES is a .npz with arrays sx and sy (2-D, or 3-D stacks of frames), and optionally "
-                                   "mask (N x N booleans) and pitch; or a .npy holding the stacked valid-slope vector "
-                                   "[valid sx, valid sy] (1-D, or 2-D frames x slopes). Shapes follow the geometry: "
-                                   "Fried sx, sy (N-1, N-1); Hudgin sx (N, N-1), sy (N-1, N); Southwell (N, N).")
+    p = sub.add_parser(
+        "reconstruct",
+        help="reconstruct a phase from measured slopes in a .npz or .npy file",
+        description="SLOPES is a .npz with arrays sx and sy (2-D, or 3-D stacks of frames), and optionally "
+        "mask (N x N booleans) and pitch; or a .npy holding the stacked valid-slope vector "
+        "[valid sx, valid sy] (1-D, or 2-D frames x slopes). Shapes follow the geometry: "
+        "Fried sx, sy (N-1, N-1); Hudgin sx (N, N-1), sy (N-1, N); Southwell (N, N).",
+    )
     p.add_argument("slopes", type=Path, metavar="SLOPES")
     p.add_argument("--geometry", required=True, choices=study.GEOMETRIES)
-    p.add_argument("--n", type=int, default=None, help="phase points per side (needed for .npy input)")
+    p.add_argument("--n", type=int_at_least(2), default=None, help="phase points per side (needed for .npy input)")
     p.add_argument("--method", choices=("lsq", "fourier"), default="lsq")
     p.add_argument("--boundary", choices=study.BOUNDARIES, default="extension", help="Fourier boundary (default extension)")
-    p.add_argument("--pitch", type=float, default=None, help="pitch h (default: the file's pitch, else 1)")
-    p.add_argument("--out", type=Path, default=Path("phase.npy"), help="output .npy (default phase.npy)")
+    p.add_argument("--pitch", type=number(0, strict=True, what="a pitch"), default=None,
+                   help="pitch h (default: the file's pitch, else 1)")
+    p.add_argument("--out", type=Path, default=Path("phase.npy"), help="output .npy file (default phase.npy)")
 
     p = sub.add_parser("bench", help="time wfrecon against numpy/scipy side by side and print ratios",
                        description="Side-by-side timings in one process with OPENBLAS_NUM_THREADS=1.")
     p.add_argument("--quick", action="store_true", help="small sizes only")
-    p.add_argument("--only", default=None, help="comma-separated sections (lsq,fourier)")
+    p.add_argument("--only", type=name_list(tuple(bench.SECTIONS)), default=None,
+                   help=f"comma-separated sections ({','.join(bench.SECTIONS)})")
     return parser
-
-
-def _version():
-    from . import __version__
-
-    return __version__
 
 
 def _executor(args):
@@ -162,6 +210,13 @@ def _executor(args):
     return client, client.get_executor()
 
 
+def _study_errors():
+    """The errors a study raises for its parameters (exit 2)."""
+    from .study import StudyError
+
+    return (StudyError, _core.MemoryLimitError)
+
+
 def cmd_paper(args):
     from .paper import run_paper
 
@@ -169,6 +224,8 @@ def cmd_paper(args):
     try:
         result = run_paper(args.out, trials=args.trials, seed=args.seed, workers=args.workers, executor=executor,
                            resume=args.resume, progress=not args.no_progress)
+    except _study_errors() as e:
+        raise UsageError(str(e)) from None
     finally:
         if client is not None:
             client.close()
@@ -179,66 +236,115 @@ def cmd_paper(args):
 def cmd_sweep(args):
     from .study import Sweep, run_study
 
-    sweep = Sweep(methods=args.method, geometries=args.geometry, boundaries=args.boundary, n=args.n, m=args.m,
-                  r0=args.r0, screen=args.screen, trials=args.trials, noise=args.noise, L0=args.L0,
-                  aperture=args.aperture, gerchberg_iterations=args.iterations)
+    if args.iterations is not None and "gerchberg" not in args.boundary:
+        raise UsageError("--iterations applies to the gerchberg boundary: add --boundary gerchberg or drop it")
+    try:
+        sweep = Sweep(methods=args.method, geometries=args.geometry, boundaries=args.boundary, n=args.n, m=args.m,
+                      r0=args.r0, screen=args.screen, trials=args.trials, noise=args.noise, L0=args.L0,
+                      aperture=args.aperture,
+                      gerchberg_iterations=_core.DEFAULT_ITERATIONS if args.iterations is None else args.iterations)
+    except ValueError as e:  # Sweep validates every parameter
+        raise UsageError(str(e)) from None
     client, executor = _executor(args)
     try:
         path = run_study(sweep, args.out, seed=args.seed, workers=args.workers, executor=executor, resume=args.resume,
                          progress=not args.no_progress, label="sweep")
+    except _study_errors() as e:
+        raise UsageError(str(e)) from None
     finally:
         if client is not None:
             client.close()
     print(f"wrote {path}")
 
 
+def _load_slope_file(path: Path):
+    """np.load of a slope file, with an error that says what the file should be."""
+    expected = "expected a .npz with arrays sx and sy, or a .npy of stacked slopes"
+    if not path.exists():
+        raise UsageError(f"{path}: no such file")
+    if path.is_dir():
+        raise UsageError(f"{path}: is a folder ({expected})")
+    try:
+        return np.load(path, allow_pickle=False)
+    except (ValueError, OSError, EOFError, zipfile.BadZipFile) as e:
+        reason = "it holds Python objects" if "allow_pickle" in str(e) or "pickle" in str(e) else type(e).__name__
+        raise UsageError(f"{path}: not a valid slope file ({reason}; {expected})") from None
+
+
+def _numeric(array: np.ndarray, what: str, ndims: tuple[int, ...]) -> np.ndarray:
+    if array.dtype.kind not in "fiu":
+        raise UsageError(f"{what}: expected real numbers, got an array of dtype {array.dtype}")
+    if array.ndim not in ndims:
+        dims = " or ".join(f"{d}-D" for d in ndims)
+        raise UsageError(f"{what}: expected a {dims} array, got shape {array.shape}")
+    return array
+
+
+def _read_slopes(args):
+    """(geometry, sx, sy) from the SLOPES file and the options."""
+    import wfrecon as wfr
+
+    data = _load_slope_file(args.slopes)
+    pitch = args.pitch
+    if isinstance(data, np.lib.npyio.NpzFile):
+        with data:
+            if "sx" not in data or "sy" not in data:
+                raise UsageError(f"{args.slopes}: expected arrays 'sx' and 'sy', found {', '.join(data.files) or 'none'}")
+            sx = _numeric(data["sx"], f"{args.slopes}: sx", (2, 3))
+            sy = _numeric(data["sy"], f"{args.slopes}: sy", (2, 3))
+            mask = data["mask"] if "mask" in data else None
+            if pitch is None and "pitch" in data:
+                p = data["pitch"]
+                if p.shape != () or p.dtype.kind not in "fiu" or not (np.isfinite(p) and p > 0):
+                    raise UsageError(f"{args.slopes}: pitch: expected one finite number > 0, got {p!r}")
+                pitch = float(p)
+        # N from the shape of sx: Fried (N-1, N-1), Hudgin (N, N-1), Southwell (N, N).
+        inferred = {"fried": sx.shape[-1] + 1, "hudgin": sx.shape[-2], "southwell": sx.shape[-1]}[args.geometry]
+        n = args.n if args.n is not None else inferred
+        try:
+            g = wfr.Geometry(args.geometry, n, mask=mask, pitch=1.0 if pitch is None else pitch)
+        except (ValueError, TypeError) as e:
+            raise UsageError(f"{args.slopes}: {e}") from None
+        return g, sx, sy
+    if args.n is None:
+        raise UsageError("a .npy of stacked slopes needs --n")
+    vec = _numeric(data, f"{args.slopes}", (1, 2))
+    try:
+        g = wfr.Geometry(args.geometry, args.n, pitch=1.0 if pitch is None else pitch)
+    except (ValueError, TypeError) as e:
+        raise UsageError(str(e)) from None
+    if vec.shape[-1] != g.n_slopes:
+        raise UsageError(f"{args.slopes}: expected {g.n_slopes} stacked slopes for {args.geometry} N={args.n}, "
+                         f"got {vec.shape[-1]}")
+    sx, sy = g.split_slopes(vec)
+    return g, sx, sy
+
+
 def cmd_reconstruct(args):
     import wfrecon as wfr
 
-    if not args.slopes.exists():
-        raise UsageError(f"{args.slopes}: no such file")
-    mask, pitch = None, args.pitch
-    try:
-        data = np.load(args.slopes, allow_pickle=False)
-    except Exception as e:  # noqa: BLE001
-        raise UsageError(f"{args.slopes}: not a .npy/.npz file numpy can read ({e})") from None
-    if isinstance(data, np.lib.npyio.NpzFile):
-        if "sx" not in data or "sy" not in data:
-            raise UsageError(f"{args.slopes}: expected arrays 'sx' and 'sy', found {', '.join(data.files) or 'none'}")
-        sx, sy = data["sx"], data["sy"]
-        mask = data["mask"] if "mask" in data else None
-        if pitch is None and "pitch" in data:
-            pitch = float(data["pitch"])
-        # N from the shape of sx: Fried (N-1, N-1), Hudgin (N, N-1), Southwell (N, N).
-        if sx.ndim < 2:
-            raise UsageError(f"{args.slopes}: sx must be 2-D (or a 3-D stack), got shape {sx.shape}")
-        inferred = {"fried": sx.shape[-1] + 1, "hudgin": sx.shape[-2], "southwell": sx.shape[-1]}[args.geometry]
-        n = args.n if args.n is not None else inferred
-        g = wfr.Geometry(args.geometry, n, mask=mask, pitch=pitch or 1.0)
-    else:
-        if args.n is None:
-            raise UsageError("a .npy of stacked slopes needs --n")
-        g = wfr.Geometry(args.geometry, args.n, pitch=pitch or 1.0)
-        vec = np.atleast_2d(data)
-        if vec.shape[-1] != g.n_slopes:
-            raise UsageError(f"{args.slopes}: expected {g.n_slopes} stacked slopes for {args.geometry} N={args.n}, got {vec.shape[-1]}")
-        mx, my = g.slope_masks()
-        sx = np.zeros((len(vec),) + mx.shape)
-        sy = np.zeros((len(vec),) + my.shape)
-        sx[:, mx] = vec[:, : mx.sum()]
-        sy[:, my] = vec[:, mx.sum():]
-        if data.ndim == 1:
-            sx, sy = sx[0], sy[0]
+    out = args.out
+    if out.suffix != ".npy":
+        raise UsageError(f"--out {out}: expected a file name ending in .npy")
+    if out.is_dir() or not out.parent.is_dir():
+        raise UsageError(f"--out {out}: expected a .npy file in an existing folder")
+    g, sx, sy = _read_slopes(args)
     rec = wfr.LeastSquares(g) if args.method == "lsq" else wfr.Fourier(g, boundary=args.boundary)
-    phase = rec.reconstruct(sx, sy)
-    np.save(args.out, phase)
-    print(f"wrote {args.out}: phase {phase.shape}, {args.method} {args.geometry} N={g.n}")
+    try:
+        phase = rec.reconstruct(sx, sy)
+    except (ValueError, TypeError) as e:  # the slopes' shapes and values, checked by the reconstructor
+        raise UsageError(f"{args.slopes}: {e}") from None
+    np.save(out, phase)
+    print(f"wrote {out}: phase {phase.shape}, {args.method} {args.geometry} N={g.n}, pitch {g.pitch}")
 
 
 def cmd_bench(args):
     from . import bench
 
-    bench.main(["--quick"] * args.quick + (["--only", args.only] if args.only else []))
+    bench.main(["--quick"] * args.quick + (["--only", ",".join(args.only)] if args.only else []))
+
+
+COMMANDS = {"paper": cmd_paper, "sweep": cmd_sweep, "reconstruct": cmd_reconstruct, "bench": cmd_bench}
 
 
 def main(argv=None) -> int:
@@ -247,16 +353,19 @@ def main(argv=None) -> int:
     if args.command is None:
         parser.print_help()
         return 2
-    from .study import StudyError
-
     try:
-        {"paper": cmd_paper, "sweep": cmd_sweep, "reconstruct": cmd_reconstruct, "bench": cmd_bench}[args.command](args)
-    except (UsageError, StudyError, ValueError, TypeError, OSError) as e:
+        COMMANDS[args.command](args)
+    except UsageError as e:
         sys.stderr.write(f"wfrecon {args.command}: error: {e}\n")
         return 2
     except KeyboardInterrupt:
         sys.stderr.write("wfrecon: interrupted; rerun with --resume to complete the results\n")
         return 130
+    except Exception as e:  # noqa: BLE001 - a real failure: say so, traceback on request
+        if args.debug:
+            raise
+        sys.stderr.write(f"wfrecon {args.command}: failed: {type(e).__name__}: {e} (rerun with --debug for the traceback)\n")
+        return 1
     return 0
 
 

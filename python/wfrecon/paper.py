@@ -3,7 +3,11 @@
 * Fig. 3: least squares, three geometries, correlation against N = 2..30 at M = 12.
 * Fig. 4: Fourier likewise, the paper's periodic boundary and our default (extension).
 * Fig. 5: Fourier at N = 20 against M.
-* Fig. 6: the best least squares (Southwell) against the best Fourier (Hudgin).
+* Fig. 6: the best least squares against the best Fourier (the paper compared Southwell
+  least squares with Hudgin Fourier); "best" is read from this run: the geometry with the
+  highest mean correlation over N, for least squares and for extension Fourier.
+
+Every number the summary states is computed from results.csv (tests check them).
 """
 
 from __future__ import annotations
@@ -65,6 +69,15 @@ def _curve(stats, method, geometry, boundary, ns=None, ms=None):
 COLOURS = {"fried": "tab:blue", "hudgin": "tab:orange", "southwell": "tab:green"}
 
 
+def best_geometry(stats: dict, method: str, boundary: str) -> str:
+    """The geometry whose mean correlation over N = 2..30 (M = 12) is highest."""
+    def score(g):
+        _, mu, _ = _curve(stats, method, g, boundary, ns=PAPER_N_RANGE)
+        return float(np.nanmean(mu)) if len(mu) else -np.inf
+
+    return max(GEOMETRIES, key=score)
+
+
 def make_figures(stats: dict, out: Path, trials: int) -> list[Path]:
     import matplotlib
 
@@ -109,11 +122,62 @@ def make_figures(stats: dict, out: Path, trials: int) -> list[Path]:
     fourier_curves(ax, GEOMETRIES, ms=FIG5_M)
     finish(fig, ax, "fig5.png", f"Fig. 5: Fourier at N = {FIG5_N} against phase randomness M", "M (phase randomness)")
 
+    best_lsq, best_fourier = best_geometry(stats, "lsq", ""), best_geometry(stats, "fourier", "extension")
     fig, ax = plt.subplots(figsize=(6.4, 4.4))
-    band(ax, *_curve(stats, "lsq", "southwell", "", ns=PAPER_N_RANGE), label="least squares, southwell", color=COLOURS["southwell"])
-    fourier_curves(ax, ["hudgin"], ns=PAPER_N_RANGE)
-    finish(fig, ax, "fig6.png", f"Fig. 6: best least squares against best Fourier, M = {PAPER_M}", "N (phase points per side)")
+    band(ax, *_curve(stats, "lsq", best_lsq, "", ns=PAPER_N_RANGE), label=f"least squares, {best_lsq}",
+         color=COLOURS[best_lsq])
+    fourier_curves(ax, [best_fourier], ns=PAPER_N_RANGE)
+    finish(fig, ax, "fig6.png", f"Fig. 6: best least squares ({best_lsq}) against best Fourier ({best_fourier}), "
+           f"M = {PAPER_M}", "N (phase points per side)")
     return paths
+
+
+def _mean(stats, method, geometry, boundary, n, m=PAPER_M) -> float:
+    v = stats.get((method, geometry, boundary, n, m))
+    return v[0] if v else float("nan")
+
+
+def findings(stats: dict) -> list[str]:
+    """The summary's explanations, each number in it read from `stats`."""
+    n_lo, n_hi = PAPER_N_RANGE[0], PAPER_N_RANGE[-1]
+    lsq_hi = {g: _mean(stats, "lsq", g, "", n_hi) for g in GEOMETRIES}
+    lsq_at_m = {g: _mean(stats, "lsq", g, "", PAPER_M) for g in GEOMETRIES}
+    worst_at_m = min(GEOMETRIES, key=lambda g: lsq_at_m[g])
+    tilt = _mean(stats, "fourier", "hudgin", "periodic", FIG5_N, FIG5_M[0])
+    x, mu, _ = _curve(stats, "fourier", "hudgin", "periodic", ns=PAPER_N_RANGE)
+    peak_n = int(x[int(np.nanargmax(mu))]) if len(x) else 0
+    ext_vs_lsq = max((abs(_mean(stats, "fourier", "hudgin", "extension", n) - _mean(stats, "lsq", "hudgin", "", n))
+                      for n in PAPER_N_RANGE), default=float("nan"))
+    lowest_hi = min(lsq_hi.values())
+    return [
+        f"* **Least squares keeps improving with N.** The paper finds least squares best when N matches M and "
+        f"worse beyond. With an ideal sensor (spot shift = exact mean gradient over the lenslet) and the exact "
+        f"minimum-norm solution, more samples of the same smooth screen can only help: at N = {n_hi} every "
+        f"geometry's least squares scores at least {lowest_hi:.3f} "
+        f"({', '.join(f'{g} {v:.3f}' for g, v in lsq_hi.items())}; fig3.png). The paper's peak is most likely a "
+        f"property of its simulation (for example a screen regenerated at the resolution of each sensor, or a "
+        f"reconstruction that is not the minimum-norm solution), not of least squares.",
+        f"* **At N = M = {PAPER_M} the worst least-squares geometry here is {worst_at_m}** "
+        f"({', '.join(f'{g} {v:.3f}' for g, v in lsq_at_m.items())}). Our spot shifts are mean gradients over "
+        "a lenslet. Hudgin and Fried lenslets straddle the phase points, so along the slope direction they "
+        "measure the phase difference between the points exactly. Southwell lenslets sit on the points and eq. 3 "
+        "only models the difference as the average of two neighbouring slopes: for a spatial frequency k that "
+        "average is cos(kh/2) times the true difference, which falls below 1 as soon as the screen varies within "
+        "a lenslet and turns negative past kh = π. The paper's ~85 % for Southwell suggests point gradients "
+        "(not lenslet means) or another slope model.",
+        f"* **Correlation does not see gain errors.** Pearson correlation ignores scale: the periodic Fourier "
+        f"reconstruction of a near-tilt has the right shape at a fraction of the amplitude and scores {tilt:.3f} "
+        f"(Hudgin, Fig. 5, N = {FIG5_N}, M = {FIG5_M[0]}). results.csv also holds the residual RMS and the "
+        f"Maréchal Strehl of every trial.",
+        f"* **Fourier: the boundary matters more than the geometry.** The paper's periodic treatment (missing "
+        f"wrap-around slopes taken as zero) loses accuracy on a square aperture; the extension method recovers "
+        f"it (fig4.png). For Hudgin on the full square the extension method is exact for any phase, so Fourier "
+        f"Hudgin with extension equals least squares here (mean correlations within {ext_vs_lsq:.1e} over "
+        f"N = {n_lo}..{n_hi}). The periodic Hudgin curve peaks at N = {peak_n} (M = {PAPER_M}) and falls beyond, "
+        f"the 'small peaking' the paper reports: the zero wrap-around slopes, not the sampling, cause it.",
+        "* **Quoted paper numbers** are read from its conclusions (~85 % etc.) without the N at which they hold; "
+        "the columns above give ours at three N and at the best N.",
+    ]
 
 
 def write_summary(stats: dict, out: Path, trials: int, seconds: float, workers_note: str) -> Path:
@@ -156,33 +220,7 @@ def write_summary(stats: dict, out: Path, trials: int, seconds: float, workers_n
     for b in BOUNDARIES:
         for g in GEOMETRIES:
             lines.append(f"| {g} | {b} | " + " | ".join(at("fourier", g, b, FIG5_N, mm) for mm in (FIG5_M[0], 10, 20, FIG5_M[-1])) + " |")
-    lines += [
-        "",
-        "## Where and why we differ from the paper",
-        "",
-        "* **Least squares keeps improving with N.** The paper finds least squares best when N matches M and "
-        "worse beyond. With an ideal sensor (spot shift = exact mean gradient over the lenslet) and the exact "
-        "minimum-norm solution, more samples of the same smooth screen can only help: every geometry climbs "
-        "towards 1 as N grows past M (see fig3.png). The paper's peak is most likely a property of its simulation "
-        "(for example a screen regenerated at the resolution of each sensor, or a reconstruction that is not the "
-        "minimum-norm solution), not of least squares.",
-        "* **Southwell is the worst geometry at N <= M, not the best.** Our spot shifts are mean gradients over "
-        "a lenslet. Hudgin and Fried lenslets straddle the phase points, so along the slope direction they "
-        "measure the phase difference between the points exactly. Southwell lenslets sit on the points and eq. 3 "
-        "only models the difference as the average of two neighbouring slopes: for a spatial frequency k that "
-        "average is cos(kh/2) times the true difference, which falls below 1 as soon as the screen varies within "
-        "a lenslet and turns negative past kh = π, hence the negative correlations at N < M. The paper's ~85 % "
-        "for Southwell suggests point gradients (not lenslet means) or another slope model.",
-        "* **Correlation does not see gain errors.** Pearson correlation ignores scale: the periodic Fourier "
-        "reconstruction of a tilt has the right shape at 1/N of the amplitude and scores 1.000 (Fig. 5, M = 2). "
-        "results.csv also holds the residual RMS and the Maréchal Strehl of every trial.",
-        "* **Fourier: the boundary matters more than the geometry.** The paper's periodic treatment (missing "
-        "wrap-around slopes taken as zero) loses accuracy on a square aperture; the extension method recovers "
-        "it (fig4.png). For Hudgin on the full square the extension method is exact for any phase, so Fourier "
-        "Hudgin with extension equals least squares here. The periodic curves peak near N = M and fall beyond, "
-        "the 'small peaking' the paper reports: the zero wrap-around slopes, not the sampling, cause it.",
-        "* **Quoted paper numbers** are read from its conclusions (~85 % etc.) without the N at which they hold; "
-        "the columns above give ours at three N and at the best N.",
+    lines += ["", "## Where and why we differ from the paper", ""] + findings(stats) + [
         "",
         "Figures: fig3.png, fig4.png, fig5.png, fig6.png. Raw trials: results.csv; parameters and versions: meta.json.",
         "",

@@ -25,9 +25,11 @@ import scipy.special
 def _generator(rng) -> np.random.Generator:
     if isinstance(rng, np.random.Generator):
         return rng
-    if rng is None or isinstance(rng, (int, np.integer, np.random.SeedSequence)):
+    if isinstance(rng, (int, np.integer)) and not isinstance(rng, bool) and rng < 0:
+        raise ValueError(f"rng: expected a seed >= 0 (or None, or a numpy Generator), got {rng}")
+    if rng is None or isinstance(rng, np.random.SeedSequence) or (isinstance(rng, (int, np.integer)) and not isinstance(rng, bool)):
         return np.random.default_rng(rng)
-    raise TypeError(f"rng: expected None, an integer seed or a numpy Generator, got {type(rng).__name__}")
+    raise TypeError(f"rng: expected None, an integer seed >= 0 or a numpy Generator, got {type(rng).__name__}")
 
 
 def _positive_int(value, name: str, minimum: int = 1) -> int:
@@ -116,7 +118,7 @@ def von_karman(
     times larger and cropped: an FFT screen is periodic, which pulls its structure function
     down at lags approaching its size. With ``subharmonics`` the lowest FFT cell is replaced
     by ``levels`` levels of 3 x 3 subharmonics (Lane et al. 1992; Johansson & Gavel 1994).
-    With the defaults (pad 2, 12 levels) the structure function over many screens matches
+    With the defaults (pad 2, 8 levels) the structure function over many screens matches
     :func:`von_karman_structure_function` within 3 % from 2 pixels to n/2 (see the tests;
     the unpadded screens of common packages fall 5-20 % short at large lags). ``pad=1`` is
     4x cheaper and still within ~5 %. The Gaussian numbers are drawn in float32 (plenty for

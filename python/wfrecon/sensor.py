@@ -32,24 +32,31 @@ from .screens import _generator
 class ShackHartmann:
     """Slopes of ``geometry`` from screens sampled on ``lattice_size`` x ``lattice_size``
     points over the aperture, with optional white Gaussian slope noise of standard
-    deviation ``noise`` (phase per unit length), drawn from ``rng``."""
+    deviation ``noise`` (phase per unit length, rad per pitch unit), drawn from ``rng``.
+
+    Immutable: the geometry, ``oversample``, ``noise`` and everything derived from them
+    (``lattice_size``, the lenslet boxes) are fixed at construction; make a new sensor to
+    change one."""
+
+    __slots__ = ("_geometry", "_oversample", "_noise", "_rng", "_lattice_size", "_truth_index", "_x_boxes", "_y_boxes")
 
     def __init__(self, geometry: Geometry, oversample: int = 8, noise: float = 0.0, rng=None):
         if not isinstance(geometry, Geometry):
             raise TypeError(f"geometry: expected a wfrecon.Geometry, got {type(geometry).__name__}")
         if isinstance(oversample, bool) or not isinstance(oversample, (int, np.integer)) or oversample < 2 or oversample % 2:
             raise ValueError(f"oversample: expected an even integer >= 2, got {oversample!r}")
+        if isinstance(noise, bool) or not isinstance(noise, (int, float, np.floating, np.integer)):
+            raise TypeError(f"noise: expected a number (slope-noise standard deviation), got {type(noise).__name__}")
         if not (np.isfinite(noise) and noise >= 0):
             raise ValueError(f"noise: expected a finite number >= 0, got {noise!r}")
-        self.geometry = geometry
-        self.oversample = int(oversample)
-        self.noise = float(noise)
+        self._geometry = geometry
+        self._oversample = int(oversample)
+        self._noise = float(noise)
         self._rng = _generator(rng)
-        n, q = geometry.n, self.oversample
-        self.lattice_size = n * q + 1
+        n, q = geometry.n, self._oversample
+        self._lattice_size = n * q + 1
         half = q // 2
-        centre = np.arange(n) * q + half  # sample index of phase point c
-        self._truth_index = centre
+        self._truth_index = np.arange(n) * q + half  # sample index of phase point c
         # Lenslet boxes (sample-index ranges) for x- and y-slopes, per geometry.
         kind = geometry.kind
         if kind == "southwell":
@@ -66,8 +73,27 @@ class ShackHartmann:
             self._x_boxes = (between, between + q, on, on + q)
             self._y_boxes = (on, on + q, between, between + q)
 
+    @property
+    def geometry(self) -> Geometry:
+        return self._geometry
+
+    @property
+    def oversample(self) -> int:
+        """Screen samples per pitch (even)."""
+        return self._oversample
+
+    @property
+    def noise(self) -> float:
+        """Slope-noise standard deviation, rad per pitch unit."""
+        return self._noise
+
+    @property
+    def lattice_size(self) -> int:
+        """Samples per side of the screens this sensor takes: N * oversample + 1."""
+        return self._lattice_size
+
     def __repr__(self) -> str:
-        return f"ShackHartmann({self.geometry!r}, oversample={self.oversample}, noise={self.noise})"
+        return f"ShackHartmann({self._geometry!r}, oversample={self._oversample}, noise={self._noise})"
 
     def _check(self, screen) -> np.ndarray:
         s = np.asarray(screen, dtype=float)
@@ -88,7 +114,7 @@ class ShackHartmann:
         """(sx, sy) of the geometry's shapes for one screen or a stack (F, S, S)."""
         s = self._check(screen)
         h = self.geometry.pitch
-        sx = _box_mean_gradient(s, *self._x_boxes, self.oversample) / h
+        sx = _box_mean_gradient(s, *self._x_boxes, self._oversample) / h
         # y-slopes are x-slopes of the transposed screen, with the boxes' roles swapped.
         x0, x1, y0, y1 = self._y_boxes
         sy = np.swapaxes(_box_mean_gradient(np.swapaxes(s, -1, -2), y0, y1, x0, x1, self.oversample), -1, -2) / h

@@ -7,13 +7,17 @@ run together as a *unit*, so every method and geometry sees the same screen.
 Reproducibility: a screen's randomness derives from the seed and the screen's own
 parameters (phase randomness: m and trial; von Kármán: r0, n and trial) and slope noise
 from those plus the geometry, through ``numpy.random.SeedSequence``, never from the order
-of work. So results do not depend on the order, the worker count or the machine.
+of work. A finished ``results.csv`` is written in the canonical order of the plan (the
+sweeps' order of screens, N, M or r0, trials and combinations), so the same parameters and
+seed give the same bytes whatever the worker count, the executor (Dask) or interruptions.
 
-Durability: rows are appended to ``OUT/results.csv`` as units finish (one write and flush
-per unit, by the single process that owns the file). A run killed at any moment loses at
-most the units in flight; ``resume=True`` drops a torn last line, skips the rows already
-there and computes only the missing ones, so the file ends with exactly the rows of an
-uninterrupted run (row order may differ: units finish in any order).
+Durability: while a study runs, rows are appended to ``OUT/results.csv`` as units finish
+(one write and flush per unit, by the single process that owns the file; a lock on
+``OUT/.lock`` keeps a second run out of the folder). A run killed at any moment loses at
+most the units in flight; ``resume=True`` drops a torn last line and any row that is not
+a valid row of this study (with a message saying how many), computes only the missing
+rows, and rewrites the file in canonical order when every row is in (temp file + rename,
+so a crash then leaves the old file or the new one, never half of one).
 """
 
 from __future__ import annotations
@@ -37,15 +41,25 @@ import numpy as np
 from . import _core, metrics, screens
 from .sensor import ShackHartmann
 
+try:
+    import fcntl
+except ImportError:  # not POSIX: no lock (documented in the README)
+    fcntl = None  # type: ignore[assignment]
+
 COLUMNS = [
     "method", "geometry", "boundary", "screen", "n", "m", "r0", "trial",
     "noise", "correlation", "rms", "strehl",
 ]
 KEY_COLUMNS = COLUMNS[:8]
+SCORE_COLUMNS = COLUMNS[8:]
+#: The study's reconstructors: least squares and Fourier (names of the CLI's --method).
 METHODS = ("lsq", "fourier")
-GEOMETRIES = ("fried", "hudgin", "southwell")
-BOUNDARIES = ("periodic", "extension", "mirror", "gerchberg")
+GEOMETRIES: tuple[str, ...] = _core.GEOMETRIES
+BOUNDARIES: tuple[str, ...] = _core.BOUNDARIES
 SCREENS = ("phase-randomness", "von-karman")
+#: A study refuses to start when one screen would take more than this (bytes): the lattice
+#: of (n * oversample + 1)² samples and the FFT grid a von Kármán screen is made on.
+SCREEN_MEMORY_LIMIT = _core.DEFAULT_MEMORY_LIMIT
 
 
 @dataclass(frozen=True)
@@ -81,16 +95,37 @@ class Sweep:
                     raise ValueError(f"unknown {name} {v!r}: expected one of {', '.join(allowed)}")
         if self.screen not in SCREENS:
             raise ValueError(f"unknown screen {self.screen!r}: expected one of {', '.join(SCREENS)}")
-        if not self.n or any(isinstance(v, bool) or not isinstance(v, int) or v < 2 for v in self.n):
-            raise ValueError(f"n: expected integers >= 2, got {list(self.n)}")
-        if self.screen == "phase-randomness" and (not self.m or any(not isinstance(v, int) or v < 1 for v in self.m)):
+        if not self.n or any(_not_int(v) or not 2 <= v <= _core.MAX_N for v in self.n):
+            raise ValueError(f"n: expected integers from 2 to {_core.MAX_N}, got {list(self.n)}")
+        if self.screen == "phase-randomness" and (not self.m or any(_not_int(v) or v < 1 for v in self.m)):
             raise ValueError(f"m: expected integers >= 1, got {list(self.m)}")
-        if self.screen == "von-karman" and (not self.r0 or any(not (v > 0 and math.isfinite(v)) for v in self.r0)):
+        if self.screen == "von-karman" and (not self.r0 or any(not _positive(v) for v in self.r0)):
             raise ValueError(f"r0: expected finite numbers > 0 (metres), got {list(self.r0)}")
-        if not isinstance(self.trials, int) or self.trials < 1:
+        if _not_int(self.trials) or self.trials < 1:
             raise ValueError(f"trials: expected an integer >= 1, got {self.trials!r}")
-        if not (self.noise >= 0 and math.isfinite(self.noise)):
-            raise ValueError(f"noise: expected a finite number >= 0, got {self.noise!r}")
+        if not (isinstance(self.noise, (int, float)) and math.isfinite(self.noise) and self.noise >= 0):
+            raise ValueError(f"noise: expected a finite number >= 0 (slope noise, rad per pitch unit), got {self.noise!r}")
+        if _not_int(self.oversample) or self.oversample < 2 or self.oversample % 2:
+            raise ValueError(f"oversample: expected an even integer >= 2, got {self.oversample!r}")
+        if not _positive(self.aperture):
+            raise ValueError(f"aperture: expected a finite number > 0 (metres), got {self.aperture!r}")
+        if not (isinstance(self.L0, (int, float)) and self.L0 > 0 and not math.isnan(self.L0)):
+            raise ValueError(f"L0: expected a number > 0 or inf (metres), got {self.L0!r}")
+        if _not_int(self.gerchberg_iterations) or not 0 <= self.gerchberg_iterations <= _core.MAX_ITERATIONS:
+            raise ValueError(
+                f"iterations: expected an integer from 0 to {_core.MAX_ITERATIONS}, got {self.gerchberg_iterations!r}"
+            )
+
+    def screen_bytes(self, n: int) -> int:
+        """Bytes of one trial's screen at this n: the lattice (float64) and, for von
+        Kármán, its padded FFT grid (complex128 half spectrum, float32 normals, the real
+        screen)."""
+        samples = n * self.oversample + 1
+        lattice = 8 * samples**2
+        if self.screen == "von-karman":
+            size = 2 * samples  # screens.von_karman's default pad
+            lattice += (16 + 8 + 8) * size * (size // 2 + 1) + 8 * size * size
+        return lattice
 
     def screen_values(self) -> list[tuple[int | str, float | str]]:
         if self.screen == "phase-randomness":
@@ -120,6 +155,14 @@ class Unit:
 
     def key(self, combo) -> tuple:
         return row_key(*combo, self.screen, self.n, self.m, self.r0, self.trial)
+
+
+def _not_int(v) -> bool:
+    return isinstance(v, bool) or not isinstance(v, (int, np.integer))
+
+
+def _positive(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and v > 0
 
 
 def row_key(method, geometry, boundary, screen, n, m, r0, trial) -> tuple:
@@ -171,7 +214,7 @@ def _reconstructor(method: str, kind: str, n: int, pitch: float, boundary: str, 
     g = _core.Geometry(kind, n, pitch=pitch)
     if method == "lsq":
         return _core.LeastSquares(g)
-    return _core.Fourier(g, boundary=boundary, iterations=iterations)
+    return _core.Fourier(g, boundary=boundary, iterations=iterations if boundary == "gerchberg" else None)
 
 
 def run_unit(unit: Unit) -> list[dict]:
@@ -238,8 +281,45 @@ def read_results(path: Path, repair: bool = False) -> list[dict]:
     if repair and end < len(data):
         with open(path, "r+b") as f:
             f.truncate(end)
-    text = data[:end].decode()
+    text = data[:end].decode(errors="replace")
     return list(csv.DictReader(text.splitlines()))
+
+
+def _valid_lines(path: Path, wanted: dict[tuple, int]) -> tuple[dict[tuple, str], int]:
+    """The lines of an existing results.csv that are rows of this study, by key (the
+    first of duplicates), and how many lines were dropped: a torn last line, junk, a
+    wrong column count, a key the study does not plan, or a score that is not a number."""
+    if not path.exists():
+        return {}, 0
+    lines = path.read_bytes().decode(errors="replace").split("\n")
+    dropped = 1 if lines[-1] else 0  # no newline at the end: a line torn by a kill
+    body = lines[1:-1] if lines[0] == ",".join(COLUMNS) else lines[:-1]
+    kept: dict[tuple, str] = {}
+    for line in body:
+        fields = next(csv.reader([line]), [])
+        key = tuple(fields[: len(KEY_COLUMNS)])
+        ok = len(fields) == len(COLUMNS) and key in wanted and key not in kept
+        if ok:
+            try:
+                [float(v) for v in fields[len(KEY_COLUMNS):]]
+            except ValueError:
+                ok = False
+        if ok:
+            kept[key] = line + "\n"
+        elif line:
+            dropped += 1
+    return kept, dropped
+
+
+def _write_atomically(path: Path, text: str) -> None:
+    """Writes `text` to `path` through a temp file and a rename: a crash leaves the old
+    file or the new one, never part of one."""
+    tmp = path.with_name(path.name + ".tmp")
+    with open(tmp, "w", newline="") as f:
+        f.write(text)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
 
 
 def versions() -> dict:
@@ -252,7 +332,64 @@ def versions() -> dict:
 
 
 class StudyError(ValueError):
-    """A study that cannot start as asked (existing results, mismatched parameters)."""
+    """A study that cannot start as asked (existing results, mismatched parameters, a
+    folder in use, a corrupt meta.json, a screen too large)."""
+
+
+class _FolderLock:
+    """An exclusive lock on OUT/.lock for the life of a run (released by the OS if the
+    process dies), so that two runs cannot interleave rows in one results.csv."""
+
+    def __init__(self, out: Path):
+        self.path = out / ".lock"
+        self.file = None
+
+    def __enter__(self):
+        self.file = open(self.path, "a+")
+        if fcntl is not None:
+            try:
+                fcntl.flock(self.file.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except OSError:
+                self.file.seek(0)
+                holder = self.file.read().strip() or "another process"
+                self.file.close()
+                raise StudyError(f"{self.path.parent} is in use by another run ({holder}); wait for it or choose another --out") from None
+        self.file.seek(0)
+        self.file.truncate()
+        self.file.write(f"pid {os.getpid()}")
+        self.file.flush()
+        return self
+
+    def __exit__(self, *exc):
+        self.file.close()  # closing releases the lock
+
+
+def _check_screen_memory(sweeps: list[Sweep]) -> None:
+    for sw in sweeps:
+        n = max(sw.n)
+        needed = sw.screen_bytes(n)
+        if needed > SCREEN_MEMORY_LIMIT:
+            samples = n * sw.oversample + 1
+            raise StudyError(
+                f"n = {n}: one {sw.screen} screen of {samples} x {samples} samples (oversample {sw.oversample}) "
+                f"would need {_human(needed)}, above the {_human(SCREEN_MEMORY_LIMIT)} a study allows per screen; "
+                f"choose a smaller --n"
+            )
+
+
+def _human(b: float) -> str:
+    for unit in ("B", "KiB", "MiB", "GiB", "TiB", "PiB"):
+        if b < 1024 or unit == "PiB":
+            return f"{b:.2f} {unit}" if unit != "B" else f"{int(b)} B"
+        b /= 1024
+    return f"{b:.2f} PiB"
+
+
+def _read_meta(meta_path: Path) -> dict:
+    try:
+        return json.loads(meta_path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise StudyError(f"{meta_path}: not a readable study description ({e}); remove it to start over") from None
 
 
 def run_study(
@@ -273,42 +410,58 @@ def run_study(
     ``client.get_executor()``. ``resume``: complete an interrupted run in ``out``.
     """
     sweeps = [sweeps] if isinstance(sweeps, Sweep) else list(sweeps)
-    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+    if _not_int(seed) or seed < 0:
         raise ValueError(f"seed: expected an integer >= 0, got {seed!r}")
+    if workers is not None and (_not_int(workers) or workers < 1):
+        raise ValueError(f"workers: expected an integer >= 1, got {workers!r}")
+    _check_screen_memory(sweeps)
     out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise StudyError(f"{out} is a file: expected a folder for results.csv and meta.json")
     out.mkdir(parents=True, exist_ok=True)
     csv_path, meta_path = out / "results.csv", out / "meta.json"
     parameters = {"label": label, "seed": seed, "sweeps": [_jsonable(asdict(s)) for s in sweeps]}
-    if csv_path.exists() and not resume:
-        raise StudyError(f"{csv_path} already exists: pass --resume to complete it, or choose another --out")
-    if resume and meta_path.exists():
-        previous = json.loads(meta_path.read_text())
-        if previous.get("parameters") != parameters:
-            raise StudyError(f"{out} holds a study with other parameters (see {meta_path}); resume with the same ones")
-    units = plan_units(sweeps, seed)
-    done = {tuple(r[c] for c in KEY_COLUMNS) for r in read_results(csv_path, repair=True)}
-    todo = []
-    for u in units:
-        missing = tuple(c for c in u.combos if u.key(c) not in done)
-        if missing:
-            todo.append(Unit(u.screen, u.n, u.m, u.r0, u.trial, missing, u.settings))
-    meta = {"parameters": parameters, "versions": versions(), "command": sys.argv,
-            "units": len(units), "rows": sum(len(u.combos) for u in units)}
-    meta_path.write_text(json.dumps(meta, indent=2) + "\n")
-    new_file = not csv_path.exists() or csv_path.stat().st_size == 0
-    bar = _progress(len(units), len(units) - len(todo), label, progress)
-    started = time.perf_counter()
-    with open(csv_path, "a", newline="") as f:
-        if new_file:
-            f.write(",".join(COLUMNS) + "\n")
-            f.flush()
-        for rows, count in _execute(todo, workers, executor):
-            f.write("".join(_csv_line(r) for r in rows))
-            f.flush()
-            bar.update(count)
-    bar.close()
-    meta["seconds"] = round(time.perf_counter() - started, 3)
-    meta_path.write_text(json.dumps(meta, indent=2) + "\n")
+    with _FolderLock(out):
+        if csv_path.exists() and not resume:
+            raise StudyError(f"{csv_path} already exists: pass --resume to complete it, or choose another --out")
+        if resume and meta_path.exists():
+            if _read_meta(meta_path).get("parameters") != parameters:
+                raise StudyError(f"{out} holds a study with other parameters (see {meta_path}); resume with the same ones")
+        units = plan_units(sweeps, seed)
+        order = {u.key(c): i for i, (u, c) in enumerate((u, c) for u in units for c in u.combos)}
+        done, dropped = _valid_lines(csv_path, order)
+        if dropped:
+            sys.stderr.write(f"{label}: {csv_path}: dropped {dropped} line(s) that are not valid rows of this study\n")
+        if dropped or csv_path.exists():
+            # Start from exactly the valid rows (header first), so that appends follow them.
+            _write_atomically(csv_path, ",".join(COLUMNS) + "\n" + "".join(done.values()))
+        todo = []
+        for u in units:
+            missing = tuple(c for c in u.combos if u.key(c) not in done)
+            if missing:
+                todo.append(Unit(u.screen, u.n, u.m, u.r0, u.trial, missing, u.settings))
+        meta = {"parameters": parameters, "versions": versions(), "command": sys.argv,
+                "units": len(units), "rows": len(order)}
+        _write_atomically(meta_path, json.dumps(meta, indent=2) + "\n")
+        bar = _progress(len(units), len(units) - len(todo), label, progress)
+        started = time.perf_counter()
+        with open(csv_path, "a", newline="") as f:
+            if f.tell() == 0:
+                f.write(",".join(COLUMNS) + "\n")
+                f.flush()
+            for rows, count in _execute(todo, workers, executor):
+                f.write("".join(_csv_line(r) for r in rows))
+                f.flush()
+                bar.update(count)
+        bar.close()
+        # Every row is in: the canonical order, whatever order the units finished in.
+        lines, _ = _valid_lines(csv_path, order)
+        if len(lines) != len(order):
+            raise RuntimeError(f"{csv_path}: {len(lines)} valid rows after the run, expected {len(order)}")
+        ordered = sorted(lines.items(), key=lambda kv: order[kv[0]])
+        _write_atomically(csv_path, ",".join(COLUMNS) + "\n" + "".join(line for _, line in ordered))
+        meta["seconds"] = round(time.perf_counter() - started, 3)
+        _write_atomically(meta_path, json.dumps(meta, indent=2) + "\n")
     return csv_path
 
 

@@ -1,0 +1,190 @@
+//! The grounded normal equations of least squares, factorized once.
+//!
+//! The null space of A is known exactly from the geometry (`Geometry::null_space_groups`:
+//! piston per connected piece, for Fried also waffle). Grounding one phase point per group
+//! (dropping its column of A) leaves A_g with full column rank and the same range as A, so
+//! the normal matrix M = A_gᵀA_g is symmetric positive definite and sparse (5 to 9 entries
+//! per row). faer's sparse Cholesky with an AMD fill-reducing ordering factorizes it in
+//! milliseconds. Its solution is *a* least-squares solution; removing each group's mean
+//! (projecting onto the complement of the null space) makes it the minimum-norm one,
+//! pinv(A) D s.
+//!
+//! Scale: everything here is built at unit pitch. With pitch h, A = A₁ / h, so
+//! pinv(A) = h pinv(A₁): the callers multiply their results by h. The factorization then
+//! never sees h (a pitch of 1e-300 or 1e200 would otherwise under- or overflow M).
+
+use crate::error::{Result, WfError, human_bytes, try_filled};
+use crate::geometry::{Csr, Geometry};
+use crate::null_space::NullSpace;
+use faer::Par;
+use faer::Side;
+use faer::dyn_stack::{MemBuffer, MemStack, StackReq};
+use faer::sparse::linalg::cholesky::{
+    CholeskySymbolicParams, LltRef, SymbolicCholesky, SymmetricOrdering, factorize_symbolic_cholesky,
+};
+use faer::sparse::linalg::{SupernodalThreshold, SymbolicSupernodalParams};
+use faer::sparse::{SparseColMat, Triplet};
+use faer::{Conj, MatMut};
+
+/// Bytes a sparse build takes per phase point besides its factor (operators, the normal
+/// matrix's triplets and columns, the ordering, faer's symbolic work): measured peak RSS
+/// less the factor, 300-420 B per point for N = 256 to 1024 on every geometry.
+const BUILD_BYTES_PER_POINT: u64 = 300;
+
+/// A lower bound of the Cholesky factor's entries before ordering: nested-dissection-like
+/// fill on a 2-D grid grows as n log n; 2 log2(n) per point is below every geometry's
+/// measured factor (Hudgin 33, Fried 47 per point at N = 256; Hudgin 44 at N = 1024).
+fn factor_entries_lower_bound(n_phase: usize) -> u64 {
+    let n = n_phase.max(2) as u64;
+    n * 2 * (64 - n.leading_zeros() as u64 - 1)
+}
+
+/// What a sparse build will at least need, checked before anything is allocated: a huge N
+/// is refused at once instead of after gigabytes of assembly.
+pub fn sparse_build_bytes(g: &Geometry) -> u64 {
+    let n = g.n_phase() as u64;
+    8 * factor_entries_lower_bound(g.n_phase()) + BUILD_BYTES_PER_POINT * n
+}
+
+/// The memory-limit error for `what`, with the alternative to suggest.
+pub fn over_limit(what: String, needed: u64, limit: u64, alternative: &str) -> WfError {
+    WfError::MemoryLimit { what, needed, limit, alternative: alternative.to_string() }
+}
+
+pub struct GroundedNormal {
+    /// System unknown i is valid phase point (column of A) `order[i]`; the first `n_free`
+    /// are the free points, the rest the grounded representatives (one per group).
+    pub order: Vec<usize>,
+    pub n_free: usize,
+    pub null_space: NullSpace,
+    /// A and D at unit pitch.
+    pub a: Csr,
+    pub d: Csr,
+    pub symbolic: SymbolicCholesky<usize>,
+    pub values: Vec<f64>,
+}
+
+impl GroundedNormal {
+    /// `per_frame`: lay the factor out for one-right-hand-side solves (the sparse method:
+    /// always supernodal, fundamental supernodes); else for blocks (the dense build).
+    pub fn new(g: &Geometry, per_frame: bool, memory_limit: u64) -> Result<Self> {
+        let needed = sparse_build_bytes(g);
+        if needed > memory_limit {
+            return Err(over_limit(
+                format!("the sparse Cholesky factorization for {} phase points (at least)", g.n_phase()),
+                needed,
+                memory_limit,
+                "wfrecon.Fourier (no factorization)",
+            ));
+        }
+        let (a, d) = g.operators_at(1.0)?;
+        let groups = g.null_space_groups()?;
+        let n = g.n_phase();
+        let mut grounded = try_filled(n, false, "the grounded points")?;
+        for group in &groups {
+            grounded[group[0]] = true;
+        }
+        let mut order: Vec<usize> = (0..n).filter(|&i| !grounded[i]).collect();
+        let n_free = order.len();
+        order.extend(groups.iter().map(|grp| grp[0]));
+        let mut position = try_filled(n, usize::MAX, "the grounded points")?;
+        for (i, &p) in order[..n_free].iter().enumerate() {
+            position[p] = i;
+        }
+        let mut triplets = Vec::new();
+        for k in 0..a.nrows {
+            for (i, ai) in a.row(k) {
+                for (j, aj) in a.row(k) {
+                    let (pi, pj) = (position[i], position[j]);
+                    if pi != usize::MAX && pj != usize::MAX && pi >= pj {
+                        triplets.push(Triplet::new(pi, pj, ai * aj));
+                    }
+                }
+            }
+        }
+        let numerical = |what: &str, e: &dyn std::fmt::Debug| WfError::Numerical(format!("{what}: {e:?}"));
+        let normal = SparseColMat::<usize, f64>::try_new_from_triplets(n_free, n_free, &triplets)
+            .map_err(|e| numerical("assembling the normal matrix", &e))?;
+        drop(triplets);
+        let symbolic = factorize_symbolic_cholesky(
+            normal.symbolic(),
+            Side::Lower,
+            SymmetricOrdering::Amd,
+            CholeskySymbolicParams {
+                supernodal_flop_ratio_threshold: if per_frame {
+                    SupernodalThreshold::FORCE_SUPERNODAL
+                } else {
+                    SupernodalThreshold::AUTO
+                },
+                // Relaxed supernodes (faer's default) pad the factor with zeros to make
+                // bigger dense blocks, which pays for blocks of right-hand sides (the
+                // dense build) but not for one: 15-20 % more entries to read per frame,
+                // 5-20 % slower per-frame solves at N = 64..256 here.
+                supernodal_params: SymbolicSupernodalParams {
+                    relax: if per_frame { None } else { SymbolicSupernodalParams::default().relax },
+                },
+                ..Default::default()
+            },
+        )
+        .map_err(|e| numerical("ordering the normal matrix", &e))?;
+        // The exact factor size is known now: the same total checked again with it, then
+        // the factor reserved fallibly (a refused allocation is a MemoryError, not an abort).
+        let entries = symbolic.len_val();
+        let needed = 8 * entries as u64 + BUILD_BYTES_PER_POINT * n as u64;
+        if needed > memory_limit {
+            return Err(over_limit(
+                format!("the sparse Cholesky factor ({entries} entries) for {n} phase points"),
+                needed,
+                memory_limit,
+                "wfrecon.Fourier (no factorization)",
+            ));
+        }
+        let mut values = try_filled(entries, 0.0, "the sparse Cholesky factor")?;
+        let par = Par::rayon(0);
+        let scratch = symbolic.factorize_numeric_llt_scratch::<f64>(par, Default::default());
+        let mut mem = MemBuffer::try_new(scratch).map_err(|_| WfError::OutOfMemory {
+            what: format!("the factorization's workspace ({})", human_bytes(scratch.size_bytes() as u64)),
+            bytes: scratch.size_bytes() as u64,
+        })?;
+        symbolic
+            .factorize_numeric_llt(
+                &mut values,
+                normal.as_ref(),
+                Side::Lower,
+                Default::default(),
+                par,
+                MemStack::new(&mut mem),
+                Default::default(),
+            )
+            .map_err(|e| numerical("Cholesky of the grounded normal matrix", &e))?;
+        let null_space = NullSpace::from_groups(&groups, n);
+        Ok(GroundedNormal { order, n_free, null_space, a, d, symbolic, values })
+    }
+
+    /// System position of each phase point (usize::MAX for the grounded ones).
+    pub fn positions(&self) -> Vec<usize> {
+        let mut position = vec![usize::MAX; self.order.len()];
+        for (i, &p) in self.order[..self.n_free].iter().enumerate() {
+            position[p] = i;
+        }
+        position
+    }
+
+    fn llt(&self) -> LltRef<'_, usize, f64> {
+        LltRef::new(&self.symbolic, &self.values)
+    }
+
+    pub fn solve_scratch(&self, ncols: usize) -> StackReq {
+        self.symbolic.solve_in_place_scratch::<f64>(ncols, Par::Seq)
+    }
+
+    /// `x` (n_free x k, column-major) := M⁻¹ x, sequentially.
+    pub fn solve_in_place(&self, x: &mut [f64], k: usize, stack: &mut MemStack) {
+        self.llt().solve_in_place_with_conj(
+            Conj::No,
+            MatMut::from_column_major_slice_mut(x, self.n_free, k),
+            Par::Seq,
+            stack,
+        );
+    }
+}

@@ -1,0 +1,42 @@
+//! Limits, defaults and the cut-offs that decide when work is split over threads, in one
+//! place (as faer keeps its tuning constants). Each says what it was measured on; the
+//! machines are 2-core, so "threads" means both cores when each gets enough work.
+
+/// Largest N accepted (phase points per side): 16384² points already take gigabytes in
+/// the geometry alone, and every reconstructor checks its own memory before allocating.
+pub const MAX_N: usize = 16384;
+
+/// Default ceiling on what a reconstructor may allocate (its matrix, factor or FFT
+/// buffers): 2 GiB. Raised with `memory_limit=`.
+pub const DEFAULT_MEMORY_LIMIT: u64 = 2 << 30;
+
+/// Gerchberg iterations when none are given, and the most accepted (each costs two FFT
+/// passes; the bound keeps a typo from running for days).
+pub const DEFAULT_ITERATIONS: usize = 10;
+pub const MAX_ITERATIONS: usize = 10_000;
+
+/// Right-hand sides solved together while building a dense R (faer's blocked solve).
+pub const BUILD_BATCH: usize = 128;
+
+/// Dense per-frame product R @ s: two threads once n_phase * n_slopes * frames exceeds
+/// this (memory-bound; below it the second thread's wake-up costs more than it saves).
+pub const DENSE_PARALLEL_MIN: usize = 1 << 20;
+/// The same for the float32 R (half the bytes per entry).
+pub const DENSE32_PARALLEL_MIN: usize = 1 << 18;
+
+/// Sparse per-frame solve: one frame's substitution is split over two threads from this
+/// many phase points (N = 64; 1.5x at N = 64, 1.8x at N = 128 measured).
+pub const SPLIT_SOLVE_MIN_PHASE: usize = 1 << 12;
+/// The elimination-tree split is used only if it promises at most this fraction of the
+/// one-thread time (in factor entries read).
+pub const SPLIT_MAX_TIME_FRACTION: f64 = 0.8;
+/// Subtrees opened while searching for a balanced split (a few dozen suffice on grids).
+pub const SPLIT_SEARCH_STEPS: usize = 256;
+
+/// Stacks of frames are split over the threads once frames * n_phase (sparse) or
+/// frames * P² (Fourier) reaches this: a solve or transform at N = 32 is ~10-40 µs.
+pub const STACK_PARALLEL_MIN: usize = 1 << 13;
+
+/// The dense method multiplies a stack in chunks of this many frames: one matrix product
+/// each (plenty for the product's blocking), bounded scratch, a Ctrl-C check between.
+pub const DENSE_CHUNK_FRAMES: usize = 64;
