@@ -20,6 +20,8 @@ mod null_space;
 pub mod par;
 mod pool;
 mod supernodal;
+#[cfg(test)]
+mod testing;
 pub mod tuning;
 
 #[cfg(feature = "python")]

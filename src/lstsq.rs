@@ -346,19 +346,9 @@ fn standard(frame: ArrayView2<'_, f64>) -> CowArray<'_, f64, Ix2> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::geometry::Kind;
+    use crate::names::Kind;
+    use crate::testing::lcg;
     use ndarray::Array3;
-
-    /// Deterministic pseudo-random numbers (no rand dependency).
-    pub(crate) fn lcg(seed: u64, len: usize) -> Vec<f64> {
-        let mut x = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
-        (0..len)
-            .map(|_| {
-                x = x.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
-                ((x >> 11) as f64 / (1u64 << 53) as f64) - 0.5
-            })
-            .collect()
-    }
 
     #[test]
     fn fried_and_hudgin_recover_a_phase_in_the_range_of_a() {

@@ -527,3 +527,145 @@ fn dot(a: &[f64], b: &[f64]) -> f64 {
     let tail: f64 = ra.iter().zip(rb).map(|(x, y)| x * y).sum();
     (acc[0] + acc[1]) + (acc[2] + acc[3]) + tail
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::testing::lcg;
+    use faer::Par;
+    use faer::Side;
+    use faer::dyn_stack::{MemBuffer, MemStack};
+    use faer::sparse::linalg::SupernodalThreshold;
+    use faer::sparse::linalg::SymbolicSupernodalParams;
+    use faer::sparse::linalg::cholesky::{CholeskySymbolicParams, SymmetricOrdering, factorize_symbolic_cholesky};
+    use faer::sparse::{SparseColMat, Triplet};
+
+    /// An SPD matrix of cliques of `sizes` (each its own subtree), every clique joined to
+    /// a separator clique of 3: fundamental supernodes of each width, and an elimination
+    /// tree that splits in two. Dense, row-major, with its faer factorization.
+    fn cliques(sizes: &[usize]) -> (usize, Vec<f64>, SymbolicCholesky<usize>, Vec<f64>) {
+        let sep = 3;
+        let n = sizes.iter().sum::<usize>() + sep;
+        let mut dense = vec![0.0; n * n];
+        let r = lcg(11, n * n);
+        let mut couple = |i: usize, j: usize, k: usize| {
+            let v = 0.1 + 0.05 * r[k % r.len()];
+            dense[i * n + j] += v;
+            dense[j * n + i] += v;
+        };
+        let mut start = 0;
+        let separator: Vec<usize> = (n - sep..n).collect();
+        for &s in sizes {
+            let members: Vec<usize> = (start..start + s).chain(separator.iter().copied()).collect();
+            for (a, &i) in members.iter().enumerate() {
+                for &j in &members[a + 1..] {
+                    couple(i, j, i * 7 + j);
+                }
+            }
+            start += s;
+        }
+        for i in 0..n {
+            dense[i * n + i] = n as f64; // diagonally dominant: SPD
+        }
+        let triplets: Vec<Triplet<usize, usize, f64>> = (0..n)
+            .flat_map(|j| (j..n).map(move |i| (i, j)))
+            .filter(|&(i, j)| dense[i * n + j] != 0.0)
+            .map(|(i, j)| Triplet::new(i, j, dense[i * n + j]))
+            .collect();
+        let m = SparseColMat::<usize, f64>::try_new_from_triplets(n, n, &triplets).unwrap();
+        let symbolic = factorize_symbolic_cholesky(
+            m.symbolic(),
+            Side::Lower,
+            SymmetricOrdering::Amd,
+            CholeskySymbolicParams {
+                supernodal_flop_ratio_threshold: SupernodalThreshold::FORCE_SUPERNODAL,
+                supernodal_params: SymbolicSupernodalParams { relax: None },
+                ..Default::default()
+            },
+        )
+        .unwrap();
+        let mut values = vec![0.0; symbolic.len_val()];
+        let mut mem = MemBuffer::new(symbolic.factorize_numeric_llt_scratch::<f64>(Par::Seq, Default::default()));
+        symbolic
+            .factorize_numeric_llt(
+                &mut values,
+                m.as_ref(),
+                Side::Lower,
+                Default::default(),
+                Par::Seq,
+                MemStack::new(&mut mem),
+                Default::default(),
+            )
+            .unwrap();
+        (n, dense, symbolic, values)
+    }
+
+    /// x = M⁻¹ b by a dense Cholesky (the reference), M row-major.
+    fn dense_solve(n: usize, m: &[f64], b: &[f64]) -> Vec<f64> {
+        let mut l = vec![0.0; n * n];
+        for j in 0..n {
+            let d = m[j * n + j] - (0..j).map(|k| l[j * n + k] * l[j * n + k]).sum::<f64>();
+            l[j * n + j] = d.sqrt();
+            for i in j + 1..n {
+                l[i * n + j] = (m[i * n + j] - (0..j).map(|k| l[i * n + k] * l[j * n + k]).sum::<f64>()) / l[j * n + j];
+            }
+        }
+        let mut y = b.to_vec();
+        for i in 0..n {
+            y[i] = (y[i] - (0..i).map(|k| l[i * n + k] * y[k]).sum::<f64>()) / l[i * n + i];
+        }
+        for i in (0..n).rev() {
+            y[i] = (y[i] - (i + 1..n).map(|k| l[k * n + i] * y[k]).sum::<f64>()) / l[i * n + i];
+        }
+        y
+    }
+
+    #[test]
+    fn every_kernel_and_the_split_solve_match_a_dense_solve() {
+        let sizes = [1, 2, 3, 4, 5, 6, 8, 1, 2, 3, 4, 7];
+        let (n, dense, symbolic, values) = cliques(&sizes);
+        let factor = SupernodalFactor::new(&symbolic, &values).expect("supernodal");
+        let widths: Vec<u32> = factor.nodes.iter().map(|nd| nd.width).collect();
+        for w in 1..=5 {
+            assert!(widths.iter().any(|&x| x == w || (w == 5 && x > 4)), "no supernode of width {w}: {widths:?}");
+        }
+        // In factor order: M_perm[i][j] = M[fwd[i]][fwd[j]].
+        let fwd = symbolic.perm().map(|p| p.arrays().0.to_vec()).unwrap_or_else(|| (0..n).collect());
+        let permuted: Vec<f64> = (0..n * n).map(|k| dense[fwd[k / n] * n + fwd[k % n]]).collect();
+        let b = lcg(3, n);
+        let want = dense_solve(n, &permuted, &b);
+        let close = |x: &[f64], what: &str| {
+            let err = x.iter().zip(&want).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
+            assert!(err < 1e-13, "{what}: max error {err:.2e}");
+        };
+        let pool = rayon::ThreadPoolBuilder::new().num_threads(2).build().unwrap();
+        pool.install(|| {
+            assert!(factor.split_work().is_some(), "the cliques' tree should split in two");
+            for parallel in [false, true] {
+                let (mut x, mut spare, mut rows) = (vec![0.0; n], vec![0.0; n], [Vec::new(), Vec::new()]);
+                factor.solve(&values, |r, dst| dst.copy_from_slice(&b[r]), &mut x, &mut spare, &mut rows, parallel);
+                close(&x, if parallel { "split solve" } else { "one thread" });
+            }
+        });
+        // Blocks of right-hand sides: K copies scaled 1..=K, interleaved.
+        fn block<const K: usize>(factor: &SupernodalFactor, values: &[f64], b: &[f64]) -> Vec<Vec<f64>> {
+            let n = b.len();
+            let mut x: Vec<f64> = (0..n * K).map(|k| b[k / K] * (k % K + 1) as f64).collect();
+            factor.solve_block::<K>(values, &mut x, &mut Vec::new());
+            (0..K).map(|q| (0..n).map(|i| x[i * K + q] / (q + 1) as f64).collect()).collect()
+        }
+        for x in block::<4>(&factor, &values, &b).iter().chain(&block::<8>(&factor, &values, &b)) {
+            close(x, "block");
+        }
+    }
+
+    #[test]
+    fn the_split_balances_the_two_threads() {
+        let (_, _, symbolic, values) = cliques(&[6, 6, 6, 6, 5, 5, 5, 5]);
+        let factor = SupernodalFactor::new(&symbolic, &values).unwrap();
+        let [a, b, top] = factor.split_work().expect("a split");
+        let total = a + b + top;
+        assert!(a.max(b) + top <= (SPLIT_MAX_TIME_FRACTION * total as f64) as usize, "{a} {b} {top}");
+        assert!(a.min(b) * 3 >= a.max(b) * 2, "unbalanced: {a} vs {b}");
+    }
+}
