@@ -21,8 +21,8 @@
 //! (valid sx then valid sy).
 //!
 //! The geometry keeps only the mask and the flat indices of what is valid (32-bit: N² <
-//! 2³²), allocated fallibly: at N = 16384 it holds 3.5 GB (Hudgin) and a refused allocation
-//! is an error, not an abort.
+//! 2³²), allocated fallibly: at N = 16384 it holds 3.25 GiB (Hudgin; Southwell 5.25 GiB,
+//! before 14 GiB and more) and a refused allocation is an error, not an abort.
 
 use crate::error::{Result, WfError, try_collect, try_filled, try_reserve};
 pub use crate::names::Kind;

@@ -26,17 +26,19 @@ use faer::sparse::linalg::{SupernodalThreshold, SymbolicSupernodalParams};
 use faer::sparse::{SparseColMat, Triplet};
 use faer::{Conj, MatMut};
 
-/// Bytes a sparse build takes per phase point besides its factor (operators, the normal
-/// matrix's triplets and columns, the ordering, faer's symbolic work): measured peak RSS
-/// less the factor, 300-420 B per point for N = 256 to 1024 on every geometry.
-const BUILD_BYTES_PER_POINT: u64 = 300;
+/// Bytes a sparse build keeps or passes through per phase point besides its factor
+/// (operators, the normal matrix, the ordering, the per-frame layout): measured peak RSS
+/// less the factor, 760 (Hudgin) to 980 (Fried) bytes per point for N = 128 to 1024.
+const BUILD_BYTES_PER_POINT: u64 = 750;
 
-/// A lower bound of the Cholesky factor's entries before ordering: nested-dissection-like
-/// fill on a 2-D grid grows as n log n; 2 log2(n) per point is below every geometry's
-/// measured factor (Hudgin 33, Fried 47 per point at N = 256; Hudgin 44 at N = 1024).
+/// A lower bound of the Cholesky factor's entries before ordering. Fill on a 2-D grid
+/// grows as n log n: measured entries per point, N = 128, 256, 512, 1024 (log2 n = 14 to
+/// 20): Hudgin and Southwell 25.6, 33.1, 42.3, 52.2; Fried 38.1, 46.7, 54.3, 62.9.
+/// 4 log2(n) - 36 stays below all of them (20, 28, 36, 44).
 fn factor_entries_lower_bound(n_phase: usize) -> u64 {
     let n = n_phase.max(2) as u64;
-    n * 2 * (64 - n.leading_zeros() as u64 - 1)
+    let log2 = 63 - n.leading_zeros() as u64;
+    n * (4 * log2).saturating_sub(36).max(1)
 }
 
 /// What a sparse build will at least need, checked before anything is allocated: a huge N

@@ -381,6 +381,43 @@ mod tests {
         assert!(matches!(err, WfError::MemoryLimit { needed, .. } if needed == dense_build_bytes(&g)));
     }
 
+    #[test]
+    fn sparse_memory_is_checked_before_assembly_and_again_with_the_factor() {
+        let g = Geometry::new(Kind::Fried, 64, None, 1.0).unwrap();
+        let bound = crate::grounded::sparse_build_bytes(&g);
+        let err = LeastSquares::new(&g, Method::Sparse, bound - 1).err().unwrap();
+        assert!(matches!(&err, WfError::MemoryLimit { what, .. } if what.contains("(at least)")), "{err}");
+        // The bound lets it through; the exact factor (larger than its lower bound) does not.
+        let err = LeastSquares::new(&g, Method::Sparse, bound).err().unwrap();
+        assert!(matches!(&err, WfError::MemoryLimit { what, .. } if what.contains("factor (")), "{err}");
+        let lsq = LeastSquares::new(&g, Method::Sparse, DEFAULT_MEMORY_LIMIT).unwrap();
+        assert!(8 * lsq.factor_nnz() as u64 + 750 * g.n_phase() as u64 > bound);
+    }
+
+    #[test]
+    fn extreme_pitches_are_scaled_out_of_the_factorization() {
+        // pinv(A) = h pinv(A₁): the result at pitch h is h times the unit-pitch one.
+        for kind in [Kind::Fried, Kind::Hudgin, Kind::Southwell] {
+            let (sx, sy, unit) = {
+                let g = Geometry::new(kind, 7, None, 1.0).unwrap();
+                let (sx, sy) = crate::testing::frames(&g, &lcg(5, g.n_slopes()));
+                let out = crate::testing::least_squares(&g, &sx, &sy);
+                (sx, sy, out)
+            };
+            for h in [1e-300, 1e200] {
+                let g = Geometry::new(kind, 7, None, h).unwrap();
+                for method in [Method::Dense, Method::Sparse] {
+                    let lsq = LeastSquares::new(&g, method, DEFAULT_MEMORY_LIMIT).unwrap();
+                    let mut out = Array3::zeros((1, 7, 7));
+                    lsq.reconstruct(sx.view(), sy.view(), out.view_mut()).unwrap();
+                    for (a, b) in out.iter().zip(&unit) {
+                        assert!((a - h * b).abs() <= 1e-12 * (h * b).abs().max(h), "{kind:?} {method:?} h={h}");
+                    }
+                }
+            }
+        }
+    }
+
     /// The sparse per-frame solve at a size where it splits over two threads (full grid,
     /// an annulus, two separate squares: a forest), run in a two-thread pool whatever
     /// the machine: the result satisfies the normal equations Aᵀ(A φ − D s) = 0 and has no
