@@ -70,7 +70,7 @@
 //! Output: the phase at the valid points with the modes no slope sees removed (piston per
 //! piece, for Fried also waffle), as `LeastSquares` does, and NaN outside the mask.
 
-use crate::error::{Result, WfError, try_filled};
+use crate::error::{Result, WfError, try_collect, try_filled, try_reserve};
 use crate::geometry::{Geometry, fmt_shape};
 use crate::names::Kind;
 pub use crate::names::{Boundary, Filter};
@@ -132,8 +132,9 @@ struct Run {
     sign: f64,
 }
 
-fn runs(known: &[Known]) -> Vec<Run> {
+fn runs(known: &[Known]) -> Result<Vec<Run>> {
     let mut out: Vec<Run> = Vec::new();
+    try_reserve(&mut out, known.len(), PLAN)?;
     for k in known {
         if let Some(last) = out.last_mut() {
             let next_dst = last.dst as i64 + last.step as i64 * last.len as i64;
@@ -147,7 +148,7 @@ fn runs(known: &[Known]) -> Vec<Run> {
         }
         out.push(Run { src: k.src, dst: k.dst, len: 1, step: 1, sign: k.sign });
     }
-    out
+    Ok(out)
 }
 
 /// One term of an extended slope: `weight` times torus entry `src` of the x field (real
@@ -197,12 +198,15 @@ struct Plan {
 }
 
 impl Plan {
-    fn new(mut x: FieldPlan, mut y: FieldPlan) -> Plan {
-        x.runs = runs(&x.known);
-        y.runs = runs(&y.known);
-        Plan { x, y }
+    fn new(mut x: FieldPlan, mut y: FieldPlan) -> Result<Plan> {
+        x.runs = runs(&x.known)?;
+        y.runs = runs(&y.known)?;
+        Ok(Plan { x, y })
     }
 }
+
+/// What a plan's allocations are called when the system refuses one.
+const PLAN: &str = "the Fourier slope plan";
 
 /// Transfer functions on the torus: the geometry's forward model (the plan's extension,
 /// Gerchberg's model slopes), or the model the filter inverts.
@@ -403,12 +407,17 @@ impl Fourier {
             }
         }
         let plan = match boundary {
-            Boundary::Mirror => mirror_plan(g),
-            _ => torus_plan(g, model, boundary != Boundary::Periodic),
+            Boundary::Mirror => mirror_plan(g)?,
+            _ => torus_plan(g, model, boundary != Boundary::Periodic)?,
         };
-        let full_plan = (boundary == Boundary::Periodic && g.kind() != Kind::Southwell).then(|| full_periodic_plan(n));
+        let full_plan = if boundary == Boundary::Periodic && g.kind() != Kind::Southwell {
+            Some(full_periodic_plan(n)?)
+        } else {
+            None
+        };
         let inv_real = RealFftPlanner::<f64>::new().plan_fft_inverse(p);
-        let torus_index = g.phase_points().iter().map(|&k| ((k as usize / n) * p + k as usize % n) as u32).collect();
+        let torus_index =
+            try_collect(g.phase_points().iter().map(|&k| ((k as usize / n) * p + k as usize % n) as u32), PLAN)?;
         Ok(Fourier {
             geometry: g.clone(),
             boundary,
@@ -448,24 +457,25 @@ impl Fourier {
         self.p
     }
 
-    fn new_scratch(&self) -> Scratch {
+    fn new_scratch(&self) -> Result<Scratch> {
         let (n, p) = (self.geometry.n(), self.p);
-        let zeros = |len: usize| vec![Complex64::default(); len];
+        let what = "the Fourier scratch buffers";
+        let zeros = |len: usize| try_filled(len, Complex64::default(), what);
         let scratch_len = self.fwd.get_inplace_scratch_len().max(self.inv.get_inplace_scratch_len());
-        Scratch {
-            buf: zeros(p * p),
-            tmp: zeros(p * p),
-            model: if self.boundary == Boundary::Gerchberg { zeros(p * p) } else { Vec::new() },
-            fft: zeros(scratch_len),
-            half: zeros(p * (p / 2 + 1)),
-            grid: vec![0.0; p * p],
-            c2r: zeros(self.inv_real.get_scratch_len()),
+        Ok(Scratch {
+            buf: zeros(p * p)?,
+            tmp: zeros(p * p)?,
+            model: if self.boundary == Boundary::Gerchberg { zeros(p * p)? } else { Vec::new() },
+            fft: zeros(scratch_len)?,
+            half: zeros(p * (p / 2 + 1))?,
+            grid: try_filled(p * p, 0.0, what)?,
+            c2r: zeros(self.inv_real.get_scratch_len())?,
             sx: Vec::new(),
             sy: Vec::new(),
-            ex: vec![0.0; n * (n - 1)],
-            ey: vec![0.0; n * (n - 1)],
+            ex: try_filled(n * (n - 1), 0.0, what)?,
+            ey: try_filled(n * (n - 1), 0.0, what)?,
             means: Vec::new(),
-        }
+        })
     }
 
     /// Reconstructs each frame of (F, ...) slope stacks into `out` (F, N, N).
@@ -495,7 +505,7 @@ impl Fourier {
         let per = frames.div_ceil(threads);
         let runs = out.axis_chunks_iter_mut(Axis(0), per).enumerate();
         par::for_each(runs, threads, stop, |(i, part)| {
-            self.scratch.with(|| self.new_scratch(), |s| self.frames(plan, full, &sx, &sy, part, i * per, s, stop))
+            self.scratch.try_with(|| self.new_scratch(), |s| self.frames(plan, full, &sx, &sy, part, i * per, s, stop))
         })
     }
 
@@ -763,18 +773,18 @@ fn part(z: &mut Complex64, imag: bool) -> &mut f64 {
 }
 
 /// Full periodic input (N, N): every torus slope measured.
-fn full_periodic_plan(n: usize) -> Plan {
-    let field = || FieldPlan {
-        known: (0..n * n).map(|k| Known { src: k as u32, dst: k as u32, sign: 1.0 }).collect(),
-        ..Default::default()
+fn full_periodic_plan(n: usize) -> Result<Plan> {
+    let field = || -> Result<FieldPlan> {
+        let known = try_collect((0..n * n).map(|k| Known { src: k as u32, dst: k as u32, sign: 1.0 }), PLAN)?;
+        Ok(FieldPlan { known, ..Default::default() })
     };
-    Plan::new(field(), field())
+    Plan::new(field()?, field()?)
 }
 
 /// P = N torus. Measured slopes (the geometry's valid ones; Southwell+Hudgin model: the
 /// valid edges of the averaged slopes) sit at the torus index of their (row, col); with
 /// `extend`, the extension method fills the rest.
-fn torus_plan(g: &Geometry, model: Model, extend: bool) -> Plan {
+fn torus_plan(g: &Geometry, model: Model, extend: bool) -> Result<Plan> {
     let n = g.n();
     let ((_, xc), (_, yc)) = match (g.kind(), model) {
         (Kind::Southwell, Model::Hudgin) => ((n, n - 1), (n - 1, n)),
@@ -784,25 +794,22 @@ fn torus_plan(g: &Geometry, model: Model, extend: bool) -> Plan {
         (Kind::Southwell, Model::Hudgin) => g.edge_points(),
         _ => (g.sx_points(), g.sy_points()),
     };
-    let known = |pts: &[u32], cols: usize| -> Vec<Known> {
-        pts.iter()
-            .map(|&k| {
-                let (r, c) = (k as usize / cols, k as usize % cols);
-                Known { src: k, dst: (r * n + c) as u32, sign: 1.0 }
-            })
-            .collect()
+    let known = |pts: &[u32], cols: usize| -> Result<Vec<Known>> {
+        let to_torus =
+            |&k: &u32| Known { src: k, dst: ((k as usize / cols) * n + k as usize % cols) as u32, sign: 1.0 };
+        try_collect(pts.iter().map(to_torus), PLAN)
     };
-    let mut x = FieldPlan { known: known(xs, xc), ..Default::default() };
-    let mut y = FieldPlan { known: known(ys, yc), ..Default::default() };
-    let measured = |field: &FieldPlan| {
-        let mut m = vec![false; n * n];
+    let mut x = FieldPlan { known: known(xs, xc)?, ..Default::default() };
+    let mut y = FieldPlan { known: known(ys, yc)?, ..Default::default() };
+    let measured = |field: &FieldPlan| -> Result<Vec<bool>> {
+        let mut m = try_filled(n * n, false, PLAN)?;
         field.known.iter().for_each(|k| m[k.dst as usize] = true);
-        m
+        Ok(m)
     };
-    let (mx, my) = (measured(&x), measured(&y));
+    let (mx, my) = (measured(&x)?, measured(&y)?);
     let fried = model == Model::Fried;
-    extension_fill(&mut x, n, false, extend, &mx, fried.then_some(&my[..]));
-    extension_fill(&mut y, n, true, extend, &my, fried.then_some(&mx[..]));
+    extension_fill(&mut x, n, false, extend, &mx, fried.then_some(&my[..]))?;
+    extension_fill(&mut y, n, true, extend, &my, fried.then_some(&mx[..]))?;
     Plan::new(x, y)
 }
 
@@ -818,16 +825,22 @@ fn extension_fill(
     extend: bool,
     measured: &[bool],
     cross: Option<&[bool]>,
-) {
+) -> Result<()> {
     // idx(line, along): torus index of entry `along` of loop `line`.
     let idx = |line: usize, along: usize| (if transposed { along * n + line } else { line * n + along }) as u32;
-    field.unknown = (0..n * n).filter(|&k| !measured[k]).map(|k| k as u32).collect();
+    let unmeasured = measured.iter().filter(|&&m| !m).count();
+    try_reserve(&mut field.unknown, unmeasured, PLAN)?;
+    field.unknown.extend((0..n * n).filter(|&k| !measured[k]).map(|k| k as u32));
     if !extend {
-        return;
+        return Ok(());
     }
+    // Room for every extended entry (a Fried one has up to two sources of three terms).
+    try_reserve(&mut field.copies, unmeasured, PLAN)?;
+    try_reserve(&mut field.terms, unmeasured * if cross.is_some() { 6 } else { 1 }, PLAN)?;
+    try_reserve(&mut field.loops, n, PLAN)?;
     // Extension across loops: entry (line, along) takes the nearest measured entry of the
     // same `along` on the other lines (around the torus; both when equally near).
-    let mut gap = vec![false; n * n];
+    let mut gap = try_filled(n * n, false, PLAN)?;
     for along in 0..n {
         let have: Vec<usize> = (0..n).filter(|&line| measured[idx(line, along) as usize]).collect();
         for line in 0..n {
@@ -880,7 +893,7 @@ fn extension_fill(
         }
     }
     for line in 0..n {
-        let members: Vec<u32> = (0..n).map(|a| idx(line, a)).collect();
+        let members = try_collect((0..n).map(|a| idx(line, a)), PLAN)?;
         let gaps: Vec<u32> = members.iter().copied().filter(|&k| gap[k as usize]).collect();
         let receivers =
             if gaps.is_empty() { members.iter().copied().filter(|&k| !measured[k as usize]).collect() } else { gaps };
@@ -888,18 +901,25 @@ fn extension_fill(
             field.loops.push((members, receivers));
         }
     }
+    Ok(())
 }
 
 /// P = 2N torus holding the even extension of the phase. Hudgin (and Southwell through its
 /// averaged edges): edge differences mirror with a sign flip along their own direction;
 /// the seam differences are zero. Fried: cells mirror likewise; the seam cells' slope
 /// across the seam is zero and the one along it is copied from the adjacent cell.
-fn mirror_plan(g: &Geometry) -> Plan {
+fn mirror_plan(g: &Geometry) -> Result<Plan> {
     let n = g.n();
     let p = 2 * n;
     let at = |r: usize, c: usize| (r * p + c) as u32;
     let mut x = FieldPlan::default();
     let mut y = FieldPlan::default();
+    // Four mirrored copies of every slope, and (Fried) the seam copies.
+    for f in [&mut x, &mut y] {
+        try_reserve(&mut f.known, 4 * n * n, PLAN)?;
+        try_reserve(&mut f.copies, 2 * p, PLAN)?;
+        try_reserve(&mut f.terms, 2 * p, PLAN)?;
+    }
     // (r, c) of an input field with `cols` columns.
     let push = |f: &mut FieldPlan, r: usize, c: usize, cols: usize, dst: u32, sign: f64| {
         f.known.push(Known { src: (r * cols + c) as u32, dst, sign })

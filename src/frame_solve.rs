@@ -5,7 +5,7 @@
 //!
 //! Everything is at unit pitch (see grounded.rs) and the phase is scaled by h at the end.
 
-use crate::error::{Result, WfError, try_filled};
+use crate::error::{Result, try_filled, try_reserve};
 use crate::geometry::Geometry;
 use crate::grounded::GroundedNormal;
 use crate::null_space::NullSpace;
@@ -24,9 +24,12 @@ struct PaddedRows {
 impl PaddedRows {
     /// Padding repeats a column of the row, or else `valid` (a column the caller's data is
     /// finite at), with weight 0: so a NaN shows only where it is read for real.
-    fn new(rows: &[&[(usize, f64)]], valid: usize) -> Self {
+    fn new(rows: &[&[(usize, f64)]], valid: usize) -> Result<Self> {
         let width = rows.iter().map(|r| r.len()).max().unwrap_or(0);
-        let (mut indices, mut data) = (Vec::with_capacity(width * rows.len()), Vec::with_capacity(width * rows.len()));
+        let what = "the per-frame solve's right-hand side";
+        let (mut indices, mut data) = (Vec::new(), Vec::new());
+        try_reserve(&mut indices, width * rows.len(), what)?;
+        try_reserve(&mut data, width * rows.len(), what)?;
         for row in rows {
             let pad = (row.first().map_or(valid, |e| e.0), 0.0);
             for k in 0..width {
@@ -35,7 +38,7 @@ impl PaddedRows {
                 data.push(v);
             }
         }
-        PaddedRows { width, indices, data }
+        Ok(PaddedRows { width, indices, data })
     }
 
     /// y += selfᵀ @ x, x given by row index.
@@ -78,7 +81,7 @@ struct SlopeRows {
 }
 
 impl SlopeRows {
-    fn new(g: &Geometry, rows: &[&[(usize, f64)]]) -> Self {
+    fn new(g: &Geometry, rows: &[&[(usize, f64)]]) -> Result<Self> {
         let nx = g.sx_points().len();
         let part = |keep: &dyn Fn(usize) -> Option<usize>| -> Vec<Vec<(usize, f64)>> {
             rows.iter().map(|row| row.iter().filter_map(|&(j, v)| keep(j).map(|flat| (flat, v))).collect()).collect()
@@ -90,7 +93,7 @@ impl SlopeRows {
         }
         let (vx, vy) =
             (g.sx_points().first().map_or(0, |&k| k as usize), g.sy_points().first().map_or(0, |&k| k as usize));
-        SlopeRows { x: PaddedRows::new(&refs(&x), vx), y: PaddedRows::new(&refs(&y), vy) }
+        Ok(SlopeRows { x: PaddedRows::new(&refs(&x), vx)?, y: PaddedRows::new(&refs(&y), vy)? })
     }
 
     /// dst = (A_gᵀ D s)[rows] for the frames `sx`, `sy` (flat, row-major).
@@ -142,13 +145,12 @@ impl FrameSolve {
         if nf == 0 {
             return Ok(None);
         }
-        let factor = SupernodalFactor::new(&normal.symbolic, &normal.values)
-            .ok_or_else(|| WfError::Numerical("expected a supernodal factor".into()))?;
+        let factor = SupernodalFactor::new(&normal.symbolic, &normal.values)?;
         // Factor column k is system unknown fwd[k] (faer: x_perm[k] = x[fwd[k]]).
         let fwd = normal.symbolic.perm().map(|p| p.arrays().0.to_vec()).unwrap_or_else(|| (0..nf).collect());
         let rows_by_point = normal.d.transpose_times(&normal.a);
         let points: Vec<usize> = fwd.iter().map(|&k| normal.order[k]).collect();
-        let rhs = SlopeRows::new(g, &points.iter().map(|&p| &rows_by_point[p][..]).collect::<Vec<_>>());
+        let rhs = SlopeRows::new(g, &points.iter().map(|&p| &rows_by_point[p][..]).collect::<Vec<_>>())?;
         let factor_null_space = normal.null_space.permuted(&points);
         let mut column_of = try_filled(g.n_phase(), nf as u32, "the per-frame solve's layout")?;
         for (k, &p) in points.iter().enumerate() {

@@ -14,6 +14,22 @@ impl<T> Default for Pool<T> {
 }
 
 impl<T> Pool<T> {
+    /// `with`, for scratch whose making can fail (a large allocation refused).
+    pub fn try_with<R>(
+        &self,
+        make: impl FnOnce() -> crate::error::Result<T>,
+        work: impl FnOnce(&mut T) -> crate::error::Result<R>,
+    ) -> crate::error::Result<R> {
+        let taken = self.items.lock().unwrap_or_else(|e| e.into_inner()).pop();
+        let mut item = match taken {
+            Some(item) => item,
+            None => make()?,
+        };
+        let result = work(&mut item);
+        self.items.lock().unwrap_or_else(|e| e.into_inner()).push(item);
+        result
+    }
+
     /// Runs `work` on a pooled item, made by `make` when none is free.
     pub fn with<R>(&self, make: impl FnOnce() -> T, work: impl FnOnce(&mut T) -> R) -> R {
         let taken = self.items.lock().unwrap_or_else(|e| e.into_inner()).pop();

@@ -9,6 +9,7 @@
 //! ancestors (`Split`). A stack of frames instead shares each pass over the factor among
 //! several frames (`solve_block`).
 
+use crate::error::{Result, WfError, try_filled, try_reserve};
 use crate::par::both;
 use crate::tuning::{SPLIT_MAX_TIME_FRACTION, SPLIT_SEARCH_STEPS};
 use faer::sparse::linalg::cholesky::{SymbolicCholesky, SymbolicCholeskyRaw};
@@ -64,33 +65,37 @@ struct Split {
 const TOP: usize = 2;
 
 impl SupernodalFactor {
-    /// None when faer chose a simplicial factor, or the factor is too large for 32-bit
-    /// row indices (far beyond any memory limit).
-    pub fn new(symbolic: &SymbolicCholesky<usize>, values: &[f64]) -> Option<Self> {
-        let SymbolicCholeskyRaw::Supernodal(sn) = symbolic.raw() else { return None };
+    /// An error when faer chose a simplicial factor, the factor is too large for 32-bit row
+    /// indices (far beyond any memory limit), or the system refuses the layout's memory.
+    pub fn new(symbolic: &SymbolicCholesky<usize>, values: &[f64]) -> Result<Self> {
+        let SymbolicCholeskyRaw::Supernodal(sn) = symbolic.raw() else {
+            return Err(WfError::Numerical("expected a supernodal factor".into()));
+        };
         let (n, ns) = (sn.nrows(), sn.n_supernodes());
         if n > u32::MAX as usize || sn.row_idx().len() > u32::MAX as usize {
-            return None;
+            return Err(WfError::Numerical(format!("a factor of {n} columns is too large for 32-bit rows")));
         }
+        let what = "the per-frame solve's factor layout";
         let (begin, row_ptr, val) = (sn.supernode_begin(), sn.col_ptr_for_row_idx(), sn.col_ptr_for_val());
         let end = |s: usize| if s + 1 < ns { begin[s + 1] } else { n };
         // faer's pattern of s is row_idx[row_ptr[s]..][..rows] (row_ptr[s + 1] may leave a gap).
         let rows_of = |s: usize| (val[s + 1] - val[s]) / (end(s) - begin[s]) - (end(s) - begin[s]);
-        let mut pattern = Vec::with_capacity(sn.row_idx().len());
-        let nodes: Vec<Node> = (0..ns)
-            .map(|s| {
-                let pat = pattern.len() as u32;
-                pattern.extend(sn.row_idx()[row_ptr[s]..][..rows_of(s)].iter().map(|&i| i as u32));
-                Node {
-                    val: val[s],
-                    col: begin[s] as u32,
-                    width: (end(s) - begin[s]) as u32,
-                    pat,
-                    rows: rows_of(s) as u32,
-                }
-            })
-            .collect();
-        let mut inv_diag = vec![0.0; n];
+        let mut pattern = Vec::new();
+        try_reserve(&mut pattern, sn.row_idx().len(), what)?;
+        let mut nodes = Vec::new();
+        try_reserve(&mut nodes, ns, what)?;
+        for s in 0..ns {
+            let pat = pattern.len() as u32;
+            pattern.extend(sn.row_idx()[row_ptr[s]..][..rows_of(s)].iter().map(|&i| i as u32));
+            nodes.push(Node {
+                val: val[s],
+                col: begin[s] as u32,
+                width: (end(s) - begin[s]) as u32,
+                pat,
+                rows: rows_of(s) as u32,
+            });
+        }
+        let mut inv_diag = try_filled(n, 0.0, what)?;
         for node in &nodes {
             for (j, c) in node.cols().enumerate() {
                 inv_diag[c] = 1.0 / values[node.val + j * node.ld() + j];
@@ -99,7 +104,7 @@ impl SupernodalFactor {
         let max_ld = nodes.iter().map(|nd| nd.ld()).max().unwrap_or(0);
         let mut f = SupernodalFactor { n, nodes, pattern, inv_diag, split: None, max_ld };
         f.split = f.find_split();
-        Some(f)
+        Ok(f)
     }
 
     fn n_supernodes(&self) -> usize {

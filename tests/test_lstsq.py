@@ -149,12 +149,12 @@ def test_hudgin_noise_propagation_analytic(n):
 
 
 def test_sparse_noise_propagation_needs_no_matrix():
-    """N = 72: R would take 400 MB; with a 4 MB memory limit (the factor takes ~1 MB) the
-    sparse method still gives the analytic Hudgin value (see above)."""
+    """N = 72: R would take 400 MB; with an 8 MiB memory limit (the sparse build, factor
+    and all, takes ~5 MiB) the sparse method still gives the analytic Hudgin value."""
     n, h = 72, 1.0
     lam = 4 * np.sin(np.pi * np.arange(n) / (2 * n)) ** 2
     expected = h**2 * np.sum(1.0 / (lam[:, None] + lam[None, :]).ravel()[1:]) / n**2
-    lsq = wfr.LeastSquares(wfr.Geometry("hudgin", n, pitch=h), method="sparse", memory_limit=2**22)
+    lsq = wfr.LeastSquares(wfr.Geometry("hudgin", n, pitch=h), method="sparse", memory_limit=2**23)
     with pytest.raises(wfr.MemoryLimitError):
         lsq.matrix()
     assert abs(lsq.noise_propagation() - expected) < 1e-10 * expected

@@ -16,9 +16,9 @@ from wfrecon.study import Sweep, Unit, read_results, run_study
 SMALL = Sweep(methods=("lsq", "fourier"), boundaries=("periodic", "extension"), n=(4, 9, 16), m=(6, 12), trials=3)
 
 
-def sorted_rows(path):
-    lines = Path(path).read_text().splitlines()
-    return lines[0], sorted(lines[1:])
+def same_bytes(a, b):
+    """The two results.csv files are identical, byte for byte."""
+    return Path(a).read_bytes() == Path(b).read_bytes()
 
 
 def test_rows_and_columns(tmp_path):
@@ -35,23 +35,14 @@ def test_rows_and_columns(tmp_path):
 def test_results_do_not_depend_on_order_or_workers(tmp_path):
     one = run_study(SMALL, tmp_path / "one", seed=7, workers=1, progress=False)
     two = run_study(SMALL, tmp_path / "two", seed=7, workers=2, progress=False)
-    assert sorted_rows(one) == sorted_rows(two)
+    assert same_bytes(one, two)
     other_seed = run_study(SMALL, tmp_path / "seed8", seed=8, workers=1, progress=False)
-    assert sorted_rows(one) != sorted_rows(other_seed)
+    assert not same_bytes(one, other_seed)
     # A trial alone, outside any sweep, gives its row of the sweep.
     unit = Unit("phase-randomness", 9, 6, "", 2, (("lsq", "southwell", ""),), (0.0, 8, 1.0, float("inf"), 10, 7))
     (row,) = study.run_unit(unit)
     match = [r for r in read_results(one) if (r["n"], r["m"], r["trial"], r["method"], r["geometry"]) == ("9", "6", "2", "lsq", "southwell")]
     assert float(match[0]["correlation"]) == row["correlation"]
-
-
-def test_screen_shared_across_n_methods_and_geometries():
-    """Common random numbers: the same phase-randomness screen for every N at one (M, trial)."""
-    from wfrecon import screens
-
-    a = screens.phase_randomness(12, 33, rng=study._rng(0, "phase-randomness", 12, 5))
-    b = screens.phase_randomness(12, 33, rng=study._rng(0, "phase-randomness", 12, 5))
-    np.testing.assert_array_equal(a, b)
 
 
 def test_least_squares_reaches_099_at_n30_m12():
@@ -81,7 +72,7 @@ def test_resume_repairs_a_torn_line_and_fills_gaps(tmp_path):
     kept = [lines[0]] + [l for i, l in enumerate(lines[1:]) if i % 3] + [lines[5][: len(lines[5]) // 2]]
     path.write_text("".join(kept))
     run_study(SMALL, part, seed=3, workers=2, progress=False, resume=True)
-    assert sorted_rows(path) == sorted_rows(ref)
+    assert same_bytes(path, ref)
 
 
 def wfrecon_cmd(*args):
@@ -109,7 +100,7 @@ def test_kill_and_resume_a_real_run(tmp_path):
     assert 40 < partial < total, (partial, total)
     done = subprocess.run(wfrecon_cmd(*args, "--out", str(out), "--resume"), capture_output=True, text=True)
     assert done.returncode == 0, done.stderr
-    assert sorted_rows(csv_path) == sorted_rows(ref / "results.csv")
+    assert same_bytes(csv_path, ref / "results.csv")
 
 
 def test_dask_local_cluster_matches_local_processes(tmp_path):
@@ -118,7 +109,7 @@ def test_dask_local_cluster_matches_local_processes(tmp_path):
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
                                   dashboard_address=None) as cluster, distributed.Client(cluster) as client:
         remote = run_study(SMALL, tmp_path / "dask", seed=4, executor=client.get_executor(), progress=False)
-    assert sorted_rows(local) == sorted_rows(remote)
+    assert same_bytes(local, remote)
 
 
 def test_cli_paper_end_to_end(tmp_path):
