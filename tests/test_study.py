@@ -112,18 +112,63 @@ def test_dask_local_cluster_matches_local_processes(tmp_path):
     assert same_bytes(local, remote)
 
 
-def test_cli_paper_end_to_end(tmp_path):
+def recomputed(path):
+    """(method, geometry, boundary, n, m) -> correlations, straight from results.csv."""
+    import csv
+
+    groups = {}
+    with open(path) as f:
+        for r in csv.DictReader(f):
+            key = (r["method"], r["geometry"], r["boundary"], int(r["n"]), int(r["m"]))
+            groups.setdefault(key, []).append(float(r["correlation"]))
+    return {k: np.array(v) for k, v in groups.items()}
+
+
+def test_cli_paper_end_to_end_and_the_summary_states_only_what_the_data_say(tmp_path):
+    import re
+
     out = tmp_path / "paper"
-    done = subprocess.run(wfrecon_cmd("paper", "--trials", "2", "--out", str(out), "--workers", "2", "--no-progress"),
+    done = subprocess.run(wfrecon_cmd("paper", "--trials", "3", "--out", str(out), "--workers", "2", "--no-progress"),
                           capture_output=True, text=True)
     assert done.returncode == 0, done.stderr
     for name in ["results.csv", "meta.json", "summary.md", "fig3.png", "fig4.png", "fig5.png", "fig6.png"]:
         assert (out / name).stat().st_size > 0, name
-    summary = (out / "summary.md").read_text()
-    assert "~85 %" in summary and "| lsq | southwell |" in summary
     rows = read_results(out / "results.csv")
     assert {r["boundary"] for r in rows if r["method"] == "fourier"} == {"periodic", "extension"}
     assert {int(r["n"]) for r in rows} == set(range(2, 31))
+    data = recomputed(out / "results.csv")
+    # Means and deviations over the trials that scored (a flat reconstruction has no correlation).
+    mean = lambda *k: float(np.nanmean(data[k]))  # noqa: E731
+    fmt = lambda *k: f"{np.nanmean(data[k]):.3f} ± {np.nanstd(data[k]):.3f}"  # noqa: E731
+    summary = (out / "summary.md").read_text()
+    # Every cell of the first table: three N and the best N.
+    table = re.findall(r"^\| (lsq|fourier) \| (\w+) \| (\S+) \| [^|]+ \| ([^|]+) \| ([^|]+) \| ([^|]+) \| ([^|]+) \|$",
+                       summary, flags=re.M)
+    assert len(table) == 9
+    for method, geometry, boundary, at12, at20, at30, best in table:
+        b = "" if boundary == "–" else boundary
+        assert [at12.strip(), at20.strip(), at30.strip()] == [fmt(method, geometry, b, n, 12) for n in (12, 20, 30)]
+        curve = {n: mean(method, geometry, b, n, 12) for n in range(2, 31)}
+        n_best = max((n for n in curve if not np.isnan(curve[n])), key=curve.get)
+        assert best.strip() == f"{curve[n_best]:.3f} at N = {n_best}"
+    # Fig. 5's table.
+    fig5 = re.findall(r"^\| (\w+) \| (periodic|extension) \| (.+) \|$", summary, flags=re.M)
+    assert len(fig5) == 6
+    for geometry, boundary, cells in fig5:
+        assert [c.strip() for c in cells.split("|")] == [fmt("fourier", geometry, boundary, 20, m) for m in (2, 10, 20, 30)]
+    # The prose: each number it states, recomputed.
+    lsq30 = {g: mean("lsq", g, "", 30, 12) for g in ("fried", "hudgin", "southwell")}
+    assert f"scores at least {min(lsq30.values()):.3f}" in summary
+    at12 = {g: mean("lsq", g, "", 12, 12) for g in lsq30}
+    assert f"the worst least-squares geometry here is {min(at12, key=at12.get)}**" in summary
+    assert ", ".join(f"{g} {v:.3f}" for g, v in at12.items()) in summary
+    assert f"scores {mean('fourier', 'hudgin', 'periodic', 20, 2):.3f} (Hudgin, Fig. 5" in summary
+    gain = {n: mean("fourier", "hudgin", "extension", n, 12) - mean("lsq", "hudgin", "", n, 12) for n in range(2, 31)}
+    n_most = max(gain, key=lambda n: abs(gain[n]))
+    assert f"scores above least squares at {sum(v > 0 for v in gain.values())} of 29 N, by {gain[n_most]:+.3f} at N = {n_most}" in summary
+    periodic = {n: mean("fourier", "hudgin", "periodic", n, 12) for n in range(2, 31)}
+    assert f"curve peaks at N = {max(periodic, key=periodic.get)} (M = 12)" in summary
+    assert "~85 %" in summary  # the paper's quoted numbers are kept, marked as quoted
 
 
 @pytest.mark.parametrize("args,message", [

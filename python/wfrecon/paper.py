@@ -139,15 +139,17 @@ def _mean(stats, method, geometry, boundary, n, m=PAPER_M) -> float:
 
 def findings(stats: dict) -> list[str]:
     """The summary's explanations, each number in it read from `stats`."""
-    n_lo, n_hi = PAPER_N_RANGE[0], PAPER_N_RANGE[-1]
+    n_hi = PAPER_N_RANGE[-1]
     lsq_hi = {g: _mean(stats, "lsq", g, "", n_hi) for g in GEOMETRIES}
     lsq_at_m = {g: _mean(stats, "lsq", g, "", PAPER_M) for g in GEOMETRIES}
     worst_at_m = min(GEOMETRIES, key=lambda g: lsq_at_m[g])
     tilt = _mean(stats, "fourier", "hudgin", "periodic", FIG5_N, FIG5_M[0])
     x, mu, _ = _curve(stats, "fourier", "hudgin", "periodic", ns=PAPER_N_RANGE)
     peak_n = int(x[int(np.nanargmax(mu))]) if len(x) else 0
-    ext_vs_lsq = max((abs(_mean(stats, "fourier", "hudgin", "extension", n) - _mean(stats, "lsq", "hudgin", "", n))
-                      for n in PAPER_N_RANGE), default=float("nan"))
+    gain = {n: _mean(stats, "fourier", "hudgin", "extension", n) - _mean(stats, "lsq", "hudgin", "", n)
+            for n in PAPER_N_RANGE}
+    n_most = max(gain, key=lambda n: abs(gain[n]))
+    above = sum(1 for v in gain.values() if v > 0)
     lowest_hi = min(lsq_hi.values())
     return [
         f"* **Least squares keeps improving with N.** The paper finds least squares best when N matches M and "
@@ -171,9 +173,11 @@ def findings(stats: dict) -> list[str]:
         f"Maréchal Strehl of every trial.",
         f"* **Fourier: the boundary matters more than the geometry.** The paper's periodic treatment (missing "
         f"wrap-around slopes taken as zero) loses accuracy on a square aperture; the extension method recovers "
-        f"it (fig4.png). For Hudgin on the full square the extension method is exact for any phase, so Fourier "
-        f"Hudgin with extension equals least squares here (mean correlations within {ext_vs_lsq:.1e} over "
-        f"N = {n_lo}..{n_hi}). The periodic Hudgin curve peaks at N = {peak_n} (M = {PAPER_M}) and falls beyond, "
+        f"it (fig4.png). For Hudgin on the full square the extension method is exact for consistent slopes "
+        f"(point differences of any phase), but lenslet-mean slopes are not consistent and there the two differ: "
+        f"Fourier Hudgin with extension scores above least squares at {above} of {len(gain)} N, by "
+        f"{gain[n_most]:+.3f} at N = {n_most} and {gain[n_hi]:+.1e} at N = {n_hi} (mean correlations). "
+        f"The periodic Hudgin curve peaks at N = {peak_n} (M = {PAPER_M}) and falls beyond, "
         f"the 'small peaking' the paper reports: the zero wrap-around slopes, not the sampling, cause it.",
         "* **Quoted paper numbers** are read from its conclusions (~85 % etc.) without the N at which they hold; "
         "the columns above give ours at three N and at the best N.",
