@@ -1,6 +1,6 @@
 """Side-by-side timings of wfrecon against numpy/scipy; the same as `wfrecon bench`.
 
-    OPENBLAS_NUM_THREADS=1 python benches/compare.py [--quick] [--only lsq,fourier]
+OPENBLAS_NUM_THREADS=1 python benches/compare.py [--quick] [--only lsq,fourier]
 """
 
 import os

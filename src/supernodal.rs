@@ -65,35 +65,53 @@ struct Split {
 const TOP: usize = 2;
 
 impl SupernodalFactor {
-    /// An error when faer chose a simplicial factor, the factor is too large for 32-bit row
-    /// indices (far beyond any memory limit), or the system refuses the layout's memory.
+    /// The layout of faer's factor. faer may choose a simplicial factor even when asked for a
+    /// supernodal one (it does for a diagonal matrix, where the flop count is 0); then each
+    /// column is a supernode of width one (its diagonal first, as faer stores it). An error
+    /// when the factor is too large for 32-bit row indices (far beyond any memory limit), or
+    /// the system refuses the layout's memory.
     pub fn new(symbolic: &SymbolicCholesky<usize>, values: &[f64]) -> Result<Self> {
-        let SymbolicCholeskyRaw::Supernodal(sn) = symbolic.raw() else {
-            return Err(WfError::Numerical("expected a supernodal factor".into()));
-        };
-        let (n, ns) = (sn.nrows(), sn.n_supernodes());
-        if n > u32::MAX as usize || sn.row_idx().len() > u32::MAX as usize {
-            return Err(WfError::Numerical(format!("a factor of {n} columns is too large for 32-bit rows")));
-        }
         let what = "the per-frame solve's factor layout";
-        let (begin, row_ptr, val) = (sn.supernode_begin(), sn.col_ptr_for_row_idx(), sn.col_ptr_for_val());
-        let end = |s: usize| if s + 1 < ns { begin[s + 1] } else { n };
-        // faer's pattern of s is row_idx[row_ptr[s]..][..rows] (row_ptr[s + 1] may leave a gap).
-        let rows_of = |s: usize| (val[s + 1] - val[s]) / (end(s) - begin[s]) - (end(s) - begin[s]);
-        let mut pattern = Vec::new();
-        try_reserve(&mut pattern, sn.row_idx().len(), what)?;
-        let mut nodes = Vec::new();
-        try_reserve(&mut nodes, ns, what)?;
-        for s in 0..ns {
-            let pat = pattern.len() as u32;
-            pattern.extend(sn.row_idx()[row_ptr[s]..][..rows_of(s)].iter().map(|&i| i as u32));
-            nodes.push(Node {
-                val: val[s],
-                col: begin[s] as u32,
-                width: (end(s) - begin[s]) as u32,
-                pat,
-                rows: rows_of(s) as u32,
-            });
+        let too_large = |n: usize| WfError::Numerical(format!("a factor of {n} columns is too large for 32-bit rows"));
+        let (n, mut nodes, mut pattern) = (symbolic.nrows(), Vec::new(), Vec::new());
+        match symbolic.raw() {
+            SymbolicCholeskyRaw::Supernodal(sn) => {
+                let ns = sn.n_supernodes();
+                if n > u32::MAX as usize || sn.row_idx().len() > u32::MAX as usize {
+                    return Err(too_large(n));
+                }
+                let (begin, row_ptr, val) = (sn.supernode_begin(), sn.col_ptr_for_row_idx(), sn.col_ptr_for_val());
+                let end = |s: usize| if s + 1 < ns { begin[s + 1] } else { n };
+                // faer's pattern of s is row_idx[row_ptr[s]..][..rows] (row_ptr[s + 1] may leave a gap).
+                let rows_of = |s: usize| (val[s + 1] - val[s]) / (end(s) - begin[s]) - (end(s) - begin[s]);
+                try_reserve(&mut pattern, sn.row_idx().len(), what)?;
+                try_reserve(&mut nodes, ns, what)?;
+                for s in 0..ns {
+                    let pat = pattern.len() as u32;
+                    pattern.extend(sn.row_idx()[row_ptr[s]..][..rows_of(s)].iter().map(|&i| i as u32));
+                    let (col, width, rows) = (begin[s] as u32, (end(s) - begin[s]) as u32, rows_of(s) as u32);
+                    nodes.push(Node { val: val[s], col, width, pat, rows });
+                }
+            }
+            SymbolicCholeskyRaw::Simplicial(sm) => {
+                let (col_ptr, row_idx) = (sm.col_ptr(), sm.row_idx());
+                if n > u32::MAX as usize || row_idx.len() > u32::MAX as usize {
+                    return Err(too_large(n));
+                }
+                try_reserve(&mut pattern, row_idx.len(), what)?;
+                try_reserve(&mut nodes, n, what)?;
+                for j in 0..n {
+                    let column = &row_idx[col_ptr[j]..col_ptr[j + 1]];
+                    if column.first() != Some(&j) {
+                        return Err(WfError::Numerical(format!(
+                            "simplicial column {j} does not start at its diagonal"
+                        )));
+                    }
+                    let pat = pattern.len() as u32;
+                    pattern.extend(column[1..].iter().map(|&i| i as u32));
+                    nodes.push(Node { val: col_ptr[j], col: j as u32, width: 1, pat, rows: column.len() as u32 - 1 });
+                }
+            }
         }
         let mut inv_diag = try_filled(n, 0.0, what)?;
         for node in &nodes {
@@ -549,6 +567,13 @@ mod tests {
     /// a separator clique of 3: fundamental supernodes of each width, and an elimination
     /// tree that splits in two. Dense, row-major, with its faer factorization.
     fn cliques(sizes: &[usize]) -> (usize, Vec<f64>, SymbolicCholesky<usize>, Vec<f64>) {
+        cliques_with(sizes, SupernodalThreshold::FORCE_SUPERNODAL)
+    }
+
+    fn cliques_with(
+        sizes: &[usize],
+        threshold: SupernodalThreshold,
+    ) -> (usize, Vec<f64>, SymbolicCholesky<usize>, Vec<f64>) {
         let sep = 3;
         let n = sizes.iter().sum::<usize>() + sep;
         let mut dense = vec![0.0; n * n];
@@ -583,7 +608,7 @@ mod tests {
             Side::Lower,
             SymmetricOrdering::Amd,
             CholeskySymbolicParams {
-                supernodal_flop_ratio_threshold: SupernodalThreshold::FORCE_SUPERNODAL,
+                supernodal_flop_ratio_threshold: threshold,
                 supernodal_params: SymbolicSupernodalParams { relax: None },
                 ..Default::default()
             },
@@ -627,13 +652,34 @@ mod tests {
 
     #[test]
     fn every_kernel_and_the_split_solve_match_a_dense_solve() {
-        let sizes = [1, 2, 3, 4, 5, 6, 8, 1, 2, 3, 4, 7];
-        let (n, dense, symbolic, values) = cliques(&sizes);
+        let (n, dense, symbolic, values) = cliques(&[1, 2, 3, 4, 5, 6, 8, 1, 2, 3, 4, 7]);
         let factor = SupernodalFactor::new(&symbolic, &values).expect("supernodal");
         let widths: Vec<u32> = factor.nodes.iter().map(|nd| nd.width).collect();
         for w in 1..=5 {
             assert!(widths.iter().any(|&x| x == w || (w == 5 && x > 4)), "no supernode of width {w}: {widths:?}");
         }
+        check_solves(n, &dense, &symbolic, &values, &factor);
+    }
+
+    #[test]
+    fn a_simplicial_factor_is_laid_out_as_width_one_supernodes() {
+        // What faer returns for a diagonal matrix whatever it is asked; forced here on a
+        // matrix with fill, so that the width-one layout meets real rows below the diagonal.
+        let (n, dense, symbolic, values) = cliques_with(&[1, 2, 3, 4, 5], SupernodalThreshold::FORCE_SIMPLICIAL);
+        assert!(matches!(symbolic.raw(), SymbolicCholeskyRaw::Simplicial(_)));
+        let factor = SupernodalFactor::new(&symbolic, &values).expect("width-one layout");
+        assert!(factor.nodes.iter().all(|nd| nd.width == 1));
+        check_solves(n, &dense, &symbolic, &values, &factor);
+    }
+
+    /// The one-thread, split and block solves of `factor` against a dense solve.
+    fn check_solves(
+        n: usize,
+        dense: &[f64],
+        symbolic: &SymbolicCholesky<usize>,
+        values: &[f64],
+        factor: &SupernodalFactor,
+    ) {
         // In factor order: M_perm[i][j] = M[fwd[i]][fwd[j]].
         let fwd = symbolic.perm().map(|p| p.arrays().0.to_vec()).unwrap_or_else(|| (0..n).collect());
         let permuted: Vec<f64> = (0..n * n).map(|k| dense[fwd[k / n] * n + fwd[k % n]]).collect();
@@ -648,7 +694,7 @@ mod tests {
             assert!(factor.split_work().is_some(), "the cliques' tree should split in two");
             for parallel in [false, true] {
                 let (mut x, mut spare, mut rows) = (vec![0.0; n], vec![0.0; n], [Vec::new(), Vec::new()]);
-                factor.solve(&values, |r, dst| dst.copy_from_slice(&b[r]), &mut x, &mut spare, &mut rows, parallel);
+                factor.solve(values, |r, dst| dst.copy_from_slice(&b[r]), &mut x, &mut spare, &mut rows, parallel);
                 close(&x, if parallel { "split solve" } else { "one thread" });
             }
         });
@@ -659,7 +705,7 @@ mod tests {
             factor.solve_block::<K>(values, &mut x, &mut Vec::new());
             (0..K).map(|q| (0..n).map(|i| x[i * K + q] / (q + 1) as f64).collect()).collect()
         }
-        for x in block::<4>(&factor, &values, &b).iter().chain(&block::<8>(&factor, &values, &b)) {
+        for x in block::<4>(factor, values, &b).iter().chain(&block::<8>(factor, values, &b)) {
             close(x, "block");
         }
     }

@@ -7,19 +7,18 @@ import signal
 import subprocess
 import sys
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
-
 from wfrecon import cli
 
 SWEEP = ["sweep", "--method", "lsq,fourier", "--n", "4:9", "--m", "6", "--trials", "2", "--no-progress"]
 
 
 def wfrecon(*args, cwd=None, timeout=300):
-    return subprocess.run([sys.executable, "-m", "wfrecon.cli", *map(str, args)], capture_output=True, text=True,
-                          cwd=cwd, timeout=timeout)
+    return subprocess.run(
+        [sys.executable, "-m", "wfrecon.cli", *map(str, args)], capture_output=True, text=True, cwd=cwd, timeout=timeout
+    )
 
 
 def one_line_exit_2(done, *needles):
@@ -54,20 +53,50 @@ def test_reconstruct_writes_where_it_says(slope_files):
     np.testing.assert_allclose(np.load(tmp / "phase.npy"), 0.5 * (p - p.mean()), atol=1e-10)
 
 
-@pytest.mark.parametrize("make,args,needles", [
-    (None, ["--pitch", "0"], ["--pitch", "expected a pitch > 0", "'0'"]),
-    (None, ["--pitch", "nan"], ["expected a pitch > 0"]),
-    (lambda t: np.savez(t / "x.npz", sx=np.zeros((6, 5)), sy=np.zeros((5, 6)), pitch=0.0), [], ["pitch: expected one finite number > 0"]),
-    (lambda t: np.savez(t / "x.npz", sx=np.zeros((6, 5)), sy=np.zeros((5, 6)), pitch=[1.0, 2.0]), [], ["pitch: expected one finite number > 0"]),
-    (lambda t: np.savez(t / "x.npz", sx=np.full((6, 5), "a"), sy=np.zeros((5, 6))), [], ["sx: expected real numbers", "<U1"]),
-    (lambda t: np.savez(t / "x.npz", sx=np.zeros((6, 5)), sy=np.zeros((4, 6))), [], ["sy (hudgin, N=6): expected shape (5, 6)"]),
-    (lambda t: np.savez(t / "x.npz", sx=np.zeros(5), sy=np.zeros(5)), [], ["sx: expected a 2-D or 3-D array, got shape (5,)"]),
-    (lambda t: np.savez(t / "x.npz", sx=np.zeros((6, 5)), sy=np.zeros((5, 6)), mask=np.ones((5, 5), bool)), [], ["mask: expected shape (6, 6)"]),
-    (lambda t: np.savez(t / "x.npz", a=np.zeros(3)), [], ["expected arrays 'sx' and 'sy', found a"]),
-    (lambda t: (t / "x.npz").write_bytes(os.urandom(300)), [], ["not a valid slope file"]),
-    (lambda t: np.save(open(t / "x.npz", "wb"), np.array([object()], dtype=object), allow_pickle=True), [],
-     ["not a valid slope file", "Python objects"]),
-])
+@pytest.mark.parametrize(
+    "make,args,needles",
+    [
+        (None, ["--pitch", "0"], ["--pitch", "expected a pitch > 0", "'0'"]),
+        (None, ["--pitch", "nan"], ["expected a pitch > 0"]),
+        (
+            lambda t: np.savez(t / "x.npz", sx=np.zeros((6, 5)), sy=np.zeros((5, 6)), pitch=0.0),
+            [],
+            ["pitch: expected one finite number > 0"],
+        ),
+        (
+            lambda t: np.savez(t / "x.npz", sx=np.zeros((6, 5)), sy=np.zeros((5, 6)), pitch=[1.0, 2.0]),
+            [],
+            ["pitch: expected one finite number > 0"],
+        ),
+        (
+            lambda t: np.savez(t / "x.npz", sx=np.full((6, 5), "a"), sy=np.zeros((5, 6))),
+            [],
+            ["sx: expected real numbers", "<U1"],
+        ),
+        (
+            lambda t: np.savez(t / "x.npz", sx=np.zeros((6, 5)), sy=np.zeros((4, 6))),
+            [],
+            ["sy (hudgin, N=6): expected shape (5, 6)"],
+        ),
+        (
+            lambda t: np.savez(t / "x.npz", sx=np.zeros(5), sy=np.zeros(5)),
+            [],
+            ["sx: expected a 2-D or 3-D array, got shape (5,)"],
+        ),
+        (
+            lambda t: np.savez(t / "x.npz", sx=np.zeros((6, 5)), sy=np.zeros((5, 6)), mask=np.ones((5, 5), bool)),
+            [],
+            ["mask: expected shape (6, 6)"],
+        ),
+        (lambda t: np.savez(t / "x.npz", a=np.zeros(3)), [], ["expected arrays 'sx' and 'sy', found a"]),
+        (lambda t: (t / "x.npz").write_bytes(os.urandom(300)), [], ["not a valid slope file"]),
+        (
+            lambda t: np.save(open(t / "x.npz", "wb"), np.array([object()], dtype=object), allow_pickle=True),
+            [],
+            ["not a valid slope file", "Python objects"],
+        ),
+    ],
+)
 def test_reconstruct_bad_npz(tmp_path, make, args, needles):
     if make is None:
         np.savez(tmp_path / "x.npz", sx=np.zeros((6, 5)), sy=np.zeros((5, 6)))
@@ -78,12 +107,15 @@ def test_reconstruct_bad_npz(tmp_path, make, args, needles):
     assert "allow_pickle" not in line
 
 
-@pytest.mark.parametrize("content,args,needles", [
-    (lambda: np.zeros((2, 2, 480)), ["--n", "6"], ["expected a 1-D or 2-D array, got shape (2, 2, 480)"]),
-    (lambda: np.full(60, "x"), ["--n", "6"], ["expected real numbers"]),
-    (lambda: np.zeros(60), [], ["needs --n"]),
-    (lambda: np.zeros(59), ["--n", "6"], ["expected 60 stacked slopes", "got 59"]),
-])
+@pytest.mark.parametrize(
+    "content,args,needles",
+    [
+        (lambda: np.zeros((2, 2, 480)), ["--n", "6"], ["expected a 1-D or 2-D array, got shape (2, 2, 480)"]),
+        (lambda: np.full(60, "x"), ["--n", "6"], ["expected real numbers"]),
+        (lambda: np.zeros(60), [], ["needs --n"]),
+        (lambda: np.zeros(59), ["--n", "6"], ["expected 60 stacked slopes", "got 59"]),
+    ],
+)
 def test_reconstruct_bad_npy(tmp_path, content, args, needles):
     np.save(tmp_path / "x.npy", content())
     one_line_exit_2(wfrecon("reconstruct", tmp_path / "x.npy", "--geometry", "hudgin", *args, cwd=tmp_path), *needles)
@@ -91,13 +123,20 @@ def test_reconstruct_bad_npy(tmp_path, content, args, needles):
 
 def test_reconstruct_random_bytes_npy(tmp_path):
     (tmp_path / "x.npy").write_bytes(os.urandom(500))
-    line = one_line_exit_2(wfrecon("reconstruct", tmp_path / "x.npy", "--geometry", "hudgin", "--n", "6"), "not a valid slope file")
+    line = one_line_exit_2(
+        wfrecon("reconstruct", tmp_path / "x.npy", "--geometry", "hudgin", "--n", "6"), "not a valid slope file"
+    )
     assert "allow_pickle" not in line
 
 
-@pytest.mark.parametrize("out,needle", [("somedir", "expected a file name ending in .npy"),
-                                        ("missing/phase.npy", "in an existing folder"),
-                                        ("adir.npy", "in an existing folder")])
+@pytest.mark.parametrize(
+    "out,needle",
+    [
+        ("somedir", "expected a file name ending in .npy"),
+        ("missing/phase.npy", "in an existing folder"),
+        ("adir.npy", "in an existing folder"),
+    ],
+)
 def test_reconstruct_out_must_be_a_npy_file(slope_files, out, needle):
     tmp, _ = slope_files
     (tmp / "adir.npy").mkdir()
@@ -105,17 +144,26 @@ def test_reconstruct_out_must_be_a_npy_file(slope_files, out, needle):
     assert not (tmp / "somedir.npy").exists()
 
 
-@pytest.mark.parametrize("args,needles", [
-    (["sweep", "--n", "100000"], ["--n", "from 2 to 16384", "100000"]),
-    (["sweep", "--n", "16384", "--trials", "1"], ["131073 x 131073 samples", "128.00 GiB", "choose a smaller --n"]),
-    (["sweep", "--screen", "von-karman", "--aperture", "-1"], ["--aperture", "expected an aperture side in metres > 0"]),
-    (["sweep", "--L0", "0"], ["--L0"]),
-    (["sweep", "--noise", "-0.1"], ["--noise"]),
-    (["sweep", "--iterations", "5"], ["--iterations applies to the gerchberg boundary"]),
-    (["sweep", "--boundary", "gerchberg", "--iterations", "20000"], ["iterations: expected an integer from 0 to 10000"]),
-    (["bench", "--only", "foo"], ["unknown 'foo'"]),
-    (["reconstruct", "x.npz", "--geometry", "hudgin", "--n", "1"], ["expected an integer >= 2"]),
-])
+@pytest.mark.parametrize(
+    "args,needles",
+    [
+        (["sweep", "--n", "100000"], ["--n", "from 2 to 16384", "100000"]),
+        (["sweep", "--n", "16384", "--trials", "1"], ["131073 x 131073 samples", "128.00 GiB", "choose a smaller --n"]),
+        (
+            ["sweep", "--screen", "von-karman", "--aperture", "-1"],
+            ["--aperture", "expected an aperture side in metres > 0"],
+        ),
+        (["sweep", "--L0", "0"], ["--L0"]),
+        (["sweep", "--noise", "-0.1"], ["--noise"]),
+        (["sweep", "--iterations", "5"], ["--iterations applies to the gerchberg boundary"]),
+        (
+            ["sweep", "--boundary", "gerchberg", "--iterations", "20000"],
+            ["iterations: expected an integer from 0 to 10000"],
+        ),
+        (["bench", "--only", "foo"], ["unknown 'foo'"]),
+        (["reconstruct", "x.npz", "--geometry", "hudgin", "--n", "1"], ["expected an integer >= 2"]),
+    ],
+)
 def test_bad_arguments_exit_2_with_one_line(args, needles, tmp_path):
     extra = ["--out", tmp_path / "o"] if args[0] == "sweep" else []
     done = wfrecon(*args, *extra, cwd=tmp_path)
@@ -147,10 +195,31 @@ def test_resume_drops_junk_and_invalid_rows_and_ends_identical(tmp_path):
 
 def test_two_runs_cannot_share_an_output_folder(tmp_path):
     out = tmp_path / "o"
-    slow = ["sweep", "--method", "lsq,fourier", "--boundary", "gerchberg", "--n", "8:40", "--m", "12", "--trials", "40",
-            "--workers", "1", "--no-progress", "--out", out]
-    first = subprocess.Popen([sys.executable, "-m", "wfrecon.cli", *map(str, slow)], stdout=subprocess.PIPE,
-                             stderr=subprocess.PIPE, text=True, start_new_session=True)
+    slow = [
+        "sweep",
+        "--method",
+        "lsq,fourier",
+        "--boundary",
+        "gerchberg",
+        "--n",
+        "8:40",
+        "--m",
+        "12",
+        "--trials",
+        "40",
+        "--workers",
+        "1",
+        "--no-progress",
+        "--out",
+        out,
+    ]
+    first = subprocess.Popen(
+        [sys.executable, "-m", "wfrecon.cli", *map(str, slow)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        start_new_session=True,
+    )
     try:
         deadline = time.time() + 60
         while not (out / "results.csv").exists() and time.time() < deadline:
@@ -182,7 +251,11 @@ def test_a_failure_that_is_not_bad_input_exits_1_and_debug_shows_the_traceback(m
 
 def test_paper_results_are_byte_identical_across_workers_and_seed_matters(tmp_path):
     runs = {}
-    for name, extra in [("one", ["--workers", "1"]), ("two", ["--workers", "2"]), ("seed4", ["--workers", "2", "--seed", "4"])]:
+    for name, extra in [
+        ("one", ["--workers", "1"]),
+        ("two", ["--workers", "2"]),
+        ("seed4", ["--workers", "2", "--seed", "4"]),
+    ]:
         seed = [] if name == "seed4" else ["--seed", "3"]
         done = wfrecon("paper", "--trials", "3", *seed, *extra, "--out", tmp_path / name, "--no-progress")
         assert done.returncode == 0, done.stderr

@@ -2,7 +2,6 @@
 
 import numpy as np
 import pytest
-
 import wfrecon as wfr
 
 KINDS = ["fried", "hudgin", "southwell"]
@@ -73,7 +72,10 @@ def test_paper_printed_fried_filter_is_not_the_inverse(rng):
     K, L = k[None, :], k[:, None]  # paper: k along x (first index i), l along y
     e = lambda t: np.exp(1j * 2 * np.pi * t / n)
     num = (np.conj(e(K)) - 1) * (e(L) + 1) * np.fft.fft2(sx) + (np.conj(e(L)) - 1) * (e(K) + 1) * np.fft.fft2(sy)
-    den = 2 * (np.sin(np.pi * K / n) ** 2 * np.cos(np.pi * L / n) ** 2 + np.sin(np.pi * L / n) ** 2 * np.cos(np.pi * K / n) ** 2)
+    den = 2 * (
+        np.sin(np.pi * K / n) ** 2 * np.cos(np.pi * L / n) ** 2
+        + np.sin(np.pi * L / n) ** 2 * np.cos(np.pi * K / n) ** 2
+    )
     with np.errstate(divide="ignore", invalid="ignore"):
         spec = np.where(den > 1e-12, num / den, 0)
     printed = np.fft.ifft2(spec).real
@@ -132,7 +134,11 @@ def test_southwell_extension_exact_when_eq3_holds():
 def test_mirror_equals_least_squares(kind, n, rng):
     g = wfr.Geometry(kind, n, pitch=1.7)
     (xr, xc), (yr, yc) = g.slope_shapes
-    sx, sy = rng.normal(size=(2, 3, xr, xc)) if xr == yr and xc == yc else (rng.normal(size=(3, xr, xc)), rng.normal(size=(3, yr, yc)))
+    sx, sy = (
+        rng.normal(size=(2, 3, xr, xc))
+        if xr == yr and xc == yc
+        else (rng.normal(size=(3, xr, xc)), rng.normal(size=(3, yr, yc)))
+    )
     lsq = wfr.LeastSquares(g).reconstruct(sx, sy)
     mirror = wfr.Fourier(g, boundary="mirror").reconstruct(sx, sy)
     assert np.abs(mirror - lsq).max() < 1e-9 * np.abs(lsq).max()
@@ -186,7 +192,9 @@ def test_extension_beats_periodic(kind):
     for _ in range(20):
         p, gx, gy = smooth_phase(n, rng)
         sx, sy = slopes_of(g, p, gx, gy)
-        scores.append((correlation(p, per.reconstruct(sx, sy), g.mask), correlation(p, ext.reconstruct(sx, sy), g.mask)))
+        scores.append(
+            (correlation(p, per.reconstruct(sx, sy), g.mask), correlation(p, ext.reconstruct(sx, sy), g.mask))
+        )
     scores = np.array(scores)
     assert scores[:, 1].mean() > scores[:, 0].mean() + 0.02, scores.mean(0)
     assert (scores[:, 1] > scores[:, 0]).mean() >= 0.8
@@ -196,7 +204,11 @@ def pupil_errors(kind, noise, trials=10, n=24, seed=11):
     """RMS error against the truth over a circular pupil: extension, gerchberg, least squares."""
     rng = np.random.default_rng(seed)
     g = wfr.Geometry(kind, n, mask=wfr.circular_mask(n))
-    recs = [wfr.Fourier(g, boundary="extension"), wfr.Fourier(g, boundary="gerchberg", iterations=30), wfr.LeastSquares(g)]
+    recs = [
+        wfr.Fourier(g, boundary="extension"),
+        wfr.Fourier(g, boundary="gerchberg", iterations=30),
+        wfr.LeastSquares(g),
+    ]
     errs = []
     for _ in range(trials):
         p, gx, gy = smooth_phase(n, rng)
@@ -272,19 +284,67 @@ def test_float32_and_views_match(rng):
 
 
 ERRORS = [
-    (lambda: wfr.Fourier(wfr.Geometry("hudgin", 8), boundary="cosine"), ValueError, r"unknown Fourier boundary 'cosine'.*extension"),
+    (
+        lambda: wfr.Fourier(wfr.Geometry("hudgin", 8), boundary="cosine"),
+        ValueError,
+        r"unknown Fourier boundary 'cosine'.*extension",
+    ),
     (lambda: wfr.Fourier(wfr.Geometry("hudgin", 8), boundary=3), TypeError, r"boundary: expected"),
-    (lambda: wfr.Fourier(wfr.Geometry("hudgin", 8, mask=wfr.circular_mask(8)), boundary="periodic"), ValueError, r"mask: expected no mask with boundary 'periodic'.*extension"),
-    (lambda: wfr.Fourier(wfr.Geometry("fried", 8, mask=wfr.circular_mask(8)), boundary="mirror"), ValueError, r"mask.*'mirror'"),
-    (lambda: wfr.Fourier(wfr.Geometry("fried", 8), boundary="gerchberg", iterations=-1), ValueError, r"iterations: expected an integer from 0 to 10000.*got -1"),
-    (lambda: wfr.Fourier(wfr.Geometry("fried", 8), boundary="gerchberg", iterations=2.5), TypeError, r"iterations.*float"),
+    (
+        lambda: wfr.Fourier(wfr.Geometry("hudgin", 8, mask=wfr.circular_mask(8)), boundary="periodic"),
+        ValueError,
+        r"mask: expected no mask with boundary 'periodic'.*extension",
+    ),
+    (
+        lambda: wfr.Fourier(wfr.Geometry("fried", 8, mask=wfr.circular_mask(8)), boundary="mirror"),
+        ValueError,
+        r"mask.*'mirror'",
+    ),
+    (
+        lambda: wfr.Fourier(wfr.Geometry("fried", 8), boundary="gerchberg", iterations=-1),
+        ValueError,
+        r"iterations: expected an integer from 0 to 10000.*got -1",
+    ),
+    (
+        lambda: wfr.Fourier(wfr.Geometry("fried", 8), boundary="gerchberg", iterations=2.5),
+        TypeError,
+        r"iterations.*float",
+    ),
     (lambda: wfr.Fourier("fried"), TypeError, r"geometry: expected a wfrecon.Geometry"),
-    (lambda: wfr.Fourier(wfr.Geometry("fried", 8)).reconstruct(np.zeros((8, 8)), np.zeros((7, 7))), ValueError, r"sx \(fried, N=8\): expected shape \(7, 7\)"),
-    (lambda: wfr.Fourier(wfr.Geometry("fried", 8)).reconstruct(np.full((7, 7), np.nan), np.zeros((7, 7))), ValueError, r"sx \(inside the mask\): expected finite values, got 49"),
-    (lambda: wfr.Fourier(wfr.Geometry("fried", 8), boundary="periodic").reconstruct(np.full((8, 8), np.inf), np.zeros((8, 8))), ValueError, r"sx \(periodic, 8x8\): expected finite"),
-    (lambda: wfr.Fourier(wfr.Geometry("hudgin", 8)).reconstruct(np.zeros((8, 7), complex), np.zeros((7, 8))), TypeError, r"sx: expected a real float array.*complex"),
-    (lambda: wfr.Fourier(wfr.Geometry("hudgin", 8)).reconstruct(np.zeros((2, 8, 7)), np.zeros((3, 7, 8))), ValueError, r"same number of frames"),
-    (lambda: wfr.Fourier(wfr.Geometry("hudgin", 8)).reconstruct(np.zeros((8, 7)), np.zeros((7, 8)), out=np.zeros((8, 8), int)), TypeError, r"out: expected a float64"),
+    (
+        lambda: wfr.Fourier(wfr.Geometry("fried", 8)).reconstruct(np.zeros((8, 8)), np.zeros((7, 7))),
+        ValueError,
+        r"sx \(fried, N=8\): expected shape \(7, 7\)",
+    ),
+    (
+        lambda: wfr.Fourier(wfr.Geometry("fried", 8)).reconstruct(np.full((7, 7), np.nan), np.zeros((7, 7))),
+        ValueError,
+        r"sx \(inside the mask\): expected finite values, got 49",
+    ),
+    (
+        lambda: wfr.Fourier(wfr.Geometry("fried", 8), boundary="periodic").reconstruct(
+            np.full((8, 8), np.inf), np.zeros((8, 8))
+        ),
+        ValueError,
+        r"sx \(periodic, 8x8\): expected finite",
+    ),
+    (
+        lambda: wfr.Fourier(wfr.Geometry("hudgin", 8)).reconstruct(np.zeros((8, 7), complex), np.zeros((7, 8))),
+        TypeError,
+        r"sx: expected a real float array.*complex",
+    ),
+    (
+        lambda: wfr.Fourier(wfr.Geometry("hudgin", 8)).reconstruct(np.zeros((2, 8, 7)), np.zeros((3, 7, 8))),
+        ValueError,
+        r"same number of frames",
+    ),
+    (
+        lambda: wfr.Fourier(wfr.Geometry("hudgin", 8)).reconstruct(
+            np.zeros((8, 7)), np.zeros((7, 8)), out=np.zeros((8, 8), int)
+        ),
+        TypeError,
+        r"out: expected a float64",
+    ),
 ]
 
 
@@ -294,12 +354,15 @@ def test_fourier_bad_input(call, exc, pattern):
         call()
 
 
-@pytest.mark.parametrize("make", [
-    lambda g: wfr.Fourier(g, boundary="extension"),
-    lambda g: wfr.Fourier(g, boundary="gerchberg", iterations=2),
-    lambda g: wfr.LeastSquares(g, method="sparse"),
-    lambda g: wfr.LeastSquares(g, method="dense"),
-])
+@pytest.mark.parametrize(
+    "make",
+    [
+        lambda g: wfr.Fourier(g, boundary="extension"),
+        lambda g: wfr.Fourier(g, boundary="gerchberg", iterations=2),
+        lambda g: wfr.LeastSquares(g, method="sparse"),
+        lambda g: wfr.LeastSquares(g, method="dense"),
+    ],
+)
 def test_threaded_stacks_equal_single_frames(make, rng):
     """Large stacks are split over threads, each with its own scratch: same numbers."""
     g = wfr.Geometry("fried", 33, mask=wfr.circular_mask(33))

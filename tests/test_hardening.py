@@ -2,7 +2,6 @@
 pitches, threads sharing one reconstructor, immutable objects, and the metrics' inputs.
 Every case gets an exception that names what was expected, never a crash or a hang."""
 
-import os
 import signal
 import subprocess
 import sys
@@ -12,15 +11,15 @@ from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 import pytest
-
 import wfrecon as wfr
 
 KINDS = wfr.GEOMETRIES
 
 
 def run_python(code: str, timeout: float = 120, **kwargs):
-    return subprocess.run([sys.executable, "-c", textwrap.dedent(code)], capture_output=True, text=True,
-                          timeout=timeout, **kwargs)
+    return subprocess.run(
+        [sys.executable, "-c", textwrap.dedent(code)], capture_output=True, text=True, timeout=timeout, **kwargs
+    )
 
 
 # The process's address space capped (RLIMIT_AS) a little above what it uses after the
@@ -35,18 +34,24 @@ resource.setrlimit(resource.RLIMIT_AS, (vm + (1 << 30), vm + (1 << 30)))
 
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="RLIMIT_AS and /proc are Linux's")
-@pytest.mark.parametrize("make", [
-    "wfr.Geometry('hudgin', 16384)",  # 3.25 GiB of valid-point lists
-    "wfr.LeastSquares(wfr.Geometry('hudgin', 100), method='dense', memory_limit=2**40)",  # R: 1.5 GB
-    "wfr.Fourier(wfr.Geometry('hudgin', 4096), memory_limit=2**40)",  # filters and buffers: 2 GB
-])
+@pytest.mark.parametrize(
+    "make",
+    [
+        "wfr.Geometry('hudgin', 16384)",  # 3.25 GiB of valid-point lists
+        "wfr.LeastSquares(wfr.Geometry('hudgin', 100), method='dense', memory_limit=2**40)",  # R: 1.5 GB
+        "wfr.Fourier(wfr.Geometry('hudgin', 4096), memory_limit=2**40)",  # filters and buffers: 2 GB
+    ],
+)
 def test_allocation_failure_is_a_memory_error_not_an_abort(make):
-    done = run_python(CAPPED + f"""
+    done = run_python(
+        CAPPED
+        + f"""
 try:
     {make}
 except MemoryError as e:
     print("MemoryError:", e)
-""")
+"""
+    )
     assert done.returncode == 0, (done.returncode, done.stderr[-2000:])
     assert "MemoryError:" in done.stdout and "refused" in done.stdout, done.stdout
 
@@ -61,8 +66,19 @@ def test_huge_reconstructors_are_refused_before_allocating():
         wfr.LeastSquares(wfr.Geometry("hudgin", 200), method="dense")
 
 
-@pytest.mark.parametrize("value,ok", [(1e9, True), (2**80, True), (np.int64(10**9), True), (4e9, True),
-                                       (1.5e9 + 0.5, False), (-1, False), (float("inf"), False), (True, False)])
+@pytest.mark.parametrize(
+    "value,ok",
+    [
+        (1e9, True),
+        (2**80, True),
+        (np.int64(10**9), True),
+        (4e9, True),
+        (1.5e9 + 0.5, False),
+        (-1, False),
+        (float("inf"), False),
+        (True, False),
+    ],
+)
 def test_memory_limit_is_any_whole_number_of_bytes(value, ok):
     g = wfr.Geometry("hudgin", 6)
     if ok:
@@ -84,7 +100,9 @@ def test_iterations_are_bounded_and_only_for_gerchberg():
     g = wfr.Geometry("fried", 8)
     with pytest.raises(ValueError, match=r"iterations: expected an integer from 0 to 10000.*got 1000000000000"):
         wfr.Fourier(g, boundary="gerchberg", iterations=10**12)
-    with pytest.raises(ValueError, match=r"iterations: expected an integer from 0 to 10000.*got 10000000000000000000000"):
+    with pytest.raises(
+        ValueError, match=r"iterations: expected an integer from 0 to 10000.*got 10000000000000000000000"
+    ):
         wfr.Fourier(g, boundary="gerchberg", iterations=10**22)
     for boundary in ["periodic", "extension", "mirror"]:
         with pytest.raises(ValueError, match=r"apply to boundary='gerchberg' only.*iterations=5"):
@@ -94,16 +112,19 @@ def test_iterations_are_bounded_and_only_for_gerchberg():
 
 
 @pytest.mark.skipif(sys.platform == "win32", reason="SIGINT to a child")
-@pytest.mark.parametrize("work", [
-    # ~20 s of Gerchberg iterations on one frame
-    "f = wfr.Fourier(wfr.Geometry('hudgin', 256), boundary='gerchberg', iterations=10000)\n"
-    "f.reconstruct(np.zeros((256, 255)), np.zeros((255, 256)))",
-    # a long stack through the sparse solve (both threads)
-    "r = wfr.LeastSquares(wfr.Geometry('hudgin', 128), method='sparse')\n"
-    "r.reconstruct(np.broadcast_to(np.ones((128, 127)), (50000, 128, 127)), np.broadcast_to(np.ones((127, 128)), (50000, 127, 128)))",
-    # noise propagation streamed over many solves
-    "wfr.LeastSquares(wfr.Geometry('fried', 192), method='sparse').noise_propagation()",
-])
+@pytest.mark.parametrize(
+    "work",
+    [
+        # ~20 s of Gerchberg iterations on one frame
+        "f = wfr.Fourier(wfr.Geometry('hudgin', 256), boundary='gerchberg', iterations=10000)\n"
+        "f.reconstruct(np.zeros((256, 255)), np.zeros((255, 256)))",
+        # a long stack through the sparse solve (both threads)
+        "r = wfr.LeastSquares(wfr.Geometry('hudgin', 128), method='sparse')\n"
+        "r.reconstruct(np.broadcast_to(np.ones((128, 127)), (50000, 128, 127)), np.broadcast_to(np.ones((127, 128)), (50000, 127, 128)))",
+        # noise propagation streamed over many solves
+        "wfr.LeastSquares(wfr.Geometry('fried', 192), method='sparse').noise_propagation()",
+    ],
+)
 def test_ctrl_c_stops_long_rust_work(work):
     code = "import sys, numpy as np, wfrecon as wfr\nprint('ready', flush=True)\n" + work + "\nprint('finished')\n"
     proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -146,19 +167,22 @@ def test_extreme_pitches_scale_the_phase(kind, pitch, rng):
     g = wfr.Geometry(kind, 7, pitch=pitch)
     (xr, xc), (yr, yc) = g.slope_shapes
     dx, dy = rng.normal(size=(xr, xc)), rng.normal(size=(yr, yc))
-    for ref, rec in zip(reconstructors(unit), reconstructors(g)):
+    for ref, rec in zip(reconstructors(unit), reconstructors(g), strict=True):
         want = ref.reconstruct(dx, dy)
         got = rec.reconstruct(dx / pitch, dy / pitch)
         np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-12, err_msg=repr(rec))
 
 
-@pytest.mark.parametrize("make", [
-    lambda g: wfr.LeastSquares(g, method="dense"),
-    lambda g: wfr.LeastSquares(g, method="sparse"),
-    lambda g: wfr.LeastSquares(g, method="dense", dtype="float32"),
-    lambda g: wfr.Fourier(g, boundary="extension"),
-    lambda g: wfr.Fourier(g, boundary="gerchberg", iterations=3),
-])
+@pytest.mark.parametrize(
+    "make",
+    [
+        lambda g: wfr.LeastSquares(g, method="dense"),
+        lambda g: wfr.LeastSquares(g, method="sparse"),
+        lambda g: wfr.LeastSquares(g, method="dense", dtype="float32"),
+        lambda g: wfr.Fourier(g, boundary="extension"),
+        lambda g: wfr.Fourier(g, boundary="gerchberg", iterations=3),
+    ],
+)
 def test_threads_sharing_one_reconstructor_get_their_own_answers(make, rng):
     g = wfr.Geometry("southwell", 70, mask=wfr.circular_mask(70))  # large enough to split a sparse solve
     rec = make(g)
@@ -167,7 +191,7 @@ def test_threads_sharing_one_reconstructor_get_their_own_answers(make, rng):
     with ThreadPoolExecutor(max_workers=4) as pool:
         for _ in range(3):
             threaded = list(pool.map(lambda f: rec.reconstruct(*f), frames))
-            for a, b in zip(serial, threaded):
+            for a, b in zip(serial, threaded, strict=True):
                 np.testing.assert_array_equal(a, b)
 
 
@@ -183,8 +207,19 @@ def test_objects_are_immutable():
     assert (sh.oversample, sh.lattice_size, sh.noise) == (4, 33, 0.1)
 
 
-@pytest.mark.parametrize("dtype,single", [("float32", True), (np.float32, True), (np.dtype("f4"), True), ("f4", True),
-                                          ("float64", False), (float, False), (np.float64, False), (None, False)])
+@pytest.mark.parametrize(
+    "dtype,single",
+    [
+        ("float32", True),
+        (np.float32, True),
+        (np.dtype("f4"), True),
+        ("f4", True),
+        ("float64", False),
+        (float, False),
+        (np.float64, False),
+        (None, False),
+    ],
+)
 def test_dtype_is_understood_as_numpy_does(dtype, single):
     lsq = wfr.LeastSquares(wfr.Geometry("hudgin", 6), method="dense", dtype=dtype)
     assert lsq.dtype == ("float32" if single else "float64")

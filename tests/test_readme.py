@@ -14,16 +14,27 @@ def test_quickstart_runs(capsys):
     assert float(first) < 1e-10  # the reconstruction error it prints
 
 
-def test_stub_names_match_the_extension():
-    """_core.pyi declares what _core has: every public class, method and property."""
-    import ast
+def test_declared_defaults_are_the_defaults_in_use():
+    """The signatures Python shows (and the stubs, checked by stubtest in CI) state the
+    defaults; constructing without the optional arguments must behave as stated."""
+    import inspect
 
-    import wfrecon._core as core
+    import wfrecon as wfr
 
-    stub = ast.parse((README.parent / "python" / "wfrecon" / "_core.pyi").read_text())
-    for node in stub.body:
-        if isinstance(node, ast.ClassDef) and node.name != "MemoryLimitError":
-            cls = getattr(core, node.name)
-            declared = {f.name for f in node.body if isinstance(f, ast.FunctionDef) and not f.name.startswith("__")}
-            actual = {n for n in dir(cls) if not n.startswith("_")}
-            assert declared == actual, (node.name, declared ^ actual)
+    def defaults(cls):
+        return {k: p.default for k, p in inspect.signature(cls).parameters.items() if p.default is not p.empty}
+
+    g = wfr.Geometry("fried", 8)
+    assert defaults(wfr.Geometry) == {"mask": None, "pitch": 1.0} and g.pitch == 1.0 and g.mask.all()
+    lsq, declared = wfr.LeastSquares(g), defaults(wfr.LeastSquares)
+    assert declared == {"method": "auto", "memory_limit": wfr.DEFAULT_MEMORY_LIMIT, "dtype": "float64"}
+    assert lsq.dtype == "float64" and lsq.method == "dense"  # "auto" resolved
+    f, declared = wfr.Fourier(g), defaults(wfr.Fourier)
+    assert declared == {
+        "boundary": "extension",
+        "iterations": None,
+        "filter": "least-squares",
+        "memory_limit": wfr.DEFAULT_MEMORY_LIMIT,
+    }
+    assert (f.boundary, f.iterations, f.filter) == ("extension", 0, "least-squares")
+    assert wfr.Fourier(g, boundary="gerchberg").iterations == wfr.reconstructors.DEFAULT_ITERATIONS

@@ -2,7 +2,6 @@
 
 import numpy as np
 import pytest
-
 import wfrecon as wfr
 from wfrecon import screens
 
@@ -21,11 +20,12 @@ def test_phase_randomness_reproducible_and_interpolating():
 def test_phase_randomness_coherence_shrinks_with_m():
     """The correlation length goes as aperture / M: measure where the mean autocorrelation
     along x drops below 1/2 and check it halves when M doubles (within 25 %)."""
+
     def half_width(m):
         st = np.array([screens.phase_randomness(m, 257, rng=i) for i in range(40)])
         st = st - st.mean(axis=(1, 2), keepdims=True)
         lags = np.arange(1, 128)
-        c = np.array([np.mean(st[:, :, l:] * st[:, :, :-l]) for l in lags]) / np.mean(st**2)
+        c = np.array([np.mean(st[:, :, lag:] * st[:, :, :-lag]) for lag in lags]) / np.mean(st**2)
         return lags[np.argmax(c < 0.5)]
 
     w8, w16 = half_width(8), half_width(16)
@@ -43,8 +43,9 @@ def test_von_karman_structure_function_matches_theory(L0):
     lags, d = screens.structure_function(st)
     ratio = d / screens.von_karman_structure_function(lags * dx, r0, L0)
     assert np.all(np.abs(ratio[1:] - 1) < 0.05), np.round(ratio, 3)
-    plain = np.array([screens.von_karman(n, pixel_scale=dx, r0=r0, L0=L0, rng=rng, subharmonics=False, pad=1)
-                      for _ in range(200)])
+    plain = np.array(
+        [screens.von_karman(n, pixel_scale=dx, r0=r0, L0=L0, rng=rng, subharmonics=False, pad=1) for _ in range(200)]
+    )
     _, d_plain = screens.structure_function(plain)
     assert d_plain[-1] / screens.von_karman_structure_function(32 * dx, r0, L0) < 0.9  # the known shortfall
 

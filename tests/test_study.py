@@ -9,7 +9,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
 from wfrecon import study
 from wfrecon.study import Sweep, Unit, read_results, run_study
 
@@ -41,7 +40,11 @@ def test_results_do_not_depend_on_order_or_workers(tmp_path):
     # A trial alone, outside any sweep, gives its row of the sweep.
     unit = Unit("phase-randomness", 9, 6, "", 2, (("lsq", "southwell", ""),), (0.0, 8, 1.0, float("inf"), 10, 7))
     (row,) = study.run_unit(unit)
-    match = [r for r in read_results(one) if (r["n"], r["m"], r["trial"], r["method"], r["geometry"]) == ("9", "6", "2", "lsq", "southwell")]
+    match = [
+        r
+        for r in read_results(one)
+        if (r["n"], r["m"], r["trial"], r["method"], r["geometry"]) == ("9", "6", "2", "lsq", "southwell")
+    ]
     assert float(match[0]["correlation"]) == row["correlation"]
 
 
@@ -69,7 +72,7 @@ def test_resume_repairs_a_torn_line_and_fills_gaps(tmp_path):
     path = run_study(SMALL, part, seed=3, workers=1, progress=False)
     lines = path.read_text().splitlines(keepends=True)
     # Keep the header, drop every third row, and leave half a line at the end.
-    kept = [lines[0]] + [l for i, l in enumerate(lines[1:]) if i % 3] + [lines[5][: len(lines[5]) // 2]]
+    kept = [lines[0]] + [line for i, line in enumerate(lines[1:]) if i % 3] + [lines[5][: len(lines[5]) // 2]]
     path.write_text("".join(kept))
     run_study(SMALL, part, seed=3, workers=2, progress=False, resume=True)
     assert same_bytes(path, ref)
@@ -80,13 +83,33 @@ def wfrecon_cmd(*args):
 
 
 def test_kill_and_resume_a_real_run(tmp_path):
-    args = ["sweep", "--method", "lsq,fourier", "--boundary", "periodic,extension,gerchberg", "--n", "8:30",
-            "--m", "8,12", "--trials", "6", "--seed", "5", "--workers", "2", "--no-progress"]
+    args = [
+        "sweep",
+        "--method",
+        "lsq,fourier",
+        "--boundary",
+        "periodic,extension,gerchberg",
+        "--n",
+        "8:30",
+        "--m",
+        "8,12",
+        "--trials",
+        "6",
+        "--seed",
+        "5",
+        "--workers",
+        "2",
+        "--no-progress",
+    ]
     ref = tmp_path / "ref"
     subprocess.run(wfrecon_cmd(*args, "--out", str(ref)), check=True, capture_output=True)
     out = tmp_path / "killed"
-    proc = subprocess.Popen(wfrecon_cmd(*args, "--out", str(out)), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-                            start_new_session=True)
+    proc = subprocess.Popen(
+        wfrecon_cmd(*args, "--out", str(out)),
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        start_new_session=True,
+    )
     csv_path = out / "results.csv"
     deadline = time.time() + 120
     while time.time() < deadline:
@@ -106,8 +129,12 @@ def test_kill_and_resume_a_real_run(tmp_path):
 def test_dask_local_cluster_matches_local_processes(tmp_path):
     distributed = pytest.importorskip("distributed")
     local = run_study(SMALL, tmp_path / "local", seed=4, workers=1, progress=False)
-    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
-                                  dashboard_address=None) as cluster, distributed.Client(cluster) as client:
+    with (
+        distributed.LocalCluster(
+            n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1", dashboard_address=None
+        ) as cluster,
+        distributed.Client(cluster) as client,
+    ):
         remote = run_study(SMALL, tmp_path / "dask", seed=4, executor=client.get_executor(), progress=False)
     assert same_bytes(local, remote)
 
@@ -128,8 +155,11 @@ def test_cli_paper_end_to_end_and_the_summary_states_only_what_the_data_say(tmp_
     import re
 
     out = tmp_path / "paper"
-    done = subprocess.run(wfrecon_cmd("paper", "--trials", "3", "--out", str(out), "--workers", "2", "--no-progress"),
-                          capture_output=True, text=True)
+    done = subprocess.run(
+        wfrecon_cmd("paper", "--trials", "3", "--out", str(out), "--workers", "2", "--no-progress"),
+        capture_output=True,
+        text=True,
+    )
     assert done.returncode == 0, done.stderr
     for name in ["results.csv", "meta.json", "summary.md", "fig3.png", "fig4.png", "fig5.png", "fig6.png"]:
         assert (out / name).stat().st_size > 0, name
@@ -142,8 +172,11 @@ def test_cli_paper_end_to_end_and_the_summary_states_only_what_the_data_say(tmp_
     fmt = lambda *k: f"{np.nanmean(data[k]):.3f} ± {np.nanstd(data[k]):.3f}"  # noqa: E731
     summary = (out / "summary.md").read_text()
     # Every cell of the first table: three N and the best N.
-    table = re.findall(r"^\| (lsq|fourier) \| (\w+) \| (\S+) \| [^|]+ \| ([^|]+) \| ([^|]+) \| ([^|]+) \| ([^|]+) \|$",
-                       summary, flags=re.M)
+    table = re.findall(
+        r"^\| (lsq|fourier) \| (\w+) \| (\S+) \| [^|]+ \| ([^|]+) \| ([^|]+) \| ([^|]+) \| ([^|]+) \|$",
+        summary,
+        flags=re.M,
+    )
     assert len(table) == 9
     for method, geometry, boundary, at12, at20, at30, best in table:
         b = "" if boundary == "–" else boundary
@@ -155,7 +188,9 @@ def test_cli_paper_end_to_end_and_the_summary_states_only_what_the_data_say(tmp_
     fig5 = re.findall(r"^\| (\w+) \| (periodic|extension) \| (.+) \|$", summary, flags=re.M)
     assert len(fig5) == 6
     for geometry, boundary, cells in fig5:
-        assert [c.strip() for c in cells.split("|")] == [fmt("fourier", geometry, boundary, 20, m) for m in (2, 10, 20, 30)]
+        assert [c.strip() for c in cells.split("|")] == [
+            fmt("fourier", geometry, boundary, 20, m) for m in (2, 10, 20, 30)
+        ]
     # The prose: each number it states, recomputed.
     lsq30 = {g: mean("lsq", g, "", 30, 12) for g in ("fried", "hudgin", "southwell")}
     assert f"scores at least {min(lsq30.values()):.3f}" in summary
@@ -165,25 +200,35 @@ def test_cli_paper_end_to_end_and_the_summary_states_only_what_the_data_say(tmp_
     assert f"scores {mean('fourier', 'hudgin', 'periodic', 20, 2):.3f} (Hudgin, Fig. 5" in summary
     gain = {n: mean("fourier", "hudgin", "extension", n, 12) - mean("lsq", "hudgin", "", n, 12) for n in range(2, 31)}
     n_most = max(gain, key=lambda n: abs(gain[n]))
-    assert f"scores above least squares at {sum(v > 0 for v in gain.values())} of 29 N, by {gain[n_most]:+.3f} at N = {n_most}" in summary
+    assert (
+        f"scores above least squares at {sum(v > 0 for v in gain.values())} of 29 N, by {gain[n_most]:+.3f} at N = {n_most}"
+        in summary
+    )
     periodic = {n: mean("fourier", "hudgin", "periodic", n, 12) for n in range(2, 31)}
     assert f"curve peaks at N = {max(periodic, key=periodic.get)} (M = 12)" in summary
     assert "~85 %" in summary  # the paper's quoted numbers are kept, marked as quoted
 
 
-@pytest.mark.parametrize("args,message", [
-    (["sweep", "--n", "30:2"], "empty"),
-    (["sweep", "--geometry", "zernike"], "unknown 'zernike'"),
-    (["sweep", "--trials", "0"], "expected an integer >= 1"),
-    (["sweep", "--method", "svd"], "unknown 'svd'"),
-    (["reconstruct", "missing.npz", "--geometry", "fried"], "no such file"),
-    (["reconstruct", "x.npz", "--geometry", "shack"], "invalid choice"),
-    (["paper", "--dask", "tcp://127.0.0.1:1"], "cannot reach the dask scheduler"),
-    (["frobnicate"], "invalid choice"),
-])
+@pytest.mark.parametrize(
+    "args,message",
+    [
+        (["sweep", "--n", "30:2"], "empty"),
+        (["sweep", "--geometry", "zernike"], "unknown 'zernike'"),
+        (["sweep", "--trials", "0"], "expected an integer >= 1"),
+        (["sweep", "--method", "svd"], "unknown 'svd'"),
+        (["reconstruct", "missing.npz", "--geometry", "fried"], "no such file"),
+        (["reconstruct", "x.npz", "--geometry", "shack"], "invalid choice"),
+        (["paper", "--dask", "tcp://127.0.0.1:1"], "cannot reach the dask scheduler"),
+        (["frobnicate"], "invalid choice"),
+    ],
+)
 def test_cli_bad_arguments_one_line_exit_2(args, message, tmp_path):
-    done = subprocess.run(wfrecon_cmd(*args, *(["--out", str(tmp_path / "o")] if args[0] in ("sweep", "paper") else [])),
-                          capture_output=True, text=True, cwd=tmp_path)
+    done = subprocess.run(
+        wfrecon_cmd(*args, *(["--out", str(tmp_path / "o")] if args[0] in ("sweep", "paper") else [])),
+        capture_output=True,
+        text=True,
+        cwd=tmp_path,
+    )
     assert done.returncode == 2
     assert message in done.stderr
     assert "Traceback" not in done.stderr and len(done.stderr.strip().splitlines()) == 1, done.stderr
@@ -201,10 +246,17 @@ def test_cli_reconstruct_npz_and_npy(tmp_path):
     np.save(tmp_path / "s.npy", s)
     for src, extra in [("s.npz", []), ("s.npy", ["--n", "6"])]:
         out = tmp_path / f"{src}.phase.npy"
-        done = subprocess.run(wfrecon_cmd("reconstruct", str(tmp_path / src), "--geometry", "hudgin", "--out", str(out), *extra),
-                              capture_output=True, text=True)
+        done = subprocess.run(
+            wfrecon_cmd("reconstruct", str(tmp_path / src), "--geometry", "hudgin", "--out", str(out), *extra),
+            capture_output=True,
+            text=True,
+        )
         assert done.returncode == 0, done.stderr
         np.testing.assert_allclose(np.load(out), p - p.mean(), atol=1e-10)
-    done = subprocess.run(wfrecon_cmd("reconstruct", str(tmp_path / "s.npy"), "--geometry", "hudgin", "--n", "7"),
-                          capture_output=True, text=True, cwd=tmp_path)
+    done = subprocess.run(
+        wfrecon_cmd("reconstruct", str(tmp_path / "s.npy"), "--geometry", "hudgin", "--n", "7"),
+        capture_output=True,
+        text=True,
+        cwd=tmp_path,
+    )
     assert done.returncode == 2 and "expected 84 stacked slopes" in done.stderr

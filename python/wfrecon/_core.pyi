@@ -1,10 +1,27 @@
 """Type stubs for the Rust extension module wfrecon._core (checked by mypy.stubtest)."""
 
-from typing import Final, Literal
+from typing import Final, Literal, final
 
 import numpy as np
 import numpy.typing as npt
 import scipy.sparse
+from typing_extensions import Self
+
+__all__ = [
+    "BOUNDARIES",
+    "DEFAULT_ITERATIONS",
+    "DEFAULT_MEMORY_LIMIT",
+    "FILTERS",
+    "Fourier",
+    "GEOMETRIES",
+    "Geometry",
+    "LeastSquares",
+    "MAX_ITERATIONS",
+    "MAX_N",
+    "METHODS",
+    "MemoryLimitError",
+    "__version__",
+]
 
 __version__: Final[str]
 DEFAULT_MEMORY_LIMIT: Final[int]
@@ -19,14 +36,16 @@ FILTERS: Final[tuple[str, ...]]
 class MemoryLimitError(ValueError): ...
 
 _Kind = Literal["fried", "hudgin", "southwell"]
-_Method = Literal["dense", "sparse", "auto"]
 _Boundary = Literal["periodic", "extension", "mirror", "gerchberg"]
 _Filter = Literal["least-squares", "modified-hudgin"]
+# Names are taken in any case (and "shack-hartmann" for "southwell"): arguments are str,
+# properties give the canonical names (GEOMETRIES, METHODS, BOUNDARIES, FILTERS).
 _Array = npt.ArrayLike
 _Phase = npt.NDArray[np.float64]
 
+@final
 class Geometry:
-    def __init__(self, kind: _Kind, n: int, mask: _Array | None = None, pitch: float = 1.0) -> None: ...
+    def __new__(cls, kind: str, n: int, mask: _Array | None = None, pitch: float = 1.0) -> Self: ...
     @property
     def kind(self) -> _Kind: ...
     @property
@@ -49,14 +68,15 @@ class Geometry:
     def operators(self) -> tuple[scipy.sparse.csr_array, scipy.sparse.csr_array]: ...
     def null_space(self) -> npt.NDArray[np.float64]: ...
 
+@final
 class LeastSquares:
-    def __init__(
-        self,
+    def __new__(
+        cls,
         geometry: Geometry,
-        method: _Method = "auto",
+        method: str = "auto",
         memory_limit: int | float = 2147483648,
         dtype: object = "float64",
-    ) -> None: ...
+    ) -> Self: ...
     @property
     def geometry(self) -> Geometry: ...
     @property
@@ -69,15 +89,16 @@ class LeastSquares:
     def matrix(self) -> npt.NDArray[np.float64]: ...
     def noise_propagation(self) -> float: ...
 
+@final
 class Fourier:
-    def __init__(
-        self,
+    def __new__(
+        cls,
         geometry: Geometry,
-        boundary: _Boundary = "extension",
+        boundary: str = "extension",
         iterations: int | None = None,
-        filter: _Filter = "least-squares",
+        filter: str = "least-squares",
         memory_limit: int | float = 2147483648,
-    ) -> None: ...
+    ) -> Self: ...
     @property
     def geometry(self) -> Geometry: ...
     @property

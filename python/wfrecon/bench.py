@@ -207,24 +207,39 @@ def bench_screens(quick: bool) -> None:
         for pad in (1, 2):
             err = accuracy(lambda i: screens.von_karman(64, pixel_scale=0.02, r0=0.1, L0=10.0, rng=i, pad=pad), count)
             ours = median_time(lambda: screens.von_karman(n, pixel_scale=0.01, r0=0.1, L0=20.0, rng=1, pad=pad), 5)
-            row(f"von Kármán screen, pad {pad} (worst D error {err:.1%}; aotools {theirs_err:.1%})", f"{n}²",
-                ours, theirs, "aotools ft_sh_phase_screen")
+            row(
+                f"von Kármán screen, pad {pad} (worst D error {err:.1%}; aotools {theirs_err:.1%})",
+                f"{n}²",
+                ours,
+                theirs,
+                "aotools ft_sh_phase_screen",
+            )
 
 
-SECTIONS = {"lsq": bench_lsq, "dense": bench_dense_vs_scipy, "sparse": bench_sparse, "fourier": bench_fourier,
-            "screens": bench_screens}
+SECTIONS = {
+    "lsq": bench_lsq,
+    "dense": bench_dense_vs_scipy,
+    "sparse": bench_sparse,
+    "fourier": bench_fourier,
+    "screens": bench_screens,
+}
 
 
 def main(argv=None) -> None:
-    ap = argparse.ArgumentParser(prog="wfrecon bench", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(
+        prog="wfrecon bench", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     ap.add_argument("--quick", action="store_true", help="small sizes only (a smoke run)")
     ap.add_argument("--only", default=",".join(SECTIONS), help=f"comma-separated sections: {','.join(SECTIONS)}")
     args = ap.parse_args(argv)
     names = [s for s in args.only.split(",") if s]
     unknown = [s for s in names if s not in SECTIONS]
     if unknown or not names:
-        ap.error(f"--only: unknown section {unknown[0]!r}: expected some of {', '.join(SECTIONS)}" if unknown
-                 else f"--only: expected some of {', '.join(SECTIONS)}")
+        ap.error(
+            f"--only: unknown section {unknown[0]!r}: expected some of {', '.join(SECTIONS)}"
+            if unknown
+            else f"--only: expected some of {', '.join(SECTIONS)}"
+        )
     blas = "BLAS threads: not limited (threadpoolctl missing)"
     try:
         from threadpoolctl import threadpool_limits
@@ -233,8 +248,10 @@ def main(argv=None) -> None:
         blas = "BLAS threads: 1"
     except ImportError:
         pass
-    print(f"wfrecon {wfr.__version__}, numpy {np.__version__}, {platform.processor() or platform.machine()}, "
-          f"{os.cpu_count()} cores, {blas}\n")
+    print(
+        f"wfrecon {wfr.__version__}, numpy {np.__version__}, {platform.processor() or platform.machine()}, "
+        f"{os.cpu_count()} cores, {blas}\n"
+    )
     print("| what | size | wfrecon | baseline | ratio |")
     print("|---|---|---|---|---|")
     for name in names:

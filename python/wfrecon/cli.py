@@ -118,10 +118,14 @@ nonnegative_int = int_at_least(0)
 
 def _add_run_options(p, default_out):
     p.add_argument("--trials", type=positive_int, default=100, help="Monte Carlo trials per point (default 100)")
-    p.add_argument("--seed", type=nonnegative_int, default=0, help="master seed; every trial derives from it (default 0)")
+    p.add_argument(
+        "--seed", type=nonnegative_int, default=0, help="master seed; every trial derives from it (default 0)"
+    )
     p.add_argument("--out", type=Path, default=Path(default_out), help=f"output folder (default {default_out})")
     p.add_argument("--workers", type=positive_int, default=None, help="local worker processes (default: all cores)")
-    p.add_argument("--dask", metavar="ADDRESS", default=None, help="run on a dask.distributed scheduler, e.g. tcp://host:8786")
+    p.add_argument(
+        "--dask", metavar="ADDRESS", default=None, help="run on a dask.distributed scheduler, e.g. tcp://host:8786"
+    )
     p.add_argument("--resume", action="store_true", help="complete an interrupted run in --out")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
@@ -153,22 +157,52 @@ def build_parser() -> argparse.ArgumentParser:
         description="Sweep methods x geometries x boundaries x N x (M or r0) x trials; one CSV row per trial.",
     )
     p.add_argument("--method", type=name_list(study.METHODS), default=study.METHODS, help="lsq,fourier")
-    p.add_argument("--geometry", type=name_list(study.GEOMETRIES), default=study.GEOMETRIES, help=",".join(study.GEOMETRIES))
-    p.add_argument("--boundary", type=name_list(study.BOUNDARIES), default=("extension",),
-                   help=f"Fourier boundaries: {','.join(study.BOUNDARIES)} (default extension)")
-    p.add_argument("--n", type=n_range, default=tuple(range(2, 31)),
-                   help=f"phase points per side: 2:30[:step] or 8,16 (2 to {_core.MAX_N}; default 2:30)")
-    p.add_argument("--m", type=int_range, default=(12,), help="phase randomness M for phase-randomness screens (default 12)")
-    p.add_argument("--screen", choices=study.SCREENS, default="phase-randomness", help="screen model (default phase-randomness)")
+    p.add_argument(
+        "--geometry", type=name_list(study.GEOMETRIES), default=study.GEOMETRIES, help=",".join(study.GEOMETRIES)
+    )
+    p.add_argument(
+        "--boundary",
+        type=name_list(study.BOUNDARIES),
+        default=("extension",),
+        help=f"Fourier boundaries: {','.join(study.BOUNDARIES)} (default extension)",
+    )
+    p.add_argument(
+        "--n",
+        type=n_range,
+        default=tuple(range(2, 31)),
+        help=f"phase points per side: 2:30[:step] or 8,16 (2 to {_core.MAX_N}; default 2:30)",
+    )
+    p.add_argument(
+        "--m", type=int_range, default=(12,), help="phase randomness M for phase-randomness screens (default 12)"
+    )
+    p.add_argument(
+        "--screen", choices=study.SCREENS, default="phase-randomness", help="screen model (default phase-randomness)"
+    )
     p.add_argument("--r0", type=float_list, default=(0.1,), help="von Karman r0 in metres, e.g. 0.05,0.1 (default 0.1)")
-    p.add_argument("--L0", type=number(0, strict=True, allow_inf=True, what="an outer scale in metres"), default=math.inf,
-                   help="von Karman outer scale in metres (default inf: Kolmogorov)")
-    p.add_argument("--aperture", type=number(0, strict=True, what="an aperture side in metres"), default=1.0,
-                   help="aperture side in metres for von Karman screens (default 1)")
-    p.add_argument("--noise", type=number(0, strict=False, what="a slope-noise standard deviation"), default=0.0,
-                   help="white slope noise, standard deviation in rad per pitch unit (default 0)")
-    p.add_argument("--iterations", type=int_at_least(0), default=None,
-                   help=f"Gerchberg iterations, with --boundary gerchberg (default {_core.DEFAULT_ITERATIONS})")
+    p.add_argument(
+        "--L0",
+        type=number(0, strict=True, allow_inf=True, what="an outer scale in metres"),
+        default=math.inf,
+        help="von Karman outer scale in metres (default inf: Kolmogorov)",
+    )
+    p.add_argument(
+        "--aperture",
+        type=number(0, strict=True, what="an aperture side in metres"),
+        default=1.0,
+        help="aperture side in metres for von Karman screens (default 1)",
+    )
+    p.add_argument(
+        "--noise",
+        type=number(0, strict=False, what="a slope-noise standard deviation"),
+        default=0.0,
+        help="white slope noise, standard deviation in rad per pitch unit (default 0)",
+    )
+    p.add_argument(
+        "--iterations",
+        type=int_at_least(0),
+        default=None,
+        help=f"Gerchberg iterations, with --boundary gerchberg (default {_core.DEFAULT_ITERATIONS})",
+    )
     _add_run_options(p, "results/sweep")
 
     p = sub.add_parser(
@@ -183,16 +217,29 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--geometry", required=True, choices=study.GEOMETRIES)
     p.add_argument("--n", type=int_at_least(2), default=None, help="phase points per side (needed for .npy input)")
     p.add_argument("--method", choices=("lsq", "fourier"), default="lsq")
-    p.add_argument("--boundary", choices=study.BOUNDARIES, default="extension", help="Fourier boundary (default extension)")
-    p.add_argument("--pitch", type=number(0, strict=True, what="a pitch"), default=None,
-                   help="pitch h (default: the file's pitch, else 1)")
+    p.add_argument(
+        "--boundary", choices=study.BOUNDARIES, default="extension", help="Fourier boundary (default extension)"
+    )
+    p.add_argument(
+        "--pitch",
+        type=number(0, strict=True, what="a pitch"),
+        default=None,
+        help="pitch h (default: the file's pitch, else 1)",
+    )
     p.add_argument("--out", type=Path, default=Path("phase.npy"), help="output .npy file (default phase.npy)")
 
-    p = sub.add_parser("bench", help="time wfrecon against numpy/scipy side by side and print ratios",
-                       description="Side-by-side timings in one process with OPENBLAS_NUM_THREADS=1.")
+    p = sub.add_parser(
+        "bench",
+        help="time wfrecon against numpy/scipy side by side and print ratios",
+        description="Side-by-side timings in one process with OPENBLAS_NUM_THREADS=1.",
+    )
     p.add_argument("--quick", action="store_true", help="small sizes only")
-    p.add_argument("--only", type=name_list(tuple(bench.SECTIONS)), default=None,
-                   help=f"comma-separated sections ({','.join(bench.SECTIONS)})")
+    p.add_argument(
+        "--only",
+        type=name_list(tuple(bench.SECTIONS)),
+        default=None,
+        help=f"comma-separated sections ({','.join(bench.SECTIONS)})",
+    )
     return parser
 
 
@@ -222,15 +269,24 @@ def cmd_paper(args):
 
     client, executor = _executor(args)
     try:
-        result = run_paper(args.out, trials=args.trials, seed=args.seed, workers=args.workers, executor=executor,
-                           resume=args.resume, progress=not args.no_progress)
+        result = run_paper(
+            args.out,
+            trials=args.trials,
+            seed=args.seed,
+            workers=args.workers,
+            executor=executor,
+            resume=args.resume,
+            progress=not args.no_progress,
+        )
     except _study_errors() as e:
         raise UsageError(str(e)) from None
     finally:
         if client is not None:
             client.close()
-    print(f"wrote {result['csv']}, {', '.join(p.name for p in result['figures'])} and {result['summary'].name} "
-          f"in {args.out} ({result['seconds']:.1f} s)")
+    print(
+        f"wrote {result['csv']}, {', '.join(p.name for p in result['figures'])} and {result['summary'].name} "
+        f"in {args.out} ({result['seconds']:.1f} s)"
+    )
 
 
 def cmd_sweep(args):
@@ -239,16 +295,34 @@ def cmd_sweep(args):
     if args.iterations is not None and "gerchberg" not in args.boundary:
         raise UsageError("--iterations applies to the gerchberg boundary: add --boundary gerchberg or drop it")
     try:
-        sweep = Sweep(methods=args.method, geometries=args.geometry, boundaries=args.boundary, n=args.n, m=args.m,
-                      r0=args.r0, screen=args.screen, trials=args.trials, noise=args.noise, L0=args.L0,
-                      aperture=args.aperture,
-                      gerchberg_iterations=_core.DEFAULT_ITERATIONS if args.iterations is None else args.iterations)
+        sweep = Sweep(
+            methods=args.method,
+            geometries=args.geometry,
+            boundaries=args.boundary,
+            n=args.n,
+            m=args.m,
+            r0=args.r0,
+            screen=args.screen,
+            trials=args.trials,
+            noise=args.noise,
+            L0=args.L0,
+            aperture=args.aperture,
+            gerchberg_iterations=_core.DEFAULT_ITERATIONS if args.iterations is None else args.iterations,
+        )
     except ValueError as e:  # Sweep validates every parameter
         raise UsageError(str(e)) from None
     client, executor = _executor(args)
     try:
-        path = run_study(sweep, args.out, seed=args.seed, workers=args.workers, executor=executor, resume=args.resume,
-                         progress=not args.no_progress, label="sweep")
+        path = run_study(
+            sweep,
+            args.out,
+            seed=args.seed,
+            workers=args.workers,
+            executor=executor,
+            resume=args.resume,
+            progress=not args.no_progress,
+            label="sweep",
+        )
     except _study_errors() as e:
         raise UsageError(str(e)) from None
     finally:
@@ -289,7 +363,9 @@ def _read_slopes(args):
     if isinstance(data, np.lib.npyio.NpzFile):
         with data:
             if "sx" not in data or "sy" not in data:
-                raise UsageError(f"{args.slopes}: expected arrays 'sx' and 'sy', found {', '.join(data.files) or 'none'}")
+                raise UsageError(
+                    f"{args.slopes}: expected arrays 'sx' and 'sy', found {', '.join(data.files) or 'none'}"
+                )
             sx = _numeric(data["sx"], f"{args.slopes}: sx", (2, 3))
             sy = _numeric(data["sy"], f"{args.slopes}: sy", (2, 3))
             mask = data["mask"] if "mask" in data else None
@@ -314,8 +390,9 @@ def _read_slopes(args):
     except (ValueError, TypeError) as e:
         raise UsageError(str(e)) from None
     if vec.shape[-1] != g.n_slopes:
-        raise UsageError(f"{args.slopes}: expected {g.n_slopes} stacked slopes for {args.geometry} N={args.n}, "
-                         f"got {vec.shape[-1]}")
+        raise UsageError(
+            f"{args.slopes}: expected {g.n_slopes} stacked slopes for {args.geometry} N={args.n}, got {vec.shape[-1]}"
+        )
     sx, sy = g.split_slopes(vec)
     return g, sx, sy
 
@@ -364,7 +441,9 @@ def main(argv=None) -> int:
     except Exception as e:  # noqa: BLE001 - a real failure: say so, traceback on request
         if args.debug:
             raise
-        sys.stderr.write(f"wfrecon {args.command}: failed: {type(e).__name__}: {e} (rerun with --debug for the traceback)\n")
+        sys.stderr.write(
+            f"wfrecon {args.command}: failed: {type(e).__name__}: {e} (rerun with --debug for the traceback)\n"
+        )
         return 1
     return 0
 

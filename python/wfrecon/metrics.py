@@ -30,7 +30,7 @@ def _valid(truth, estimate, mask):
     if t.shape != e.shape:
         raise ValueError(f"estimate: expected the shape of truth {t.shape}, got {e.shape}")
     if t.ndim == 0:
-        raise ValueError(f"truth: expected points (1-D), a phase map (2-D) or a stack of them, got a scalar")
+        raise ValueError("truth: expected points (1-D), a phase map (2-D) or a stack of them, got a scalar")
     frame = t.shape[-2:] if t.ndim >= 2 else t.shape
     valid = ~(np.isnan(t) | np.isnan(e))
     if mask is not None:
@@ -49,7 +49,7 @@ def _per_frame(fn, truth, estimate, mask):
         return fn(t[valid], e[valid])
     lead = t.shape[:-2]
     t, e, valid = (a.reshape((-1,) + a.shape[-2:]) for a in (t, e, valid))
-    return np.array([fn(tf[v], ef[v]) for tf, ef, v in zip(t, e, valid)]).reshape(lead)
+    return np.array([fn(tf[v], ef[v]) for tf, ef, v in zip(t, e, valid, strict=True)]).reshape(lead)
 
 
 def _pearson(t, e):
@@ -77,4 +77,4 @@ def residual_rms(truth, estimate, mask=None):
 
 def strehl(truth, estimate, mask=None):
     """Maréchal estimate exp(-σ²) of the Strehl ratio, σ the residual RMS in radians."""
-    return np.exp(-np.asarray(residual_rms(truth, estimate, mask)) ** 2)
+    return np.exp(-(np.asarray(residual_rms(truth, estimate, mask)) ** 2))

@@ -71,6 +71,7 @@ COLOURS = {"fried": "tab:blue", "hudgin": "tab:orange", "southwell": "tab:green"
 
 def best_geometry(stats: dict, method: str, boundary: str) -> str:
     """The geometry whose mean correlation over N = 2..30 (M = 12) is highest."""
+
     def score(g):
         _, mu, _ = _curve(stats, method, g, boundary, ns=PAPER_N_RANGE)
         return float(np.nanmean(mu)) if len(mu) else -np.inf
@@ -105,7 +106,13 @@ def make_figures(stats: dict, out: Path, trials: int) -> list[Path]:
     fig, ax = plt.subplots(figsize=(6.4, 4.4))
     for g in GEOMETRIES:
         band(ax, *_curve(stats, "lsq", g, "", ns=PAPER_N_RANGE), label=f"least squares, {g}", color=COLOURS[g])
-    finish(fig, ax, "fig3.png", f"Fig. 3: least squares, M = {PAPER_M} ({trials} trials, mean ± std)", "N (phase points per side)")
+    finish(
+        fig,
+        ax,
+        "fig3.png",
+        f"Fig. 3: least squares, M = {PAPER_M} ({trials} trials, mean ± std)",
+        "N (phase points per side)",
+    )
 
     def fourier_curves(ax, geometries, **select):
         """Periodic (dashed) and extension (solid) Fourier curves, one colour per geometry."""
@@ -116,7 +123,9 @@ def make_figures(stats: dict, out: Path, trials: int) -> list[Path]:
 
     fig, ax = plt.subplots(figsize=(6.4, 4.4))
     fourier_curves(ax, GEOMETRIES, ns=PAPER_N_RANGE)
-    finish(fig, ax, "fig4.png", f"Fig. 4: Fourier, M = {PAPER_M} (dashed: paper's periodic)", "N (phase points per side)")
+    finish(
+        fig, ax, "fig4.png", f"Fig. 4: Fourier, M = {PAPER_M} (dashed: paper's periodic)", "N (phase points per side)"
+    )
 
     fig, ax = plt.subplots(figsize=(6.4, 4.4))
     fourier_curves(ax, GEOMETRIES, ms=FIG5_M)
@@ -124,11 +133,20 @@ def make_figures(stats: dict, out: Path, trials: int) -> list[Path]:
 
     best_lsq, best_fourier = best_geometry(stats, "lsq", ""), best_geometry(stats, "fourier", "extension")
     fig, ax = plt.subplots(figsize=(6.4, 4.4))
-    band(ax, *_curve(stats, "lsq", best_lsq, "", ns=PAPER_N_RANGE), label=f"least squares, {best_lsq}",
-         color=COLOURS[best_lsq])
+    band(
+        ax,
+        *_curve(stats, "lsq", best_lsq, "", ns=PAPER_N_RANGE),
+        label=f"least squares, {best_lsq}",
+        color=COLOURS[best_lsq],
+    )
     fourier_curves(ax, [best_fourier], ns=PAPER_N_RANGE)
-    finish(fig, ax, "fig6.png", f"Fig. 6: best least squares ({best_lsq}) against best Fourier ({best_fourier}), "
-           f"M = {PAPER_M}", "N (phase points per side)")
+    finish(
+        fig,
+        ax,
+        "fig6.png",
+        f"Fig. 6: best least squares ({best_lsq}) against best Fourier ({best_fourier}), M = {PAPER_M}",
+        "N (phase points per side)",
+    )
     return paths
 
 
@@ -146,8 +164,10 @@ def findings(stats: dict) -> list[str]:
     tilt = _mean(stats, "fourier", "hudgin", "periodic", FIG5_N, FIG5_M[0])
     x, mu, _ = _curve(stats, "fourier", "hudgin", "periodic", ns=PAPER_N_RANGE)
     peak_n = int(x[int(np.nanargmax(mu))]) if len(x) else 0
-    gain = {n: _mean(stats, "fourier", "hudgin", "extension", n) - _mean(stats, "lsq", "hudgin", "", n)
-            for n in PAPER_N_RANGE}
+    gain = {
+        n: _mean(stats, "fourier", "hudgin", "extension", n) - _mean(stats, "lsq", "hudgin", "", n)
+        for n in PAPER_N_RANGE
+    }
     n_most = max(gain, key=lambda n: abs(gain[n]))
     above = sum(1 for v in gain.values() if v > 0)
     lowest_hi = min(lsq_hi.values())
@@ -202,9 +222,11 @@ def write_summary(stats: dict, out: Path, trials: int, seconds: float, workers_n
         f"{trials} trials per point, phase randomness M = {PAPER_M} unless stated, ideal noiseless sensor, "
         f"run time {seconds:.1f} s ({workers_note}).",
         "",
-        "Correlation between the true phase (the screen at the phase points) and the reconstruction, mean ± std over trials.",
+        "Correlation between the true phase (the screen at the phase points) and the reconstruction, "
+        "mean ± std over trials.",
         "",
-        "| method | geometry | boundary | paper (quoted) | ours at N = 12 | ours at N = 20 | ours at N = 30 | ours, best N |",
+        "| method | geometry | boundary | paper (quoted) "
+        "| ours at N = 12 | ours at N = 20 | ours at N = 30 | ours, best N |",
         "|---|---|---|---|---|---|---|---|",
     ]
     quoted = {(m, g, b): q for m, g, b, q in PAPER_QUOTES}
@@ -223,12 +245,21 @@ def write_summary(stats: dict, out: Path, trials: int, seconds: float, workers_n
     ]
     for b in BOUNDARIES:
         for g in GEOMETRIES:
-            lines.append(f"| {g} | {b} | " + " | ".join(at("fourier", g, b, FIG5_N, mm) for mm in (FIG5_M[0], 10, 20, FIG5_M[-1])) + " |")
-    lines += ["", "## Where and why we differ from the paper", ""] + findings(stats) + [
-        "",
-        "Figures: fig3.png, fig4.png, fig5.png, fig6.png. Raw trials: results.csv; parameters and versions: meta.json.",
-        "",
-    ]
+            lines.append(
+                f"| {g} | {b} | "
+                + " | ".join(at("fourier", g, b, FIG5_N, mm) for mm in (FIG5_M[0], 10, 20, FIG5_M[-1]))
+                + " |"
+            )
+    lines += (
+        ["", "## Where and why we differ from the paper", ""]
+        + findings(stats)
+        + [
+            "",
+            "Figures: fig3.png, fig4.png, fig5.png, fig6.png. Raw trials: results.csv; "
+            "parameters and versions: meta.json.",
+            "",
+        ]
+    )
     path = out / "summary.md"
     path.write_text("\n".join(lines))
     return path
@@ -237,8 +268,16 @@ def write_summary(stats: dict, out: Path, trials: int, seconds: float, workers_n
 def run_paper(out, *, trials=100, seed=0, workers=None, executor=None, resume=False, progress=True) -> dict:
     out = Path(out)
     started = time.perf_counter()
-    csv_path = run_study(sweeps(trials), out, seed=seed, workers=workers, executor=executor, resume=resume,
-                         progress=progress, label="paper")
+    csv_path = run_study(
+        sweeps(trials),
+        out,
+        seed=seed,
+        workers=workers,
+        executor=executor,
+        resume=resume,
+        progress=progress,
+        label="paper",
+    )
     seconds = time.perf_counter() - started
     stats = aggregate(read_results(csv_path))
     figures = make_figures(stats, out, trials)

@@ -25,7 +25,7 @@ def circular_mask(n: int, diameter: float | None = None, obstruction: float = 0.
         raise ValueError(f"diameter: expected a finite number > 0, got {diameter!r}")
     if not (0.0 <= obstruction < 1.0):
         raise ValueError(f"obstruction: expected a fraction in [0, 1), got {obstruction!r}")
-    c = (np.arange(n) - (n - 1) / 2.0)
+    c = np.arange(n) - (n - 1) / 2.0
     r = np.hypot(c[None, :], c[:, None])
     outer = d / 2.0
     return (r <= outer + 1e-9) & (r >= obstruction * outer - 1e-9)

@@ -27,7 +27,11 @@ def _generator(rng) -> np.random.Generator:
         return rng
     if isinstance(rng, (int, np.integer)) and not isinstance(rng, bool) and rng < 0:
         raise ValueError(f"rng: expected a seed >= 0 (or None, or a numpy Generator), got {rng}")
-    if rng is None or isinstance(rng, np.random.SeedSequence) or (isinstance(rng, (int, np.integer)) and not isinstance(rng, bool)):
+    if (
+        rng is None
+        or isinstance(rng, np.random.SeedSequence)
+        or (isinstance(rng, (int, np.integer)) and not isinstance(rng, bool))
+    ):
         return np.random.default_rng(rng)
     raise TypeError(f"rng: expected None, an integer seed >= 0 or a numpy Generator, got {type(rng).__name__}")
 
@@ -44,7 +48,9 @@ def _positive_float(value, name: str, allow_inf: bool = False) -> float:
     except (TypeError, ValueError):
         raise TypeError(f"{name}: expected a number > 0, got {type(value).__name__}") from None
     if not (v > 0 and (np.isfinite(v) or (allow_inf and v == np.inf))):
-        raise ValueError(f"{name}: expected a {'positive number or inf' if allow_inf else 'finite number > 0'}, got {value!r}")
+        raise ValueError(
+            f"{name}: expected a {'positive number or inf' if allow_inf else 'finite number > 0'}, got {value!r}"
+        )
     return v
 
 

@@ -43,7 +43,12 @@ class ShackHartmann:
     def __init__(self, geometry: Geometry, oversample: int = 8, noise: float = 0.0, rng=None):
         if not isinstance(geometry, Geometry):
             raise TypeError(f"geometry: expected a wfrecon.Geometry, got {type(geometry).__name__}")
-        if isinstance(oversample, bool) or not isinstance(oversample, (int, np.integer)) or oversample < 2 or oversample % 2:
+        if (
+            isinstance(oversample, bool)
+            or not isinstance(oversample, (int, np.integer))
+            or oversample < 2
+            or oversample % 2
+        ):
             raise ValueError(f"oversample: expected an even integer >= 2, got {oversample!r}")
         if isinstance(noise, bool) or not isinstance(noise, (int, float, np.floating, np.integer)):
             raise TypeError(f"noise: expected a number (slope-noise standard deviation), got {type(noise).__name__}")

@@ -47,8 +47,18 @@ except ImportError:  # not POSIX: no lock (documented in the README)
     fcntl = None  # type: ignore[assignment]
 
 COLUMNS = [
-    "method", "geometry", "boundary", "screen", "n", "m", "r0", "trial",
-    "noise", "correlation", "rms", "strehl",
+    "method",
+    "geometry",
+    "boundary",
+    "screen",
+    "n",
+    "m",
+    "r0",
+    "trial",
+    "noise",
+    "correlation",
+    "rms",
+    "strehl",
 ]
 KEY_COLUMNS = COLUMNS[:8]
 SCORE_COLUMNS = COLUMNS[8:]
@@ -104,7 +114,9 @@ class Sweep:
         if _not_int(self.trials) or self.trials < 1:
             raise ValueError(f"trials: expected an integer >= 1, got {self.trials!r}")
         if not (isinstance(self.noise, (int, float)) and math.isfinite(self.noise) and self.noise >= 0):
-            raise ValueError(f"noise: expected a finite number >= 0 (slope noise, rad per pitch unit), got {self.noise!r}")
+            raise ValueError(
+                f"noise: expected a finite number >= 0 (slope noise, rad per pitch unit), got {self.noise!r}"
+            )
         if _not_int(self.oversample) or self.oversample < 2 or self.oversample % 2:
             raise ValueError(f"oversample: expected an even integer >= 2, got {self.oversample!r}")
         if not _positive(self.aperture):
@@ -136,7 +148,7 @@ class Sweep:
         out = []
         for method in self.methods:
             for geometry in self.geometries:
-                for boundary in (self.boundaries if method == "fourier" else ("",)):
+                for boundary in self.boundaries if method == "fourier" else ("",):
                     out.append((method, geometry, boundary))
         return out
 
@@ -153,8 +165,9 @@ class Unit:
     combos: tuple[tuple[str, str, str], ...]
     settings: tuple = field(default=())  # (noise, oversample, aperture, L0, iterations, seed)
 
-    def key(self, combo) -> tuple:
-        return row_key(*combo, self.screen, self.n, self.m, self.r0, self.trial)
+    def key(self, combo: tuple[str, str, str]) -> tuple:
+        method, geometry, boundary = combo
+        return row_key(method, geometry, boundary, self.screen, self.n, self.m, self.r0, self.trial)
 
 
 def _not_int(v) -> bool:
@@ -224,11 +237,15 @@ def run_unit(unit: Unit) -> list[dict]:
     samples = n * oversample + 1
     if unit.screen == "phase-randomness":
         pitch = 1.0
-        screen = screens.phase_randomness(unit.m, samples, rng=_rng(seed, "phase-randomness", unit.m, unit.trial))
+        m = int(unit.m)
+        screen = screens.phase_randomness(m, samples, rng=_rng(seed, "phase-randomness", m, unit.trial))
     else:
         pitch = aperture / n
         screen = screens.von_karman(
-            samples, pixel_scale=pitch / oversample, r0=unit.r0, L0=L0,
+            samples,
+            pixel_scale=pitch / oversample,
+            r0=float(unit.r0),
+            L0=L0,
             rng=_rng(seed, "von-karman", float(unit.r0), n, unit.trial),
         )
     rows = []
@@ -237,19 +254,34 @@ def run_unit(unit: Unit) -> list[dict]:
     for method, kind, boundary in unit.combos:
         if kind not in by_geometry:
             g = _core.Geometry(kind, n, pitch=pitch)
-            sh = ShackHartmann(g, oversample=oversample, noise=noise,
-                               rng=_rng(seed, "noise", unit.screen, unit.m, _fmt(unit.r0), n, unit.trial, kind))
+            sh = ShackHartmann(
+                g,
+                oversample=oversample,
+                noise=noise,
+                rng=_rng(seed, "noise", unit.screen, unit.m, _fmt(unit.r0), n, unit.trial, kind),
+            )
             by_geometry[kind] = sh.slopes(screen)
             if truth is None:
                 truth = sh.truth(screen)
         sx, sy = by_geometry[kind]
         est = _reconstructor(method, kind, n, pitch, boundary, iterations).reconstruct(sx, sy)
         rms = metrics.residual_rms(truth, est)
-        rows.append({
-            "method": method, "geometry": kind, "boundary": boundary, "screen": unit.screen,
-            "n": n, "m": unit.m, "r0": unit.r0, "trial": unit.trial, "noise": noise,
-            "correlation": metrics.correlation(truth, est), "rms": rms, "strehl": math.exp(-rms * rms),
-        })
+        rows.append(
+            {
+                "method": method,
+                "geometry": kind,
+                "boundary": boundary,
+                "screen": unit.screen,
+                "n": n,
+                "m": unit.m,
+                "r0": unit.r0,
+                "trial": unit.trial,
+                "noise": noise,
+                "correlation": metrics.correlation(truth, est),
+                "rms": rms,
+                "strehl": math.exp(-rms * rms),
+            }
+        )
     return rows
 
 
@@ -301,7 +333,7 @@ def _valid_lines(path: Path, wanted: dict[tuple, int]) -> tuple[dict[tuple, str]
         ok = len(fields) == len(COLUMNS) and key in wanted and key not in kept
         if ok:
             try:
-                [float(v) for v in fields[len(KEY_COLUMNS):]]
+                [float(v) for v in fields[len(KEY_COLUMNS) :]]
             except ValueError:
                 ok = False
         if ok:
@@ -326,8 +358,11 @@ def versions() -> dict:
     import scipy
 
     return {
-        "wfrecon": _core.__version__, "numpy": np.__version__, "scipy": scipy.__version__,
-        "python": platform.python_version(), "platform": platform.platform(),
+        "wfrecon": _core.__version__,
+        "numpy": np.__version__,
+        "scipy": scipy.__version__,
+        "python": platform.python_version(),
+        "platform": platform.platform(),
     }
 
 
@@ -353,7 +388,9 @@ class _FolderLock:
                 self.file.seek(0)
                 holder = self.file.read().strip() or "another process"
                 self.file.close()
-                raise StudyError(f"{self.path.parent} is in use by another run ({holder}); wait for it or choose another --out") from None
+                raise StudyError(
+                    f"{self.path.parent} is in use by another run ({holder}); wait for it or choose another --out"
+                ) from None
         self.file.seek(0)
         self.file.truncate()
         self.file.write(f"pid {os.getpid()}")
@@ -426,7 +463,9 @@ def run_study(
             raise StudyError(f"{csv_path} already exists: pass --resume to complete it, or choose another --out")
         if resume and meta_path.exists():
             if _read_meta(meta_path).get("parameters") != parameters:
-                raise StudyError(f"{out} holds a study with other parameters (see {meta_path}); resume with the same ones")
+                raise StudyError(
+                    f"{out} holds a study with other parameters (see {meta_path}); resume with the same ones"
+                )
         units = plan_units(sweeps, seed)
         order = {u.key(c): i for i, (u, c) in enumerate((u, c) for u in units for c in u.combos)}
         done, dropped = _valid_lines(csv_path, order)
@@ -440,8 +479,13 @@ def run_study(
             missing = tuple(c for c in u.combos if u.key(c) not in done)
             if missing:
                 todo.append(Unit(u.screen, u.n, u.m, u.r0, u.trial, missing, u.settings))
-        meta = {"parameters": parameters, "versions": versions(), "command": sys.argv,
-                "units": len(units), "rows": len(order)}
+        meta = {
+            "parameters": parameters,
+            "versions": versions(),
+            "command": sys.argv,
+            "units": len(units),
+            "rows": len(order),
+        }
         _write_atomically(meta_path, json.dumps(meta, indent=2) + "\n")
         bar = _progress(len(units), len(units) - len(todo), label, progress)
         started = time.perf_counter()
@@ -483,17 +527,16 @@ def _execute(units: list[Unit], workers: int | None, executor: cf.Executor | Non
     units = sorted(units, key=lambda u: (u.n, str(u.m), str(u.r0), u.trial))
     chunks = [units[i : i + size] for i in range(0, len(units), size)]
     own = executor is None
-    if own:
-        executor = cf.ProcessPoolExecutor(
-            max_workers=n_workers, mp_context=multiprocessing.get_context("spawn"), initializer=_init_worker
-        )
+    pool = executor or cf.ProcessPoolExecutor(
+        max_workers=n_workers, mp_context=multiprocessing.get_context("spawn"), initializer=_init_worker
+    )
     try:
-        futures = {executor.submit(run_units, c): len(c) for c in chunks}
+        futures = {pool.submit(run_units, c): len(c) for c in chunks}
         for fut in cf.as_completed(futures):
             yield fut.result(), futures[fut]
     finally:
         if own:
-            executor.shutdown(wait=False, cancel_futures=True)
+            pool.shutdown(wait=False, cancel_futures=True)
 
 
 class _NoBar:
