@@ -8,7 +8,7 @@ use ndarray::Array3;
 use std::hint::black_box;
 use std::time::Duration;
 use wfrecon::tuning::DEFAULT_MEMORY_LIMIT;
-use wfrecon::{Boundary, Fourier, Geometry, Kind, LeastSquares, Method};
+use wfrecon::{Boundary, Fourier, Geometry, Kind, LeastSquares, Method, Reconstructor};
 
 const KINDS: [Kind; 3] = [Kind::Fried, Kind::Hudgin, Kind::Southwell];
 

@@ -75,10 +75,11 @@ use crate::geometry::{Geometry, fmt_shape};
 use crate::names::Kind;
 pub use crate::names::{Boundary, Filter};
 use crate::null_space::NullSpace;
-use crate::par::{self, NEVER, Stop};
+use crate::par::{self, Stop};
 use crate::pool::Pool;
+use crate::reconstructor::{Frames, FramesMut, Reconstructor};
 use crate::tuning::{DEFAULT_ITERATIONS, DEFAULT_MEMORY_LIMIT, MAX_ITERATIONS, STACK_PARALLEL_MIN};
-use ndarray::{ArrayView2, ArrayView3, ArrayViewMut3, Axis};
+use ndarray::{ArrayView2, ArrayView3, Axis};
 use realfft::{ComplexToReal, RealFftPlanner};
 use rustfft::num_complex::Complex64;
 use rustfft::{Fft, FftPlanner};
@@ -478,46 +479,15 @@ impl Fourier {
         })
     }
 
-    /// Reconstructs each frame of (F, ...) slope stacks into `out` (F, N, N).
-    pub fn reconstruct(&self, sx: ArrayView3<f64>, sy: ArrayView3<f64>, out: ArrayViewMut3<f64>) -> Result<()> {
-        self.reconstruct_until(sx, sy, out, NEVER)
-    }
-
-    /// `reconstruct`, asking `stop` between frames and Gerchberg iterations. Stacks are
-    /// split into one run of frames per thread, each with its own scratch.
-    pub fn reconstruct_until(
-        &self,
-        sx: ArrayView3<f64>,
-        sy: ArrayView3<f64>,
-        mut out: ArrayViewMut3<f64>,
-        stop: Stop,
-    ) -> Result<()> {
-        let g = &self.geometry;
-        let n = g.n();
-        let full = self.full_plan.is_some() && sx.shape()[1..] == [n, n] && sy.shape()[1..] == [n, n];
-        let frames = if full { check_full_shapes(&sx, &sy)? } else { g.check_slope_shapes(&sx, &sy)? };
-        g.check_out(&out, frames)?;
-        if frames == 0 {
-            return Ok(());
-        }
-        let plan = if full { self.full_plan.as_ref().expect("full plan") } else { &self.plan };
-        let threads = par::threads_for(frames * self.p * self.p, STACK_PARALLEL_MIN, frames);
-        let per = frames.div_ceil(threads);
-        let runs = out.axis_chunks_iter_mut(Axis(0), per).enumerate();
-        par::for_each(runs, threads, stop, |(i, part)| {
-            self.scratch.try_with(|| self.new_scratch(), |s| self.frames(plan, full, &sx, &sy, part, i * per, s, stop))
-        })
-    }
-
     /// Frames `first ..` into `out` (as many as `out` holds), sequentially.
     #[allow(clippy::too_many_arguments)]
     fn frames(
         &self,
         plan: &Plan,
         full: bool,
-        sx: &ArrayView3<f64>,
-        sy: &ArrayView3<f64>,
-        mut out: ArrayViewMut3<f64>,
+        sx: &Frames,
+        sy: &Frames,
+        mut out: FramesMut,
         first: usize,
         s: &mut Scratch,
         stop: Stop,
@@ -688,6 +658,26 @@ impl Fourier {
     }
 }
 
+impl Reconstructor for Fourier {
+    fn geometry(&self) -> &Geometry {
+        &self.geometry
+    }
+
+    /// Stacks are split into one run of frames per thread, each with its own scratch;
+    /// `stop` is asked between frames and Gerchberg iterations.
+    fn reconstruct_until(&self, sx: Frames, sy: Frames, out: FramesMut, stop: Stop) -> Result<()> {
+        let g = &self.geometry;
+        let n = g.n();
+        let full = self.full_plan.is_some() && sx.shape()[1..] == [n, n] && sy.shape()[1..] == [n, n];
+        let frames = if full { check_full_shapes(&sx, &sy)? } else { g.check_slope_shapes(&sx, &sy)? };
+        g.check_out(&out, frames)?;
+        let plan = if full { self.full_plan.as_ref().expect("full plan") } else { &self.plan };
+        par::for_each_run(out, frames * self.p * self.p, STACK_PARALLEL_MIN, stop, |first, part| {
+            self.scratch.try_with(|| self.new_scratch(), |s| self.frames(plan, full, &sx, &sy, part, first, s, stop))
+        })
+    }
+}
+
 /// The frame as a C-order slice: itself when contiguous, else copied into `buf`.
 fn c_order<'a>(frame: ArrayView2<'a, f64>, buf: &'a mut Vec<f64>) -> &'a [f64] {
     match frame.to_slice() {
@@ -700,7 +690,7 @@ fn c_order<'a>(frame: ArrayView2<'a, f64>, buf: &'a mut Vec<f64>) -> &'a [f64] {
     }
 }
 
-fn check_full_shapes(sx: &ArrayView3<f64>, sy: &ArrayView3<f64>) -> Result<usize> {
+fn check_full_shapes(sx: &Frames, sy: &ArrayView3<f64>) -> Result<usize> {
     let frames = sx.shape()[0];
     if sy.shape()[0] != frames {
         return Err(WfError::invalid(
@@ -712,7 +702,7 @@ fn check_full_shapes(sx: &ArrayView3<f64>, sy: &ArrayView3<f64>) -> Result<usize
     Ok(frames)
 }
 
-fn check_full_finite(sx: &ArrayView3<f64>, sy: &ArrayView3<f64>, n: usize) -> Result<()> {
+fn check_full_finite(sx: &Frames, sy: &Frames, n: usize) -> Result<()> {
     for (name, a) in [("sx", sx), ("sy", sy)] {
         let bad = a.iter().filter(|v| !v.is_finite()).count();
         if bad > 0 {

@@ -4,7 +4,8 @@
 //! tuning constants (`tuning`), geometries and their operators (`geometry`, `null_space`),
 //! least squares (`grounded` factorization, `dense` reconstructor, `frame_solve` with its
 //! `supernodal` kernels, the `lstsq` front), Fourier reconstructors (`fourier`), parallel
-//! loops that can be interrupted (`par`, `pool`) and the one error type (`error`). The
+//! loops that can be interrupted (`par`, `pool`), the face every reconstructor shows
+//! (`reconstructor`) and the one error type (`error`). The
 //! optional `python` feature adds the PyO3 binding module that maturin builds into
 //! `wfrecon._core`.
 
@@ -19,6 +20,7 @@ pub mod names;
 mod null_space;
 pub mod par;
 mod pool;
+pub mod reconstructor;
 mod supernodal;
 #[cfg(test)]
 mod testing;
@@ -32,3 +34,4 @@ pub use fourier::Fourier;
 pub use geometry::{Csr, Geometry};
 pub use lstsq::LeastSquares;
 pub use names::{Boundary, Filter, Kind, Method};
+pub use reconstructor::Reconstructor;

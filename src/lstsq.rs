@@ -17,8 +17,9 @@ use crate::grounded::GroundedNormal;
 pub use crate::names::Method;
 use crate::par::{self, NEVER, Stop};
 use crate::pool::Pool;
+use crate::reconstructor::{Frames, FramesMut, Reconstructor};
 use crate::tuning::{DEFAULT_MEMORY_LIMIT, DENSE_CHUNK_FRAMES, SPLIT_SOLVE_MIN_PHASE, STACK_PARALLEL_MIN};
-use ndarray::{ArrayView2, ArrayView3, ArrayViewMut3, Axis, CowArray, Ix2};
+use ndarray::{ArrayView2, ArrayView3, Axis, CowArray, Ix2};
 
 /// How to build a `LeastSquares`.
 #[derive(Clone, Copy, Debug)]
@@ -160,44 +161,13 @@ impl LeastSquares {
         Ok(sum_sq / self.geometry.n_phase() as f64)
     }
 
-    /// Reconstructs each frame of (F, ...) slope stacks into `out` (F, N, N).
-    pub fn reconstruct(&self, sx: ArrayView3<f64>, sy: ArrayView3<f64>, out: ArrayViewMut3<f64>) -> Result<()> {
-        self.reconstruct_until(sx, sy, out, NEVER)
-    }
-
-    /// `reconstruct`, asking `stop` between frames (or chunks and blocks of them).
-    pub fn reconstruct_until(
-        &self,
-        sx: ArrayView3<f64>,
-        sy: ArrayView3<f64>,
-        mut out: ArrayViewMut3<f64>,
-        stop: Stop,
-    ) -> Result<()> {
-        let g = &self.geometry;
-        let frames = g.check_slope_shapes(&sx, &sy)?;
-        g.check_out(&out, frames)?;
-        match (&self.dense, &self.frames) {
-            _ if frames == 0 => Ok(()),
-            (Some(r), _) => self.reconstruct_dense(r, &sx, &sy, &mut out, stop),
-            (None, None) => {
-                // Nothing free to solve for (every point grounded): the phase is 0.
-                g.check_slopes(&sx, &sy)?;
-                let zeros = vec![0.0; g.n_phase()];
-                (0..frames).for_each(|f| g.scatter_phase(&zeros, &mut out, f));
-                Ok(())
-            }
-            (None, Some(fs)) if frames == 1 => self.reconstruct_sparse_frame(fs, &sx, &sy, &mut out),
-            (None, Some(fs)) => self.reconstruct_sparse_stack(fs, &sx, &sy, &mut out, stop),
-        }
-    }
-
     /// Dense: chunks of frames, each gathered (and checked finite) and multiplied at once.
     fn reconstruct_dense(
         &self,
         r: &DenseMatrix,
-        sx: &ArrayView3<f64>,
-        sy: &ArrayView3<f64>,
-        out: &mut ArrayViewMut3<f64>,
+        sx: &Frames,
+        sy: &Frames,
+        out: &mut FramesMut,
         stop: Stop,
     ) -> Result<()> {
         let g = &self.geometry;
@@ -223,16 +193,10 @@ impl LeastSquares {
 
     /// Sparse, one frame: on the calling thread, its solve split over two threads when
     /// large.
-    fn reconstruct_sparse_frame(
-        &self,
-        fs: &FrameSolve,
-        sx: &ArrayView3<f64>,
-        sy: &ArrayView3<f64>,
-        out: &mut ArrayViewMut3<f64>,
-    ) -> Result<()> {
+    fn reconstruct_sparse_frame(&self, fs: &FrameSolve, sx: &Frames, sy: &Frames, out: &mut FramesMut) -> Result<()> {
         let n = self.geometry.n_phase();
         let two_threads = n >= SPLIT_SOLVE_MIN_PHASE && rayon::current_num_threads() > 1;
-        let (fx, fy) = (standard(sx.index_axis(Axis(0), 0)), standard(sy.index_axis(Axis(0), 0)));
+        let (fx, fy) = frame_pair(sx, sy, 0);
         let (fx, fy) = (fx.as_slice().expect("standard layout"), fy.as_slice().expect("standard layout"));
         fs.with_scratch(|ws| {
             let mut phase = std::mem::take(&mut ws.phase);
@@ -252,18 +216,15 @@ impl LeastSquares {
     fn reconstruct_sparse_stack(
         &self,
         fs: &FrameSolve,
-        sx: &ArrayView3<f64>,
-        sy: &ArrayView3<f64>,
-        out: &mut ArrayViewMut3<f64>,
+        sx: &Frames,
+        sy: &Frames,
+        out: FramesMut,
         stop: Stop,
     ) -> Result<()> {
         let n = self.geometry.n_phase();
-        let frames = sx.shape()[0];
-        let threads = par::threads_for(frames * n, STACK_PARALLEL_MIN, frames);
-        let per = frames.div_ceil(threads);
-        let runs = out.axis_chunks_iter_mut(Axis(0), per).enumerate();
-        par::for_each(runs, threads, stop, |(run, mut out_run)| {
-            let (first, count) = (run * per, out_run.shape()[0]);
+        let work = sx.shape()[0] * n;
+        par::for_each_run(out, work, STACK_PARALLEL_MIN, stop, |first, mut out_run| {
+            let count = out_run.shape()[0];
             fs.with_scratch(|ws| {
                 let mut phases = std::mem::take(&mut ws.phase);
                 let mut solve_run = || -> Result<()> {
@@ -277,8 +238,7 @@ impl LeastSquares {
                             8 => self.solve_block::<8>(fs, sx, sy, f0, &mut phases, ws),
                             4 => self.solve_block::<4>(fs, sx, sy, f0, &mut phases, ws),
                             _ => {
-                                let (fx, fy) =
-                                    (standard(sx.index_axis(Axis(0), f0)), standard(sy.index_axis(Axis(0), f0)));
+                                let (fx, fy) = frame_pair(sx, sy, f0);
                                 let (fx, fy) = (fx.as_slice().expect("standard"), fy.as_slice().expect("standard"));
                                 fs.solve_frame(&self.normal.values, fx, fy, &mut phases, ws, false)
                             }
@@ -304,15 +264,13 @@ impl LeastSquares {
     fn solve_block<const K: usize>(
         &self,
         fs: &FrameSolve,
-        sx: &ArrayView3<f64>,
-        sy: &ArrayView3<f64>,
+        sx: &Frames,
+        sy: &Frames,
         f0: usize,
         phases: &mut [f64],
         ws: &mut SolverScratch,
     ) -> bool {
-        let views: [_; K] = std::array::from_fn(|q| {
-            (standard(sx.index_axis(Axis(0), f0 + q)), standard(sy.index_axis(Axis(0), f0 + q)))
-        });
+        let views: [_; K] = std::array::from_fn(|q| frame_pair(sx, sy, f0 + q));
         let flat = std::array::from_fn(|q| {
             (views[q].0.as_slice().expect("standard"), views[q].1.as_slice().expect("standard"))
         });
@@ -322,7 +280,7 @@ impl LeastSquares {
     /// The error for frames whose sparse solution came out non-finite: the bad slopes
     /// named (the check the dense path makes up front), or, if every slope is finite, a
     /// numerical error.
-    fn non_finite_error(&self, sx: &ArrayView3<f64>, sy: &ArrayView3<f64>, frames: std::ops::Range<usize>) -> WfError {
+    fn non_finite_error(&self, sx: &Frames, sy: &Frames, frames: std::ops::Range<usize>) -> WfError {
         let mut s = vec![0.0; self.geometry.n_slopes()];
         for f in frames {
             if let Err(e) = self.geometry.gather_slopes(sx, sy, f, &mut s) {
@@ -333,14 +291,48 @@ impl LeastSquares {
     }
 }
 
-/// A frame as a contiguous row-major array: borrowed when it is one (the usual case),
-/// else copied once.
-fn standard(frame: ArrayView2<'_, f64>) -> CowArray<'_, f64, Ix2> {
-    if frame.is_standard_layout() {
-        CowArray::from(frame)
-    } else {
-        CowArray::from(frame.as_standard_layout().into_owned())
+impl Reconstructor for LeastSquares {
+    fn geometry(&self) -> &Geometry {
+        &self.geometry
     }
+
+    /// Dense: chunks of frames, one product each. Sparse: one frame on the calling thread
+    /// (its solve split in two when large); a stack in runs per thread and blocks.
+    fn reconstruct_until(&self, sx: Frames, sy: Frames, mut out: FramesMut, stop: Stop) -> Result<()> {
+        let g = &self.geometry;
+        let frames = g.check_slope_shapes(&sx, &sy)?;
+        g.check_out(&out, frames)?;
+        match (&self.dense, &self.frames) {
+            _ if frames == 0 => Ok(()),
+            (Some(r), _) => self.reconstruct_dense(r, &sx, &sy, &mut out, stop),
+            (None, None) => {
+                // Nothing free to solve for (every point grounded): the phase is 0.
+                g.check_slopes(&sx, &sy)?;
+                let zeros = vec![0.0; g.n_phase()];
+                (0..frames).for_each(|f| g.scatter_phase(&zeros, &mut out, f));
+                Ok(())
+            }
+            (None, Some(fs)) if frames == 1 => self.reconstruct_sparse_frame(fs, &sx, &sy, &mut out),
+            (None, Some(fs)) => self.reconstruct_sparse_stack(fs, &sx, &sy, out, stop),
+        }
+    }
+}
+
+/// Frame `f` of both slope stacks as contiguous row-major arrays: borrowed when they are
+/// (the usual case), else copied once.
+fn frame_pair<'a>(
+    sx: &ArrayView3<'a, f64>,
+    sy: &ArrayView3<'a, f64>,
+    f: usize,
+) -> (CowArray<'a, f64, Ix2>, CowArray<'a, f64, Ix2>) {
+    let standard = |frame: ArrayView2<'a, f64>| {
+        if frame.is_standard_layout() {
+            CowArray::from(frame)
+        } else {
+            CowArray::from(frame.as_standard_layout().into_owned())
+        }
+    };
+    (standard(sx.index_axis_move(Axis(0), f)), standard(sy.index_axis_move(Axis(0), f)))
 }
 
 #[cfg(test)]

@@ -7,6 +7,7 @@
 //! called from Python can do.
 
 use crate::error::{Result, WfError};
+use ndarray::{ArrayViewMut3, Axis};
 use std::sync::Mutex;
 use std::sync::atomic::{AtomicBool, Ordering};
 
@@ -75,6 +76,22 @@ pub fn for_each<T: Send>(
         Some((_, e)) => Err(e),
         None => Ok(()),
     }
+}
+
+/// A stack of output frames split into one run of consecutive frames per thread (when the
+/// stack's `work` reaches `min`, see `threads_for`), each run given to `work_run` with the
+/// index of its first frame, the calling thread taking one.
+pub fn for_each_run(
+    mut out: ArrayViewMut3<f64>,
+    work: usize,
+    min: usize,
+    stop: Stop,
+    work_run: impl Fn(usize, ArrayViewMut3<f64>) -> Result<()> + Sync,
+) -> Result<()> {
+    let frames = out.shape()[0];
+    let threads = threads_for(work, min, frames);
+    let per = frames.div_ceil(threads).max(1);
+    for_each(out.axis_chunks_iter_mut(Axis(0), per).enumerate(), threads, stop, |(run, part)| work_run(run * per, part))
 }
 
 /// Threads for `work` units of work when `min` is the least worth a second thread.

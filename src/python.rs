@@ -8,12 +8,14 @@ use crate::geometry::{Csr, Geometry, fmt_shape};
 use crate::lstsq::{self, LeastSquares};
 use crate::names::{Boundary, Filter, Kind, Method};
 use crate::par::Stop;
+use crate::reconstructor::Reconstructor;
 use crate::tuning::{DEFAULT_ITERATIONS, DEFAULT_MEMORY_LIMIT, MAX_ITERATIONS, MAX_N};
-use ndarray::{Array2, Array3, ArrayView3, ArrayViewD, ArrayViewMut3, Axis, Ix3};
+use ndarray::{Array2, Array3, ArrayView3, ArrayViewD, Axis, Ix3};
 use numpy::{
     PyArray1, PyArray2, PyArrayDescrMethods, PyArrayDyn, PyArrayMethods, PyReadonlyArrayDyn, PyUntypedArray,
     PyUntypedArrayMethods,
 };
+use pyo3::PyClassInitializer;
 use pyo3::exceptions::{PyKeyboardInterrupt, PyMemoryError, PyRuntimeError, PyTypeError, PyValueError};
 use pyo3::prelude::*;
 use pyo3::types::{PyBool, PyFloat, PyInt, PyTuple};
@@ -320,6 +322,9 @@ impl PyGeometry {
         Ok(PyGeometry { inner: Arc::new(inner) })
     }
 
+    // One getter per property, each forwarding to the Rust object: pyo3's way, and the
+    // same shape in every class here (a deliberate repetition `duplicates` reports).
+
     /// "fried", "hudgin" or "southwell".
     #[getter]
     fn kind(&self) -> &'static str {
@@ -459,50 +464,12 @@ impl PyGeometry {
     }
 }
 
-/// What the binding needs of a reconstructor: its geometry and an interruptible
-/// reconstruct.
-trait Reconstructor: Sync {
-    fn geometry(&self) -> &Geometry;
-    fn run(&self, sx: ArrayView3<f64>, sy: ArrayView3<f64>, out: ArrayViewMut3<f64>, stop: Stop)
-    -> Result<(), WfError>;
-}
-
-impl Reconstructor for LeastSquares {
-    fn geometry(&self) -> &Geometry {
-        self.geometry()
-    }
-    fn run(
-        &self,
-        sx: ArrayView3<f64>,
-        sy: ArrayView3<f64>,
-        out: ArrayViewMut3<f64>,
-        stop: Stop,
-    ) -> Result<(), WfError> {
-        self.reconstruct_until(sx, sy, out, stop)
-    }
-}
-
-impl Reconstructor for Fourier {
-    fn geometry(&self) -> &Geometry {
-        self.geometry()
-    }
-    fn run(
-        &self,
-        sx: ArrayView3<f64>,
-        sy: ArrayView3<f64>,
-        out: ArrayViewMut3<f64>,
-        stop: Stop,
-    ) -> Result<(), WfError> {
-        self.reconstruct_until(sx, sy, out, stop)
-    }
-}
-
 /// Every reconstructor's `reconstruct`: slopes in (2-D frames or 3-D stacks, any real
 /// dtype and layout), `out` checked or made, the work run without the GIL.
 fn reconstruct_py<'py>(
     py: Python<'py>,
     geometry: &Py<PyGeometry>,
-    rec: &impl Reconstructor,
+    rec: &(dyn Reconstructor + Send + Sync),
     sx: &Bound<'py, PyAny>,
     sy: &Bound<'py, PyAny>,
     out: Option<&Bound<'py, PyAny>>,
@@ -539,17 +506,48 @@ fn reconstruct_py<'py>(
         let out_view = rw.as_array_mut();
         let out_view = if single { out_view.insert_axis(Axis(0)) } else { out_view };
         let out_view = out_view.into_dimensionality::<Ix3>().expect("3-D");
-        run_detached(py, move |stop| rec.run(sx_view, sy_view, out_view, stop))?;
+        run_detached(py, move |stop| rec.reconstruct_until(sx_view, sy_view, out_view, stop))?;
     }
     Ok(out_obj)
 }
 
+/// What every reconstructor shares: its geometry and `reconstruct`. Not made directly:
+/// LeastSquares and Fourier are its kinds.
+#[pyclass(name = "Reconstructor", module = "wfrecon", subclass, frozen)]
+pub struct PyReconstructor {
+    rec: Arc<dyn Reconstructor + Send + Sync>,
+    geometry: Py<PyGeometry>,
+}
+
+#[pymethods]
+impl PyReconstructor {
+    #[getter]
+    fn geometry(&self, py: Python<'_>) -> Py<PyGeometry> {
+        self.geometry.clone_ref(py)
+    }
+
+    /// Phase (N, N) in radians from sx, sy (rad per pitch unit), or a stack (F, N, N) from
+    /// stacks (F, ...). NaN outside the mask; the unseen modes (piston, Fried waffle, ...)
+    /// are zero. `out=` (float64, the output shape) is filled and returned without
+    /// allocating. Periodic Fourier also takes Fried and Hudgin slopes on the full (N, N)
+    /// torus, wrap-around differences included.
+    #[pyo3(signature = (sx, sy, out=None))]
+    fn reconstruct<'py>(
+        &self,
+        py: Python<'py>,
+        sx: &Bound<'py, PyAny>,
+        sy: &Bound<'py, PyAny>,
+        out: Option<&Bound<'py, PyAny>>,
+    ) -> PyResult<Bound<'py, PyAny>> {
+        reconstruct_py(py, &self.geometry, &*self.rec, sx, sy, out)
+    }
+}
+
 /// Least-squares reconstructor: the minimum-norm solution pinv(A) @ D @ s, in the units
 /// of the slopes times the pitch (rad for slopes in rad per pitch unit).
-#[pyclass(name = "LeastSquares", module = "wfrecon", frozen)]
+#[pyclass(name = "LeastSquares", module = "wfrecon", extends = PyReconstructor, frozen)]
 pub struct PyLeastSquares {
-    inner: LeastSquares,
-    geometry: Py<PyGeometry>,
+    inner: Arc<LeastSquares>,
 }
 
 #[pymethods]
@@ -563,7 +561,7 @@ impl PyLeastSquares {
         method: Option<&Bound<'_, PyAny>>,
         memory_limit: Option<&Bound<'_, PyAny>>,
         dtype: Option<&Bound<'_, PyAny>>,
-    ) -> PyResult<Self> {
+    ) -> PyResult<PyClassInitializer<Self>> {
         let geometry = extract_geometry(geometry)?;
         let options = lstsq::Options {
             method: extract_name(method, "method", Method::NAMES, Method::Auto)?,
@@ -571,32 +569,15 @@ impl PyLeastSquares {
             single: extract_single(dtype)?,
         };
         let g = geometry.get().inner.clone();
-        let inner = run_detached(py, move |stop| LeastSquares::build(&g, &options, stop))?;
-        Ok(PyLeastSquares { inner, geometry: geometry.unbind() })
+        let inner = Arc::new(run_detached(py, move |stop| LeastSquares::build(&g, &options, stop))?);
+        let base = PyReconstructor { rec: inner.clone(), geometry: geometry.unbind() };
+        Ok(PyClassInitializer::from(base).add_subclass(PyLeastSquares { inner }))
     }
 
-    #[getter]
-    fn geometry(&self, py: Python<'_>) -> Py<PyGeometry> {
-        self.geometry.clone_ref(py)
-    }
     /// "dense" or "sparse" ("auto" resolved).
     #[getter]
     fn method(&self) -> &'static str {
         self.inner.method().name()
-    }
-
-    /// Phase (N, N) from sx, sy, or a stack (F, N, N) from stacks (F, ...). NaN outside the
-    /// mask; the unseen modes (piston, Fried waffle, ...) are zero. `out=` (float64, the
-    /// output shape) is filled and returned without allocating.
-    #[pyo3(signature = (sx, sy, out=None))]
-    fn reconstruct<'py>(
-        &self,
-        py: Python<'py>,
-        sx: &Bound<'py, PyAny>,
-        sy: &Bound<'py, PyAny>,
-        out: Option<&Bound<'py, PyAny>>,
-    ) -> PyResult<Bound<'py, PyAny>> {
-        reconstruct_py(py, &self.geometry, &self.inner, sx, sy, out)
     }
 
     /// The reconstructor matrix R = pinv(A) @ D, shape (n_phase, n_slopes), acting on the
@@ -641,10 +622,9 @@ impl PyLeastSquares {
 /// boundary: "periodic" | "extension" (default) | "mirror" | "gerchberg" (with
 /// `iterations`, default 10). Masks need "extension" or "gerchberg". filter (Fried only):
 /// "least-squares" (default) or "modified-hudgin".
-#[pyclass(name = "Fourier", module = "wfrecon", frozen)]
+#[pyclass(name = "Fourier", module = "wfrecon", extends = PyReconstructor, frozen)]
 pub struct PyFourier {
-    inner: Fourier,
-    geometry: Py<PyGeometry>,
+    inner: Arc<Fourier>,
 }
 
 #[pymethods]
@@ -659,7 +639,7 @@ impl PyFourier {
         iterations: Option<&Bound<'_, PyAny>>,
         filter: Option<&Bound<'_, PyAny>>,
         memory_limit: Option<&Bound<'_, PyAny>>,
-    ) -> PyResult<Self> {
+    ) -> PyResult<PyClassInitializer<Self>> {
         let geometry = extract_geometry(geometry)?;
         let expected = format!("an integer from 0 to {MAX_ITERATIONS} (Gerchberg iterations)");
         let options = fourier::Options {
@@ -672,14 +652,11 @@ impl PyFourier {
             memory_limit: extract_bytes(memory_limit)?,
         };
         let g = geometry.get().inner.clone();
-        let inner = run_detached(py, move |_| Fourier::build(&g, &options))?;
-        Ok(PyFourier { inner, geometry: geometry.unbind() })
+        let inner = Arc::new(run_detached(py, move |_| Fourier::build(&g, &options))?);
+        let base = PyReconstructor { rec: inner.clone(), geometry: geometry.unbind() };
+        Ok(PyClassInitializer::from(base).add_subclass(PyFourier { inner }))
     }
 
-    #[getter]
-    fn geometry(&self, py: Python<'_>) -> Py<PyGeometry> {
-        self.geometry.clone_ref(py)
-    }
     #[getter]
     fn boundary(&self) -> &'static str {
         self.inner.boundary().name()
@@ -700,20 +677,6 @@ impl PyFourier {
         self.inner.grid()
     }
 
-    /// Phase (N, N) from sx, sy, or a stack (F, N, N) from stacks (F, ...), as
-    /// LeastSquares.reconstruct. With boundary="periodic", Fried and Hudgin slopes may also
-    /// be given on the full periodic (N, N) grid, wrap-around differences included.
-    #[pyo3(signature = (sx, sy, out=None))]
-    fn reconstruct<'py>(
-        &self,
-        py: Python<'py>,
-        sx: &Bound<'py, PyAny>,
-        sy: &Bound<'py, PyAny>,
-        out: Option<&Bound<'py, PyAny>>,
-    ) -> PyResult<Bound<'py, PyAny>> {
-        reconstruct_py(py, &self.geometry, &self.inner, sx, sy, out)
-    }
-
     fn __repr__(&self) -> String {
         let g = self.inner.geometry();
         format!(
@@ -729,6 +692,7 @@ impl PyFourier {
 #[pymodule]
 fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<PyGeometry>()?;
+    m.add_class::<PyReconstructor>()?;
     m.add_class::<PyLeastSquares>()?;
     m.add_class::<PyFourier>()?;
     m.add("MemoryLimitError", m.py().get_type::<MemoryLimitError>())?;

@@ -219,26 +219,33 @@ impl SupernodalFactor {
     /// Forward substitution L y = x over the supernodes of `runs`, in place. `g` holds one
     /// supernode's rows contiguously: [its own w columns, then its r pattern rows].
     fn forward(&self, values: &[f64], x: &mut [f64], runs: &[Range<usize>], g: &mut [f64]) {
-        for s in runs.iter().flat_map(|r| r.clone()) {
+        self.sweep::<Forward>(values, x, runs.iter().flat_map(|r| r.clone()), g);
+    }
+
+    /// Back substitution Lᵀ z = y over the supernodes of `runs` (visited in reverse), in place.
+    fn backward(&self, values: &[f64], x: &mut [f64], runs: &[Range<usize>], g: &mut [f64]) {
+        self.sweep::<Backward>(values, x, runs.iter().rev().flat_map(|r| r.clone().rev()), g);
+    }
+
+    /// One pass over `supernodes`: each by the kernel of its width (one to four columns in
+    /// registers, wider ones through `g`).
+    fn sweep<P: Pass>(&self, values: &[f64], x: &mut [f64], supernodes: impl Iterator<Item = usize>, g: &mut [f64]) {
+        for s in supernodes {
             let (c, w, rows, l) = self.parts(values, s);
             match w {
-                1 => forward_narrow::<1>(l, rows, &self.inv_diag[c..c + 1], x, c),
-                2 => forward_narrow::<2>(l, rows, &self.inv_diag[c..c + 2], x, c),
-                3 => forward_narrow::<3>(l, rows, &self.inv_diag[c..c + 3], x, c),
-                4 => forward_narrow::<4>(l, rows, &self.inv_diag[c..c + 4], x, c),
-                _ => self.forward_wide(l, rows, c, w, x, g),
+                1 => P::narrow::<1>(l, rows, &self.inv_diag[c..c + 1], x, c),
+                2 => P::narrow::<2>(l, rows, &self.inv_diag[c..c + 2], x, c),
+                3 => P::narrow::<3>(l, rows, &self.inv_diag[c..c + 3], x, c),
+                4 => P::narrow::<4>(l, rows, &self.inv_diag[c..c + 4], x, c),
+                _ => P::wide(self, l, rows, c, w, x, g),
             }
         }
     }
 
     /// One supernode wider than four columns, through the contiguous scratch `g`.
     fn forward_wide(&self, l: &[f64], rows: &[u32], c: usize, w: usize, x: &mut [f64], g: &mut [f64]) {
-        let ld = w + rows.len();
-        let (head, tail) = x.split_at_mut(c + w);
-        let off = c + w;
-        let xs = &mut head[c..];
-        let g = &mut g[..ld];
-        g[..w].copy_from_slice(xs);
+        let (xs, tail, g) = wide_parts(x, g, c, w, rows.len());
+        let (ld, off) = (w + rows.len(), c + w);
         g[w..].fill(0.0);
         let inv = &self.inv_diag[c..c + w];
         let mut j = 0;
@@ -278,28 +285,10 @@ impl SupernodalFactor {
         }
     }
 
-    /// Back substitution Lᵀ z = y over the supernodes of `runs` (visited in reverse), in place.
-    fn backward(&self, values: &[f64], x: &mut [f64], runs: &[Range<usize>], g: &mut [f64]) {
-        for s in runs.iter().rev().flat_map(|r| r.clone().rev()) {
-            let (c, w, rows, l) = self.parts(values, s);
-            match w {
-                1 => backward_narrow::<1>(l, rows, &self.inv_diag[c..c + 1], x, c),
-                2 => backward_narrow::<2>(l, rows, &self.inv_diag[c..c + 2], x, c),
-                3 => backward_narrow::<3>(l, rows, &self.inv_diag[c..c + 3], x, c),
-                4 => backward_narrow::<4>(l, rows, &self.inv_diag[c..c + 4], x, c),
-                _ => self.backward_wide(l, rows, c, w, x, g),
-            }
-        }
-    }
-
     /// One supernode wider than four columns, through the contiguous scratch `g`.
     fn backward_wide(&self, l: &[f64], rows: &[u32], c: usize, w: usize, x: &mut [f64], g: &mut [f64]) {
-        let ld = w + rows.len();
-        let (head, tail) = x.split_at_mut(c + w);
-        let off = c + w;
-        let xs = &mut head[c..];
-        let g = &mut g[..ld];
-        g[..w].copy_from_slice(xs);
+        let (xs, tail, g) = wide_parts(x, g, c, w, rows.len());
+        let (ld, off) = (w + rows.len(), c + w);
         for (gt, &i) in g[w..].iter_mut().zip(rows) {
             *gt = tail[i as usize - off];
         }
@@ -454,6 +443,47 @@ impl SupernodalFactor {
         self.split.as_ref().map(|sp| [work(&sp.runs[0]), work(&sp.runs[1]), work(&sp.runs[TOP])])
     }
 }
+/// A wide supernode's working set: its own w entries of x, the entries after them (its
+/// pattern rows, offset by c + w) and the scratch g cut to w + rows, its head loaded.
+fn wide_parts<'a>(
+    x: &'a mut [f64],
+    g: &'a mut [f64],
+    c: usize,
+    w: usize,
+    rows: usize,
+) -> (&'a mut [f64], &'a mut [f64], &'a mut [f64]) {
+    let (head, tail) = x.split_at_mut(c + w);
+    let (xs, g) = (&mut head[c..], &mut g[..w + rows]);
+    g[..w].copy_from_slice(xs);
+    (xs, tail, g)
+}
+
+/// The two substitutions, each a kernel per narrow width and one for wide supernodes.
+trait Pass {
+    fn narrow<const W: usize>(l: &[f64], rows: &[u32], inv: &[f64], x: &mut [f64], c: usize);
+    #[allow(clippy::too_many_arguments)]
+    fn wide(f: &SupernodalFactor, l: &[f64], rows: &[u32], c: usize, w: usize, x: &mut [f64], g: &mut [f64]);
+}
+
+/// A pass made of a narrow kernel and a wide one.
+macro_rules! pass {
+    ($name:ident, $narrow:ident, $wide:ident) => {
+        struct $name;
+        impl Pass for $name {
+            #[inline(always)]
+            fn narrow<const W: usize>(l: &[f64], rows: &[u32], inv: &[f64], x: &mut [f64], c: usize) {
+                $narrow::<W>(l, rows, inv, x, c)
+            }
+            fn wide(f: &SupernodalFactor, l: &[f64], rows: &[u32], c: usize, w: usize, x: &mut [f64], g: &mut [f64]) {
+                f.$wide(l, rows, c, w, x, g)
+            }
+        }
+    };
+}
+
+pass!(Forward, forward_narrow, forward_wide);
+pass!(Backward, backward_narrow, backward_wide);
+
 /// Forward substitution for a supernode of W columns starting at column c: solve its
 /// W x W triangle in registers, then subtract its rows' updates straight from x.
 #[inline(always)]

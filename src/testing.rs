@@ -4,6 +4,7 @@
 use crate::geometry::Geometry;
 use crate::lstsq::LeastSquares;
 use crate::names::Method;
+use crate::reconstructor::Reconstructor;
 use crate::tuning::DEFAULT_MEMORY_LIMIT;
 use ndarray::{Array2, Array3, Axis};
 

@@ -10,6 +10,7 @@ import time
 
 import numpy as np
 import pytest
+
 from wfrecon import cli
 
 SWEEP = ["sweep", "--method", "lsq,fourier", "--n", "4:9", "--m", "6", "--trials", "2", "--no-progress"]

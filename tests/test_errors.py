@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+
 import wfrecon as wfr
 
 G = wfr.Geometry("hudgin", 5)  # sx (5, 4), sy (4, 5)

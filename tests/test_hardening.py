@@ -11,6 +11,7 @@ from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 import pytest
+
 import wfrecon as wfr
 
 KINDS = wfr.GEOMETRIES

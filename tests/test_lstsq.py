@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+
 import wfrecon as wfr
 
 KINDS = ["fried", "hudgin", "southwell"]

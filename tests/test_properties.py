@@ -3,9 +3,10 @@ random N, masks (several pieces, single points), pitches, dtypes, memory orders 
 strides; and bad input of every kind raising ValueError or TypeError, never a crash."""
 
 import numpy as np
-import wfrecon as wfr
 from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
+
+import wfrecon as wfr
 
 SETTINGS = settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 

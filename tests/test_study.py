@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+
 from wfrecon import study
 from wfrecon.study import Sweep, Unit, read_results, run_study
 

@@ -5,7 +5,7 @@ from typing import Final, Literal, final
 import numpy as np
 import numpy.typing as npt
 import scipy.sparse
-from typing_extensions import Self
+from typing_extensions import Self, disjoint_base
 
 __all__ = [
     "BOUNDARIES",
@@ -20,6 +20,7 @@ __all__ = [
     "MAX_N",
     "METHODS",
     "MemoryLimitError",
+    "Reconstructor",
     "__version__",
 ]
 
@@ -68,8 +69,16 @@ class Geometry:
     def operators(self) -> tuple[scipy.sparse.csr_array, scipy.sparse.csr_array]: ...
     def null_space(self) -> npt.NDArray[np.float64]: ...
 
+@disjoint_base
+class Reconstructor:
+    # Each class below mirrors the extension's signatures and properties (stubtest checks
+    # them), so their declarations repeat in shape by design.
+    @property
+    def geometry(self) -> Geometry: ...
+    def reconstruct(self, sx: _Array, sy: _Array, out: _Phase | None = None) -> _Phase: ...
+
 @final
-class LeastSquares:
+class LeastSquares(Reconstructor):
     def __new__(
         cls,
         geometry: Geometry,
@@ -78,19 +87,16 @@ class LeastSquares:
         dtype: object = "float64",
     ) -> Self: ...
     @property
-    def geometry(self) -> Geometry: ...
-    @property
     def method(self) -> Literal["dense", "sparse"]: ...
     @property
     def dtype(self) -> Literal["float64", "float32"]: ...
     @property
     def factor_nnz(self) -> int: ...
-    def reconstruct(self, sx: _Array, sy: _Array, out: _Phase | None = None) -> _Phase: ...
     def matrix(self) -> npt.NDArray[np.float64]: ...
     def noise_propagation(self) -> float: ...
 
 @final
-class Fourier:
+class Fourier(Reconstructor):
     def __new__(
         cls,
         geometry: Geometry,
@@ -100,8 +106,6 @@ class Fourier:
         memory_limit: int | float = 2147483648,
     ) -> Self: ...
     @property
-    def geometry(self) -> Geometry: ...
-    @property
     def boundary(self) -> _Boundary: ...
     @property
     def filter(self) -> _Filter: ...
@@ -109,4 +113,3 @@ class Fourier:
     def iterations(self) -> int: ...
     @property
     def grid(self) -> int: ...
-    def reconstruct(self, sx: _Array, sy: _Array, out: _Phase | None = None) -> _Phase: ...

@@ -18,7 +18,9 @@ Which to use: least squares for accuracy (exact where the model holds) at any N 
 "gerchberg" to approach least squares on a pupil. The formulas are in the Rust sources
 (src/grounded.rs, src/dense.rs, src/fourier.rs) and the README.
 
-Both are implemented in Rust (``wfrecon._core``); this module is where they are found.
+Both are kinds of :class:`Reconstructor` (``isinstance(r, Reconstructor)``), which holds the
+shared ``geometry`` and ``reconstruct``. They are implemented in Rust (``wfrecon._core``);
+this module is where they are found.
 """
 
 from ._core import (
@@ -31,6 +33,7 @@ from ._core import (
     Fourier,
     LeastSquares,
     MemoryLimitError,
+    Reconstructor,
 )
 
 __all__ = [
@@ -43,4 +46,5 @@ __all__ = [
     "Fourier",
     "LeastSquares",
     "MemoryLimitError",
+    "Reconstructor",
 ]

@@ -34,11 +34,19 @@ class ShackHartmann:
     points over the aperture, with optional white Gaussian slope noise of standard
     deviation ``noise`` (phase per unit length, rad per pitch unit), drawn from ``rng``.
 
-    Immutable: the geometry, ``oversample``, ``noise`` and everything derived from them
-    (``lattice_size``, the lenslet boxes) are fixed at construction; make a new sensor to
-    change one."""
+    Attributes: ``geometry``; ``oversample``, screen samples per pitch (even); ``noise``;
+    ``lattice_size`` = N * oversample + 1, the samples per side of the screens it takes.
+    Immutable: these and what derives from them (the lenslet boxes) are fixed at
+    construction; make a new sensor to change one."""
 
-    __slots__ = ("_geometry", "_oversample", "_noise", "_rng", "_lattice_size", "_truth_index", "_x_boxes", "_y_boxes")
+    geometry: Geometry
+    oversample: int
+    noise: float
+    lattice_size: int
+    _rng: np.random.Generator
+    _truth_index: np.ndarray
+    _x_boxes: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]
+    _y_boxes: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]
 
     def __init__(self, geometry: Geometry, oversample: int = 8, noise: float = 0.0, rng=None):
         if not isinstance(geometry, Geometry):
@@ -54,51 +62,33 @@ class ShackHartmann:
             raise TypeError(f"noise: expected a number (slope-noise standard deviation), got {type(noise).__name__}")
         if not (np.isfinite(noise) and noise >= 0):
             raise ValueError(f"noise: expected a finite number >= 0, got {noise!r}")
-        self._geometry = geometry
-        self._oversample = int(oversample)
-        self._noise = float(noise)
-        self._rng = _generator(rng)
-        n, q = geometry.n, self._oversample
-        self._lattice_size = n * q + 1
+        n, q = geometry.n, int(oversample)
         half = q // 2
-        self._truth_index = np.arange(n) * q + half  # sample index of phase point c
-        # Lenslet boxes (sample-index ranges) for x- and y-slopes, per geometry.
-        kind = geometry.kind
-        if kind == "southwell":
+        # Lenslet boxes (sample-index ranges) for x- and y-slopes, per geometry: (x0, x1)
+        # per column, (y0, y1) per row.
+        if geometry.kind == "southwell":
             lo = np.arange(n) * q
-            self._x_boxes = (lo, lo + q, lo, lo + q)  # (x0, x1) per column, (y0, y1) per row
-            self._y_boxes = (lo, lo + q, lo, lo + q)
-        elif kind == "fried":
+            x_boxes = y_boxes = (lo, lo + q, lo, lo + q)
+        elif geometry.kind == "fried":
             lo = np.arange(n - 1) * q + half
-            self._x_boxes = (lo, lo + q, lo, lo + q)
-            self._y_boxes = (lo, lo + q, lo, lo + q)
+            x_boxes = y_boxes = (lo, lo + q, lo, lo + q)
         else:  # hudgin: sx (N, N-1), sy (N-1, N)
-            between = np.arange(n - 1) * q + half
-            on = np.arange(n) * q
-            self._x_boxes = (between, between + q, on, on + q)
-            self._y_boxes = (on, on + q, between, between + q)
+            between, on = np.arange(n - 1) * q + half, np.arange(n) * q
+            x_boxes = (between, between + q, on, on + q)
+            y_boxes = (on, on + q, between, between + q)
+        fixed = {
+            "geometry": geometry, "oversample": q, "noise": float(noise), "lattice_size": n * q + 1,
+            "_rng": _generator(rng), "_truth_index": np.arange(n) * q + half,  # sample of phase point c
+            "_x_boxes": x_boxes, "_y_boxes": y_boxes,
+        }  # fmt: skip
+        for name, value in fixed.items():
+            object.__setattr__(self, name, value)
 
-    @property
-    def geometry(self) -> Geometry:
-        return self._geometry
-
-    @property
-    def oversample(self) -> int:
-        """Screen samples per pitch (even)."""
-        return self._oversample
-
-    @property
-    def noise(self) -> float:
-        """Slope-noise standard deviation, rad per pitch unit."""
-        return self._noise
-
-    @property
-    def lattice_size(self) -> int:
-        """Samples per side of the screens this sensor takes: N * oversample + 1."""
-        return self._lattice_size
+    def __setattr__(self, name, value):
+        raise AttributeError(f"ShackHartmann is immutable: make a new sensor to change {name!r}")
 
     def __repr__(self) -> str:
-        return f"ShackHartmann({self._geometry!r}, oversample={self._oversample}, noise={self._noise})"
+        return f"ShackHartmann({self.geometry!r}, oversample={self.oversample}, noise={self.noise})"
 
     def _check(self, screen) -> np.ndarray:
         s = np.asarray(screen, dtype=float)
@@ -119,7 +109,7 @@ class ShackHartmann:
         """(sx, sy) of the geometry's shapes for one screen or a stack (F, S, S)."""
         s = self._check(screen)
         h = self.geometry.pitch
-        sx = _box_mean_gradient(s, *self._x_boxes, self._oversample) / h
+        sx = _box_mean_gradient(s, *self._x_boxes, self.oversample) / h
         # y-slopes are x-slopes of the transposed screen, with the boxes' roles swapped.
         x0, x1, y0, y1 = self._y_boxes
         sy = np.swapaxes(_box_mean_gradient(np.swapaxes(s, -1, -2), y0, y1, x0, x1, self.oversample), -1, -2) / h
