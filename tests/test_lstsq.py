@@ -5,7 +5,7 @@ import pytest
 
 import wfrecon as wfr
 
-KINDS = ["fried", "hudgin", "southwell"]
+KINDS = wfr.GEOMETRIES
 
 
 def two_piece_mask(n):

@@ -38,3 +38,21 @@ def test_declared_defaults_are_the_defaults_in_use():
     }
     assert (f.boundary, f.iterations, f.filter) == ("extension", 0, "least-squares")
     assert wfr.Fourier(g, boundary="gerchberg").iterations == wfr.reconstructors.DEFAULT_ITERATIONS
+
+
+def test_the_stubs_literal_names_are_the_extensions():
+    """The stubs spell the canonical names out (a stub cannot import them): they must be
+    exactly the lists the extension exports."""
+    import ast
+
+    import wfrecon._core as core
+
+    stub = ast.parse((README.parent / "python" / "wfrecon" / "_core.pyi").read_text())
+    literals = {}
+    for node in stub.body:
+        if isinstance(node, ast.Assign) and isinstance(node.value, ast.Subscript):
+            target = node.targets[0]
+            if isinstance(target, ast.Name) and getattr(node.value.value, "id", "") == "Literal":
+                elts = node.value.slice.elts if isinstance(node.value.slice, ast.Tuple) else [node.value.slice]
+                literals[target.id] = tuple(e.value for e in elts)
+    assert literals == {"_Kind": core.GEOMETRIES, "_Boundary": core.BOUNDARIES, "_Filter": core.FILTERS}

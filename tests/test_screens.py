@@ -75,7 +75,7 @@ def test_von_karman_reproducible_and_checked():
         screens.von_karman(32, pixel_scale=0.01, r0=0.1, rng="seed")
 
 
-@pytest.mark.parametrize("kind", ["fried", "hudgin", "southwell"])
+@pytest.mark.parametrize("kind", wfr.GEOMETRIES)
 @pytest.mark.parametrize("oversample", [2, 6])
 def test_sensor_satisfies_the_geometry_equations_for_a_quadratic(kind, oversample):
     g = wfr.Geometry(kind, 7, pitch=0.3)

@@ -193,7 +193,7 @@ def test_cli_paper_end_to_end_and_the_summary_states_only_what_the_data_say(tmp_
             fmt("fourier", geometry, boundary, 20, m) for m in (2, 10, 20, 30)
         ]
     # The prose: each number it states, recomputed.
-    lsq30 = {g: mean("lsq", g, "", 30, 12) for g in ("fried", "hudgin", "southwell")}
+    lsq30 = {g: mean("lsq", g, "", 30, 12) for g in study.GEOMETRIES}
     assert f"scores at least {min(lsq30.values()):.3f}" in summary
     at12 = {g: mean("lsq", g, "", 12, 12) for g in lsq30}
     assert f"the worst least-squares geometry here is {min(at12, key=at12.get)}**" in summary

@@ -216,7 +216,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("slopes", type=Path, metavar="SLOPES")
     p.add_argument("--geometry", required=True, choices=study.GEOMETRIES)
     p.add_argument("--n", type=int_at_least(2), default=None, help="phase points per side (needed for .npy input)")
-    p.add_argument("--method", choices=("lsq", "fourier"), default="lsq")
+    p.add_argument("--method", choices=study.METHODS, default="lsq")
     p.add_argument(
         "--boundary", choices=study.BOUNDARIES, default="extension", help="Fourier boundary (default extension)"
     )

@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .study import GEOMETRIES, Sweep, read_results, run_study
+from .study import GEOMETRIES, METHODS, Sweep, read_results, run_study
 
 PAPER_M = 12
 PAPER_N_RANGE = tuple(range(2, 31))
@@ -38,7 +38,7 @@ PAPER_QUOTES = [
 
 def sweeps(trials: int) -> list[Sweep]:
     return [
-        Sweep(methods=("lsq", "fourier"), boundaries=BOUNDARIES, n=PAPER_N_RANGE, m=(PAPER_M,), trials=trials),
+        Sweep(methods=METHODS, boundaries=BOUNDARIES, n=PAPER_N_RANGE, m=(PAPER_M,), trials=trials),
         Sweep(methods=("fourier",), boundaries=BOUNDARIES, n=(FIG5_N,), m=FIG5_M, trials=trials),
     ]
 

@@ -78,7 +78,7 @@ class Sweep:
     aperture of ``aperture`` metres with outer scale ``L0``) to von Kármán screens.
     ``boundaries`` apply to the Fourier method; least squares has none."""
 
-    methods: tuple[str, ...] = ("lsq", "fourier")
+    methods: tuple[str, ...] = METHODS
     geometries: tuple[str, ...] = GEOMETRIES
     boundaries: tuple[str, ...] = ("extension",)
     n: tuple[int, ...] = tuple(range(2, 31))
@@ -90,7 +90,7 @@ class Sweep:
     oversample: int = 8
     aperture: float = 1.0
     L0: float = math.inf
-    gerchberg_iterations: int = 10
+    gerchberg_iterations: int = _core.DEFAULT_ITERATIONS
 
     def __post_init__(self):
         for name, values, allowed in [
