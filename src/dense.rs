@@ -1,12 +1,13 @@
 //! The dense least-squares reconstructor R = pinv(A) D: built from the grounded sparse
 //! factorization (never a dense factorization), then one matrix product per frame.
 
-use crate::error::{Result, try_filled};
+use crate::error::{Result, WfError, try_filled};
 use crate::geometry::Geometry;
 use crate::grounded::{GroundedNormal, over_limit};
 use crate::par::{self, Stop};
 use crate::pool::Pool;
-use crate::tuning::{BUILD_BATCH, DENSE_PARALLEL_MIN, DENSE32_PARALLEL_MIN};
+use crate::reconstructor::{Frames, FramesMut};
+use crate::tuning::{BUILD_BATCH, DENSE_CHUNK_FRAMES, DENSE_PARALLEL_MIN, DENSE32_PARALLEL_MIN};
 use faer::dyn_stack::{MemBuffer, MemStack};
 use faer::linalg::matmul::matmul;
 use faer::{Accum, MatMut, MatRef, Par};
@@ -46,9 +47,9 @@ pub fn build(g: &Geometry, normal: &GroundedNormal, stop: Stop) -> Result<Vec<f6
     let nf = normal.n_free;
     let h = g.pitch();
     let position = normal.positions();
-    // B_g = A_gᵀ D column by column, as (system position, value) pairs.
+    // B_g = A_gᵀ W D column by column, as (system position, value) pairs.
     let b_cols: Vec<Vec<(u32, f64)>> = normal
-        .a
+        .aw
         .transpose_times(&normal.d)
         .into_iter()
         .map(|col| {
@@ -83,16 +84,16 @@ pub fn build(g: &Geometry, normal: &GroundedNormal, stop: Stop) -> Result<Vec<f6
         Ok(())
     })?;
     // Projection: subtract each group's mean row (groups of one are grounded rows, zero).
-    for group in g.null_space_groups()?.into_iter().filter(|grp| grp.len() > 1) {
+    for group in normal.groups.iter().filter(|grp| grp.len() > 1) {
         let w = 1.0 / group.len() as f64;
         let mut mean = vec![0.0; m];
-        for &p in &group {
+        for &p in group {
             for (acc, v) in mean.iter_mut().zip(&r[p * m..(p + 1) * m]) {
                 *acc += v;
             }
         }
         mean.iter_mut().for_each(|v| *v *= w);
-        for &p in &group {
+        for &p in group {
             for (v, mu) in r[p * m..(p + 1) * m].iter_mut().zip(&mean) {
                 *v -= mu;
             }
@@ -164,5 +165,75 @@ impl DenseMatrix {
                 }
             }
         }
+    }
+}
+
+/// A chunk of frames' stacked slopes and phases, and the float32 product's buffers.
+#[derive(Default)]
+struct DenseScratch {
+    slopes: Vec<f64>,
+    phase: Vec<f64>,
+    product: ProductScratch,
+}
+
+/// Reconstruction by a dense matrix: chunks of frames gathered (valid slopes, checked
+/// finite), multiplied at once, scattered (NaN outside the mask).
+pub struct DenseReconstruction {
+    matrix: DenseMatrix,
+    /// One per thread calling at once.
+    scratch: Pool<DenseScratch>,
+}
+
+impl DenseReconstruction {
+    pub fn new(matrix: DenseMatrix) -> Self {
+        DenseReconstruction { matrix, scratch: Pool::default() }
+    }
+
+    pub fn matrix(&self) -> &DenseMatrix {
+        &self.matrix
+    }
+
+    /// A matrix given by its rows (n_phase rows of n_slopes, row-major), checked against
+    /// the geometry and for finite entries; `single` keeps it in float32.
+    pub fn from_rows(g: &Geometry, rows: &[f64], single: bool) -> Result<Self> {
+        let (n, m) = (g.n_phase(), g.n_slopes());
+        if rows.len() != n * m {
+            return Err(WfError::shape(
+                "matrix",
+                format!("({n}, {m}) (the geometry's n_phase, n_slopes)"),
+                format!("{} entries", rows.len()),
+            ));
+        }
+        let bad = rows.iter().filter(|v| !v.is_finite()).count();
+        if bad > 0 {
+            return Err(WfError::NonFinite { what: "matrix".into(), count: bad });
+        }
+        let matrix = if single {
+            DenseMatrix::F32(crate::error::try_collect(rows.iter().map(|&v| v as f32), "the reconstructor matrix")?)
+        } else {
+            DenseMatrix::F64(crate::error::try_collect(rows.iter().copied(), "the reconstructor matrix")?)
+        };
+        Ok(DenseReconstruction::new(matrix))
+    }
+
+    pub fn reconstruct(&self, g: &Geometry, sx: &Frames, sy: &Frames, out: &mut FramesMut, stop: Stop) -> Result<()> {
+        let (n, m) = (g.n_phase(), g.n_slopes());
+        let frames = sx.shape()[0];
+        self.scratch.with(DenseScratch::default, |ws| {
+            for first in (0..frames).step_by(DENSE_CHUNK_FRAMES) {
+                par::check(stop)?;
+                let k = DENSE_CHUNK_FRAMES.min(frames - first);
+                ws.slopes.resize(m * k, 0.0);
+                ws.phase.resize(n * k, 0.0);
+                for (f, col) in (first..).zip(ws.slopes.chunks_exact_mut(m)) {
+                    g.gather_slopes(sx, sy, f, col)?;
+                }
+                self.matrix.apply(n, m, &ws.slopes[..m * k], &mut ws.phase[..n * k], k, &mut ws.product);
+                for (f, col) in (first..).zip(ws.phase.chunks_exact(n)) {
+                    g.scatter_phase(col, out, f);
+                }
+            }
+            Ok(())
+        })
     }
 }

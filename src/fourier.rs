@@ -79,6 +79,7 @@ use crate::par::{self, Stop};
 use crate::pool::Pool;
 use crate::reconstructor::{Frames, FramesMut, Reconstructor};
 use crate::tuning::{DEFAULT_ITERATIONS, DEFAULT_MEMORY_LIMIT, MAX_ITERATIONS, STACK_PARALLEL_MIN};
+use crate::wiener::{self, Layout, Wiener};
 use ndarray::{ArrayView2, ArrayView3, Axis};
 use realfft::{ComplexToReal, RealFftPlanner};
 use rustfft::num_complex::Complex64;
@@ -101,6 +102,8 @@ pub struct Options {
     pub filter: Filter,
     /// Bytes the filters, plan and FFT buffers may take; refused before allocating.
     pub memory_limit: u64,
+    /// The Wiener filter's turbulence and noise (None: the least-squares filters).
+    pub wiener: Option<Wiener>,
 }
 
 impl Default for Options {
@@ -110,6 +113,7 @@ impl Default for Options {
             iterations: None,
             filter: Filter::LeastSquares,
             memory_limit: DEFAULT_MEMORY_LIMIT,
+            wiener: None,
         }
     }
 }
@@ -245,6 +249,8 @@ pub struct Fourier {
     boundary: Boundary,
     filter: Filter,
     iterations: usize,
+    /// The Wiener filter's knowledge (None: the least-squares filters).
+    wiener: Option<Wiener>,
     /// The geometry's forward model on the torus (what the plan extends).
     model: Model,
     p: usize,
@@ -256,6 +262,10 @@ pub struct Fourier {
     /// Φ̂(k) = Ẑ(k) fa(k) + conj(Ẑ(-k)) fb(k) with Ẑ the transform of sx + i sy.
     fa: Vec<Complex64>,
     fb: Vec<Complex64>,
+    /// Gerchberg with a Wiener filter: the least-squares filters for the iterations (a
+    /// Wiener filter does not invert the model, so its model slopes would not converge to
+    /// the measured ones); the Wiener filters make the final pass.
+    iteration_filters: Option<(Vec<Complex64>, Vec<Complex64>)>,
     /// Model slopes from the phase spectrum, (Gx + i Gy) / h (Gerchberg only).
     model_slopes: Vec<Complex64>,
     plan: Plan,
@@ -317,6 +327,20 @@ fn filters(model: Model, kx: usize, ky: usize, p: usize, h: f64) -> (Complex64, 
     }
 }
 
+/// `InvalidValue` unless the Wiener parameters are physical.
+fn check_wiener(w: &Wiener) -> Result<()> {
+    if !(w.r0.is_finite() && w.r0 > 0.0) {
+        return Err(WfError::invalid("r0", "a finite number > 0 (metres)", w.r0.to_string()));
+    }
+    if w.l0.is_nan() || w.l0 <= 0.0 {
+        return Err(WfError::invalid("L0", "a number > 0 (metres) or inf", w.l0.to_string()));
+    }
+    if !(w.noise.is_finite() && w.noise >= 0.0) {
+        return Err(WfError::invalid("noise", "a finite standard deviation >= 0 (rad per metre)", w.noise.to_string()));
+    }
+    Ok(())
+}
+
 /// Bytes of a Fourier reconstructor on a P-torus: filters (and model slopes), the plans,
 /// and one scratch per thread (the pool grows to the number of threads calling at once).
 fn fourier_bytes(g: &Geometry, p: usize, gerchberg: bool) -> u64 {
@@ -333,7 +357,10 @@ impl Fourier {
     }
 
     pub fn build(g: &Geometry, options: &Options) -> Result<Self> {
-        let Options { boundary, filter, memory_limit, .. } = *options;
+        let Options { boundary, filter, memory_limit, wiener, .. } = *options;
+        if let Some(w) = &wiener {
+            check_wiener(w)?;
+        }
         if g.is_masked() && !boundary.accepts_mask() {
             return Err(WfError::invalid(
                 "mask",
@@ -395,10 +422,43 @@ impl Fourier {
         let mut model_slopes = if gerchberg { try_filled(p * p, zero, "the Fourier model")? } else { Vec::new() };
         let i = Complex64::new(0.0, 1.0);
         let h = g.pitch();
+        let layout = match (g.kind(), model) {
+            (Kind::Southwell, Model::Hudgin) => Layout::SouthwellEdges,
+            (kind, _) => Layout::Raw(kind),
+        };
+        // Fx, Fy per frequency (layout [kx][ky]); Wiener filters made exactly Hermitian.
+        let mut f = try_filled(p * p, [zero; 2], "the Fourier filters")?;
+        for kx in 0..p {
+            for ky in 0..p {
+                f[kx * p + ky] = match &wiener {
+                    None => filters(inverted, kx, ky, p, h).into(),
+                    Some(w) => {
+                        let (fx, fy) = (centred(kx, p) / (2.0 * PI * h), centred(ky, p) / (2.0 * PI * h));
+                        let (gx, gy) = transfer(inverted, kx, ky, p);
+                        wiener::filter(w, layout, fx, fy, h, [gx, gy])
+                    }
+                };
+            }
+        }
+        if wiener.is_some() {
+            for kx in 0..p {
+                for ky in 0..p {
+                    let (a, b) = (kx * p + ky, ((p - kx) % p) * p + (p - ky) % p);
+                    if a < b {
+                        let sym = |u: Complex64, v: Complex64| (u + v.conj()) * 0.5;
+                        let fa_ = [sym(f[a][0], f[b][0]), sym(f[a][1], f[b][1])];
+                        f[b] = [fa_[0].conj(), fa_[1].conj()];
+                        f[a] = fa_;
+                    } else if a == b {
+                        f[a] = [Complex64::new(f[a][0].re, 0.0), Complex64::new(f[a][1].re, 0.0)];
+                    }
+                }
+            }
+        }
         for kx in 0..p {
             for ky in 0..p {
                 let idx = kx * p + ky;
-                let (fx, fy) = filters(inverted, kx, ky, p, h);
+                let [fx, fy] = f[idx];
                 fa[idx] = (fx - i * fy) * (0.5 * scale);
                 fb[idx] = (fx + i * fy) * (0.5 * scale);
                 if gerchberg {
@@ -407,6 +467,21 @@ impl Fourier {
                 }
             }
         }
+        drop(f);
+        let iteration_filters = if gerchberg && wiener.is_some() {
+            let (mut la, mut lb) =
+                (try_filled(p * p, zero, "the Fourier filters")?, try_filled(p * p, zero, "the Fourier filters")?);
+            for kx in 0..p {
+                for ky in 0..p {
+                    let (fx, fy) = filters(inverted, kx, ky, p, h);
+                    la[kx * p + ky] = (fx - i * fy) * (0.5 * scale);
+                    lb[kx * p + ky] = (fx + i * fy) * (0.5 * scale);
+                }
+            }
+            Some((la, lb))
+        } else {
+            None
+        };
         let plan = match boundary {
             Boundary::Mirror => mirror_plan(g)?,
             _ => torus_plan(g, model, boundary != Boundary::Periodic)?,
@@ -424,6 +499,7 @@ impl Fourier {
             boundary,
             filter,
             iterations,
+            wiener,
             model,
             p,
             fwd,
@@ -431,6 +507,7 @@ impl Fourier {
             inv_real,
             fa,
             fb,
+            iteration_filters,
             model_slopes,
             plan,
             full_plan,
@@ -456,6 +533,9 @@ impl Fourier {
     /// Side of the periodic grid the FFTs run on.
     pub fn grid(&self) -> usize {
         self.p
+    }
+    pub fn wiener(&self) -> Option<&Wiener> {
+        self.wiener.as_ref()
     }
 
     fn new_scratch(&self) -> Result<Scratch> {
@@ -590,7 +670,8 @@ impl Fourier {
         }
         for _ in 0..self.iterations {
             par::check(stop)?;
-            self.phase_spectrum(s, self.p);
+            let (fa, fb) = self.iteration_filters.as_ref().map_or((&self.fa, &self.fb), |(a, b)| (a, b));
+            self.phase_spectrum(s, self.p, fa, fb);
             // Model slopes of the estimate, back in space, replace the unmeasured ones.
             for (t, m) in s.tmp.iter_mut().zip(&self.model_slopes) {
                 *t *= m;
@@ -605,14 +686,14 @@ impl Fourier {
                 s.buf[k as usize].im = s.model[k as usize].im;
             }
         }
-        self.phase_spectrum(s, self.p / 2 + 1);
+        self.phase_spectrum(s, self.p / 2 + 1, &self.fa, &self.fb);
         self.inverse_real(s);
         Ok(true)
     }
 
     /// s.buf (torus slopes, row-major) -> s.tmp (phase spectrum, transposed layout
     /// [kx][ky]), for the first `rows` values of kx.
-    fn phase_spectrum(&self, s: &mut Scratch, rows: usize) {
+    fn phase_spectrum(&self, s: &mut Scratch, rows: usize, fa: &[Complex64], fb: &[Complex64]) {
         let p = self.p;
         self.fwd.process_with_scratch(&mut s.buf, &mut s.fft);
         transpose::transpose(&s.buf, &mut s.tmp, p, p);
@@ -621,7 +702,7 @@ impl Fourier {
         for kx in 0..rows {
             let nkx = (p - kx) % p;
             let (z, zn) = (&s.tmp[kx * p..(kx + 1) * p], &s.tmp[nkx * p..(nkx + 1) * p]);
-            let (fa, fb) = (&self.fa[kx * p..(kx + 1) * p], &self.fb[kx * p..(kx + 1) * p]);
+            let (fa, fb) = (&fa[kx * p..(kx + 1) * p], &fb[kx * p..(kx + 1) * p]);
             let o = &mut s.buf[kx * p..(kx + 1) * p];
             o[0] = z[0] * fa[0] + zn[0].conj() * fb[0];
             for ky in 1..p {

@@ -148,7 +148,7 @@ impl FrameSolve {
         let factor = SupernodalFactor::new(&normal.symbolic, &normal.values)?;
         // Factor column k is system unknown fwd[k] (faer: x_perm[k] = x[fwd[k]]).
         let fwd = normal.symbolic.perm().map(|p| p.arrays().0.to_vec()).unwrap_or_else(|| (0..nf).collect());
-        let rows_by_point = normal.d.transpose_times(&normal.a);
+        let rows_by_point = normal.d.transpose_times(&normal.aw);
         let points: Vec<usize> = fwd.iter().map(|&k| normal.order[k]).collect();
         let rhs = SlopeRows::new(g, &points.iter().map(|&p| &rows_by_point[p][..]).collect::<Vec<_>>())?;
         let factor_null_space = normal.null_space.permuted(&points);
@@ -239,7 +239,8 @@ impl FrameSolve {
     /// S_g = Σ_{q in g} Y_q = Bᵀ M⁻¹ 1_g:  ‖R‖² = Σ_q ‖Y_q‖² − Σ_g ‖S_g‖² / |g|.
     /// One solve per free point (blocks of 8, over the threads) and one per group; the
     /// partial sums are added in block order (the same answer whatever the threads).
-    pub fn sum_of_squares(&self, g: &Geometry, values: &[f64], stop: Stop) -> Result<f64> {
+    pub fn sum_of_squares(&self, g: &Geometry, normal: &GroundedNormal, stop: Stop) -> Result<f64> {
+        let values = &normal.values[..];
         const K: usize = 8;
         let nf = self.n_free;
         let ((xr, xc), (yr, yc)) = g.slope_shapes();
@@ -274,14 +275,14 @@ impl FrameSolve {
         })?;
         let total: f64 = partial.iter().sum();
         // Group sums, K groups per solve.
-        let groups: Vec<Vec<usize>> = g.null_space_groups()?.into_iter().filter(|grp| grp.len() > 1).collect();
+        let groups: Vec<&Vec<usize>> = normal.groups.iter().filter(|grp| grp.len() > 1).collect();
         let mut correction = 0.0;
         let (mut x, mut y, mut scratch) = (vec![0.0; nf * K], vec![0.0; nx + ny], Vec::new());
         for chunk in groups.chunks(K) {
             par::check(stop)?;
             x.fill(0.0);
             for (q, grp) in chunk.iter().enumerate() {
-                for &p in grp {
+                for &p in grp.iter() {
                     if let Some(&k) = self.column_of.get(p).filter(|&&k| (k as usize) < nf) {
                         x[k as usize * K + q] = 1.0;
                     }
@@ -301,7 +302,12 @@ impl FrameSolve {
     fn finish(&self, x: &mut [f64], phase: &mut [f64], means: &mut Vec<f64>, two_threads: bool) -> bool {
         let nf = self.n_free;
         self.factor_null_space.means(|k| x[k], means);
-        if !means.iter().all(|m| m.is_finite()) {
+        let finite = if means.is_empty() {
+            !x[..nf].iter().fold(false, |bad, v| bad | !v.is_finite()) // no group to carry a NaN
+        } else {
+            means.iter().all(|m| m.is_finite())
+        };
+        if !finite {
             return false;
         }
         x[nf] = 0.0;

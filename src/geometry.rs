@@ -60,6 +60,49 @@ impl Csr {
         self.nrows += 1;
     }
 
+    /// Each row times its weight.
+    pub fn scale_rows(&mut self, weights: &[f64]) {
+        for (i, &w) in weights.iter().enumerate().take(self.nrows) {
+            self.data[self.indptr[i]..self.indptr[i + 1]].iter_mut().for_each(|v| *v *= w);
+        }
+    }
+
+    /// `value` times the n x n identity.
+    pub fn identity_scaled(n: usize, value: f64, what: &str) -> Result<Self> {
+        let mut m = Csr::with_capacity(n, n, 1, what)?;
+        for i in 0..n {
+            m.push_row(&[(i, value)]);
+        }
+        Ok(m)
+    }
+
+    /// `scale` selfᵀ self, by rows (for a square self with a few entries per row), with
+    /// duplicates summed.
+    pub fn gram(&self, scale: f64) -> Csr {
+        let mut rows: Vec<Vec<(usize, f64)>> = vec![Vec::new(); self.ncols];
+        for k in 0..self.nrows {
+            for (i, a) in self.row(k) {
+                for (j, b) in self.row(k) {
+                    rows[i].push((j, scale * a * b));
+                }
+            }
+        }
+        let mut out = Csr { nrows: 0, ncols: self.ncols, indptr: vec![0], indices: Vec::new(), data: Vec::new() };
+        for mut row in rows {
+            row.sort_by_key(|e| e.0);
+            row.dedup_by(|b, a| {
+                if a.0 == b.0 {
+                    a.1 += b.1;
+                    true
+                } else {
+                    false
+                }
+            });
+            out.push_row(&row);
+        }
+        out
+    }
+
     /// Entries of row `i` as (column, value) pairs.
     pub fn row(&self, i: usize) -> impl Iterator<Item = (usize, f64)> + '_ {
         let (a, b) = (self.indptr[i], self.indptr[i + 1]);
@@ -371,17 +414,69 @@ impl Geometry {
                 }
             }
         }
-        let mut root_group = vec![usize::MAX; self.n_phase()];
-        let mut groups: Vec<Vec<usize>> = Vec::new();
-        for i in 0..self.n_phase() {
-            let r = uf.find(i);
-            if root_group[r] == usize::MAX {
-                root_group[r] = groups.len();
-                groups.push(Vec::new());
-            }
-            groups[root_group[r]].push(i);
-        }
+        let groups = uf.groups();
         Ok(groups)
+    }
+
+    /// Weights of the rows of A (D's equations) for slope noise of standard deviation
+    /// `sigma` (stacked valid slopes, rad per length unit): 1/σ² for Fried and Hudgin (D = I);
+    /// for Southwell an equation averages two slopes, (σ_a² + σ_b²)/4 its variance, and the
+    /// weight is its inverse (the diagonal of (D Cn Dᵀ)⁻¹: neighbouring equations share a
+    /// slope, a correlation this leaves out).
+    pub fn equation_weights(&self, sigma: &[f64]) -> Result<Vec<f64>> {
+        if sigma.len() != self.n_slopes() || sigma.iter().any(|s| !(s.is_finite() && *s > 0.0)) {
+            return Err(WfError::invalid(
+                "noise",
+                format!("{} finite standard deviations > 0 (one per valid slope)", self.n_slopes()),
+                format!(
+                    "{} values, {} not finite and > 0",
+                    sigma.len(),
+                    sigma.iter().filter(|s| !(s.is_finite() && **s > 0.0)).count()
+                ),
+            ));
+        }
+        if self.kind != Kind::Southwell {
+            return Ok(sigma.iter().map(|s| 1.0 / (s * s)).collect());
+        }
+        let (_, d) = self.operators_at(1.0)?;
+        Ok((0..d.nrows).map(|e| 1.0 / d.row(e).map(|(j, w)| w * w * sigma[j] * sigma[j]).sum::<f64>()).collect())
+    }
+
+    /// The 5-point Laplacian on the valid points, unnormalised (Σ valid neighbours - their
+    /// count times the centre: a point's missing neighbours drop out, as with a zero-flux
+    /// boundary), n_phase x n_phase. Dimensionless: divide by h² for the derivative.
+    pub fn laplacian(&self) -> Result<Csr> {
+        let n = self.n;
+        let column = self.phase_columns()?;
+        let mut l = Csr::with_capacity(self.n_phase(), self.n_phase(), 5, "the Laplacian")?;
+        let mut row = Vec::with_capacity(5);
+        for &k in &self.phase_points {
+            let (r, c) = (k as usize / n, k as usize % n);
+            row.clear();
+            let neighbours = [(r.wrapping_sub(1), c), (r + 1, c), (r, c.wrapping_sub(1)), (r, c + 1)];
+            for (rr, cc) in neighbours {
+                if rr < n && cc < n && self.mask[rr * n + cc] {
+                    row.push((column[rr * n + cc] as usize, 1.0));
+                }
+            }
+            row.push((column[k as usize] as usize, -(row.len() as f64)));
+            row.sort_by_key(|e| e.0);
+            l.push_row(&row);
+        }
+        Ok(l)
+    }
+
+    /// The connected pieces of the mask (valid points joined to their valid 4-neighbours),
+    /// as groups of A's columns: a prior that couples neighbours leaves a piston per piece.
+    pub fn pieces(&self) -> Result<Vec<Vec<usize>>> {
+        let l = self.laplacian()?;
+        let mut uf = UnionFind::new(self.n_phase());
+        for i in 0..l.nrows {
+            for (j, _) in l.row(i) {
+                uf.union(i, j);
+            }
+        }
+        Ok(uf.groups())
     }
 
     /// The null space as a group label per valid phase point (see `null_space_groups`).

@@ -12,6 +12,14 @@
 //! Scale: everything here is built at unit pitch. With pitch h, A = A₁ / h, so
 //! pinv(A) = h pinv(A₁): the callers multiply their results by h. The factorization then
 //! never sees h (a pitch of 1e-300 or 1e200 would otherwise under- or overflow M).
+//!
+//! Weights and priors (`Terms`): minimising Σ_e w_e (Aφ - Ds)_e² + φᵀQφ at pitch h is, at unit
+//! pitch, M = A₁ᵀWA₁ + h²Q with right-hand side A₁ᵀWDs and the solution scaled by h as above
+//! (multiply the normal equations by h²). A ridge Q = (α/h²) I makes h²Q = αI (α is
+//! dimensionless); the biharmonic prior Q = p LᵀL (L the 5-point Laplacian on the mask,
+//! dimensionless; p = 1 / Var(Lφ) in 1/rad²) adds h² p LᵀL. With a prior the null space
+//! changes: a ridge leaves none (nothing is grounded or removed), the Laplacian a piston per
+//! connected piece of the mask (L1 = 0 on each; Aφ = 0 and Lφ = 0 only for those).
 
 use crate::error::{Result, WfError, human_bytes, try_filled};
 use crate::geometry::{Csr, Geometry};
@@ -48,6 +56,25 @@ pub fn sparse_build_bytes(g: &Geometry) -> u64 {
     8 * factor_entries_lower_bound(g.n_phase()) + BUILD_BYTES_PER_POINT * n
 }
 
+/// What is added to plain least squares.
+#[derive(Clone, Debug, Default)]
+pub struct Terms {
+    /// A weight per equation (row of A): 1/variance of that equation's data, (m/rad)²;
+    /// None for 1 (plain least squares, in the slopes' own scale).
+    pub weights: Option<Vec<f64>>,
+    pub prior: Prior,
+}
+
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub enum Prior {
+    #[default]
+    None,
+    /// Tikhonov: Q = (α/h²) I, α >= 0 dimensionless.
+    Ridge(f64),
+    /// Biharmonic: Q = p LᵀL, p = 1/Var(Lφ) in 1/rad².
+    Laplacian(f64),
+}
+
 /// The memory-limit error for `what`, with the alternative to suggest.
 pub fn over_limit(what: String, needed: u64, limit: u64, alternative: &str) -> WfError {
     WfError::MemoryLimit { what, needed, limit, alternative: alternative.to_string() }
@@ -58,9 +85,14 @@ pub struct GroundedNormal {
     /// are the free points, the rest the grounded representatives (one per group).
     pub order: Vec<usize>,
     pub n_free: usize,
+    /// The groups whose means the solution loses (the null space of M, one point of each
+    /// grounded), and the same as labels.
+    pub groups: Vec<Vec<usize>>,
     pub null_space: NullSpace,
-    /// A and D at unit pitch.
+    /// A and D at unit pitch, and A with each row times its weight (A₁ᵀW is `aw`ᵀ): the
+    /// right-hand side is `aw`ᵀ D s.
     pub a: Csr,
+    pub aw: Csr,
     pub d: Csr,
     pub symbolic: SymbolicCholesky<usize>,
     pub values: Vec<f64>,
@@ -70,6 +102,11 @@ impl GroundedNormal {
     /// `per_frame`: lay the factor out for one-right-hand-side solves (the sparse method:
     /// always supernodal, fundamental supernodes); else for blocks (the dense build).
     pub fn new(g: &Geometry, per_frame: bool, memory_limit: u64) -> Result<Self> {
+        Self::with_terms(g, per_frame, memory_limit, &Terms::default())
+    }
+
+    /// `new` for weighted and regularised least squares (see the module notes).
+    pub fn with_terms(g: &Geometry, per_frame: bool, memory_limit: u64, terms: &Terms) -> Result<Self> {
         let needed = sparse_build_bytes(g);
         if needed > memory_limit {
             return Err(over_limit(
@@ -80,7 +117,27 @@ impl GroundedNormal {
             ));
         }
         let (a, d) = g.operators_at(1.0)?;
-        let groups = g.null_space_groups()?;
+        let mut aw = a.clone();
+        if let Some(w) = &terms.weights {
+            if w.len() != a.nrows || w.iter().any(|v| !(v.is_finite() && *v > 0.0)) {
+                return Err(WfError::invalid(
+                    "weights",
+                    format!("{} finite numbers > 0 (one per equation)", a.nrows),
+                    format!(
+                        "{} numbers, {} of them not finite and > 0",
+                        w.len(),
+                        w.iter().filter(|v| !(v.is_finite() && **v > 0.0)).count()
+                    ),
+                ));
+            }
+            aw.scale_rows(w);
+        }
+        let h = g.pitch();
+        let (groups, prior) = match terms.prior {
+            Prior::None => (g.null_space_groups()?, None),
+            Prior::Ridge(alpha) => (Vec::new(), Some(ridge(g.n_phase(), alpha)?)),
+            Prior::Laplacian(p) => (g.pieces()?, Some(biharmonic(g, h * h * p)?)),
+        };
         let n = g.n_phase();
         let mut grounded = try_filled(n, false, "the grounded points")?;
         for group in &groups {
@@ -93,14 +150,25 @@ impl GroundedNormal {
         for (i, &p) in order[..n_free].iter().enumerate() {
             position[p] = i;
         }
+        // M = A₁ᵀWA₁ (+ h²Q), the lower triangle in system positions.
         let mut triplets = Vec::new();
+        let mut push = |i: usize, j: usize, v: f64| {
+            let (pi, pj) = (position[i], position[j]);
+            if pi != usize::MAX && pj != usize::MAX && pi >= pj {
+                triplets.push(Triplet::new(pi, pj, v));
+            }
+        };
         for k in 0..a.nrows {
-            for (i, ai) in a.row(k) {
+            for (i, wi) in aw.row(k) {
                 for (j, aj) in a.row(k) {
-                    let (pi, pj) = (position[i], position[j]);
-                    if pi != usize::MAX && pj != usize::MAX && pi >= pj {
-                        triplets.push(Triplet::new(pi, pj, ai * aj));
-                    }
+                    push(i, j, wi * aj);
+                }
+            }
+        }
+        if let Some(q) = &prior {
+            for i in 0..q.nrows {
+                for (j, v) in q.row(i) {
+                    push(i, j, v);
                 }
             }
         }
@@ -160,7 +228,7 @@ impl GroundedNormal {
             )
             .map_err(|e| numerical("Cholesky of the grounded normal matrix", &e))?;
         let null_space = NullSpace::from_groups(&groups, n);
-        Ok(GroundedNormal { order, n_free, null_space, a, d, symbolic, values })
+        Ok(GroundedNormal { order, n_free, groups, null_space, a, aw, d, symbolic, values })
     }
 
     /// System position of each phase point (usize::MAX for the grounded ones).
@@ -189,4 +257,27 @@ impl GroundedNormal {
             stack,
         );
     }
+}
+
+/// α I on n points.
+fn ridge(n: usize, alpha: f64) -> Result<Csr> {
+    if !(alpha.is_finite() && alpha >= 0.0) {
+        return Err(WfError::invalid("regularization", "a finite number >= 0 (dimensionless)", alpha.to_string()));
+    }
+    let mut q = Csr::identity_scaled(n, alpha, "the ridge prior")?;
+    q.ncols = n;
+    Ok(q)
+}
+
+/// `scale` LᵀL (the 13-point biharmonic stencil, zero-flux at the mask's edge).
+fn biharmonic(g: &Geometry, scale: f64) -> Result<Csr> {
+    if !(scale.is_finite() && scale > 0.0) {
+        return Err(WfError::invalid(
+            "laplacian",
+            "a finite number > 0 (1/rad², the Laplacian's precision)",
+            scale.to_string(),
+        ));
+    }
+    let l = g.laplacian()?;
+    Ok(l.gram(scale))
 }

@@ -15,6 +15,7 @@ pub mod fourier;
 mod frame_solve;
 pub mod geometry;
 mod grounded;
+pub mod linear;
 pub mod lstsq;
 pub mod names;
 mod null_space;
@@ -25,6 +26,7 @@ mod supernodal;
 #[cfg(test)]
 mod testing;
 pub mod tuning;
+pub mod wiener;
 
 #[cfg(feature = "python")]
 mod python;

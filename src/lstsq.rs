@@ -9,20 +9,20 @@
 //!   the kernels of `supernodal.rs` (`frame_solve.rs`: one large frame's solve split over
 //!   two threads, stacks in blocks of frames sharing each pass over the factor).
 
-use crate::dense::{self, DenseMatrix, ProductScratch, check_dense_memory, dense_build_bytes};
+use crate::dense::{self, DenseMatrix, DenseReconstruction, check_dense_memory, dense_build_bytes};
 use crate::error::{Result, WfError};
 use crate::frame_solve::{FrameSolve, SolverScratch};
 use crate::geometry::Geometry;
 use crate::grounded::GroundedNormal;
+pub use crate::grounded::{Prior, Terms};
 pub use crate::names::Method;
 use crate::par::{self, NEVER, Stop};
-use crate::pool::Pool;
 use crate::reconstructor::{Frames, FramesMut, Reconstructor};
-use crate::tuning::{DEFAULT_MEMORY_LIMIT, DENSE_CHUNK_FRAMES, SPLIT_SOLVE_MIN_PHASE, STACK_PARALLEL_MIN};
+use crate::tuning::{DEFAULT_MEMORY_LIMIT, SPLIT_SOLVE_MIN_PHASE, STACK_PARALLEL_MIN};
 use ndarray::{ArrayView2, ArrayView3, Axis, CowArray, Ix2};
 
 /// How to build a `LeastSquares`.
-#[derive(Clone, Copy, Debug)]
+#[derive(Clone, Debug)]
 pub struct Options {
     pub method: Method,
     /// Bytes the build may allocate (its matrix or factor); refused before allocating.
@@ -30,11 +30,13 @@ pub struct Options {
     /// Dense method: keep R in float32 (half the memory traffic per frame; results within
     /// float32 accuracy of float64). The sparse method refuses it.
     pub single: bool,
+    /// Weights and a prior (weighted, Tikhonov or biharmonic-prior least squares).
+    pub terms: Terms,
 }
 
 impl Default for Options {
     fn default() -> Self {
-        Options { method: Method::Auto, memory_limit: DEFAULT_MEMORY_LIMIT, single: false }
+        Options { method: Method::Auto, memory_limit: DEFAULT_MEMORY_LIMIT, single: false, terms: Terms::default() }
     }
 }
 
@@ -42,21 +44,11 @@ pub struct LeastSquares {
     geometry: Geometry,
     method: Method,
     normal: GroundedNormal,
-    /// Dense method: R.
-    dense: Option<DenseMatrix>,
+    /// Dense method: R and its product.
+    dense: Option<DenseReconstruction>,
     /// Sparse method: the per-frame solve (None when no point is free: the phase is 0).
     frames: Option<FrameSolve>,
     memory_limit: u64,
-    /// Per-call scratch of the dense path, one per thread calling at once.
-    dense_scratch: Pool<DenseScratch>,
-}
-
-/// A chunk of frames' stacked slopes and phases, and the float32 product's buffers.
-#[derive(Default)]
-struct DenseScratch {
-    slopes: Vec<f64>,
-    phase: Vec<f64>,
-    product: ProductScratch,
 }
 
 /// The method `auto` resolves to, and the check that `single` goes with it.
@@ -79,7 +71,7 @@ fn resolve(g: &Geometry, options: &Options) -> Result<Method> {
 
 impl LeastSquares {
     pub fn new(g: &Geometry, method: Method, memory_limit: u64) -> Result<Self> {
-        Self::build(g, &Options { method, memory_limit, single: false }, NEVER)
+        Self::build(g, &Options { method, memory_limit, ..Default::default() }, NEVER)
     }
 
     /// Factorizes (and for the dense method builds R), asking `stop` between batches.
@@ -92,7 +84,7 @@ impl LeastSquares {
                 "method='sparse' (same solution, no matrix) or wfrecon.Fourier",
             )?;
         }
-        let normal = GroundedNormal::new(g, method == Method::Sparse, options.memory_limit)?;
+        let normal = GroundedNormal::with_terms(g, method == Method::Sparse, options.memory_limit, &options.terms)?;
         let (dense, frames) = match method {
             Method::Dense => {
                 let r = dense::build(g, &normal, stop)?;
@@ -101,19 +93,11 @@ impl LeastSquares {
                 } else {
                     DenseMatrix::F64(r)
                 };
-                (Some(r), None)
+                (Some(DenseReconstruction::new(r)), None)
             }
             _ => (None, FrameSolve::new(g, &normal)?),
         };
-        Ok(LeastSquares {
-            geometry: g.clone(),
-            method,
-            normal,
-            dense,
-            frames,
-            memory_limit: options.memory_limit,
-            dense_scratch: Pool::default(),
-        })
+        Ok(LeastSquares { geometry: g.clone(), method, normal, dense, frames, memory_limit: options.memory_limit })
     }
 
     pub fn geometry(&self) -> &Geometry {
@@ -125,7 +109,7 @@ impl LeastSquares {
     }
     /// True for the float32 dense path.
     pub fn single_precision(&self) -> bool {
-        matches!(self.dense, Some(DenseMatrix::F32(_)))
+        matches!(self.dense.as_ref().map(|d| d.matrix()), Some(DenseMatrix::F32(_)))
     }
     /// Entries of the sparse Cholesky factor.
     pub fn factor_nnz(&self) -> usize {
@@ -141,7 +125,7 @@ impl LeastSquares {
     /// request (one solve per phase point), within the memory limit.
     pub fn matrix(&self, stop: Stop) -> Result<Vec<f64>> {
         match &self.dense {
-            Some(r) => Ok(r.to_f64()),
+            Some(r) => Ok(r.matrix().to_f64()),
             None => {
                 check_dense_memory(&self.geometry, self.memory_limit, "the sparse reconstruct() without the matrix")?;
                 dense::build(&self.geometry, &self.normal, stop)
@@ -154,41 +138,11 @@ impl LeastSquares {
     /// The sparse method streams it (no R, any size; n_phase solves, seconds at N = 128).
     pub fn noise_propagation(&self, stop: Stop) -> Result<f64> {
         let sum_sq = match (&self.dense, &self.frames) {
-            (Some(r), _) => r.sum_of_squares(),
-            (None, Some(f)) => f.sum_of_squares(&self.geometry, &self.normal.values, stop)?,
+            (Some(r), _) => r.matrix().sum_of_squares(),
+            (None, Some(f)) => f.sum_of_squares(&self.geometry, &self.normal, stop)?,
             (None, None) => 0.0,
         };
         Ok(sum_sq / self.geometry.n_phase() as f64)
-    }
-
-    /// Dense: chunks of frames, each gathered (and checked finite) and multiplied at once.
-    fn reconstruct_dense(
-        &self,
-        r: &DenseMatrix,
-        sx: &Frames,
-        sy: &Frames,
-        out: &mut FramesMut,
-        stop: Stop,
-    ) -> Result<()> {
-        let g = &self.geometry;
-        let (n, m) = (g.n_phase(), g.n_slopes());
-        let frames = sx.shape()[0];
-        self.dense_scratch.with(DenseScratch::default, |ws| {
-            for first in (0..frames).step_by(DENSE_CHUNK_FRAMES) {
-                par::check(stop)?;
-                let k = DENSE_CHUNK_FRAMES.min(frames - first);
-                ws.slopes.resize(m * k, 0.0);
-                ws.phase.resize(n * k, 0.0);
-                for (f, col) in (first..).zip(ws.slopes.chunks_exact_mut(m)) {
-                    g.gather_slopes(sx, sy, f, col)?;
-                }
-                r.apply(n, m, &ws.slopes[..m * k], &mut ws.phase[..n * k], k, &mut ws.product);
-                for (f, col) in (first..).zip(ws.phase.chunks_exact(n)) {
-                    g.scatter_phase(col, out, f);
-                }
-            }
-            Ok(())
-        })
     }
 
     /// Sparse, one frame: on the calling thread, its solve split over two threads when
@@ -304,7 +258,7 @@ impl Reconstructor for LeastSquares {
         g.check_out(&out, frames)?;
         match (&self.dense, &self.frames) {
             _ if frames == 0 => Ok(()),
-            (Some(r), _) => self.reconstruct_dense(r, &sx, &sy, &mut out, stop),
+            (Some(r), _) => r.reconstruct(g, &sx, &sy, &mut out, stop),
             (None, None) => {
                 // Nothing free to solve for (every point grounded): the phase is 0.
                 g.check_slopes(&sx, &sy)?;

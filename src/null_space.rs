@@ -32,6 +32,9 @@ impl NullSpace {
     pub fn means(&self, value: impl Fn(usize) -> f64, means: &mut Vec<f64>) {
         means.clear();
         means.resize(self.inv_count.len(), 0.0);
+        if self.inv_count.is_empty() {
+            return; // nothing unseen (a prior fixes every mode)
+        }
         if self.inv_count.len() <= 2 {
             // Piston, or piston and waffle: sums in registers (not a loop-carried store),
             // four partial sums each so that the adds do not wait on one another.
@@ -73,15 +76,15 @@ impl NullSpace {
     /// Group mean to subtract from valid phase point `i`.
     #[inline]
     pub fn mean_of(&self, means: &[f64], i: usize) -> f64 {
-        means[self.label[i] as usize]
+        means.get(self.label[i] as usize).copied().unwrap_or(0.0)
     }
 
     /// Projects `phase` (valid points) onto the complement of the null space: the
     /// minimum-norm representative.
     pub fn remove(&self, phase: &mut [f64], means: &mut Vec<f64>) {
         self.means(|i| phase[i], means);
-        for (v, &l) in phase.iter_mut().zip(&self.label) {
-            *v -= means[l as usize];
+        for (i, v) in phase.iter_mut().enumerate() {
+            *v -= self.mean_of(means, i);
         }
     }
 }
@@ -101,6 +104,22 @@ impl UnionFind {
         }
         i
     }
+    /// The sets, each listed in increasing order, in the order of their first member.
+    pub(crate) fn groups(&mut self) -> Vec<Vec<usize>> {
+        let n = self.parent.len();
+        let mut root_group = vec![usize::MAX; n];
+        let mut groups: Vec<Vec<usize>> = Vec::new();
+        for i in 0..n {
+            let r = self.find(i);
+            if root_group[r] == usize::MAX {
+                root_group[r] = groups.len();
+                groups.push(Vec::new());
+            }
+            groups[root_group[r]].push(i);
+        }
+        groups
+    }
+
     pub(crate) fn union(&mut self, a: usize, b: usize) {
         let (ra, rb) = (self.find(a), self.find(b));
         if ra != rb {

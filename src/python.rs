@@ -5,6 +5,7 @@
 use crate::error::WfError;
 use crate::fourier::{self, Fourier};
 use crate::geometry::{Csr, Geometry, fmt_shape};
+use crate::linear::Linear;
 use crate::lstsq::{self, LeastSquares};
 use crate::names::{Boundary, Filter, Kind, Method};
 use crate::par::Stop;
@@ -228,6 +229,45 @@ fn extract_bytes(obj: Option<&Bound<'_, PyAny>>) -> PyResult<u64> {
         }
         Err(_) => Err(WfError::wrong_type(what, expected, type_name(obj)).into()),
     }
+}
+
+/// An optional number: finite, >= 0 (> 0 with `positive`).
+fn extract_number(obj: Option<&Bound<'_, PyAny>>, what: &str, expected: &str, positive: bool) -> PyResult<Option<f64>> {
+    let Some(obj) = obj.filter(|o| !o.is_none()) else { return Ok(None) };
+    if obj.is_instance_of::<PyBool>() {
+        return Err(WfError::wrong_type(what, expected, "bool").into());
+    }
+    let v: f64 = obj.extract().map_err(|_| PyErr::from(WfError::wrong_type(what, expected, type_name(obj))))?;
+    if !(v.is_finite() && (v > 0.0 || (!positive && v == 0.0))) {
+        return Err(WfError::invalid(what, expected, v.to_string()).into());
+    }
+    Ok(Some(v))
+}
+
+/// Slope noise (standard deviation, rad per length unit): a number for every slope, or a
+/// pair of arrays shaped like sx and sy; the valid slopes' values, stacked.
+fn extract_noise(obj: Option<&Bound<'_, PyAny>>, g: &Geometry) -> PyResult<Option<Vec<f64>>> {
+    let Some(obj) = obj.filter(|o| !o.is_none()) else { return Ok(None) };
+    let expected = "a standard deviation > 0, or a pair of arrays shaped like sx and sy";
+    let is_pair = obj.is_instance_of::<pyo3::types::PyTuple>() || obj.is_instance_of::<pyo3::types::PyList>();
+    if !is_pair {
+        let sigma = extract_number(Some(obj), "noise", expected, true)?.expect("given");
+        return Ok(Some(vec![sigma; g.n_slopes()]));
+    }
+    let pair: (Bound<'_, PyAny>, Bound<'_, PyAny>) =
+        obj.extract().map_err(|_| PyErr::from(WfError::wrong_type("noise", expected, type_name(obj))))?;
+    let (nx, ny) = (as_f64_array(&pair.0, "noise[0] (like sx)")?, as_f64_array(&pair.1, "noise[1] (like sy)")?);
+    let ((xr, xc), (yr, yc)) = g.slope_shapes();
+    for (arr, what, shape) in [(&nx, "noise[0] (like sx)", [xr, xc]), (&ny, "noise[1] (like sy)", [yr, yc])] {
+        if arr.shape() != shape {
+            return Err(WfError::shape(what, fmt_shape(&shape), fmt_shape(arr.shape())).into());
+        }
+    }
+    let (vx, vy) = (nx.as_array().insert_axis(Axis(0)), ny.as_array().insert_axis(Axis(0)));
+    let (vx, vy) = (vx.into_dimensionality::<Ix3>().expect("3-D"), vy.into_dimensionality::<Ix3>().expect("3-D"));
+    let mut sigma = vec![0.0; g.n_slopes()];
+    g.stack_frame(&vx, &vy, 0, &mut sigma);
+    Ok(Some(sigma))
 }
 
 fn extract_geometry<'py>(obj: &Bound<'py, PyAny>) -> PyResult<Bound<'py, PyGeometry>> {
@@ -553,22 +593,42 @@ pub struct PyLeastSquares {
 #[pymethods]
 impl PyLeastSquares {
     #[new]
-    #[pyo3(signature = (geometry, method=None, memory_limit=None, dtype=None),
-           text_signature = "(geometry, method='auto', memory_limit=2147483648, dtype='float64')")]
+    #[pyo3(signature = (geometry, method=None, memory_limit=None, dtype=None, *, noise=None, regularization=None, biharmonic=None),
+           text_signature = "(geometry, method='auto', memory_limit=2147483648, dtype='float64', *, noise=None, regularization=None, biharmonic=None)")]
+    #[allow(clippy::too_many_arguments)]
     fn new(
         py: Python<'_>,
         geometry: &Bound<'_, PyAny>,
         method: Option<&Bound<'_, PyAny>>,
         memory_limit: Option<&Bound<'_, PyAny>>,
         dtype: Option<&Bound<'_, PyAny>>,
+        noise: Option<&Bound<'_, PyAny>>,
+        regularization: Option<&Bound<'_, PyAny>>,
+        biharmonic: Option<&Bound<'_, PyAny>>,
     ) -> PyResult<PyClassInitializer<Self>> {
         let geometry = extract_geometry(geometry)?;
+        let g = geometry.get().inner.clone();
+        let sigma = extract_noise(noise, &g)?;
+        let weights = sigma.map(|s| g.equation_weights(&s)).transpose()?;
+        let regularization =
+            extract_number(regularization, "regularization", "a finite number >= 0 (dimensionless)", false)?;
+        let biharmonic =
+            extract_number(biharmonic, "biharmonic", "a finite number > 0 (1/rad²: 1/Var of the Laplacian)", true)?;
+        let prior = match (regularization, biharmonic) {
+            (None, None) => lstsq::Prior::None,
+            (Some(alpha), None) => lstsq::Prior::Ridge(alpha),
+            (None, Some(p)) => lstsq::Prior::Laplacian(p),
+            (Some(_), Some(_)) => {
+                let expected = "one prior: regularization= (a ridge) or biharmonic= (a Laplacian prior)";
+                return Err(WfError::invalid("regularization, biharmonic", expected, "both").into());
+            }
+        };
         let options = lstsq::Options {
             method: extract_name(method, "method", Method::NAMES, Method::Auto)?,
             memory_limit: extract_bytes(memory_limit)?,
             single: extract_single(dtype)?,
+            terms: lstsq::Terms { weights, prior },
         };
-        let g = geometry.get().inner.clone();
         let inner = Arc::new(run_detached(py, move |stop| LeastSquares::build(&g, &options, stop))?);
         let base = PyReconstructor { rec: inner.clone(), geometry: geometry.unbind() };
         Ok(PyClassInitializer::from(base).add_subclass(PyLeastSquares { inner }))
@@ -618,10 +678,68 @@ impl PyLeastSquares {
     }
 }
 
+/// A reconstructor given by its matrix: phase = R @ s on the stacked valid slopes
+/// (Geometry.stack_slopes), R of shape (n_phase, n_slopes), e.g. a calibrated reconstructor
+/// or the minimum-variance one wfrecon.MAP builds. NaN outside the mask; R is kept as given
+/// (no mode is removed). dtype="float32" keeps it in single precision.
+#[pyclass(name = "Linear", module = "wfrecon", extends = PyReconstructor, frozen)]
+pub struct PyLinear {
+    inner: Arc<Linear>,
+}
+
+#[pymethods]
+impl PyLinear {
+    #[new]
+    #[pyo3(signature = (geometry, matrix, dtype=None), text_signature = "(geometry, matrix, dtype='float64')")]
+    fn new(
+        py: Python<'_>,
+        geometry: &Bound<'_, PyAny>,
+        matrix: &Bound<'_, PyAny>,
+        dtype: Option<&Bound<'_, PyAny>>,
+    ) -> PyResult<PyClassInitializer<Self>> {
+        let geometry = extract_geometry(geometry)?;
+        let g = geometry.get().inner.clone();
+        let single = extract_single(dtype)?;
+        let r = as_f64_array(matrix, "matrix")?;
+        let (n, m) = (g.n_phase(), g.n_slopes());
+        if r.shape() != [n, m] {
+            let expected = format!("({n}, {m}) (the geometry's n_phase, n_slopes)");
+            return Err(WfError::shape("matrix", expected, fmt_shape(r.shape())).into());
+        }
+        let rows = r.as_array().as_standard_layout().into_owned();
+        let rows = rows.as_slice().expect("standard layout");
+        let inner = Arc::new(run_detached(py, move |_| Linear::new(&g, rows, single))?);
+        let base = PyReconstructor { rec: inner.clone(), geometry: geometry.unbind() };
+        Ok(PyClassInitializer::from(base).add_subclass(PyLinear { inner }))
+    }
+
+    /// R (n_phase, n_slopes), a copy.
+    fn matrix<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray2<f64>> {
+        let g = self.inner.geometry();
+        let a =
+            Array2::from_shape_vec((g.n_phase(), g.n_slopes()), self.inner.dense().matrix().to_f64()).expect("shape");
+        PyArray2::from_owned_array(py, a)
+    }
+
+    /// "float32" or "float64": the precision R is kept in.
+    #[getter]
+    fn dtype(&self) -> &'static str {
+        if matches!(self.inner.dense().matrix(), crate::dense::DenseMatrix::F32(_)) { "float32" } else { "float64" }
+    }
+
+    fn __repr__(&self) -> String {
+        let g = self.inner.geometry();
+        format!("Linear({:?} N={}, {} x {})", g.kind().name(), g.n(), g.n_phase(), g.n_slopes())
+    }
+}
+
 /// Fourier reconstructor: O(N² log N) per frame, FFT plans and filters made once.
 /// boundary: "periodic" | "extension" (default) | "mirror" | "gerchberg" (with
 /// `iterations`, default 10). Masks need "extension" or "gerchberg". filter (Fried only):
-/// "least-squares" (default) or "modified-hudgin".
+/// "least-squares" (default) or "modified-hudgin". With r0 (metres) the Wiener filter for
+/// von Kármán turbulence (outer scale L0, metres) and white slope noise (`noise`, standard
+/// deviation in rad per metre); aliasing=True models the lenslets' averaging and the
+/// frequencies they fold into the band (formulas in src/wiener.rs).
 #[pyclass(name = "Fourier", module = "wfrecon", extends = PyReconstructor, frozen)]
 pub struct PyFourier {
     inner: Arc<Fourier>,
@@ -630,8 +748,9 @@ pub struct PyFourier {
 #[pymethods]
 impl PyFourier {
     #[new]
-    #[pyo3(signature = (geometry, boundary=None, iterations=None, filter=None, memory_limit=None),
-           text_signature = "(geometry, boundary='extension', iterations=None, filter='least-squares', memory_limit=2147483648)")]
+    #[pyo3(signature = (geometry, boundary=None, iterations=None, filter=None, memory_limit=None, *, r0=None, L0=None, noise=None, aliasing=None),
+           text_signature = "(geometry, boundary='extension', iterations=None, filter='least-squares', memory_limit=2147483648, *, r0=None, L0=math.inf, noise=0.0, aliasing=False)")]
+    #[allow(clippy::too_many_arguments, non_snake_case)]
     fn new(
         py: Python<'_>,
         geometry: &Bound<'_, PyAny>,
@@ -639,8 +758,44 @@ impl PyFourier {
         iterations: Option<&Bound<'_, PyAny>>,
         filter: Option<&Bound<'_, PyAny>>,
         memory_limit: Option<&Bound<'_, PyAny>>,
+        r0: Option<&Bound<'_, PyAny>>,
+        L0: Option<&Bound<'_, PyAny>>,
+        noise: Option<&Bound<'_, PyAny>>,
+        aliasing: Option<&Bound<'_, PyAny>>,
     ) -> PyResult<PyClassInitializer<Self>> {
         let geometry = extract_geometry(geometry)?;
+        let r0 = extract_number(r0, "r0", "a finite number > 0 (metres)", true)?;
+        let l0 = match L0.filter(|o| !o.is_none()) {
+            None => f64::INFINITY,
+            Some(o) => {
+                let v: f64 = o.extract().map_err(|_| {
+                    PyErr::from(WfError::wrong_type("L0", "a number > 0 (metres) or inf", type_name(o)))
+                })?;
+                if v.is_nan() || v <= 0.0 {
+                    return Err(WfError::invalid("L0", "a number > 0 (metres) or inf", v.to_string()).into());
+                }
+                v
+            }
+        };
+        let noise = extract_number(noise, "noise", "a finite standard deviation >= 0 (rad per metre)", false)?;
+        let aliasing = match aliasing.filter(|o| !o.is_none()) {
+            None => false,
+            Some(o) if o.is_instance_of::<PyBool>() => o.extract::<bool>()?,
+            Some(o) => return Err(WfError::wrong_type("aliasing", "True or False", type_name(o)).into()),
+        };
+        let wiener = match r0 {
+            Some(r0) => Some(crate::wiener::Wiener { r0, l0, noise: noise.unwrap_or(0.0), aliasing }),
+            None if noise.is_some() || aliasing || l0.is_finite() => {
+                let what = "r0";
+                return Err(WfError::invalid(
+                    what,
+                    "a Fried parameter (metres) for the Wiener filter's noise, L0 and aliasing",
+                    "none",
+                )
+                .into());
+            }
+            None => None,
+        };
         let expected = format!("an integer from 0 to {MAX_ITERATIONS} (Gerchberg iterations)");
         let options = fourier::Options {
             boundary: extract_name(boundary, "boundary", Boundary::NAMES, Boundary::Extension)?,
@@ -650,6 +805,7 @@ impl PyFourier {
                 .transpose()?,
             filter: extract_name(filter, "filter", Filter::NAMES, Filter::LeastSquares)?,
             memory_limit: extract_bytes(memory_limit)?,
+            wiener,
         };
         let g = geometry.get().inner.clone();
         let inner = Arc::new(run_detached(py, move |_| Fourier::build(&g, &options))?);
@@ -676,6 +832,27 @@ impl PyFourier {
     fn grid(&self) -> usize {
         self.inner.grid()
     }
+    /// Fried parameter (metres) of the Wiener filter, None for the least-squares filters.
+    #[getter]
+    fn r0(&self) -> Option<f64> {
+        self.inner.wiener().map(|w| w.r0)
+    }
+    /// Outer scale (metres, inf for Kolmogorov) of the Wiener filter, None without one.
+    #[getter]
+    #[allow(non_snake_case)]
+    fn L0(&self) -> Option<f64> {
+        self.inner.wiener().map(|w| w.l0)
+    }
+    /// Slope-noise standard deviation (rad per metre) the Wiener filter assumes, None without one.
+    #[getter]
+    fn noise(&self) -> Option<f64> {
+        self.inner.wiener().map(|w| w.noise)
+    }
+    /// Whether the Wiener filter models the lenslets' averaging and aliasing.
+    #[getter]
+    fn aliasing(&self) -> bool {
+        self.inner.wiener().is_some_and(|w| w.aliasing)
+    }
 
     fn __repr__(&self) -> String {
         let g = self.inner.geometry();
@@ -695,6 +872,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<PyReconstructor>()?;
     m.add_class::<PyLeastSquares>()?;
     m.add_class::<PyFourier>()?;
+    m.add_class::<PyLinear>()?;
     m.add("MemoryLimitError", m.py().get_type::<MemoryLimitError>())?;
     m.add("DEFAULT_MEMORY_LIMIT", DEFAULT_MEMORY_LIMIT)?;
     m.add("MAX_N", MAX_N)?;

@@ -19,6 +19,8 @@ def test_declared_defaults_are_the_defaults_in_use():
     defaults; constructing without the optional arguments must behave as stated."""
     import inspect
 
+    import numpy as np
+
     import wfrecon as wfr
 
     def defaults(cls):
@@ -27,16 +29,36 @@ def test_declared_defaults_are_the_defaults_in_use():
     g = wfr.Geometry("fried", 8)
     assert defaults(wfr.Geometry) == {"mask": None, "pitch": 1.0} and g.pitch == 1.0 and g.mask.all()
     lsq, declared = wfr.LeastSquares(g), defaults(wfr.LeastSquares)
-    assert declared == {"method": "auto", "memory_limit": wfr.DEFAULT_MEMORY_LIMIT, "dtype": "float64"}
+    assert declared == {
+        "method": "auto",
+        "memory_limit": wfr.DEFAULT_MEMORY_LIMIT,
+        "dtype": "float64",
+        "noise": None,
+        "regularization": None,
+        "biharmonic": None,
+    }
     assert lsq.dtype == "float64" and lsq.method == "dense"  # "auto" resolved
+    # No noise, no prior: the minimum-norm least squares exactly.
+    s = np.random.default_rng(0).normal(size=g.n_slopes)
+    assert np.array_equal(lsq.matrix(), wfr.LeastSquares(g, method="dense").matrix())
+    np.testing.assert_allclose(
+        lsq.matrix() @ s, np.linalg.pinv(g.operators()[0].toarray()) @ g.operators()[1] @ s, atol=1e-10
+    )
     f, declared = wfr.Fourier(g), defaults(wfr.Fourier)
     assert declared == {
         "boundary": "extension",
         "iterations": None,
         "filter": "least-squares",
         "memory_limit": wfr.DEFAULT_MEMORY_LIMIT,
+        "r0": None,
+        "L0": float("inf"),
+        "noise": 0.0,
+        "aliasing": False,
     }
     assert (f.boundary, f.iterations, f.filter) == ("extension", 0, "least-squares")
+    assert (f.r0, f.L0, f.noise, f.aliasing) == (None, None, None, False)  # no Wiener filter
+    w = wfr.Fourier(g, r0=0.1)
+    assert (w.r0, w.L0, w.noise, w.aliasing) == (0.1, float("inf"), 0.0, False)
     assert wfr.Fourier(g, boundary="gerchberg").iterations == wfr.reconstructors.DEFAULT_ITERATIONS
 
 

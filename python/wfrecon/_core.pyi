@@ -16,6 +16,7 @@ __all__ = [
     "GEOMETRIES",
     "Geometry",
     "LeastSquares",
+    "Linear",
     "MAX_ITERATIONS",
     "MAX_N",
     "METHODS",
@@ -85,6 +86,10 @@ class LeastSquares(Reconstructor):
         method: str = "auto",
         memory_limit: int | float = 2147483648,
         dtype: object = "float64",
+        *,
+        noise: float | tuple[_Array, _Array] | None = None,
+        regularization: float | None = None,
+        biharmonic: float | None = None,
     ) -> Self: ...
     @property
     def method(self) -> Literal["dense", "sparse"]: ...
@@ -104,6 +109,11 @@ class Fourier(Reconstructor):
         iterations: int | None = None,
         filter: str = "least-squares",
         memory_limit: int | float = 2147483648,
+        *,
+        r0: float | None = None,
+        L0: float = ...,
+        noise: float = 0.0,
+        aliasing: bool = False,
     ) -> Self: ...
     @property
     def boundary(self) -> _Boundary: ...
@@ -113,3 +123,18 @@ class Fourier(Reconstructor):
     def iterations(self) -> int: ...
     @property
     def grid(self) -> int: ...
+    @property
+    def r0(self) -> float | None: ...
+    @property
+    def L0(self) -> float | None: ...
+    @property
+    def noise(self) -> float | None: ...
+    @property
+    def aliasing(self) -> bool: ...
+
+@final
+class Linear(Reconstructor):
+    def __new__(cls, geometry: Geometry, matrix: _Array, dtype: object = "float64") -> Self: ...
+    @property
+    def dtype(self) -> Literal["float64", "float32"]: ...
+    def matrix(self) -> npt.NDArray[np.float64]: ...
