@@ -2,7 +2,8 @@
 
 The package follows the data: ``screens`` (random phase, radians) -> ``Geometry`` and
 ``pupil`` (where phase and slopes sit) -> ``sensor`` (slopes from a screen) ->
-``reconstructors`` (slopes -> phase, in Rust) -> ``metrics`` (scores) -> ``study`` and
+``reconstructors`` (slopes -> phase, in Rust; ``turbulence`` gives MAP its statistics) ->
+``metrics`` (scores) -> ``study`` and
 ``paper`` (Monte Carlo studies) -> ``cli`` (the ``wfrecon`` command).
 
 Conventions: arrays ``[row, col] = [y, x]`` in C order; phase (N, N); slopes ``sx`` along x
@@ -10,11 +11,11 @@ Conventions: arrays ``[row, col] = [y, x]`` in C order; phase (N, N); slopes ``s
 phase per unit length (a slope times the pitch is a phase difference); NaN outside the mask.
 """
 
-from . import metrics, reconstructors, screens
+from . import metrics, reconstructors, screens, turbulence
 from ._core import GEOMETRIES, MAX_N, Geometry, __version__
 from .metrics import correlation, residual_rms, strehl
 from .pupil import circular_mask
-from .reconstructors import DEFAULT_MEMORY_LIMIT, Fourier, LeastSquares, MemoryLimitError
+from .reconstructors import DEFAULT_MEMORY_LIMIT, MAP, Fourier, LeastSquares, Linear, MemoryLimitError, Reconstructor
 from .sensor import ShackHartmann
 
 __all__ = [
@@ -24,7 +25,10 @@ __all__ = [
     "Fourier",
     "Geometry",
     "LeastSquares",
+    "Linear",
+    "MAP",
     "MemoryLimitError",
+    "Reconstructor",
     "ShackHartmann",
     "__version__",
     "circular_mask",
@@ -34,4 +38,5 @@ __all__ = [
     "residual_rms",
     "screens",
     "strehl",
+    "turbulence",
 ]

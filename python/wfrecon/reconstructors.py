@@ -1,28 +1,43 @@
 """Reconstructors: slopes -> phase. Each is built once from a ``Geometry`` (its
 factorization, matrix, FFT plans and filters made there) and then called per frame or on
-stacks with ``reconstruct(sx, sy, out=None)``: NaN outside the mask, the modes no slope
-sees removed (piston per piece; for Fried also waffle), the GIL released, Ctrl-C honoured
-between frames. Slopes are phase per unit length (rad per pitch unit); the phase comes out
-in radians.
+stacks with ``reconstruct(sx, sy, out=None)``: NaN outside the mask, the GIL released,
+Ctrl-C honoured between frames. Slopes are phase per unit length (rad per metre when the
+pitch is in metres); the phase comes out in radians.
 
 * :class:`LeastSquares` -- the minimum-norm least-squares solution pinv(A) @ D @ s (the
   paper's "vector matrix multiply"): ``method="dense"`` keeps R = pinv(A) D and multiplies,
   ``"sparse"`` solves a sparse Cholesky factor per frame (any N, no matrix), ``"auto"``
-  picks dense while R fits a quarter of ``memory_limit``. The most accurate on ideal data.
+  picks dense while R fits a quarter of ``memory_limit``. Optional: ``noise=`` for weighted
+  least squares, ``regularization=α`` for a ridge (Tikhonov) term α/h² |φ|².
 * :class:`Fourier` -- O(N² log N) filters of each geometry's periodic model, with
   ``boundary`` "periodic" (the paper's), "extension" (default), "mirror" or "gerchberg"
-  (``iterations``); Fried also takes ``filter="modified-hudgin"``. The fastest at large N.
+  (``iterations``); Fried also takes ``filter="modified-hudgin"``.
+* :class:`MAP` -- the minimum-variance estimate for von Kármán turbulence (r0, L0) and slope
+  noise: dense on the exact covariance of lenslet-mean slopes (``aliasing=True``) or of the
+  point model, or sparse with a biharmonic prior for large N.
+* :class:`Linear` -- any reconstructor given by its matrix (a calibrated one, say).
 
-Which to use: least squares for accuracy (exact where the model holds) at any N that fits
-(dense to N ~ 64, sparse beyond); Fourier "extension" when per-frame time matters most,
-"gerchberg" to approach least squares on a pupil. The formulas are in the Rust sources
-(src/grounded.rs, src/dense.rs, src/fourier.rs) and the README.
+Which to use: with little noise and well-sampled turbulence, least squares (exact where the
+model holds); with noise, or a pitch not small beside r0 (aliasing), MAP, whose prior knows
+what the slopes cannot say; Fourier "extension" when per-frame time matters most, and
+"gerchberg" to approach least squares on a pupil. Least squares and Fourier remove the modes
+no slope sees (piston per piece; Fried's waffle); MAP estimates every mode its prior informs
+and removes only the global piston.
 
-Both are kinds of :class:`Reconstructor` (``isinstance(r, Reconstructor)``), which holds the
-shared ``geometry`` and ``reconstruct``. They are implemented in Rust (``wfrecon._core``);
-this module is where they are found.
+The least-squares, Fourier and matrix reconstructors are kinds of :class:`Reconstructor`
+(``isinstance(r, Reconstructor)``, implemented in Rust, ``wfrecon._core``); MAP builds its
+matrix here from the covariances of :mod:`wfrecon.turbulence` and hands it to one of them.
 """
 
+from __future__ import annotations
+
+import math
+import warnings
+
+import numpy as np
+import scipy.linalg
+
+from . import turbulence
 from ._core import (
     BOUNDARIES,
     DEFAULT_ITERATIONS,
@@ -31,7 +46,9 @@ from ._core import (
     MAX_ITERATIONS,
     METHODS,
     Fourier,
+    Geometry,
     LeastSquares,
+    Linear,
     MemoryLimitError,
     Reconstructor,
 )
@@ -43,8 +60,162 @@ __all__ = [
     "FILTERS",
     "MAX_ITERATIONS",
     "METHODS",
+    "MAP",
     "Fourier",
     "LeastSquares",
+    "Linear",
     "MemoryLimitError",
     "Reconstructor",
 ]
+
+
+def noise_vector(geometry: Geometry, noise) -> np.ndarray:
+    """Slope-noise standard deviations of the valid slopes (stacked order) from a number or
+    a pair of arrays shaped like sx and sy; rad per length unit, finite and >= 0."""
+    expected = "a standard deviation >= 0 (the slopes' units), or a pair of arrays shaped like sx and sy"
+    if isinstance(noise, (bool, np.bool_)) or noise is None:
+        raise TypeError(f"noise: expected {expected}, got {type(noise).__name__}")
+    if not isinstance(noise, (tuple, list, np.ndarray)):
+        try:
+            sigma = np.full(geometry.n_slopes, float(noise))
+        except (TypeError, ValueError):
+            raise TypeError(f"noise: expected {expected}, got {type(noise).__name__}") from None
+    else:
+        if not (isinstance(noise, (tuple, list)) and len(noise) == 2):
+            shape = np.shape(noise) if isinstance(noise, np.ndarray) else f"a {type(noise).__name__} of {len(noise)}"
+            raise ValueError(f"noise: expected {expected}, got {shape}")
+        (xr, xc), (yr, yc) = geometry.slope_shapes
+        for arr, name, shape in [(noise[0], "noise[0]", (xr, xc)), (noise[1], "noise[1]", (yr, yc))]:
+            if np.shape(arr) != shape:
+                raise ValueError(
+                    f"{name}: expected shape {shape} (like {'sx' if name.endswith('0]') else 'sy'}), "
+                    f"got {np.shape(arr)}"
+                )
+        sigma = geometry.stack_slopes(np.asarray(noise[0], float), np.asarray(noise[1], float))
+    bad = int(np.sum(~(np.isfinite(sigma) & (sigma >= 0))))
+    if bad:
+        raise ValueError(f"noise: expected finite standard deviations >= 0, got {bad} that are not")
+    return sigma
+
+
+def _solve_spd(m: np.ndarray, rhs: np.ndarray) -> np.ndarray:
+    """m⁻¹ rhs for a symmetric positive (semi-)definite m: Cholesky, or, where m is singular
+    (zero noise: the model's equations are not independent), its pseudo-inverse."""
+    try:
+        return scipy.linalg.cho_solve(
+            scipy.linalg.cho_factor(m, lower=True, check_finite=False), rhs, check_finite=False
+        )
+    except np.linalg.LinAlgError:
+        return scipy.linalg.pinvh(m, atol=0.0, rtol=1e-12 * m.shape[0]) @ rhs
+
+
+class MAP:
+    """Minimum-variance (maximum a posteriori, for Gaussian statistics) reconstructor.
+
+    Knows the turbulence (von Kármán, Fried parameter ``r0`` and outer scale ``L0`` in
+    metres, Kolmogorov for ``L0=inf``; the geometry's pitch is taken in metres) and the slope
+    noise (``noise``: standard deviation in the slopes' units, rad per metre; a number or a
+    pair of arrays shaped like sx and sy). The estimate of the phase at the valid points:
+
+    * ``aliasing=True`` (the sensor's lenslets known): R = C_φs (C_ss + Cn)⁻¹, C_ss the
+      covariance of the lenslet-mean slopes and C_φs their cross-covariance with the phase
+      points (``wfrecon.turbulence``, exact quadrature), Cn = diag(noise²).
+    * ``aliasing=False`` (the point model of eq. 4): R = C Aᵀ (A C Aᵀ + D Cn Dᵀ)⁻¹ D, C the
+      phase covariance at the points.
+
+    Both are computed from the structure function alone (C = -D/2 on zero-sum combinations),
+    so Kolmogorov needs no special case, and the global piston (mean over the valid points,
+    which no slope sees and whose variance is infinite) is removed. Everything else the prior
+    informs is estimated (Fried's waffle, the relative pistons of separate pieces).
+
+    ``method``: "dense" (the matrix above, then one product per frame), "sparse" (large N:
+    the point model with a biharmonic prior, (AᵀWA + LᵀL/Var(Lφ)) φ = AᵀW D s through the
+    sparse Cholesky solve of LeastSquares; W = Cn⁻¹, for Southwell its diagonal; a piston per
+    piece is removed), or "auto": dense while its matrices (about 8 (2m² + 3nm) bytes for n
+    phase points and m slopes) fit in ``memory_limit``, else sparse (with the point model:
+    ``aliasing`` then reads False and a warning says so). ``dtype="float32"`` keeps a dense R
+    in single precision.
+    """
+
+    def __init__(
+        self,
+        geometry: Geometry,
+        *,
+        r0: float,
+        L0: float = math.inf,
+        noise,
+        aliasing: bool = True,
+        method: str = "auto",
+        memory_limit: int = DEFAULT_MEMORY_LIMIT,
+        dtype="float64",
+    ):
+        if not isinstance(geometry, Geometry):
+            raise TypeError(f"geometry: expected a wfrecon.Geometry, got {type(geometry).__name__}")
+        self.r0, self.L0 = turbulence._check_turbulence(r0, L0)
+        sigma = noise_vector(geometry, noise)
+        if method not in METHODS:
+            raise ValueError(f"unknown MAP method {method!r}: expected one of {', '.join(map(repr, METHODS))}")
+        if not isinstance(aliasing, (bool, np.bool_)):
+            raise TypeError(f"aliasing: expected True or False, got {type(aliasing).__name__}")
+        if method == "sparse" and aliasing:
+            raise ValueError(
+                "aliasing: expected False with method='sparse' (the sparse MAP uses the point model; "
+                "the lenslet-aware one is dense), got True"
+            )
+        n, m = geometry.n_phase, geometry.n_slopes
+        dense_bytes = 8 * (2 * m * m + 3 * n * m)
+        if method == "auto":
+            method = "dense" if dense_bytes <= memory_limit else "sparse"
+            if method == "sparse" and aliasing:
+                warnings.warn(
+                    f"MAP: the dense matrices ({dense_bytes} bytes) exceed memory_limit={memory_limit}; "
+                    "using the sparse MAP with the point model (aliasing=False)",
+                    stacklevel=2,
+                )
+                aliasing = False
+        if method == "dense" and dense_bytes > memory_limit:
+            raise MemoryLimitError(
+                f"a dense MAP with {n} phase points and {m} slopes would need {dense_bytes} bytes, above the memory "
+                f"limit of {memory_limit} bytes; raise memory_limit= or use method='sparse'"
+            )
+        self.geometry, self.noise, self.aliasing, self.method = geometry, sigma, bool(aliasing), method
+        if method == "dense":
+            self._engine: Linear | LeastSquares = Linear(geometry, self._dense_matrix(sigma), dtype=dtype)
+        else:
+            self._engine = self._sparse_engine(sigma, memory_limit)
+
+    def _dense_matrix(self, sigma: np.ndarray) -> np.ndarray:
+        g = self.geometry
+        if self.aliasing:
+            css = turbulence.slope_covariance(g, self.r0, self.L0)
+            css[np.diag_indices_from(css)] += sigma**2
+            r = _solve_spd(css, turbulence.phase_slope_covariance(g, self.r0, self.L0).T).T
+        else:
+            a, d = (op.toarray() for op in g.operators())
+            c_at = -0.5 * turbulence.point_structure(g, self.r0, self.L0) @ a.T  # C Aᵀ (A 1 = 0)
+            m = a @ c_at + (d * sigma**2) @ d.T  # A C Aᵀ + D Cn Dᵀ
+            r = _solve_spd(m, c_at.T).T @ d
+        return r - r.mean(axis=0)  # the global piston
+
+    def _sparse_engine(self, sigma: np.ndarray, memory_limit: int) -> LeastSquares:
+        g = self.geometry
+        if not np.any(sigma > 0):
+            # No noise: the data term outweighs any prior; the estimate is least squares.
+            return LeastSquares(g, method="sparse", memory_limit=memory_limit)
+        floor = 1e-6 * sigma.max()  # an exact slope among noisy ones: weighted, not infinitely
+        sx, sy = g.split_slopes(np.maximum(sigma, floor))
+        precision = 1.0 / turbulence.laplacian_variance(g.pitch, self.r0, self.L0)
+        return LeastSquares(g, method="sparse", memory_limit=memory_limit, noise=(sx, sy), biharmonic=precision)
+
+    def reconstruct(self, sx, sy, out=None):
+        """Phase (N, N) in radians from sx, sy, or a stack (F, N, N) from stacks, as
+        LeastSquares.reconstruct; NaN outside the mask."""
+        return self._engine.reconstruct(sx, sy, out=out)
+
+    def matrix(self) -> np.ndarray:
+        """R (n_phase, n_slopes) on the stacked valid slopes (the sparse method builds it on
+        request, within its memory limit)."""
+        return self._engine.matrix()
+
+    def __repr__(self) -> str:
+        return f"MAP({self.geometry!r}, r0={self.r0}, L0={self.L0}, aliasing={self.aliasing}, method={self.method!r})"

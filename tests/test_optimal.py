@@ -1,0 +1,336 @@
+"""Minimum-variance reconstruction: the turbulence covariances (quadrature against twice the
+nodes and against Monte Carlo), MAP against its formula and against least squares on
+noisy and aliased slopes, the Wiener filters against a numpy version, and the weighted and
+regularised least squares they build on."""
+
+import math
+
+import numpy as np
+import pytest
+import scipy.special
+
+import wfrecon as wfr
+from wfrecon import screens, turbulence
+
+R0, L0 = 0.15, 25.0
+
+
+def vk_covariance(r, r0, L0):
+    """B(r) of von Kármán turbulence, rad² (the textbook form, independent of wfrecon's D)."""
+    x = 2 * np.pi * np.maximum(r, 1e-300) / L0
+    c = (
+        (L0 / r0) ** (5 / 3)
+        * 2 ** (-5 / 6)
+        * math.gamma(11 / 6)
+        / math.pi ** (8 / 3)
+        * (24 / 5 * math.gamma(6 / 5)) ** (5 / 6)
+    )
+    return np.where(r > 0, c * x ** (5 / 6) * scipy.special.kv(5 / 6, x), c * 2 ** (-1 / 6) * math.gamma(5 / 6))
+
+
+@pytest.mark.parametrize("kind", wfr.GEOMETRIES)
+@pytest.mark.parametrize("L0", [L0, math.inf])
+def test_slope_covariances_converge(kind, L0):
+    """The quadrature against twice its nodes, near and far: < 1e-7 relative."""
+    g = wfr.Geometry(kind, 8, mask=wfr.circular_mask(8), pitch=0.2)
+    c = turbulence.slope_covariance(g, R0, L0)
+    p = turbulence.phase_slope_covariance(g, R0, L0)
+    saved = turbulence.FAR_NODES
+    try:
+        turbulence.FAR_NODES = 24
+        c2 = turbulence.slope_covariance(g, R0, L0, nodes=24)
+        p2 = turbulence.phase_slope_covariance(g, R0, L0, nodes=24)
+    finally:
+        turbulence.FAR_NODES = saved
+    assert np.abs(c - c2).max() < 1e-7 * np.abs(c).max()
+    assert np.abs(p - p2).max() < 1e-7 * np.abs(p).max()
+    np.testing.assert_array_equal(c, c.T)
+    assert np.linalg.eigvalsh(c).min() > 0
+
+
+@pytest.mark.parametrize("kind", wfr.GEOMETRIES)
+def test_slope_covariance_matches_the_sensor_on_screens(kind):
+    """3000 von Kármán screens through ShackHartmann: the sample covariance of the slopes
+    against the theory; the diagonal's mean within 2 % (a sample variance from 3000 draws
+    has a 2.6 % standard error each; the mean over 50 entries ~0.5 %; the FFT screens' own
+    structure function is within 3 %)."""
+    g = wfr.Geometry(kind, 6, pitch=0.2)
+    sensor = wfr.ShackHartmann(g, oversample=8)
+    rng = np.random.default_rng(1)
+    slopes = []
+    for _ in range(3000):
+        screen = screens.von_karman(sensor.lattice_size, pixel_scale=0.2 / 8, r0=0.1, L0=20.0, rng=rng)
+        slopes.append(g.stack_slopes(*sensor.slopes(screen)))
+    empirical = np.cov(np.array(slopes).T)
+    theory = turbulence.slope_covariance(g, 0.1, 20.0)
+    ratio = np.diag(empirical) / np.diag(theory)
+    assert abs(ratio.mean() - 1) < 0.02, ratio.mean()
+    # Off the diagonal: the largest deviation is a few sampling standard errors.
+    assert np.abs(empirical - theory).max() < 0.12 * np.abs(theory).max()
+
+
+def test_laplacian_variance_formula():
+    """16 D(h) - 4 D(√2 h) - 2 D(2h); for Kolmogorov 6.88 (h/r0)^(5/3) (16 - 4·2^(5/6) - 2·2^(5/3))."""
+    h = 0.3
+    kolmogorov = 6.883877 * (h / R0) ** (5 / 3) * (16 - 4 * 2 ** (5 / 6) - 2 * 2 ** (5 / 3))
+    assert turbulence.laplacian_variance(h, R0) == pytest.approx(kolmogorov, rel=1e-6)
+    assert turbulence.laplacian_variance(h, R0, L0) < turbulence.laplacian_variance(h, R0)
+
+
+@pytest.mark.parametrize("kind", wfr.GEOMETRIES)
+def test_point_map_is_its_formula(kind):
+    """R = C Aᵀ (A C Aᵀ + D Cn Dᵀ)⁻¹ D, piston removed, with C from B(r) directly (not the
+    structure function wfrecon uses): equal to 1e-8 on a pupil, scalar and per-slope noise."""
+    g = wfr.Geometry(kind, 7, mask=wfr.circular_mask(7), pitch=0.15)
+    a, d = (op.toarray() for op in g.operators())
+    rows, cols = np.nonzero(g.mask)
+    c = vk_covariance(0.15 * np.hypot(cols[:, None] - cols[None, :], rows[:, None] - rows[None, :]), R0, L0)
+    (xr, xc), (yr, yc) = g.slope_shapes
+    rng = np.random.default_rng(0)
+    for noise in [4.0, (rng.uniform(1, 6, (xr, xc)), rng.uniform(1, 6, (yr, yc)))]:
+        sigma = g.stack_slopes(*noise) if isinstance(noise, tuple) else noise
+        cn = np.diag(np.broadcast_to(np.square(sigma), (g.n_slopes,)))
+        r = c @ a.T @ np.linalg.solve(a @ c @ a.T + d @ cn @ d.T, d)
+        r -= r.mean(axis=0)
+        got = wfr.MAP(g, r0=R0, L0=L0, noise=noise, aliasing=False, method="dense").matrix()
+        assert np.abs(got - r).max() < 1e-8 * np.abs(r).max()
+
+
+def residuals(g, recs, pitch, r0, noise_rad, trials=60, seed=0):
+    """RMS residual (rad, piston removed) of each reconstructor over von Kármán screens
+    through the sensor, with white slope noise of `noise_rad` rad per pitch."""
+    sensor = wfr.ShackHartmann(wfr.Geometry(g.kind, g.n, pitch=pitch), oversample=8)
+    rng, noise_rng = np.random.default_rng(seed), np.random.default_rng(seed + 1)
+    sigma = noise_rad / pitch
+    out = {k: [] for k in recs}
+    for _ in range(trials):
+        screen = screens.von_karman(sensor.lattice_size, pixel_scale=pitch / 8, r0=r0, L0=L0, rng=rng)
+        sx, sy = sensor.slopes(screen)
+        sx = sx + sigma * noise_rng.standard_normal(sx.shape)
+        sy = sy + sigma * noise_rng.standard_normal(sy.shape)
+        truth = sensor.truth(screen)
+        for k, r in recs.items():
+            out[k].append(wfr.residual_rms(truth, r.reconstruct(sx, sy), mask=g.mask))
+    return {k: float(np.sqrt(np.mean(np.square(v)))) for k, v in out.items()}
+
+
+def test_map_beats_least_squares_under_noise():
+    """Hudgin N = 20, pitch = r0 = 0.15 m, L0 = 25 m: 22 % and 37 % lower residual at 4 and
+    8 rad of slope noise per pitch (measured 21.8 % and 37.4 % over 100 screens), no worse
+    without noise."""
+    g = wfr.Geometry("hudgin", 20, pitch=0.15)
+    for noise, gain in [(0.0, -0.005), (4.0, 0.19), (8.0, 0.33)]:
+        recs = {"lsq": wfr.LeastSquares(g), "map": wfr.MAP(g, r0=R0, L0=L0, noise=noise / 0.15, aliasing=False)}
+        v = residuals(g, recs, 0.15, R0, noise)
+        assert v["map"] < (1 - gain) * v["lsq"], (noise, v)
+
+
+@pytest.mark.parametrize(
+    "kind,n,lsq_rms,map_rms",
+    [("fried", 13, 1.014, 0.598), ("southwell", 12, 1.054, 0.866), ("hudgin", 12, 0.441, 0.376)],
+)
+def test_lenslet_map_removes_aliasing(kind, n, lsq_rms, map_rms):
+    """Pitch 1.67 r0, no noise: the MAP built on the lenslet-mean covariance (measured here
+    over 100 screens: Fried 1.014 -> 0.598, Southwell 1.054 -> 0.866, Hudgin 0.441 ->
+    0.376; the issue's targets 0.590, 0.885, 0.381) within 3 % of those numbers on 60
+    screens of the same seed."""
+    g = wfr.Geometry(kind, n, pitch=0.25)
+    recs = {"lsq": wfr.LeastSquares(g), "map": wfr.MAP(g, r0=R0, L0=L0, noise=0.0, aliasing=True)}
+    v = residuals(g, recs, 0.25, R0, 0.0)
+    assert abs(v["map"] / map_rms - 1) < 0.03 and abs(v["lsq"] / lsq_rms - 1) < 0.03, v
+
+
+@pytest.mark.parametrize("kind,within", [("hudgin", 0.10), ("fried", 0.10), ("southwell", 0.12)])
+def test_sparse_map_is_close_to_the_dense_point_map(kind, within):
+    """The biharmonic prior (Laplacian variance 16 D(h) - 4 D(√2h) - 2 D(2h)) against the
+    exact point-model prior at 1, 4 and 8 rad of noise: Hudgin and Fried within 10 % (measured
+    at most 5 %), Southwell within 12 % (8-11 % at 8 rad: its weights keep only the
+    diagonal of (D Cn Dᵀ)⁻¹); Hudgin ≥ 10 % better than least squares at 4 rad."""
+    g = wfr.Geometry(kind, 20, pitch=0.15)
+    for noise in [1.0, 4.0, 8.0]:
+        sigma = noise / 0.15
+        recs = {
+            "lsq": wfr.LeastSquares(g),
+            "dense": wfr.MAP(g, r0=R0, L0=L0, noise=sigma, aliasing=False, method="dense"),
+            "sparse": wfr.MAP(g, r0=R0, L0=L0, noise=sigma, aliasing=False, method="sparse"),
+        }
+        v = residuals(g, recs, 0.15, R0, noise, trials=40)
+        assert v["sparse"] < (1 + within) * v["dense"], (noise, v)
+        if kind == "hudgin" and noise == 4.0:
+            assert v["sparse"] < 0.9 * v["lsq"], v
+
+
+def test_wiener_filters_match_numpy():
+    """Periodic Hudgin on full-torus slopes: the point-model Wiener filter
+    h conj(G) / (|G|² + h⁴σ²/W(f)) and the anti-aliasing one c Σ⁻¹ (alias sums) computed by
+    numpy, against wfrecon's, to 1e-9."""
+    n, h, sigma = 16, 0.2, 3.0
+    g = wfr.Geometry("hudgin", n, pitch=h)
+    rng = np.random.default_rng(3)
+    sx, sy = rng.normal(size=(2, n, n))
+    k = np.fft.fftfreq(n)
+    fx, fy = np.meshgrid(k / h, k / h)
+    u, v = 2 * np.pi * fx * h, 2 * np.pi * fy * h
+    gx, gy = np.exp(1j * u) - 1, np.exp(1j * v) - 1
+
+    def psd(ax, ay):
+        f2 = ax**2 + ay**2 + 1 / L0**2
+        return 0.023 * R0 ** (-5 / 3) * f2 ** (-11 / 6)
+
+    reg = h**4 * sigma**2 / psd(fx, fy)
+    den = np.abs(gx) ** 2 + np.abs(gy) ** 2 + reg
+    spectrum = h * (np.conj(gx) * np.fft.fft2(sx) + np.conj(gy) * np.fft.fft2(sy)) / den
+    spectrum[0, 0] = 0
+    want = np.fft.ifft2(spectrum).real
+    got = wfr.Fourier(g, boundary="periodic", r0=R0, L0=L0, noise=sigma).reconstruct(sx, sy)
+    np.testing.assert_allclose(got, want - want.mean(), atol=1e-9 * np.abs(want).max())
+    # Anti-aliasing: Σ = Σ_m W g gᴴ / h² + σ² I, c = Σ_m W gᴴ / h², lenslet responses g.
+    c = np.zeros((2,) + fx.shape, complex)
+    s = np.zeros((2, 2) + fx.shape, complex)
+    for mx in range(-4, 5):
+        for my in range(-4, 5):
+            ax, ay = fx + mx / h, fy + my / h
+            w = psd(ax, ay) / h**2
+            sinc = np.sinc(ax * h) * np.sinc(ay * h)
+            resp = [
+                2j * np.pi * ax * sinc * np.exp(1j * np.pi * ax * h),
+                2j * np.pi * ay * sinc * np.exp(1j * np.pi * ay * h),
+            ]
+            for a in range(2):
+                c[a] += np.conj(resp[a]) * w
+                for b in range(2):
+                    s[a, b] += resp[a] * np.conj(resp[b]) * w
+    s[0, 0] += sigma**2
+    s[1, 1] += sigma**2
+    det = s[0, 0] * s[1, 1] - s[0, 1] * s[1, 0]
+    filt = [(c[0] * s[1, 1] - c[1] * s[1, 0]) / det, (c[1] * s[0, 0] - c[0] * s[0, 1]) / det]
+    spectrum = filt[0] * np.fft.fft2(sx) + filt[1] * np.fft.fft2(sy)
+    spectrum[0, 0] = 0
+    # Nyquist lines: wfrecon symmetrises the filter there; compare away from them.
+    spectrum[n // 2, :] = 0
+    spectrum[:, n // 2] = 0
+    want = np.fft.ifft2(spectrum).real
+    f = wfr.Fourier(g, boundary="periodic", r0=R0, L0=L0, noise=sigma, aliasing=True)
+    ft = np.fft.fft2(sx), np.fft.fft2(sy)
+    # Feed slopes without Nyquist content so that both sides agree exactly.
+    keep = np.ones((n, n))
+    keep[n // 2, :] = keep[:, n // 2] = 0
+    sx2, sy2 = np.fft.ifft2(ft[0] * keep).real, np.fft.ifft2(ft[1] * keep).real
+    got = f.reconstruct(sx2, sy2)
+    np.testing.assert_allclose(got, want - want.mean(), atol=1e-9 * np.abs(want).max())
+
+
+def test_wiener_targets():
+    """Hudgin N = 20, pitch = r0: mirror-boundary Wiener ≥ 10 % better than least squares at
+    4 rad of noise (measured 20 %); Fried N = 32, pitch 1.67 r0, no noise: the anti-aliasing
+    Wiener ≥ 15 % better (measured 45 % with extension, 44 % with mirror)."""
+    g = wfr.Geometry("hudgin", 20, pitch=0.15)
+    recs = {"lsq": wfr.LeastSquares(g), "wiener": wfr.Fourier(g, boundary="mirror", r0=R0, L0=L0, noise=4 / 0.15)}
+    v = residuals(g, recs, 0.15, R0, 4.0, trials=40)
+    assert v["wiener"] < 0.9 * v["lsq"], v
+    g = wfr.Geometry("fried", 32, pitch=0.25)
+    recs = {"lsq": wfr.LeastSquares(g)}
+    for b in ["extension", "mirror"]:
+        recs[b] = wfr.Fourier(g, boundary=b, r0=R0, L0=L0, noise=0.0, aliasing=True)
+    v = residuals(g, recs, 0.25, R0, 0.0, trials=30)
+    assert v["extension"] < 0.85 * v["lsq"] and v["mirror"] < 0.85 * v["lsq"], v
+
+
+def test_regularised_least_squares_solves_its_normal_equations(rng):
+    """(AᵀWA + α/h² I) φ = AᵀW D s and (AᵀWA + p LᵀL) φ = AᵀW D s (piston per piece
+    removed), against numpy, dense and sparse; α → 0 gives least squares."""
+    import scipy.sparse as sp
+
+    g = wfr.Geometry("fried", 9, mask=wfr.circular_mask(9), pitch=0.3)
+    a, d = g.operators()
+    (xr, xc), (yr, yc) = g.slope_shapes
+    sx, sy = rng.normal(size=(xr, xc)), rng.normal(size=(yr, yc))
+    s = g.stack_slopes(sx, sy)
+    sigma = (rng.uniform(0.5, 2, (xr, xc)), rng.uniform(0.5, 2, (yr, yc)))
+    w = sp.diags(1 / g.stack_slopes(*sigma) ** 2)
+    rhs = a.T @ (w @ (d @ s))
+    for method in ["dense", "sparse"]:
+        alpha = 0.3
+        phi = wfr.LeastSquares(g, method=method, noise=sigma, regularization=alpha).reconstruct(sx, sy)[g.mask]
+        m = (a.T @ w @ a + alpha / g.pitch**2 * sp.identity(g.n_phase)).toarray()
+        np.testing.assert_allclose(phi, np.linalg.solve(m, rhs), atol=1e-10)
+        p = 0.07
+        lap = np.zeros((g.n_phase, g.n_phase))
+        idx = -np.ones((9, 9), int)
+        idx[g.mask] = np.arange(g.n_phase)
+        for i, (r, c) in enumerate(zip(*np.nonzero(g.mask), strict=True)):
+            for rr, cc in [(r - 1, c), (r + 1, c), (r, c - 1), (r, c + 1)]:
+                if 0 <= rr < 9 and 0 <= cc < 9 and g.mask[rr, cc]:
+                    lap[i, idx[rr, cc]] = 1
+                    lap[i, i] -= 1
+        m = (a.T @ w @ a).toarray() + p * lap.T @ lap
+        want = np.linalg.lstsq(m, rhs, rcond=None)[0]
+        want -= want.mean()
+        phi = wfr.LeastSquares(g, method=method, noise=sigma, biharmonic=p).reconstruct(sx, sy)[g.mask]
+        np.testing.assert_allclose(phi, want, atol=1e-9 * np.abs(want).max())
+    # α → 0: the minimum-norm solution (the ridge's bias is ~α, its rounding ~eps/α).
+    plain = wfr.LeastSquares(g).reconstruct(sx, sy)
+    tiny = wfr.LeastSquares(g, regularization=1e-8).reconstruct(sx, sy)
+    np.testing.assert_allclose(tiny, plain, atol=1e-6 * np.nanmax(np.abs(plain)), equal_nan=True)
+
+
+@pytest.mark.parametrize(
+    "call,exc,pattern",
+    [
+        (lambda g: wfr.MAP(g, r0=-1, noise=1.0), ValueError, r"r0: expected a finite number > 0"),
+        (lambda g: wfr.MAP(g, r0=0.1, L0=0, noise=1.0), ValueError, r"L0: expected a number > 0"),
+        (lambda g: wfr.MAP(g, r0=0.1, noise=-1.0), ValueError, r"noise: expected finite standard deviations >= 0"),
+        (lambda g: wfr.MAP(g, r0=0.1, noise=np.nan), ValueError, r"noise: expected finite"),
+        (
+            lambda g: wfr.MAP(g, r0=0.1, noise=(np.ones((5, 5)), np.ones((4, 5)))),
+            ValueError,
+            r"noise\[0\]: expected shape \(5, 4\)",
+        ),
+        (lambda g: wfr.MAP(g, r0=0.1, noise=None), TypeError, r"noise: expected"),
+        (lambda g: wfr.MAP(g, r0=0.1, noise=1.0, method="qr"), ValueError, r"unknown MAP method 'qr'"),
+        (
+            lambda g: wfr.MAP(g, r0=0.1, noise=1.0, method="sparse", aliasing=True),
+            ValueError,
+            r"aliasing: expected False with method='sparse'",
+        ),
+        (
+            lambda g: wfr.MAP(g, r0=0.1, noise=1.0, method="dense", memory_limit=10),
+            wfr.MemoryLimitError,
+            r"dense MAP .* would need",
+        ),
+        (lambda g: wfr.Fourier(g, r0=-0.1), ValueError, r"r0: expected a finite number > 0"),
+        (lambda g: wfr.Fourier(g, noise=1.0), ValueError, r"r0: expected a Fried parameter"),
+        (lambda g: wfr.Fourier(g, r0=0.1, noise=float("inf")), ValueError, r"noise: expected a finite"),
+        (lambda g: wfr.Fourier(g, r0=0.1, aliasing="yes"), TypeError, r"aliasing: expected True or False"),
+        (
+            lambda g: wfr.LeastSquares(g, regularization=-1.0),
+            ValueError,
+            r"regularization: expected a finite number >= 0",
+        ),
+        (lambda g: wfr.LeastSquares(g, regularization=1.0, biharmonic=1.0), ValueError, r"one prior"),
+        (lambda g: wfr.LeastSquares(g, noise=0.0), ValueError, r"noise: expected a standard deviation > 0"),
+        (
+            lambda g: wfr.LeastSquares(g, noise=(np.ones((5, 4)), np.zeros((4, 5)))),
+            ValueError,
+            r"noise: expected 40 finite standard deviations > 0",
+        ),
+        (lambda g: wfr.Linear(g, np.ones((3, 3))), ValueError, r"matrix: expected shape \(25, 40\)"),
+        (lambda g: wfr.Linear(g, np.full((25, 40), np.nan)), ValueError, r"matrix: expected finite values"),
+    ],
+)
+def test_bad_optimal_input(call, exc, pattern):
+    with pytest.raises(exc, match=pattern):
+        call(wfr.Geometry("hudgin", 5, pitch=0.1))
+
+
+def test_linear_reconstructs_with_its_matrix(rng):
+    g = wfr.Geometry("southwell", 6, mask=wfr.circular_mask(6))
+    r = rng.normal(size=(g.n_phase, g.n_slopes))
+    lin = wfr.Linear(g, r)
+    sx, sy = rng.normal(size=(2, 3, 6, 6))
+    out = lin.reconstruct(sx, sy)
+    for f in range(3):
+        np.testing.assert_allclose(out[f][g.mask], r @ g.stack_slopes(sx[f], sy[f]), rtol=1e-12)
+        assert np.isnan(out[f][~g.mask]).all()
+    np.testing.assert_array_equal(lin.matrix(), r)
+    assert isinstance(lin, wfr.Reconstructor) and wfr.Linear(g, r, dtype="float32").dtype == "float32"
