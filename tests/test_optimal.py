@@ -334,3 +334,148 @@ def test_linear_reconstructs_with_its_matrix(rng):
         assert np.isnan(out[f][~g.mask]).all()
     np.testing.assert_array_equal(lin.matrix(), r)
     assert isinstance(lin, wfr.Reconstructor) and wfr.Linear(g, r, dtype="float32").dtype == "float32"
+
+
+def test_expected_error_noise_term_is_exact(rng):
+    """The noise part of expected_error is σ² trace(P R Rᵀ P) / n (an identity, to 1e-10),
+    and 20000 frames of pure noise through the reconstructor give it within 1 % (the
+    per-frame variance has a spread of ~1/3 of its mean: standard error 0.25 %)."""
+    g = wfr.Geometry("hudgin", 12, pitch=0.15)
+    lsq = wfr.LeastSquares(g)
+    r = lsq.matrix()
+    p = np.eye(g.n_phase) - 1 / g.n_phase
+    want = np.trace(p @ r @ r.T @ p) / g.n_phase
+    sigma = 3.0
+    got = wfr.expected_error(lsq, g, r0=R0, L0=L0, noise=sigma) - wfr.expected_error(lsq, g, r0=R0, L0=L0)
+    assert got == pytest.approx(sigma**2 * want, rel=1e-10)
+    (xr, xc), (yr, yc) = g.slope_shapes
+    sx, sy = rng.standard_normal((20000, xr, xc)), rng.standard_normal((20000, yr, yc))
+    assert lsq.reconstruct(sx, sy).reshape(20000, -1).var(axis=1).mean() == pytest.approx(want, rel=0.01)
+
+
+@pytest.mark.parametrize("kind,mask", [("hudgin", False), ("fried", True), ("southwell", False)])
+def test_expected_error_matches_monte_carlo(kind, mask):
+    """Zero noise, pitch 1.67 r0 (aliasing dominates): the mean residual_rms² over 200 screens
+    through ShackHartmann (16 samples per pitch: at 8 the screens' missing sub-sample
+    structure leaves 5-10 % less residual than continuous turbulence) within 5 % of theory for
+    least squares, MAP and Fourier (a matrix, matrix() and unit responses); measured
+    0.976-1.018 with standard errors of 1-2.6 %."""
+    n = 12 if kind != "southwell" else 10
+    g = wfr.Geometry(kind, n, mask=wfr.circular_mask(n) if mask else None, pitch=0.25)
+    recs = {"lsq": wfr.LeastSquares(g), "map": wfr.MAP(g, r0=R0, L0=L0, noise=0.0), "fourier": wfr.Fourier(g)}
+    sensor = wfr.ShackHartmann(g, oversample=16)
+    rng = np.random.default_rng(0)
+    var = {k: [] for k in recs}
+    for _ in range(200):
+        screen = screens.von_karman(sensor.lattice_size, pixel_scale=0.25 / 16, r0=R0, L0=L0, rng=rng)
+        sx, sy = sensor.slopes(screen)
+        truth = sensor.truth(screen)
+        for k, r in recs.items():
+            var[k].append(wfr.residual_rms(truth, r.reconstruct(sx, sy), mask=g.mask) ** 2)
+    for k, r in recs.items():
+        theory = wfr.expected_error(r.matrix() if k == "lsq" else r, g, r0=R0, L0=L0)
+        assert np.mean(var[k]) == pytest.approx(theory, rel=0.05), k
+    per_point = wfr.expected_error(recs["map"], g, r0=R0, L0=L0, per_point=True)
+    assert np.nanmean(per_point) == pytest.approx(wfr.expected_error(recs["map"], g, r0=R0, L0=L0), rel=1e-12)
+    assert np.isnan(per_point[~g.mask]).all()
+
+
+def test_reconstructor_matrix_from_unit_responses(rng):
+    """A Fourier reconstructor's matrix from its unit responses reproduces reconstruct."""
+    g = wfr.Geometry("fried", 8, mask=wfr.circular_mask(8))
+    f = wfr.Fourier(g, boundary="gerchberg")
+    r = wfr.metrics.reconstructor_matrix(f, g)
+    s = rng.normal(size=g.n_slopes)
+    np.testing.assert_allclose(r @ s, f.reconstruct(*g.split_slopes(s))[g.mask], atol=1e-10)
+
+
+@pytest.mark.parametrize("call,exc,pattern", [
+    (lambda g: wfr.expected_error(np.ones((3, 3)), g, r0=0.1), ValueError, r"expected a matrix of shape \(25, 40\)"),
+    (lambda g: wfr.expected_error(wfr.LeastSquares(wfr.Geometry("hudgin", 6)), g, r0=0.1), ValueError, r"expected one built for"),
+    (lambda g: wfr.expected_error("lsq", g, r0=0.1), TypeError, r"expected a matrix .* or a wfrecon reconstructor"),
+    (lambda g: wfr.expected_error(np.zeros((25, 40)), g, r0=0.0), ValueError, r"r0: expected"),
+    (lambda g: wfr.expected_error(np.zeros((25, 40)), g, r0=0.1, noise=-1), ValueError, r"noise: expected"),
+])  # fmt: skip
+def test_bad_expected_error_input(call, exc, pattern):
+    with pytest.raises(exc, match=pattern):
+        call(wfr.Geometry("hudgin", 5, pitch=0.1))
+
+
+def gaussian_slopes(g, frames, rng, r0=R0, L0=L0, noise_fraction=1 / 3):
+    """Frames of slopes drawn from the exact lenslet-mean covariance (no screens: the
+    estimator's own errors), plus white noise `noise_fraction` of the turbulent slope rms."""
+    c = turbulence.slope_covariance(g, r0, L0)
+    sigma = noise_fraction * np.sqrt(np.mean(np.diag(c)))
+    s = rng.standard_normal((frames, g.n_slopes)) @ np.linalg.cholesky(c).T
+    s += sigma * rng.standard_normal(s.shape)
+    sx, sy = g.split_slopes(s)
+    return sx, sy, sigma
+
+
+@pytest.mark.parametrize("fit_L0", [True, False])
+def test_estimate_turbulence_meets_its_targets(fit_L0):
+    """200 frames, Fried N = 24, pitch = r0 / 1.5, noise a third of the turbulent slope rms:
+    r0 within 10 % and noise within 15 % (the issue's targets; measured over 5 seeds: r0
+    within 2 %, noise within 7 %), each within 4 jackknife standard errors of the truth."""
+    g = wfr.Geometry("fried", 24, pitch=R0 / 1.5)
+    sx, sy, sigma = gaussian_slopes(g, 200, np.random.default_rng(11))
+    e = wfr.estimate_turbulence(sx, sy, g, L0=None if fit_L0 else L0)
+    assert abs(e.r0 / R0 - 1) < 0.10 and abs(e.r0 - R0) < 4 * e.r0_error, e
+    assert abs(e.noise / sigma - 1) < 0.15 and abs(e.noise - sigma) < 4 * e.noise_error, e
+    assert e.L0_fitted == fit_L0 and (fit_L0 or (e.L0, e.L0_error) == (L0, 0.0))
+    assert e.frames == 200 and set(e.kinds) == {"xx", "yy"} and e.lags.min() >= 1
+    # The fitted curve a Dt + 2σ² lies above the noise floor and grows with separation.
+    assert e.fitted.min() > 2 * e.noise**2 and e.fitted[e.lags > 6].mean() > 1.5 * e.fitted[e.lags < 2].mean()
+    assert np.sqrt(np.mean((e.measured / e.fitted - 1) ** 2)) < 0.05
+
+
+def test_estimate_turbulence_on_sensor_slopes():
+    """Southwell on a circular pupil, slopes of von Kármán screens through ShackHartmann (16
+    samples per pitch), 200 frames: r0 within 10 %, noise within 15 %, L0 given."""
+    g = wfr.Geometry("southwell", 24, mask=wfr.circular_mask(24), pitch=0.1)
+    sensor = wfr.ShackHartmann(g, oversample=16)
+    rng = np.random.default_rng(5)
+    frames = np.stack(
+        [screens.von_karman(sensor.lattice_size, pixel_scale=0.1 / 16, r0=R0, L0=L0, rng=rng) for _ in range(200)]
+    )
+    sx, sy = sensor.slopes(frames)
+    mx, my = g.slope_masks()
+    sigma = np.sqrt(np.mean(np.concatenate([sx[:, mx].ravel(), sy[:, my].ravel()]) ** 2)) / 3
+    sx = sx + sigma * rng.standard_normal(sx.shape)
+    sy = sy + sigma * rng.standard_normal(sy.shape)
+    e = wfr.estimate_turbulence(sx, sy, g, L0=L0)
+    assert abs(e.r0 / R0 - 1) < 0.10 and abs(e.noise / sigma - 1) < 0.15, e
+
+
+def test_estimate_turbulence_identities(rng):
+    """Exact: a static offset per slope changes nothing (temporal means are removed); slopes
+    times k give r0 times k^(-6/5) and noise times k (D ∝ r0^(-5/3)), L0 fitted or not; a
+    single frame is fitted with NaN uncertainties."""
+    g = wfr.Geometry("hudgin", 10, mask=wfr.circular_mask(10), pitch=0.1)
+    sx, sy, _ = gaussian_slopes(g, 40, rng)
+    base = wfr.estimate_turbulence(sx, sy, g)
+    ox, oy = rng.normal(size=sx.shape[1:]) * 50, rng.normal(size=sy.shape[1:]) * 50
+    shifted = wfr.estimate_turbulence(sx + ox, sy + oy, g)
+    assert (shifted.r0, shifted.noise, shifted.L0) == pytest.approx((base.r0, base.noise, base.L0), rel=1e-9)
+    k = 3.0
+    scaled = wfr.estimate_turbulence(k * sx, k * sy, g)
+    assert scaled.r0 == pytest.approx(base.r0 * k ** (-6 / 5), rel=1e-9)
+    assert scaled.noise == pytest.approx(base.noise * k, rel=1e-9) and scaled.L0 == base.L0
+    one = wfr.estimate_turbulence(sx[0], sy[0], g, L0=L0)
+    assert one.frames == 1 and np.isnan(one.r0_error) and np.isfinite(one.r0) and one.r0 > 0
+
+
+@pytest.mark.parametrize("call,exc,pattern", [
+    (lambda g, sx, sy: wfr.estimate_turbulence(sx[:, :3], sy, g), ValueError, r"sx: expected shape \(F, 5, 4\)"),
+    (lambda g, sx, sy: wfr.estimate_turbulence(sx, sy[:3], g), ValueError, r"same number of frames"),
+    (lambda g, sx, sy: wfr.estimate_turbulence(np.where(sx > 1, np.nan, sx), sy, g), ValueError, r"sx: expected finite values"),
+    (lambda g, sx, sy: wfr.estimate_turbulence(sx.astype(complex), sy, g), TypeError, r"sx: expected a real array"),
+    (lambda g, sx, sy: wfr.estimate_turbulence(0 * sx, 0 * sy, g), ValueError, r"expected slopes that vary"),
+    (lambda g, sx, sy: wfr.estimate_turbulence(sx, sy, "hudgin"), TypeError, r"geometry: expected a wfrecon.Geometry"),
+    (lambda g, sx, sy: wfr.estimate_turbulence(sx, sy, g, L0=-1), ValueError, r"L0: expected a number > 0"),
+])  # fmt: skip
+def test_bad_estimate_input(call, exc, pattern):
+    g = wfr.Geometry("hudgin", 5, pitch=0.1)
+    rng = np.random.default_rng(0)
+    with pytest.raises(exc, match=pattern):
+        call(g, rng.normal(size=(6, 5, 4)), rng.normal(size=(6, 4, 5)))

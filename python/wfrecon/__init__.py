@@ -13,10 +13,11 @@ phase per unit length (a slope times the pitch is a phase difference); NaN outsi
 
 from . import metrics, reconstructors, screens, turbulence
 from ._core import GEOMETRIES, MAX_N, Geometry, __version__
-from .metrics import correlation, residual_rms, strehl
+from .metrics import correlation, expected_error, residual_rms, strehl
 from .pupil import circular_mask
 from .reconstructors import DEFAULT_MEMORY_LIMIT, MAP, Fourier, LeastSquares, Linear, MemoryLimitError, Reconstructor
 from .sensor import ShackHartmann
+from .turbulence import TurbulenceEstimate, estimate_turbulence
 
 __all__ = [
     "DEFAULT_MEMORY_LIMIT",
@@ -30,9 +31,12 @@ __all__ = [
     "MemoryLimitError",
     "Reconstructor",
     "ShackHartmann",
+    "TurbulenceEstimate",
     "__version__",
     "circular_mask",
     "correlation",
+    "estimate_turbulence",
+    "expected_error",
     "metrics",
     "reconstructors",
     "residual_rms",

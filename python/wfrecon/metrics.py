@@ -4,11 +4,20 @@ NaN marks points outside a mask: they, and points outside ``mask``, are left out
 Infinite values are an error (a NaN-free reconstruction that overflowed is not a score).
 Inputs: a single set of points (1-D) or phase map (2-D) gives a float; stacks (F, N, N)
 (any leading axes) give an array of scores, one per frame. Phases are real, in radians.
+
+:func:`expected_error` is the theory behind a residual: the mean residual variance a linear
+reconstructor leaves, from the turbulence and noise statistics instead of screens.
 """
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
+
+from . import turbulence
+from ._core import DEFAULT_MEMORY_LIMIT, Geometry, MemoryLimitError
+from .reconstructors import noise_vector
 
 
 def _real(a, what: str) -> np.ndarray:
@@ -78,3 +87,73 @@ def residual_rms(truth, estimate, mask=None):
 def strehl(truth, estimate, mask=None):
     """Maréchal estimate exp(-σ²) of the Strehl ratio, σ the residual RMS in radians."""
     return np.exp(-(np.asarray(residual_rms(truth, estimate, mask)) ** 2))
+
+
+def reconstructor_matrix(reconstructor, geometry: Geometry, memory_limit: int = DEFAULT_MEMORY_LIMIT) -> np.ndarray:
+    """R (n_phase, n_slopes), phase (rad) at the valid points from the stacked valid slopes:
+    a matrix as given, an object's ``matrix()``, or, for any other linear reconstructor (a
+    Fourier one), its responses to the unit slope vectors (n_slopes reconstructions)."""
+    n, m = geometry.n_phase, geometry.n_slopes
+    if isinstance(reconstructor, np.ndarray):
+        r = _real(reconstructor, "reconstructor")
+    else:
+        owner = getattr(reconstructor, "geometry", None)
+        if owner is not None and (owner.kind, owner.n, owner.pitch) != (geometry.kind, geometry.n, geometry.pitch):
+            raise ValueError(f"reconstructor: expected one built for {geometry!r}, got one built for {owner!r}")
+        if owner is not None and not np.array_equal(owner.mask, geometry.mask):
+            raise ValueError("reconstructor: expected one built on geometry's mask, got another mask")
+        if hasattr(reconstructor, "matrix"):
+            r = np.asarray(reconstructor.matrix(), float)
+        elif hasattr(reconstructor, "reconstruct"):
+            need = 8 * (2 * m * geometry.n**2 + n * m)
+            if need > memory_limit:
+                raise MemoryLimitError(
+                    f"the {m} unit responses of the reconstructor would need {need} bytes, above the memory "
+                    f"limit of {memory_limit} bytes"
+                )
+            sx, sy = geometry.split_slopes(np.eye(m))
+            r = np.asarray(reconstructor.reconstruct(sx, sy))[:, geometry.mask].T
+        else:
+            raise TypeError(
+                "reconstructor: expected a matrix (n_phase, n_slopes) or a wfrecon reconstructor, "
+                f"got {type(reconstructor).__name__}"
+            )
+    if r.shape != (n, m):
+        raise ValueError(f"reconstructor: expected a matrix of shape ({n}, {m}) (n_phase, n_slopes), got {r.shape}")
+    if not np.isfinite(r).all():
+        raise ValueError("reconstructor: expected finite values")
+    return r
+
+
+def expected_error(reconstructor, geometry: Geometry, *, r0: float, L0: float = math.inf, noise=0.0, per_point=False):
+    """Theoretical residual variance (rad²) of a linear reconstructor, piston removed:
+    the mean over the valid points of E[residual_rms²] for von Kármán turbulence (``r0``,
+    ``L0`` in metres; the geometry's pitch in metres) seen through ``ShackHartmann``'s
+    lenslet-mean slopes (rad per metre) plus white noise (``noise``: standard deviation in
+    rad per metre, a number or a pair of arrays shaped like sx, sy).
+
+    With e = P (φ - R (s + n)), P = I - 11ᵀ/n the piston removal over the valid points:
+
+        Cov(e) = P (C_φφ - R C_sφ - C_φs Rᵀ + R (C_ss + Cn) Rᵀ) P,   P C_φφ P = -P D P / 2,
+
+    the covariances of ``wfrecon.turbulence`` (exact quadrature; only the structure function
+    D enters, so Kolmogorov needs nothing special). Returns trace(Cov e)/n, or with
+    ``per_point=True`` the (N, N) map of its diagonal (NaN outside the mask). Dense: for
+    small N (the covariances are n_slopes²). Strehl ≈ exp(-expected_error).
+    """
+    if not isinstance(geometry, Geometry):
+        raise TypeError(f"geometry: expected a wfrecon.Geometry, got {type(geometry).__name__}")
+    r0, L0 = turbulence._check_turbulence(r0, L0)
+    sigma = noise_vector(geometry, noise)
+    r = reconstructor_matrix(reconstructor, geometry)
+    css = turbulence.slope_covariance(geometry, r0, L0)
+    css[np.diag_indices_from(css)] += sigma**2
+    cross = r @ turbulence.phase_slope_covariance(geometry, r0, L0).T  # R C_sφ
+    cov = -0.5 * turbulence.point_structure(geometry, r0, L0) - cross - cross.T + r @ css @ r.T
+    cov -= cov.mean(axis=0, keepdims=True)
+    cov -= cov.mean(axis=1, keepdims=True)
+    if not per_point:
+        return float(np.trace(cov) / geometry.n_phase)
+    out = np.full((geometry.n, geometry.n), np.nan)
+    out[geometry.mask] = np.diag(cov)
+    return out

@@ -40,7 +40,9 @@ covariance entry at N = 8.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
+import math
 
 import numpy as np
 
@@ -242,3 +244,258 @@ def laplacian_variance(pitch: float, r0: float, L0: float = np.inf) -> float:
     r0, L0 = _check_turbulence(r0, L0)
     d = von_karman_structure_function(np.array([1.0, np.sqrt(2.0), 2.0]) * pitch, r0, L0)
     return float(16 * d[0] - 4 * d[1] - 2 * d[2])
+
+
+# --- Estimating r0, L0 and the noise from the slopes -------------------------------------
+#
+# The structure function of the x-slopes (and likewise the y-slopes) at a lenslet
+# displacement Δ ≠ 0,
+#
+#     Ds(Δ) = E[(sx_a - sx_b)²] = 2 (C(0) - C(Δ)) + 2σ²,
+#
+# is, for von Kármán turbulence, a Dt(Δ; L0) + 2σ² with Dt the value at r0 = 1 m (D ∝
+# r0^(-5/3) at fixed L0, so a = r0^(-5/3)) and σ² the white-noise variance, which enters at
+# lag 0 only of the covariance and so as the same 2σ² at every Δ ≠ 0 of the structure
+# function: the noise is the excess of the lag-0 variance over the turbulence's, read from
+# lenslets ≥ 1 pitch apart. For each L0 the model is linear in (a, σ²): weighted least
+# squares. A structure function, not the covariance: differences cancel what the slopes of
+# all lenslets share (the tilt of the whole aperture, which 200 frames sample only 200
+# times, and which would make a covariance fit of a, and the noise read as C(0) - a T(0),
+# scatter by tens of per cent). L0 is scanned on a grid; uncertainties by a delete-one-block
+# jackknife over frames.
+
+#: Displacements whose pair count is below this fraction of the largest are left out of the
+#: fit (a few pairs at the pupil's far corners estimate nothing).
+MIN_PAIR_FRACTION = 0.25
+#: Blocks of frames for the jackknife uncertainties.
+JACKKNIFE_BLOCKS = 10
+#: Outer scales scanned when L0 is fitted: from 2 pitches to this many times the aperture
+#: (log-spaced), and infinity.
+L0_SCAN_POINTS, L0_SCAN_MAX_APERTURES = 40, 1000.0
+
+
+@dataclasses.dataclass(frozen=True, repr=False)
+class TurbulenceEstimate:
+    """What ``estimate_turbulence`` read from the slopes.
+
+    ``r0`` and ``L0`` in metres (L0 = inf: Kolmogorov fits best), ``noise`` the slope-noise
+    standard deviation in the slopes' units (rad per metre), each with a jackknife standard
+    error (``*_error``; NaN from a single frame; 0 for a given L0). The fit, for every
+    displacement used: ``lags`` (distance between the lenslets, pitch units), ``kinds``
+    ("xx" or "yy"), ``pairs`` (lenslet pairs averaged), and the slope structure function
+    ``measured`` and ``fitted`` ((rad/m)², noise's 2σ² included).
+    """
+
+    r0: float
+    L0: float
+    noise: float
+    r0_error: float
+    L0_error: float
+    noise_error: float
+    frames: int
+    L0_fitted: bool
+    lags: np.ndarray
+    kinds: np.ndarray
+    pairs: np.ndarray
+    measured: np.ndarray
+    fitted: np.ndarray
+
+    def __repr__(self) -> str:
+        L0 = f"{self.L0:.3g} ± {self.L0_error:.2g} m" if self.L0_fitted else f"{self.L0:.3g} m (given)"
+        return (
+            f"TurbulenceEstimate(r0={self.r0:.4g} ± {self.r0_error:.2g} m, L0={L0}, "
+            f"noise={self.noise:.4g} ± {self.noise_error:.2g} rad/m, frames={self.frames})"
+        )
+
+    def plot(self, ax=None):
+        """Measured and fitted slope structure functions against lag (matplotlib axes)."""
+        import matplotlib.pyplot as plt
+
+        ax = ax if ax is not None else plt.gca()
+        for kind, colour in [("xx", "C0"), ("yy", "C1")]:
+            k = self.kinds == kind
+            order = np.argsort(self.lags[k])
+            ax.plot(self.lags[k], self.measured[k], ".", color=colour, alpha=0.3, label=f"{kind} measured")
+            ax.plot(self.lags[k][order], self.fitted[k][order], "-", color=colour, lw=0.8, label=f"{kind} fitted")
+        ax.axhline(2 * self.noise**2, color="0.5", ls=":", lw=0.8, label="2σ² (noise)")
+        ax.set_xlabel("lenslet separation (pitches)")
+        ax.set_ylabel("slope structure function (rad/m)²")
+        ax.legend(fontsize="small")
+        return ax
+
+
+def _slope_frames(geometry: Geometry, sx, sy) -> tuple[np.ndarray, np.ndarray]:
+    """sx, sy as float stacks (F, ...) with zeros outside the valid slopes."""
+    out = []
+    for arr, name, shape, valid in zip(
+        (sx, sy), ("sx", "sy"), geometry.slope_shapes, geometry.slope_masks(), strict=True
+    ):
+        a = np.asarray(arr)
+        if a.dtype.kind not in "fiu":
+            raise TypeError(f"{name}: expected a real array of slopes (rad per metre), got dtype {a.dtype}")
+        a = a.astype(float)
+        if a.ndim == 2:
+            a = a[None]
+        if a.ndim != 3 or a.shape[1:] != tuple(shape) or a.shape[0] < 1:
+            raise ValueError(
+                f"{name}: expected shape (F, {shape[0]}, {shape[1]}) or {tuple(shape)}, got {np.shape(arr)}"
+            )
+        bad = int((~np.isfinite(a[:, valid])).sum())
+        if bad:
+            raise ValueError(f"{name}: expected finite values at the valid slopes, got {bad} that are not")
+        a[:, ~valid] = 0.0
+        out.append(a)
+    if out[0].shape[0] != out[1].shape[0]:
+        raise ValueError(f"sx, sy: expected the same number of frames, got {out[0].shape[0]} and {out[1].shape[0]}")
+    return out[0], out[1]
+
+
+def _correlation(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Σ_f Σ_p a_f(p) b_f(p + Δ) for every grid lag Δ = (dr, dc), in an array indexed
+    [dr + R - 1, dc + C - 1] for a and b of one shape (F, R, C)."""
+    import scipy.fft
+
+    r, c = a.shape[1:]
+    s = (2 * r - 1, 2 * c - 1)  # no lag wraps onto another
+    spectrum = np.zeros((s[0], s[1] // 2 + 1), complex)
+    for start in range(0, a.shape[0], 64):  # bounded temporaries
+        fa = scipy.fft.rfft2(a[start : start + 64], s=s)
+        fb = scipy.fft.rfft2(b[start : start + 64], s=s)
+        spectrum += (np.conj(fa) * fb).sum(0)
+    return np.roll(scipy.fft.irfft2(spectrum, s=s), (r - 1, c - 1), axis=(0, 1))
+
+
+class _Lags:
+    """The displacements fitted (xx and yy, lenslets ≥ 1 pitch apart, enough pairs) and
+    their measured structure functions."""
+
+    def __init__(self, geometry: Geometry):
+        self.geometry = geometry
+        self.masks = [m.astype(float)[None] for m in geometry.slope_masks()]
+        keys, kinds, pairs, self.where = [], [], [], []
+        for kind, mask in zip(("xx", "yy"), self.masks, strict=True):
+            counts = np.rint(_correlation(mask, mask)).astype(np.int64)
+            r, c = mask.shape[1:]
+            dr, dc = np.meshgrid(np.arange(2 * r - 1) - (r - 1), np.arange(2 * c - 1) - (c - 1), indexing="ij")
+            use = (counts >= MIN_PAIR_FRACTION * counts.max()) & (np.hypot(dr, dc) >= 1)
+            keys.append(np.stack([dc[use], dr[use]], 1) * 2)  # (x, y) in half pitches
+            kinds += [kind] * int(use.sum())
+            pairs.append(counts[use])
+            self.where.append(np.nonzero(use))
+        self.keys = keys
+        self.kinds = np.array(kinds)
+        self.pairs = np.concatenate(pairs)
+        self.lags = np.concatenate([np.hypot(*(k / 2.0).T) for k in keys])
+
+    def theory(self, L0: float) -> np.ndarray:
+        """Dt = 2 (T(0) - T(Δ)) at the fitted displacements, r0 = 1 m, (rad/m)²."""
+        h = self.geometry.pitch
+        span = max(np.abs(k).max() for k in self.keys) / 2 + 2
+        structure = _Structure(1.0, L0, h * span * np.sqrt(2))
+        parts = []
+        for kind, k in zip(("xx", "yy"), self.keys, strict=True):
+            t = _tabulate(kind, np.vstack([np.zeros((1, 2), np.int64), k]), h, structure, QUADRATURE_NODES)
+            parts.append(2 * (t[0] - t[1:]))
+        return np.concatenate(parts)
+
+    def measure(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """Measured structure functions at the fitted displacements, (rad/m)²: each slope's
+        temporal mean removed first (static offsets are not turbulence) when there are two
+        frames or more, the degrees of freedom counted accordingly."""
+        frames = x.shape[0]
+        out = []
+        for a, mask, where in zip((x, y), self.masks, self.where, strict=True):
+            if frames > 1:
+                a = a - a.mean(0)
+            squares = np.square(a).sum(0)[None]
+            # Σ (a_p - a_q)² over pairs = Σ a_p² m_q + Σ m_p a_q² - 2 Σ a_p a_q
+            total = _correlation(squares, mask) + _correlation(mask, squares) - 2 * _correlation(a, a)
+            out.append(total[where])
+        return np.concatenate(out) / (self.pairs * max(frames - 1, 1))
+
+
+def _fit(lags: _Lags, tables, measured):
+    """(r0, L0, σ², index of the best table) for one measurement; tables [(L0, Dt)]: for each,
+    (a, σ²) by least squares weighted by pairs / Ds² (each lag's relative error counts: the
+    small lags, which hold the noise, are not drowned by the large ones)."""
+    if not np.all(measured > 0):
+        raise ValueError(
+            "sx, sy: expected slopes that vary between lenslets (turbulence, rad per metre), got "
+            f"{int(np.sum(measured <= 0))} separations with no variation"
+        )
+    weights = lags.pairs / measured**2
+    fits = []
+    for i, (L0, t) in enumerate(tables):
+        design = np.stack([t, np.full_like(t, 2.0)], 1) * np.sqrt(weights)[:, None]
+        (a, noise2), *_ = np.linalg.lstsq(design, measured * np.sqrt(weights), rcond=None)
+        cost = float(np.sum(weights * (measured - a * t - 2 * noise2) ** 2))
+        fits.append((cost, float(a), float(noise2), L0, i))
+    _, a, noise2, L0, index = min(fits, key=lambda f: f[0])
+    if not a > 0:
+        raise ValueError(
+            "sx, sy: the slopes' structure function does not grow with separation; expected slopes "
+            "of turbulence (rad per metre), not noise alone"
+        )
+    return a ** (-3 / 5), L0, noise2, index
+
+
+def estimate_turbulence(sx, sy, geometry: Geometry, *, L0=None) -> TurbulenceEstimate:
+    """Fried parameter r0, outer scale L0 (metres) and slope-noise standard deviation
+    (rad per metre) from a stack of slope frames (F, ...) of ``geometry`` (its pitch in
+    metres; masks allowed; values outside the valid slopes ignored), by fitting the structure
+    function of lenslet-mean slopes (``ShackHartmann``'s model) plus white noise to the
+    measured one at lenslets ≥ 1 pitch apart (derivation in the module source).
+
+    ``L0``: a number (metres, or inf) to hold it, or None to fit it from a scan of outer
+    scales (it shows only at separations approaching L0: expect a wide uncertainty for
+    apertures much smaller than L0). Frames are taken as independent (frames of frozen flow
+    at a high rate are not; the uncertainties assume they are). Each slope's temporal mean is
+    removed first (static aberrations and centroid offsets are not turbulence); a single
+    frame is fitted from its spatial averages alone, with NaN uncertainties.
+    """
+    if not isinstance(geometry, Geometry):
+        raise TypeError(f"geometry: expected a wfrecon.Geometry, got {type(geometry).__name__}")
+    x, y = _slope_frames(geometry, sx, sy)
+    if L0 is not None:
+        _check_turbulence(1.0, L0)
+    lags = _Lags(geometry)
+    if L0 is None:
+        h = geometry.pitch
+        grid = np.geomspace(2 * h, L0_SCAN_MAX_APERTURES * h * geometry.n, L0_SCAN_POINTS)
+        scales = [*map(float, grid), math.inf]
+    else:
+        scales = [float(L0)]
+    tables = [(scale, lags.theory(scale)) for scale in scales]
+    measured = lags.measure(x, y)
+    r0, L0_hat, noise2, best = _fit(lags, tables, measured)
+    frames = x.shape[0]
+    errors = [math.nan] * 3
+    if frames >= 2:
+        blocks = np.array_split(np.arange(frames), min(JACKKNIFE_BLOCKS, frames))
+        estimates = []
+        for block in blocks:
+            keep = np.setdiff1d(np.arange(frames), block)
+            r0_k, L0_k, n2_k, _ = _fit(lags, tables, lags.measure(x[keep], y[keep]))
+            estimates.append((r0_k, math.log(L0_k), math.sqrt(max(n2_k, 0.0))))
+        est = np.array(estimates)
+        k = len(blocks)
+        with np.errstate(invalid="ignore"):
+            errors = list(np.sqrt((k - 1) / k * np.sum((est - est.mean(0)) ** 2, axis=0)))
+        # L0's error from its logarithm's (relative), inf if a block preferred L0 = inf
+        errors[1] = 0.0 if L0 is not None else (errors[1] * L0_hat if np.isfinite(est[:, 1]).all() else math.inf)
+    a = r0 ** (-5 / 3)
+    return TurbulenceEstimate(
+        r0=float(r0),
+        L0=float(L0_hat),
+        noise=math.sqrt(max(noise2, 0.0)),
+        r0_error=float(errors[0]),
+        L0_error=float(errors[1]),
+        noise_error=float(errors[2]),
+        frames=frames,
+        L0_fitted=L0 is None,
+        lags=lags.lags,
+        kinds=lags.kinds,
+        pairs=lags.pairs,
+        measured=measured,
+        fitted=a * tables[best][1] + 2 * noise2,
+    )
