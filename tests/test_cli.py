@@ -156,6 +156,13 @@ def test_reconstruct_out_must_be_a_npy_file(slope_files, out, needle):
         ),
         (["sweep", "--L0", "0"], ["--L0"]),
         (["sweep", "--noise", "-0.1"], ["--noise"]),
+        (["sweep", "--noise", "1,x"], ["--noise", "noise levels like 0,1,2,4,8"]),
+        (["sweep", "--method", "map"], ["method 'map': expected --screen von-karman"]),
+        (["sweep", "--method", "wiener", "--model", "pixel"], ["unknown 'pixel'", "lenslet, point"]),
+        (
+            ["sweep", "--method", "map", "--screen", "von-karman", "--n", "200", "--trials", "1"],
+            ["the dense MAP (fried) would need", "use --method map-sparse"],
+        ),
         (["sweep", "--iterations", "5"], ["--iterations applies to the gerchberg boundary"]),
         (
             ["sweep", "--boundary", "gerchberg", "--iterations", "20000"],
@@ -263,3 +270,35 @@ def test_paper_results_are_byte_identical_across_workers_and_seed_matters(tmp_pa
         runs[name] = (tmp_path / name / "results.csv").read_bytes()
     assert runs["one"] == runs["two"]
     assert runs["one"] != runs["seed4"]
+
+
+def test_sweep_with_map_wiener_and_noise_levels(tmp_path):
+    """An end-to-end sweep of the optimal reconstructors over noise levels: every planned row
+    in results.csv with its model and noise, and MAP (knowing the noise) below least squares
+    at 4 rad per pitch on the paired screens and draws."""
+    import csv
+
+    out = tmp_path / "s"
+    done = wfrecon(
+        "sweep", "--method", "lsq,map,wiener", "--model", "lenslet,point", "--geometry", "hudgin,fried",
+        "--screen", "von-karman", "--r0", "0.15", "--L0", "25", "--aperture", "1.5", "--n", "10",
+        "--noise", "0,4", "--trials", "6", "--no-progress", "--out", out,
+    )  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    rows = list(csv.DictReader((out / "results.csv").open()))
+    # 6 trials x 2 noise levels x 2 geometries x (lsq + 2 map models + 2 wiener models)
+    assert len(rows) == 6 * 2 * 2 * 5
+    assert {r["model"] for r in rows if r["method"] == "lsq"} == {""}
+    assert {(r["model"], r["boundary"]) for r in rows if r["method"] == "wiener"} == {
+        ("lenslet", "extension"),
+        ("point", "extension"),
+    }
+    assert {r["noise"] for r in rows} == {"0.0", "4.0"}
+
+    def mean_rms(method, model, noise):
+        return np.mean(
+            [float(r["rms"]) for r in rows if (r["method"], r["model"], r["noise"]) == (method, model, noise)]
+        )
+
+    assert mean_rms("map", "point", "4.0") < 0.9 * mean_rms("lsq", "", "4.0")
+    assert mean_rms("map", "lenslet", "0.0") < mean_rms("lsq", "", "0.0")

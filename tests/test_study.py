@@ -39,7 +39,7 @@ def test_results_do_not_depend_on_order_or_workers(tmp_path):
     other_seed = run_study(SMALL, tmp_path / "seed8", seed=8, workers=1, progress=False)
     assert not same_bytes(one, other_seed)
     # A trial alone, outside any sweep, gives its row of the sweep.
-    unit = Unit("phase-randomness", 9, 6, "", 2, (("lsq", "southwell", ""),), (0.0, 8, 1.0, float("inf"), 10, 7))
+    unit = Unit("phase-randomness", 9, 6, "", 2, (("lsq", "southwell", "", "", 0.0),), (8, 1.0, float("inf"), 10, 7))
     (row,) = study.run_unit(unit)
     match = [
         r
@@ -52,9 +52,9 @@ def test_results_do_not_depend_on_order_or_workers(tmp_path):
 def test_least_squares_reaches_099_at_n30_m12():
     """An ideal sensor reconstructs smooth screens almost perfectly: at N = 30, M = 12 every
     geometry's least squares correlates >= 0.99 with the truth."""
-    combos = tuple(("lsq", g, "") for g in study.GEOMETRIES)
+    combos = tuple(("lsq", g, "", "", 0.0) for g in study.GEOMETRIES)
     for trial in range(5):
-        rows = study.run_unit(Unit("phase-randomness", 30, 12, "", trial, combos, (0.0, 8, 1.0, float("inf"), 10, 0)))
+        rows = study.run_unit(Unit("phase-randomness", 30, 12, "", trial, combos, (8, 1.0, float("inf"), 10, 0)))
         for r in rows:
             assert r["correlation"] >= 0.99, r
 
@@ -261,3 +261,67 @@ def test_cli_reconstruct_npz_and_npy(tmp_path):
         cwd=tmp_path,
     )
     assert done.returncode == 2 and "expected 84 stacked slopes" in done.stderr
+
+
+def test_cli_noise_end_to_end_and_its_summary_is_the_data(tmp_path):
+    """`wfrecon noise` writes every file it names; each table cell of summary.md is the rms
+    over trials recomputed from results.csv / mismatch.csv, each estimate row is estimates.csv."""
+    import csv
+    import re
+
+    from wfrecon import noise_study as ns
+
+    out = tmp_path / "noise"
+    done = subprocess.run(
+        wfrecon_cmd("noise", "--trials", "4", "--out", str(out), "--workers", "2", "--no-progress"),
+        capture_output=True,
+        text=True,
+    )
+    assert done.returncode == 0, done.stderr
+    names = ["results.csv", "mismatch.csv", "estimates.csv", "meta.json", "summary.md"]
+    for name in names + ["noise.png", "aliasing.png", "mismatch.png", "estimate.png"]:
+        assert (out / name).stat().st_size > 0, name
+    rows = read_results(out / "results.csv")
+    # 4 trials x (5 noise levels + 3 other r0) x 3 geometries x (lsq, fourier, map x 2, map-sparse, wiener x 2)
+    assert len(rows) == 4 * 8 * 3 * 7
+    summary = (out / "summary.md").read_text()
+    label = {lab: (m, mo) for m, mo, lab in ns.CURVES}
+
+    def rms(key):
+        """rms over trials of the rows of (method, model, geometry, r0, noise)."""
+        v = [
+            float(r["rms"])
+            for r in rows
+            if (r["method"], r["model"], r["geometry"], float(r["r0"]), float(r["noise"])) == key
+        ]
+        assert len(v) == 4
+        return f"{np.sqrt(np.mean(np.square(v))):.3f}"
+
+    table1 = re.findall(r"^\| (\w+) \| ([^|]+) \| ((?:[-\d.]+ \| ){5})([-+\d.]+%) \|$", summary, flags=re.M)
+    assert len(table1) == 3 * 7
+    for kind, lab, cells, _ in table1:
+        method, model = label[lab.strip()]
+        want = [rms((method, model, kind, ns.R0, s)) for s in ns.NOISE_LEVELS]
+        assert cells.split(" | ")[:-1] == want
+    mismatch = list(csv.DictReader((out / "mismatch.csv").open()))
+    labels3 = dict((lab, m) for m, lab in ns.MISMATCH_METHODS)
+    table3 = re.findall(r"^\| (\w+) \| ([^|]+) \| ((?:[\d.]+ \| ){4}[\d.]+) \|$", summary, flags=re.M)
+    table3 = [t for t in table3 if t[1].strip() in labels3]
+    assert len(table3) == 3 * 5
+    for kind, lab, cells in table3:
+        want = []
+        for q in ns.MISMATCH_RATIOS:
+            v = [
+                float(r["rms"])
+                for r in mismatch
+                if (r["method"], r["geometry"], float(r["r0_true"]))
+                == (labels3[lab.strip()], kind, round(q * ns.R0, 6))
+            ]
+            want.append(f"{np.sqrt(np.mean(np.square(v))):.3f}")
+        assert cells.split(" | ") == want
+    estimates = list(csv.DictReader((out / "estimates.csv").open()))
+    assert len(estimates) == 15 and all(
+        f"{float(e['r0']):.4g} ± {float(e['r0_error']):.2g}" in summary for e in estimates
+    )
+    worst = max(abs(float(e["r0"]) / float(e["r0_true"]) - 1) for e in estimates)
+    assert f"r0 {worst:.1%}" in summary

@@ -1,4 +1,4 @@
-"""The `wfrecon` command: paper | sweep | reconstruct | bench.
+"""The `wfrecon` command: paper | noise | sweep | reconstruct | bench.
 
 Exit codes: 0 done; 2 bad input (arguments, files, parameters that cannot work), with one
 line on stderr saying what was expected and what came; 1 anything else (a failure that is
@@ -67,6 +67,18 @@ def float_list(text: str) -> tuple[float, ...]:
         raise argparse.ArgumentTypeError(f"expected numbers like 0.05,0.1, got {text!r}") from None
     if any(not (v > 0 and math.isfinite(v)) for v in values):
         raise argparse.ArgumentTypeError(f"expected finite numbers > 0, got {text!r}")
+    return values
+
+
+def noise_list(text: str) -> tuple[float, ...]:
+    try:
+        values = tuple(float(p) for p in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"expected noise levels like 0,1,2,4,8 (rad per pitch), got {text!r}"
+        ) from None
+    if any(not (v >= 0 and math.isfinite(v)) for v in values):
+        raise argparse.ArgumentTypeError(f"expected finite noise levels >= 0 (rad per pitch), got {text!r}")
     return values
 
 
@@ -140,7 +152,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--version", action="version", version=f"wfrecon {_core.__version__}")
     parser.add_argument("--debug", action="store_true", help="on a failure, show the Python traceback")
-    sub = parser.add_subparsers(dest="command", metavar="{paper,sweep,reconstruct,bench}", parser_class=_Parser)
+    sub = parser.add_subparsers(dest="command", metavar="{paper,noise,sweep,reconstruct,bench}", parser_class=_Parser)
 
     p = sub.add_parser(
         "paper",
@@ -152,11 +164,37 @@ def build_parser() -> argparse.ArgumentParser:
     _add_run_options(p, "results/paper")
 
     p = sub.add_parser(
+        "noise",
+        help="optimal reconstruction on noisy and aliased slopes (noise.png, aliasing.png, mismatch.png, summary.md)",
+        description="Least squares, Fourier, Wiener and MAP (lenslet and point models, dense and sparse) on von "
+        "Karman screens (L0 = 25 m, N = 16, pitch 0.15 m): residual rms and Strehl against slope noise "
+        "(0-8 rad per pitch) at pitch = r0, against pitch/r0 (0.5-2.5) without noise, and MAP/Wiener built "
+        "for r0 = 0.15 m applied to screens of 0.5-2 times that r0, with and without estimate_turbulence "
+        "supplying r0, L0 and the noise. Writes results.csv, mismatch.csv, estimates.csv, meta.json, "
+        "noise.png, aliasing.png, mismatch.png, estimate.png and summary.md (a few minutes at the defaults).",
+    )
+    _add_run_options(p, "results/noise")
+
+    p = sub.add_parser(
         "sweep",
         help="a custom Monte Carlo sweep into OUT/results.csv",
         description="Sweep methods x geometries x boundaries x N x (M or r0) x trials; one CSV row per trial.",
     )
-    p.add_argument("--method", type=name_list(study.METHODS), default=study.METHODS, help="lsq,fourier")
+    p.add_argument(
+        "--method",
+        type=name_list(study.METHODS),
+        default=("lsq", "fourier"),
+        help="lsq,fourier,map,map-sparse,wiener (default lsq,fourier); map (dense), map-sparse (point "
+        "model, biharmonic prior, any N) and wiener are built for the screens' r0, L0 and the row's noise "
+        "and need --screen von-karman",
+    )
+    p.add_argument(
+        "--model",
+        type=name_list(study.MODELS),
+        default=("lenslet",),
+        help="what map and wiener assume the slopes are: lenslet (lenslet means, aliasing modelled) or "
+        "point (the geometry's model of eq. 4); default lenslet",
+    )
     p.add_argument(
         "--geometry", type=name_list(study.GEOMETRIES), default=study.GEOMETRIES, help=",".join(study.GEOMETRIES)
     )
@@ -164,7 +202,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--boundary",
         type=name_list(study.BOUNDARIES),
         default=("extension",),
-        help=f"Fourier boundaries: {','.join(study.BOUNDARIES)} (default extension)",
+        help=f"Fourier and Wiener boundaries: {','.join(study.BOUNDARIES)} (default extension)",
     )
     p.add_argument(
         "--n",
@@ -193,9 +231,10 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--noise",
-        type=number(0, strict=False, what="a slope-noise standard deviation"),
-        default=0.0,
-        help="white slope noise, standard deviation in rad per pitch unit (default 0)",
+        type=noise_list,
+        default=(0.0,),
+        help="white slope-noise levels, e.g. 0,1,2,4,8: standard deviation in rad per pitch (slope noise "
+        "in rad/m times the pitch in m: the phase error it implies across one lenslet); default 0",
     )
     p.add_argument(
         "--iterations",
@@ -216,7 +255,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("slopes", type=Path, metavar="SLOPES")
     p.add_argument("--geometry", required=True, choices=study.GEOMETRIES)
     p.add_argument("--n", type=int_at_least(2), default=None, help="phase points per side (needed for .npy input)")
-    p.add_argument("--method", choices=study.METHODS, default="lsq")
+    p.add_argument("--method", choices=("lsq", "fourier"), default="lsq")
     p.add_argument(
         "--boundary", choices=study.BOUNDARIES, default="extension", help="Fourier boundary (default extension)"
     )
@@ -289,6 +328,31 @@ def cmd_paper(args):
     )
 
 
+def cmd_noise(args):
+    from .noise_study import run_noise
+
+    client, executor = _executor(args)
+    try:
+        result = run_noise(
+            args.out,
+            trials=args.trials,
+            seed=args.seed,
+            workers=args.workers,
+            executor=executor,
+            resume=args.resume,
+            progress=not args.no_progress,
+        )
+    except _study_errors() as e:
+        raise UsageError(str(e)) from None
+    finally:
+        if client is not None:
+            client.close()
+    print(
+        f"wrote {result['csv'].name}, mismatch.csv, estimates.csv, {', '.join(p.name for p in result['figures'])} "
+        f"and {result['summary'].name} in {args.out} ({result['seconds']:.1f} s)"
+    )
+
+
 def cmd_sweep(args):
     from .study import Sweep, run_study
 
@@ -305,6 +369,7 @@ def cmd_sweep(args):
             screen=args.screen,
             trials=args.trials,
             noise=args.noise,
+            models=args.model,
             L0=args.L0,
             aperture=args.aperture,
             gerchberg_iterations=_core.DEFAULT_ITERATIONS if args.iterations is None else args.iterations,
@@ -421,7 +486,13 @@ def cmd_bench(args):
     bench.main(["--quick"] * args.quick + (["--only", ",".join(args.only)] if args.only else []))
 
 
-COMMANDS = {"paper": cmd_paper, "sweep": cmd_sweep, "reconstruct": cmd_reconstruct, "bench": cmd_bench}
+COMMANDS = {
+    "paper": cmd_paper,
+    "noise": cmd_noise,
+    "sweep": cmd_sweep,
+    "reconstruct": cmd_reconstruct,
+    "bench": cmd_bench,
+}
 
 
 def main(argv=None) -> int:

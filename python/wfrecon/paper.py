@@ -18,13 +18,14 @@ from pathlib import Path
 
 import numpy as np
 
-from .study import GEOMETRIES, METHODS, Sweep, read_results, run_study
+from .study import GEOMETRIES, Sweep, read_results, run_study
 
 PAPER_M = 12
 PAPER_N_RANGE = tuple(range(2, 31))
 FIG5_N = 20
 FIG5_M = tuple(range(2, 31, 2))
 BOUNDARIES = ("periodic", "extension")
+PAPER_METHODS = ("lsq", "fourier")
 
 # What the paper's text quotes (its conclusions), for the summary.
 PAPER_QUOTES = [
@@ -38,7 +39,7 @@ PAPER_QUOTES = [
 
 def sweeps(trials: int) -> list[Sweep]:
     return [
-        Sweep(methods=METHODS, boundaries=BOUNDARIES, n=PAPER_N_RANGE, m=(PAPER_M,), trials=trials),
+        Sweep(methods=PAPER_METHODS, boundaries=BOUNDARIES, n=PAPER_N_RANGE, m=(PAPER_M,), trials=trials),
         Sweep(methods=("fourier",), boundaries=BOUNDARIES, n=(FIG5_N,), m=FIG5_M, trials=trials),
     ]
 

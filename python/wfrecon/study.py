@@ -1,8 +1,16 @@
 """Monte Carlo studies: screens -> sensor -> reconstructors -> scores, swept over parameters.
 
-A study is a set of trials, one CSV row each: (method, geometry, boundary, screen, n, m,
-r0, trial) and the scores. Trials sharing a screen (same screen parameters, n and trial)
-run together as a *unit*, so every method and geometry sees the same screen.
+A study is a set of trials, one CSV row each: (method, geometry, boundary, model, screen,
+n, m, r0, noise, trial) and the scores. Trials sharing a screen (same screen parameters, n
+and trial) run together as a *unit*, so every method, geometry and noise level sees the same
+screen, and every noise level the same normal draws (scaled): comparisons across them are
+paired.
+
+Noise is in rad per pitch: the standard deviation of the phase difference a slope error
+implies across one lenslet (slope noise in rad per metre times the pitch in metres), so that
+one number means the same at every N. ``map`` and ``wiener`` know the truth: the screen's r0
+and L0 and the row's noise (their ``model``: "lenslet", the lenslet-mean slopes with their
+aliasing, or "point", the geometry's point model); they need von Kármán screens.
 
 Reproducibility: a screen's randomness derives from the seed and the screen's own
 parameters (phase randomness: m and trial; von Kármán: r0, n and trial) and slope noise
@@ -50,20 +58,28 @@ COLUMNS = [
     "method",
     "geometry",
     "boundary",
+    "model",
     "screen",
     "n",
     "m",
     "r0",
-    "trial",
     "noise",
+    "trial",
     "correlation",
     "rms",
     "strehl",
 ]
-KEY_COLUMNS = COLUMNS[:8]
-SCORE_COLUMNS = COLUMNS[8:]
-#: The study's reconstructors: least squares and Fourier (names of the CLI's --method).
-METHODS = ("lsq", "fourier")
+KEY_COLUMNS = COLUMNS[:10]
+SCORE_COLUMNS = COLUMNS[10:]
+#: The study's reconstructors (names of the CLI's --method): least squares, Fourier, the
+#: minimum-variance MAP (dense; "map-sparse": the sparse point-model one with a biharmonic
+#: prior) and the Wiener Fourier filter (these von Kármán only).
+METHODS = ("lsq", "fourier", "map", "map-sparse", "wiener")
+#: What MAP and Wiener assume the slopes are: lenslet means (aliasing known) or points.
+MODELS = ("lenslet", "point")
+#: Methods with a boundary, and methods with a prior (r0, L0, noise) and a model.
+BOUNDED_METHODS = ("fourier", "wiener")
+PRIOR_METHODS = ("map", "map-sparse", "wiener")
 GEOMETRIES: tuple[str, ...] = _core.GEOMETRIES
 BOUNDARIES: tuple[str, ...] = _core.BOUNDARIES
 SCREENS = ("phase-randomness", "von-karman")
@@ -76,27 +92,32 @@ SCREEN_MEMORY_LIMIT = _core.DEFAULT_MEMORY_LIMIT
 class Sweep:
     """A cartesian sweep. ``m`` applies to phase-randomness screens, ``r0`` (metres, over an
     aperture of ``aperture`` metres with outer scale ``L0``) to von Kármán screens.
-    ``boundaries`` apply to the Fourier method; least squares has none."""
+    ``boundaries`` apply to Fourier and Wiener, ``models`` to MAP and Wiener; ``noise``:
+    slope-noise levels in rad per pitch (module notes)."""
 
-    methods: tuple[str, ...] = METHODS
+    methods: tuple[str, ...] = ("lsq", "fourier")
     geometries: tuple[str, ...] = GEOMETRIES
     boundaries: tuple[str, ...] = ("extension",)
+    models: tuple[str, ...] = ("lenslet",)
     n: tuple[int, ...] = tuple(range(2, 31))
     m: tuple[int, ...] = (12,)
     r0: tuple[float, ...] = (0.1,)
     screen: str = "phase-randomness"
     trials: int = 100
-    noise: float = 0.0
+    noise: tuple[float, ...] = (0.0,)
     oversample: int = 8
     aperture: float = 1.0
     L0: float = math.inf
     gerchberg_iterations: int = _core.DEFAULT_ITERATIONS
 
     def __post_init__(self):
+        if isinstance(self.noise, (int, float)):  # one level
+            object.__setattr__(self, "noise", (self.noise,))
         for name, values, allowed in [
             ("method", self.methods, METHODS),
             ("geometry", self.geometries, GEOMETRIES),
             ("boundary", self.boundaries, BOUNDARIES),
+            ("model", self.models, MODELS),
         ]:
             if not values:
                 raise ValueError(f"{name}: expected at least one of {', '.join(allowed)}, got none")
@@ -113,9 +134,17 @@ class Sweep:
             raise ValueError(f"r0: expected finite numbers > 0 (metres), got {list(self.r0)}")
         if _not_int(self.trials) or self.trials < 1:
             raise ValueError(f"trials: expected an integer >= 1, got {self.trials!r}")
-        if not (isinstance(self.noise, (int, float)) and math.isfinite(self.noise) and self.noise >= 0):
+        if not self.noise or not all(
+            isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and v >= 0 for v in self.noise
+        ):
             raise ValueError(
-                f"noise: expected a finite number >= 0 (slope noise, rad per pitch unit), got {self.noise!r}"
+                f"noise: expected finite numbers >= 0 (slope noise, rad per pitch), got {list(self.noise)!r}"
+            )
+        prior = [m for m in self.methods if m in PRIOR_METHODS]
+        if prior and self.screen != "von-karman":
+            raise ValueError(
+                f"method {prior[0]!r}: expected --screen von-karman (it is built for the screens' r0 and L0), "
+                f"got {self.screen!r}"
             )
         if _not_int(self.oversample) or self.oversample < 2 or self.oversample % 2:
             raise ValueError(f"oversample: expected an even integer >= 2, got {self.oversample!r}")
@@ -144,12 +173,15 @@ class Sweep:
             return [(m, "") for m in self.m]
         return [("", r0) for r0 in self.r0]
 
-    def combos(self) -> list[tuple[str, str, str]]:
+    def combos(self) -> list[tuple[str, str, str, str, float]]:
+        """(method, geometry, boundary, model, noise) of every row of a screen."""
         out = []
-        for method in self.methods:
-            for geometry in self.geometries:
-                for boundary in self.boundaries if method == "fourier" else ("",):
-                    out.append((method, geometry, boundary))
+        for noise in self.noise:
+            for method in self.methods:
+                for geometry in self.geometries:
+                    for boundary in self.boundaries if method in BOUNDED_METHODS else ("",):
+                        for model in _models(method, self.models):
+                            out.append((method, geometry, boundary, model, float(noise)))
         return out
 
 
@@ -162,12 +194,12 @@ class Unit:
     m: int | str
     r0: float | str
     trial: int
-    combos: tuple[tuple[str, str, str], ...]
-    settings: tuple = field(default=())  # (noise, oversample, aperture, L0, iterations, seed)
+    combos: tuple[tuple[str, str, str, str, float], ...]
+    settings: tuple = field(default=())  # (oversample, aperture, L0, iterations, seed)
 
-    def key(self, combo: tuple[str, str, str]) -> tuple:
-        method, geometry, boundary = combo
-        return row_key(method, geometry, boundary, self.screen, self.n, self.m, self.r0, self.trial)
+    def key(self, combo: tuple[str, str, str, str, float]) -> tuple:
+        method, geometry, boundary, model, noise = combo
+        return row_key(method, geometry, boundary, model, self.screen, self.n, self.m, self.r0, noise, self.trial)
 
 
 def _not_int(v) -> bool:
@@ -178,9 +210,12 @@ def _positive(v) -> bool:
     return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and v > 0
 
 
-def row_key(method, geometry, boundary, screen, n, m, r0, trial) -> tuple:
+def row_key(method, geometry, boundary, model, screen, n, m, r0, noise, trial) -> tuple:
     """The identity of a row, in the string form it has in the CSV."""
-    return (str(method), str(geometry), str(boundary), str(screen), str(n), str(m), _fmt(r0), str(trial))
+    return (
+        str(method), str(geometry), str(boundary), str(model), str(screen),
+        str(n), str(m), _fmt(r0), _fmt(noise), str(trial),
+    )  # fmt: skip
 
 
 def _fmt(v) -> str:
@@ -193,7 +228,7 @@ def plan_units(sweeps: list[Sweep], seed: int) -> list[Unit]:
     """Units of the union of sweeps, trials shared by several sweeps counted once."""
     grouped: dict[tuple, dict] = {}
     for sw in sweeps:
-        settings = (sw.noise, sw.oversample, sw.aperture, sw.L0, sw.gerchberg_iterations, seed)
+        settings = (sw.oversample, sw.aperture, sw.L0, sw.gerchberg_iterations, seed)
         for m, r0 in sw.screen_values():
             for n in sw.n:
                 for trial in range(sw.trials):
@@ -222,17 +257,37 @@ def _rng(seed: int, *parts) -> np.random.Generator:
     return np.random.default_rng(np.random.SeedSequence(ints))
 
 
+def _models(method: str, models: tuple[str, ...]) -> tuple[str, ...]:
+    """The model column of a method's rows: none without a prior, always "point" for the
+    sparse MAP (its biharmonic prior is of the point model)."""
+    if method not in PRIOR_METHODS:
+        return ("",)
+    return ("point",) if method == "map-sparse" else models
+
+
 @functools.lru_cache(maxsize=256)
-def _reconstructor(method: str, kind: str, n: int, pitch: float, boundary: str, iterations: int):
+def _reconstructor(method, kind, n, pitch, boundary, model, iterations, r0, L0, noise):
+    """The study's reconstructor for one combination; noise in rad per pitch (MAP and Wiener
+    take it in rad per metre: noise / pitch)."""
+    from .reconstructors import MAP
+
     g = _core.Geometry(kind, n, pitch=pitch)
+    iterations = iterations if boundary == "gerchberg" else None
     if method == "lsq":
         return _core.LeastSquares(g)
-    return _core.Fourier(g, boundary=boundary, iterations=iterations if boundary == "gerchberg" else None)
+    if method == "fourier":
+        return _core.Fourier(g, boundary=boundary, iterations=iterations)
+    sigma, aliasing = noise / pitch, model == "lenslet"
+    if method == "map":
+        return MAP(g, r0=r0, L0=L0, noise=sigma, aliasing=aliasing, method="dense")
+    if method == "map-sparse":
+        return MAP(g, r0=r0, L0=L0, noise=sigma, aliasing=False, method="sparse")
+    return _core.Fourier(g, boundary=boundary, iterations=iterations, r0=r0, L0=L0, noise=sigma, aliasing=aliasing)
 
 
 def run_unit(unit: Unit) -> list[dict]:
     """Runs one unit; returns its rows (dicts with COLUMNS)."""
-    noise, oversample, aperture, L0, iterations, seed = unit.settings
+    oversample, aperture, L0, iterations, seed = unit.settings
     n = unit.n
     samples = n * oversample + 1
     if unit.screen == "phase-randomness":
@@ -251,32 +306,34 @@ def run_unit(unit: Unit) -> list[dict]:
     rows = []
     truth = None
     by_geometry: dict[str, tuple] = {}
-    for method, kind, boundary in unit.combos:
+    for method, kind, boundary, model, noise in unit.combos:
         if kind not in by_geometry:
-            g = _core.Geometry(kind, n, pitch=pitch)
-            sh = ShackHartmann(
-                g,
-                oversample=oversample,
-                noise=noise,
-                rng=_rng(seed, "noise", unit.screen, unit.m, _fmt(unit.r0), n, unit.trial, kind),
-            )
-            by_geometry[kind] = sh.slopes(screen)
+            sh = ShackHartmann(_core.Geometry(kind, n, pitch=pitch), oversample=oversample)
+            sx, sy = sh.slopes(screen)
+            # One draw of normals per geometry, scaled for every noise level.
+            rng = _rng(seed, "noise", unit.screen, unit.m, _fmt(unit.r0), n, unit.trial, kind)
+            by_geometry[kind] = (sx, sy, rng.standard_normal(sx.shape), rng.standard_normal(sy.shape))
             if truth is None:
                 truth = sh.truth(screen)
-        sx, sy = by_geometry[kind]
-        est = _reconstructor(method, kind, n, pitch, boundary, iterations).reconstruct(sx, sy)
+        sx, sy, zx, zy = by_geometry[kind]
+        if noise > 0:
+            sx, sy = sx + (noise / pitch) * zx, sy + (noise / pitch) * zy
+        r0 = float(unit.r0) if unit.r0 != "" else math.nan
+        rec = _reconstructor(method, kind, n, pitch, boundary, model, iterations, r0, L0, noise)
+        est = rec.reconstruct(sx, sy)
         rms = metrics.residual_rms(truth, est)
         rows.append(
             {
                 "method": method,
                 "geometry": kind,
                 "boundary": boundary,
+                "model": model,
                 "screen": unit.screen,
                 "n": n,
                 "m": unit.m,
                 "r0": unit.r0,
-                "trial": unit.trial,
                 "noise": noise,
+                "trial": unit.trial,
                 "correlation": metrics.correlation(truth, est),
                 "rms": rms,
                 "strehl": math.exp(-rms * rms),
@@ -414,6 +471,21 @@ def _check_screen_memory(sweeps: list[Sweep]) -> None:
             )
 
 
+def _check_map_memory(sweeps: list[Sweep]) -> None:
+    """The lenslet MAP is dense: refuse a plan whose matrices would not fit."""
+    for sw in sweeps:
+        if "map" not in sw.methods:
+            continue
+        for kind in sw.geometries:
+            g = _core.Geometry(kind, max(sw.n))
+            need = 8 * (2 * g.n_slopes**2 + 3 * g.n_phase * g.n_slopes)
+            if need > _core.DEFAULT_MEMORY_LIMIT:
+                raise StudyError(
+                    f"n = {g.n}: the dense MAP ({kind}) would need {_human(need)} of matrices, above "
+                    f"{_human(_core.DEFAULT_MEMORY_LIMIT)}; use --method map-sparse or a smaller --n"
+                )
+
+
 def _human(b: float) -> str:
     for unit in ("B", "KiB", "MiB", "GiB", "TiB", "PiB"):
         if b < 1024 or unit == "PiB":
@@ -452,6 +524,7 @@ def run_study(
     if workers is not None and (_not_int(workers) or workers < 1):
         raise ValueError(f"workers: expected an integer >= 1, got {workers!r}")
     _check_screen_memory(sweeps)
+    _check_map_memory(sweeps)
     out = Path(out)
     if out.exists() and not out.is_dir():
         raise StudyError(f"{out} is a file: expected a folder for results.csv and meta.json")
@@ -547,9 +620,9 @@ class _NoBar:
         pass
 
 
-def _progress(total, initial, label, enabled):
+def _progress(total, initial, label, enabled, unit="screen"):
     if not enabled:
         return _NoBar()
     from tqdm import tqdm
 
-    return tqdm(total=total, initial=initial, desc=label, unit="screen", dynamic_ncols=True, file=sys.stderr)
+    return tqdm(total=total, initial=initial, desc=label, unit=unit, dynamic_ncols=True, file=sys.stderr)
