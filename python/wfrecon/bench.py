@@ -216,12 +216,72 @@ def bench_screens(quick: bool) -> None:
             )
 
 
+def _residuals(g, recs, pitch, r0, L0, noise_rad, screens_count, seed=0):
+    """RMS residual (rad) of each reconstructor over von Kármán screens through the sensor
+    (4 samples per pitch: enough to rank reconstructors, cheap at N = 256), with white slope
+    noise of `noise_rad` rad per pitch."""
+    from . import screens
+
+    sensor = wfr.ShackHartmann(g, oversample=4)
+    rng = np.random.default_rng(seed)
+    out = {k: [] for k in recs}
+    for _ in range(screens_count):
+        screen = screens.von_karman(sensor.lattice_size, pixel_scale=pitch / 4, r0=r0, L0=L0, rng=rng, pad=1)
+        sx, sy = sensor.slopes(screen)
+        sx = sx + noise_rad / pitch * rng.standard_normal(sx.shape)
+        sy = sy + noise_rad / pitch * rng.standard_normal(sy.shape)
+        truth = sensor.truth(screen)
+        for k, r in recs.items():
+            out[k].append(wfr.residual_rms(truth, r.reconstruct(sx, sy)))
+    return {k: float(np.sqrt(np.mean(np.square(v)))) for k, v in out.items()}
+
+
+def bench_optimal(quick: bool) -> None:
+    """MAP and Wiener beside least squares and Fourier: per-frame time and accuracy (pitch =
+    r0 = 0.15 m, L0 = 25 m, 4 rad of slope noise per pitch), Hudgin."""
+    rng = np.random.default_rng(3)
+    pitch = r0 = 0.15
+    L0, noise = 25.0, 4.0
+    sigma = noise / pitch
+    for n in [32] if quick else [32, 64]:
+        g = wfr.Geometry("hudgin", n, pitch=pitch)
+        t0 = time.perf_counter()
+        wfr.MAP(g, r0=r0, L0=L0, noise=sigma, aliasing=True, method="dense")
+        t_map = time.perf_counter() - t0
+        t_lsq = median_time(lambda: wfr.LeastSquares(g, method="dense"), 1, warmup=0)
+        row("dense lenslet MAP build (covariances + Cholesky)", f"N={n}", t_map, t_lsq, "dense least-squares build")
+    for n in [64] if quick else [64, 128, 256]:
+        g = wfr.Geometry("hudgin", n, pitch=pitch)
+        sx, sy = slopes_for(g, rng)
+        out = np.empty((n, n))
+        reps = 30 if n <= 128 else 10
+        lsq = wfr.LeastSquares(g, method="sparse")
+        smap = wfr.MAP(g, r0=r0, L0=L0, noise=sigma, aliasing=False, method="sparse")
+        t_lsq = median_time(lambda: lsq.reconstruct(sx, sy, out=out), reps, warmup=2)
+        t_map = median_time(lambda: smap.reconstruct(sx, sy, out=out), reps, warmup=2)
+        row("sparse MAP per frame (biharmonic prior)", f"N={n}", t_map, t_lsq, "sparse least squares")
+        fourier = wfr.Fourier(g, boundary="mirror")
+        wiener = wfr.Fourier(g, boundary="mirror", r0=r0, L0=L0, noise=sigma, aliasing=True)
+        t_f = median_time(lambda: fourier.reconstruct(sx, sy, out=out), reps * 3, warmup=3)
+        t_w = median_time(lambda: wiener.reconstruct(sx, sy, out=out), reps * 3, warmup=3)
+        row("anti-aliasing Wiener per frame, mirror", f"N={n}", t_w, t_f, "Fourier mirror")
+        count = {64: 8, 128: 4, 256: 2}[n]
+        v = _residuals(g, {"lsq": lsq, "map": smap, "fourier": fourier, "wiener": wiener}, pitch, r0, L0, noise, count)
+        print(
+            f"| accuracy, {count} screens, 4 rad noise | N={n} | sparse MAP {v['map']:.3f} rad, Wiener "
+            f"{v['wiener']:.3f} rad | least squares {v['lsq']:.3f} rad, Fourier {v['fourier']:.3f} rad "
+            f"| {v['map'] / v['lsq'] - 1:+.0%}, {v['wiener'] / v['fourier'] - 1:+.0%} |",
+            flush=True,
+        )
+
+
 SECTIONS = {
     "lsq": bench_lsq,
     "dense": bench_dense_vs_scipy,
     "sparse": bench_sparse,
     "fourier": bench_fourier,
     "screens": bench_screens,
+    "optimal": bench_optimal,
 }
 
 
