@@ -551,8 +551,9 @@ fn reconstruct_py<'py>(
     Ok(out_obj)
 }
 
-/// What every reconstructor shares: its geometry and `reconstruct`. Not made directly:
-/// LeastSquares and Fourier are its kinds.
+/// What every reconstructor shares: its geometry and `reconstruct`. LeastSquares, Fourier
+/// and Linear are its kinds; `Reconstructor(engine)` shares another reconstructor's engine,
+/// for Python subclasses that choose one at construction (wfrecon.MAP).
 #[pyclass(name = "Reconstructor", module = "wfrecon", subclass, frozen)]
 pub struct PyReconstructor {
     rec: Arc<dyn Reconstructor + Send + Sync>,
@@ -561,6 +562,16 @@ pub struct PyReconstructor {
 
 #[pymethods]
 impl PyReconstructor {
+    #[new]
+    #[pyo3(signature = (engine, /))]
+    fn new(py: Python<'_>, engine: &Bound<'_, PyAny>) -> PyResult<Self> {
+        let engine = engine.cast::<PyReconstructor>().map_err(|_| {
+            PyErr::from(WfError::wrong_type("engine", "a wfrecon reconstructor", type_name(engine)))
+        })?;
+        let e = engine.get();
+        Ok(PyReconstructor { rec: e.rec.clone(), geometry: e.geometry.clone_ref(py) })
+    }
+
     #[getter]
     fn geometry(&self, py: Python<'_>) -> Py<PyGeometry> {
         self.geometry.clone_ref(py)

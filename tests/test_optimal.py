@@ -479,3 +479,22 @@ def test_bad_estimate_input(call, exc, pattern):
     rng = np.random.default_rng(0)
     with pytest.raises(exc, match=pattern):
         call(g, rng.normal(size=(6, 5, 4)), rng.normal(size=(6, 4, 5)))
+
+
+@pytest.mark.parametrize("method", ["dense", "sparse"])
+def test_map_has_every_reconstructors_face(method, rng):
+    """A Reconstructor (its reconstruct runs in Rust): stacks, out=, NaN outside the mask,
+    float32 input, the matrix it applies; geometry read-only."""
+    g = wfr.Geometry("southwell", 10, mask=wfr.circular_mask(10), pitch=0.15)
+    m = wfr.MAP(g, r0=R0, L0=L0, noise=20.0, aliasing=False, method=method)
+    assert isinstance(m, wfr.Reconstructor) and m.geometry is g and m.method == method
+    sx, sy = rng.normal(size=(2, 4, 10, 10)) * 20
+    out = np.empty((4, 10, 10))
+    assert m.reconstruct(sx, sy, out=out) is out
+    assert np.isnan(out[:, ~g.mask]).all() and np.isfinite(out[:, g.mask]).all()
+    r = m.matrix()
+    for f in range(4):
+        np.testing.assert_allclose(out[f][g.mask], r @ g.stack_slopes(sx[f], sy[f]), atol=1e-9 * np.nanmax(np.abs(out)))
+    np.testing.assert_allclose(m.reconstruct(sx.astype(np.float32), sy.astype(np.float32)), out, rtol=1e-5, atol=1e-4)
+    with pytest.raises(AttributeError):
+        m.geometry = wfr.Geometry("southwell", 10)

@@ -24,9 +24,10 @@ what the slopes cannot say; Fourier "extension" when per-frame time matters most
 no slope sees (piston per piece; Fried's waffle); MAP estimates every mode its prior informs
 and removes only the global piston.
 
-The least-squares, Fourier and matrix reconstructors are kinds of :class:`Reconstructor`
-(``isinstance(r, Reconstructor)``, implemented in Rust, ``wfrecon._core``); MAP builds its
-matrix here from the covariances of :mod:`wfrecon.turbulence` and hands it to one of them.
+Every one is a kind of :class:`Reconstructor` (``isinstance(r, Reconstructor)``; its
+``reconstruct`` runs in Rust, ``wfrecon._core``). MAP builds its matrix here, from the
+covariances of :mod:`wfrecon.turbulence` (numpy quadrature; the dense solve is LAPACK's
+Cholesky through scipy), and shares the engine of the Linear or LeastSquares it makes.
 """
 
 from __future__ import annotations
@@ -109,7 +110,32 @@ def _solve_spd(m: np.ndarray, rhs: np.ndarray) -> np.ndarray:
         return scipy.linalg.pinvh(m, atol=0.0, rtol=1e-12 * m.shape[0]) @ rhs
 
 
-class MAP:
+def _dense_matrix(g: Geometry, r0: float, L0: float, sigma: np.ndarray, aliasing: bool) -> np.ndarray:
+    """The dense MAP matrix (n_phase, n_slopes), global piston removed."""
+    if aliasing:
+        css = turbulence.slope_covariance(g, r0, L0)
+        css[np.diag_indices_from(css)] += sigma**2
+        r = _solve_spd(css, turbulence.phase_slope_covariance(g, r0, L0).T).T
+    else:
+        a, d = (op.toarray() for op in g.operators())
+        c_at = -0.5 * turbulence.point_structure(g, r0, L0) @ a.T  # C Aᵀ (A 1 = 0)
+        m = a @ c_at + (d * sigma**2) @ d.T  # A C Aᵀ + D Cn Dᵀ
+        r = _solve_spd(m, c_at.T).T @ d
+    return r - r.mean(axis=0)  # the global piston
+
+
+def _sparse_engine(g: Geometry, r0: float, L0: float, sigma: np.ndarray, memory_limit: int) -> LeastSquares:
+    """The sparse MAP: weighted least squares with the biharmonic prior."""
+    if not np.any(sigma > 0):
+        # No noise: the data term outweighs any prior; the estimate is least squares.
+        return LeastSquares(g, method="sparse", memory_limit=memory_limit)
+    floor = 1e-6 * sigma.max()  # an exact slope among noisy ones: weighted, not infinitely
+    sx, sy = g.split_slopes(np.maximum(sigma, floor))
+    precision = 1.0 / turbulence.laplacian_variance(g.pitch, r0, L0)
+    return LeastSquares(g, method="sparse", memory_limit=memory_limit, noise=(sx, sy), biharmonic=precision)
+
+
+class MAP(Reconstructor):
     """Minimum-variance (maximum a posteriori, for Gaussian statistics) reconstructor.
 
     Knows the turbulence (von Kármán, Fried parameter ``r0`` and outer scale ``L0`` in
@@ -137,8 +163,15 @@ class MAP:
     in single precision.
     """
 
-    def __init__(
-        self,
+    r0: float
+    L0: float
+    noise: np.ndarray  # per valid slope, rad per metre
+    aliasing: bool
+    method: str  # "dense" or "sparse"
+    _engine: Linear | LeastSquares
+
+    def __new__(
+        cls,
         geometry: Geometry,
         *,
         r0: float,
@@ -148,10 +181,10 @@ class MAP:
         method: str = "auto",
         memory_limit: int = DEFAULT_MEMORY_LIMIT,
         dtype="float64",
-    ):
+    ) -> MAP:
         if not isinstance(geometry, Geometry):
             raise TypeError(f"geometry: expected a wfrecon.Geometry, got {type(geometry).__name__}")
-        self.r0, self.L0 = turbulence._check_turbulence(r0, L0)
+        r0, L0 = turbulence._check_turbulence(r0, L0)
         sigma = noise_vector(geometry, noise)
         if method not in METHODS:
             raise ValueError(f"unknown MAP method {method!r}: expected one of {', '.join(map(repr, METHODS))}")
@@ -178,39 +211,15 @@ class MAP:
                 f"a dense MAP with {n} phase points and {m} slopes would need {dense_bytes} bytes, above the memory "
                 f"limit of {memory_limit} bytes; raise memory_limit= or use method='sparse'"
             )
-        self.geometry, self.noise, self.aliasing, self.method = geometry, sigma, bool(aliasing), method
+        engine: Linear | LeastSquares
         if method == "dense":
-            self._engine: Linear | LeastSquares = Linear(geometry, self._dense_matrix(sigma), dtype=dtype)
+            engine = Linear(geometry, _dense_matrix(geometry, r0, L0, sigma, bool(aliasing)), dtype=dtype)
         else:
-            self._engine = self._sparse_engine(sigma, memory_limit)
-
-    def _dense_matrix(self, sigma: np.ndarray) -> np.ndarray:
-        g = self.geometry
-        if self.aliasing:
-            css = turbulence.slope_covariance(g, self.r0, self.L0)
-            css[np.diag_indices_from(css)] += sigma**2
-            r = _solve_spd(css, turbulence.phase_slope_covariance(g, self.r0, self.L0).T).T
-        else:
-            a, d = (op.toarray() for op in g.operators())
-            c_at = -0.5 * turbulence.point_structure(g, self.r0, self.L0) @ a.T  # C Aᵀ (A 1 = 0)
-            m = a @ c_at + (d * sigma**2) @ d.T  # A C Aᵀ + D Cn Dᵀ
-            r = _solve_spd(m, c_at.T).T @ d
-        return r - r.mean(axis=0)  # the global piston
-
-    def _sparse_engine(self, sigma: np.ndarray, memory_limit: int) -> LeastSquares:
-        g = self.geometry
-        if not np.any(sigma > 0):
-            # No noise: the data term outweighs any prior; the estimate is least squares.
-            return LeastSquares(g, method="sparse", memory_limit=memory_limit)
-        floor = 1e-6 * sigma.max()  # an exact slope among noisy ones: weighted, not infinitely
-        sx, sy = g.split_slopes(np.maximum(sigma, floor))
-        precision = 1.0 / turbulence.laplacian_variance(g.pitch, self.r0, self.L0)
-        return LeastSquares(g, method="sparse", memory_limit=memory_limit, noise=(sx, sy), biharmonic=precision)
-
-    def reconstruct(self, sx, sy, out=None):
-        """Phase (N, N) in radians from sx, sy, or a stack (F, N, N) from stacks, as
-        LeastSquares.reconstruct; NaN outside the mask."""
-        return self._engine.reconstruct(sx, sy, out=out)
+            engine = _sparse_engine(geometry, r0, L0, sigma, memory_limit)
+        self = super().__new__(cls, engine)  # reconstruct() is the engine's, in Rust
+        self._engine = engine
+        self.r0, self.L0, self.noise, self.aliasing, self.method = r0, L0, sigma, bool(aliasing), method
+        return self
 
     def matrix(self) -> np.ndarray:
         """R (n_phase, n_slopes) on the stacked valid slopes (the sparse method builds it on
