@@ -135,6 +135,8 @@ impl GroundedNormal {
         let h = g.pitch();
         let (groups, prior) = match terms.prior {
             Prior::None => (g.null_space_groups()?, None),
+            // α = 0 is plain least squares (and its null space must be grounded).
+            Prior::Ridge(0.0) => (g.null_space_groups()?, None),
             Prior::Ridge(alpha) => (Vec::new(), Some(ridge(g.n_phase(), alpha)?)),
             Prior::Laplacian(p) => (g.pieces()?, Some(biharmonic(g, h * h * p)?)),
         };

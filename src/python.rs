@@ -565,9 +565,9 @@ impl PyReconstructor {
     #[new]
     #[pyo3(signature = (engine, /))]
     fn new(py: Python<'_>, engine: &Bound<'_, PyAny>) -> PyResult<Self> {
-        let engine = engine.cast::<PyReconstructor>().map_err(|_| {
-            PyErr::from(WfError::wrong_type("engine", "a wfrecon reconstructor", type_name(engine)))
-        })?;
+        let engine = engine
+            .cast::<PyReconstructor>()
+            .map_err(|_| PyErr::from(WfError::wrong_type("engine", "a wfrecon reconstructor", type_name(engine))))?;
         let e = engine.get();
         Ok(PyReconstructor { rec: e.rec.clone(), geometry: e.geometry.clone_ref(py) })
     }

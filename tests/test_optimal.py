@@ -268,7 +268,10 @@ def test_regularised_least_squares_solves_its_normal_equations(rng):
         want -= want.mean()
         phi = wfr.LeastSquares(g, method=method, noise=sigma, biharmonic=p).reconstruct(sx, sy)[g.mask]
         np.testing.assert_allclose(phi, want, atol=1e-9 * np.abs(want).max())
-    # α → 0: the minimum-norm solution (the ridge's bias is ~α, its rounding ~eps/α).
+    # α = 0 is least squares exactly; α → 0 the minimum-norm solution (bias ~α, rounding ~eps/α).
+    for method in ["dense", "sparse"]:
+        zero = wfr.LeastSquares(g, method=method, regularization=0.0).reconstruct(sx, sy)
+        np.testing.assert_array_equal(zero, wfr.LeastSquares(g, method=method).reconstruct(sx, sy))
     plain = wfr.LeastSquares(g).reconstruct(sx, sy)
     tiny = wfr.LeastSquares(g, regularization=1e-8).reconstruct(sx, sy)
     np.testing.assert_allclose(tiny, plain, atol=1e-6 * np.nanmax(np.abs(plain)), equal_nan=True)
