@@ -127,7 +127,13 @@ def test_iterations_are_bounded_and_only_for_gerchberg():
     ],
 )
 def test_ctrl_c_stops_long_rust_work(work):
-    code = "import sys, numpy as np, wfrecon as wfr\nprint('ready', flush=True)\n" + work + "\nprint('finished')\n"
+    # A child of a background job (nohup, `cmd &`) starts with SIGINT ignored, and Python then
+    # keeps ignoring it; restore the handler a terminal's Ctrl-C meets.
+    code = (
+        "import signal, sys, numpy as np, wfrecon as wfr\n"
+        "signal.signal(signal.SIGINT, signal.default_int_handler)\n"
+        "print('ready', flush=True)\n" + work + "\nprint('finished')\n"
+    )
     proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     assert proc.stdout.readline().strip() == "ready"
     time.sleep(1.5)  # well inside the work
