@@ -156,7 +156,7 @@ def test_reconstruct_out_must_be_a_npy_file(slope_files, out, needle):
         ),
         (["sweep", "--L0", "0"], ["--L0"]),
         (["sweep", "--noise", "-0.1"], ["--noise"]),
-        (["sweep", "--noise", "1,x"], ["--noise", "noise levels like 0,1,2,4,8"]),
+        (["sweep", "--noise", "1,x"], ["--noise", "numbers like 0,1,2,4,8 (rad per pitch)"]),
         (["sweep", "--method", "map"], ["method 'map': expected --screen von-karman"]),
         (["sweep", "--method", "wiener", "--model", "pixel"], ["unknown 'pixel'", "lenslet, point"]),
         (

@@ -60,26 +60,24 @@ def n_range(text: str) -> tuple[int, ...]:
     return values
 
 
-def float_list(text: str) -> tuple[float, ...]:
-    try:
-        values = tuple(float(p) for p in text.split(","))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected numbers like 0.05,0.1, got {text!r}") from None
-    if any(not (v > 0 and math.isfinite(v)) for v in values):
-        raise argparse.ArgumentTypeError(f"expected finite numbers > 0, got {text!r}")
-    return values
+def number_list(example: str, *, allow_zero: bool):
+    """Comma-separated finite numbers > 0 (>= 0 with `allow_zero`), e.g. `example`."""
+    bound = ">= 0" if allow_zero else "> 0"
+
+    def parse(text: str) -> tuple[float, ...]:
+        try:
+            values = tuple(float(p) for p in text.split(","))
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected numbers like {example}, got {text!r}") from None
+        if any(not (math.isfinite(v) and (v >= 0 if allow_zero else v > 0)) for v in values):
+            raise argparse.ArgumentTypeError(f"expected finite numbers {bound}, got {text!r}")
+        return values
+
+    return parse
 
 
-def noise_list(text: str) -> tuple[float, ...]:
-    try:
-        values = tuple(float(p) for p in text.split(","))
-    except ValueError:
-        raise argparse.ArgumentTypeError(
-            f"expected noise levels like 0,1,2,4,8 (rad per pitch), got {text!r}"
-        ) from None
-    if any(not (v >= 0 and math.isfinite(v)) for v in values):
-        raise argparse.ArgumentTypeError(f"expected finite noise levels >= 0 (rad per pitch), got {text!r}")
-    return values
+float_list = number_list("0.05,0.1", allow_zero=False)
+noise_list = number_list("0,1,2,4,8 (rad per pitch)", allow_zero=True)
 
 
 def number(minimum: float, *, strict: bool, allow_inf: bool = False, what: str = "a number"):
@@ -303,12 +301,12 @@ def _study_errors():
     return (StudyError, _core.MemoryLimitError)
 
 
-def cmd_paper(args):
-    from .paper import run_paper
-
+def _run_report(run, args, extra_files: str = "") -> None:
+    """Runs a report study (paper, noise) with the run options of `args` and says what it
+    wrote."""
     client, executor = _executor(args)
     try:
-        result = run_paper(
+        result = run(
             args.out,
             trials=args.trials,
             seed=args.seed,
@@ -323,34 +321,21 @@ def cmd_paper(args):
         if client is not None:
             client.close()
     print(
-        f"wrote {result['csv']}, {', '.join(p.name for p in result['figures'])} and {result['summary'].name} "
-        f"in {args.out} ({result['seconds']:.1f} s)"
+        f"wrote {result['csv'].name}, {extra_files}{', '.join(p.name for p in result['figures'])} and "
+        f"{result['summary'].name} in {args.out} ({result['seconds']:.1f} s)"
     )
+
+
+def cmd_paper(args):
+    from .paper import run_paper
+
+    _run_report(run_paper, args)
 
 
 def cmd_noise(args):
     from .noise_study import run_noise
 
-    client, executor = _executor(args)
-    try:
-        result = run_noise(
-            args.out,
-            trials=args.trials,
-            seed=args.seed,
-            workers=args.workers,
-            executor=executor,
-            resume=args.resume,
-            progress=not args.no_progress,
-        )
-    except _study_errors() as e:
-        raise UsageError(str(e)) from None
-    finally:
-        if client is not None:
-            client.close()
-    print(
-        f"wrote {result['csv'].name}, mismatch.csv, estimates.csv, {', '.join(p.name for p in result['figures'])} "
-        f"and {result['summary'].name} in {args.out} ({result['seconds']:.1f} s)"
-    )
+    _run_report(run_noise, args, extra_files="mismatch.csv, estimates.csv, ")
 
 
 def cmd_sweep(args):
