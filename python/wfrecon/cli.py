@@ -169,7 +169,7 @@ def build_parser() -> argparse.ArgumentParser:
         "(0-8 rad per pitch) at pitch = r0, against pitch/r0 (0.5-2.5) without noise, and MAP/Wiener built "
         "for r0 = 0.15 m applied to screens of 0.5-2 times that r0, with and without estimate_turbulence "
         "supplying r0, L0 and the noise. Writes results.csv, mismatch.csv, estimates.csv, meta.json, "
-        "noise.png, aliasing.png, mismatch.png, estimate.png and summary.md (a few minutes at the defaults).",
+        "noise.png, aliasing.png, mismatch.png, estimate.png and summary.md (about 15 s on 2 cores at the defaults).",
     )
     _add_run_options(p, "results/noise")
 

@@ -318,7 +318,7 @@ def run_unit(unit: Unit) -> list[dict]:
         sx, sy, zx, zy = by_geometry[kind]
         if noise > 0:
             sx, sy = sx + (noise / pitch) * zx, sy + (noise / pitch) * zy
-        r0 = float(unit.r0) if unit.r0 != "" else math.nan
+        r0 = float(unit.r0) if unit.r0 != "" else None  # phase randomness: no r0
         rec = _reconstructor(method, kind, n, pitch, boundary, model, iterations, r0, L0, noise)
         est = rec.reconstruct(sx, sy)
         rms = metrics.residual_rms(truth, est)
