@@ -31,7 +31,7 @@ import numpy as np
 from . import _core, metrics, screens
 from .reconstructors import MAP
 from .sensor import ShackHartmann
-from .study import GEOMETRIES, Sweep, _rng, _write_atomically, read_results, run_study
+from .study import GEOMETRIES, Sweep, _csv_line, _rng, _write_atomically, read_results, run_study
 from .turbulence import estimate_turbulence
 
 N = 16
@@ -103,22 +103,25 @@ def run_mismatch(out: Path, trials: int, seed: int, progress: bool) -> tuple[Pat
     steps = [(kind, q) for kind in GEOMETRIES for q in MISMATCH_RATIOS]
     bar = _progress(len(steps), 0, "noise: r0 mismatch", progress, unit="batch")
     assumed: dict[str, dict[str, _core.Reconstructor | MAP]] = {}
+    screens_by_r0: dict[float, np.ndarray] = {}
     for kind, q in steps:
         r0_true = round(q * R0, 6)
         g = _core.Geometry(kind, N, pitch=PITCH)
         sensor = ShackHartmann(g, oversample=8)
-        frames = np.stack(
-            [
-                screens.von_karman(
-                    sensor.lattice_size,
-                    pixel_scale=PITCH / 8,
-                    r0=r0_true,
-                    L0=L0,
-                    rng=_rng(seed, "mismatch", r0_true, t),
-                )
-                for t in range(trials)
-            ]
-        )
+        if r0_true not in screens_by_r0:  # every geometry sees the same screens
+            screens_by_r0[r0_true] = np.stack(
+                [
+                    screens.von_karman(
+                        sensor.lattice_size,
+                        pixel_scale=PITCH / 8,
+                        r0=r0_true,
+                        L0=L0,
+                        rng=_rng(seed, "mismatch", r0_true, t),
+                    )
+                    for t in range(trials)
+                ]
+            )
+        frames = screens_by_r0[r0_true]
         sx, sy = sensor.slopes(frames)
         rng = _rng(seed, "mismatch-noise", kind, r0_true)
         sigma = MISMATCH_NOISE / PITCH
@@ -161,13 +164,8 @@ def run_mismatch(out: Path, trials: int, seed: int, progress: bool) -> tuple[Pat
 
 def _write_csv(path: Path, rows: list[dict]) -> Path:
     columns = list(rows[0])
-    lines = [",".join(columns)] + [",".join(_cell(r[c]) for c in columns) for r in rows]
-    _write_atomically(path, "\n".join(lines) + "\n")
+    _write_atomically(path, ",".join(columns) + "\n" + "".join(_csv_line(r, columns) for r in rows))
     return path
-
-
-def _cell(v) -> str:
-    return repr(float(v)) if isinstance(v, float) else str(v)
 
 
 def aggregate_mismatch(rows: list[dict]) -> dict:

@@ -352,9 +352,9 @@ def _init_worker():
     os.environ.setdefault("RAYON_NUM_THREADS", "1")
 
 
-def _csv_line(row: dict) -> str:
+def _csv_line(row: dict, columns: list[str] = COLUMNS) -> str:
     values = []
-    for c in COLUMNS:
+    for c in columns:
         v = row[c]
         values.append(_fmt(v) if isinstance(v, float) else str(v))
     return ",".join(values) + "\n"
