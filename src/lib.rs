@@ -9,6 +9,7 @@
 //! optional `python` feature adds the PyO3 binding module that maturin builds into
 //! `wfrecon._core`.
 
+pub mod centroid;
 pub mod dense;
 pub mod error;
 pub mod fourier;
@@ -22,6 +23,7 @@ mod null_space;
 pub mod par;
 mod pool;
 pub mod reconstructor;
+pub mod spots;
 mod supernodal;
 #[cfg(test)]
 mod testing;

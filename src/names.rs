@@ -81,6 +81,22 @@ named_enum!(
     }
 );
 
+named_enum!(
+    /// How `centroids` finds a spot in its lenslet box (see centroid.rs).
+    CentroidMethod, "centroid method", {
+        /// Centre of gravity of the box.
+        Cog => "cog",
+        /// Thresholded CoG: a fraction of the lenslet's peak subtracted, pixels below it ignored.
+        Tcog => "tcog",
+        /// Weighted CoG: a Gaussian weight iterated onto the spot.
+        Wcog => "wcog",
+        /// Cross-correlation with a template, sub-pixel peak fit.
+        Correlation => "correlation",
+        /// CoG in a window around the brightest pixel.
+        Brightest => "brightest",
+    }
+);
+
 #[cfg(test)]
 mod tests {
     use super::*;

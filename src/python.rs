@@ -2,18 +2,20 @@
 //! Python exceptions, Ctrl-C noticed by long work, and panics caught so that none crosses
 //! into Python.
 
+use crate::centroid::{Centroider, Layout, centroids};
 use crate::error::WfError;
 use crate::fourier::{self, Fourier};
 use crate::geometry::{Csr, Geometry, fmt_shape};
 use crate::linear::Linear;
 use crate::lstsq::{self, LeastSquares};
-use crate::names::{Boundary, Filter, Kind, Method};
+use crate::names::{Boundary, CentroidMethod, Filter, Kind, Method};
 use crate::par::Stop;
 use crate::reconstructor::Reconstructor;
-use crate::tuning::{DEFAULT_ITERATIONS, DEFAULT_MEMORY_LIMIT, MAX_ITERATIONS, MAX_N};
+use crate::spots::{LensletArray, SpotModel};
+use crate::tuning::{DEFAULT_ITERATIONS, DEFAULT_MEMORY_LIMIT, MAX_ITERATIONS, MAX_N, SPOT_BINS_PER_PIXEL};
 use ndarray::{Array2, Array3, ArrayView3, ArrayViewD, Axis, Ix3};
 use numpy::{
-    PyArray1, PyArray2, PyArrayDescrMethods, PyArrayDyn, PyArrayMethods, PyReadonlyArrayDyn, PyUntypedArray,
+    PyArray1, PyArray2, PyArray3, PyArrayDescrMethods, PyArrayDyn, PyArrayMethods, PyReadonlyArrayDyn, PyUntypedArray,
     PyUntypedArrayMethods,
 };
 use pyo3::PyClassInitializer;
@@ -471,7 +473,7 @@ impl PyGeometry {
             if view.ndim() == 1 {
                 PyArray2::from_owned_array(py, a.index_axis_move(Axis(0), 0)).into_any()
             } else {
-                numpy::PyArray3::from_owned_array(py, a).into_any()
+                PyArray3::from_owned_array(py, a).into_any()
             }
         };
         PyTuple::new(py, [wrap(sx), wrap(sy)])
@@ -536,7 +538,7 @@ fn reconstruct_py<'py>(
             o.clone()
         }
         _ if single => PyArray2::<f64>::zeros(py, [n, n], false).into_any(),
-        _ => numpy::PyArray3::<f64>::zeros(py, [frames, n, n], false).into_any(),
+        _ => PyArray3::<f64>::zeros(py, [frames, n, n], false).into_any(),
     };
     {
         let out_arr = out_obj.cast::<PyArrayDyn<f64>>()?;
@@ -877,6 +879,130 @@ impl PyFourier {
     }
 }
 
+/// (cx, cy, lenslets without flux).
+type Centroids<'py> = (Bound<'py, PyArray3<f64>>, Bound<'py, PyArray3<f64>>, usize);
+
+/// Centroids of the p x p lenslet boxes of C-contiguous frames (F, H, W) of float64,
+/// float32, uint16 or uint8: (cx, cy) of shape (F, H/p, W/p) in pixels from each box's
+/// centre, and the number of boxes without flux (NaN). wfrecon.centroids is the public face.
+#[pyfunction]
+#[pyo3(signature = (frames, lenslet_pixels, method, threshold=None, fwhm=None, template=None, window=None))]
+#[allow(clippy::too_many_arguments)]
+fn centroid_boxes<'py>(
+    py: Python<'py>,
+    frames: &Bound<'py, PyAny>,
+    lenslet_pixels: &Bound<'py, PyAny>,
+    method: &Bound<'py, PyAny>,
+    threshold: Option<&Bound<'py, PyAny>>,
+    fwhm: Option<&Bound<'py, PyAny>>,
+    template: Option<&Bound<'py, PyAny>>,
+    window: Option<&Bound<'py, PyAny>>,
+) -> PyResult<Centroids<'py>> {
+    let p = extract_int(lenslet_pixels, "lenslet_pixels", "an integer >= 1 (pixels per lenslet side)", 1)?;
+    let name = extract_name(Some(method), "method", CentroidMethod::NAMES, CentroidMethod::Cog)?;
+    let needs = |what: &str, obj: Option<&Bound<'py, PyAny>>, expected: &str| -> PyResult<f64> {
+        extract_number(obj, what, expected, false)?.ok_or_else(|| {
+            WfError::invalid(what, format!("{expected} (method '{}' needs it)", name.name()), "None").into()
+        })
+    };
+    let centroider = match name {
+        CentroidMethod::Cog => Centroider::Cog,
+        CentroidMethod::Tcog => Centroider::Tcog {
+            threshold: needs("threshold", threshold, "a fraction of each lenslet's peak in [0, 1)")?,
+        },
+        CentroidMethod::Wcog => Centroider::Wcog { fwhm: needs("fwhm", fwhm, "the weight's FWHM in pixels, > 0")? },
+        CentroidMethod::Brightest => {
+            let w = window.filter(|o| !o.is_none()).ok_or_else(|| {
+                PyErr::from(WfError::invalid("window", "pixels per side (method 'brightest' needs it)", "None"))
+            })?;
+            Centroider::Brightest { window: extract_int(w, "window", "an integer >= 1 (pixels per side)", 1)? }
+        }
+        CentroidMethod::Correlation => {
+            let t = template.filter(|o| !o.is_none()).ok_or_else(|| {
+                PyErr::from(WfError::invalid("template", "a (p, p) image (method 'correlation' needs it)", "None"))
+            })?;
+            let t = as_f64_array(t, "template")?;
+            Centroider::Correlation { templates: t.as_array().iter().copied().collect() }
+        }
+    };
+    let untyped = frames
+        .cast::<PyUntypedArray>()
+        .map_err(|_| PyErr::from(WfError::wrong_type("frames", "a numpy array of frames", type_name(frames))))?;
+    let shape = untyped.shape().to_vec();
+    if shape.len() != 3 {
+        return Err(WfError::shape("frames", "(F, rows, cols)", fmt_shape(&shape)).into());
+    }
+    let layout = Layout::new(shape[0], shape[1], shape[2], p)?;
+    let (ny, nx) = layout.lenslets();
+    let mut cx = vec![0.0; shape[0] * ny * nx];
+    let mut cy = vec![0.0; cx.len()];
+    macro_rules! run {
+        ($t:ty) => {{
+            let a = frames.cast::<PyArray3<$t>>()?.readonly();
+            let data = a
+                .as_slice()
+                .map_err(|_| PyErr::from(WfError::invalid("frames", "a C-contiguous array", "a strided one")))?;
+            run_detached(py, |stop| centroids(data, layout, &centroider, &mut cx, &mut cy, stop))?
+        }};
+    }
+    let empty = match untyped.dtype().str()?.to_string().as_str() {
+        "float64" => run!(f64),
+        "float32" => run!(f32),
+        "uint16" => run!(u16),
+        "uint8" => run!(u8),
+        other => {
+            return Err(WfError::wrong_type(
+                "frames",
+                "float64, float32, uint16 or uint8 pixels",
+                format!("dtype {other}"),
+            )
+            .into());
+        }
+    };
+    let to_array =
+        |v: Vec<f64>| Array3::from_shape_vec((shape[0], ny, nx), v).map(|a| PyArray3::from_owned_array(py, a));
+    let cx = to_array(cx).map_err(|e| PyRuntimeError::new_err(e.to_string()))?;
+    let cy = to_array(cy).map_err(|e| PyRuntimeError::new_err(e.to_string()))?;
+    Ok((cx, cy, empty))
+}
+
+/// Diffractive spot images (F, rows p, cols p) float32 of screens (F, S, S) (radians):
+/// the lenslets' first samples along y and x, the lit ones (rows, cols), `q` screen cells
+/// per lenslet, `p` pixels, transform size `k` = q x sampling x bins, `flux` per lenslet.
+/// ShackHartmann(optics="diffractive") is the public face.
+#[pyfunction]
+#[pyo3(signature = (screens, q, p, k, row_origins, col_origins, lit, flux))]
+#[allow(clippy::too_many_arguments)]
+fn spot_images<'py>(
+    py: Python<'py>,
+    screens: numpy::PyReadonlyArray3<'py, f64>,
+    q: usize,
+    p: usize,
+    k: usize,
+    row_origins: Vec<usize>,
+    col_origins: Vec<usize>,
+    lit: numpy::PyReadonlyArray2<'py, bool>,
+    flux: f64,
+) -> PyResult<Bound<'py, PyArray3<f32>>> {
+    let model = SpotModel::new(q, p, SPOT_BINS_PER_PIXEL, k)?;
+    let shape = screens.shape().to_vec();
+    let (ny, nx) = (row_origins.len(), col_origins.len());
+    if shape[1] != shape[2] || lit.shape() != [ny, nx] {
+        return Err(WfError::shape("screens / lit", "square screens, lit (rows, cols)", fmt_shape(&shape)).into());
+    }
+    if row_origins.iter().chain(&col_origins).any(|&o| o + q >= shape[1]) {
+        return Err(WfError::invalid("lenslets", "inside the screen", "a lenslet past its edge").into());
+    }
+    let data = screens.as_slice().map_err(|_| PyErr::from(WfError::invalid("screens", "C-contiguous", "strided")))?;
+    let lit: Vec<bool> = lit.as_array().iter().copied().collect();
+    let mut out = vec![0.0f32; shape[0] * ny * p * nx * p];
+    let array = LensletArray { samples: shape[1], row_origins: &row_origins, col_origins: &col_origins, lit: &lit };
+    run_detached(py, |stop| model.images(data, &array, flux, &mut out, stop))?;
+    let out =
+        Array3::from_shape_vec((shape[0], ny * p, nx * p), out).map_err(|e| PyRuntimeError::new_err(e.to_string()))?;
+    Ok(PyArray3::from_owned_array(py, out))
+}
+
 #[pymodule]
 fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<PyGeometry>()?;
@@ -884,6 +1010,8 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<PyLeastSquares>()?;
     m.add_class::<PyFourier>()?;
     m.add_class::<PyLinear>()?;
+    m.add_function(wrap_pyfunction!(centroid_boxes, m)?)?;
+    m.add_function(wrap_pyfunction!(spot_images, m)?)?;
     m.add("MemoryLimitError", m.py().get_type::<MemoryLimitError>())?;
     m.add("DEFAULT_MEMORY_LIMIT", DEFAULT_MEMORY_LIMIT)?;
     m.add("MAX_N", MAX_N)?;
@@ -894,6 +1022,8 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("METHODS", PyTuple::new(m.py(), Method::NAMES)?)?;
     m.add("BOUNDARIES", PyTuple::new(m.py(), Boundary::NAMES)?)?;
     m.add("FILTERS", PyTuple::new(m.py(), Filter::NAMES)?)?;
+    m.add("CENTROID_METHODS", PyTuple::new(m.py(), CentroidMethod::NAMES)?)?;
+    m.add("SPOT_BINS_PER_PIXEL", SPOT_BINS_PER_PIXEL)?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     Ok(())
 }

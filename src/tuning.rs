@@ -40,3 +40,17 @@ pub const STACK_PARALLEL_MIN: usize = 1 << 13;
 /// The dense method multiplies a stack in chunks of this many frames: one matrix product
 /// each (plenty for the product's blocking), bounded scratch, a Ctrl-C check between.
 pub const DENSE_CHUNK_FRAMES: usize = 64;
+
+/// Centroiding splits the lenslet rows of a stack over the threads from this many pixels
+/// (a 256 x 256 frame; a pass over it is ~20 µs, a worker's wake-up a few µs).
+pub const CENTROID_PARALLEL_MIN: usize = 1 << 16;
+/// Weighted CoG: at most this many re-centrings of the weight, stopping once the
+/// estimate moves less than `WCOG_TOLERANCE` pixels.
+pub const WCOG_ITERATIONS: usize = 50;
+pub const WCOG_TOLERANCE: f64 = 1e-7;
+/// Diffractive spots: two threads from this many transform points (frames x lenslets x
+/// K²): 64 lenslets of K = 32, ~0.1 ms of transforms.
+pub const SPOTS_PARALLEL_MIN: usize = 1 << 16;
+/// DFT bins per detector pixel per axis: each pixel sums b x b samples of the spot's
+/// intensity (the detector integrates over its pixels instead of sampling at a point).
+pub const SPOT_BINS_PER_PIXEL: usize = 2;

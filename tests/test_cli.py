@@ -133,12 +133,12 @@ def test_reconstruct_random_bytes_npy(tmp_path):
 @pytest.mark.parametrize(
     "out,needle",
     [
-        ("somedir", "expected a file name ending in .npy"),
+        ("somedir", "expected a file name ending in .npy or .fits"),
         ("missing/phase.npy", "in an existing folder"),
         ("adir.npy", "in an existing folder"),
     ],
 )
-def test_reconstruct_out_must_be_a_npy_file(slope_files, out, needle):
+def test_reconstruct_out_must_be_a_npy_or_fits_file(slope_files, out, needle):
     tmp, _ = slope_files
     (tmp / "adir.npy").mkdir()
     one_line_exit_2(wfrecon("reconstruct", tmp / "s.npz", "--geometry", "hudgin", "--out", tmp / out), needle)

@@ -1,9 +1,10 @@
 """wfrecon: wavefront reconstruction from slope measurements.
 
 The package follows the data: ``screens`` (random phase, radians) -> ``Geometry`` and
-``pupil`` (where phase and slopes sit) -> ``sensor`` (slopes from a screen) ->
+``pupil`` (where phase and slopes sit) -> ``sensor`` (slopes, or camera images, from a
+screen) -> ``centroiding`` (frames -> centroids -> valid lenslets) ->
 ``reconstructors`` (slopes -> phase, in Rust; ``turbulence`` gives MAP its statistics) ->
-``metrics`` (scores) -> ``study`` and
+``metrics`` (scores) and ``zernike`` (modes, fits) -> ``files`` (FITS and reports) -> ``study`` and
 ``paper`` (Monte Carlo studies) -> ``cli`` (the ``wfrecon`` command).
 
 Conventions: arrays ``[row, col] = [y, x]`` in C order; phase (N, N); slopes ``sx`` along x
@@ -11,8 +12,9 @@ Conventions: arrays ``[row, col] = [y, x]`` in C order; phase (N, N); slopes ``s
 phase per unit length (a slope times the pitch is a phase difference); NaN outside the mask.
 """
 
-from . import metrics, reconstructors, screens, turbulence
+from . import centroiding, files, metrics, reconstructors, screens, turbulence, zernike
 from ._core import GEOMETRIES, MAX_N, Geometry, __version__
+from .centroiding import centroids, lenslet_boxes, lenslet_flux, phase_mask, valid_lenslets
 from .metrics import correlation, expected_error, residual_rms, strehl
 from .pupil import circular_mask
 from .reconstructors import DEFAULT_MEMORY_LIMIT, MAP, Fourier, LeastSquares, Linear, MemoryLimitError, Reconstructor
@@ -34,13 +36,21 @@ __all__ = [
     "TurbulenceEstimate",
     "__version__",
     "circular_mask",
+    "centroiding",
+    "centroids",
     "correlation",
     "estimate_turbulence",
     "expected_error",
+    "files",
+    "lenslet_boxes",
+    "lenslet_flux",
     "metrics",
+    "phase_mask",
     "reconstructors",
     "residual_rms",
     "screens",
     "strehl",
     "turbulence",
+    "valid_lenslets",
+    "zernike",
 ]

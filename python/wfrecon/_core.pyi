@@ -1,6 +1,7 @@
 """Type stubs for the Rust extension module wfrecon._core (checked by mypy.stubtest)."""
 
-from typing import Final, Literal, final
+from collections.abc import Sequence
+from typing import Any, Final, Literal, final
 
 import numpy as np
 import numpy.typing as npt
@@ -9,6 +10,7 @@ from typing_extensions import Self, disjoint_base
 
 __all__ = [
     "BOUNDARIES",
+    "CENTROID_METHODS",
     "DEFAULT_ITERATIONS",
     "DEFAULT_MEMORY_LIMIT",
     "FILTERS",
@@ -22,7 +24,10 @@ __all__ = [
     "METHODS",
     "MemoryLimitError",
     "Reconstructor",
+    "SPOT_BINS_PER_PIXEL",
     "__version__",
+    "centroid_boxes",
+    "spot_images",
 ]
 
 __version__: Final[str]
@@ -34,6 +39,28 @@ GEOMETRIES: Final[tuple[str, ...]]
 METHODS: Final[tuple[str, ...]]
 BOUNDARIES: Final[tuple[str, ...]]
 FILTERS: Final[tuple[str, ...]]
+CENTROID_METHODS: Final[tuple[str, ...]]
+SPOT_BINS_PER_PIXEL: Final[int]
+
+def centroid_boxes(
+    frames: npt.NDArray[Any],
+    lenslet_pixels: int,
+    method: str,
+    threshold: float | None = None,
+    fwhm: float | None = None,
+    template: _Array | None = None,
+    window: int | None = None,
+) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64], int]: ...
+def spot_images(
+    screens: npt.NDArray[np.float64],
+    q: int,
+    p: int,
+    k: int,
+    row_origins: Sequence[int],
+    col_origins: Sequence[int],
+    lit: npt.NDArray[np.bool_],
+    flux: float,
+) -> npt.NDArray[np.float32]: ...
 
 class MemoryLimitError(ValueError): ...
 

@@ -275,6 +275,79 @@ def bench_optimal(quick: bool) -> None:
         )
 
 
+def numpy_spot_images(screen: np.ndarray, sensor: wfr.ShackHartmann) -> np.ndarray:
+    """The diffractive sensor's model (sensor.py, src/spots.rs) the straightforward numpy
+    way, for one screen: every lenslet's field zero-padded to K x K, a full complex fft2,
+    the box's bins cropped and summed 2 x 2 into pixels. The baseline of the spots rows, and
+    the tests' reference."""
+    q, p, k, origins = sensor.oversample, sensor.lenslet_pixels, sensor._fft_size, sensor._origins
+    assert p is not None, "a diffractive sensor"
+    b = wfr._core.SPOT_BINS_PER_PIXEL
+    centres = 0.25 * (screen[:-1, :-1] + screen[:-1, 1:] + screen[1:, :-1] + screen[1:, 1:])
+    idx = origins[:, None] + np.arange(q)[None, :]
+    phase = centres[idx[:, None, :, None], idx[None, :, None, :]]  # (rows, cols, q, q)
+    r = np.arange(q)
+    field = np.zeros(phase.shape[:2] + (k, k), complex)
+    field[..., :q, :q] = np.exp(1j * (phase - np.pi / k * (r[:, None] + r[None, :])))
+    intensity = np.abs(np.fft.fft2(field)) ** 2 / (k * k * q * q)
+    bins = (np.arange(p * b) - p * b // 2) % k
+    boxes = intensity[..., bins[:, None], bins[None, :]].reshape(*phase.shape[:2], p, b, p, b).sum(axis=(3, 5))
+    boxes *= sensor._lit[:, :, None, None]
+    m = len(origins)
+    return boxes.transpose(0, 2, 1, 3).reshape(m * p, m * p).astype(np.float32)
+
+
+def numpy_cog(frame: np.ndarray, p: int) -> tuple[np.ndarray, np.ndarray]:
+    """Vectorised numpy CoG: reshape into boxes, sum, divide (the centroid rows' baseline)."""
+    rows, cols = frame.shape[0] // p, frame.shape[1] // p
+    boxes = frame.reshape(rows, p, cols, p)
+    k = np.arange(p)
+    flux = boxes.sum(axis=(1, 3))
+    cx = (boxes.sum(axis=1) * k).sum(axis=-1) / flux - (p - 1) / 2
+    cy = (boxes.sum(axis=3) * k[:, None]).sum(axis=1) / flux - (p - 1) / 2
+    return cx, cy
+
+
+def bench_spots(quick: bool) -> None:
+    from .screens import von_karman
+
+    lenslets = 32 if quick else 64
+    frame = None
+    for p in (8, 16):
+        g = wfr.Geometry("southwell", lenslets, pitch=0.1)
+        sensor = wfr.ShackHartmann(g, oversample=8, optics="diffractive", lenslet_pixels=p, sampling=2)
+        screen = von_karman(sensor.lattice_size, pixel_scale=0.1 / 8, r0=0.1, L0=20.0, rng=1)
+        ours = median_time(lambda: sensor.images(screen), 7 if quick else 15)
+        theirs = median_time(lambda: numpy_spot_images(screen, sensor), 3, warmup=0)
+        row("diffractive frame, Nyquist, K=32", f"{lenslets}² lenslets x {p}² px", ours, theirs, "numpy fft2")
+        frame = sensor.images(screen)  # spots of d/r0 = 1 for the centroid rows
+    assert frame is not None
+    p = 16
+    for dtype in (np.float32, np.uint16, np.float64):
+        f = (frame * (60000 / frame.max())).astype(dtype)
+        ours = median_time(lambda: wfr.centroids(f, p), 50, warmup=5)
+        theirs = median_time(lambda: numpy_cog(f, p), 20, warmup=2)
+        size = f"{lenslets * p}² px, {p}² px boxes"
+        row(f"centroids cog, {np.dtype(dtype).name}", size, ours, theirs, "numpy reshape-sum")
+        # The read limit's yardstick: numpy's one-pass sum of the same bytes on one core.
+        read = median_time(lambda: f.sum(), 20, warmup=2)
+        print(
+            f"|   read rate: wfrecon {f.nbytes / ours / 1e9:.1f} GB/s (2 threads); numpy f.sum() "
+            f"{f.nbytes / read / 1e9:.1f} GB/s (1 core) | | | | |",
+            flush=True,
+        )
+    f = frame.astype(np.float32)
+    template = wfr.lenslet_boxes(f, p)[0, 0]
+    for method, kw in (
+        ("tcog", {"threshold": 0.2}),
+        ("wcog", {"fwhm": 4.0}),
+        ("brightest", {"window": 5}),
+        ("correlation", {"template": template}),
+    ):
+        ours = median_time(lambda: wfr.centroids(f, p, method=method, **kw), 10, warmup=1)
+        print(f"| centroids {method} | {lenslets * p}² px, {p}² px boxes | {fmt(ours)} | | |", flush=True)
+
+
 SECTIONS = {
     "lsq": bench_lsq,
     "dense": bench_dense_vs_scipy,
@@ -282,6 +355,7 @@ SECTIONS = {
     "fourier": bench_fourier,
     "screens": bench_screens,
     "optimal": bench_optimal,
+    "spots": bench_spots,
 }
 
 

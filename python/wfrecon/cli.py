@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from . import _core
+from .centroiding import CENTROID_METHODS
 
 
 class UsageError(Exception):
@@ -244,16 +245,30 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser(
         "reconstruct",
-        help="reconstruct a phase from measured slopes in a .npz or .npy file",
+        help="reconstruct a phase from measured slopes or camera frames (FITS, .npy, .npz)",
         description="SLOPES is a .npz with arrays sx and sy (2-D, or 3-D stacks of frames), and optionally "
-        "mask (N x N booleans) and pitch; or a .npy holding the stacked valid-slope vector "
+        "mask (N x N booleans) and pitch; a FITS file with image HDUs SX and SY (optionally MASK; PITCH in the "
+        "header); or a .npy (or FITS primary image) holding the stacked valid-slope vector "
         "[valid sx, valid sy] (1-D, or 2-D frames x slopes). Shapes follow the geometry: "
-        "Fried sx, sy (N-1, N-1); Hudgin sx (N, N-1), sy (N-1, N); Southwell (N, N).",
+        "Fried sx, sy (N-1, N-1); Hudgin sx (N, N-1), sy (N-1, N); Southwell (N, N). "
+        "With --images, SLOPES is camera frames instead (a 2-D frame or a 3-D cube, FITS/.npy/.npz): "
+        "each lenslet a box of --lenslet-pixels pixels, centroided, the --reference frame's centroids "
+        "subtracted, lenslets with at least --valid-fraction of the brightest one's flux used. "
+        "Writes the phase (--out, .fits with the parameters in its header, or .npy) and beside it "
+        "OUT.json (rms, PV and Noll Zernike coefficients 1-21 per frame, over the valid points, unit "
+        "radius N/2 pitches) and OUT.png.",
     )
     p.add_argument("slopes", type=Path, metavar="SLOPES")
     p.add_argument("--geometry", required=True, choices=study.GEOMETRIES)
     p.add_argument("--n", type=int_at_least(2), default=None, help="phase points per side (needed for .npy input)")
-    p.add_argument("--method", choices=("lsq", "fourier"), default="lsq")
+    p.add_argument(
+        "--method",
+        choices=("lsq", "fourier", "map"),
+        default="lsq",
+        help="lsq (default), fourier (--boundary), or map: minimum variance with r0, L0 and noise estimated from "
+        "the frames (estimate_turbulence; needs a stack of frames and slopes in rad/m: --pitch in metres, and "
+        "with --images --wavelength and --pixel-scale)",
+    )
     p.add_argument(
         "--boundary", choices=study.BOUNDARIES, default="extension", help="Fourier boundary (default extension)"
     )
@@ -261,9 +276,41 @@ def build_parser() -> argparse.ArgumentParser:
         "--pitch",
         type=number(0, strict=True, what="a pitch"),
         default=None,
-        help="pitch h (default: the file's pitch, else 1)",
+        help="lenslet pitch in metres (slopes: default the file's pitch, else 1)",
     )
-    p.add_argument("--out", type=Path, default=Path("phase.npy"), help="output .npy file (default phase.npy)")
+    p.add_argument("--out", type=Path, default=Path("phase.npy"), help="output .fits or .npy file (default phase.npy)")
+    images = p.add_argument_group("camera frames (--images)")
+    images.add_argument("--images", action="store_true", help="SLOPES is camera frames: centroid them first")
+    images.add_argument("--lenslet-pixels", type=int_at_least(2), default=None, help="pixels per lenslet side")
+    images.add_argument("--reference", type=Path, default=None, help="reference frame(s) of a flat wavefront")
+    images.add_argument("--centroid", choices=CENTROID_METHODS, default="cog", help="centroiding method (default cog)")
+    images.add_argument(
+        "--threshold",
+        type=number(0, strict=False, what="a fraction of each lenslet's peak"),
+        default=None,
+        help="tcog: the threshold, a fraction of each lenslet's peak (0 <= T < 1)",
+    )
+    images.add_argument(
+        "--fwhm", type=number(0, strict=True, what="a width in pixels"), default=None, help="wcog weight FWHM in pixels"
+    )
+    images.add_argument("--window", type=int_at_least(1), default=None, help="brightest-pixel window in pixels")
+    images.add_argument(
+        "--valid-fraction",
+        type=number(0, strict=False, what="a fraction of the brightest lenslet's flux"),
+        default=0.5,
+        help="lenslets used: flux (of the reference, else of the frames) at least this fraction of the brightest "
+        "lenslet's (default 0.5)",
+    )
+    images.add_argument(
+        "--wavelength", type=number(0, strict=True, what="a wavelength in metres"), default=None, help="metres"
+    )
+    images.add_argument(
+        "--pixel-scale",
+        type=number(0, strict=True, what="arcseconds per pixel"),
+        default=None,
+        help="arcseconds of angle per camera pixel; with --pitch and --wavelength the phase is in radians, "
+        "without all three it is in centroid pixels x pitches",
+    )
 
     p = sub.add_parser(
         "bench",
@@ -432,9 +479,54 @@ def _read_slopes(args):
         except (ValueError, TypeError) as e:
             raise UsageError(f"{args.slopes}: {e}") from None
         return g, sx, sy
+    return _stacked_slopes(args, data, pitch)
+
+
+ARCSEC = math.pi / (180 * 3600)  # radians
+
+
+def _check_out(out: Path) -> None:
+    from .files import is_fits
+
+    if out.suffix != ".npy" and not is_fits(out):
+        raise UsageError(f"--out {out}: expected a file name ending in .npy or .fits")
+    if out.is_dir() or not out.parent.is_dir():
+        raise UsageError(f"--out {out}: expected a .npy or .fits file in an existing folder")
+
+
+def _read_fits_slopes(args):
+    """(geometry, sx, sy) from a FITS slope file: image HDUs SX and SY (and MASK), or a
+    primary image of stacked slopes; PITCH from the header."""
+    import wfrecon as wfr
+
+    from .files import read_fits
+
+    arrays, header = read_fits(args.slopes)
+    pitch = args.pitch
+    if pitch is None and "PITCH" in header:
+        value = header["PITCH"]
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not (math.isfinite(value) and value > 0):
+            raise UsageError(f"{args.slopes}: PITCH: expected one finite number > 0, got {value!r}")
+        pitch = float(value)
+    if "SX" in arrays and "SY" in arrays:
+        sx = _numeric(arrays["SX"], f"{args.slopes}: SX", (2, 3))
+        sy = _numeric(arrays["SY"], f"{args.slopes}: SY", (2, 3))
+        mask = arrays.get("MASK")
+        inferred = {"fried": sx.shape[-1] + 1, "hudgin": sx.shape[-2], "southwell": sx.shape[-1]}[args.geometry]
+        try:
+            g = wfr.Geometry(args.geometry, args.n or inferred, mask=mask, pitch=1.0 if pitch is None else pitch)
+        except (ValueError, TypeError) as e:
+            raise UsageError(f"{args.slopes}: {e}") from None
+        return g, sx.astype(float), sy.astype(float)
+    return _stacked_slopes(args, next(iter(arrays.values())), pitch)
+
+
+def _stacked_slopes(args, data, pitch):
+    import wfrecon as wfr
+
     if args.n is None:
-        raise UsageError("a .npy of stacked slopes needs --n")
-    vec = _numeric(data, f"{args.slopes}", (1, 2))
+        raise UsageError("a file of stacked slopes needs --n")
+    vec = _numeric(data, f"{args.slopes}", (1, 2)).astype(float)
     try:
         g = wfr.Geometry(args.geometry, args.n, pitch=1.0 if pitch is None else pitch)
     except (ValueError, TypeError) as e:
@@ -447,22 +539,195 @@ def _read_slopes(args):
     return g, sx, sy
 
 
-def cmd_reconstruct(args):
+def _slopes_from_frames(args):
+    """(geometry, sx, sy, units, what the frames gave) from camera frames (--images)."""
+    import warnings
+
     import wfrecon as wfr
 
+    from .centroiding import centroids, lenslet_boxes, phase_mask, valid_lenslets
+    from .files import read_frames
+
+    if args.geometry == "hudgin":
+        raise UsageError("--images: expected --geometry southwell or fried (a lenslet array), got hudgin")
+    if args.lenslet_pixels is None:
+        raise UsageError("--images needs --lenslet-pixels (pixels per lenslet side)")
+    optical = {"--pitch": args.pitch, "--wavelength": args.wavelength, "--pixel-scale": args.pixel_scale}
+    missing = [k for k, v in optical.items() if v is None]
+    if 0 < len(missing) < 3:
+        raise UsageError(f"--pitch, --wavelength and --pixel-scale go together: missing {', '.join(missing)}")
+    needs = {
+        "tcog": ("--threshold", args.threshold),
+        "wcog": ("--fwhm", args.fwhm),
+        "brightest": ("--window", args.window),
+    }
+    if args.centroid in needs and needs[args.centroid][1] is None:
+        raise UsageError(f"--centroid {args.centroid} needs {needs[args.centroid][0]}")
+    if args.threshold is not None and not args.threshold < 1:
+        raise UsageError(f"--threshold: expected a fraction of each lenslet's peak below 1, got {args.threshold}")
+    if args.valid_fraction > 1:
+        raise UsageError(f"--valid-fraction: expected a fraction in [0, 1], got {args.valid_fraction}")
+    p = args.lenslet_pixels
+    frames = read_frames(args.slopes)
+    rows, cols = frames.shape[-2:]
+    if rows % p or cols % p:
+        raise UsageError(
+            f"{args.slopes}: a frame of {rows} x {cols} pixels is not a whole number of {p} x {p}-pixel lenslets"
+        )
+    if rows != cols:
+        raise UsageError(f"{args.slopes}: expected a square lenslet array, got {rows // p} x {cols // p} lenslets")
+    reference = None
+    if args.reference is not None:
+        reference = read_frames(args.reference)
+        if reference.shape[-2:] != frames.shape[-2:]:
+            raise UsageError(
+                f"{args.reference}: expected frames of {rows} x {cols} pixels like {args.slopes.name}, "
+                f"got {reference.shape[-2:]}"
+            )
+    base = (reference if reference is not None else frames).astype(float)
+    base = base if base.ndim == 2 else base.mean(axis=0)
+    try:
+        lit = valid_lenslets(base, p, args.valid_fraction)
+    except ValueError as e:
+        raise UsageError(f"{args.reference or args.slopes}: {e}") from None
+    options = {"method": args.centroid, "threshold": args.threshold, "fwhm": args.fwhm, "window": args.window}
+    if args.centroid == "correlation":
+        options["template"] = lenslet_boxes(base, p)
+    with warnings.catch_warnings():  # dark lenslets outside the pupil are expected; the valid ones are checked
+        warnings.simplefilter("ignore", RuntimeWarning)
+        cx, cy = centroids(frames, p, **options)
+        if reference is not None:
+            rx, ry = centroids(reference, p, **options)
+            if rx.ndim == 3:
+                rx, ry = np.nanmean(rx, axis=0), np.nanmean(ry, axis=0)
+            cx, cy = cx - rx, cy - ry
+    kind = args.geometry
+    mask = phase_mask(kind, lit)
+    n = lit.shape[0] if kind == "southwell" else lit.shape[0] + 1
+    if missing:  # no optics: slopes in centroid pixels per pitch
+        pitch, scale, units = 1.0, 1.0, "centroid px x pitch (x 2 pi pixel_scale pitch / wavelength for rad)"
+    else:
+        pitch, scale, units = args.pitch, 2 * math.pi * args.pixel_scale * ARCSEC / args.wavelength, "rad"
+    try:
+        g = wfr.Geometry(kind, n, mask=mask, pitch=pitch)
+    except ValueError as e:
+        raise UsageError(f"{args.slopes}: the valid lenslets give no usable pupil ({e})") from None
+    used = g.slope_masks()[0]
+    bad = ~np.isfinite(cx[..., used]) | ~np.isfinite(cy[..., used])
+    if bad.any():
+        where = np.argwhere(bad)[0]
+        raise UsageError(
+            f"{args.slopes}: {int(bad.sum())} centroid(s) of valid lenslets have no flux (first: frame "
+            f"{where[0] if bad.ndim > 1 else 0}); raise --valid-fraction or check the frames"
+        )
+    info = {"valid_lenslets": int(used.sum()), "frames_shape": list(frames.shape), "lit_mask": lit}
+    return g, cx * scale, cy * scale, units, info
+
+
+def _reconstructor(args, g, sx, sy):
+    import wfrecon as wfr
+
+    if args.method == "lsq":
+        return wfr.LeastSquares(g), None
+    if args.method == "fourier":
+        return wfr.Fourier(g, boundary=args.boundary), None
+    if sx.ndim != 3 or sx.shape[0] < 2:
+        raise UsageError("--method map estimates r0, L0 and the noise from the frames: expected a stack of frames")
+    if args.pitch is None and g.pitch == 1.0:
+        raise UsageError("--method map needs slopes in rad/m: give --pitch in metres (and with --images the optics)")
+    est = wfr.estimate_turbulence(sx, sy, g)
+    rec = wfr.MAP(g, r0=est.r0, L0=est.L0, noise=max(est.noise, 0.0), aliasing=True, method="auto")
+    return rec, {"r0": est.r0, "L0": est.L0, "noise": est.noise}
+
+
+def cmd_reconstruct(args):
+    from .files import FileProblem, is_fits, phase_report, plot_phase, write_phase, write_report
+
     out = args.out
-    if out.suffix != ".npy":
-        raise UsageError(f"--out {out}: expected a file name ending in .npy")
-    if out.is_dir() or not out.parent.is_dir():
-        raise UsageError(f"--out {out}: expected a .npy file in an existing folder")
-    g, sx, sy = _read_slopes(args)
-    rec = wfr.LeastSquares(g) if args.method == "lsq" else wfr.Fourier(g, boundary=args.boundary)
+    _check_out(out)
+    try:
+        if args.images:
+            g, sx, sy, units, info = _slopes_from_frames(args)
+        elif is_fits(args.slopes):
+            g, sx, sy = _read_fits_slopes(args)
+            units, info = "the slopes' units x the pitch's (rad for rad/m and metres)", {}
+        else:
+            g, sx, sy = _read_slopes(args)
+            units, info = "the slopes' units x the pitch's (rad for rad/m and metres)", {}
+    except FileProblem as e:
+        raise UsageError(str(e)) from None
+    rec, turbulence = _reconstructor(args, g, sx, sy)
     try:
         phase = rec.reconstruct(sx, sy)
     except (ValueError, TypeError) as e:  # the slopes' shapes and values, checked by the reconstructor
         raise UsageError(f"{args.slopes}: {e}") from None
-    np.save(out, phase)
-    print(f"wrote {out}: phase {phase.shape}, {args.method} {args.geometry} N={g.n}, pitch {g.pitch}")
+    header = {
+        "GEOMETRY": (g.kind, "sampling geometry"),
+        "N": (g.n, "phase points per side"),
+        "PITCH": (g.pitch, "lenslet pitch (m when the optics are given)"),
+        "METHOD": (args.method, "reconstructor"),
+        "BUNIT": (units[:68], "phase units"),
+        "INPUT": (args.slopes.name[:68], "slopes or frames file"),
+        "NFRAMES": (1 if phase.ndim == 2 else phase.shape[0], "frames"),
+    }
+    if args.method == "fourier":
+        header["BOUNDARY"] = (args.boundary, "Fourier boundary")
+    if args.images:
+        header.update(
+            LENSPIX=(args.lenslet_pixels, "pixels per lenslet side"),
+            CENTROID=(args.centroid, "centroiding method"),
+            VALIDFR=(args.valid_fraction, "valid lenslets: flux fraction of the brightest"),
+            NVALID=(info["valid_lenslets"], "valid lenslets used"),
+        )
+        for key, value, comment in (
+            ("THRESH", args.threshold, "tcog threshold (fraction of peak)"),
+            ("FWHM", args.fwhm, "wcog weight FWHM (pixels)"),
+            ("WINDOW", args.window, "brightest-pixel window (pixels)"),
+            ("WAVELEN", args.wavelength, "wavelength (m)"),
+            ("PIXSCALE", args.pixel_scale, "pixel scale (arcsec per pixel)"),
+            ("REFFILE", args.reference.name[:68] if args.reference else None, "reference frames"),
+        ):
+            if value is not None:
+                header[key] = (value, comment)
+    if turbulence:
+        header.update(
+            R0=(turbulence["r0"], "estimated r0 (m)"),
+            L0=(turbulence["L0"], "estimated L0 (m)"),
+            NOISE=(turbulence["noise"], "estimated slope noise (rad/m)"),
+        )
+    write_phase(out, phase, header)
+    mask = g.mask
+    stem = out.with_name(out.name[: -len(".fits.gz")] if out.name.lower().endswith(".fits.gz") else out.stem)
+    report = {
+        "frames": phase_report(phase, mask),
+        "units": units,
+        "zernike": "Noll 1..21 (unit rms on the unit disk), x = column, y = row, unit radius N/2 pitches "
+        "centred at ((N-1)/2, (N-1)/2), fitted over the valid points",
+        "valid_points": int(mask.sum()),
+        "valid_lenslets": info.get("valid_lenslets"),
+        "geometry": g.kind,
+        "n": g.n,
+        "pitch": g.pitch,
+        "method": args.method,
+        "input": str(args.slopes),
+        "output": str(out),
+        **({"turbulence": turbulence} if turbulence else {}),
+    }
+    if args.images:
+        report.update(
+            centroid=args.centroid,
+            lenslet_pixels=args.lenslet_pixels,
+            reference=None if args.reference is None else str(args.reference),
+            wavelength=args.wavelength,
+            pixel_scale_arcsec=args.pixel_scale,
+        )
+    write_report(stem.with_suffix(".json"), report)
+    title = f"{args.method} {g.kind} N={g.n}"
+    plot_phase(stem.with_suffix(".png"), phase, units if len(units) < 12 else "see json", title)
+    print(
+        f"wrote {out}: phase {phase.shape}, {args.method} {g.kind} N={g.n}, pitch {g.pitch}, units {units}; "
+        f"{stem.with_suffix('.json').name} and {stem.with_suffix('.png').name} beside it"
+    )
 
 
 def cmd_bench(args):

@@ -19,14 +19,31 @@ Model (the same aperture for every geometry, so geometries can be compared on on
     (``[(c+1/2)h, (c+3/2)h] x [r h, (r+1) h]``), sy between vertical neighbours.
 
 For a quadratic phase every geometry's equations (paper eqs. 1-3) hold exactly.
+
+Diffractive optics (``optics="diffractive"``, Fried and Southwell: Hudgin has no physical
+lenslet array). The same lenslets form spots on a camera: each lenslet's image is the
+Fraunhofer pattern of ``exp(i screen)`` over its ``oversample x oversample`` screen cells
+(phase at each cell's centre, the mean of its four corner samples), computed by a
+zero-padded FFT with ``sampling`` detector pixels per lambda/d, summed 2 x 2 FFT samples
+per pixel, on ``lenslet_pixels`` x ``lenslet_pixels`` pixels per lenslet (``src/spots.rs``
+derives it). A wavefront slope g (rad/m) moves a spot by ``g d sampling / (2 pi)`` pixels
+(d the pitch), so slopes are centroids x ``2 pi / (d sampling)``. Screens are in radians at
+the sensing wavelength. Detector: ``photons`` per lenslet per frame (Poisson), a
+``background`` (photo-electrons per pixel, added before the Poisson draw), ``read_noise``
+(electrons rms, Gaussian), all drawn from ``rng``; ``photons=None`` is noiseless, unit flux
+per lenslet. Lenslets outside the geometry's mask are dark (their slopes NaN).
 """
 
 from __future__ import annotations
 
 import numpy as np
 
+from . import _core
 from ._core import Geometry
+from .centroiding import CENTROID_METHODS, centroids
 from .screens import _generator
+
+OPTICS = ("geometric", "diffractive")
 
 
 class ShackHartmann:
@@ -34,8 +51,18 @@ class ShackHartmann:
     points over the aperture, with optional white Gaussian slope noise of standard
     deviation ``noise`` (phase per unit length, rad per pitch unit), drawn from ``rng``.
 
+    ``optics="geometric"`` (default): exact mean gradients over each lenslet.
+    ``optics="diffractive"`` (Fried, Southwell): camera images of the spots (``images``),
+    centroided by ``centroid`` (a ``wfrecon.centroids`` method, with ``threshold``,
+    ``fwhm``, ``window``; ``"correlation"`` uses the flat-wavefront spot as template) and
+    turned into slopes; keywords ``lenslet_pixels`` (p, pixels per lenslet side, at most
+    ``oversample x sampling``), ``sampling`` (pixels per lambda/d; 2 = Nyquist; ``oversample
+    x sampling x 2`` must be a whole number), ``photons`` (per lenslet per frame, None =
+    noiseless), ``read_noise`` (e- rms), ``background`` (e- per pixel) as in the module notes.
+
     Attributes: ``geometry``; ``oversample``, screen samples per pitch (even); ``noise``;
-    ``lattice_size`` = N * oversample + 1, the samples per side of the screens it takes.
+    ``lattice_size`` = N * oversample + 1, the samples per side of the screens it takes;
+    ``optics`` and the detector's parameters.
     Immutable: these and what derives from them (the lenslet boxes) are fixed at
     construction; make a new sensor to change one."""
 
@@ -48,7 +75,37 @@ class ShackHartmann:
     _x_boxes: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]
     _y_boxes: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]
 
-    def __init__(self, geometry: Geometry, oversample: int = 8, noise: float = 0.0, rng=None):
+    optics: str
+    lenslet_pixels: int | None
+    sampling: float
+    photons: float | None
+    read_noise: float
+    background: float
+    centroid: str
+    _centroid_options: dict
+    _origins: np.ndarray  # first screen sample of each lenslet row (= column), diffractive
+    _fft_size: int
+    _lit: np.ndarray
+    _template: np.ndarray | None
+
+    def __init__(
+        self,
+        geometry: Geometry,
+        oversample: int = 8,
+        noise: float = 0.0,
+        rng=None,
+        *,
+        optics: str = "geometric",
+        lenslet_pixels: int | None = None,
+        sampling: float = 2.0,
+        photons: float | None = None,
+        read_noise: float = 0.0,
+        background: float = 0.0,
+        centroid: str = "cog",
+        threshold: float | None = None,
+        fwhm: float | None = None,
+        window: int | None = None,
+    ):
         if not isinstance(geometry, Geometry):
             raise TypeError(f"geometry: expected a wfrecon.Geometry, got {type(geometry).__name__}")
         if (
@@ -81,14 +138,32 @@ class ShackHartmann:
             "_rng": _generator(rng), "_truth_index": np.arange(n) * q + half,  # sample of phase point c
             "_x_boxes": x_boxes, "_y_boxes": y_boxes,
         }  # fmt: skip
+        fixed.update(
+            _detector(geometry, q, optics, lenslet_pixels, sampling, photons, read_noise, background, centroid)
+        )
+        fixed["_centroid_options"] = {"threshold": threshold, "fwhm": fwhm, "window": window}
         for name, value in fixed.items():
             object.__setattr__(self, name, value)
+        if optics == "diffractive" and centroid == "correlation":
+            flat = np.zeros((self.lattice_size, self.lattice_size))
+            p = self.lenslet_pixels
+            object.__setattr__(self, "_template", self._spots(flat)[:p, :p].astype(float))
+        if optics == "diffractive":  # parameters the centroider checks: fail here, not at the first frame
+            p = int(lenslet_pixels)  # type: ignore[arg-type]
+            centroids(np.ones((p, p)), p, method=centroid, template=self._template, **self._centroid_options)
 
     def __setattr__(self, name, value):
         raise AttributeError(f"ShackHartmann is immutable: make a new sensor to change {name!r}")
 
     def __repr__(self) -> str:
-        return f"ShackHartmann({self.geometry!r}, oversample={self.oversample}, noise={self.noise})"
+        text = f"ShackHartmann({self.geometry!r}, oversample={self.oversample}, noise={self.noise}"
+        if self.optics == "diffractive":
+            text += (
+                f", optics='diffractive', lenslet_pixels={self.lenslet_pixels}, sampling={self.sampling}, "
+                f"photons={self.photons}, read_noise={self.read_noise}, background={self.background}, "
+                f"centroid={self.centroid!r}"
+            )
+        return text + ")"
 
     def _check(self, screen) -> np.ndarray:
         s = np.asarray(screen, dtype=float)
@@ -105,10 +180,52 @@ class ShackHartmann:
         i = self._truth_index
         return s[..., i[:, None], i[None, :]]
 
+    def _spots(self, s: np.ndarray) -> np.ndarray:
+        """Noiseless spot images of unit flux per lit lenslet, float32 (..., Ny p, Nx p)."""
+        p = self.lenslet_pixels
+        assert p is not None, "a diffractive sensor"
+        origins = [int(o) for o in self._origins]
+        stack = np.ascontiguousarray(s.reshape(-1, *s.shape[-2:]), dtype=float)
+        images = _core.spot_images(stack, self.oversample, p, self._fft_size, origins, origins, self._lit, 1.0)
+        return images.reshape(*s.shape[:-2], *images.shape[-2:])
+
+    def images(self, screen) -> np.ndarray:
+        """Camera frame(s) of the spots, float32: (Ny p, Nx p) for one screen (radians at the
+        sensing wavelength, ``lattice_size`` square), (F, Ny p, Nx p) for a stack; in
+        photo-electrons (unit flux per lenslet when ``photons`` is None). Lenslet [j, i] is
+        the box of rows j p .. j p + p - 1, columns i p .. i p + p - 1."""
+        if self.optics != "diffractive":
+            raise ValueError("images: this sensor has optics='geometric' (no spots); make it with optics='diffractive'")
+        s = self._check(screen)
+        spots = self._spots(s)
+        if self.photons is None:
+            return spots
+        expected = spots * np.float32(self.photons) + np.float32(self.background)
+        counts = self._rng.poisson(expected).astype(np.float32)
+        if self.read_noise > 0:
+            counts += (self.read_noise * self._rng.standard_normal(counts.shape)).astype(np.float32)
+        return counts
+
     def slopes(self, screen) -> tuple[np.ndarray, np.ndarray]:
-        """(sx, sy) of the geometry's shapes for one screen or a stack (F, S, S)."""
+        """(sx, sy) of the geometry's shapes for one screen or a stack (F, S, S); diffractive
+        slopes are NaN where a lenslet is dark."""
         s = self._check(screen)
         h = self.geometry.pitch
+        if self.optics == "diffractive":
+            assert self.lenslet_pixels is not None, "a diffractive sensor"
+            cx, cy = centroids(
+                self.images(s),
+                self.lenslet_pixels,
+                method=self.centroid,
+                template=self._template,
+                **self._centroid_options,
+            )
+            scale = 2 * np.pi / (h * self.sampling)
+            sx, sy = cx * scale, cy * scale
+            if self.noise > 0:
+                sx = sx + self.noise * self._rng.standard_normal(sx.shape)
+                sy = sy + self.noise * self._rng.standard_normal(sy.shape)
+            return sx, sy
         sx = _box_mean_gradient(s, *self._x_boxes, self.oversample) / h
         # y-slopes are x-slopes of the transposed screen, with the boxes' roles swapped.
         x0, x1, y0, y1 = self._y_boxes
@@ -117,6 +234,70 @@ class ShackHartmann:
             sx = sx + self.noise * self._rng.standard_normal(sx.shape)
             sy = sy + self.noise * self._rng.standard_normal(sy.shape)
         return sx, sy
+
+
+def _number(value, what: str, expected: str, minimum: float = 0.0, strict: bool = False) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
+        raise TypeError(f"{what}: expected {expected}, got {type(value).__name__}")
+    v = float(value)
+    if not (np.isfinite(v) and (v > minimum if strict else v >= minimum)):
+        raise ValueError(f"{what}: expected {expected}, got {value!r}")
+    return v
+
+
+def _detector(geometry, q, optics, lenslet_pixels, sampling, photons, read_noise, background, centroid) -> dict:
+    """The validated detector attributes of a sensor."""
+    if optics not in OPTICS:
+        raise ValueError(f"optics: expected one of {', '.join(map(repr, OPTICS))}, got {optics!r}")
+    if centroid not in CENTROID_METHODS:
+        raise ValueError(f"centroid: expected one of {', '.join(map(repr, CENTROID_METHODS))}, got {centroid!r}")
+    fixed = {
+        "optics": optics, "lenslet_pixels": None, "sampling": 2.0, "photons": None, "read_noise": 0.0,
+        "background": 0.0, "centroid": centroid, "_fft_size": 0, "_lit": np.zeros((0, 0), bool), "_template": None,
+        "_origins": np.zeros(0, int),
+    }  # fmt: skip
+    if optics == "geometric":
+        given = [k for k, v in (("lenslet_pixels", lenslet_pixels), ("photons", photons)) if v is not None]
+        if given or read_noise or background:
+            raise ValueError(
+                f"{', '.join(given) or 'read_noise/background'}: detector parameters need optics='diffractive'"
+            )
+        return fixed
+    if geometry.kind == "hudgin":
+        raise ValueError(
+            "optics='diffractive': expected a 'fried' or 'southwell' geometry (Hudgin's x and y slopes come from "
+            "different points, no lenslet array measures them), got 'hudgin'"
+        )
+    if isinstance(lenslet_pixels, bool) or not isinstance(lenslet_pixels, (int, np.integer)) or lenslet_pixels < 2:
+        raise ValueError(f"lenslet_pixels: expected an integer >= 2 (pixels per lenslet side), got {lenslet_pixels!r}")
+    s = _number(sampling, "sampling", "detector pixels per lambda/d, > 0", strict=True)
+    bins = _core.SPOT_BINS_PER_PIXEL
+    k = q * s * bins
+    if abs(k - round(k)) > 1e-9:
+        raise ValueError(
+            f"sampling: expected oversample x sampling x {bins} to be a whole number (the FFT size), "
+            f"got {q} x {s} x {bins} = {k}"
+        )
+    if lenslet_pixels > q * s + 1e-9:
+        raise ValueError(
+            f"lenslet_pixels: expected at most oversample x sampling = {q * s:g} (the field of view {q} screen samples "
+            f"per lenslet give), got {lenslet_pixels}; raise oversample"
+        )
+    if photons is None and (read_noise or background):
+        raise ValueError("read_noise and background are in photo-electrons: give photons= (per lenslet per frame)")
+    fixed.update(
+        lenslet_pixels=int(lenslet_pixels),
+        sampling=s,
+        photons=None
+        if photons is None
+        else _number(photons, "photons", "photons per lenslet per frame, > 0", strict=True),
+        read_noise=_number(read_noise, "read_noise", "electrons rms, >= 0"),
+        background=_number(background, "background", "photo-electrons per pixel, >= 0"),
+        _fft_size=int(round(k)),
+        _origins=np.arange(geometry.n) * q if geometry.kind == "southwell" else np.arange(geometry.n - 1) * q + q // 2,
+        _lit=np.ascontiguousarray(geometry.slope_masks()[0]),
+    )
+    return fixed
 
 
 def _edge_means(s: np.ndarray, y0: np.ndarray, q: int) -> np.ndarray:

@@ -1,0 +1,174 @@
+"""Camera frames -> spot centroids -> which lenslets to trust.
+
+Pixel convention: frames are ``[row, col] = [y, x]``; each lenslet owns a box of p x p
+pixels; in a box pixel k's centre is at k and the box centre at (p - 1)/2, and centroids
+are measured from the box centre (a spot centred on its box gives (0, 0); +x is towards
+higher columns, +y towards higher rows). Lenslet ``[j, i]`` is the box of rows
+``j p .. j p + p - 1`` and columns ``i p .. i p + p - 1``.
+
+The centroiders run in Rust over all frames and both cores (see ``src/centroid.rs`` for
+each method's definition). Turning pixels into slopes: a centroid of c pixels is a spot
+tilt of c x pixel_scale (radians of angle), a wavefront slope of 2 pi c pixel_scale /
+wavelength (rad of phase per metre), and a phase step of that times the pitch across one
+lenslet (``ShackHartmann`` and ``wfrecon reconstruct`` do this).
+"""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+
+from . import _core
+
+#: The centroiding methods ``centroids`` accepts.
+CENTROID_METHODS: tuple[str, ...] = tuple(_core.CENTROID_METHODS)
+
+_NATIVE = (np.dtype("float64"), np.dtype("float32"), np.dtype("uint16"), np.dtype("uint8"))
+
+
+def _frames(frames, lenslet_pixels, what: str = "frames") -> np.ndarray:
+    """frames as a C-contiguous array of a pixel type the core reads, at least 2-D."""
+    a = np.asarray(frames)
+    if a.dtype.kind in "fiu" and not a.dtype.isnative:  # FITS data are big-endian
+        a = a.astype(a.dtype.newbyteorder("="))
+    if a.dtype.kind == "f" and a.dtype not in _NATIVE:
+        a = a.astype(np.float32 if a.dtype.itemsize < 4 else np.float64)
+    elif a.dtype.kind in "iu" and a.dtype not in _NATIVE:
+        a = a.astype(np.float64)  # int16/int32 cameras and FITS integers: exact in float64
+    elif a.dtype not in _NATIVE:
+        raise TypeError(f"{what}: expected real pixel values (float or integer), got an array of dtype {a.dtype}")
+    if a.ndim < 2:
+        raise ValueError(f"{what}: expected a frame (rows, cols) or a stack (..., rows, cols), got shape {a.shape}")
+    if isinstance(lenslet_pixels, bool) or not isinstance(lenslet_pixels, (int, np.integer)) or lenslet_pixels < 1:
+        raise ValueError(f"lenslet_pixels: expected an integer >= 1 (pixels per lenslet side), got {lenslet_pixels!r}")
+    rows, cols = a.shape[-2:]
+    if rows % lenslet_pixels or cols % lenslet_pixels or rows == 0 or cols == 0:
+        raise ValueError(
+            f"{what}: expected rows and cols that are multiples of lenslet_pixels = {lenslet_pixels}, "
+            f"got a frame of {rows} x {cols} pixels"
+        )
+    return np.ascontiguousarray(a)
+
+
+def centroids(
+    frames,
+    lenslet_pixels: int,
+    *,
+    method: str = "cog",
+    threshold: float | None = None,
+    fwhm: float | None = None,
+    template=None,
+    window: int | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Spot centroids ``(cx, cy)`` in pixels from each lenslet box's centre, shaped
+    ``(..., rows / p, cols / p)`` for frames ``(..., rows, cols)`` (p = ``lenslet_pixels``).
+
+    Frames: float64, float32, uint16 or uint8 read as they are (other real dtypes are
+    converted); any stack shape.
+
+    ``method``:
+
+    - ``"cog"``: centre of gravity.
+    - ``"tcog"``: ``threshold`` (a fraction of each lenslet's peak, 0 <= t < 1) subtracted
+      and pixels below it dropped; removes the pull of a uniform background.
+    - ``"wcog"``: CoG with a Gaussian weight of ``fwhm`` pixels re-centred on the spot until
+      it moves less than 1e-7 px.
+    - ``"correlation"``: the peak of the cross-correlation with ``template`` (one (p, p)
+      image, or one per lenslet ``(rows / p, cols / p, p, p)``), located to a sub-pixel by a
+      three-point Gaussian fit (a parabola through the log; parabola where a value is
+      <= 0), plus the template's own CoG: templates cut from a reference frame
+      (``lenslet_boxes(reference, p)``) return the reference's centroids for it.
+    - ``"brightest"``: CoG in a ``window`` x ``window`` window around the brightest pixel.
+
+    Lenslets with no flux (all pixels <= 0, or a NaN) give NaN and one RuntimeWarning
+    per call with their count.
+    """
+    a = _frames(frames, lenslet_pixels)
+    if not isinstance(method, str) or method.lower() not in CENTROID_METHODS:
+        raise ValueError(f"method: expected one of {', '.join(map(repr, CENTROID_METHODS))}, got {method!r}")
+    p = int(lenslet_pixels)
+    stack_shape, (rows, cols) = a.shape[:-2], a.shape[-2:]
+    lenslets = (rows // p, cols // p)
+    if template is not None:
+        t = np.asarray(template, dtype=float)
+        if t.shape not in ((p, p), (*lenslets, p, p)):
+            raise ValueError(
+                f"template: expected shape ({p}, {p}) or one per lenslet {(*lenslets, p, p)}, got {t.shape}"
+            )
+        template = t
+    cx, cy, empty = _core.centroid_boxes(
+        a.reshape(-1, rows, cols), p, method, threshold=threshold, fwhm=fwhm, template=template, window=window
+    )
+    if empty:
+        warnings.warn(
+            f"{empty} lenslet box(es) without flux (or with a NaN pixel): their centroids are NaN",
+            RuntimeWarning,
+            stacklevel=2,
+        )
+    return cx.reshape(*stack_shape, *lenslets), cy.reshape(*stack_shape, *lenslets)
+
+
+def lenslet_boxes(frame, lenslet_pixels: int) -> np.ndarray:
+    """The p x p box of every lenslet of a frame (rows, cols): shape (rows / p, cols / p, p, p),
+    e.g. per-lenslet correlation templates from a reference frame."""
+    a = _frames(frame, lenslet_pixels, "frame")
+    if a.ndim != 2:
+        raise ValueError(f"frame: expected one frame (rows, cols), got shape {a.shape}")
+    p = int(lenslet_pixels)
+    return a.reshape(a.shape[0] // p, p, a.shape[1] // p, p).swapaxes(1, 2).astype(float)
+
+
+def lenslet_flux(frames, lenslet_pixels: int) -> np.ndarray:
+    """Total counts of every lenslet box, (..., rows / p, cols / p)."""
+    a = _frames(frames, lenslet_pixels)
+    p = int(lenslet_pixels)
+    *stack, rows, cols = a.shape
+    return a.reshape(*stack, rows // p, p, cols // p, p).sum(axis=(-3, -1), dtype=float)
+
+
+def valid_lenslets(frames, lenslet_pixels: int, fraction: float = 0.5) -> np.ndarray:
+    """Lenslets lit well enough to centroid: flux (summed over a stack) at least
+    ``fraction`` of the brightest lenslet's. Boolean (rows / p, cols / p)."""
+    if isinstance(fraction, bool) or not isinstance(fraction, (int, float)) or not (0.0 <= fraction <= 1.0):
+        raise ValueError(f"fraction: expected a fraction of the brightest lenslet's flux in [0, 1], got {fraction!r}")
+    flux = lenslet_flux(frames, lenslet_pixels)
+    flux = flux.reshape(-1, *flux.shape[-2:]).sum(axis=0)
+    peak = flux.max()
+    if not (np.isfinite(peak) and peak > 0):
+        raise ValueError("frames: no lenslet has flux (every box sums to <= 0)")
+    return flux >= fraction * peak
+
+
+def phase_mask(kind: str, lenslets: np.ndarray) -> np.ndarray:
+    """The mask of phase points a reconstructor takes for a mask of valid lenslets.
+
+    Southwell: lenslets and phase points coincide (N x N), so the mask is the lenslet mask.
+    Fried: lenslet [j, i] sits between phase points [j, i], [j, i+1], [j+1, i], [j+1, i+1]
+    ((N-1) x (N-1) lenslets, N x N points); the phase points are the corners of valid
+    lenslets. Where that would make an invalid lenslet's slope valid (all four corners
+    valid: a notch in the pupil), the corner shared with the fewest valid lenslets is
+    dropped (the first in row-major order on ties), until no invalid lenslet is used: the
+    geometry's valid slopes are then exactly a subset of the valid lenslets.
+    """
+    lit = np.asarray(lenslets)
+    if lit.dtype != bool or lit.ndim != 2 or lit.shape[0] != lit.shape[1]:
+        raise ValueError(f"lenslets: expected a square boolean lenslet mask, got {lit.dtype} {lit.shape}")
+    if kind == "southwell":
+        return lit.copy()
+    if kind != "fried":
+        raise ValueError(f"kind: expected 'fried' or 'southwell' (Hudgin has no lenslet array), got {kind!r}")
+    m = lit.shape[0]
+    touching = np.zeros((m + 1, m + 1), dtype=int)  # valid lenslets at each phase point
+    for dr in (0, 1):
+        for dc in (0, 1):
+            touching[dr : dr + m, dc : dc + m] += lit
+    mask = touching > 0
+    while True:
+        used = mask[:-1, :-1] & mask[:-1, 1:] & mask[1:, :-1] & mask[1:, 1:]
+        bad = np.argwhere(used & ~lit)
+        if len(bad) == 0:
+            return mask
+        j, i = bad[0]
+        corners = [(j, i), (j, i + 1), (j + 1, i), (j + 1, i + 1)]
+        mask[min(corners, key=lambda c: touching[c])] = False

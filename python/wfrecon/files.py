@@ -1,0 +1,143 @@
+"""Files in and out of ``wfrecon reconstruct``: FITS (astropy.io.fits), .npy and .npz arrays,
+the phase written with its parameters, and the report beside it (a JSON of rms, PV and
+Zernike coefficients per frame, and a PNG of the phase).
+"""
+
+from __future__ import annotations
+
+import json
+import zipfile
+from pathlib import Path
+
+import numpy as np
+
+from . import zernike
+
+FITS_SUFFIXES = (".fits", ".fit", ".fts", ".fits.gz")
+#: Zernike modes in the report (Noll 1 .. 21: up to the fifth radial order).
+REPORT_MODES = 21
+
+
+class FileProblem(ValueError):
+    """A file that is missing or not what it should be (the CLI's exit 2)."""
+
+
+def is_fits(path: Path) -> bool:
+    return any(str(path).lower().endswith(s) for s in FITS_SUFFIXES)
+
+
+def read_fits(path: Path) -> tuple[dict[str, np.ndarray], dict[str, object]]:
+    """Every HDU of a FITS file that holds an array, by EXTNAME ("PRIMARY" for the first),
+    and the primary header updated with the first data HDU's."""
+    from astropy.io import fits
+
+    if not path.exists():
+        raise FileProblem(f"{path}: no such file")
+    if path.is_dir():
+        raise FileProblem(f"{path}: is a folder, expected a FITS file")
+    try:
+        with fits.open(path, memmap=False) as hdus:
+            arrays, header, primary = {}, None, dict(hdus[0].header)
+            for i, hdu in enumerate(hdus):
+                data = getattr(hdu, "data", None)
+                if data is None or not isinstance(data, np.ndarray) or data.dtype.names is not None:
+                    continue  # empty primary HDUs and tables
+                arrays[hdu.name or f"HDU{i}"] = np.array(data)
+                if header is None:
+                    header = dict(hdu.header)
+    except (OSError, ValueError, TypeError, EOFError) as e:
+        raise FileProblem(f"{path}: not a readable FITS file ({type(e).__name__}: {e})") from None
+    if not arrays:
+        raise FileProblem(f"{path}: the FITS file holds no image data (every HDU is empty or a table)")
+    return arrays, {**primary, **(header or {})}
+
+
+def read_frames(path: Path) -> np.ndarray:
+    """Camera frames from FITS (the first HDU with an image), .npy, or .npz (the array
+    'frames', or its only array): (rows, cols) or (F, rows, cols)."""
+    if is_fits(path):
+        arrays, _ = read_fits(path)
+        frames = next(iter(arrays.values()))
+    elif path.suffix in (".npy", ".npz"):
+        if not path.exists():
+            raise FileProblem(f"{path}: no such file")
+        try:
+            data = np.load(path, allow_pickle=False)
+        except (ValueError, OSError, EOFError, zipfile.BadZipFile) as e:
+            raise FileProblem(f"{path}: not a readable {path.suffix} file ({type(e).__name__})") from None
+        if isinstance(data, np.lib.npyio.NpzFile):
+            with data:
+                if "frames" in data.files:
+                    frames = data["frames"]
+                elif len(data.files) == 1:
+                    frames = data[data.files[0]]
+                else:
+                    raise FileProblem(f"{path}: expected an array 'frames', found {', '.join(data.files) or 'none'}")
+        else:
+            frames = data
+    else:
+        raise FileProblem(f"{path}: expected a .fits, .npy or .npz file of camera frames")
+    if frames.dtype.kind not in "fiu":
+        raise FileProblem(f"{path}: expected real pixel values, got an array of dtype {frames.dtype}")
+    if frames.ndim not in (2, 3):
+        raise FileProblem(
+            f"{path}: expected a frame (rows, cols) or a cube (frames, rows, cols), got shape {frames.shape}"
+        )
+    return frames
+
+
+def write_phase(out: Path, phase: np.ndarray, header: dict[str, tuple[object, str]]) -> None:
+    """The phase (N, N) or (F, N, N) to ``out``: FITS with ``header`` (key: (value, comment);
+    NaN outside the mask), or .npy."""
+    if is_fits(out):
+        from astropy.io import fits
+
+        hdu = fits.PrimaryHDU(np.asarray(phase, dtype=np.float64))
+        for key, (value, comment) in header.items():
+            hdu.header[key] = (value, comment)
+        hdu.writeto(out, overwrite=True)
+    else:
+        np.save(out, phase)
+
+
+def phase_report(phase: np.ndarray, mask: np.ndarray, n_modes: int = REPORT_MODES) -> list[dict[str, object]]:
+    """Per frame: rms (piston removed) and peak-to-valley over ``mask``, and the Zernike
+    coefficients (Noll 1 .. n_modes, ``wfrecon.zernike`` conventions, the phase's units)."""
+    frames = phase.reshape(-1, *phase.shape[-2:])
+    modes = min(n_modes, int(mask.sum()))
+    coefs = zernike.fit(frames, mask, modes)
+    report = []
+    for frame, c in zip(frames, coefs, strict=True):
+        v = frame[mask]
+        report.append({"rms": float(np.std(v)), "pv": float(v.max() - v.min()), "zernike": [float(x) for x in c]})
+    return report
+
+
+def write_report(path: Path, report: dict[str, object]) -> None:
+    path.write_text(json.dumps(report, indent=1) + "\n")
+
+
+def plot_phase(path: Path, phase: np.ndarray, units: str, title: str) -> None:
+    """The phase map (or the first frame and the mean of a cube) with colour bars."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    panels = (
+        [(phase, title)]
+        if phase.ndim == 2
+        else [(phase[0], "frame 0"), (phase.mean(axis=0), f"mean of {len(phase)} frames")]
+    )
+    fig, axes = plt.subplots(1, len(panels), figsize=(4.6 * len(panels), 4), squeeze=False)
+    for ax, (image, name) in zip(axes[0], panels, strict=True):
+        shown = ax.imshow(image, origin="lower", cmap="RdBu_r", interpolation="nearest")
+        ax.set_title(name)
+        ax.set_xlabel("x (column)")
+        ax.set_ylabel("y (row)")
+        fig.colorbar(shown, ax=ax, label=f"phase ({units})")
+    if phase.ndim == 3:
+        fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
