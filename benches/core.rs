@@ -1,13 +1,17 @@
 //! Criterion benchmarks of the Rust core, every geometry: operator assembly, dense
 //! reconstructor build and per-frame product (N = 16..64), sparse factorization and
-//! per-frame solve (N = 16..256), Fourier per frame (N = 16..256). `cargo bench`, or e.g.
+//! per-frame solve (N = 16..256), Fourier per frame (N = 16..256), centroiding and
+//! diffractive spot images (64² lenslets). `cargo bench`, or e.g.
 //! `cargo bench -- sparse/hudgin` for one group.
 
 use criterion::{BenchmarkId, Criterion, criterion_group, criterion_main};
 use ndarray::Array3;
 use std::hint::black_box;
 use std::time::Duration;
-use wfrecon::tuning::DEFAULT_MEMORY_LIMIT;
+use wfrecon::centroid::{Centroider, Layout};
+use wfrecon::par::NEVER;
+use wfrecon::spots::{LensletArray, SpotModel};
+use wfrecon::tuning::{DEFAULT_MEMORY_LIMIT, SPOT_BINS_PER_PIXEL};
 use wfrecon::{Boundary, Fourier, Geometry, Kind, LeastSquares, Method, Reconstructor};
 
 const KINDS: [Kind; 3] = [Kind::Fried, Kind::Hudgin, Kind::Southwell];
@@ -98,5 +102,53 @@ fn sparse(c: &mut Criterion) {
     group.finish();
 }
 
-criterion_group!(benches, assembly, build, reconstruct, sparse, fourier);
+/// Centroiding a 1024² frame of 16² px boxes (64² lenslets), float32 and uint16, each method.
+fn centroids(c: &mut Criterion) {
+    let (p, lenslets) = (16, 64);
+    let side = p * lenslets;
+    let layout = Layout::new(1, side, side, p).unwrap();
+    let frame: Vec<f32> = (0..side * side).map(|i| 1.0 + ((i * 7919) % 1000) as f32).collect();
+    let frame16: Vec<u16> = frame.iter().map(|&v| v as u16).collect();
+    let (mut cx, mut cy) = (vec![0.0; lenslets * lenslets], vec![0.0; lenslets * lenslets]);
+    let mut group = c.benchmark_group("centroids");
+    let template: Vec<f64> = (0..p * p).map(|i| if i % p == p / 2 || i / p == p / 2 { 1.0 } else { 0.1 }).collect();
+    for (name, method) in [
+        ("cog", Centroider::Cog),
+        ("tcog", Centroider::Tcog { threshold: 0.2 }),
+        ("wcog", Centroider::Wcog { fwhm: 4.0 }),
+        ("brightest", Centroider::Brightest { window: 5 }),
+        ("correlation", Centroider::Correlation { templates: template.clone() }),
+    ] {
+        group.bench_function(BenchmarkId::new(name, "f32"), |b| {
+            b.iter(|| wfrecon::centroid::centroids(&frame, layout, &method, &mut cx, &mut cy, NEVER).unwrap())
+        });
+    }
+    group.bench_function(BenchmarkId::new("cog", "u16"), |b| {
+        b.iter(|| wfrecon::centroid::centroids(&frame16, layout, &Centroider::Cog, &mut cx, &mut cy, NEVER).unwrap())
+    });
+    group.finish();
+}
+
+/// Diffractive spot images: 64² Southwell lenslets, 8 screen cells each, Nyquist (K = 32).
+fn spots(c: &mut Criterion) {
+    let (n, q) = (64, 8);
+    let s = n * q + 1;
+    let screen: Vec<f64> =
+        (0..s * s).map(|i| ((i % s) as f64 * 0.013).sin() + ((i / s) as f64 * 0.021).cos()).collect();
+    let origins: Vec<usize> = (0..n).map(|i| i * q).collect();
+    let lit = vec![true; n * n];
+    let array = LensletArray { samples: s, row_origins: &origins, col_origins: &origins, lit: &lit };
+    let mut group = c.benchmark_group("spots");
+    group.sample_size(20);
+    for p in [8, 16] {
+        let model = SpotModel::new(q, p, SPOT_BINS_PER_PIXEL, q * 2 * SPOT_BINS_PER_PIXEL).unwrap();
+        let mut out = vec![0.0f32; n * n * p * p];
+        group.bench_function(BenchmarkId::new("southwell 64x64", p), |b| {
+            b.iter(|| model.images(&screen, &array, 1.0, &mut out, NEVER).unwrap())
+        });
+    }
+    group.finish();
+}
+
+criterion_group!(benches, assembly, build, reconstruct, sparse, fourier, centroids, spots);
 criterion_main!(benches);

@@ -204,3 +204,46 @@ def test_a_missing_frames_file(tmp_path):
         wfrecon("reconstruct", "none.fits", "--images", "--lenslet-pixels", "8", "--geometry", "fried", cwd=tmp_path),
         "none.fits: no such file",
     )
+
+
+def test_a_sweep_on_diffractive_spots_against_photons(tmp_path):
+    args = ["sweep", "--optics", "diffractive", "--photons", "10,1000", "--centroid", "cog,tcog", "--threshold", "0.1",
+            "--geometry", "fried,southwell", "--screen", "von-karman", "--r0", "0.1", "--n", "12", "--trials", "3",
+            "--method", "lsq,fourier", "--out", tmp_path / "sw", "--no-progress", "--workers", "1"]  # fmt: skip
+    done = wfrecon(*args)
+    assert done.returncode == 0, done.stderr
+    assert "photons.png" in done.stdout and (tmp_path / "sw" / "photons.png").read_bytes()[:4] == b"\x89PNG"
+    from wfrecon.study import read_results
+
+    rows = read_results(tmp_path / "sw" / "results.csv")
+    assert len(rows) == 2 * 2 * 2 * 2 * 3  # photons x centroids x methods x geometries x trials
+    assert {r["optics"] for r in rows} == {"diffractive"} and {r["photons"] for r in rows} == {"10.0", "1000.0"}
+
+    def rms(method, geometry, photons):
+        sel = [
+            float(r["rms"]) for r in rows if (r["method"], r["geometry"], r["photons"]) == (method, geometry, photons)
+        ]
+        return np.sqrt(np.mean(np.square(sel)))
+
+    for method in ("lsq", "fourier"):
+        for geometry in ("fried", "southwell"):
+            assert rms(method, geometry, "1000.0") < 0.8 * rms(
+                method, geometry, "10.0"
+            )  # photon noise dominates at 10 photons
+
+
+@pytest.mark.parametrize(
+    "args,needles",
+    [
+        (["--optics", "diffractive", "--geometry", "hudgin"], ["expected fried and southwell geometries"]),
+        (["--photons", "100"], ["--photons applies to camera spots"]),
+        (["--centroid", "tcog"], ["--centroid applies to camera spots"]),
+        (["--optics", "diffractive", "--geometry", "fried", "--centroid", "wcog"], ["method 'wcog' needs it"]),
+        (
+            ["--optics", "diffractive", "--geometry", "fried", "--lenslet-pixels", "32"],
+            ["at most oversample x sampling"],
+        ),
+    ],
+)
+def test_bad_sweep_detector_options_exit_2(tmp_path, args, needles):
+    one_line_exit_2(wfrecon("sweep", "--n", "8", "--out", tmp_path / "x", "--no-progress", *args), *needles)

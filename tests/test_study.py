@@ -39,7 +39,15 @@ def test_results_do_not_depend_on_order_or_workers(tmp_path):
     other_seed = run_study(SMALL, tmp_path / "seed8", seed=8, workers=1, progress=False)
     assert not same_bytes(one, other_seed)
     # A trial alone, outside any sweep, gives its row of the sweep.
-    unit = Unit("phase-randomness", 9, 6, "", 2, (("lsq", "southwell", "", "", 0.0),), (8, 1.0, float("inf"), 10, 7))
+    unit = Unit(
+        "phase-randomness",
+        9,
+        6,
+        "",
+        2,
+        (("lsq", "southwell", "", "", 0.0, "geometric", "", ""),),
+        (8, 1.0, float("inf"), 10, 7, ()),
+    )
     (row,) = study.run_unit(unit)
     match = [
         r
@@ -52,9 +60,9 @@ def test_results_do_not_depend_on_order_or_workers(tmp_path):
 def test_least_squares_reaches_099_at_n30_m12():
     """An ideal sensor reconstructs smooth screens almost perfectly: at N = 30, M = 12 every
     geometry's least squares correlates >= 0.99 with the truth."""
-    combos = tuple(("lsq", g, "", "", 0.0) for g in study.GEOMETRIES)
+    combos = tuple(("lsq", g, "", "", 0.0, "geometric", "", "") for g in study.GEOMETRIES)
     for trial in range(5):
-        rows = study.run_unit(Unit("phase-randomness", 30, 12, "", trial, combos, (8, 1.0, float("inf"), 10, 0)))
+        rows = study.run_unit(Unit("phase-randomness", 30, 12, "", trial, combos, (8, 1.0, float("inf"), 10, 0, ())))
         for r in rows:
             assert r["correlation"] >= 0.99, r
 

@@ -241,6 +241,44 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         help=f"Gerchberg iterations, with --boundary gerchberg (default {_core.DEFAULT_ITERATIONS})",
     )
+    spots = p.add_argument_group("camera spots (--optics diffractive)")
+    spots.add_argument(
+        "--optics",
+        choices=study.OPTICS,
+        default="geometric",
+        help="geometric (exact lenslet-mean slopes, default) or diffractive (camera spots of Fried and Southwell "
+        "lenslets, centroided; writes photons.png when several --photons are given)",
+    )
+    spots.add_argument(
+        "--photons",
+        type=number_list("10,100,1000", allow_zero=False),
+        default=None,
+        help="photons per lenslet per frame, e.g. 10,100,1000 (default: noiseless)",
+    )
+    spots.add_argument(
+        "--read-noise",
+        type=number(0, strict=False, what="electrons rms"),
+        default=0.0,
+        help="electrons rms (default 0)",
+    )
+    spots.add_argument(
+        "--centroid",
+        type=name_list(study.CENTROIDS),
+        default=("cog",),
+        help=f"centroiders, e.g. cog,tcog ({','.join(study.CENTROIDS)}; default cog)",
+    )
+    spots.add_argument("--lenslet-pixels", type=int_at_least(2), default=8, help="pixels per lenslet side (default 8)")
+    spots.add_argument(
+        "--sampling",
+        type=number(0, strict=True, what="pixels per lambda/d"),
+        default=2.0,
+        help="pixels per lambda/d (default 2: Nyquist)",
+    )
+    spots.add_argument(
+        "--threshold", type=number(0, strict=False, what="a fraction of the peak"), default=None, help="tcog threshold"
+    )
+    spots.add_argument("--fwhm", type=number(0, strict=True, what="pixels"), default=None, help="wcog FWHM (pixels)")
+    spots.add_argument("--window", type=int_at_least(1), default=None, help="brightest-pixel window (pixels)")
     _add_run_options(p, "results/sweep")
 
     p = sub.add_parser(
@@ -390,6 +428,10 @@ def cmd_sweep(args):
 
     if args.iterations is not None and "gerchberg" not in args.boundary:
         raise UsageError("--iterations applies to the gerchberg boundary: add --boundary gerchberg or drop it")
+    detector = [o for o in ("photons", "read_noise", "threshold", "fwhm", "window") if getattr(args, o)]
+    if args.optics == "geometric" and (detector or args.centroid != ("cog",)):
+        name = "--" + (detector[0] if detector else "centroid").replace("_", "-")
+        raise UsageError(f"{name} applies to camera spots: add --optics diffractive or drop it")
     try:
         sweep = Sweep(
             methods=args.method,
@@ -405,6 +447,15 @@ def cmd_sweep(args):
             L0=args.L0,
             aperture=args.aperture,
             gerchberg_iterations=_core.DEFAULT_ITERATIONS if args.iterations is None else args.iterations,
+            optics=args.optics,
+            photons=args.photons or (math.inf,),
+            read_noise=args.read_noise,
+            centroids=args.centroid,
+            lenslet_pixels=args.lenslet_pixels,
+            sampling=args.sampling,
+            threshold=args.threshold,
+            fwhm=args.fwhm,
+            window=args.window,
         )
     except ValueError as e:  # Sweep validates every parameter
         raise UsageError(str(e)) from None
@@ -426,6 +477,11 @@ def cmd_sweep(args):
         if client is not None:
             client.close()
     print(f"wrote {path}")
+    if args.optics == "diffractive" and len(sweep.photons) > 1:
+        from .study import plot_photons, read_results
+
+        figure = plot_photons(read_results(path), path.with_name("photons.png"))
+        print(f"wrote {figure}")
 
 
 def _load_slope_file(path: Path):

@@ -40,6 +40,7 @@ import os
 import platform
 import sys
 import time
+import warnings
 import zlib
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -64,13 +65,16 @@ COLUMNS = [
     "m",
     "r0",
     "noise",
+    "optics",
+    "centroid",
+    "photons",
     "trial",
     "correlation",
     "rms",
     "strehl",
 ]
-KEY_COLUMNS = COLUMNS[:10]
-SCORE_COLUMNS = COLUMNS[10:]
+KEY_COLUMNS = COLUMNS[:13]
+SCORE_COLUMNS = COLUMNS[13:]
 #: The study's reconstructors (names of the CLI's --method): least squares, Fourier, the
 #: minimum-variance MAP (dense; "map-sparse": the sparse point-model one with a biharmonic
 #: prior) and the Wiener Fourier filter (these von Kármán only).
@@ -83,6 +87,8 @@ PRIOR_METHODS = ("map", "map-sparse", "wiener")
 GEOMETRIES: tuple[str, ...] = _core.GEOMETRIES
 BOUNDARIES: tuple[str, ...] = _core.BOUNDARIES
 SCREENS = ("phase-randomness", "von-karman")
+OPTICS = ("geometric", "diffractive")
+CENTROIDS: tuple[str, ...] = _core.CENTROID_METHODS
 #: A study refuses to start when one screen would take more than this (bytes): the lattice
 #: of (n * oversample + 1)² samples and the FFT grid a von Kármán screen is made on.
 SCREEN_MEMORY_LIMIT = _core.DEFAULT_MEMORY_LIMIT
@@ -109,6 +115,25 @@ class Sweep:
     aperture: float = 1.0
     L0: float = math.inf
     gerchberg_iterations: int = _core.DEFAULT_ITERATIONS
+    #: The sensor: "geometric" (exact lenslet-mean slopes) or "diffractive" (camera spots,
+    #: Fried and Southwell): ``lenslet_pixels`` at ``sampling`` pixels per lambda/d,
+    #: ``photons`` per lenslet per frame (inf: noiseless), ``read_noise`` (e- rms), each of
+    #: ``centroids`` (with ``threshold``, ``fwhm``, ``window`` where the method needs them).
+    optics: str = "geometric"
+    photons: tuple[float, ...] = (math.inf,)
+    read_noise: float = 0.0
+    centroids: tuple[str, ...] = ("cog",)
+    lenslet_pixels: int = 8
+    sampling: float = 2.0
+    threshold: float | None = None
+    fwhm: float | None = None
+    window: int | None = None
+
+    def detector(self) -> tuple:
+        """The sensor settings shared by every row (part of a unit's settings)."""
+        if self.optics == "geometric":
+            return ()
+        return (self.lenslet_pixels, self.sampling, self.read_noise, self.threshold, self.fwhm, self.window)
 
     def __post_init__(self):
         if isinstance(self.noise, (int, float)):  # one level
@@ -156,6 +181,35 @@ class Sweep:
             raise ValueError(
                 f"iterations: expected an integer from 0 to {_core.MAX_ITERATIONS}, got {self.gerchberg_iterations!r}"
             )
+        if self.optics not in OPTICS:
+            raise ValueError(f"unknown optics {self.optics!r}: expected one of {', '.join(OPTICS)}")
+        if self.optics == "diffractive":
+            self._check_detector()
+
+    def _check_detector(self) -> None:
+        if "hudgin" in self.geometries:
+            raise ValueError("optics 'diffractive': expected fried and southwell geometries (Hudgin has no lenslets)")
+        if not self.photons or not all(
+            isinstance(v, (int, float)) and not isinstance(v, bool) and v > 0 and not math.isnan(v)
+            for v in self.photons
+        ):
+            raise ValueError(
+                f"photons: expected numbers > 0 per lenslet per frame (inf: noiseless), got {self.photons}"
+            )
+        for c in self.centroids:
+            if c not in CENTROIDS:
+                raise ValueError(f"unknown centroid {c!r}: expected one of {', '.join(CENTROIDS)}")
+        if not self.centroids:
+            raise ValueError(f"centroid: expected at least one of {', '.join(CENTROIDS)}, got none")
+        # The sensor checks the rest (pixels, sampling, noise, each centroider's parameter).
+        g = _core.Geometry(self.geometries[0], 4)
+        photons = 1.0 if self.read_noise else None
+        for c in self.centroids:
+            ShackHartmann(
+                g, oversample=self.oversample, optics="diffractive", lenslet_pixels=self.lenslet_pixels,
+                sampling=self.sampling, photons=photons, read_noise=self.read_noise, centroid=c,
+                threshold=self.threshold, fwhm=self.fwhm, window=self.window,
+            )  # fmt: skip
 
     def screen_bytes(self, n: int) -> int:
         """Bytes of one trial's screen at this n: the lattice (float64) and, for von
@@ -173,15 +227,21 @@ class Sweep:
             return [(m, "") for m in self.m]
         return [("", r0) for r0 in self.r0]
 
-    def combos(self) -> list[tuple[str, str, str, str, float]]:
-        """(method, geometry, boundary, model, noise) of every row of a screen."""
+    def combos(self) -> list[tuple]:
+        """(method, geometry, boundary, model, noise, optics, centroid, photons) of every row
+        of a screen (centroid and photons "" for geometric optics)."""
+        if self.optics == "geometric":
+            sensors: list[tuple[str, str, float | str]] = [("geometric", "", "")]
+        else:
+            sensors = [("diffractive", c, float(ph)) for ph in self.photons for c in self.centroids]
         out = []
-        for noise in self.noise:
-            for method in self.methods:
-                for geometry in self.geometries:
-                    for boundary in self.boundaries if method in BOUNDED_METHODS else ("",):
-                        for model in _models(method, self.models):
-                            out.append((method, geometry, boundary, model, float(noise)))
+        for optics, centroid, photons in sensors:
+            for noise in self.noise:
+                for method in self.methods:
+                    for geometry in self.geometries:
+                        for boundary in self.boundaries if method in BOUNDED_METHODS else ("",):
+                            for model in _models(method, self.models):
+                                out.append((method, geometry, boundary, model, float(noise), optics, centroid, photons))
         return out
 
 
@@ -194,12 +254,15 @@ class Unit:
     m: int | str
     r0: float | str
     trial: int
-    combos: tuple[tuple[str, str, str, str, float], ...]
-    settings: tuple = field(default=())  # (oversample, aperture, L0, iterations, seed)
+    combos: tuple[tuple, ...]
+    settings: tuple = field(default=())  # (oversample, aperture, L0, iterations, seed, detector)
 
-    def key(self, combo: tuple[str, str, str, str, float]) -> tuple:
-        method, geometry, boundary, model, noise = combo
-        return row_key(method, geometry, boundary, model, self.screen, self.n, self.m, self.r0, noise, self.trial)
+    def key(self, combo: tuple) -> tuple:
+        method, geometry, boundary, model, noise, optics, centroid, photons = combo
+        return row_key(
+            method, geometry, boundary, model, self.screen, self.n, self.m, self.r0, noise, optics, centroid, photons,
+            self.trial,
+        )  # fmt: skip
 
 
 def _not_int(v) -> bool:
@@ -210,11 +273,11 @@ def _positive(v) -> bool:
     return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and v > 0
 
 
-def row_key(method, geometry, boundary, model, screen, n, m, r0, noise, trial) -> tuple:
+def row_key(method, geometry, boundary, model, screen, n, m, r0, noise, optics, centroid, photons, trial) -> tuple:
     """The identity of a row, in the string form it has in the CSV."""
     return (
         str(method), str(geometry), str(boundary), str(model), str(screen),
-        str(n), str(m), _fmt(r0), _fmt(noise), str(trial),
+        str(n), str(m), _fmt(r0), _fmt(noise), str(optics), str(centroid), _fmt(photons), str(trial),
     )  # fmt: skip
 
 
@@ -228,7 +291,7 @@ def plan_units(sweeps: list[Sweep], seed: int) -> list[Unit]:
     """Units of the union of sweeps, trials shared by several sweeps counted once."""
     grouped: dict[tuple, dict] = {}
     for sw in sweeps:
-        settings = (sw.oversample, sw.aperture, sw.L0, sw.gerchberg_iterations, seed)
+        settings = (sw.oversample, sw.aperture, sw.L0, sw.gerchberg_iterations, seed, sw.detector())
         for m, r0 in sw.screen_values():
             for n in sw.n:
                 for trial in range(sw.trials):
@@ -287,7 +350,7 @@ def _reconstructor(method, kind, n, pitch, boundary, model, iterations, r0, L0, 
 
 def run_unit(unit: Unit) -> list[dict]:
     """Runs one unit; returns its rows (dicts with COLUMNS)."""
-    oversample, aperture, L0, iterations, seed = unit.settings
+    oversample, aperture, L0, iterations, seed, detector = unit.settings
     n = unit.n
     samples = n * oversample + 1
     if unit.screen == "phase-randomness":
@@ -305,17 +368,35 @@ def run_unit(unit: Unit) -> list[dict]:
         )
     rows = []
     truth = None
-    by_geometry: dict[str, tuple] = {}
-    for method, kind, boundary, model, noise in unit.combos:
-        if kind not in by_geometry:
-            sh = ShackHartmann(_core.Geometry(kind, n, pitch=pitch), oversample=oversample)
-            sx, sy = sh.slopes(screen)
+    by_sensor: dict[tuple, tuple] = {}
+    for method, kind, boundary, model, noise, optics, centroid, photons in unit.combos:
+        sensor_key = (kind, centroid, photons)
+        if sensor_key not in by_sensor:
+            g = _core.Geometry(kind, n, pitch=pitch)
+            if optics == "geometric":
+                sh = ShackHartmann(g, oversample=oversample)
+            else:
+                p, sampling, read_noise, threshold, fwhm, window = detector
+                # The detector's draws depend on the screen, geometry and photons, not on the
+                # centroider: every centroider sees the same frame.
+                sh = ShackHartmann(
+                    g, oversample=oversample, optics="diffractive", lenslet_pixels=p, sampling=sampling,
+                    photons=None if math.isinf(photons) else photons, read_noise=read_noise, centroid=centroid,
+                    threshold=threshold, fwhm=fwhm, window=window,
+                    rng=_rng(seed, "detector", unit.screen, unit.m, _fmt(unit.r0), n, unit.trial, kind, float(photons)),
+                )  # fmt: skip
+            if optics == "geometric":
+                sx, sy = sh.slopes(screen)
+            else:  # a lenslet that caught no photon reads slope 0, as a real-time system would
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore", RuntimeWarning)
+                    sx, sy = (np.nan_to_num(v, nan=0.0) for v in sh.slopes(screen))
             # One draw of normals per geometry, scaled for every noise level.
             rng = _rng(seed, "noise", unit.screen, unit.m, _fmt(unit.r0), n, unit.trial, kind)
-            by_geometry[kind] = (sx, sy, rng.standard_normal(sx.shape), rng.standard_normal(sy.shape))
+            by_sensor[sensor_key] = (sx, sy, rng.standard_normal(sx.shape), rng.standard_normal(sy.shape))
             if truth is None:
                 truth = sh.truth(screen)
-        sx, sy, zx, zy = by_geometry[kind]
+        sx, sy, zx, zy = by_sensor[sensor_key]
         if noise > 0:
             sx, sy = sx + (noise / pitch) * zx, sy + (noise / pitch) * zy
         r0 = float(unit.r0) if unit.r0 != "" else None  # phase randomness: no r0
@@ -333,6 +414,9 @@ def run_unit(unit: Unit) -> list[dict]:
                 "m": unit.m,
                 "r0": unit.r0,
                 "noise": noise,
+                "optics": optics,
+                "centroid": centroid,
+                "photons": photons,
                 "trial": unit.trial,
                 "correlation": metrics.correlation(truth, est),
                 "rms": rms,
@@ -340,6 +424,49 @@ def run_unit(unit: Unit) -> list[dict]:
             }
         )
     return rows
+
+
+def plot_photons(rows: list[dict], path: Path) -> Path:
+    """Correlation and residual rms (rad) against photons per lenslet, a line per
+    reconstructor, geometry and centroider (means over trials and the other parameters;
+    noiseless rows drawn as dashed levels)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    groups: dict[tuple, dict[float, list[tuple[float, float]]]] = {}
+    for r in rows:
+        if r["optics"] != "diffractive":
+            continue
+        label = (r["method"], r["geometry"], r["centroid"], r["boundary"], r["model"])
+        groups.setdefault(label, {}).setdefault(float(r["photons"]), []).append(
+            (float(r["correlation"]), float(r["rms"]))
+        )
+    fig, (left, right) = plt.subplots(1, 2, figsize=(11, 4.2))
+    for (method, geometry, centroid, boundary, model), by_photons in sorted(groups.items()):
+        name = " ".join(v for v in (method, boundary, model, geometry, centroid) if v)
+        finite = sorted(k for k in by_photons if math.isfinite(k))
+        corr = [np.mean([c for c, _ in by_photons[k]]) for k in finite]
+        rms = [np.sqrt(np.mean([e * e for _, e in by_photons[k]])) for k in finite]
+        (line,) = left.plot(finite, corr, "o-", label=name)
+        right.plot(finite, rms, "o-", color=line.get_color(), label=name)
+        if math.inf in by_photons:
+            noiseless = by_photons[math.inf]
+            left.axhline(np.mean([c for c, _ in noiseless]), color=line.get_color(), ls="--", lw=0.8)
+            right.axhline(np.sqrt(np.mean([e * e for _, e in noiseless])), color=line.get_color(), ls="--", lw=0.8)
+    for ax, what in ((left, "correlation with the truth"), (right, "residual rms (rad)")):
+        ax.set_xscale("log")
+        ax.set_xlabel("photons per lenslet per frame")
+        ax.set_ylabel(what)
+        ax.grid(alpha=0.3)
+    right.set_yscale("log")
+    right.legend(fontsize=7)
+    fig.suptitle("diffractive Shack-Hartmann spots: reconstruction against photons (dashed: noiseless)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
 
 
 def run_units(units: list[Unit]) -> list[dict]:
