@@ -247,3 +247,17 @@ def test_a_sweep_on_diffractive_spots_against_photons(tmp_path):
 )
 def test_bad_sweep_detector_options_exit_2(tmp_path, args, needles):
     one_line_exit_2(wfrecon("sweep", "--n", "8", "--out", tmp_path / "x", "--no-progress", *args), *needles)
+
+
+def test_a_valid_lenslet_gone_dark_in_a_frame_exits_2(tmp_path):
+    sensor = wfr.ShackHartmann(wfr.Geometry("southwell", 4), optics="diffractive", lenslet_pixels=8)
+    flat = sensor.images(np.zeros((sensor.lattice_size,) * 2))
+    frames = np.stack([flat, flat])
+    frames[1, 8:16, 16:24] = 0  # lenslet [1, 2] of frame 1
+    np.save(tmp_path / "ref.npy", flat)
+    np.save(tmp_path / "frames.npy", frames)
+    one_line_exit_2(
+        wfrecon("reconstruct", "frames.npy", "--images", "--lenslet-pixels", "8", "--geometry", "southwell",
+                "--reference", "ref.npy", cwd=tmp_path),
+        "1 centroid(s) of valid lenslets have no flux (first: frame 1)",
+    )  # fmt: skip

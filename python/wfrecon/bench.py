@@ -275,7 +275,7 @@ def bench_optimal(quick: bool) -> None:
         )
 
 
-def numpy_spot_images(screen: np.ndarray, sensor: wfr.ShackHartmann) -> np.ndarray:
+def numpy_spot_images(screen: np.ndarray, sensor: wfr.ShackHartmann, fft2=np.fft.fft2) -> np.ndarray:
     """The diffractive sensor's model (sensor.py, src/spots.rs) the straightforward numpy
     way, for one screen: every lenslet's field zero-padded to K x K, a full complex fft2,
     the box's bins cropped and summed 2 x 2 into pixels. The baseline of the spots rows, and
@@ -289,12 +289,18 @@ def numpy_spot_images(screen: np.ndarray, sensor: wfr.ShackHartmann) -> np.ndarr
     r = np.arange(q)
     field = np.zeros(phase.shape[:2] + (k, k), complex)
     field[..., :q, :q] = np.exp(1j * (phase - np.pi / k * (r[:, None] + r[None, :])))
-    intensity = np.abs(np.fft.fft2(field)) ** 2 / (k * k * q * q)
+    intensity = np.abs(fft2(field)) ** 2 / (k * k * q * q)
     bins = (np.arange(p * b) - p * b // 2) % k
     boxes = intensity[..., bins[:, None], bins[None, :]].reshape(*phase.shape[:2], p, b, p, b).sum(axis=(3, 5))
     boxes *= sensor._lit[:, :, None, None]
     m = len(origins)
     return boxes.transpose(0, 2, 1, 3).reshape(m * p, m * p).astype(np.float32)
+
+
+def _scipy_fft2(a):
+    import scipy.fft
+
+    return scipy.fft.fft2(a, workers=-1)
 
 
 def numpy_cog(frame: np.ndarray, p: int) -> tuple[np.ndarray, np.ndarray]:
@@ -319,7 +325,10 @@ def bench_spots(quick: bool) -> None:
         screen = von_karman(sensor.lattice_size, pixel_scale=0.1 / 8, r0=0.1, L0=20.0, rng=1)
         ours = median_time(lambda: sensor.images(screen), 7 if quick else 15)
         theirs = median_time(lambda: numpy_spot_images(screen, sensor), 3, warmup=0)
-        row("diffractive frame, Nyquist, K=32", f"{lenslets}² lenslets x {p}² px", ours, theirs, "numpy fft2")
+        size = f"{lenslets}² lenslets x {p}² px"
+        row("diffractive frame, Nyquist, K=32", size, ours, theirs, "numpy fft2")
+        threaded = median_time(lambda: numpy_spot_images(screen, sensor, fft2=_scipy_fft2), 3, warmup=1)
+        row("diffractive frame, Nyquist, K=32", size, ours, threaded, "scipy.fft.fft2 (all cores)")
         frame = sensor.images(screen)  # spots of d/r0 = 1 for the centroid rows
     assert frame is not None
     p = 16
