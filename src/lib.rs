@@ -10,6 +10,7 @@
 //! `wfrecon._core`.
 
 pub mod centroid;
+pub mod cured;
 pub mod dense;
 pub mod error;
 pub mod fourier;

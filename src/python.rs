@@ -3,6 +3,7 @@
 //! into Python.
 
 use crate::centroid::{Centroider, Layout, centroids};
+use crate::cured::CuReD;
 use crate::error::WfError;
 use crate::fourier::{self, Fourier};
 use crate::geometry::{Csr, Geometry, fmt_shape};
@@ -12,7 +13,9 @@ use crate::names::{Boundary, CentroidMethod, Filter, Kind, Method};
 use crate::par::Stop;
 use crate::reconstructor::Reconstructor;
 use crate::spots::{LensletArray, SpotModel};
-use crate::tuning::{DEFAULT_ITERATIONS, DEFAULT_MEMORY_LIMIT, MAX_ITERATIONS, MAX_N, SPOT_BINS_PER_PIXEL};
+use crate::tuning::{
+    DEFAULT_CURED_DOMAIN, DEFAULT_ITERATIONS, DEFAULT_MEMORY_LIMIT, MAX_ITERATIONS, MAX_N, SPOT_BINS_PER_PIXEL,
+};
 use ndarray::{Array2, Array3, ArrayView3, ArrayViewD, Axis, Ix3};
 use numpy::{
     PyArray1, PyArray2, PyArray3, PyArrayDescrMethods, PyArrayDyn, PyArrayMethods, PyReadonlyArrayDyn, PyUntypedArray,
@@ -879,6 +882,45 @@ impl PyFourier {
     }
 }
 
+/// CuReD, the cumulative reconstructor with domain decomposition (Fried geometry): O(N²)
+/// per frame, no matrix. `domain`: lenslets per domain side, 1 to N - 1 (default 8); smaller
+/// domains propagate less noise, larger ones are a little faster (see cured.rs).
+#[pyclass(name = "CuReD", module = "wfrecon", extends = PyReconstructor, frozen)]
+pub struct PyCuReD {
+    inner: Arc<CuReD>,
+}
+
+#[pymethods]
+impl PyCuReD {
+    #[new]
+    #[pyo3(signature = (geometry, domain=None), text_signature = "(geometry, domain=8)")]
+    fn new(
+        py: Python<'_>,
+        geometry: &Bound<'_, PyAny>,
+        domain: Option<&Bound<'_, PyAny>>,
+    ) -> PyResult<PyClassInitializer<Self>> {
+        let geometry = extract_geometry(geometry)?;
+        let g = geometry.get().inner.clone();
+        let domain = match domain.filter(|d| !d.is_none()) {
+            Some(d) => extract_int(d, "domain", "lenslets per domain side, an integer from 1 to N - 1", 0)?,
+            None => DEFAULT_CURED_DOMAIN.min(g.n().saturating_sub(1).max(1)),
+        };
+        let inner = Arc::new(run_detached(py, move |_| CuReD::new(&g, domain))?);
+        let base = PyReconstructor { rec: inner.clone(), geometry: geometry.unbind() };
+        Ok(PyClassInitializer::from(base).add_subclass(PyCuReD { inner }))
+    }
+
+    /// Lenslets per domain side.
+    #[getter]
+    fn domain(&self) -> usize {
+        self.inner.domain()
+    }
+
+    fn __repr__(&self) -> String {
+        format!("CuReD('fried' N={}, domain={})", self.inner.geometry().n(), self.inner.domain())
+    }
+}
+
 /// (cx, cy, lenslets without flux).
 type Centroids<'py> = (Bound<'py, PyArray3<f64>>, Bound<'py, PyArray3<f64>>, usize);
 
@@ -1010,6 +1052,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<PyLeastSquares>()?;
     m.add_class::<PyFourier>()?;
     m.add_class::<PyLinear>()?;
+    m.add_class::<PyCuReD>()?;
     m.add_function(wrap_pyfunction!(centroid_boxes, m)?)?;
     m.add_function(wrap_pyfunction!(spot_images, m)?)?;
     m.add("MemoryLimitError", m.py().get_type::<MemoryLimitError>())?;
@@ -1024,6 +1067,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("FILTERS", PyTuple::new(m.py(), Filter::NAMES)?)?;
     m.add("CENTROID_METHODS", PyTuple::new(m.py(), CentroidMethod::NAMES)?)?;
     m.add("SPOT_BINS_PER_PIXEL", SPOT_BINS_PER_PIXEL)?;
+    m.add("DEFAULT_CURED_DOMAIN", DEFAULT_CURED_DOMAIN)?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     Ok(())
 }

@@ -17,7 +17,16 @@ from ._core import GEOMETRIES, MAX_N, Geometry, __version__
 from .centroiding import centroids, lenslet_boxes, lenslet_flux, phase_mask, valid_lenslets
 from .metrics import correlation, expected_error, residual_rms, strehl
 from .pupil import circular_mask
-from .reconstructors import DEFAULT_MEMORY_LIMIT, MAP, Fourier, LeastSquares, Linear, MemoryLimitError, Reconstructor
+from .reconstructors import (
+    DEFAULT_MEMORY_LIMIT,
+    MAP,
+    CuReD,
+    Fourier,
+    LeastSquares,
+    Linear,
+    MemoryLimitError,
+    Reconstructor,
+)
 from .sensor import ShackHartmann
 from .turbulence import TurbulenceEstimate, estimate_turbulence
 
@@ -25,6 +34,7 @@ __all__ = [
     "DEFAULT_MEMORY_LIMIT",
     "GEOMETRIES",
     "MAX_N",
+    "CuReD",
     "Fourier",
     "Geometry",
     "LeastSquares",

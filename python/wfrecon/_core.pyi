@@ -11,6 +11,8 @@ from typing_extensions import Self, disjoint_base
 __all__ = [
     "BOUNDARIES",
     "CENTROID_METHODS",
+    "CuReD",
+    "DEFAULT_CURED_DOMAIN",
     "DEFAULT_ITERATIONS",
     "DEFAULT_MEMORY_LIMIT",
     "FILTERS",
@@ -41,6 +43,7 @@ BOUNDARIES: Final[tuple[str, ...]]
 FILTERS: Final[tuple[str, ...]]
 CENTROID_METHODS: Final[tuple[str, ...]]
 SPOT_BINS_PER_PIXEL: Final[int]
+DEFAULT_CURED_DOMAIN: Final[int]
 
 def centroid_boxes(
     frames: npt.NDArray[Any],
@@ -166,3 +169,9 @@ class Linear(Reconstructor):
     @property
     def dtype(self) -> Literal["float64", "float32"]: ...
     def matrix(self) -> npt.NDArray[np.float64]: ...
+
+@final
+class CuReD(Reconstructor):
+    def __new__(cls, geometry: Geometry, domain: int | None = 8) -> Self: ...
+    @property
+    def domain(self) -> int: ...

@@ -16,6 +16,9 @@ pitch is in metres); the phase comes out in radians.
   noise: dense on the exact covariance of lenslet-mean slopes (``aliasing=True``) or of the
   point model, or sparse with a biharmonic prior for large N.
 * :class:`Linear` -- any reconstructor given by its matrix (a calibrated one, say).
+* :class:`CuReD` -- the cumulative reconstructor with domain decomposition (Fried): O(N²)
+  per frame, no matrix; ``domain`` lenslets per domain side (default 8) trades noise
+  propagation (smaller is better) against speed.
 
 Which to use: with little noise and well-sampled turbulence, least squares (exact where the
 model holds); with noise, or a pitch not small beside r0 (aliasing), MAP, whose prior knows
@@ -41,11 +44,13 @@ import scipy.linalg
 from . import turbulence
 from ._core import (
     BOUNDARIES,
+    DEFAULT_CURED_DOMAIN,
     DEFAULT_ITERATIONS,
     DEFAULT_MEMORY_LIMIT,
     FILTERS,
     MAX_ITERATIONS,
     METHODS,
+    CuReD,
     Fourier,
     Geometry,
     LeastSquares,
@@ -56,6 +61,8 @@ from ._core import (
 
 __all__ = [
     "BOUNDARIES",
+    "DEFAULT_CURED_DOMAIN",
+    "CuReD",
     "DEFAULT_ITERATIONS",
     "DEFAULT_MEMORY_LIMIT",
     "FILTERS",

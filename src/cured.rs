@@ -1,0 +1,926 @@
+//! CuReD, the cumulative reconstructor (Rosensteiner, JOSA A 28, 2132 (2011)), with domain
+//! decomposition (Rosensteiner, JOSA A 29, 2328 (2012); Zhariy et al. 2013), for Fried
+//! slopes: O(N²) work per frame for N² phase points, no matrix.
+//!
+//! 1. Point differences. Fried's lenslet (j, i) measures the mean of the x-differences on
+//!    its top and bottom edges (eq. 1): sx h = ½ [Δx(j, i) + Δx(j+1, i)]. A horizontal edge
+//!    between points (k, i) and (k, i+1) borders lenslets (k-1, i) and (k, i): CuReD takes
+//!    its difference as the mean of the valid ones' h sx (one at the pupil's edge), and the
+//!    vertical edges likewise from sy. An edge with no valid lenslet beside it is unknown.
+//! 2. Chains, in each domain (D x D lenslets, (D+1)² points; neighbouring domains share their
+//!    boundary points). Horizontal chains: along each row, the runs of points joined by known
+//!    edges, integrated by cumulative sums, each up to a constant. The constants: chain after
+//!    chain (rows in order, then upwards for any left, as long as one can be attached), each
+//!    set to the mean over its points with an already placed neighbour in the next row of
+//!    (neighbour's phase ± the vertical difference) - chain. Vertical chains the same with
+//!    rows and columns swapped. Chains with no placed neighbour start a new piece: the
+//!    connected components of the domain's points. The two results are averaged, piece by
+//!    piece, after aligning their means.
+//! 3. Domains combined: each (domain, piece) is a node with an unknown piston x; a point that
+//!    two nodes share gives the equation x_B - x_A = φ_A - φ_B. These are solved in least
+//!    squares (the nodes' graph Laplacian, grounded per connected component, factorized once
+//!    with faer's sparse Cholesky: a few thousand unknowns at most), and a shared point takes
+//!    the mean of its nodes' values.
+//! 4. The unseen modes (piston per piece, Fried's waffle) are removed as least squares does
+//!    (the minimum-norm representative), and NaN written outside the mask.
+//!
+//! The domain size trades noise for speed and for nothing else: a chain's constant is fixed
+//! from one neighbouring chain, so noise accumulates along chains (a random walk over D
+//! points); small domains keep the walks short and leave the rest to the (optimal) coarse
+//! least squares, whose size grows as (N/D)². D = N - 1 is the plain CuReD of 2011.
+//! `DEFAULT_CURED_DOMAIN` (tuning.rs) was measured there.
+
+use crate::error::{Result, WfError, try_filled};
+use crate::geometry::Geometry;
+use crate::names::Kind;
+use crate::null_space::{NullSpace, UnionFind};
+use crate::par::{self, Stop};
+use crate::pool::Pool;
+use crate::reconstructor::{Frames, FramesMut, Reconstructor};
+use crate::tuning::STACK_PARALLEL_MIN;
+use faer::dyn_stack::{MemBuffer, MemStack};
+use faer::sparse::linalg::cholesky::{
+    CholeskySymbolicParams, LltRef, SymbolicCholesky, SymmetricOrdering, factorize_symbolic_cholesky,
+};
+use faer::sparse::{SparseColMat, Triplet};
+use faer::{Conj, MatMut, Par, Side};
+use ndarray::{ArrayView2, Axis};
+
+/// A chain: `len` points from local point `start`, `step` apart, joined by the
+/// differences `edges[edge0 ..]` (global difference indices); its constant from `links`.
+struct Chain {
+    start: u32,
+    step: u32,
+    len: u32,
+    edge0: u32,
+    links: (u32, u32),
+}
+
+/// A placed neighbour of a chain's point: φ(chain point `pos`) = φ(`neighbour`) + sign Δ[`edge`].
+struct Link {
+    pos: u32,
+    neighbour: u32,
+    edge: u32,
+    sign: f64,
+}
+
+/// One pass (horizontal or vertical chains) over a domain, in placement order.
+struct Pass {
+    chains: Vec<Chain>,
+    edges: Vec<u32>,
+    links: Vec<Link>,
+}
+
+/// A domain: its points (global flat indices, row-major over the domain's rectangle), the
+/// piece (component) of each, and the two passes. Differences are indexed globally: the
+/// x-difference of edge (k, i)-(k, i+1) at k (N-1) + i, the y-difference of (k, i)-(k+1, i)
+/// at X + k N + i (X = N (N-1) x-differences first).
+struct Domain {
+    /// Where this domain's values start in the one buffer of all domains' values.
+    offset: usize,
+    /// The rectangle of points: first row and column, rows, columns.
+    r0: usize,
+    c0: usize,
+    rows: usize,
+    cols: usize,
+    /// Every point valid and every difference known: solved by `solve_full` (whole rows
+    /// and columns, no index lists).
+    full: bool,
+    points: Vec<u32>,
+    piece: Vec<u32>,
+    pieces: usize,
+    first_node: usize,
+    horizontal: Pass,
+    vertical: Pass,
+}
+
+pub struct CuReD {
+    geometry: Geometry,
+    domain: usize,
+    domains: Vec<Domain>,
+    /// Per x- and y-difference: the flat indices of the sx (sy) lenslets it averages
+    /// (u32::MAX: none).
+    diff_lenslets: Vec<[u32; 2]>,
+    /// The same as a gather: difference d = w[d] (s[i0[d]] + s[i1[d]]) over the slopes
+    /// [sx flat, sy flat] (i1 = i0 and w = h/2 for one lenslet; w = 0 for none).
+    gather: Vec<(u32, u32, f64)>,
+    /// Node pairs sharing a point: (value index of A, node A, value index of B, node B).
+    shared: Vec<(u32, u32, u32, u32)>,
+    coarse: Option<Coarse>,
+    values_len: usize,
+    /// For each valid phase point (A's column order): its (value index, node) occurrences.
+    occurrences: Vec<(u32, u32)>,
+    occurrence_start: Vec<u32>,
+    null_space: NullSpace,
+    scratch: Pool<Work>,
+    /// No mask: differences by whole rows (`differences`).
+    square: bool,
+    /// Each valid point's first occurrence (value index), and the points in several domains.
+    first_occurrence: Vec<u32>,
+    shared_points: Vec<u32>,
+}
+
+/// The grounded Laplacian of the nodes, factorized.
+struct Coarse {
+    position: Vec<usize>,
+    n_free: usize,
+    symbolic: SymbolicCholesky<usize>,
+    values: Vec<f64>,
+}
+
+impl CuReD {
+    /// CuReD for a Fried geometry with domains of `domain` x `domain` lenslets (1 ..= N-1).
+    pub fn new(g: &Geometry, domain: usize) -> Result<CuReD> {
+        if g.kind() != Kind::Fried {
+            return Err(WfError::invalid(
+                "geometry",
+                "a 'fried' geometry (CuReD integrates Fried slopes along the lenslets' corners)",
+                format!("'{}'", g.kind().name()),
+            ));
+        }
+        let n = g.n();
+        if domain == 0 || domain > n - 1 {
+            return Err(WfError::invalid(
+                "domain",
+                format!("lenslets per domain side from 1 to N - 1 = {}", n - 1),
+                domain.to_string(),
+            ));
+        }
+        let mask = g.mask();
+        let m = n - 1;
+        let mut lit = vec![false; m * m];
+        for &k in g.sx_points() {
+            lit[k as usize] = true;
+        }
+        let x_count = n * m;
+        // Differences and the lenslets each averages.
+        let mut diff_lenslets = try_filled(x_count + m * n, [u32::MAX; 2], "CuReD's differences")?;
+        for k in 0..n {
+            for i in 0..m {
+                if mask[k * n + i] && mask[k * n + i + 1] {
+                    let beside = [k.checked_sub(1), (k < m).then_some(k)];
+                    let mut slot = 0;
+                    for j in beside.into_iter().flatten() {
+                        if lit[j * m + i] {
+                            diff_lenslets[k * m + i][slot] = (j * m + i) as u32;
+                            slot += 1;
+                        }
+                    }
+                }
+            }
+        }
+        for k in 0..m {
+            for i in 0..n {
+                if mask[k * n + i] && mask[(k + 1) * n + i] {
+                    let beside = [i.checked_sub(1), (i < m).then_some(i)];
+                    let mut slot = 0;
+                    for j in beside.into_iter().flatten() {
+                        if lit[k * m + j] {
+                            diff_lenslets[x_count + k * n + i][slot] = (k * m + j) as u32;
+                            slot += 1;
+                        }
+                    }
+                }
+            }
+        }
+        let known = |d: usize| diff_lenslets[d][0] != u32::MAX;
+        // Domains.
+        let per_side = m.div_ceil(domain);
+        let mut domains = Vec::with_capacity(per_side * per_side);
+        let (mut nodes, mut values_len) = (0, 0);
+        for bi in 0..per_side {
+            for bj in 0..per_side {
+                let (r0, c0) = (bi * domain, bj * domain);
+                let (rows, cols) = ((r0 + domain).min(m) - r0 + 1, (c0 + domain).min(m) - c0 + 1);
+                let d = Domain::new(n, r0, c0, rows, cols, mask, &known, nodes, values_len);
+                nodes += d.pieces;
+                values_len += d.points.len();
+                domains.push(d);
+            }
+        }
+        // Occurrences of each valid point, and the pairs of nodes sharing points.
+        let column = phase_columns(g);
+        let n_phase = g.n_phase();
+        let mut lists: Vec<Vec<(u32, u32)>> = vec![Vec::new(); n_phase];
+        for (di, d) in domains.iter().enumerate() {
+            for (li, &p) in d.points.iter().enumerate() {
+                let c = column[p as usize];
+                if c != u32::MAX {
+                    lists[c as usize].push((di as u32, li as u32));
+                }
+            }
+        }
+        let mut shared = Vec::new();
+        let mut occurrence_start = Vec::with_capacity(n_phase + 1);
+        let mut occurrences = Vec::new();
+        let at = |(d, l): (u32, u32)| {
+            let d = &domains[d as usize];
+            ((d.offset + l as usize) as u32, (d.first_node + d.piece[l as usize] as usize) as u32)
+        };
+        for list in &lists {
+            occurrence_start.push(occurrences.len() as u32);
+            occurrences.extend(list.iter().map(|&o| at(o)));
+            for (a, &oa) in list.iter().enumerate() {
+                for &ob in &list[a + 1..] {
+                    let ((va, na), (vb, nb)) = (at(oa), at(ob));
+                    if na != nb {
+                        shared.push((va, na, vb, nb));
+                    }
+                }
+            }
+        }
+        occurrence_start.push(occurrences.len() as u32);
+        let first_occurrence: Vec<u32> = (0..n_phase).map(|c| occurrences[occurrence_start[c] as usize].0).collect();
+        let shared_points: Vec<u32> =
+            (0..n_phase).filter(|&c| occurrence_start[c + 1] - occurrence_start[c] > 1).map(|c| c as u32).collect();
+        let coarse = Coarse::new(&shared, nodes)?;
+        let h = g.pitch();
+        let gather = diff_lenslets
+            .iter()
+            .enumerate()
+            .map(|(d, &[a, b])| {
+                let base = if d < x_count { 0 } else { (m * m) as u32 };
+                match (a, b) {
+                    (u32::MAX, _) => (0, 0, 0.0),
+                    (a, u32::MAX) => (base + a, base + a, 0.5 * h),
+                    (a, b) => (base + a, base + b, 0.5 * h),
+                }
+            })
+            .collect();
+        Ok(CuReD {
+            geometry: g.clone(),
+            domain,
+            domains,
+            diff_lenslets,
+            gather,
+            shared,
+            coarse,
+            values_len,
+            occurrences,
+            occurrence_start,
+            null_space: g.null_space_labels()?,
+            scratch: Pool::default(),
+            square: !g.is_masked(),
+            first_occurrence,
+            shared_points,
+        })
+    }
+
+    pub fn domain(&self) -> usize {
+        self.domain
+    }
+
+    /// The point differences of one frame (h times averaged slopes; 0 where unknown, never
+    /// read) from the slopes gathered into `slopes` ([sx, sy], flat, contiguous).
+    fn differences(&self, sx: &ArrayView2<f64>, sy: &ArrayView2<f64>, work: &mut Work) {
+        let m = self.geometry.n() - 1;
+        // Contiguous frames are read in place; others are copied once.
+        let contiguous = |a: &ArrayView2<f64>| a.as_slice().is_some();
+        if !(contiguous(sx) && contiguous(sy)) {
+            work.slopes.resize(2 * m * m, 0.0);
+            let (x, y) = work.slopes.split_at_mut(m * m);
+            x.iter_mut().zip(sx.iter()).for_each(|(d, &v)| *d = v);
+            y.iter_mut().zip(sy.iter()).for_each(|(d, &v)| *d = v);
+        }
+        let (fx, fy) = match (sx.as_slice(), sy.as_slice()) {
+            (Some(x), Some(y)) => (x, y),
+            _ => work.slopes.split_at(m * m),
+        };
+        if !self.square {
+            // A lenslet outside the mask may hold NaN: unknown differences read 0 instead.
+            let x_count = (m + 1) * m;
+            for (d, (out, &(a, b, w))) in work.diff.iter_mut().zip(&self.gather).enumerate() {
+                let s = if d < x_count { fx } else { fy };
+                let (a, b) = if d < x_count { (a as usize, b as usize) } else { (a as usize - m * m, b as usize - m * m) };
+                *out = if w == 0.0 { 0.0 } else { w * (s[a] + s[b]) };
+            }
+            return;
+        }
+        // The full square: whole rows, each difference the mean of the lenslets beside it.
+        let h = self.geometry.pitch();
+        let n = m + 1;
+        let (dx, dy) = work.diff.split_at_mut(n * m);
+        for (k, row) in dx.chunks_exact_mut(m).enumerate() {
+            let above = &fx[k.saturating_sub(1).min(m - 1) * m..][..m];
+            let below = &fx[k.min(m - 1) * m..][..m];
+            row.iter_mut().zip(above.iter().zip(below)).for_each(|(d, (&a, &b))| *d = 0.5 * h * (a + b));
+        }
+        for (k, row) in dy.chunks_exact_mut(n).enumerate() {
+            let lenslets = &fy[k * m..][..m];
+            row[0] = h * lenslets[0];
+            row[m] = h * lenslets[m - 1];
+            for (d, w) in row[1..m].iter_mut().zip(lenslets.windows(2)) {
+                *d = 0.5 * h * (w[0] + w[1]);
+            }
+        }
+    }
+
+    /// One frame into `phase` (valid points, A's column order).
+    fn frame(&self, sx: ArrayView2<f64>, sy: ArrayView2<f64>, work: &mut Work, phase: &mut [f64]) {
+        self.differences(&sx, &sy, work);
+        let n = self.geometry.n();
+        {
+            let Work { diff, values, h, means, counts, .. } = &mut *work;
+            for d in &self.domains {
+                d.run(diff, n, &mut values[d.offset..][..d.points.len()], h, means, counts);
+            }
+        }
+        // Node pistons from the shared points, added to the domains' values.
+        if let Some(coarse) = &self.coarse {
+            let Work { values, rhs, pistons, stack, .. } = &mut *work;
+            rhs.clear();
+            rhs.resize(coarse.n_free, 0.0);
+            for &(va, na, vb, nb) in &self.shared {
+                let d = values[va as usize] - values[vb as usize];
+                // x_B - x_A = d: the normal equations add -d to A's row and +d to B's.
+                let (pa, pb) = (coarse.position[na as usize], coarse.position[nb as usize]);
+                if pa != usize::MAX {
+                    rhs[pa] -= d;
+                }
+                if pb != usize::MAX {
+                    rhs[pb] += d;
+                }
+            }
+            coarse.solve(rhs, stack);
+            pistons.clear();
+            pistons.extend(coarse.position.iter().map(|&p| if p == usize::MAX { 0.0 } else { rhs[p] }));
+            for d in &self.domains {
+                let v = &mut values[d.offset..][..d.points.len()];
+                if d.pieces == 1 {
+                    let x = pistons[d.first_node];
+                    v.iter_mut().for_each(|v| *v += x);
+                } else {
+                    for (v, &p) in v.iter_mut().zip(&d.piece) {
+                        if p != u32::MAX {
+                            *v += pistons[d.first_node + p as usize];
+                        }
+                    }
+                }
+            }
+        }
+        // Each point from its first domain, shared points as the mean of their domains.
+        let values = &work.values;
+        for (out, &v) in phase.iter_mut().zip(&self.first_occurrence) {
+            *out = values[v as usize];
+        }
+        for &c in &self.shared_points {
+            let (s, e) = (self.occurrence_start[c as usize] as usize, self.occurrence_start[c as usize + 1] as usize);
+            let sum: f64 = self.occurrences[s..e].iter().map(|&(v, _)| values[v as usize]).sum();
+            phase[c as usize] = sum / (e - s) as f64;
+        }
+        self.null_space.remove(phase, &mut work.means);
+    }
+}
+
+/// One frame's buffers. A frame runs on one thread: splitting its stages over both cores
+/// (three hand-offs per frame) measured slower at N = 128 and 256 (289 against 146 µs and
+/// 808 against 676 µs); stacks are split over the threads by frames instead.
+struct Work {
+    slopes: Vec<f64>,
+    diff: Vec<f64>,
+    values: Vec<f64>,
+    h: Vec<f64>,
+    means: Vec<f64>,
+    counts: Vec<f64>,
+    rhs: Vec<f64>,
+    pistons: Vec<f64>,
+    phase: Vec<f64>,
+    stack: MemBuffer,
+}
+
+impl Work {
+    fn new(c: &CuReD) -> Work {
+        let stack = c.coarse.as_ref().map_or(MemBuffer::new(faer::dyn_stack::StackReq::EMPTY), |co| {
+            MemBuffer::new(co.symbolic.solve_in_place_scratch::<f64>(1, Par::Seq))
+        });
+        Work {
+            slopes: Vec::new(),
+            diff: vec![0.0; c.diff_lenslets.len()],
+            values: vec![0.0; c.values_len],
+            h: Vec::new(),
+            means: Vec::new(),
+            counts: Vec::new(),
+            rhs: Vec::new(),
+            pistons: Vec::new(),
+            phase: vec![0.0; c.geometry.n_phase()],
+            stack,
+        }
+    }
+}
+
+/// A's column of every flat point index (u32::MAX outside the mask).
+fn phase_columns(g: &Geometry) -> Vec<u32> {
+    let mut column = vec![u32::MAX; g.n() * g.n()];
+    for (c, &k) in g.phase_points().iter().enumerate() {
+        column[k as usize] = c as u32;
+    }
+    column
+}
+
+impl Domain {
+    #[allow(clippy::too_many_arguments)]
+    fn new(
+        n: usize,
+        r0: usize,
+        c0: usize,
+        rows: usize,
+        cols: usize,
+        mask: &[bool],
+        known: &impl Fn(usize) -> bool,
+        first_node: usize,
+        offset: usize,
+    ) -> Domain {
+        let x_count = n * (n - 1);
+        let points: Vec<u32> = (0..rows * cols).map(|l| ((r0 + l / cols) * n + c0 + l % cols) as u32).collect();
+        let valid = |r: usize, c: usize| mask[(r0 + r) * n + c0 + c];
+        // Difference index of the edge right of (r, c) and below (r, c), if known.
+        let right = |r: usize, c: usize| {
+            let d = (r0 + r) * (n - 1) + c0 + c;
+            (c + 1 < cols && known(d)).then_some(d)
+        };
+        let down = |r: usize, c: usize| {
+            let d = x_count + (r0 + r) * n + c0 + c;
+            (r + 1 < rows && known(d)).then_some(d)
+        };
+        let mut uf = UnionFind::new(rows * cols);
+        for r in 0..rows {
+            for c in 0..cols {
+                if right(r, c).is_some() {
+                    uf.union(r * cols + c, r * cols + c + 1);
+                }
+                if down(r, c).is_some() {
+                    uf.union(r * cols + c, (r + 1) * cols + c);
+                }
+            }
+        }
+        let mut piece = vec![u32::MAX; rows * cols];
+        let mut pieces = 0;
+        let mut root_piece = vec![u32::MAX; rows * cols];
+        for l in 0..rows * cols {
+            if valid(l / cols, l % cols) {
+                let root = uf.find(l);
+                if root_piece[root] == u32::MAX {
+                    root_piece[root] = pieces;
+                    pieces += 1;
+                }
+                piece[l] = root_piece[root];
+            }
+        }
+        // Horizontal chains: lines are rows; along = right; across (to line +1) = down.
+        let horizontal = Pass::new(
+            rows,
+            cols,
+            |line, pos| line * cols + pos,
+            |line, pos| valid(line, pos),
+            |line, pos| right(line, pos),
+            |line, pos| down(line, pos),
+        );
+        let vertical = Pass::new(
+            cols,
+            rows,
+            |line, pos| pos * cols + line,
+            |line, pos| valid(pos, line),
+            |line, pos| down(pos, line),
+            |line, pos| right(pos, line),
+        );
+        let full = (0..rows * cols).all(|l| {
+            let (r, c) = (l / cols, l % cols);
+            valid(r, c) && (c + 1 == cols || right(r, c).is_some()) && (r + 1 == rows || down(r, c).is_some())
+        });
+        Domain {
+            offset,
+            r0,
+            c0,
+            rows,
+            cols,
+            full,
+            points,
+            piece,
+            pieces: pieces as usize,
+            first_node,
+            horizontal,
+            vertical,
+        } // fmt: skip
+    }
+
+    /// `solve_full` or `solve`, as the domain is full or not; `h`, `means`, `counts` scratch.
+    #[allow(clippy::too_many_arguments)]
+    fn run(
+        &self,
+        diff: &[f64],
+        n: usize,
+        values: &mut [f64],
+        h: &mut Vec<f64>,
+        means: &mut Vec<f64>,
+        counts: &mut Vec<f64>,
+    ) {
+        if self.full {
+            self.solve_full(diff, n, values, h, means);
+        } else {
+            self.solve(diff, values, h, means, counts);
+        }
+    }
+
+    /// `solve` for a full domain: the same chains, as whole rows and columns.
+    fn solve_full(&self, diff: &[f64], n: usize, values: &mut [f64], v: &mut Vec<f64>, acc: &mut Vec<f64>) {
+        let (rows, cols, r0, c0) = (self.rows, self.cols, self.r0, self.c0);
+        let (dxs, dys) = diff.split_at(n * (n - 1));
+        let dx = |r: usize| &dxs[(r0 + r) * (n - 1) + c0..][..cols - 1];
+        let dy = |r: usize| &dys[(r0 + r) * n + c0..][..cols];
+        // Horizontal chains, each row placed from the row above.
+        for r in 0..rows {
+            let (done, rest) = values.split_at_mut(r * cols);
+            let row = &mut rest[..cols];
+            let mut x = 0.0;
+            row[0] = 0.0;
+            for (dst, &d) in row[1..].iter_mut().zip(dx(r)) {
+                x += d;
+                *dst = x;
+            }
+            if r > 0 {
+                let above = &done[(r - 1) * cols..];
+                let sum: f64 = above.iter().zip(dy(r - 1)).zip(row.iter()).map(|((&a, &d), &x)| a + d - x).sum();
+                let offset = sum / cols as f64;
+                row.iter_mut().for_each(|x| *x += offset);
+            }
+        }
+        // Vertical chains: cumulative sums down the columns, all columns at once.
+        v.clear();
+        v.resize(rows * cols, 0.0);
+        for r in 1..rows {
+            let (done, rest) = v.split_at_mut(r * cols);
+            for ((dst, &a), &d) in rest[..cols].iter_mut().zip(&done[(r - 1) * cols..]).zip(dy(r - 1)) {
+                *dst = a + d;
+            }
+        }
+        // Column c placed from column c - 1: its offset minus the previous one is the mean
+        // over the rows of v(r, c-1) + dx(r, c-1) - v(r, c).
+        acc.clear();
+        acc.resize(cols, 0.0);
+        for r in 0..rows {
+            let row = &v[r * cols..][..cols];
+            for ((a, w), &d) in acc[1..].iter_mut().zip(row.windows(2)).zip(dx(r)) {
+                *a += w[0] + d - w[1];
+            }
+        }
+        let mut offset = 0.0;
+        for a in acc.iter_mut() {
+            offset += *a / rows as f64;
+            *a = offset;
+        }
+        // Align the vertical result's mean to the horizontal one's, then average.
+        let mut shift = 0.0;
+        for (hr, vr) in values.chunks_exact(cols).zip(v.chunks_exact(cols)) {
+            shift += hr.iter().zip(vr).zip(acc.iter()).map(|((&h, &v), &o)| h - v - o).sum::<f64>();
+        }
+        shift /= (rows * cols) as f64;
+        for (hr, vr) in values.chunks_exact_mut(cols).zip(v.chunks_exact(cols)) {
+            for ((h, &v), &o) in hr.iter_mut().zip(vr).zip(acc.iter()) {
+                *h = 0.5 * (*h + v + o + shift);
+            }
+        }
+    }
+
+    /// The domain's phase (up to a piston per piece) into `values`.
+    fn solve(&self, diff: &[f64], values: &mut [f64], h: &mut Vec<f64>, means: &mut Vec<f64>, counts: &mut Vec<f64>) {
+        self.horizontal.run(diff, values);
+        h.clear();
+        h.extend_from_slice(values);
+        self.vertical.run(diff, values);
+        // Align each piece's vertical result to the horizontal one, then average.
+        means.clear();
+        means.resize(self.pieces, 0.0);
+        counts.clear();
+        counts.resize(self.pieces, 0.0);
+        for (l, &p) in self.piece.iter().enumerate() {
+            if p != u32::MAX {
+                means[p as usize] += h[l] - values[l];
+                counts[p as usize] += 1.0;
+            }
+        }
+        for (m, &c) in means.iter_mut().zip(counts.iter()) {
+            *m /= c.max(1.0);
+        }
+        for (l, &p) in self.piece.iter().enumerate() {
+            if p != u32::MAX {
+                values[l] = 0.5 * (h[l] + values[l] + means[p as usize]);
+            }
+        }
+    }
+}
+
+impl Pass {
+    /// The chains of `lines` lines of `len` positions in placement order (see the module
+    /// notes): `point(line, pos)` its local index, `along(line, pos)` the difference from
+    /// pos to pos + 1 if known, `across(line, pos)` from (line, pos) to (line + 1, pos).
+    fn new(
+        lines: usize,
+        len: usize,
+        point: impl Fn(usize, usize) -> usize,
+        valid: impl Fn(usize, usize) -> bool,
+        along: impl Fn(usize, usize) -> Option<usize>,
+        across: impl Fn(usize, usize) -> Option<usize>,
+    ) -> Pass {
+        // Runs of points joined by known differences: (line, first pos, length).
+        let mut runs = Vec::new();
+        for line in 0..lines {
+            let mut pos = 0;
+            while pos < len {
+                if !valid(line, pos) {
+                    pos += 1;
+                    continue;
+                }
+                let start = pos;
+                while along(line, pos).is_some() {
+                    pos += 1;
+                }
+                runs.push((line, start, pos - start + 1));
+                pos += 1;
+            }
+        }
+        let mut placed_point = vec![false; lines * len];
+        let mut placed = vec![false; runs.len()];
+        let mut pass = Pass { chains: Vec::with_capacity(runs.len()), edges: Vec::new(), links: Vec::new() };
+        let mut left = runs.len();
+        while left > 0 {
+            let mut progress = false;
+            let order: Vec<usize> = (0..runs.len()).chain((0..runs.len()).rev()).collect();
+            for &ri in &order {
+                if placed[ri] {
+                    continue;
+                }
+                let (line, start, count) = runs[ri];
+                let mut links = Vec::new();
+                for k in 0..count {
+                    let pos = start + k;
+                    if line > 0
+                        && placed_point[point(line - 1, pos)]
+                        && let Some(d) = across(line - 1, pos)
+                    {
+                        links.push(Link {
+                            pos: k as u32,
+                            neighbour: point(line - 1, pos) as u32,
+                            edge: d as u32,
+                            sign: 1.0,
+                        });
+                    }
+                    if line + 1 < lines
+                        && placed_point[point(line + 1, pos)]
+                        && let Some(d) = across(line, pos)
+                    {
+                        links.push(Link {
+                            pos: k as u32,
+                            neighbour: point(line + 1, pos) as u32,
+                            edge: d as u32,
+                            sign: -1.0,
+                        });
+                    }
+                }
+                if links.is_empty() {
+                    continue;
+                }
+                pass.push(runs[ri], &point, &along, links);
+                for k in 0..count {
+                    placed_point[point(line, start + k)] = true;
+                }
+                placed[ri] = true;
+                left -= 1;
+                progress = true;
+            }
+            if !progress {
+                // Nothing left touches a placed point: a new piece starts here.
+                let ri = placed.iter().position(|&p| !p).expect("runs left");
+                let (line, start, count) = runs[ri];
+                pass.push(runs[ri], &point, &along, Vec::new());
+                for k in 0..count {
+                    placed_point[point(line, start + k)] = true;
+                }
+                placed[ri] = true;
+                left -= 1;
+            }
+        }
+        pass
+    }
+
+    fn push(
+        &mut self,
+        (line, start, count): (usize, usize, usize),
+        point: &impl Fn(usize, usize) -> usize,
+        along: &impl Fn(usize, usize) -> Option<usize>,
+        links: Vec<Link>,
+    ) {
+        let first = point(line, start);
+        let step = if count > 1 { point(line, start + 1) - first } else { 1 };
+        let edge0 = self.edges.len() as u32;
+        for k in 0..count - 1 {
+            self.edges.push(along(line, start + k).expect("a run's differences are known") as u32);
+        }
+        let l0 = self.links.len() as u32;
+        self.links.extend(links);
+        self.chains.push(Chain {
+            start: first as u32,
+            step: step as u32,
+            len: count as u32,
+            edge0,
+            links: (l0, self.links.len() as u32),
+        });
+    }
+
+    /// Every chain integrated and placed, in order, into `values` (local points).
+    fn run(&self, diff: &[f64], values: &mut [f64]) {
+        for chain in &self.chains {
+            let (start, step) = (chain.start as usize, chain.step as usize);
+            let edges = &self.edges[chain.edge0 as usize..][..chain.len as usize - 1];
+            let mut v = 0.0;
+            values[start] = 0.0;
+            for (k, &e) in edges.iter().enumerate() {
+                v += diff[e as usize];
+                values[start + (k + 1) * step] = v;
+            }
+            let links = &self.links[chain.links.0 as usize..chain.links.1 as usize];
+            if links.is_empty() {
+                continue;
+            }
+            let mut offset = 0.0;
+            for l in links {
+                let here = values[start + l.pos as usize * step];
+                offset += values[l.neighbour as usize] + l.sign * diff[l.edge as usize] - here;
+            }
+            offset /= links.len() as f64;
+            for k in 0..chain.len as usize {
+                values[start + k * step] += offset;
+            }
+        }
+    }
+}
+
+impl Coarse {
+    /// The nodes' Laplacian from the shared points, grounded per component; None when no
+    /// node is free (one domain with one piece).
+    fn new(shared: &[(u32, u32, u32, u32)], nodes: usize) -> Result<Option<Coarse>> {
+        let mut uf = UnionFind::new(nodes);
+        let mut pairs = Vec::new();
+        for &(_, a, _, b) in shared {
+            let (a, b) = (a as usize, b as usize);
+            uf.union(a, b);
+            pairs.push((a, b));
+        }
+        let groups = uf.groups();
+        let mut position = vec![0usize; nodes];
+        for g in &groups {
+            position[g[0]] = usize::MAX;
+        }
+        let mut n_free = 0;
+        for p in position.iter_mut() {
+            if *p != usize::MAX {
+                *p = n_free;
+                n_free += 1;
+            }
+        }
+        if n_free == 0 {
+            return Ok(None);
+        }
+        let mut triplets = Vec::new();
+        for &(a, b) in &pairs {
+            let (pa, pb) = (position[a], position[b]);
+            for (p, q, v) in [(pa, pa, 1.0), (pb, pb, 1.0), (pa, pb, -1.0), (pb, pa, -1.0)] {
+                if p != usize::MAX && q != usize::MAX && p >= q {
+                    triplets.push(Triplet::new(p, q, v));
+                }
+            }
+        }
+        let numerical = |what: &str, e: &dyn std::fmt::Debug| WfError::Numerical(format!("{what}: {e:?}"));
+        let laplacian = SparseColMat::<usize, f64>::try_new_from_triplets(n_free, n_free, &triplets)
+            .map_err(|e| numerical("CuReD's domain Laplacian", &e))?;
+        let symbolic = factorize_symbolic_cholesky(
+            laplacian.symbolic(),
+            Side::Lower,
+            SymmetricOrdering::Amd,
+            CholeskySymbolicParams::default(),
+        )
+        .map_err(|e| numerical("ordering CuReD's domain Laplacian", &e))?;
+        let mut values = vec![0.0; symbolic.len_val()];
+        let scratch = symbolic.factorize_numeric_llt_scratch::<f64>(Par::Seq, Default::default());
+        let mut mem = MemBuffer::new(scratch);
+        symbolic
+            .factorize_numeric_llt(
+                &mut values,
+                laplacian.as_ref(),
+                Side::Lower,
+                Default::default(),
+                Par::Seq,
+                MemStack::new(&mut mem),
+                Default::default(),
+            )
+            .map_err(|e| numerical("Cholesky of CuReD's domain Laplacian", &e))?;
+        Ok(Some(Coarse { position, n_free, symbolic, values }))
+    }
+
+    fn solve(&self, rhs: &mut [f64], stack: &mut MemBuffer) {
+        LltRef::new(&self.symbolic, &self.values).solve_in_place_with_conj(
+            Conj::No,
+            MatMut::from_column_major_slice_mut(rhs, self.n_free, 1),
+            Par::Seq,
+            MemStack::new(stack),
+        );
+    }
+}
+
+impl Reconstructor for CuReD {
+    fn geometry(&self) -> &Geometry {
+        &self.geometry
+    }
+
+    fn reconstruct_until(&self, sx: Frames, sy: Frames, out: FramesMut, stop: Stop) -> Result<()> {
+        let g = &self.geometry;
+        let frames = g.check_slope_shapes(&sx, &sy)?;
+        g.check_out(&out, frames)?;
+        let n_phase = g.n_phase();
+        let work_size = frames * n_phase;
+        par::for_each_run(out, work_size, STACK_PARALLEL_MIN, stop, |first, mut run| {
+            self.scratch.with(
+                || Work::new(self),
+                |work| {
+                    let mut phase = std::mem::take(&mut work.phase);
+                    let result = (|| {
+                        for k in 0..run.shape()[0] {
+                            par::check(stop)?;
+                            let f = first + k;
+                            self.frame(sx.index_axis(Axis(0), f), sy.index_axis(Axis(0), f), work, &mut phase);
+                            if phase.iter().any(|v| !v.is_finite()) {
+                                // A NaN or infinite valid slope: the check names it.
+                                let one = ndarray::s![f..f + 1, .., ..];
+                                g.check_slopes(&sx.slice(one), &sy.slice(one))?;
+                                return Err(WfError::Numerical("CuReD: a non-finite phase from finite slopes".into()));
+                            }
+                            g.scatter_phase(&phase, &mut run, k);
+                        }
+                        Ok(())
+                    })();
+                    work.phase = phase;
+                    result
+                },
+            )
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::lstsq::LeastSquares;
+    use crate::names::Method;
+    use ndarray::Array3;
+
+    fn slopes(m: usize, seed: u64) -> (Array3<f64>, Array3<f64>) {
+        let f = |i: usize, j: usize, k: u64| ((i * 31 + j * 17) as f64 * 0.1 + (seed + k) as f64).sin();
+        (
+            Array3::from_shape_fn((1, m, m), |(_, i, j)| f(i, j, 0)),
+            Array3::from_shape_fn((1, m, m), |(_, i, j)| f(j, i, 7)),
+        )
+    }
+
+    fn run(c: &CuReD, sx: &Array3<f64>, sy: &Array3<f64>) -> Array3<f64> {
+        let n = c.geometry().n();
+        let mut out = Array3::zeros((1, n, n));
+        c.reconstruct(sx.view(), sy.view(), out.view_mut()).unwrap();
+        out
+    }
+
+    #[test]
+    fn the_fast_paths_equal_the_general_chains() {
+        let n = 23;
+        let g = Geometry::new(Kind::Fried, n, None, 0.7).unwrap();
+        let (sx, sy) = slopes(n - 1, 3);
+        for domain in [1, 4, 7, 22] {
+            let fast = CuReD::new(&g, domain).unwrap();
+            let mut general = CuReD::new(&g, domain).unwrap();
+            general.square = false;
+            general.domains.iter_mut().for_each(|d| d.full = false);
+            let (a, b) = (run(&fast, &sx, &sy), run(&general, &sx, &sy));
+            let diff = (&a - &b).iter().fold(0.0f64, |m, v| m.max(v.abs()));
+            assert!(diff < 1e-12, "domain {domain}: {diff}");
+        }
+    }
+
+    #[test]
+    fn a_plane_comes_back_exactly_and_waffle_never() {
+        // Fried slopes of a plane: every difference is exact, so every domain size returns
+        // the plane (piston removed); slopes are blind to waffle, and so is the result.
+        let n = 17;
+        let g = Geometry::new(Kind::Fried, n, None, 1.0).unwrap();
+        let (sx, sy) = (Array3::from_elem((1, n - 1, n - 1), 0.3), Array3::from_elem((1, n - 1, n - 1), -0.2));
+        let lsq = LeastSquares::new(&g, Method::Sparse, u64::MAX).unwrap();
+        let mut want = Array3::zeros((1, n, n));
+        lsq.reconstruct(sx.view(), sy.view(), want.view_mut()).unwrap();
+        for domain in [1, 3, 8, 16] {
+            let got = run(&CuReD::new(&g, domain).unwrap(), &sx, &sy);
+            let diff = (&got - &want).iter().fold(0.0f64, |m, v| m.max(v.abs()));
+            assert!(diff < 1e-12, "domain {domain}: {diff}");
+            let waffle: f64 =
+                got.iter().enumerate().map(|(k, v)| if (k / n + k % n) % 2 == 0 { *v } else { -*v }).sum();
+            assert!(waffle.abs() < 1e-9, "{waffle}");
+        }
+    }
+}
+
