@@ -1,7 +1,7 @@
 //! Criterion benchmarks of the Rust core, every geometry: operator assembly, dense
 //! reconstructor build and per-frame product (N = 16..64), sparse factorization and
 //! per-frame solve (N = 16..256), Fourier per frame (N = 16..256), centroiding and
-//! diffractive spot images (64² lenslets). `cargo bench`, or e.g.
+//! diffractive spot images (64² lenslets), CuReD (N = 64..256). `cargo bench`, or e.g.
 //! `cargo bench -- sparse/hudgin` for one group.
 
 use criterion::{BenchmarkId, Criterion, criterion_group, criterion_main};
@@ -9,9 +9,10 @@ use ndarray::Array3;
 use std::hint::black_box;
 use std::time::Duration;
 use wfrecon::centroid::{Centroider, Layout};
+use wfrecon::cured::CuReD;
 use wfrecon::par::NEVER;
 use wfrecon::spots::{LensletArray, SpotModel};
-use wfrecon::tuning::{DEFAULT_MEMORY_LIMIT, SPOT_BINS_PER_PIXEL};
+use wfrecon::tuning::{DEFAULT_CURED_DOMAIN, DEFAULT_MEMORY_LIMIT, SPOT_BINS_PER_PIXEL};
 use wfrecon::{Boundary, Fourier, Geometry, Kind, LeastSquares, Method, Reconstructor};
 
 const KINDS: [Kind; 3] = [Kind::Fried, Kind::Hudgin, Kind::Southwell];
@@ -150,5 +151,20 @@ fn spots(c: &mut Criterion) {
     group.finish();
 }
 
-criterion_group!(benches, assembly, build, reconstruct, sparse, fourier, centroids, spots);
+/// CuReD per frame (Fried, domains of 8 lenslets), N = 64..256.
+fn cured(c: &mut Criterion) {
+    let mut group = c.benchmark_group("cured");
+    for n in [64, 128, 256] {
+        let g = Geometry::new(Kind::Fried, n, None, 1.0).unwrap();
+        let rec = CuReD::new(&g, DEFAULT_CURED_DOMAIN).unwrap();
+        let (sx, sy) = slopes(&g, 1);
+        let mut out = Array3::zeros((1, n, n));
+        group.bench_function(BenchmarkId::new("fried", n), |b| {
+            b.iter(|| rec.reconstruct(sx.view(), sy.view(), out.view_mut()).unwrap())
+        });
+    }
+    group.finish();
+}
+
+criterion_group!(benches, assembly, build, reconstruct, sparse, fourier, centroids, spots, cured);
 criterion_main!(benches);

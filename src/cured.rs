@@ -291,7 +291,8 @@ impl CuReD {
             let x_count = (m + 1) * m;
             for (d, (out, &(a, b, w))) in work.diff.iter_mut().zip(&self.gather).enumerate() {
                 let s = if d < x_count { fx } else { fy };
-                let (a, b) = if d < x_count { (a as usize, b as usize) } else { (a as usize - m * m, b as usize - m * m) };
+                let (a, b) =
+                    if d < x_count { (a as usize, b as usize) } else { (a as usize - m * m, b as usize - m * m) };
                 *out = if w == 0.0 { 0.0 } else { w * (s[a] + s[b]) };
             }
             return;
@@ -456,25 +457,18 @@ impl Domain {
         let mut piece = vec![u32::MAX; rows * cols];
         let mut pieces = 0;
         let mut root_piece = vec![u32::MAX; rows * cols];
-        for l in 0..rows * cols {
+        for (l, p) in piece.iter_mut().enumerate() {
             if valid(l / cols, l % cols) {
                 let root = uf.find(l);
                 if root_piece[root] == u32::MAX {
                     root_piece[root] = pieces;
                     pieces += 1;
                 }
-                piece[l] = root_piece[root];
+                *p = root_piece[root];
             }
         }
         // Horizontal chains: lines are rows; along = right; across (to line +1) = down.
-        let horizontal = Pass::new(
-            rows,
-            cols,
-            |line, pos| line * cols + pos,
-            |line, pos| valid(line, pos),
-            |line, pos| right(line, pos),
-            |line, pos| down(line, pos),
-        );
+        let horizontal = Pass::new(rows, cols, |line, pos| line * cols + pos, valid, right, down);
         let vertical = Pass::new(
             cols,
             rows,
@@ -923,4 +917,3 @@ mod tests {
         }
     }
 }
-

@@ -302,3 +302,13 @@ def test_sweep_with_map_wiener_and_noise_levels(tmp_path):
 
     assert mean_rms("map", "point", "4.0") < 0.9 * mean_rms("lsq", "", "4.0")
     assert mean_rms("map", "lenslet", "0.0") < mean_rms("lsq", "", "0.0")
+
+
+def test_bench_quick_sections_and_the_plot_run(tmp_path):
+    """The new bench sections run end to end (their numpy and pyfftw baselines are checked
+    against wfrecon inside the bench); timings are printed, not asserted."""
+    done = wfrecon("bench", "--quick", "--only", "spots,cured,jitter", "--plot", tmp_path / "b.png", timeout=600)
+    assert done.returncode == 0, done.stderr
+    for needle in ("diffractive frame", "centroids cog", "CuReD per frame", "jitter, CuReD", "plot: CuReD"):
+        assert needle in done.stdout, needle
+    assert (tmp_path / "b.png").read_bytes()[:4] == b"\x89PNG"

@@ -19,6 +19,7 @@ import time
 import numpy as np
 
 import wfrecon as wfr
+from wfrecon import metrics
 
 
 def median_time(fn, repeat: int, warmup: int = 1) -> float:
@@ -102,6 +103,44 @@ def numpy_fourier_hudgin(n, h=1.0):
     return reconstruct
 
 
+def pyfftw_fourier_hudgin(n, threads: int, h=1.0):
+    """The same periodic Hudgin filter as a user would write it with pyfftw: FFTW plans
+    (FFTW_MEASURE) for two real forward transforms and one real inverse, the filter applied
+    in place with numpy. None when pyfftw is not installed (pip install 'wfrecon[fftw]')."""
+    try:
+        import pyfftw
+    except ImportError:
+        return None
+    half = n // 2 + 1
+    ux = 2 * np.pi * np.fft.rfftfreq(n)
+    uy = 2 * np.pi * np.fft.fftfreq(n)
+    ex = np.exp(1j * ux)[None, :] - 1
+    ey = np.exp(1j * uy)[:, None] - 1
+    den = np.abs(ex) ** 2 + np.abs(ey) ** 2
+    den[0, 0] = 1.0
+    fx, fy = h * np.conj(ex) / den, h * np.conj(ey) / den
+    fx[0, 0] = fy[0, 0] = 0.0
+    a, b = pyfftw.zeros_aligned((n, n)), pyfftw.zeros_aligned((n, n))
+    A, B = pyfftw.empty_aligned((n, half), complex), pyfftw.empty_aligned((n, half), complex)
+    out = pyfftw.empty_aligned((n, n))
+    flags = ("FFTW_MEASURE",)
+    fa = pyfftw.FFTW(a, A, axes=(0, 1), flags=flags, threads=threads)
+    fb = pyfftw.FFTW(b, B, axes=(0, 1), flags=flags, threads=threads)
+    inv = pyfftw.FFTW(A, out, axes=(0, 1), direction="FFTW_BACKWARD", flags=flags, threads=threads)
+
+    def reconstruct(sx, sy):
+        a[:, : n - 1] = sx
+        b[: n - 1, :] = sy
+        fa()
+        fb()
+        np.multiply(A, fx, out=A)
+        np.multiply(B, fy, out=B)
+        np.add(A, B, out=A)
+        return inv()
+
+    return reconstruct
+
+
 def bench_fourier(quick: bool) -> None:
     rng = np.random.default_rng(1)
     for n in [64, 128] if quick else [64, 128, 256, 512]:
@@ -115,6 +154,14 @@ def bench_fourier(quick: bool) -> None:
         ours = median_time(lambda: per.reconstruct(sx, sy, out=out), reps, warmup=5)
         theirs = median_time(lambda: ref(sx, sy), reps, warmup=5)
         row("Fourier periodic, hudgin, per frame", f"N={n}", ours, theirs, "numpy.fft")
+        fftw = [f for f in (pyfftw_fourier_hudgin(n, t) for t in (1, 2)) if f is not None]
+        if fftw:
+            want = ref(sx, sy)
+            assert np.allclose(fftw[0](sx, sy) - want.mean(), want - want.mean(), atol=1e-9)
+            best = min(median_time(lambda: f(sx, sy), reps, warmup=5) for f in fftw)
+            row("Fourier periodic, hudgin, per frame", f"N={n}", ours, best, "pyfftw (best of 1, 2 threads)")
+        elif n == 64:
+            print("| (pyfftw not installed: pip install 'wfrecon[fftw]' for its rows) | | | | |", flush=True)
         ext = wfr.Fourier(g, boundary="extension")
         t_ext = median_time(lambda: ext.reconstruct(sx, sy, out=out), reps, warmup=5)
         row("Fourier extension, hudgin, per frame", f"N={n}", t_ext, theirs, "numpy.fft periodic")
@@ -184,6 +231,93 @@ def bench_sparse(quick: bool) -> None:
                 stack_out = np.empty((frames, n, n))
                 stack = median_time(lambda: lsq.reconstruct(sxs, sys_, out=stack_out), reps, warmup=5)
                 row(f"sparse, stack of {frames}, per frame", f"N={n}", stack / frames, ours, "single frames")
+
+
+def bench_cured(quick: bool) -> None:
+    """CuReD per frame against sparse least squares and Fourier (extension), Fried; its
+    residual on noiseless von Kármán slopes (pitch = r0) and its noise propagation."""
+    from .screens import von_karman
+
+    rng = np.random.default_rng(3)
+    for n in [64, 128] if quick else [64, 128, 256]:
+        g = wfr.Geometry("fried", n)
+        sx, sy = slopes_for(g, rng)
+        out = np.empty((n, n))
+        cured, lsq, fourier = wfr.CuReD(g), wfr.LeastSquares(g, method="sparse"), wfr.Fourier(g)
+        reps = 200 if n <= 128 else 50
+        ours = median_time(lambda: cured.reconstruct(sx, sy, out=out), reps, warmup=5)
+        row(
+            "CuReD per frame, fried, domain 8",
+            f"N={n}",
+            ours,
+            median_time(lambda: lsq.reconstruct(sx, sy, out=out), reps, 3),
+            "sparse least squares",
+        )
+        row(
+            "CuReD per frame, fried, domain 8",
+            f"N={n}",
+            ours,
+            median_time(lambda: fourier.reconstruct(sx, sy, out=out), reps, 3),
+            "Fourier extension",
+        )
+    n, count = 64, 4 if quick else 12
+    g = wfr.Geometry("fried", n, pitch=0.1)
+    sensor = wfr.ShackHartmann(g)
+    screens = np.stack(
+        [von_karman(sensor.lattice_size, pixel_scale=0.1 / 8, r0=0.1, L0=20.0, rng=k) for k in range(count)]
+    )
+    sx, sy = sensor.slopes(screens)
+    truth = sensor.truth(screens)
+    noise = rng.normal(size=(2, 40, n - 1, n - 1))
+
+    def scores(rec):
+        est = rec.reconstruct(sx, sy)
+        rms = np.sqrt(np.mean([metrics.residual_rms(t, e) ** 2 for t, e in zip(truth, est, strict=True)]))
+        return rms, float(np.mean(np.var(rec.reconstruct(*noise).reshape(40, -1), axis=1)))
+
+    lsq_rms, lsq_noise = scores(wfr.LeastSquares(g))
+    fourier_rms, fourier_noise = scores(wfr.Fourier(g))
+    for domain in (4, 8, 16, 63):
+        rms, var = scores(wfr.CuReD(g, domain=domain))
+        print(
+            f"| CuReD domain {domain}: residual (rad); noise propagation (rad² per point for slope noise of "
+            f"1 rad/m, pitch 0.1 m) | N={n}, pitch = r0, {count} screens | {rms:.3f}; {var:.4f} | least squares "
+            f"{lsq_rms:.3f}; {lsq_noise:.4f}, Fourier {fourier_rms:.3f}; {fourier_noise:.4f} | "
+            f"{rms / lsq_rms:.2f}x, {var / lsq_noise:.2f}x |",
+            flush=True,
+        )
+
+
+def bench_jitter(quick: bool) -> None:
+    """Per-frame time over a long run of single frames at N = 64 (Hudgin for Fourier and
+    sparse, Fried for CuReD): median and 99th percentile, after a pause (the first calls
+    wake the threads) and warm."""
+    frames = 1000 if quick else 10000
+    rng = np.random.default_rng(4)
+    for name, kind, make in (
+        ("Fourier extension", "hudgin", lambda g: wfr.Fourier(g)),
+        ("sparse least squares", "hudgin", lambda g: wfr.LeastSquares(g, method="sparse")),
+        ("CuReD", "fried", lambda g: wfr.CuReD(g)),
+    ):
+        g = wfr.Geometry(kind, 64)
+        rec = make(g)
+        sx, sy = slopes_for(g, rng)
+        out = np.empty((64, 64))
+        time.sleep(0.2)
+        t0 = time.perf_counter()
+        rec.reconstruct(sx, sy, out=out)
+        first = time.perf_counter() - t0
+        samples = np.empty(frames)
+        for k in range(frames):
+            t0 = time.perf_counter()
+            rec.reconstruct(sx, sy, out=out)
+            samples[k] = time.perf_counter() - t0
+        p50, p99, p999 = np.percentile(samples, [50, 99, 99.9])
+        print(
+            f"| jitter, {name}, {frames} frames | N=64 | median {fmt(p50)}, p99 {fmt(p99)}, p99.9 {fmt(p999)}, "
+            f"max {fmt(samples.max())} | first call after 0.2 s idle {fmt(first)} | p99/median {p99 / p50:.2f} |",
+            flush=True,
+        )
 
 
 def bench_screens(quick: bool) -> None:
@@ -357,6 +491,101 @@ def bench_spots(quick: bool) -> None:
         print(f"| centroids {method} | {lenslets * p}² px, {p}² px boxes | {fmt(ours)} | | |", flush=True)
 
 
+def machine_limits() -> tuple[float, float]:
+    """(memory bandwidth in bytes/s, float64 flop rate in flop/s), measured now: a numpy copy
+    of 128 MB (read + write) on one core, and a float64 matrix product of 1024² on one BLAS
+    thread, each the best of 5; both cores give twice these at most."""
+    big = np.ones(16 << 20)
+    dst = np.empty_like(big)
+    copy = min(median_time(lambda: np.copyto(dst, big), 1, warmup=0) for _ in range(5))
+    a = np.random.default_rng(0).random((1024, 1024))
+    matmul = min(median_time(lambda: a @ a, 1, warmup=1) for _ in range(5))
+    return 2 * big.nbytes / copy, 2 * 1024**3 / matmul
+
+
+def bench_plot(path: str, quick: bool) -> None:
+    """Per-frame time against N for every reconstructor and the numpy/pyfftw baselines, with
+    this machine's bandwidth and flop limits (2 cores), log-log, into `path`."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    bandwidth, flops = machine_limits()
+    print(
+        f"| machine limits (one core) | | copy {bandwidth / 1e9:.1f} GB/s | "
+        f"float64 matmul {flops / 1e9:.1f} GFLOP/s | |"
+    )
+    sizes = [16, 32, 64, 128] if quick else [16, 32, 64, 128, 256, 512, 1024]
+    rng = np.random.default_rng(5)
+    curves: dict[str, list[tuple[int, float]]] = {}
+
+    def add(name, n, fn, reps):
+        t = median_time(fn, reps, warmup=2)
+        curves.setdefault(name, []).append((n, t))
+        print(f"| plot: {name} | N={n} | {fmt(t)} | | |", flush=True)
+
+    for n in sizes:
+        reps = 100 if n <= 64 else (20 if n <= 256 else 5)
+        out = np.empty((n, n))
+        hudgin, fried = wfr.Geometry("hudgin", n), wfr.Geometry("fried", n)
+        hx, hy = slopes_for(hudgin, rng)
+        fx, fy = slopes_for(fried, rng)
+        for name, rec in (
+            ("Fourier periodic (hudgin)", wfr.Fourier(hudgin, boundary="periodic")),
+            ("Fourier extension (hudgin)", wfr.Fourier(hudgin)),
+        ):
+            add(name, n, lambda: rec.reconstruct(hx, hy, out=out), reps)
+        if n <= 512:
+            lsq = wfr.LeastSquares(hudgin, method="sparse")
+            add("sparse least squares (hudgin)", n, lambda: lsq.reconstruct(hx, hy, out=out), reps)
+        if n <= 64:
+            dense = wfr.LeastSquares(hudgin, method="dense")
+            add("dense least squares R @ s (hudgin)", n, lambda: dense.reconstruct(hx, hy, out=out), reps)
+        cured = wfr.CuReD(fried)
+        add("CuReD (fried)", n, lambda: cured.reconstruct(fx, fy, out=out), reps)
+        ref = numpy_fourier_hudgin(n)
+        add("numpy.fft, same filter", n, lambda: ref(hx, hy), reps)
+        fftw = [f for f in (pyfftw_fourier_hudgin(n, t) for t in (1, 2)) if f is not None]
+        if fftw:
+            best = min(median_time(lambda: f(hx, hy), reps, warmup=2) for f in fftw)
+            curves.setdefault("pyfftw, same filter (best of 1, 2 threads)", []).append((n, best))
+            print(f"| plot: pyfftw | N={n} | {fmt(best)} | | |", flush=True)
+    fig, ax = plt.subplots(figsize=(8.5, 6))
+    for name, points in curves.items():
+        ns, ts = zip(*points, strict=True)
+        style = "--" if ("numpy" in name or "pyfftw" in name) else "-"
+        ax.plot(ns, ts, style, marker="o", label=name)
+    grid = np.array(sizes, dtype=float)
+    moved = 3 * 8 * grid**2  # two slope arrays in, one phase out (float64)
+    ax.plot(
+        grid,
+        moved / (2 * bandwidth),
+        ":",
+        color="k",
+        label=f"bandwidth limit: 24 N² bytes at 2 x {bandwidth / 1e9:.0f} GB/s",
+    )
+    fft_flops = 3 * 2.5 * grid**2 * np.log2(grid**2)  # two real forward FFTs and one inverse
+    ax.plot(
+        grid,
+        fft_flops / (2 * flops),
+        "-.",
+        color="gray",
+        label=f"flop limit of 3 real FFTs at 2 x {flops / 1e9:.0f} GFLOP/s",
+    )
+    ax.set_xscale("log", base=2)
+    ax.set_yscale("log")
+    ax.set_xlabel("N (phase points per side)")
+    ax.set_ylabel("time per frame (s)")
+    ax.set_title(f"wfrecon {wfr.__version__}: per-frame time, {os.cpu_count()} cores")
+    ax.grid(alpha=0.3, which="both")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    print(f"wrote {path}")
+
+
 SECTIONS = {
     "lsq": bench_lsq,
     "dense": bench_dense_vs_scipy,
@@ -365,6 +594,8 @@ SECTIONS = {
     "screens": bench_screens,
     "optimal": bench_optimal,
     "spots": bench_spots,
+    "cured": bench_cured,
+    "jitter": bench_jitter,
 }
 
 
@@ -374,6 +605,7 @@ def main(argv=None) -> None:
     )
     ap.add_argument("--quick", action="store_true", help="small sizes only (a smoke run)")
     ap.add_argument("--only", default=",".join(SECTIONS), help=f"comma-separated sections: {','.join(SECTIONS)}")
+    ap.add_argument("--plot", default=None, metavar="PNG", help="also time every reconstructor against N into PNG")
     args = ap.parse_args(argv)
     names = [s for s in args.only.split(",") if s]
     unknown = [s for s in names if s not in SECTIONS]
@@ -399,6 +631,8 @@ def main(argv=None) -> None:
     print("|---|---|---|---|---|")
     for name in names:
         SECTIONS[name](args.quick)
+    if args.plot:
+        bench_plot(args.plot, args.quick)
 
 
 if __name__ == "__main__":

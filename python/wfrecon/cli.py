@@ -183,9 +183,10 @@ def build_parser() -> argparse.ArgumentParser:
         "--method",
         type=name_list(study.METHODS),
         default=("lsq", "fourier"),
-        help="lsq,fourier,map,map-sparse,wiener (default lsq,fourier); map (dense), map-sparse (point "
+        help="lsq,fourier,map,map-sparse,wiener,cured (default lsq,fourier); map (dense), map-sparse (point "
         "model, biharmonic prior, any N) and wiener are built for the screens' r0, L0 and the row's noise "
-        "and need --screen von-karman",
+        "and need --screen von-karman; cured (the cumulative reconstructor, domains of 8 lenslets) is for "
+        "fried only",
     )
     p.add_argument(
         "--model",
@@ -301,9 +302,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--n", type=int_at_least(2), default=None, help="phase points per side (needed for .npy input)")
     p.add_argument(
         "--method",
-        choices=("lsq", "fourier", "map"),
+        choices=("lsq", "fourier", "map", "cured"),
         default="lsq",
-        help="lsq (default), fourier (--boundary), or map: minimum variance with r0, L0 and noise estimated from "
+        help="lsq (default), fourier (--boundary), cured (fried only: the cumulative reconstructor), or map: "
+        "minimum variance with r0, L0 and noise estimated from "
         "the frames (estimate_turbulence; needs a stack of frames and slopes in rad/m: --pitch in metres, and "
         "with --images --wavelength and --pixel-scale)",
     )
@@ -361,6 +363,14 @@ def build_parser() -> argparse.ArgumentParser:
         type=name_list(tuple(bench.SECTIONS)),
         default=None,
         help=f"comma-separated sections ({','.join(bench.SECTIONS)})",
+    )
+    p.add_argument(
+        "--plot",
+        type=Path,
+        default=None,
+        metavar="PNG",
+        help="also time every reconstructor and the numpy/pyfftw baselines against N (16-1024) with the "
+        "machine's bandwidth and flop limits, into PNG (log-log); with --only, just those sections before it",
     )
     return parser
 
@@ -687,6 +697,10 @@ def _reconstructor(args, g, sx, sy):
         return wfr.LeastSquares(g), None
     if args.method == "fourier":
         return wfr.Fourier(g, boundary=args.boundary), None
+    if args.method == "cured":
+        if g.kind != "fried":
+            raise UsageError(f"--method cured: expected --geometry fried, got {g.kind}")
+        return wfr.CuReD(g), None
     if sx.ndim != 3 or sx.shape[0] < 2:
         raise UsageError("--method map estimates r0, L0 and the noise from the frames: expected a stack of frames")
     if args.pitch is None and g.pitch == 1.0:
@@ -789,7 +803,11 @@ def cmd_reconstruct(args):
 def cmd_bench(args):
     from . import bench
 
-    bench.main(["--quick"] * args.quick + (["--only", ",".join(args.only)] if args.only else []))
+    bench.main(
+        ["--quick"] * args.quick
+        + (["--only", ",".join(args.only)] if args.only else [])
+        + (["--plot", str(args.plot)] if args.plot else [])
+    )
 
 
 COMMANDS = {

@@ -77,8 +77,9 @@ KEY_COLUMNS = COLUMNS[:13]
 SCORE_COLUMNS = COLUMNS[13:]
 #: The study's reconstructors (names of the CLI's --method): least squares, Fourier, the
 #: minimum-variance MAP (dense; "map-sparse": the sparse point-model one with a biharmonic
-#: prior) and the Wiener Fourier filter (these von Kármán only).
-METHODS = ("lsq", "fourier", "map", "map-sparse", "wiener")
+#: prior) and the Wiener Fourier filter (these von Kármán only), and CuReD (Fried only: its
+#: rows are made for Fried geometries and skipped for the others).
+METHODS = ("lsq", "fourier", "map", "map-sparse", "wiener", "cured")
 #: What MAP and Wiener assume the slopes are: lenslet means (aliasing known) or points.
 MODELS = ("lenslet", "point")
 #: Methods with a boundary, and methods with a prior (r0, L0, noise) and a model.
@@ -166,6 +167,8 @@ class Sweep:
                 f"noise: expected finite numbers >= 0 (slope noise, rad per pitch), got {list(self.noise)!r}"
             )
         prior = [m for m in self.methods if m in PRIOR_METHODS]
+        if "cured" in self.methods and "fried" not in self.geometries:
+            raise ValueError("method 'cured': expected the 'fried' geometry among the geometries (CuReD is Fried's)")
         if prior and self.screen != "von-karman":
             raise ValueError(
                 f"method {prior[0]!r}: expected --screen von-karman (it is built for the screens' r0 and L0), "
@@ -239,6 +242,8 @@ class Sweep:
             for noise in self.noise:
                 for method in self.methods:
                     for geometry in self.geometries:
+                        if method == "cured" and geometry != "fried":
+                            continue
                         for boundary in self.boundaries if method in BOUNDED_METHODS else ("",):
                             for model in _models(method, self.models):
                                 out.append((method, geometry, boundary, model, float(noise), optics, centroid, photons))
@@ -340,6 +345,8 @@ def _reconstructor(method, kind, n, pitch, boundary, model, iterations, r0, L0, 
         return _core.LeastSquares(g)
     if method == "fourier":
         return _core.Fourier(g, boundary=boundary, iterations=iterations)
+    if method == "cured":
+        return _core.CuReD(g)
     sigma, aliasing = noise / pitch, model == "lenslet"
     if method == "map":
         return MAP(g, r0=r0, L0=L0, noise=sigma, aliasing=aliasing, method="dense")
