@@ -348,12 +348,15 @@ def test_geometric_sensors_refuse_detector_parameters_and_images():
         wfr.ShackHartmann(g).images(np.zeros((33, 33)))
 
 
-def test_a_correlation_sensor_uses_the_flat_spot_as_template():
-    sensor = diffractive(n=5, centroid="correlation")
+def test_a_correlation_sensor_uses_each_flat_spot_as_template():
+    sensor = diffractive(n=5, centroid="correlation", mask=wfr.circular_mask(5))  # dark corners
     s = sensor.lattice_size
     x = np.arange(s) * 0.1 / 8
-    sx, _ = sensor.slopes(6.0 * x[None, :] + 0 * x[:, None])
-    np.testing.assert_allclose(sx, 6.0, rtol=0.05)
+    with pytest.warns(RuntimeWarning, match="4 lenslet box"):
+        sx, _ = sensor.slopes(6.0 * x[None, :] + 0 * x[:, None])
+    lit = wfr.circular_mask(5)
+    np.testing.assert_allclose(sx[lit], 6.0, rtol=0.05)
+    assert np.isnan(sx[~lit]).all()
 
 
 # --- valid lenslets and masks ----------------------------------------------------------

@@ -40,7 +40,7 @@ import numpy as np
 
 from . import _core
 from ._core import Geometry
-from .centroiding import CENTROID_METHODS, centroids
+from .centroiding import CENTROID_METHODS, centroids, lenslet_boxes
 from .screens import _generator
 
 OPTICS = ("geometric", "diffractive")
@@ -54,7 +54,8 @@ class ShackHartmann:
     ``optics="geometric"`` (default): exact mean gradients over each lenslet.
     ``optics="diffractive"`` (Fried, Southwell): camera images of the spots (``images``),
     centroided by ``centroid`` (a ``wfrecon.centroids`` method, with ``threshold``,
-    ``fwhm``, ``window``; ``"correlation"`` uses the flat-wavefront spot as template) and
+    ``fwhm``, ``window``; ``"correlation"`` takes each lenslet's flat-wavefront spot as its
+    template) and
     turned into slopes; keywords ``lenslet_pixels`` (p, pixels per lenslet side, at most
     ``oversample x sampling``), ``sampling`` (pixels per lambda/d; 2 = Nyquist; ``oversample
     x sampling x 2`` must be a whole number), ``photons`` (per lenslet per frame, None =
@@ -145,12 +146,13 @@ class ShackHartmann:
         for name, value in fixed.items():
             object.__setattr__(self, name, value)
         if optics == "diffractive" and centroid == "correlation":
-            flat = np.zeros((self.lattice_size, self.lattice_size))
-            p = self.lenslet_pixels
-            object.__setattr__(self, "_template", self._spots(flat)[:p, :p].astype(float))
+            # One template per lenslet: its own flat-wavefront spot (dark lenslets: zeros).
+            flat = self._spots(np.zeros((self.lattice_size, self.lattice_size)))
+            object.__setattr__(self, "_template", lenslet_boxes(flat, self.lenslet_pixels))
         if optics == "diffractive":  # parameters the centroider checks: fail here, not at the first frame
             p = int(lenslet_pixels)  # type: ignore[arg-type]
-            centroids(np.ones((p, p)), p, method=centroid, template=self._template, **self._centroid_options)
+            box = None if self._template is None else self._template[self._lit][0]  # a lit lenslet's
+            centroids(np.ones((p, p)), p, method=centroid, template=box, **self._centroid_options)
 
     def __setattr__(self, name, value):
         raise AttributeError(f"ShackHartmann is immutable: make a new sensor to change {name!r}")
