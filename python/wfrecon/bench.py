@@ -83,15 +83,22 @@ def bench_lsq(quick: bool) -> None:
         row("per-frame R @ s, hudgin", f"N={n}", ours, theirs, "numpy R @ s")
 
 
-def numpy_fourier_hudgin(n, h=1.0):
-    """The periodic Hudgin filter (paper eq. 7) the numpy way, plans and filter precomputed."""
-    u = 2 * np.pi * np.fft.fftfreq(n)
-    ex = np.exp(1j * u)[None, :] - 1
-    ey = np.exp(1j * u)[:, None] - 1
+def hudgin_filters(ux: np.ndarray, uy: np.ndarray, h: float) -> tuple[np.ndarray, np.ndarray]:
+    """The periodic Hudgin least-squares filters (paper eq. 7) on the frequencies ux (along
+    x, columns) and uy (along y, rows), radians per sample; 0 at (0, 0)."""
+    ex = np.exp(1j * ux)[None, :] - 1
+    ey = np.exp(1j * uy)[:, None] - 1
     den = np.abs(ex) ** 2 + np.abs(ey) ** 2
     den[0, 0] = 1.0
     fx, fy = h * np.conj(ex) / den, h * np.conj(ey) / den
     fx[0, 0] = fy[0, 0] = 0.0
+    return fx, fy
+
+
+def numpy_fourier_hudgin(n, h=1.0):
+    """The periodic Hudgin filter (paper eq. 7) the numpy way, plans and filter precomputed."""
+    u = 2 * np.pi * np.fft.fftfreq(n)
+    fx, fy = hudgin_filters(u, u, h)
     pad_x = np.zeros((n, n))
     pad_y = np.zeros((n, n))
 
@@ -112,14 +119,7 @@ def pyfftw_fourier_hudgin(n, threads: int, h=1.0):
     except ImportError:
         return None
     half = n // 2 + 1
-    ux = 2 * np.pi * np.fft.rfftfreq(n)
-    uy = 2 * np.pi * np.fft.fftfreq(n)
-    ex = np.exp(1j * ux)[None, :] - 1
-    ey = np.exp(1j * uy)[:, None] - 1
-    den = np.abs(ex) ** 2 + np.abs(ey) ** 2
-    den[0, 0] = 1.0
-    fx, fy = h * np.conj(ex) / den, h * np.conj(ey) / den
-    fx[0, 0] = fy[0, 0] = 0.0
+    fx, fy = hudgin_filters(2 * np.pi * np.fft.rfftfreq(n), 2 * np.pi * np.fft.fftfreq(n), h)
     a, b = pyfftw.zeros_aligned((n, n)), pyfftw.zeros_aligned((n, n))
     A, B = pyfftw.empty_aligned((n, half), complex), pyfftw.empty_aligned((n, half), complex)
     out = pyfftw.empty_aligned((n, n))
