@@ -369,7 +369,30 @@ impl CuReD {
             let sum: f64 = self.occurrences[s..e].iter().map(|&(v, _)| values[v as usize]).sum();
             phase[c as usize] = sum / (e - s) as f64;
         }
-        self.null_space.remove(phase, &mut work.means);
+        // The unseen modes' means (subtracted while writing the output); a NaN or infinite
+        // slope reaches every mean of its piece, so the means say whether all is finite.
+        let phase = &*phase;
+        self.null_space.means(|i| phase[i], &mut work.means);
+    }
+
+    /// Frame `k` of `out`: `phase` less its unseen modes (`means`), NaN outside the mask.
+    fn write(&self, phase: &[f64], means: &[f64], out: &mut ndarray::ArrayViewMut3<f64>, k: usize) {
+        let g = &self.geometry;
+        let mut frame = out.index_axis_mut(Axis(0), k);
+        match frame.as_slice_mut() {
+            Some(flat) if !g.is_masked() => {
+                for (i, (o, &v)) in flat.iter_mut().zip(phase).enumerate() {
+                    *o = v - self.null_space.mean_of(means, i);
+                }
+            }
+            _ => {
+                frame.fill(f64::NAN);
+                let n = g.n();
+                for (i, (&v, &p)) in phase.iter().zip(g.phase_points()).enumerate() {
+                    frame[[p as usize / n, p as usize % n]] = v - self.null_space.mean_of(means, i);
+                }
+            }
+        }
     }
 }
 
@@ -841,13 +864,13 @@ impl Reconstructor for CuReD {
                             par::check(stop)?;
                             let f = first + k;
                             self.frame(sx.index_axis(Axis(0), f), sy.index_axis(Axis(0), f), work, &mut phase);
-                            if phase.iter().any(|v| !v.is_finite()) {
+                            if work.means.iter().any(|v| !v.is_finite()) {
                                 // A NaN or infinite valid slope: the check names it.
                                 let one = ndarray::s![f..f + 1, .., ..];
                                 g.check_slopes(&sx.slice(one), &sy.slice(one))?;
                                 return Err(WfError::Numerical("CuReD: a non-finite phase from finite slopes".into()));
                             }
-                            g.scatter_phase(&phase, &mut run, k);
+                            self.write(&phase, &work.means, &mut run, k);
                         }
                         Ok(())
                     })();
