@@ -148,7 +148,7 @@ class ShackHartmann:
         if optics == "diffractive" and centroid == "correlation":
             # One template per lenslet: its own flat-wavefront spot (dark lenslets: zeros).
             flat = self._spots(np.zeros((self.lattice_size, self.lattice_size)))
-            object.__setattr__(self, "_template", lenslet_boxes(flat, self.lenslet_pixels))
+            object.__setattr__(self, "_template", lenslet_boxes(flat, int(lenslet_pixels)))  # type: ignore[arg-type]
         if optics == "diffractive":  # parameters the centroider checks: fail here, not at the first frame
             p = int(lenslet_pixels)  # type: ignore[arg-type]
             box = None if self._template is None else self._template[self._lit][0]  # a lit lenslet's
