@@ -25,8 +25,11 @@ pub const DENSE_PARALLEL_MIN: usize = 1 << 20;
 pub const DENSE32_PARALLEL_MIN: usize = 1 << 18;
 
 /// Sparse per-frame solve: one frame's substitution is split over two threads from this
-/// many phase points (N = 64; 1.5x at N = 64, 1.8x at N = 128 measured).
-pub const SPLIT_SOLVE_MIN_PHASE: usize = 1 << 12;
+/// many phase points (N ≈ 91). Measured on the Sapphire Rapids KVM (one thread / two,
+/// Hudgin, medians of 3 runs): N = 64 88 / 139-183 µs (the hand-off costs more than it
+/// saves), N = 96 250-269 / 211-258 µs, N = 128 526-562 / 403-682 µs, N = 256 2.6-2.8 /
+/// 1.8-2.6 ms. (On the earlier AMD EPYC the split paid from N = 64, 1.5x.)
+pub const SPLIT_SOLVE_MIN_PHASE: usize = 1 << 13;
 /// The elimination-tree split is used only if it promises at most this fraction of the
 /// one-thread time (in factor entries read).
 pub const SPLIT_MAX_TIME_FRACTION: f64 = 0.8;
