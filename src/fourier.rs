@@ -82,8 +82,9 @@ use crate::tuning::{DEFAULT_ITERATIONS, DEFAULT_MEMORY_LIMIT, MAX_ITERATIONS, ST
 use crate::wiener::{self, Layout, Wiener};
 use ndarray::{ArrayView2, ArrayView3, Axis};
 use realfft::{ComplexToReal, RealFftPlanner};
-use rustfft::num_complex::Complex64;
-use rustfft::{Fft, FftPlanner};
+use rustfft::num_complex::{Complex, Complex64};
+use rustfft::num_traits::Float;
+use rustfft::{Fft, FftNum, FftPlanner};
 use std::f64::consts::PI;
 use std::sync::Arc;
 
@@ -104,6 +105,8 @@ pub struct Options {
     pub memory_limit: u64,
     /// The Wiener filter's turbulence and noise (None: the least-squares filters).
     pub wiener: Option<Wiener>,
+    /// Transforms and filters in float32 (`Real`).
+    pub single: bool,
 }
 
 impl Default for Options {
@@ -114,6 +117,7 @@ impl Default for Options {
             filter: Filter::LeastSquares,
             memory_limit: DEFAULT_MEMORY_LIMIT,
             wiener: None,
+            single: false,
         }
     }
 }
@@ -225,17 +229,50 @@ enum Model {
     ModifiedHudgin,
 }
 
-struct Scratch {
-    buf: Vec<Complex64>,
-    tmp: Vec<Complex64>,
+/// The float type of the transforms and filters: f64, or f32 (`dtype="float32"`: half the
+/// bytes and twice the SIMD lanes per pass; slopes in and phases out stay float64).
+pub trait Real: FftNum + Float {
+    fn of(v: f64) -> Self;
+    fn to(self) -> f64;
+}
+
+impl Real for f64 {
+    #[inline(always)]
+    fn of(v: f64) -> f64 {
+        v
+    }
+    #[inline(always)]
+    fn to(self) -> f64 {
+        self
+    }
+}
+
+impl Real for f32 {
+    #[inline(always)]
+    fn of(v: f64) -> f32 {
+        v as f32
+    }
+    #[inline(always)]
+    fn to(self) -> f64 {
+        self as f64
+    }
+}
+
+fn complex_of<T: Real>(z: Complex64) -> Complex<T> {
+    Complex::new(T::of(z.re), T::of(z.im))
+}
+
+struct Scratch<T> {
+    buf: Vec<Complex<T>>,
+    tmp: Vec<Complex<T>>,
     /// Gerchberg: model slopes of the current estimate.
-    model: Vec<Complex64>,
-    fft: Vec<Complex64>,
+    model: Vec<Complex<T>>,
+    fft: Vec<Complex<T>>,
     /// Half spectrum, P rows of P/2 + 1, for the real-output inverse along x.
-    half: Vec<Complex64>,
+    half: Vec<Complex<T>>,
     /// The phase on the torus, P x P.
-    grid: Vec<f64>,
-    c2r: Vec<Complex64>,
+    grid: Vec<T>,
+    c2r: Vec<Complex<T>>,
     /// C-order copies of strided input frames; Southwell edge averages.
     sx: Vec<f64>,
     sy: Vec<f64>,
@@ -254,29 +291,70 @@ pub struct Fourier {
     /// The geometry's forward model on the torus (what the plan extends).
     model: Model,
     p: usize,
-    fwd: Arc<dyn Fft<f64>>,
-    inv: Arc<dyn Fft<f64>>,
-    /// Real-output inverse along x (half the work of a complex one).
-    inv_real: Arc<dyn ComplexToReal<f64>>,
-    /// Filters in the transposed spectrum layout (index kx * P + ky), 1/P² included:
-    /// Φ̂(k) = Ẑ(k) fa(k) + conj(Ẑ(-k)) fb(k) with Ẑ the transform of sx + i sy.
-    fa: Vec<Complex64>,
-    fb: Vec<Complex64>,
-    /// Gerchberg with a Wiener filter: the least-squares filters for the iterations (a
-    /// Wiener filter does not invert the model, so its model slopes would not converge to
-    /// the measured ones); the Wiener filters make the final pass.
-    iteration_filters: Option<(Vec<Complex64>, Vec<Complex64>)>,
-    /// Model slopes from the phase spectrum, (Gx + i Gy) / h (Gerchberg only).
-    model_slopes: Vec<Complex64>,
+    engine: Precision,
     plan: Plan,
     /// Plan for periodic input of full shape (N, N) (Fried and Hudgin, periodic only).
     full_plan: Option<Plan>,
     null_space: NullSpace,
     /// Torus index of each valid phase point.
     torus_index: Vec<u32>,
+}
+
+/// The transforms, filters and scratch in one float type.
+struct Engine<T> {
+    fwd: Arc<dyn Fft<T>>,
+    inv: Arc<dyn Fft<T>>,
+    /// Real-output inverse along x (half the work of a complex one).
+    inv_real: Arc<dyn ComplexToReal<T>>,
+    /// Filters in the transposed spectrum layout (index kx * P + ky), 1/P² included:
+    /// Φ̂(k) = Ẑ(k) fa(k) + conj(Ẑ(-k)) fb(k) with Ẑ the transform of sx + i sy.
+    fa: Vec<Complex<T>>,
+    fb: Vec<Complex<T>>,
+    /// Gerchberg with a Wiener filter: the least-squares filters for the iterations (a
+    /// Wiener filter does not invert the model, so its model slopes would not converge to
+    /// the measured ones); the Wiener filters make the final pass.
+    iteration_filters: Option<FilterPair<T>>,
+    /// Model slopes from the phase spectrum, (Gx + i Gy) / h (Gerchberg only).
+    model_slopes: Vec<Complex<T>>,
     /// Scratch for each thread that reconstructed at once (a pool: after warm-up a call
     /// allocates nothing).
-    scratch: Pool<Scratch>,
+    scratch: Pool<Scratch<T>>,
+}
+
+/// The two filters (fa, fb) of one pass.
+type FilterPair<T> = (Vec<Complex<T>>, Vec<Complex<T>>);
+
+enum Precision {
+    Double(Engine<f64>),
+    Single(Engine<f32>),
+}
+
+impl<T: Real> Engine<T> {
+    /// The engine of filters computed in float64 (converted once), planned for P.
+    fn new(
+        p: usize,
+        fa: &[Complex64],
+        fb: &[Complex64],
+        iteration: Option<&(Vec<Complex64>, Vec<Complex64>)>,
+        model_slopes: &[Complex64],
+    ) -> Result<Engine<T>> {
+        let what = "the Fourier filters";
+        let convert = |v: &[Complex64]| try_collect(v.iter().map(|&z| complex_of::<T>(z)), what);
+        let mut planner = FftPlanner::<T>::new();
+        Ok(Engine {
+            fwd: planner.plan_fft_forward(p),
+            inv: planner.plan_fft_inverse(p),
+            inv_real: RealFftPlanner::<T>::new().plan_fft_inverse(p),
+            fa: convert(fa)?,
+            fb: convert(fb)?,
+            iteration_filters: match iteration {
+                Some((a, b)) => Some((convert(a)?, convert(b)?)),
+                None => None,
+            },
+            model_slopes: convert(model_slopes)?,
+            scratch: Pool::default(),
+        })
+    }
 }
 
 /// e^{it}
@@ -411,9 +489,6 @@ impl Fourier {
                 alternative: "a smaller N".into(),
             });
         }
-        let mut planner = FftPlanner::new();
-        let fwd = planner.plan_fft_forward(p);
-        let inv = planner.plan_fft_inverse(p);
         let scale = 1.0 / (p * p) as f64;
         let zero = Complex64::default();
         let mut fa = try_filled(p * p, zero, "the Fourier filters")?;
@@ -491,7 +566,12 @@ impl Fourier {
         } else {
             None
         };
-        let inv_real = RealFftPlanner::<f64>::new().plan_fft_inverse(p);
+        let engine = if options.single {
+            Precision::Single(Engine::new(p, &fa, &fb, iteration_filters.as_ref(), &model_slopes)?)
+        } else {
+            Precision::Double(Engine::new(p, &fa, &fb, iteration_filters.as_ref(), &model_slopes)?)
+        };
+        drop((fa, fb, iteration_filters, model_slopes));
         let torus_index =
             try_collect(g.phase_points().iter().map(|&k| ((k as usize / n) * p + k as usize % n) as u32), PLAN)?;
         Ok(Fourier {
@@ -502,18 +582,11 @@ impl Fourier {
             wiener,
             model,
             p,
-            fwd,
-            inv,
-            inv_real,
-            fa,
-            fb,
-            iteration_filters,
-            model_slopes,
+            engine,
             plan,
             full_plan,
             null_space: g.null_space_labels()?,
             torus_index,
-            scratch: Pool::default(),
         })
     }
 
@@ -538,19 +611,24 @@ impl Fourier {
         self.wiener.as_ref()
     }
 
-    fn new_scratch(&self) -> Result<Scratch> {
+    /// True when the transforms run in float32.
+    pub fn single(&self) -> bool {
+        matches!(self.engine, Precision::Single(_))
+    }
+
+    fn new_scratch<T: Real>(&self, e: &Engine<T>) -> Result<Scratch<T>> {
         let (n, p) = (self.geometry.n(), self.p);
         let what = "the Fourier scratch buffers";
-        let zeros = |len: usize| try_filled(len, Complex64::default(), what);
-        let scratch_len = self.fwd.get_inplace_scratch_len().max(self.inv.get_inplace_scratch_len());
+        let zeros = |len: usize| try_filled(len, Complex::<T>::new(T::zero(), T::zero()), what);
+        let scratch_len = e.fwd.get_inplace_scratch_len().max(e.inv.get_inplace_scratch_len());
         Ok(Scratch {
             buf: zeros(p * p)?,
             tmp: zeros(p * p)?,
             model: if self.boundary == Boundary::Gerchberg { zeros(p * p)? } else { Vec::new() },
             fft: zeros(scratch_len)?,
             half: zeros(p * (p / 2 + 1))?,
-            grid: try_filled(p * p, 0.0, what)?,
-            c2r: zeros(self.inv_real.get_scratch_len())?,
+            grid: try_filled(p * p, T::zero(), what)?,
+            c2r: zeros(e.inv_real.get_scratch_len())?,
             sx: Vec::new(),
             sy: Vec::new(),
             ex: try_filled(n * (n - 1), 0.0, what)?,
@@ -561,15 +639,16 @@ impl Fourier {
 
     /// Frames `first ..` into `out` (as many as `out` holds), sequentially.
     #[allow(clippy::too_many_arguments)]
-    fn frames(
+    fn frames<T: Real>(
         &self,
+        e: &Engine<T>,
         plan: &Plan,
         full: bool,
         sx: &Frames,
         sy: &Frames,
         mut out: FramesMut,
         first: usize,
-        s: &mut Scratch,
+        s: &mut Scratch<T>,
         stop: Stop,
     ) -> Result<()> {
         let g = &self.geometry;
@@ -594,11 +673,11 @@ impl Fourier {
                         ey[r * n + c] = 0.5 * (ys[r * n + c] + ys[(r + 1) * n + c]);
                     }
                 }
-                let done = self.frame(plan, &ex, &ey, s, stop);
+                let done = self.frame(e, plan, &ex, &ey, s, stop);
                 (s.ex, s.ey) = (ex, ey);
                 done
             } else {
-                self.frame(plan, xs, ys, s, stop)
+                self.frame(e, plan, xs, ys, s, stop)
             };
             (s.sx, s.sy) = (x, y);
             if !done? {
@@ -617,7 +696,7 @@ impl Fourier {
 
     /// The phase at the valid points of the torus grid, unseen modes removed, into `out`
     /// (N, N), NaN outside the mask.
-    fn write_phase(&self, s: &mut Scratch, mut out: ndarray::ArrayViewMut2<f64>) {
+    fn write_phase<T: Real>(&self, s: &mut Scratch<T>, mut out: ndarray::ArrayViewMut2<f64>) {
         let g = &self.geometry;
         let grid = &s.grid;
         if !g.is_masked()
@@ -629,24 +708,24 @@ impl Fourier {
             // coincide point for point; two vectorised passes.
             let mut lanes = [0.0f64; 8];
             let chunks = grid.chunks_exact(8);
-            let tail: f64 = chunks.remainder().iter().sum();
+            let tail: f64 = chunks.remainder().iter().map(|v| v.to()).sum();
             for c in chunks {
                 for k in 0..8 {
-                    lanes[k] += c[k];
+                    lanes[k] += c[k].to();
                 }
             }
             let mean = (lanes.iter().sum::<f64>() + tail) / grid.len() as f64;
             for (dst, &v) in o.iter_mut().zip(grid) {
-                *dst = v - mean;
+                *dst = v.to() - mean;
             }
             return;
         }
         let ti = &self.torus_index;
-        self.null_space.means(|i| grid[ti[i] as usize], &mut s.means);
+        self.null_space.means(|i| grid[ti[i] as usize].to(), &mut s.means);
         if g.is_masked() {
             out.fill(f64::NAN);
         }
-        let value = |i: usize| grid[ti[i] as usize] - self.null_space.mean_of(&s.means, i);
+        let value = |i: usize| grid[ti[i] as usize].to() - self.null_space.mean_of(&s.means, i);
         match out.as_slice_mut() {
             Some(o) => {
                 for (i, &k) in g.phase_points().iter().enumerate() {
@@ -664,19 +743,27 @@ impl Fourier {
 
     /// One frame: lay the slopes on the torus, filter, and leave the phase in `s.grid`.
     /// Ok(false) when a measured slope is not finite.
-    fn frame(&self, plan: &Plan, sx: &[f64], sy: &[f64], s: &mut Scratch, stop: Stop) -> Result<bool> {
+    fn frame<T: Real>(
+        &self,
+        e: &Engine<T>,
+        plan: &Plan,
+        sx: &[f64],
+        sy: &[f64],
+        s: &mut Scratch<T>,
+        stop: Stop,
+    ) -> Result<bool> {
         if !lay_slopes(plan, sx, sy, &mut s.buf) {
             return Ok(false);
         }
         for _ in 0..self.iterations {
             par::check(stop)?;
-            let (fa, fb) = self.iteration_filters.as_ref().map_or((&self.fa, &self.fb), |(a, b)| (a, b));
-            self.phase_spectrum(s, self.p, fa, fb);
+            let (fa, fb) = e.iteration_filters.as_ref().map_or((&e.fa, &e.fb), |(a, b)| (a, b));
+            self.phase_spectrum(e, s, self.p, fa, fb);
             // Model slopes of the estimate, back in space, replace the unmeasured ones.
-            for (t, m) in s.tmp.iter_mut().zip(&self.model_slopes) {
-                *t *= m;
+            for (t, m) in s.tmp.iter_mut().zip(&e.model_slopes) {
+                *t = *t * m;
             }
-            self.inverse_complex(s);
+            self.inverse_complex(e, s);
             s.model.copy_from_slice(&s.buf);
             lay_slopes(plan, sx, sy, &mut s.buf);
             for &k in &plan.x.unknown {
@@ -686,18 +773,25 @@ impl Fourier {
                 s.buf[k as usize].im = s.model[k as usize].im;
             }
         }
-        self.phase_spectrum(s, self.p / 2 + 1, &self.fa, &self.fb);
-        self.inverse_real(s);
+        self.phase_spectrum(e, s, self.p / 2 + 1, &e.fa, &e.fb);
+        self.inverse_real(e, s);
         Ok(true)
     }
 
     /// s.buf (torus slopes, row-major) -> s.tmp (phase spectrum, transposed layout
     /// [kx][ky]), for the first `rows` values of kx.
-    fn phase_spectrum(&self, s: &mut Scratch, rows: usize, fa: &[Complex64], fb: &[Complex64]) {
+    fn phase_spectrum<T: Real>(
+        &self,
+        e: &Engine<T>,
+        s: &mut Scratch<T>,
+        rows: usize,
+        fa: &[Complex<T>],
+        fb: &[Complex<T>],
+    ) {
         let p = self.p;
-        self.fwd.process_with_scratch(&mut s.buf, &mut s.fft);
+        e.fwd.process_with_scratch(&mut s.buf, &mut s.fft);
         transpose::transpose(&s.buf, &mut s.tmp, p, p);
-        self.fwd.process_with_scratch(&mut s.tmp, &mut s.fft);
+        e.fwd.process_with_scratch(&mut s.tmp, &mut s.fft);
         // Φ̂(k) = Ẑ(k) fa(k) + conj(Ẑ(-k)) fb(k); -k = ((p - kx) % p, (p - ky) % p).
         for kx in 0..rows {
             let nkx = (p - kx) % p;
@@ -713,28 +807,28 @@ impl Fourier {
     }
 
     /// s.tmp (spectrum, transposed layout) -> s.buf (complex field, row-major).
-    fn inverse_complex(&self, s: &mut Scratch) {
+    fn inverse_complex<T: Real>(&self, e: &Engine<T>, s: &mut Scratch<T>) {
         let p = self.p;
-        self.inv.process_with_scratch(&mut s.tmp, &mut s.fft);
+        e.inv.process_with_scratch(&mut s.tmp, &mut s.fft);
         transpose::transpose(&s.tmp, &mut s.buf, p, p);
-        self.inv.process_with_scratch(&mut s.buf, &mut s.fft);
+        e.inv.process_with_scratch(&mut s.buf, &mut s.fft);
     }
 
     /// s.tmp (Hermitian spectrum, transposed layout, rows kx = 0..=P/2 used) -> s.grid
     /// (real phase, row-major): complex inverse along y on the half spectrum, then a
     /// real-output inverse along x.
-    fn inverse_real(&self, s: &mut Scratch) {
+    fn inverse_real<T: Real>(&self, e: &Engine<T>, s: &mut Scratch<T>) {
         let p = self.p;
         let h = p / 2 + 1;
-        self.inv.process_with_scratch(&mut s.tmp[..h * p], &mut s.fft);
+        e.inv.process_with_scratch(&mut s.tmp[..h * p], &mut s.fft);
         transpose::transpose(&s.tmp[..h * p], &mut s.half, p, h);
         for (row, out) in s.half.chunks_exact_mut(h).zip(s.grid.chunks_exact_mut(p)) {
             // Exactly real in theory at kx = 0 (and P/2 for even P); drop the rounding.
-            row[0].im = 0.0;
+            row[0].im = T::zero();
             if p.is_multiple_of(2) {
-                row[h - 1].im = 0.0;
+                row[h - 1].im = T::zero();
             }
-            self.inv_real.process_with_scratch(row, out, &mut s.c2r).expect("buffer sizes fixed at construction");
+            e.inv_real.process_with_scratch(row, out, &mut s.c2r).expect("buffer sizes fixed at construction");
         }
     }
 }
@@ -753,8 +847,13 @@ impl Reconstructor for Fourier {
         let frames = if full { check_full_shapes(&sx, &sy)? } else { g.check_slope_shapes(&sx, &sy)? };
         g.check_out(&out, frames)?;
         let plan = if full { self.full_plan.as_ref().expect("full plan") } else { &self.plan };
-        par::for_each_run(out, frames * self.p * self.p, STACK_PARALLEL_MIN, stop, |first, part| {
-            self.scratch.try_with(|| self.new_scratch(), |s| self.frames(plan, full, &sx, &sy, part, first, s, stop))
+        par::for_each_run(out, frames * self.p * self.p, STACK_PARALLEL_MIN, stop, |first, part| match &self.engine {
+            Precision::Double(e) => e
+                .scratch
+                .try_with(|| self.new_scratch(e), |s| self.frames(e, plan, full, &sx, &sy, part, first, s, stop)),
+            Precision::Single(e) => e
+                .scratch
+                .try_with(|| self.new_scratch(e), |s| self.frames(e, plan, full, &sx, &sy, part, first, s, stop)),
         })
     }
 }
@@ -795,8 +894,8 @@ fn check_full_finite(sx: &Frames, sy: &Frames, n: usize) -> Result<()> {
 
 /// Writes the measured slopes, extended entries and loop corrections of `plan` into
 /// `buf`. Returns false if a measured slope is not finite.
-fn lay_slopes(plan: &Plan, sx: &[f64], sy: &[f64], buf: &mut [Complex64]) -> bool {
-    buf.iter_mut().for_each(|z| *z = Complex64::default());
+fn lay_slopes<T: Real>(plan: &Plan, sx: &[f64], sy: &[f64], buf: &mut [Complex<T>]) -> bool {
+    buf.iter_mut().for_each(|z| *z = Complex::new(T::zero(), T::zero()));
     // A boolean OR has no latency chain (a float sum would), so this check is ~free.
     let mut bad = false;
     for (runs, src, imag) in [(&plan.x.runs, sx, false), (&plan.y.runs, sy, true)] {
@@ -806,12 +905,12 @@ fn lay_slopes(plan: &Plan, sx: &[f64], sy: &[f64], buf: &mut [Complex64]) -> boo
             if run.step == 1 {
                 let d = run.dst as usize;
                 for (z, &v) in buf[d..d + values.len()].iter_mut().zip(values) {
-                    *part(z, imag) = run.sign * v;
+                    *part(z, imag) = T::of(run.sign * v);
                 }
             } else {
                 let mut d = run.dst as isize;
                 for &v in values {
-                    *part(&mut buf[d as usize], imag) = run.sign * v;
+                    *part(&mut buf[d as usize], imag) = T::of(run.sign * v);
                     d += run.step as isize;
                 }
             }
@@ -821,17 +920,20 @@ fn lay_slopes(plan: &Plan, sx: &[f64], sy: &[f64], buf: &mut [Complex64]) -> boo
         for (dst, terms) in &field.copies {
             let value: f64 = field.terms[terms.start as usize..terms.end as usize]
                 .iter()
-                .map(|t| t.weight * if t.other != imag { buf[t.src as usize].im } else { buf[t.src as usize].re })
+                .map(|t| {
+                    t.weight * if t.other != imag { buf[t.src as usize].im.to() } else { buf[t.src as usize].re.to() }
+                })
                 .sum();
-            *part(&mut buf[*dst as usize], imag) = value;
+            *part(&mut buf[*dst as usize], imag) = T::of(value);
         }
     }
     for (field, imag) in [(&plan.x, false), (&plan.y, true)] {
         for (members, receivers) in &field.loops {
-            let sum: f64 = members.iter().map(|&m| *part(&mut buf[m as usize], imag)).sum();
-            let share = -sum / receivers.len() as f64;
+            let sum: f64 = members.iter().map(|&m| part(&mut buf[m as usize], imag).to()).sum();
+            let share = T::of(-sum / receivers.len() as f64);
             for &r in receivers {
-                *part(&mut buf[r as usize], imag) += share;
+                let z = part(&mut buf[r as usize], imag);
+                *z = *z + share;
             }
         }
     }
@@ -839,7 +941,7 @@ fn lay_slopes(plan: &Plan, sx: &[f64], sy: &[f64], buf: &mut [Complex64]) -> boo
 }
 
 #[inline(always)]
-fn part(z: &mut Complex64, imag: bool) -> &mut f64 {
+fn part<T>(z: &mut Complex<T>, imag: bool) -> &mut T {
     if imag { &mut z.im } else { &mut z.re }
 }
 

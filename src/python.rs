@@ -298,7 +298,7 @@ fn extract_name<T: std::str::FromStr<Err = WfError>>(
 /// np.dtype("f4"), float).
 fn extract_single(obj: Option<&Bound<'_, PyAny>>) -> PyResult<bool> {
     let Some(obj) = obj.filter(|o| !o.is_none()) else { return Ok(false) };
-    let expected = "'float64' or 'float32' (the precision of the dense R)";
+    let expected = "'float64' or 'float32' (the precision of the dense R or of the Fourier transforms)";
     let np = obj.py().import("numpy")?;
     let dtype = np.call_method1("dtype", (obj,)).map_err(|_| {
         PyErr::from(WfError::invalid("dtype", expected, obj.repr().map(|r| r.to_string()).unwrap_or_default()))
@@ -764,8 +764,8 @@ pub struct PyFourier {
 #[pymethods]
 impl PyFourier {
     #[new]
-    #[pyo3(signature = (geometry, boundary=None, iterations=None, filter=None, memory_limit=None, *, r0=None, L0=None, noise=None, aliasing=None),
-           text_signature = "(geometry, boundary='extension', iterations=None, filter='least-squares', memory_limit=2147483648, *, r0=None, L0=math.inf, noise=0.0, aliasing=False)")]
+    #[pyo3(signature = (geometry, boundary=None, iterations=None, filter=None, memory_limit=None, *, r0=None, L0=None, noise=None, aliasing=None, dtype=None),
+           text_signature = "(geometry, boundary='extension', iterations=None, filter='least-squares', memory_limit=2147483648, *, r0=None, L0=math.inf, noise=0.0, aliasing=False, dtype='float64')")]
     #[allow(clippy::too_many_arguments, non_snake_case)]
     fn new(
         py: Python<'_>,
@@ -778,8 +778,10 @@ impl PyFourier {
         L0: Option<&Bound<'_, PyAny>>,
         noise: Option<&Bound<'_, PyAny>>,
         aliasing: Option<&Bound<'_, PyAny>>,
+        dtype: Option<&Bound<'_, PyAny>>,
     ) -> PyResult<PyClassInitializer<Self>> {
         let geometry = extract_geometry(geometry)?;
+        let single = extract_single(dtype)?;
         let r0 = extract_number(r0, "r0", "a finite number > 0 (metres)", true)?;
         let l0 = match L0.filter(|o| !o.is_none()) {
             None => f64::INFINITY,
@@ -822,6 +824,7 @@ impl PyFourier {
             filter: extract_name(filter, "filter", Filter::NAMES, Filter::LeastSquares)?,
             memory_limit: extract_bytes(memory_limit)?,
             wiener,
+            single,
         };
         let g = geometry.get().inner.clone();
         let inner = Arc::new(run_detached(py, move |_| Fourier::build(&g, &options))?);
@@ -832,6 +835,11 @@ impl PyFourier {
     #[getter]
     fn boundary(&self) -> &'static str {
         self.inner.boundary().name()
+    }
+    /// "float64", or "float32" (transforms and filters in single precision).
+    #[getter]
+    fn dtype(&self) -> &'static str {
+        if self.inner.single() { "float32" } else { "float64" }
     }
     /// "least-squares" or "modified-hudgin".
     #[getter]
@@ -873,18 +881,20 @@ impl PyFourier {
     fn __repr__(&self) -> String {
         let g = self.inner.geometry();
         format!(
-            "Fourier({:?} N={}, boundary={:?}, filter={:?})",
+            "Fourier({:?} N={}, boundary={:?}, filter={:?}, dtype={:?})",
             g.kind().name(),
             g.n(),
             self.boundary(),
-            self.filter()
+            self.filter(),
+            self.dtype()
         )
     }
 }
 
 /// CuReD, the cumulative reconstructor with domain decomposition (Fried geometry): O(N²)
-/// per frame, no matrix. `domain`: lenslets per domain side, 1 to N - 1 (default 8); smaller
-/// domains propagate less noise, larger ones are a little faster (see cured.rs).
+/// per frame, no matrix. `domain`: lenslets per domain side, 1 to N - 1 (None: 8, or N - 1
+/// when there are fewer lenslets); smaller domains propagate less noise, larger ones are a
+/// little faster (see cured.rs).
 #[pyclass(name = "CuReD", module = "wfrecon", extends = PyReconstructor, frozen)]
 pub struct PyCuReD {
     inner: Arc<CuReD>,
@@ -893,7 +903,7 @@ pub struct PyCuReD {
 #[pymethods]
 impl PyCuReD {
     #[new]
-    #[pyo3(signature = (geometry, domain=None), text_signature = "(geometry, domain=8)")]
+    #[pyo3(signature = (geometry, domain=None), text_signature = "(geometry, domain=None)")]
     fn new(
         py: Python<'_>,
         geometry: &Bound<'_, PyAny>,

@@ -376,3 +376,34 @@ def test_threaded_stacks_equal_single_frames(make, rng):
     bad[12, 16, 16] = np.nan
     with pytest.raises(ValueError, match="expected finite values, got 1"):
         rec.reconstruct(bad, sy)
+
+
+@pytest.mark.parametrize("kind", ["fried", "hudgin", "southwell"])
+@pytest.mark.parametrize("boundary", ["periodic", "extension", "mirror", "gerchberg"])
+def test_float32_transforms_agree_with_float64(kind, boundary):
+    """dtype="float32" runs the transforms and filters in single precision (slopes in and
+    phase out stay float64): within 1e-5 of the float64 result relative to its largest value
+    (measured at most 3.5e-7, N = 24, every geometry and boundary)."""
+    g = wfr.Geometry(kind, 24)
+    (a, b), (c, d) = g.slope_shapes
+    rng = np.random.default_rng(7)
+    sx, sy = rng.normal(size=(3, a, b)), rng.normal(size=(3, c, d))
+    double = wfr.Fourier(g, boundary=boundary).reconstruct(sx, sy)
+    f = wfr.Fourier(g, boundary=boundary, dtype="float32")
+    single = f.reconstruct(sx, sy)
+    assert single.dtype == np.float64 and f.dtype == "float32" and "float32" in repr(f)
+    assert np.abs(single - double).max() < 1e-5 * np.abs(double).max()
+    assert np.abs(single - double).max() > 0  # it does run in single precision
+
+
+def test_float32_wiener_and_bad_dtypes():
+    g = wfr.Geometry("hudgin", 16, pitch=0.15)
+    rng = np.random.default_rng(8)
+    sx, sy = rng.normal(size=(16, 15)), rng.normal(size=(15, 16))
+    kw = {"r0": 0.15, "L0": 25.0, "noise": 2.0}
+    double = wfr.Fourier(g, **kw).reconstruct(sx, sy)
+    single = wfr.Fourier(g, dtype=np.float32, **kw).reconstruct(sx, sy)
+    assert np.abs(single - double).max() < 1e-5 * np.abs(double).max()
+    assert wfr.Fourier(g).dtype == "float64"
+    with pytest.raises(ValueError, match="'float64' or 'float32'"):
+        wfr.Fourier(g, dtype="float16")

@@ -54,12 +54,17 @@ def test_declared_defaults_are_the_defaults_in_use():
         "L0": float("inf"),
         "noise": 0.0,
         "aliasing": False,
+        "dtype": "float64",
     }
-    assert (f.boundary, f.iterations, f.filter) == ("extension", 0, "least-squares")
+    assert (f.boundary, f.iterations, f.filter, f.dtype) == ("extension", 0, "least-squares", "float64")
     assert (f.r0, f.L0, f.noise, f.aliasing) == (None, None, None, False)  # no Wiener filter
     w = wfr.Fourier(g, r0=0.1)
     assert (w.r0, w.L0, w.noise, w.aliasing) == (0.1, float("inf"), 0.0, False)
     assert wfr.Fourier(g, boundary="gerchberg").iterations == wfr.reconstructors.DEFAULT_ITERATIONS
+    # CuReD: None means DEFAULT_CURED_DOMAIN lenslets, or all N - 1 when there are fewer.
+    assert defaults(wfr.CuReD) == {"domain": None}
+    assert wfr.CuReD(wfr.Geometry("fried", 32)).domain == wfr.reconstructors.DEFAULT_CURED_DOMAIN == 8
+    assert wfr.CuReD(g).domain == 7
 
 
 def test_the_stubs_literal_names_are_the_extensions():

@@ -110,7 +110,7 @@ def numpy_fourier_hudgin(n, h=1.0):
     return reconstruct
 
 
-def pyfftw_fourier_hudgin(n, threads: int, h=1.0):
+def pyfftw_fourier_hudgin(n, threads: int, h=1.0, dtype=np.float64):
     """The same periodic Hudgin filter as a user would write it with pyfftw: FFTW plans
     (FFTW_MEASURE) for two real forward transforms and one real inverse, the filter applied
     in place with numpy. None when pyfftw is not installed (pip install 'wfrecon[fftw]')."""
@@ -119,10 +119,14 @@ def pyfftw_fourier_hudgin(n, threads: int, h=1.0):
     except ImportError:
         return None
     half = n // 2 + 1
-    fx, fy = hudgin_filters(2 * np.pi * np.fft.rfftfreq(n), 2 * np.pi * np.fft.fftfreq(n), h)
-    a, b = pyfftw.zeros_aligned((n, n)), pyfftw.zeros_aligned((n, n))
-    A, B = pyfftw.empty_aligned((n, half), complex), pyfftw.empty_aligned((n, half), complex)
-    out = pyfftw.empty_aligned((n, n))
+    complex_dtype = np.complex64 if dtype == np.float32 else np.complex128
+    fx, fy = (
+        f.astype(complex_dtype)
+        for f in hudgin_filters(2 * np.pi * np.fft.rfftfreq(n), 2 * np.pi * np.fft.fftfreq(n), h)
+    )
+    a, b = pyfftw.zeros_aligned((n, n), dtype), pyfftw.zeros_aligned((n, n), dtype)
+    A, B = pyfftw.empty_aligned((n, half), complex_dtype), pyfftw.empty_aligned((n, half), complex_dtype)
+    out = pyfftw.empty_aligned((n, n), dtype)
     flags = ("FFTW_MEASURE",)
     fa = pyfftw.FFTW(a, A, axes=(0, 1), flags=flags, threads=threads)
     fb = pyfftw.FFTW(b, B, axes=(0, 1), flags=flags, threads=threads)
@@ -155,11 +159,17 @@ def bench_fourier(quick: bool) -> None:
         theirs = median_time(lambda: ref(sx, sy), reps, warmup=5)
         row("Fourier periodic, hudgin, per frame", f"N={n}", ours, theirs, "numpy.fft")
         fftw = [f for f in (pyfftw_fourier_hudgin(n, t) for t in (1, 2)) if f is not None]
+        single = wfr.Fourier(g, boundary="periodic", dtype="float32")
+        ours32 = median_time(lambda: single.reconstruct(sx, sy, out=out), reps, warmup=5)
+        row("Fourier periodic float32, hudgin, per frame", f"N={n}", ours32, ours, "wfrecon float64")
         if fftw:
             want = ref(sx, sy)
             assert np.allclose(fftw[0](sx, sy) - want.mean(), want - want.mean(), atol=1e-9)
             best = min(median_time(lambda: f(sx, sy), reps, warmup=5) for f in fftw)
             row("Fourier periodic, hudgin, per frame", f"N={n}", ours, best, "pyfftw (best of 1, 2 threads)")
+            fftw32 = [pyfftw_fourier_hudgin(n, t, dtype=np.float32) for t in (1, 2)]
+            best32 = min(median_time(lambda: f(sx, sy), reps, warmup=5) for f in fftw32)
+            row("Fourier periodic float32, hudgin, per frame", f"N={n}", ours32, best32, "pyfftw float32")
         elif n == 64:
             print("| (pyfftw not installed: pip install 'wfrecon[fftw]' for its rows) | | | | |", flush=True)
         ext = wfr.Fourier(g, boundary="extension")
