@@ -24,11 +24,12 @@
 //! 4. The unseen modes (piston per piece, Fried's waffle) are removed as least squares does
 //!    (the minimum-norm representative), and NaN written outside the mask.
 //!
-//! The domain size trades noise for speed and for nothing else: a chain's constant is fixed
+//! The domain size trades noise (and a little accuracy) for speed: a chain's constant is fixed
 //! from one neighbouring chain, so noise accumulates along chains (a random walk over D
 //! points); small domains keep the walks short and leave the rest to the (optimal) coarse
 //! least squares, whose size grows as (N/D)². D = N - 1 is the plain CuReD of 2011.
-//! `DEFAULT_CURED_DOMAIN` (tuning.rs) was measured there.
+//! `DEFAULT_CURED_DOMAIN` (tuning.rs) is 8 from the README's table (`wfrecon bench --only
+//! cured`): residual and noise within 10 % of the best domain size, speed within 25 %.
 
 use crate::error::{Result, WfError, try_filled};
 use crate::geometry::Geometry;

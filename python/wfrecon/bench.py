@@ -543,6 +543,7 @@ def bench_plot(path: str, quick: bool) -> None:
         fx, fy = slopes_for(fried, rng)
         for name, rec in (
             ("Fourier periodic (hudgin)", wfr.Fourier(hudgin, boundary="periodic")),
+            ("Fourier periodic, float32 (hudgin)", wfr.Fourier(hudgin, boundary="periodic", dtype="float32")),
             ("Fourier extension (hudgin)", wfr.Fourier(hudgin)),
         ):
             add(name, n, lambda: rec.reconstruct(hx, hy, out=out), reps)
@@ -561,6 +562,10 @@ def bench_plot(path: str, quick: bool) -> None:
             best = min(median_time(lambda: f(hx, hy), reps, warmup=2) for f in fftw)
             curves.setdefault("pyfftw, same filter (best of 1, 2 threads)", []).append((n, best))
             print(f"| plot: pyfftw | N={n} | {fmt(best)} | | |", flush=True)
+            fftw32 = [pyfftw_fourier_hudgin(n, t, dtype=np.float32) for t in (1, 2)]
+            best32 = min(median_time(lambda: f(hx, hy), reps, warmup=2) for f in fftw32)
+            curves.setdefault("pyfftw float32, same filter", []).append((n, best32))
+            print(f"| plot: pyfftw float32 | N={n} | {fmt(best32)} | | |", flush=True)
     fig, ax = plt.subplots(figsize=(8.5, 6))
     for name, points in curves.items():
         ns, ts = zip(*points, strict=True)
