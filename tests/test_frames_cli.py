@@ -261,3 +261,11 @@ def test_a_valid_lenslet_gone_dark_in_a_frame_exits_2(tmp_path):
                 "--reference", "ref.npy", cwd=tmp_path),
         "1 centroid(s) of valid lenslets have no flux (first: frame 1)",
     )  # fmt: skip
+
+
+def test_frame_options_without_images_exit_2(tmp_path):
+    np.savez(tmp_path / "s.npz", sx=np.zeros((5, 5)), sy=np.zeros((5, 5)))
+    one_line_exit_2(
+        wfrecon("reconstruct", "s.npz", "--geometry", "fried", "--lenslet-pixels", "8", cwd=tmp_path),
+        "--lenslet-pixels applies to camera frames: add --images",
+    )

@@ -715,6 +715,15 @@ def cmd_reconstruct(args):
 
     out = args.out
     _check_out(out)
+    frame_options = {
+        "--lenslet-pixels": args.lenslet_pixels, "--reference": args.reference, "--threshold": args.threshold,
+        "--fwhm": args.fwhm, "--window": args.window, "--wavelength": args.wavelength,
+        "--pixel-scale": args.pixel_scale, "--centroid": None if args.centroid == "cog" else args.centroid,
+        "--valid-fraction": None if args.valid_fraction == 0.5 else args.valid_fraction,
+    }  # fmt: skip
+    given = [k for k, v in frame_options.items() if v is not None]
+    if given and not args.images:
+        raise UsageError(f"{given[0]} applies to camera frames: add --images or drop it")
     try:
         if args.images:
             g, sx, sy, units, info = _slopes_from_frames(args)
@@ -726,7 +735,10 @@ def cmd_reconstruct(args):
             units, info = "the slopes' units x the pitch's (rad for rad/m and metres)", {}
     except FileProblem as e:
         raise UsageError(str(e)) from None
-    rec, turbulence = _reconstructor(args, g, sx, sy)
+    try:
+        rec, turbulence = _reconstructor(args, g, sx, sy)
+    except (ValueError, TypeError) as e:  # e.g. estimate_turbulence or MAP refusing these frames
+        raise UsageError(f"{args.slopes}: --method {args.method}: {e}") from None
     try:
         phase = rec.reconstruct(sx, sy)
     except (ValueError, TypeError) as e:  # the slopes' shapes and values, checked by the reconstructor
