@@ -81,6 +81,10 @@ def bench_lsq(quick: bool) -> None:
         ours = median_time(lambda: lsq.reconstruct(sx, sy, out=out), reps, warmup=3)
         theirs = median_time(lambda: R @ s, reps, warmup=3)
         row("per-frame R @ s, hudgin", f"N={n}", ours, theirs, "numpy R @ s")
+        if n in (32, 64):
+            single = wfr.LeastSquares(g, method="dense", dtype="float32")
+            ours32 = median_time(lambda: single.reconstruct(sx, sy, out=out), reps, warmup=3)
+            row("per-frame R @ s float32, hudgin", f"N={n}", ours32, theirs, "numpy float64 R @ s")
 
 
 def hudgin_filters(ux: np.ndarray, uy: np.ndarray, h: float) -> tuple[np.ndarray, np.ndarray]:
