@@ -99,18 +99,16 @@ pub struct CuReD {
     geometry: Geometry,
     domain: usize,
     domains: Vec<Domain>,
-    /// Per x- and y-difference: the flat indices of the sx (sy) lenslets it averages
-    /// (u32::MAX: none).
-    diff_lenslets: Vec<[u32; 2]>,
-    /// The same as a gather: difference d = w[d] (s[i0[d]] + s[i1[d]]) over the slopes
-    /// [sx flat, sy flat] (i1 = i0 and w = h/2 for one lenslet; w = 0 for none).
+    /// Per x- and y-difference d (x first): d = w (s[i0] + s[i1]) over the flat sx (sy) of
+    /// the lenslets beside it (i1 = i0 and w = h/2 for one lenslet; w = 0 for none).
     gather: Vec<(u32, u32, f64)>,
     /// Node pairs sharing a point: (value index of A, node A, value index of B, node B).
     shared: Vec<(u32, u32, u32, u32)>,
     coarse: Option<Coarse>,
     values_len: usize,
-    /// For each valid phase point (A's column order): its (value index, node) occurrences.
-    occurrences: Vec<(u32, u32)>,
+    /// For each valid phase point (A's column order): the value index of each of its
+    /// occurrences in the domains.
+    occurrences: Vec<u32>,
     occurrence_start: Vec<u32>,
     null_space: NullSpace,
     scratch: Pool<Work>,
@@ -220,7 +218,7 @@ impl CuReD {
         };
         for list in &lists {
             occurrence_start.push(occurrences.len() as u32);
-            occurrences.extend(list.iter().map(|&o| at(o)));
+            occurrences.extend(list.iter().map(|&o| at(o).0));
             for (a, &oa) in list.iter().enumerate() {
                 for &ob in &list[a + 1..] {
                     let ((va, na), (vb, nb)) = (at(oa), at(ob));
@@ -231,28 +229,23 @@ impl CuReD {
             }
         }
         occurrence_start.push(occurrences.len() as u32);
-        let first_occurrence: Vec<u32> = (0..n_phase).map(|c| occurrences[occurrence_start[c] as usize].0).collect();
+        let first_occurrence: Vec<u32> = (0..n_phase).map(|c| occurrences[occurrence_start[c] as usize]).collect();
         let shared_points: Vec<u32> =
             (0..n_phase).filter(|&c| occurrence_start[c + 1] - occurrence_start[c] > 1).map(|c| c as u32).collect();
         let coarse = Coarse::new(&shared, nodes)?;
         let h = g.pitch();
         let gather = diff_lenslets
             .iter()
-            .enumerate()
-            .map(|(d, &[a, b])| {
-                let base = if d < x_count { 0 } else { (m * m) as u32 };
-                match (a, b) {
-                    (u32::MAX, _) => (0, 0, 0.0),
-                    (a, u32::MAX) => (base + a, base + a, 0.5 * h),
-                    (a, b) => (base + a, base + b, 0.5 * h),
-                }
+            .map(|&[a, b]| match (a, b) {
+                (u32::MAX, _) => (0, 0, 0.0),
+                (a, u32::MAX) => (a, a, 0.5 * h),
+                (a, b) => (a, b, 0.5 * h),
             })
             .collect();
         Ok(CuReD {
             geometry: g.clone(),
             domain,
             domains,
-            diff_lenslets,
             gather,
             shared,
             coarse,
@@ -292,9 +285,7 @@ impl CuReD {
             let x_count = (m + 1) * m;
             for (d, (out, &(a, b, w))) in work.diff.iter_mut().zip(&self.gather).enumerate() {
                 let s = if d < x_count { fx } else { fy };
-                let (a, b) =
-                    if d < x_count { (a as usize, b as usize) } else { (a as usize - m * m, b as usize - m * m) };
-                *out = if w == 0.0 { 0.0 } else { w * (s[a] + s[b]) };
+                *out = if w == 0.0 { 0.0 } else { w * (s[a as usize] + s[b as usize]) };
             }
             return;
         }
@@ -367,7 +358,7 @@ impl CuReD {
         }
         for &c in &self.shared_points {
             let (s, e) = (self.occurrence_start[c as usize] as usize, self.occurrence_start[c as usize + 1] as usize);
-            let sum: f64 = self.occurrences[s..e].iter().map(|&(v, _)| values[v as usize]).sum();
+            let sum: f64 = self.occurrences[s..e].iter().map(|&v| values[v as usize]).sum();
             phase[c as usize] = sum / (e - s) as f64;
         }
         // The unseen modes' means (subtracted while writing the output); a NaN or infinite
@@ -420,7 +411,7 @@ impl Work {
         });
         Work {
             slopes: Vec::new(),
-            diff: vec![0.0; c.diff_lenslets.len()],
+            diff: vec![0.0; c.gather.len()],
             values: vec![0.0; c.values_len],
             h: Vec::new(),
             means: Vec::new(),

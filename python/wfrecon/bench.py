@@ -534,8 +534,9 @@ def bench_plot(path: str, quick: bool) -> None:
     rng = np.random.default_rng(5)
     curves: dict[str, list[tuple[int, float]]] = {}
 
-    def add(name, n, fn, reps):
-        t = median_time(fn, reps, warmup=2)
+    def add(name, n, fns, reps):
+        """The best of the timings of `fns` (one callable, or a list: thread counts)."""
+        t = min(median_time(fn, reps, warmup=2) for fn in (fns if isinstance(fns, list) else [fns]))
         curves.setdefault(name, []).append((n, t))
         print(f"| plot: {name} | N={n} | {fmt(t)} | | |", flush=True)
 
@@ -561,15 +562,13 @@ def bench_plot(path: str, quick: bool) -> None:
         add("CuReD (fried)", n, lambda: cured.reconstruct(fx, fy, out=out), reps)
         ref = numpy_fourier_hudgin(n)
         add("numpy.fft, same filter", n, lambda: ref(hx, hy), reps)
-        fftw = [f for f in (pyfftw_fourier_hudgin(n, t) for t in (1, 2)) if f is not None]
-        if fftw:
-            best = min(median_time(lambda: f(hx, hy), reps, warmup=2) for f in fftw)
-            curves.setdefault("pyfftw, same filter (best of 1, 2 threads)", []).append((n, best))
-            print(f"| plot: pyfftw | N={n} | {fmt(best)} | | |", flush=True)
-            fftw32 = [pyfftw_fourier_hudgin(n, t, dtype=np.float32) for t in (1, 2)]
-            best32 = min(median_time(lambda: f(hx, hy), reps, warmup=2) for f in fftw32)
-            curves.setdefault("pyfftw float32, same filter", []).append((n, best32))
-            print(f"| plot: pyfftw float32 | N={n} | {fmt(best32)} | | |", flush=True)
+        for name, dtype in (
+            ("pyfftw, same filter (best of 1, 2 threads)", np.float64),
+            ("pyfftw float32, same filter", np.float32),
+        ):
+            fftw = [f for f in (pyfftw_fourier_hudgin(n, t, dtype=dtype) for t in (1, 2)) if f is not None]
+            if fftw:
+                add(name, n, [lambda f=f: f(hx, hy) for f in fftw], reps)
     fig, ax = plt.subplots(figsize=(8.5, 6))
     for name, points in curves.items():
         ns, ts = zip(*points, strict=True)

@@ -199,9 +199,6 @@ class Sweep:
             raise ValueError(
                 f"photons: expected numbers > 0 per lenslet per frame (inf: noiseless), got {self.photons}"
             )
-        for c in self.centroids:
-            if c not in CENTROIDS:
-                raise ValueError(f"unknown centroid {c!r}: expected one of {', '.join(CENTROIDS)}")
         if not self.centroids:
             raise ValueError(f"centroid: expected at least one of {', '.join(CENTROIDS)}, got none")
         # The sensor checks the rest (pixels, sampling, noise, each centroider's parameter).
