@@ -11,7 +11,7 @@ use crate::grounded::GroundedNormal;
 use crate::null_space::NullSpace;
 use crate::par::{self, Stop};
 use crate::pool::Pool;
-use crate::supernodal::SupernodalFactor;
+use crate::supernodal::{Entry, SupernodalFactor};
 
 /// A sparse matrix by rows, every row padded to the same length with zero weights (the
 /// rows of A_gᵀ D have 2 to 8 entries): no row pointers to read, 32-bit column indices.
@@ -190,9 +190,9 @@ impl FrameSolve {
     /// One frame: slope frames `sx`, `sy` (flat, row-major, all points) -> minimum-norm
     /// phase on the valid points `phase`. `two_threads`: split the solve over two cores
     /// (worth it for one large frame). False if the result is not finite (see `finish`).
-    pub fn solve_frame(
+    pub fn solve_frame<V: Entry>(
         &self,
-        values: &[f64],
+        values: &[V],
         sx: &[f64],
         sy: &[f64],
         phase: &mut [f64],
@@ -207,9 +207,9 @@ impl FrameSolve {
 
     /// K frames at once (`frames[q]` = (sx, sy) flat), into `phases` (one frame after
     /// another): one pass over the factor for all of them.
-    pub fn solve_block<const K: usize>(
+    pub fn solve_block<V: Entry, const K: usize>(
         &self,
-        values: &[f64],
+        values: &[V],
         frames: &[(&[f64], &[f64]); K],
         phases: &mut [f64],
         ws: &mut SolverScratch,
@@ -222,7 +222,7 @@ impl FrameSolve {
                 ws.block[i * K + q] = v;
             }
         }
-        self.factor.solve_block::<K>(values, &mut ws.block[..nf * K], &mut ws.rows[0]);
+        self.factor.solve_block::<_, K>(values, &mut ws.block[..nf * K], &mut ws.rows[0]);
         for (q, phase) in phases.chunks_exact_mut(self.column_of.len()).enumerate() {
             for (i, v) in ws.x[..nf].iter_mut().enumerate() {
                 *v = ws.block[i * K + q];
@@ -267,7 +267,7 @@ impl FrameSolve {
                     for (q, k) in cols.clone().enumerate() {
                         x[k * K + q] = 1.0;
                     }
-                    self.factor.solve_block::<K>(values, x, scratch);
+                    self.factor.solve_block::<_, K>(values, x, scratch);
                     *sum = norms(x, y)[..cols.len()].iter().sum::<f64>();
                 },
             );
@@ -288,7 +288,7 @@ impl FrameSolve {
                     }
                 }
             }
-            self.factor.solve_block::<K>(values, &mut x, &mut scratch);
+            self.factor.solve_block::<_, K>(values, &mut x, &mut scratch);
             let sq = norms(&x, &mut y);
             correction += chunk.iter().zip(sq).map(|(grp, s)| s / grp.len() as f64).sum::<f64>();
         }

@@ -37,7 +37,7 @@ use faer::{Conj, MatMut};
 /// Bytes a sparse build keeps or passes through per phase point besides its factor
 /// (operators, the normal matrix, the ordering, the per-frame layout): measured peak RSS
 /// less the factor, 760 (Hudgin) to 980 (Fried) bytes per point for N = 128 to 1024.
-const BUILD_BYTES_PER_POINT: u64 = 750;
+pub const BUILD_BYTES_PER_POINT: u64 = 750;
 
 /// A lower bound of the Cholesky factor's entries before ordering. Fill on a 2-D grid
 /// grows as n log n: measured entries per point, N = 128, 256, 512, 1024 (log2 n = 14 to

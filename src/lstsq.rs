@@ -8,12 +8,21 @@
 //! * `sparse`: no R; each frame is one sparse forward/back substitution, O(nnz(L)), with
 //!   the kernels of `supernodal.rs` (`frame_solve.rs`: one large frame's solve split over
 //!   two threads, stacks in blocks of frames sharing each pass over the factor).
+//!
+//! Single precision (`Options::single`): the dense R is kept in float32; the sparse method
+//! keeps a float32 copy L̃ of its factor for the per-frame solves, which accumulate in
+//! float64. L̃L̃ᵀ = M + E with |E| ≲ 2u|L||L|ᵀ (u = 2⁻²⁴), so the relative error is at most
+//! of order κ(M)·u; on grids it is far smaller than that bound (κ ~ N²): measured 8e-7 at
+//! N = 64 and 4.6e-6 at N = 256 (largest error over the largest value, random slopes), below
+//! any reconstruction error, so no iterative refinement (it would double the per-frame cost).
+//! On the cache-resident factors measured here the solve is bound by its index-driven
+//! gathers and scatters more than by the bytes of L, so the copy gains 1.0-1.3x, not 2x.
 
 use crate::dense::{self, DenseMatrix, DenseReconstruction, check_dense_memory, dense_build_bytes};
-use crate::error::{Result, WfError};
+use crate::error::{Result, WfError, try_reserve};
 use crate::frame_solve::{FrameSolve, SolverScratch};
 use crate::geometry::Geometry;
-use crate::grounded::GroundedNormal;
+use crate::grounded::{BUILD_BYTES_PER_POINT, GroundedNormal, over_limit};
 pub use crate::grounded::{Prior, Terms};
 pub use crate::names::Method;
 use crate::par::{self, NEVER, Stop};
@@ -27,8 +36,10 @@ pub struct Options {
     pub method: Method,
     /// Bytes the build may allocate (its matrix or factor); refused before allocating.
     pub memory_limit: u64,
-    /// Dense method: keep R in float32 (half the memory traffic per frame; results within
-    /// float32 accuracy of float64). The sparse method refuses it.
+    /// Keep what each frame reads in float32 (half the memory traffic per frame; results
+    /// within float32 accuracy of float64): the dense method's R, or the sparse method's
+    /// copy of the factor for the per-frame solves (the float64 factor stays for R and the
+    /// noise propagation).
     pub single: bool,
     /// Weights and a prior (weighted, Tikhonov or biharmonic-prior least squares).
     pub terms: Terms,
@@ -48,25 +59,50 @@ pub struct LeastSquares {
     dense: Option<DenseReconstruction>,
     /// Sparse method: the per-frame solve (None when no point is free: the phase is 0).
     frames: Option<FrameSolve>,
+    /// Sparse method in float32: the factor's entries rounded, read by the per-frame
+    /// solves instead of `normal.values`.
+    values32: Option<Vec<f32>>,
     memory_limit: u64,
 }
 
-/// The method `auto` resolves to, and the check that `single` goes with it.
+/// The method `auto` resolves to.
 fn resolve(g: &Geometry, options: &Options) -> Result<Method> {
-    let method = match options.method {
+    Ok(match options.method {
         Method::Auto if dense_build_bytes(g) <= options.memory_limit.min(DEFAULT_MEMORY_LIMIT) / 4 => Method::Dense,
         Method::Auto => Method::Sparse,
         other => other,
-    };
-    if options.single && method == Method::Sparse {
-        let how = if options.method == Method::Auto { " ('auto' chose it: R would not fit)" } else { "" };
-        return Err(WfError::invalid(
-            "dtype",
-            "'float64' with the sparse method (float32 is the dense R's precision)",
-            format!("'float32' with method 'sparse'{how}"),
+    })
+}
+
+/// Each entry of `values` rounded to float32, within the memory limit counted with the
+/// float64 factor it sits beside.
+fn single_factor(values: &[f64], memory_limit: u64, n_phase: usize) -> Result<Vec<f32>> {
+    let needed = 12 * values.len() as u64 + BUILD_BYTES_PER_POINT * n_phase as u64;
+    if needed > memory_limit {
+        return Err(over_limit(
+            format!("the float32 copy of the sparse factor ({} entries) beside the float64 one", values.len()),
+            needed,
+            memory_limit,
+            "dtype='float64' (no copy)",
         ));
     }
-    Ok(method)
+    let mut single = Vec::new();
+    try_reserve(&mut single, values.len(), "the float32 copy of the sparse factor")?;
+    single.extend(values.iter().map(|&v| v as f32));
+    Ok(single)
+}
+
+/// `body` with `$v` bound to the factor entries the per-frame solves read.
+macro_rules! with_solve_values {
+    ($self:expr, $v:ident => $body:expr) => {
+        match &$self.values32 {
+            Some($v) => $body,
+            None => {
+                let $v = &$self.normal.values;
+                $body
+            }
+        }
+    };
 }
 
 impl LeastSquares {
@@ -97,7 +133,12 @@ impl LeastSquares {
             }
             _ => (None, FrameSolve::new(g, &normal)?),
         };
-        Ok(LeastSquares { geometry: g.clone(), method, normal, dense, frames, memory_limit: options.memory_limit })
+        let values32 = match (method, options.single) {
+            (Method::Sparse, true) => Some(single_factor(&normal.values, options.memory_limit, g.n_phase())?),
+            _ => None,
+        };
+        let memory_limit = options.memory_limit;
+        Ok(LeastSquares { geometry: g.clone(), method, normal, dense, frames, values32, memory_limit })
     }
 
     pub fn geometry(&self) -> &Geometry {
@@ -107,9 +148,9 @@ impl LeastSquares {
     pub fn method(&self) -> Method {
         self.method
     }
-    /// True for the float32 dense path.
+    /// True for the float32 paths (dense R or sparse factor).
     pub fn single_precision(&self) -> bool {
-        matches!(self.dense.as_ref().map(|d| d.matrix()), Some(DenseMatrix::F32(_)))
+        self.values32.is_some() || matches!(self.dense.as_ref().map(|d| d.matrix()), Some(DenseMatrix::F32(_)))
     }
     /// Entries of the sparse Cholesky factor.
     pub fn factor_nnz(&self) -> usize {
@@ -155,7 +196,7 @@ impl LeastSquares {
         fs.with_scratch(|ws| {
             let mut phase = std::mem::take(&mut ws.phase);
             phase.resize(n, 0.0);
-            let finite = fs.solve_frame(&self.normal.values, fx, fy, &mut phase, ws, two_threads);
+            let finite = with_solve_values!(self, v => fs.solve_frame(v, fx, fy, &mut phase, ws, two_threads));
             if finite {
                 self.geometry.scatter_phase(&phase, out, 0);
             }
@@ -194,7 +235,7 @@ impl LeastSquares {
                             _ => {
                                 let (fx, fy) = frame_pair(sx, sy, f0);
                                 let (fx, fy) = (fx.as_slice().expect("standard"), fy.as_slice().expect("standard"));
-                                fs.solve_frame(&self.normal.values, fx, fy, &mut phases, ws, false)
+                                with_solve_values!(self, v => fs.solve_frame(v, fx, fy, &mut phases, ws, false))
                             }
                         };
                         if !finite {
@@ -228,7 +269,7 @@ impl LeastSquares {
         let flat = std::array::from_fn(|q| {
             (views[q].0.as_slice().expect("standard"), views[q].1.as_slice().expect("standard"))
         });
-        fs.solve_block::<K>(&self.normal.values, &flat, phases, ws)
+        with_solve_values!(self, v => fs.solve_block::<_, K>(v, &flat, phases, ws))
     }
 
     /// The error for frames whose sparse solution came out non-finite: the bad slopes

@@ -600,7 +600,9 @@ impl PyReconstructor {
 }
 
 /// Least-squares reconstructor: the minimum-norm solution pinv(A) @ D @ s, in the units
-/// of the slopes times the pitch (rad for slopes in rad per pitch unit).
+/// of the slopes times the pitch (rad for slopes in rad per pitch unit). dtype="float32":
+/// each frame reads single precision (the dense R, or a float32 copy of the sparse factor
+/// beside the float64 one), results float64 and within ~1e-5 relative of float64.
 #[pyclass(name = "LeastSquares", module = "wfrecon", extends = PyReconstructor, frozen)]
 pub struct PyLeastSquares {
     inner: Arc<LeastSquares>,
@@ -675,8 +677,9 @@ impl PyLeastSquares {
         run_detached(py, move |stop| inner.noise_propagation(stop))
     }
 
-    /// "float32" for the single-precision dense R (outputs are float64 either way), else
-    /// "float64".
+    /// "float32" when each frame reads single precision: the dense R, or the sparse
+    /// method's float32 copy of its factor (outputs are float64 either way; matrix() and
+    /// noise_propagation() stay float64), else "float64".
     #[getter]
     fn dtype(&self) -> &'static str {
         if self.inner.single_precision() { "float32" } else { "float64" }

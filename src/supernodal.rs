@@ -64,6 +64,24 @@ struct Split {
 
 const TOP: usize = 2;
 
+/// A factor entry as the solves read it: float64, or the float32 copy that halves the
+/// bytes each pass reads (accumulated in float64 either way; see frame_solve.rs).
+pub trait Entry: Copy + Send + Sync + 'static {
+    fn f(self) -> f64;
+}
+impl Entry for f64 {
+    #[inline(always)]
+    fn f(self) -> f64 {
+        self
+    }
+}
+impl Entry for f32 {
+    #[inline(always)]
+    fn f(self) -> f64 {
+        self as f64
+    }
+}
+
 impl SupernodalFactor {
     /// The layout of faer's factor. faer may choose a simplicial factor even when asked for a
     /// supernodal one (it does for a diagonal matrix, where the flop count is 0); then each
@@ -134,7 +152,7 @@ impl SupernodalFactor {
     }
 
     /// Supernode s: (first column, width, rows below the diagonal block, values).
-    fn parts<'v>(&self, values: &'v [f64], s: usize) -> (usize, usize, &[u32], &'v [f64]) {
+    fn parts<'v, V: Entry>(&self, values: &'v [V], s: usize) -> (usize, usize, &[u32], &'v [V]) {
         let node = self.nodes[s];
         (node.col as usize, node.width as usize, self.rows(node), &values[node.val..node.val + node.entries()])
     }
@@ -218,32 +236,69 @@ impl SupernodalFactor {
 
     /// Forward substitution L y = x over the supernodes of `runs`, in place. `g` holds one
     /// supernode's rows contiguously: [its own w columns, then its r pattern rows].
-    fn forward(&self, values: &[f64], x: &mut [f64], runs: &[Range<usize>], g: &mut [f64]) {
-        self.sweep::<Forward>(values, x, runs.iter().flat_map(|r| r.clone()), g);
+    fn forward<V: Entry>(&self, values: &[V], x: &mut [f64], runs: &[Range<usize>], g: &mut [f64]) {
+        self.sweep::<V, Forward>(values, x, runs.iter().flat_map(|r| r.clone()), g);
     }
 
     /// Back substitution Lᵀ z = y over the supernodes of `runs` (visited in reverse), in place.
-    fn backward(&self, values: &[f64], x: &mut [f64], runs: &[Range<usize>], g: &mut [f64]) {
-        self.sweep::<Backward>(values, x, runs.iter().rev().flat_map(|r| r.clone().rev()), g);
+    fn backward<V: Entry>(&self, values: &[V], x: &mut [f64], runs: &[Range<usize>], g: &mut [f64]) {
+        self.sweep::<V, Backward>(values, x, runs.iter().rev().flat_map(|r| r.clone().rev()), g);
     }
 
     /// One pass over `supernodes`: each by the kernel of its width (one to four columns in
-    /// registers, wider ones through `g`).
-    fn sweep<P: Pass>(&self, values: &[f64], x: &mut [f64], supernodes: impl Iterator<Item = usize>, g: &mut [f64]) {
+    /// registers, wider ones through `g`). Compiled twice, for the baseline x86-64 (SSE2)
+    /// and for AVX2 (twice the lanes in the wide kernels), chosen at run time; the same
+    /// operations in the same order either way, so the same answer.
+    fn sweep<V: Entry, P: Pass>(
+        &self,
+        values: &[V],
+        x: &mut [f64],
+        supernodes: impl Iterator<Item = usize>,
+        g: &mut [f64],
+    ) {
+        #[cfg(target_arch = "x86_64")]
+        if std::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU has AVX2, the one feature this copy was compiled for.
+            return unsafe { self.sweep_avx2::<V, P>(values, x, supernodes, g) };
+        }
+        self.sweep_any::<V, P>(values, x, supernodes, g)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    fn sweep_avx2<V: Entry, P: Pass>(
+        &self,
+        values: &[V],
+        x: &mut [f64],
+        supernodes: impl Iterator<Item = usize>,
+        g: &mut [f64],
+    ) {
+        self.sweep_any::<V, P>(values, x, supernodes, g)
+    }
+
+    #[inline(always)]
+    fn sweep_any<V: Entry, P: Pass>(
+        &self,
+        values: &[V],
+        x: &mut [f64],
+        supernodes: impl Iterator<Item = usize>,
+        g: &mut [f64],
+    ) {
         for s in supernodes {
             let (c, w, rows, l) = self.parts(values, s);
             match w {
-                1 => P::narrow::<1>(l, rows, &self.inv_diag[c..c + 1], x, c),
-                2 => P::narrow::<2>(l, rows, &self.inv_diag[c..c + 2], x, c),
-                3 => P::narrow::<3>(l, rows, &self.inv_diag[c..c + 3], x, c),
-                4 => P::narrow::<4>(l, rows, &self.inv_diag[c..c + 4], x, c),
+                1 => P::narrow::<V, 1>(l, rows, &self.inv_diag[c..c + 1], x, c),
+                2 => P::narrow::<V, 2>(l, rows, &self.inv_diag[c..c + 2], x, c),
+                3 => P::narrow::<V, 3>(l, rows, &self.inv_diag[c..c + 3], x, c),
+                4 => P::narrow::<V, 4>(l, rows, &self.inv_diag[c..c + 4], x, c),
                 _ => P::wide(self, l, rows, c, w, x, g),
             }
         }
     }
 
     /// One supernode wider than four columns, through the contiguous scratch `g`.
-    fn forward_wide(&self, l: &[f64], rows: &[u32], c: usize, w: usize, x: &mut [f64], g: &mut [f64]) {
+    #[inline(always)]
+    fn forward_wide<V: Entry>(&self, l: &[V], rows: &[u32], c: usize, w: usize, x: &mut [f64], g: &mut [f64]) {
         let (xs, tail, g) = wide_parts(x, g, c, w, rows.len());
         let (ld, off) = (w + rows.len(), c + w);
         g[w..].fill(0.0);
@@ -254,9 +309,10 @@ impl SupernodalFactor {
         while j + 4 <= w {
             let cols = [0, 1, 2, 3].map(|k| &l[(j + k) * ld..(j + k + 1) * ld]);
             let v0 = g[j] * inv[j];
-            let v1 = (g[j + 1] - cols[0][j + 1] * v0) * inv[j + 1];
-            let v2 = (g[j + 2] - cols[0][j + 2] * v0 - cols[1][j + 2] * v1) * inv[j + 2];
-            let v3 = (g[j + 3] - cols[0][j + 3] * v0 - cols[1][j + 3] * v1 - cols[2][j + 3] * v2) * inv[j + 3];
+            let v1 = (g[j + 1] - cols[0][j + 1].f() * v0) * inv[j + 1];
+            let v2 = (g[j + 2] - cols[0][j + 2].f() * v0 - cols[1][j + 2].f() * v1) * inv[j + 2];
+            let v3 =
+                (g[j + 3] - cols[0][j + 3].f() * v0 - cols[1][j + 3].f() * v1 - cols[2][j + 3].f() * v2) * inv[j + 3];
             g[j..j + 4].copy_from_slice(&[v0, v1, v2, v3]);
             let below = j + 4;
             for ((((gt, &a0), &a1), &a2), &a3) in g[below..]
@@ -266,7 +322,7 @@ impl SupernodalFactor {
                 .zip(&cols[2][below..])
                 .zip(&cols[3][below..])
             {
-                *gt -= (a0 * v0 + a1 * v1) + (a2 * v2 + a3 * v3);
+                *gt -= (a0.f() * v0 + a1.f() * v1) + (a2.f() * v2 + a3.f() * v3);
             }
             j += 4;
         }
@@ -275,7 +331,7 @@ impl SupernodalFactor {
             let v = g[j] * inv[j];
             g[j] = v;
             for (gt, &a) in g[j + 1..].iter_mut().zip(&col[j + 1..]) {
-                *gt -= a * v;
+                *gt -= a.f() * v;
             }
             j += 1;
         }
@@ -286,7 +342,8 @@ impl SupernodalFactor {
     }
 
     /// One supernode wider than four columns, through the contiguous scratch `g`.
-    fn backward_wide(&self, l: &[f64], rows: &[u32], c: usize, w: usize, x: &mut [f64], g: &mut [f64]) {
+    #[inline(always)]
+    fn backward_wide<V: Entry>(&self, l: &[V], rows: &[u32], c: usize, w: usize, x: &mut [f64], g: &mut [f64]) {
         let (xs, tail, g) = wide_parts(x, g, c, w, rows.len());
         let (ld, off) = (w + rows.len(), c + w);
         for (gt, &i) in g[w..].iter_mut().zip(rows) {
@@ -302,9 +359,9 @@ impl SupernodalFactor {
             let below = j + 4;
             let [d0, d1, d2, d3] = dot4(cols.map(|col| &col[below..]), &g[below..]);
             let v3 = (g[j + 3] - d3) * inv[j + 3];
-            let v2 = (g[j + 2] - d2 - cols[2][j + 3] * v3) * inv[j + 2];
-            let v1 = (g[j + 1] - d1 - cols[1][j + 2] * v2 - cols[1][j + 3] * v3) * inv[j + 1];
-            let v0 = (g[j] - d0 - cols[0][j + 1] * v1 - cols[0][j + 2] * v2 - cols[0][j + 3] * v3) * inv[j];
+            let v2 = (g[j + 2] - d2 - cols[2][j + 3].f() * v3) * inv[j + 2];
+            let v1 = (g[j + 1] - d1 - cols[1][j + 2].f() * v2 - cols[1][j + 3].f() * v3) * inv[j + 1];
+            let v0 = (g[j] - d0 - cols[0][j + 1].f() * v1 - cols[0][j + 2].f() * v2 - cols[0][j + 3].f() * v3) * inv[j];
             g[j..j + 4].copy_from_slice(&[v0, v1, v2, v3]);
         }
         while j > 0 {
@@ -321,9 +378,9 @@ impl SupernodalFactor {
     /// the two threads' scratch (resized here once: the loops never change a length,
     /// because the two Vec headers share a cache line, and writing it from both threads
     /// made the split solve no faster than one thread).
-    pub fn solve(
+    pub fn solve<V: Entry>(
         &self,
-        values: &[f64],
+        values: &[V],
         rhs: impl Fn(std::ops::Range<usize>, &mut [f64]) + Sync,
         x: &mut [f64],
         spare: &mut [f64],
@@ -386,7 +443,7 @@ impl SupernodalFactor {
     /// of right-hand side q): each factor entry is read once for all K, so a stack costs
     /// less per frame than single frames when reading the factor is the bottleneck.
     /// Sequential; `g` is scratch.
-    pub fn solve_block<const K: usize>(&self, values: &[f64], x: &mut [f64], g: &mut Vec<f64>) {
+    pub fn solve_block<V: Entry, const K: usize>(&self, values: &[V], x: &mut [f64], g: &mut Vec<f64>) {
         g.resize(self.max_ld * K, 0.0);
         for node in &self.nodes {
             let (c, w, ld) = (node.col as usize, node.width as usize, node.ld());
@@ -400,7 +457,7 @@ impl SupernodalFactor {
                 done[j * K..].copy_from_slice(&v);
                 for (gt, &a) in rest.chunks_exact_mut(K).zip(&col[j + 1..]) {
                     for q in 0..K {
-                        gt[q] -= a * v[q];
+                        gt[q] -= a.f() * v[q];
                     }
                 }
             }
@@ -424,7 +481,7 @@ impl SupernodalFactor {
                 let mut acc = [0.0; K];
                 for (gt, &a) in solved.chunks_exact(K).zip(&col[j + 1..]) {
                     for q in 0..K {
-                        acc[q] += a * gt[q];
+                        acc[q] += a.f() * gt[q];
                     }
                 }
                 for q in 0..K {
@@ -445,6 +502,7 @@ impl SupernodalFactor {
 }
 /// A wide supernode's working set: its own w entries of x, the entries after them (its
 /// pattern rows, offset by c + w) and the scratch g cut to w + rows, its head loaded.
+#[inline(always)]
 fn wide_parts<'a>(
     x: &'a mut [f64],
     g: &'a mut [f64],
@@ -460,9 +518,9 @@ fn wide_parts<'a>(
 
 /// The two substitutions, each a kernel per narrow width and one for wide supernodes.
 trait Pass {
-    fn narrow<const W: usize>(l: &[f64], rows: &[u32], inv: &[f64], x: &mut [f64], c: usize);
+    fn narrow<V: Entry, const W: usize>(l: &[V], rows: &[u32], inv: &[f64], x: &mut [f64], c: usize);
     #[allow(clippy::too_many_arguments)]
-    fn wide(f: &SupernodalFactor, l: &[f64], rows: &[u32], c: usize, w: usize, x: &mut [f64], g: &mut [f64]);
+    fn wide<V: Entry>(f: &SupernodalFactor, l: &[V], rows: &[u32], c: usize, w: usize, x: &mut [f64], g: &mut [f64]);
 }
 
 /// A pass made of a narrow kernel and a wide one.
@@ -471,10 +529,19 @@ macro_rules! pass {
         struct $name;
         impl Pass for $name {
             #[inline(always)]
-            fn narrow<const W: usize>(l: &[f64], rows: &[u32], inv: &[f64], x: &mut [f64], c: usize) {
-                $narrow::<W>(l, rows, inv, x, c)
+            fn narrow<V: Entry, const W: usize>(l: &[V], rows: &[u32], inv: &[f64], x: &mut [f64], c: usize) {
+                $narrow::<V, W>(l, rows, inv, x, c)
             }
-            fn wide(f: &SupernodalFactor, l: &[f64], rows: &[u32], c: usize, w: usize, x: &mut [f64], g: &mut [f64]) {
+            #[inline(always)]
+            fn wide<V: Entry>(
+                f: &SupernodalFactor,
+                l: &[V],
+                rows: &[u32],
+                c: usize,
+                w: usize,
+                x: &mut [f64],
+                g: &mut [f64],
+            ) {
                 f.$wide(l, rows, c, w, x, g)
             }
         }
@@ -487,29 +554,29 @@ pass!(Backward, backward_narrow, backward_wide);
 /// Forward substitution for a supernode of W columns starting at column c: solve its
 /// W x W triangle in registers, then subtract its rows' updates straight from x.
 #[inline(always)]
-fn forward_narrow<const W: usize>(l: &[f64], rows: &[u32], inv: &[f64], x: &mut [f64], c: usize) {
+fn forward_narrow<V: Entry, const W: usize>(l: &[V], rows: &[u32], inv: &[f64], x: &mut [f64], c: usize) {
     let r = rows.len();
     let ld = W + r;
     let mut v = [0.0; W];
     for j in 0..W {
         let mut t = x[c + j];
         for k in 0..j {
-            t -= l[k * ld + j] * v[k];
+            t -= l[k * ld + j].f() * v[k];
         }
         v[j] = t * inv[j];
     }
     x[c..c + W].copy_from_slice(&v);
     if W == 1 {
         for (&i, &a) in rows.iter().zip(&l[1..]) {
-            x[i as usize] -= a * v[0];
+            x[i as usize] -= a.f() * v[0];
         }
         return;
     }
-    let cols: [&[f64]; W] = std::array::from_fn(|k| &l[k * ld + W..][..r]);
+    let cols: [&[V]; W] = std::array::from_fn(|k| &l[k * ld + W..][..r]);
     for t in 0..r {
         let mut acc = 0.0;
         for k in 0..W {
-            acc += cols[k][t] * v[k];
+            acc += cols[k][t].f() * v[k];
         }
         x[rows[t] as usize] -= acc;
     }
@@ -518,20 +585,20 @@ fn forward_narrow<const W: usize>(l: &[f64], rows: &[u32], inv: &[f64], x: &mut 
 /// Back substitution for a supernode of W columns: gather its rows' dot products, then
 /// solve the transposed W x W triangle.
 #[inline(always)]
-fn backward_narrow<const W: usize>(l: &[f64], rows: &[u32], inv: &[f64], x: &mut [f64], c: usize) {
+fn backward_narrow<V: Entry, const W: usize>(l: &[V], rows: &[u32], inv: &[f64], x: &mut [f64], c: usize) {
     let r = rows.len();
     let ld = W + r;
     let mut acc = [0.0; W];
     if W == 1 {
         for (&i, &a) in rows.iter().zip(&l[1..]) {
-            acc[0] += a * x[i as usize];
+            acc[0] += a.f() * x[i as usize];
         }
     } else {
-        let cols: [&[f64]; W] = std::array::from_fn(|k| &l[k * ld + W..][..r]);
+        let cols: [&[V]; W] = std::array::from_fn(|k| &l[k * ld + W..][..r]);
         for t in 0..r {
             let xi = x[rows[t] as usize];
             for k in 0..W {
-                acc[k] += cols[k][t] * xi;
+                acc[k] += cols[k][t].f() * xi;
             }
         }
     }
@@ -539,45 +606,50 @@ fn backward_narrow<const W: usize>(l: &[f64], rows: &[u32], inv: &[f64], x: &mut
     for j in (0..W).rev() {
         let mut t = x[c + j] - acc[j];
         for k in j + 1..W {
-            t -= l[j * ld + k] * v[k];
+            t -= l[j * ld + k].f() * v[k];
         }
         v[j] = t * inv[j];
     }
     x[c..c + W].copy_from_slice(&v);
 }
 
-/// Four dot products against one shared vector.
-fn dot4(cols: [&[f64]; 4], g: &[f64]) -> [f64; 4] {
-    let mut acc = [[0.0; 2]; 4];
+/// Four dot products against one shared vector, four rows at a time (one vector register
+/// of partial sums per column under AVX2).
+#[inline(always)]
+fn dot4<V: Entry>(cols: [&[V]; 4], g: &[f64]) -> [f64; 4] {
+    let mut acc = [[0.0; 4]; 4];
     let len = g.len();
-    let pairs = len / 2;
-    for p in 0..pairs {
-        let (g0, g1) = (g[2 * p], g[2 * p + 1]);
+    let quads = len / 4;
+    for q in 0..quads {
+        let gq: [f64; 4] = g[4 * q..4 * q + 4].try_into().expect("four");
         for k in 0..4 {
-            acc[k][0] += cols[k][2 * p] * g0;
-            acc[k][1] += cols[k][2 * p + 1] * g1;
+            let c = &cols[k][4 * q..4 * q + 4];
+            for lane in 0..4 {
+                acc[k][lane] += c[lane].f() * gq[lane];
+            }
         }
     }
-    let mut out = acc.map(|a| a[0] + a[1]);
-    if len % 2 == 1 {
+    let mut out = acc.map(|a| (a[0] + a[1]) + (a[2] + a[3]));
+    for t in 4 * quads..len {
         for k in 0..4 {
-            out[k] += cols[k][len - 1] * g[len - 1];
+            out[k] += cols[k][t].f() * g[t];
         }
     }
     out
 }
 
 /// A dot product with four accumulators (a single one serializes on the add latency).
-fn dot(a: &[f64], b: &[f64]) -> f64 {
+#[inline(always)]
+fn dot<V: Entry>(a: &[V], b: &[f64]) -> f64 {
     let mut acc = [0.0; 4];
     let (ca, cb) = (a.chunks_exact(4), b.chunks_exact(4));
     let (ra, rb) = (ca.remainder(), cb.remainder());
     for (x, y) in ca.zip(cb) {
         for k in 0..4 {
-            acc[k] += x[k] * y[k];
+            acc[k] += x[k].f() * y[k];
         }
     }
-    let tail: f64 = ra.iter().zip(rb).map(|(x, y)| x * y).sum();
+    let tail: f64 = ra.iter().zip(rb).map(|(x, y)| x.f() * y).sum();
     (acc[0] + acc[1]) + (acc[2] + acc[3]) + tail
 }
 
@@ -732,11 +804,23 @@ mod tests {
         fn block<const K: usize>(factor: &SupernodalFactor, values: &[f64], b: &[f64]) -> Vec<Vec<f64>> {
             let n = b.len();
             let mut x: Vec<f64> = (0..n * K).map(|k| b[k / K] * (k % K + 1) as f64).collect();
-            factor.solve_block::<K>(values, &mut x, &mut Vec::new());
+            factor.solve_block::<_, K>(values, &mut x, &mut Vec::new());
             (0..K).map(|q| (0..n).map(|i| x[i * K + q] / (q + 1) as f64).collect()).collect()
         }
         for x in block::<4>(factor, values, &b).iter().chain(&block::<8>(factor, values, &b)) {
             close(x, "block");
+        }
+        // The float32 copy of the factor through the same kernels: float32 rounding of L
+        // (these matrices are well conditioned), not float64, not worse.
+        let single: Vec<f32> = values.iter().map(|&v| v as f32).collect();
+        let (mut x, mut spare, mut rows) = (vec![0.0; n], vec![0.0; n], [Vec::new(), Vec::new()]);
+        factor.solve(&single, |r, dst| dst.copy_from_slice(&b[r]), &mut x, &mut spare, &mut rows, false);
+        let mut blocked: Vec<f64> = (0..n * 4).map(|k| b[k / 4]).collect();
+        factor.solve_block::<_, 4>(&single, &mut blocked, &mut Vec::new());
+        let scale = want.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+        for (what, got) in [("one frame", x), ("block", (0..n).map(|i| blocked[i * 4 + 3]).collect())] {
+            let err = got.iter().zip(&want).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max) / scale;
+            assert!(1e-12 < err && err < 1e-6, "float32 factor, {what}: max error {err:.2e}");
         }
     }
 

@@ -186,6 +186,7 @@ def test_extreme_pitches_scale_the_phase(kind, pitch, rng):
         lambda g: wfr.LeastSquares(g, method="dense"),
         lambda g: wfr.LeastSquares(g, method="sparse"),
         lambda g: wfr.LeastSquares(g, method="dense", dtype="float32"),
+        lambda g: wfr.LeastSquares(g, method="sparse", dtype="float32"),
         lambda g: wfr.Fourier(g, boundary="extension"),
         lambda g: wfr.Fourier(g, boundary="gerchberg", iterations=3),
     ],
@@ -238,8 +239,6 @@ def test_dtype_errors():
         wfr.LeastSquares(g, dtype=np.float16)
     with pytest.raises(ValueError, match=r"dtype: expected 'float64' or 'float32'.*'not a dtype'"):
         wfr.LeastSquares(g, dtype="not a dtype")
-    with pytest.raises(ValueError, match=r"'float32' with method 'sparse'"):
-        wfr.LeastSquares(g, method="sparse", dtype="float32")
 
 
 def test_metrics_refuse_what_they_cannot_score():

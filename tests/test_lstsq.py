@@ -279,3 +279,40 @@ def test_sparse_factor_over_the_memory_limit_is_refused():
     g = wfr.Geometry("hudgin", 64)
     with pytest.raises(wfr.MemoryLimitError, match=r"sparse Cholesky factorization for 4096 phase points"):
         wfr.LeastSquares(g, method="sparse", memory_limit=100_000)
+
+
+@pytest.mark.parametrize("kind", ["fried", "hudgin", "southwell"])
+def test_float32_sparse_factor_within_float32_accuracy(kind, rng):
+    """dtype='float32' with the sparse method: the per-frame solves read a float32 copy
+    of the factor (accumulating in float64). Large enough (8495 phase points) that one
+    frame's solve is split over two threads; a stack of 13 runs blocks of 8, 4 and 1."""
+    n = 104
+    g = wfr.Geometry(kind, n, mask=wfr.circular_mask(n))
+    ref = wfr.LeastSquares(g, method="sparse")
+    single = wfr.LeastSquares(g, method="sparse", dtype="float32")
+    assert (ref.dtype, single.dtype, single.method) == ("float64", "float32", "sparse")
+    (xr, xc), (yr, yc) = g.slope_shapes
+    sx, sy = rng.normal(size=(13, xr, xc)), rng.normal(size=(13, yr, yc))
+    for a, b in [
+        (ref.reconstruct(sx[0], sy[0]), single.reconstruct(sx[0], sy[0])),
+        (ref.reconstruct(sx, sy), single.reconstruct(sx, sy)),
+    ]:
+        assert np.isnan(b[..., ~g.mask]).all()
+        err = np.abs(a[..., g.mask] - b[..., g.mask]).max() / np.abs(a[..., g.mask]).max()
+        assert 1e-9 < err < 1e-5, err  # float32 rounding of the factor, not float64, not worse
+    # The float64 factor stays for what is computed once.
+    assert single.noise_propagation() == ref.noise_propagation()
+    bad = sx[0].copy()
+    bad[n // 2, n // 2] = np.nan
+    assert g.slope_masks()[0][n // 2, n // 2]
+    with pytest.raises(ValueError, match="sx"):
+        single.reconstruct(bad, sy[0])
+
+
+def test_float32_sparse_copy_counts_against_the_memory_limit():
+    g = wfr.Geometry("hudgin", 64)
+    nnz = wfr.LeastSquares(g, method="sparse").factor_nnz
+    limit = 10 * nnz + 750 * g.n_phase  # the float64 factor fits, not 1.5x of it
+    assert wfr.LeastSquares(g, method="sparse", memory_limit=limit).dtype == "float64"
+    with pytest.raises(wfr.MemoryLimitError, match=r"float32 copy of the sparse factor"):
+        wfr.LeastSquares(g, method="sparse", memory_limit=limit, dtype="float32")

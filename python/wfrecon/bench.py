@@ -33,6 +33,22 @@ def median_time(fn, repeat: int, warmup: int = 1) -> float:
     return statistics.median(samples)
 
 
+def paired_medians(fa, fb, blocks: int, calls: int = 6) -> tuple[float, float]:
+    """Median per-call times of two calls run in alternating blocks of `calls` (the
+    machine's slow spells hit both), each block's first call left out: it finds the other
+    call's data in the caches, where a real-time loop repeating one call does not."""
+    ta: list[float] = []
+    tb: list[float] = []
+    for _ in range(blocks):
+        for fn, samples in ((fa, ta), (fb, tb)):
+            fn()
+            for _ in range(calls - 1):
+                t0 = time.perf_counter()
+                fn()
+                samples.append(time.perf_counter() - t0)
+    return statistics.median(ta), statistics.median(tb)
+
+
 def fmt(t: float) -> str:
     if t >= 1:
         return f"{t:.2f} s"
@@ -239,6 +255,12 @@ def bench_sparse(quick: bool) -> None:
             ours = median_time(lambda: lsq.reconstruct(sx, sy, out=out), reps, warmup=2)
             theirs = median_time(lambda: lu.solve(B @ s), reps, warmup=2)
             row(f"sparse per-frame solve{label}", f"N={n}", ours, theirs, "scipy splu.solve")
+            single = wfr.LeastSquares(g, method="sparse", dtype="float32")
+            out32 = np.empty((n, n))
+            t32, t64 = paired_medians(
+                lambda: single.reconstruct(sx, sy, out=out32), lambda: lsq.reconstruct(sx, sy, out=out), reps
+            )
+            row(f"sparse per-frame solve float32{label}", f"N={n}", t32, t64, "wfrecon float64")
             if kind == "hudgin":
                 frames = 16
                 sxs, sys_ = slopes_for(g, rng, frames)
