@@ -324,25 +324,39 @@ def bench_cured(quick: bool) -> None:
         )
 
 
+def first_call_after(fn, pause: float, trials: int) -> float:
+    """Median time of the first call after `pause` seconds of the caller spinning (not
+    sleeping: the core stays busy, so only what the pause itself costs shows)."""
+    samples = []
+    for _ in range(trials):
+        t0 = time.perf_counter()
+        while time.perf_counter() - t0 < pause:
+            pass
+        t0 = time.perf_counter()
+        fn()
+        samples.append(time.perf_counter() - t0)
+    return statistics.median(samples)
+
+
 def bench_jitter(quick: bool) -> None:
     """Per-frame time over a long run of single frames at N = 64 (Hudgin for Fourier and
-    sparse, Fried for CuReD): median and 99th percentile, after a pause (the first calls
-    wake the threads) and warm."""
+    sparse, Fried for CuReD): median and 99th percentile, then the first call after pauses
+    of 1, 10 and 100 ms, beside pyfftw's (the same penalty: not a thread waking up)."""
     frames = 1000 if quick else 10000
     rng = np.random.default_rng(4)
-    for name, kind, make in (
+    hudgin = wfr.Geometry("hudgin", 64)
+    hx, hy = slopes_for(hudgin, rng)
+    fftw = pyfftw_fourier_hudgin(64, 1)
+    cases = [
         ("Fourier extension", "hudgin", lambda g: wfr.Fourier(g)),
         ("sparse least squares", "hudgin", lambda g: wfr.LeastSquares(g, method="sparse")),
         ("CuReD", "fried", lambda g: wfr.CuReD(g)),
-    ):
+    ]
+    for name, kind, make in cases:
         g = wfr.Geometry(kind, 64)
         rec = make(g)
         sx, sy = slopes_for(g, rng)
         out = np.empty((64, 64))
-        time.sleep(0.2)
-        t0 = time.perf_counter()
-        rec.reconstruct(sx, sy, out=out)
-        first = time.perf_counter() - t0
         samples = np.empty(frames)
         for k in range(frames):
             t0 = time.perf_counter()
@@ -351,9 +365,19 @@ def bench_jitter(quick: bool) -> None:
         p50, p99, p999 = np.percentile(samples, [50, 99, 99.9])
         print(
             f"| jitter, {name}, {frames} frames | N=64 | median {fmt(p50)}, p99 {fmt(p99)}, p99.9 {fmt(p999)}, "
-            f"max {fmt(samples.max())} | first call after 0.2 s idle {fmt(first)} | p99/median {p99 / p50:.2f} |",
+            f"max {fmt(samples.max())} | p99/median {p99 / p50:.2f} |",
             flush=True,
         )
+    pauses = (1e-3, 1e-2, 1e-1)
+    trials = 5 if quick else 15
+    fourier, out = wfr.Fourier(hudgin), np.empty((64, 64))
+
+    def after_pauses(fn) -> str:
+        return ", ".join(f"{fmt(first_call_after(fn, p, trials))} after {p * 1e3:g} ms" for p in pauses)
+
+    ours = after_pauses(lambda: fourier.reconstruct(hx, hy, out=out))
+    theirs = "pyfftw not installed" if fftw is None else after_pauses(lambda: fftw(hx, hy))
+    print(f"| first call after a pause, Fourier extension | N=64 | {ours} | pyfftw periodic: {theirs} |", flush=True)
 
 
 def bench_screens(quick: bool) -> None:
