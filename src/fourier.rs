@@ -929,7 +929,17 @@ fn lay_slopes<T: Real>(plan: &Plan, sx: &[f64], sy: &[f64], buf: &mut [Complex<T
     }
     for (field, imag) in [(&plan.x, false), (&plan.y, true)] {
         for (members, receivers) in &field.loops {
-            let sum: f64 = members.iter().map(|&m| part(&mut buf[m as usize], imag).to()).sum();
+            // Four partial sums: one running sum is a chain of dependent adds through
+            // gathered loads (at N = 512 a quarter of this function's time).
+            let mut acc = [0.0f64; 4];
+            let quads = members.chunks_exact(4);
+            let tail: f64 = quads.remainder().iter().map(|&m| part(&mut buf[m as usize], imag).to()).sum();
+            for q in quads {
+                for k in 0..4 {
+                    acc[k] += part(&mut buf[q[k] as usize], imag).to();
+                }
+            }
+            let sum = (acc[0] + acc[1]) + (acc[2] + acc[3]) + tail;
             let share = T::of(-sum / receivers.len() as f64);
             for &r in receivers {
                 let z = part(&mut buf[r as usize], imag);
