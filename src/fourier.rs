@@ -930,7 +930,7 @@ fn lay_slopes<T: Real>(plan: &Plan, sx: &[f64], sy: &[f64], buf: &mut [Complex<T
     for (field, imag) in [(&plan.x, false), (&plan.y, true)] {
         for (members, receivers) in &field.loops {
             // Four partial sums: one running sum is a chain of dependent adds through
-            // gathered loads (at N = 512 a quarter of this function's time).
+            // gathered loads (at N = 512 half of this function's samples in perf).
             let mut acc = [0.0f64; 4];
             let quads = members.chunks_exact(4);
             let tail: f64 = quads.remainder().iter().map(|&m| part(&mut buf[m as usize], imag).to()).sum();

@@ -65,7 +65,7 @@ struct Split {
 const TOP: usize = 2;
 
 /// A factor entry as the solves read it: float64, or the float32 copy that halves the
-/// bytes each pass reads (accumulated in float64 either way; see frame_solve.rs).
+/// bytes each pass reads (accumulated in float64 either way; the error is in lstsq.rs).
 pub trait Entry: Copy + Send + Sync + 'static {
     fn f(self) -> f64;
 }
