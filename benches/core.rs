@@ -1,8 +1,8 @@
 //! Criterion benchmarks of the Rust core, every geometry: operator assembly, dense
 //! reconstructor build and per-frame product (N = 16..64), sparse factorization and
-//! per-frame solve (N = 16..256), Fourier per frame (N = 16..256), centroiding and
-//! diffractive spot images (64² lenslets), CuReD (N = 64..256). `cargo bench`, or e.g.
-//! `cargo bench -- sparse/hudgin` for one group.
+//! per-frame solve, float64 and from the float32 factor (N = 16..256), Fourier per frame
+//! (N = 16..256), centroiding and diffractive spot images (64² lenslets), CuReD (N =
+//! 64..256). `cargo bench`, or e.g. `cargo bench -- sparse/hudgin` for one group.
 
 use criterion::{BenchmarkId, Criterion, criterion_group, criterion_main};
 use ndarray::Array3;
@@ -97,6 +97,12 @@ fn sparse(c: &mut Criterion) {
             let mut out = Array3::zeros((1, n, n));
             group.bench_function(BenchmarkId::new(format!("{}/frame", kind.name()), n), |b| {
                 b.iter(|| lsq.reconstruct(sx.view(), sy.view(), out.view_mut()).unwrap())
+            });
+            // The float32 copy of the factor (dtype="float32").
+            let options = wfrecon::lstsq::Options { method: Method::Sparse, single: true, ..Default::default() };
+            let single = LeastSquares::build(&g, &options, NEVER).unwrap();
+            group.bench_function(BenchmarkId::new(format!("{}/frame-f32", kind.name()), n), |b| {
+                b.iter(|| single.reconstruct(sx.view(), sy.view(), out.view_mut()).unwrap())
             });
         }
     }
