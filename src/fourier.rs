@@ -77,10 +77,10 @@ pub use crate::names::{Boundary, Filter};
 use crate::null_space::NullSpace;
 use crate::par::{self, Stop};
 use crate::pool::Pool;
-use crate::reconstructor::{Frames, FramesMut, Reconstructor};
+use crate::reconstructor::{Frames, FramesMut, Reconstructor, Value};
 use crate::tuning::{DEFAULT_ITERATIONS, DEFAULT_MEMORY_LIMIT, MAX_ITERATIONS, STACK_PARALLEL_MIN};
 use crate::wiener::{self, Layout, Wiener};
-use ndarray::{ArrayView2, ArrayView3, Axis};
+use ndarray::{ArrayView3, Axis};
 use realfft::{ComplexToReal, RealFftPlanner};
 use rustfft::num_complex::{Complex, Complex64};
 use rustfft::num_traits::Float;
@@ -639,13 +639,13 @@ impl Fourier {
 
     /// Frames `first ..` into `out` (as many as `out` holds), sequentially.
     #[allow(clippy::too_many_arguments)]
-    fn frames<T: Real>(
+    fn frames<T: Real, S: Value>(
         &self,
         e: &Engine<T>,
         plan: &Plan,
         full: bool,
-        sx: &Frames,
-        sy: &Frames,
+        sx: &ArrayView3<S>,
+        sy: &ArrayView3<S>,
         mut out: FramesMut,
         first: usize,
         s: &mut Scratch<T>,
@@ -653,33 +653,23 @@ impl Fourier {
     ) -> Result<()> {
         let g = &self.geometry;
         let n = g.n();
-        let averaged = g.kind() == Kind::Southwell && self.model == Model::Hudgin;
         for (f, out_frame) in (first..).zip(out.outer_iter_mut()) {
             par::check(stop)?;
             let (fx, fy) = (sx.index_axis(Axis(0), f), sy.index_axis(Axis(0), f));
-            let mut x = std::mem::take(&mut s.sx);
-            let mut y = std::mem::take(&mut s.sy);
-            let (xs, ys) = (c_order(fx, &mut x), c_order(fy, &mut y));
-            let done = if averaged {
-                // eq. 3's left side: edge averages of the point slopes, then Hudgin.
-                let (mut ex, mut ey) = (std::mem::take(&mut s.ex), std::mem::take(&mut s.ey));
-                for r in 0..n {
-                    for c in 0..n - 1 {
-                        ex[r * (n - 1) + c] = 0.5 * (xs[r * n + c] + xs[r * n + c + 1]);
+            let done = match (fx.to_slice(), fy.to_slice()) {
+                (Some(xs), Some(ys)) => self.frame_from(e, plan, xs, ys, s, stop),
+                _ => {
+                    // Strided frames: copied once, in float64, into the pooled buffers.
+                    let (mut x, mut y) = (std::mem::take(&mut s.sx), std::mem::take(&mut s.sy));
+                    for (buf, frame) in [(&mut x, &fx), (&mut y, &fy)] {
+                        buf.clear();
+                        buf.extend(frame.iter().map(|v| v.f()));
                     }
+                    let done = self.frame_from(e, plan, &x, &y, s, stop);
+                    (s.sx, s.sy) = (x, y);
+                    done
                 }
-                for r in 0..n - 1 {
-                    for c in 0..n {
-                        ey[r * n + c] = 0.5 * (ys[r * n + c] + ys[(r + 1) * n + c]);
-                    }
-                }
-                let done = self.frame(e, plan, &ex, &ey, s, stop);
-                (s.ex, s.ey) = (ex, ey);
-                done
-            } else {
-                self.frame(e, plan, xs, ys, s, stop)
             };
-            (s.sx, s.sy) = (x, y);
             if !done? {
                 // Slow path for the message: which array, how many values.
                 if full {
@@ -692,6 +682,37 @@ impl Fourier {
             self.write_phase(s, out_frame);
         }
         Ok(())
+    }
+
+    /// One contiguous frame (C order) into `s.grid`: Southwell slopes averaged onto the
+    /// edges first when the filter is Hudgin's (eq. 3's left side), else laid as they are.
+    fn frame_from<T: Real, S: Value>(
+        &self,
+        e: &Engine<T>,
+        plan: &Plan,
+        xs: &[S],
+        ys: &[S],
+        s: &mut Scratch<T>,
+        stop: Stop,
+    ) -> Result<bool> {
+        let n = self.geometry.n();
+        if !(self.geometry.kind() == Kind::Southwell && self.model == Model::Hudgin) {
+            return self.frame(e, plan, xs, ys, s, stop);
+        }
+        let (mut ex, mut ey) = (std::mem::take(&mut s.ex), std::mem::take(&mut s.ey));
+        for r in 0..n {
+            for c in 0..n - 1 {
+                ex[r * (n - 1) + c] = 0.5 * (xs[r * n + c].f() + xs[r * n + c + 1].f());
+            }
+        }
+        for r in 0..n - 1 {
+            for c in 0..n {
+                ey[r * n + c] = 0.5 * (ys[r * n + c].f() + ys[(r + 1) * n + c].f());
+            }
+        }
+        let done = self.frame(e, plan, &ex, &ey, s, stop);
+        (s.ex, s.ey) = (ex, ey);
+        done
     }
 
     /// The phase at the valid points of the torus grid, unseen modes removed, into `out`
@@ -743,12 +764,12 @@ impl Fourier {
 
     /// One frame: lay the slopes on the torus, filter, and leave the phase in `s.grid`.
     /// Ok(false) when a measured slope is not finite.
-    fn frame<T: Real>(
+    fn frame<T: Real, S: Value>(
         &self,
         e: &Engine<T>,
         plan: &Plan,
-        sx: &[f64],
-        sy: &[f64],
+        sx: &[S],
+        sy: &[S],
         s: &mut Scratch<T>,
         stop: Stop,
     ) -> Result<bool> {
@@ -841,6 +862,28 @@ impl Reconstructor for Fourier {
     /// Stacks are split into one run of frames per thread, each with its own scratch;
     /// `stop` is asked between frames and Gerchberg iterations.
     fn reconstruct_until(&self, sx: Frames, sy: Frames, out: FramesMut, stop: Stop) -> Result<()> {
+        self.run(sx, sy, out, stop)
+    }
+
+    /// float32 slopes go straight into the transforms' buffers (no float64 copy first).
+    fn reads_f32(&self) -> bool {
+        true
+    }
+
+    fn reconstruct_f32_until(
+        &self,
+        sx: ArrayView3<f32>,
+        sy: ArrayView3<f32>,
+        out: FramesMut,
+        stop: Stop,
+    ) -> Result<()> {
+        self.run(sx, sy, out, stop)
+    }
+}
+
+impl Fourier {
+    /// Stacks of either precision: one run of frames per thread, each with its own scratch.
+    fn run<S: Value>(&self, sx: ArrayView3<S>, sy: ArrayView3<S>, out: FramesMut, stop: Stop) -> Result<()> {
         let g = &self.geometry;
         let n = g.n();
         let full = self.full_plan.is_some() && sx.shape()[1..] == [n, n] && sy.shape()[1..] == [n, n];
@@ -858,19 +901,7 @@ impl Reconstructor for Fourier {
     }
 }
 
-/// The frame as a C-order slice: itself when contiguous, else copied into `buf`.
-fn c_order<'a>(frame: ArrayView2<'a, f64>, buf: &'a mut Vec<f64>) -> &'a [f64] {
-    match frame.to_slice() {
-        Some(slice) => slice,
-        None => {
-            buf.clear();
-            buf.extend(frame.iter().copied());
-            buf
-        }
-    }
-}
-
-fn check_full_shapes(sx: &Frames, sy: &ArrayView3<f64>) -> Result<usize> {
+fn check_full_shapes<S>(sx: &ArrayView3<S>, sy: &ArrayView3<S>) -> Result<usize> {
     let frames = sx.shape()[0];
     if sy.shape()[0] != frames {
         return Err(WfError::invalid(
@@ -882,9 +913,9 @@ fn check_full_shapes(sx: &Frames, sy: &ArrayView3<f64>) -> Result<usize> {
     Ok(frames)
 }
 
-fn check_full_finite(sx: &Frames, sy: &Frames, n: usize) -> Result<()> {
+fn check_full_finite<S: Value>(sx: &ArrayView3<S>, sy: &ArrayView3<S>, n: usize) -> Result<()> {
     for (name, a) in [("sx", sx), ("sy", sy)] {
-        let bad = a.iter().filter(|v| !v.is_finite()).count();
+        let bad = a.iter().filter(|v| !v.f().is_finite()).count();
         if bad > 0 {
             return Err(WfError::NonFinite { what: format!("{name} (periodic, {n}x{n})"), count: bad });
         }
@@ -894,23 +925,23 @@ fn check_full_finite(sx: &Frames, sy: &Frames, n: usize) -> Result<()> {
 
 /// Writes the measured slopes, extended entries and loop corrections of `plan` into
 /// `buf`. Returns false if a measured slope is not finite.
-fn lay_slopes<T: Real>(plan: &Plan, sx: &[f64], sy: &[f64], buf: &mut [Complex<T>]) -> bool {
+fn lay_slopes<T: Real, S: Value>(plan: &Plan, sx: &[S], sy: &[S], buf: &mut [Complex<T>]) -> bool {
     buf.iter_mut().for_each(|z| *z = Complex::new(T::zero(), T::zero()));
     // A boolean OR has no latency chain (a float sum would), so this check is ~free.
     let mut bad = false;
     for (runs, src, imag) in [(&plan.x.runs, sx, false), (&plan.y.runs, sy, true)] {
         for run in runs {
             let values = &src[run.src as usize..(run.src + run.len) as usize];
-            bad |= values.iter().fold(false, |b, v| b | !v.is_finite());
+            bad |= values.iter().fold(false, |b, v| b | !v.f().is_finite());
             if run.step == 1 {
                 let d = run.dst as usize;
                 for (z, &v) in buf[d..d + values.len()].iter_mut().zip(values) {
-                    *part(z, imag) = T::of(run.sign * v);
+                    *part(z, imag) = T::of(run.sign * v.f());
                 }
             } else {
                 let mut d = run.dst as isize;
                 for &v in values {
-                    *part(&mut buf[d as usize], imag) = T::of(run.sign * v);
+                    *part(&mut buf[d as usize], imag) = T::of(run.sign * v.f());
                     d += run.step as isize;
                 }
             }

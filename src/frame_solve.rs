@@ -11,7 +11,8 @@ use crate::grounded::GroundedNormal;
 use crate::null_space::NullSpace;
 use crate::par::{self, Stop};
 use crate::pool::Pool;
-use crate::supernodal::{Entry, SupernodalFactor};
+use crate::reconstructor::Value;
+use crate::supernodal::SupernodalFactor;
 
 /// A sparse matrix by rows, every row padded to the same length with zero weights (the
 /// rows of A_gᵀ D have 2 to 8 entries): no row pointers to read, 32-bit column indices.
@@ -190,7 +191,7 @@ impl FrameSolve {
     /// One frame: slope frames `sx`, `sy` (flat, row-major, all points) -> minimum-norm
     /// phase on the valid points `phase`. `two_threads`: split the solve over two cores
     /// (worth it for one large frame). False if the result is not finite (see `finish`).
-    pub fn solve_frame<V: Entry>(
+    pub fn solve_frame<V: Value>(
         &self,
         values: &[V],
         sx: &[f64],
@@ -207,7 +208,7 @@ impl FrameSolve {
 
     /// K frames at once (`frames[q]` = (sx, sy) flat), into `phases` (one frame after
     /// another): one pass over the factor for all of them.
-    pub fn solve_block<V: Entry, const K: usize>(
+    pub fn solve_block<V: Value, const K: usize>(
         &self,
         values: &[V],
         frames: &[(&[f64], &[f64]); K],

@@ -27,6 +27,7 @@
 use crate::error::{Result, WfError, try_collect, try_filled, try_reserve};
 pub use crate::names::Kind;
 use crate::null_space::{NullSpace, UnionFind};
+use crate::reconstructor::Value;
 use crate::tuning::MAX_N;
 use ndarray::{ArrayView2, ArrayView3, ArrayViewMut2, ArrayViewMut3, Axis};
 
@@ -485,7 +486,7 @@ impl Geometry {
     }
 
     /// Checks the shapes of a stack of slope frames (F, rows, cols) and returns F.
-    pub fn check_slope_shapes(&self, sx: &ArrayView3<f64>, sy: &ArrayView3<f64>) -> Result<usize> {
+    pub fn check_slope_shapes<S>(&self, sx: &ArrayView3<S>, sy: &ArrayView3<S>) -> Result<usize> {
         let ((xr, xc), (yr, yc)) = self.slope_shapes();
         let kind = self.kind.name();
         let frames = sx.shape()[0];
@@ -515,13 +516,14 @@ impl Geometry {
 
     /// Checks shapes, and that every valid slope is finite (slopes outside the mask are
     /// ignored, so they may be anything); returns the number of frames.
-    pub fn check_slopes(&self, sx: &ArrayView3<f64>, sy: &ArrayView3<f64>) -> Result<usize> {
+    pub fn check_slopes<S: Value>(&self, sx: &ArrayView3<S>, sy: &ArrayView3<S>) -> Result<usize> {
         let frames = self.check_slope_shapes(sx, sy)?;
         let ((_, xc), (_, yc)) = self.slope_shapes();
         for (name, arr, points, cols) in [("sx", sx, &self.sx_points, xc), ("sy", sy, &self.sy_points, yc)] {
             let mut bad = 0usize;
             for frame in arr.outer_iter() {
-                bad += points.iter().filter(|&&k| !frame[[k as usize / cols, k as usize % cols]].is_finite()).count();
+                bad +=
+                    points.iter().filter(|&&k| !frame[[k as usize / cols, k as usize % cols]].f().is_finite()).count();
             }
             if bad > 0 {
                 return Err(non_finite(name, bad));

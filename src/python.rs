@@ -145,7 +145,7 @@ fn as_f64_array<'py>(obj: &Bound<'py, PyAny>, what: &str) -> PyResult<PyReadonly
 }
 
 /// A view of one frame (2-D) or a stack of frames (3-D) as (F, rows, cols).
-fn as_stack<'a>(view: ArrayViewD<'a, f64>, what: &str, expected: String) -> PyResult<ArrayView3<'a, f64>> {
+fn as_stack<'a, S>(view: ArrayViewD<'a, S>, what: &str, expected: String) -> PyResult<ArrayView3<'a, S>> {
     match view.ndim() {
         2 => Ok(view.insert_axis(Axis(0)).into_dimensionality::<Ix3>().expect("3-D")),
         3 => Ok(view.into_dimensionality::<Ix3>().expect("3-D")),
@@ -322,11 +322,11 @@ impl PyGeometry {
     /// (F, rows, cols) views of slope arrays given as 2-D frames or 3-D stacks, and
     /// whether they were single frames (the shapes are the reconstructor's to check:
     /// periodic Fourier also takes full (N, N) slopes).
-    fn slope_stacks<'py>(
+    fn slope_stacks<'py, S: numpy::Element>(
         &self,
-        sx: &'py PyReadonlyArrayDyn<'py, f64>,
-        sy: &'py PyReadonlyArrayDyn<'py, f64>,
-    ) -> PyResult<(ArrayView3<'py, f64>, ArrayView3<'py, f64>, bool)> {
+        sx: &'py PyReadonlyArrayDyn<'py, S>,
+        sy: &'py PyReadonlyArrayDyn<'py, S>,
+    ) -> PyResult<(ArrayView3<'py, S>, ArrayView3<'py, S>, bool)> {
         let ((xr, xc), (yr, yc)) = self.inner.slope_shapes();
         let sx_view = as_stack(sx.as_array(), "sx", format!("({xr}, {xc}) or (frames, {xr}, {xc})"))?;
         let sy_view = as_stack(sy.as_array(), "sy", format!("({yr}, {yc}) or (frames, {yr}, {yc})"))?;
@@ -519,9 +519,32 @@ fn reconstruct_py<'py>(
     sy: &Bound<'py, PyAny>,
     out: Option<&Bound<'py, PyAny>>,
 ) -> PyResult<Bound<'py, PyAny>> {
+    if rec.reads_f32()
+        && let (Ok(x), Ok(y)) = (sx.cast::<PyArrayDyn<f32>>(), sy.cast::<PyArrayDyn<f32>>())
+    {
+        // float32 slopes read as they are (Fourier): no float64 copy made first.
+        let (x, y) = (x.readonly(), y.readonly());
+        let (sx_view, sy_view, single) = geometry.get().slope_stacks(&x, &y)?;
+        let frames = sx_view.shape()[0];
+        return write_phases(py, rec, frames, single, out, |o, stop| {
+            rec.reconstruct_f32_until(sx_view, sy_view, o, stop)
+        });
+    }
     let (sx_arr, sy_arr) = (as_f64_array(sx, "sx")?, as_f64_array(sy, "sy")?);
     let (sx_view, sy_view, single) = geometry.get().slope_stacks(&sx_arr, &sy_arr)?;
     let frames = sx_view.shape()[0];
+    write_phases(py, rec, frames, single, out, |o, stop| rec.reconstruct_until(sx_view, sy_view, o, stop))
+}
+
+/// `out` checked (float64, the output shape) or made, then `run` fills it without the GIL.
+fn write_phases<'py>(
+    py: Python<'py>,
+    rec: &(dyn Reconstructor + Send + Sync),
+    frames: usize,
+    single: bool,
+    out: Option<&Bound<'py, PyAny>>,
+    run: impl FnOnce(crate::reconstructor::FramesMut, Stop) -> Result<(), WfError> + Send,
+) -> PyResult<Bound<'py, PyAny>> {
     let n = rec.geometry().n();
     let out_obj: Bound<'py, PyAny> = match out {
         Some(o) if !o.is_none() => {
@@ -551,7 +574,7 @@ fn reconstruct_py<'py>(
         let out_view = rw.as_array_mut();
         let out_view = if single { out_view.insert_axis(Axis(0)) } else { out_view };
         let out_view = out_view.into_dimensionality::<Ix3>().expect("3-D");
-        run_detached(py, move |stop| rec.reconstruct_until(sx_view, sy_view, out_view, stop))?;
+        run_detached(py, move |stop| run(out_view, stop))?;
     }
     Ok(out_obj)
 }

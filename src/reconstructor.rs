@@ -1,10 +1,28 @@
 //! The face every reconstructor shows: built once from a geometry, then slope frames in and
 //! phase frames out, as (F, rows, cols) stacks, asking a `Stop` between pieces of work.
 
-use crate::error::Result;
+use crate::error::{Result, try_reserve};
 use crate::geometry::Geometry;
 use crate::par::{NEVER, Stop};
-use ndarray::{ArrayView3, ArrayViewMut3};
+use ndarray::{Array3, ArrayView3, ArrayViewMut3};
+
+/// A float64 or float32 number read as float64: slopes given in either precision, the
+/// sparse factor's entries (accumulation is in float64 either way).
+pub trait Value: Copy + Send + Sync + 'static {
+    fn f(self) -> f64;
+}
+impl Value for f64 {
+    #[inline(always)]
+    fn f(self) -> f64 {
+        self
+    }
+}
+impl Value for f32 {
+    #[inline(always)]
+    fn f(self) -> f64 {
+        self as f64
+    }
+}
 
 /// A stack of frames (F, rows, cols): slopes in, phases out.
 pub type Frames<'a> = ArrayView3<'a, f64>;
@@ -23,6 +41,30 @@ pub trait Reconstructor: Sync {
         out: ArrayViewMut3<f64>,
         stop: Stop,
     ) -> Result<()>;
+
+    /// True if `reconstruct_f32_until` reads float32 slopes as they are (no float64 copy).
+    fn reads_f32(&self) -> bool {
+        false
+    }
+
+    /// `reconstruct_until` for float32 slope stacks. The default converts them to float64
+    /// (allocated fallibly: a refused allocation is an error, not an abort).
+    fn reconstruct_f32_until(
+        &self,
+        sx: ArrayView3<f32>,
+        sy: ArrayView3<f32>,
+        out: ArrayViewMut3<f64>,
+        stop: Stop,
+    ) -> Result<()> {
+        let widen = |a: ArrayView3<f32>| -> Result<Array3<f64>> {
+            let mut data = Vec::new();
+            try_reserve(&mut data, a.len(), "a float64 copy of the float32 slopes")?;
+            data.extend(a.iter().map(|&v| v as f64));
+            Ok(Array3::from_shape_vec(a.raw_dim(), data).expect("same shape"))
+        };
+        let (sx, sy) = (widen(sx)?, widen(sy)?);
+        self.reconstruct_until(sx.view(), sy.view(), out, stop)
+    }
 
     /// `reconstruct_until` without interruption.
     fn reconstruct(&self, sx: Frames, sy: Frames, out: FramesMut) -> Result<()> {

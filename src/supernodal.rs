@@ -11,6 +11,7 @@
 
 use crate::error::{Result, WfError, try_filled, try_reserve};
 use crate::par::both;
+use crate::reconstructor::Value;
 use crate::tuning::{SPLIT_MAX_TIME_FRACTION, SPLIT_SEARCH_STEPS};
 use faer::sparse::linalg::cholesky::{SymbolicCholesky, SymbolicCholeskyRaw};
 use std::ops::Range;
@@ -63,24 +64,6 @@ struct Split {
 }
 
 const TOP: usize = 2;
-
-/// A factor entry as the solves read it: float64, or the float32 copy that halves the
-/// bytes each pass reads (accumulated in float64 either way; the error is in lstsq.rs).
-pub trait Entry: Copy + Send + Sync + 'static {
-    fn f(self) -> f64;
-}
-impl Entry for f64 {
-    #[inline(always)]
-    fn f(self) -> f64 {
-        self
-    }
-}
-impl Entry for f32 {
-    #[inline(always)]
-    fn f(self) -> f64 {
-        self as f64
-    }
-}
 
 impl SupernodalFactor {
     /// The layout of faer's factor. faer may choose a simplicial factor even when asked for a
@@ -152,7 +135,7 @@ impl SupernodalFactor {
     }
 
     /// Supernode s: (first column, width, rows below the diagonal block, values).
-    fn parts<'v, V: Entry>(&self, values: &'v [V], s: usize) -> (usize, usize, &[u32], &'v [V]) {
+    fn parts<'v, V: Value>(&self, values: &'v [V], s: usize) -> (usize, usize, &[u32], &'v [V]) {
         let node = self.nodes[s];
         (node.col as usize, node.width as usize, self.rows(node), &values[node.val..node.val + node.entries()])
     }
@@ -236,12 +219,12 @@ impl SupernodalFactor {
 
     /// Forward substitution L y = x over the supernodes of `runs`, in place. `g` holds one
     /// supernode's rows contiguously: [its own w columns, then its r pattern rows].
-    fn forward<V: Entry>(&self, values: &[V], x: &mut [f64], runs: &[Range<usize>], g: &mut [f64]) {
+    fn forward<V: Value>(&self, values: &[V], x: &mut [f64], runs: &[Range<usize>], g: &mut [f64]) {
         self.sweep::<V, Forward>(values, x, runs.iter().flat_map(|r| r.clone()), g);
     }
 
     /// Back substitution Lᵀ z = y over the supernodes of `runs` (visited in reverse), in place.
-    fn backward<V: Entry>(&self, values: &[V], x: &mut [f64], runs: &[Range<usize>], g: &mut [f64]) {
+    fn backward<V: Value>(&self, values: &[V], x: &mut [f64], runs: &[Range<usize>], g: &mut [f64]) {
         self.sweep::<V, Backward>(values, x, runs.iter().rev().flat_map(|r| r.clone().rev()), g);
     }
 
@@ -249,7 +232,7 @@ impl SupernodalFactor {
     /// registers, wider ones through `g`). Compiled twice, for the baseline x86-64 (SSE2)
     /// and for AVX2 (twice the lanes in the wide kernels), chosen at run time; the same
     /// operations in the same order either way, so the same answer.
-    fn sweep<V: Entry, P: Pass>(
+    fn sweep<V: Value, P: Pass>(
         &self,
         values: &[V],
         x: &mut [f64],
@@ -266,7 +249,7 @@ impl SupernodalFactor {
 
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2")]
-    fn sweep_avx2<V: Entry, P: Pass>(
+    fn sweep_avx2<V: Value, P: Pass>(
         &self,
         values: &[V],
         x: &mut [f64],
@@ -277,7 +260,7 @@ impl SupernodalFactor {
     }
 
     #[inline(always)]
-    fn sweep_any<V: Entry, P: Pass>(
+    fn sweep_any<V: Value, P: Pass>(
         &self,
         values: &[V],
         x: &mut [f64],
@@ -298,7 +281,7 @@ impl SupernodalFactor {
 
     /// One supernode wider than four columns, through the contiguous scratch `g`.
     #[inline(always)]
-    fn forward_wide<V: Entry>(&self, l: &[V], rows: &[u32], c: usize, w: usize, x: &mut [f64], g: &mut [f64]) {
+    fn forward_wide<V: Value>(&self, l: &[V], rows: &[u32], c: usize, w: usize, x: &mut [f64], g: &mut [f64]) {
         let (xs, tail, g) = wide_parts(x, g, c, w, rows.len());
         let (ld, off) = (w + rows.len(), c + w);
         g[w..].fill(0.0);
@@ -343,7 +326,7 @@ impl SupernodalFactor {
 
     /// One supernode wider than four columns, through the contiguous scratch `g`.
     #[inline(always)]
-    fn backward_wide<V: Entry>(&self, l: &[V], rows: &[u32], c: usize, w: usize, x: &mut [f64], g: &mut [f64]) {
+    fn backward_wide<V: Value>(&self, l: &[V], rows: &[u32], c: usize, w: usize, x: &mut [f64], g: &mut [f64]) {
         let (xs, tail, g) = wide_parts(x, g, c, w, rows.len());
         let (ld, off) = (w + rows.len(), c + w);
         for (gt, &i) in g[w..].iter_mut().zip(rows) {
@@ -378,7 +361,7 @@ impl SupernodalFactor {
     /// the two threads' scratch (resized here once: the loops never change a length,
     /// because the two Vec headers share a cache line, and writing it from both threads
     /// made the split solve no faster than one thread).
-    pub fn solve<V: Entry>(
+    pub fn solve<V: Value>(
         &self,
         values: &[V],
         rhs: impl Fn(std::ops::Range<usize>, &mut [f64]) + Sync,
@@ -443,7 +426,7 @@ impl SupernodalFactor {
     /// of right-hand side q): each factor entry is read once for all K, so a stack costs
     /// less per frame than single frames when reading the factor is the bottleneck.
     /// Sequential; `g` is scratch.
-    pub fn solve_block<V: Entry, const K: usize>(&self, values: &[V], x: &mut [f64], g: &mut Vec<f64>) {
+    pub fn solve_block<V: Value, const K: usize>(&self, values: &[V], x: &mut [f64], g: &mut Vec<f64>) {
         g.resize(self.max_ld * K, 0.0);
         for node in &self.nodes {
             let (c, w, ld) = (node.col as usize, node.width as usize, node.ld());
@@ -518,9 +501,9 @@ fn wide_parts<'a>(
 
 /// The two substitutions, each a kernel per narrow width and one for wide supernodes.
 trait Pass {
-    fn narrow<V: Entry, const W: usize>(l: &[V], rows: &[u32], inv: &[f64], x: &mut [f64], c: usize);
+    fn narrow<V: Value, const W: usize>(l: &[V], rows: &[u32], inv: &[f64], x: &mut [f64], c: usize);
     #[allow(clippy::too_many_arguments)]
-    fn wide<V: Entry>(f: &SupernodalFactor, l: &[V], rows: &[u32], c: usize, w: usize, x: &mut [f64], g: &mut [f64]);
+    fn wide<V: Value>(f: &SupernodalFactor, l: &[V], rows: &[u32], c: usize, w: usize, x: &mut [f64], g: &mut [f64]);
 }
 
 /// A pass made of a narrow kernel and a wide one.
@@ -529,11 +512,11 @@ macro_rules! pass {
         struct $name;
         impl Pass for $name {
             #[inline(always)]
-            fn narrow<V: Entry, const W: usize>(l: &[V], rows: &[u32], inv: &[f64], x: &mut [f64], c: usize) {
+            fn narrow<V: Value, const W: usize>(l: &[V], rows: &[u32], inv: &[f64], x: &mut [f64], c: usize) {
                 $narrow::<V, W>(l, rows, inv, x, c)
             }
             #[inline(always)]
-            fn wide<V: Entry>(
+            fn wide<V: Value>(
                 f: &SupernodalFactor,
                 l: &[V],
                 rows: &[u32],
@@ -554,7 +537,7 @@ pass!(Backward, backward_narrow, backward_wide);
 /// Forward substitution for a supernode of W columns starting at column c: solve its
 /// W x W triangle in registers, then subtract its rows' updates straight from x.
 #[inline(always)]
-fn forward_narrow<V: Entry, const W: usize>(l: &[V], rows: &[u32], inv: &[f64], x: &mut [f64], c: usize) {
+fn forward_narrow<V: Value, const W: usize>(l: &[V], rows: &[u32], inv: &[f64], x: &mut [f64], c: usize) {
     let r = rows.len();
     let ld = W + r;
     let mut v = [0.0; W];
@@ -585,7 +568,7 @@ fn forward_narrow<V: Entry, const W: usize>(l: &[V], rows: &[u32], inv: &[f64], 
 /// Back substitution for a supernode of W columns: gather its rows' dot products, then
 /// solve the transposed W x W triangle.
 #[inline(always)]
-fn backward_narrow<V: Entry, const W: usize>(l: &[V], rows: &[u32], inv: &[f64], x: &mut [f64], c: usize) {
+fn backward_narrow<V: Value, const W: usize>(l: &[V], rows: &[u32], inv: &[f64], x: &mut [f64], c: usize) {
     let r = rows.len();
     let ld = W + r;
     let mut acc = [0.0; W];
@@ -616,7 +599,7 @@ fn backward_narrow<V: Entry, const W: usize>(l: &[V], rows: &[u32], inv: &[f64],
 /// Four dot products against one shared vector, four rows at a time (one vector register
 /// of partial sums per column under AVX2).
 #[inline(always)]
-fn dot4<V: Entry>(cols: [&[V]; 4], g: &[f64]) -> [f64; 4] {
+fn dot4<V: Value>(cols: [&[V]; 4], g: &[f64]) -> [f64; 4] {
     let mut acc = [[0.0; 4]; 4];
     let len = g.len();
     let quads = len / 4;
@@ -640,7 +623,7 @@ fn dot4<V: Entry>(cols: [&[V]; 4], g: &[f64]) -> [f64; 4] {
 
 /// A dot product with four accumulators (a single one serializes on the add latency).
 #[inline(always)]
-fn dot<V: Entry>(a: &[V], b: &[f64]) -> f64 {
+fn dot<V: Value>(a: &[V], b: &[f64]) -> f64 {
     let mut acc = [0.0; 4];
     let (ca, cb) = (a.chunks_exact(4), b.chunks_exact(4));
     let (ra, rb) = (ca.remainder(), cb.remainder());

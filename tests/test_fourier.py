@@ -396,6 +396,40 @@ def test_float32_transforms_agree_with_float64(kind, boundary):
     assert np.abs(single - double).max() > 0  # it does run in single precision
 
 
+@pytest.mark.parametrize("kind", ["fried", "hudgin", "southwell"])
+@pytest.mark.parametrize("boundary", ["periodic", "extension", "mirror", "gerchberg"])
+@pytest.mark.parametrize("dtype", ["float64", "float32"])
+def test_float32_slopes_read_directly_equal_their_float64_values(kind, boundary, dtype):
+    """float32 slopes go into the transforms without a float64 copy: the same phase, bit for
+    bit, as their float64 values; contiguous and strided, single frames and stacks."""
+    mask = None if boundary in ("periodic", "mirror") else wfr.circular_mask(20)
+    g = wfr.Geometry(kind, 20, mask=mask)
+    f = wfr.Fourier(g, boundary=boundary, dtype=dtype)
+    (a, b), (c, d) = g.slope_shapes
+    rng = np.random.default_rng(11)
+    sx, sy = rng.normal(size=(3, a, b)).astype(np.float32), rng.normal(size=(3, c, d)).astype(np.float32)
+    want = f.reconstruct(sx.astype(np.float64), sy.astype(np.float64))
+    np.testing.assert_array_equal(f.reconstruct(sx, sy), want)
+    np.testing.assert_array_equal(f.reconstruct(sx[1], sy[1]), want[1])
+    strided = np.asfortranarray(sx[2]), sy[2].T.copy().T  # C-order data read through F-order views
+    np.testing.assert_array_equal(f.reconstruct(*strided), want[2])
+    bad = sx.copy()
+    sx_mask = g.slope_masks()[0]
+    bad[1][sx_mask] = np.nan
+    with pytest.raises(ValueError, match=rf"sx.*got {sx_mask.sum()} NaN"):
+        f.reconstruct(bad, sy)
+
+
+def test_float32_full_periodic_slopes_read_directly():
+    g = wfr.Geometry("hudgin", 16)
+    f = wfr.Fourier(g, boundary="periodic")
+    sx, sy = np.random.default_rng(2).normal(size=(2, 16, 16)).astype(np.float32)
+    np.testing.assert_array_equal(f.reconstruct(sx, sy), f.reconstruct(sx.astype(float), sy.astype(float)))
+    sx[3, 4] = np.inf
+    with pytest.raises(ValueError, match=r"sx \(periodic, 16x16\).*got 1 NaN or infinite"):
+        f.reconstruct(sx, sy)
+
+
 def test_float32_wiener_and_bad_dtypes():
     g = wfr.Geometry("hudgin", 16, pitch=0.15)
     rng = np.random.default_rng(8)

@@ -179,8 +179,10 @@ def bench_fourier(quick: bool) -> None:
         theirs = median_time(lambda: ref(sx, sy), reps, warmup=5)
         row("Fourier periodic, hudgin, per frame", f"N={n}", ours, theirs, "numpy.fft")
         fftw = [f for f in (pyfftw_fourier_hudgin(n, t) for t in (1, 2)) if f is not None]
+        # float32 rows take float32 slopes (read as they are; pyfftw copies them into its plan's input).
         single = wfr.Fourier(g, boundary="periodic", dtype="float32")
-        ours32 = median_time(lambda: single.reconstruct(sx, sy, out=out), reps, warmup=5)
+        sx32, sy32 = sx.astype(np.float32), sy.astype(np.float32)
+        ours32 = median_time(lambda: single.reconstruct(sx32, sy32, out=out), reps, warmup=5)
         row("Fourier periodic float32, hudgin, per frame", f"N={n}", ours32, ours, "wfrecon float64")
         if fftw:
             want = ref(sx, sy)
@@ -188,13 +190,17 @@ def bench_fourier(quick: bool) -> None:
             best = min(median_time(lambda: f(sx, sy), reps, warmup=5) for f in fftw)
             row("Fourier periodic, hudgin, per frame", f"N={n}", ours, best, "pyfftw (best of 1, 2 threads)")
             fftw32 = [pyfftw_fourier_hudgin(n, t, dtype=np.float32) for t in (1, 2)]
-            best32 = min(median_time(lambda: f(sx, sy), reps, warmup=5) for f in fftw32)
+            best32 = min(median_time(lambda: f(sx32, sy32), reps, warmup=5) for f in fftw32)
             row("Fourier periodic float32, hudgin, per frame", f"N={n}", ours32, best32, "pyfftw float32")
         elif n == 64:
             print("| (pyfftw not installed: pip install 'wfrecon[fftw]' for its rows) | | | | |", flush=True)
         ext = wfr.Fourier(g, boundary="extension")
         t_ext = median_time(lambda: ext.reconstruct(sx, sy, out=out), reps, warmup=5)
         row("Fourier extension, hudgin, per frame", f"N={n}", t_ext, theirs, "numpy.fft periodic")
+        t_ext, t_per = paired_medians(
+            lambda: ext.reconstruct(sx, sy, out=out), lambda: per.reconstruct(sx, sy, out=out), max(reps // 6, 8)
+        )
+        row("Fourier extension against periodic (paired)", f"N={n}", t_ext, t_per, "wfrecon periodic")
         frames = 32 if n <= 128 else 8
         sxs, sys_ = slopes_for(g, rng, frames)
         outs = np.empty((frames, n, n))
