@@ -866,10 +866,6 @@ impl Reconstructor for Fourier {
     }
 
     /// float32 slopes go straight into the transforms' buffers (no float64 copy first).
-    fn reads_f32(&self) -> bool {
-        true
-    }
-
     fn reconstruct_f32_until(
         &self,
         sx: ArrayView3<f32>,

@@ -519,10 +519,9 @@ fn reconstruct_py<'py>(
     sy: &Bound<'py, PyAny>,
     out: Option<&Bound<'py, PyAny>>,
 ) -> PyResult<Bound<'py, PyAny>> {
-    if rec.reads_f32()
-        && let (Ok(x), Ok(y)) = (sx.cast::<PyArrayDyn<f32>>(), sy.cast::<PyArrayDyn<f32>>())
-    {
-        // float32 slopes read as they are (Fourier): no float64 copy made first.
+    if let (Ok(x), Ok(y)) = (sx.cast::<PyArrayDyn<f32>>(), sy.cast::<PyArrayDyn<f32>>()) {
+        // float32 slopes go to the reconstructor as they are (Fourier reads them directly,
+        // the others make their float64 copy without the GIL).
         let (x, y) = (x.readonly(), y.readonly());
         let (sx_view, sy_view, single) = geometry.get().slope_stacks(&x, &y)?;
         let frames = sx_view.shape()[0];

@@ -42,13 +42,9 @@ pub trait Reconstructor: Sync {
         stop: Stop,
     ) -> Result<()>;
 
-    /// True if `reconstruct_f32_until` reads float32 slopes as they are (no float64 copy).
-    fn reads_f32(&self) -> bool {
-        false
-    }
-
     /// `reconstruct_until` for float32 slope stacks. The default converts them to float64
-    /// (allocated fallibly: a refused allocation is an error, not an abort).
+    /// (allocated fallibly: a refused allocation is an error, not an abort); Fourier reads
+    /// them as they are.
     fn reconstruct_f32_until(
         &self,
         sx: ArrayView3<f32>,

@@ -282,3 +282,28 @@ def test_stack_and_split_slopes_are_inverse_and_validate(rng):
         g.split_slopes(np.zeros(5))
     with pytest.raises(ValueError, match=r"sx \(southwell, N=7\): expected shape \(7, 7\)"):
         g.stack_slopes(np.zeros((6, 6)), np.zeros((7, 7)))
+
+
+@pytest.mark.parametrize(
+    "make",
+    [
+        lambda g: wfr.LeastSquares(g, method="dense"),
+        lambda g: wfr.LeastSquares(g, method="sparse"),
+        lambda g: wfr.LeastSquares(g, method="sparse", dtype="float32"),
+        lambda g: wfr.Linear(g, wfr.LeastSquares(g, method="dense").matrix()),
+        lambda g: wfr.CuReD(g, domain=4),
+        lambda g: wfr.Fourier(g),
+    ],
+)
+def test_float32_slopes_give_the_phase_of_their_float64_values(make, rng):
+    """float32 slope arrays go to the reconstructor as they are (each makes its own float64
+    copy, or reads them directly): the phase of the same values given as float64, exactly."""
+    g = wfr.Geometry("fried", 12, mask=wfr.circular_mask(12))
+    rec = make(g)
+    sx, sy = rng.normal(size=(2, 3, 11, 11)).astype(np.float32)
+    want = rec.reconstruct(sx.astype(np.float64), sy.astype(np.float64))
+    np.testing.assert_array_equal(rec.reconstruct(sx, sy), want)
+    np.testing.assert_array_equal(rec.reconstruct(sx[:, ::-1][:, ::-1], np.asfortranarray(sy)), want)
+    out = np.empty((12, 12))
+    assert rec.reconstruct(sx[2], sy[2], out=out) is out  # one frame (its own path in some)
+    np.testing.assert_array_equal(out, rec.reconstruct(sx[2].astype(np.float64), sy[2].astype(np.float64)))
