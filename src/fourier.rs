@@ -230,10 +230,10 @@ enum Model {
 }
 
 /// The float type of the transforms and filters: f64, or f32 (`dtype="float32"`: half the
-/// bytes and twice the SIMD lanes per pass; slopes in and phases out stay float64).
-pub trait Real: FftNum + Float {
+/// bytes and twice the SIMD lanes per pass; phases out stay float64). Read back as float64
+/// with `Value::f`; `of` rounds a float64 into it.
+pub trait Real: FftNum + Float + Value {
     fn of(v: f64) -> Self;
-    fn to(self) -> f64;
 }
 
 impl Real for f64 {
@@ -241,20 +241,12 @@ impl Real for f64 {
     fn of(v: f64) -> f64 {
         v
     }
-    #[inline(always)]
-    fn to(self) -> f64 {
-        self
-    }
 }
 
 impl Real for f32 {
     #[inline(always)]
     fn of(v: f64) -> f32 {
         v as f32
-    }
-    #[inline(always)]
-    fn to(self) -> f64 {
-        self as f64
     }
 }
 
@@ -729,24 +721,24 @@ impl Fourier {
             // coincide point for point; two vectorised passes.
             let mut lanes = [0.0f64; 8];
             let chunks = grid.chunks_exact(8);
-            let tail: f64 = chunks.remainder().iter().map(|v| v.to()).sum();
+            let tail: f64 = chunks.remainder().iter().map(|v| v.f()).sum();
             for c in chunks {
                 for k in 0..8 {
-                    lanes[k] += c[k].to();
+                    lanes[k] += c[k].f();
                 }
             }
             let mean = (lanes.iter().sum::<f64>() + tail) / grid.len() as f64;
             for (dst, &v) in o.iter_mut().zip(grid) {
-                *dst = v.to() - mean;
+                *dst = v.f() - mean;
             }
             return;
         }
         let ti = &self.torus_index;
-        self.null_space.means(|i| grid[ti[i] as usize].to(), &mut s.means);
+        self.null_space.means(|i| grid[ti[i] as usize].f(), &mut s.means);
         if g.is_masked() {
             out.fill(f64::NAN);
         }
-        let value = |i: usize| grid[ti[i] as usize].to() - self.null_space.mean_of(&s.means, i);
+        let value = |i: usize| grid[ti[i] as usize].f() - self.null_space.mean_of(&s.means, i);
         match out.as_slice_mut() {
             Some(o) => {
                 for (i, &k) in g.phase_points().iter().enumerate() {
@@ -948,7 +940,7 @@ fn lay_slopes<T: Real, S: Value>(plan: &Plan, sx: &[S], sy: &[S], buf: &mut [Com
             let value: f64 = field.terms[terms.start as usize..terms.end as usize]
                 .iter()
                 .map(|t| {
-                    t.weight * if t.other != imag { buf[t.src as usize].im.to() } else { buf[t.src as usize].re.to() }
+                    t.weight * if t.other != imag { buf[t.src as usize].im.f() } else { buf[t.src as usize].re.f() }
                 })
                 .sum();
             *part(&mut buf[*dst as usize], imag) = T::of(value);
@@ -960,10 +952,10 @@ fn lay_slopes<T: Real, S: Value>(plan: &Plan, sx: &[S], sy: &[S], buf: &mut [Com
             // gathered loads (at N = 512 half of this function's samples in perf).
             let mut acc = [0.0f64; 4];
             let quads = members.chunks_exact(4);
-            let tail: f64 = quads.remainder().iter().map(|&m| part(&mut buf[m as usize], imag).to()).sum();
+            let tail: f64 = quads.remainder().iter().map(|&m| part(&mut buf[m as usize], imag).f()).sum();
             for q in quads {
                 for k in 0..4 {
-                    acc[k] += part(&mut buf[q[k] as usize], imag).to();
+                    acc[k] += part(&mut buf[q[k] as usize], imag).f();
                 }
             }
             let sum = (acc[0] + acc[1]) + (acc[2] + acc[3]) + tail;

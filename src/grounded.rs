@@ -37,7 +37,7 @@ use faer::{Conj, MatMut};
 /// Bytes a sparse build keeps or passes through per phase point besides its factor
 /// (operators, the normal matrix, the ordering, the per-frame layout): measured peak RSS
 /// less the factor, 760 (Hudgin) to 980 (Fried) bytes per point for N = 128 to 1024.
-pub const BUILD_BYTES_PER_POINT: u64 = 750;
+const BUILD_BYTES_PER_POINT: u64 = 750;
 
 /// A lower bound of the Cholesky factor's entries before ordering. Fill on a 2-D grid
 /// grows as n log n: measured entries per point, N = 128, 256, 512, 1024 (log2 n = 14 to
@@ -102,11 +102,19 @@ impl GroundedNormal {
     /// `per_frame`: lay the factor out for one-right-hand-side solves (the sparse method:
     /// always supernodal, fundamental supernodes); else for blocks (the dense build).
     pub fn new(g: &Geometry, per_frame: bool, memory_limit: u64) -> Result<Self> {
-        Self::with_terms(g, per_frame, memory_limit, &Terms::default())
+        Self::with_terms(g, per_frame, memory_limit, &Terms::default(), false)
     }
 
     /// `new` for weighted and regularised least squares (see the module notes).
-    pub fn with_terms(g: &Geometry, per_frame: bool, memory_limit: u64, terms: &Terms) -> Result<Self> {
+    /// `float32_copy`: the caller will keep a float32 copy of the factor too (4 more bytes
+    /// per entry), counted in the memory check made before factorizing.
+    pub fn with_terms(
+        g: &Geometry,
+        per_frame: bool,
+        memory_limit: u64,
+        terms: &Terms,
+        float32_copy: bool,
+    ) -> Result<Self> {
         let needed = sparse_build_bytes(g);
         if needed > memory_limit {
             return Err(over_limit(
@@ -209,6 +217,14 @@ impl GroundedNormal {
                 needed,
                 memory_limit,
                 "wfrecon.Fourier (no factorization)",
+            ));
+        }
+        if float32_copy && needed + 4 * entries as u64 > memory_limit {
+            return Err(over_limit(
+                format!("the float32 copy of the sparse factor beside the float64 one ({entries} entries each)"),
+                needed + 4 * entries as u64,
+                memory_limit,
+                "dtype='float64' (no copy)",
             ));
         }
         let mut values = try_filled(entries, 0.0, "the sparse Cholesky factor")?;

@@ -22,7 +22,7 @@ use crate::dense::{self, DenseMatrix, DenseReconstruction, check_dense_memory, d
 use crate::error::{Result, WfError, try_reserve};
 use crate::frame_solve::{FrameSolve, SolverScratch};
 use crate::geometry::Geometry;
-use crate::grounded::{BUILD_BYTES_PER_POINT, GroundedNormal, over_limit};
+use crate::grounded::GroundedNormal;
 pub use crate::grounded::{Prior, Terms};
 pub use crate::names::Method;
 use crate::par::{self, NEVER, Stop};
@@ -74,18 +74,8 @@ fn resolve(g: &Geometry, options: &Options) -> Result<Method> {
     })
 }
 
-/// Each entry of `values` rounded to float32, within the memory limit counted with the
-/// float64 factor it sits beside.
-fn single_factor(values: &[f64], memory_limit: u64, n_phase: usize) -> Result<Vec<f32>> {
-    let needed = 12 * values.len() as u64 + BUILD_BYTES_PER_POINT * n_phase as u64;
-    if needed > memory_limit {
-        return Err(over_limit(
-            format!("the float32 copy of the sparse factor ({} entries) beside the float64 one", values.len()),
-            needed,
-            memory_limit,
-            "dtype='float64' (no copy)",
-        ));
-    }
+/// Each entry of `values` rounded to float32 (its memory was checked before factorizing).
+fn single_factor(values: &[f64]) -> Result<Vec<f32>> {
     let mut single = Vec::new();
     try_reserve(&mut single, values.len(), "the float32 copy of the sparse factor")?;
     single.extend(values.iter().map(|&v| v as f32));
@@ -120,7 +110,8 @@ impl LeastSquares {
                 "method='sparse' (same solution, no matrix) or wfrecon.Fourier",
             )?;
         }
-        let normal = GroundedNormal::with_terms(g, method == Method::Sparse, options.memory_limit, &options.terms)?;
+        let (sparse, single) = (method == Method::Sparse, options.single);
+        let normal = GroundedNormal::with_terms(g, sparse, options.memory_limit, &options.terms, sparse && single)?;
         let (dense, frames) = match method {
             Method::Dense => {
                 let r = dense::build(g, &normal, stop)?;
@@ -133,10 +124,7 @@ impl LeastSquares {
             }
             _ => (None, FrameSolve::new(g, &normal)?),
         };
-        let values32 = match (method, options.single) {
-            (Method::Sparse, true) => Some(single_factor(&normal.values, options.memory_limit, g.n_phase())?),
-            _ => None,
-        };
+        let values32 = if sparse && single { Some(single_factor(&normal.values)?) } else { None };
         let memory_limit = options.memory_limit;
         Ok(LeastSquares { geometry: g.clone(), method, normal, dense, frames, values32, memory_limit })
     }

@@ -197,10 +197,10 @@ def bench_fourier(quick: bool) -> None:
         ext = wfr.Fourier(g, boundary="extension")
         t_ext = median_time(lambda: ext.reconstruct(sx, sy, out=out), reps, warmup=5)
         row("Fourier extension, hudgin, per frame", f"N={n}", t_ext, theirs, "numpy.fft periodic")
-        t_ext, t_per = paired_medians(
+        paired_ext, paired_per = paired_medians(
             lambda: ext.reconstruct(sx, sy, out=out), lambda: per.reconstruct(sx, sy, out=out), max(reps // 6, 8)
         )
-        row("Fourier extension against periodic (paired)", f"N={n}", t_ext, t_per, "wfrecon periodic")
+        row("Fourier extension against periodic (paired)", f"N={n}", paired_ext, paired_per, "wfrecon periodic")
         frames = 32 if n <= 128 else 8
         sxs, sys_ = slopes_for(g, rng, frames)
         outs = np.empty((frames, n, n))
