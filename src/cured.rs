@@ -24,6 +24,11 @@
 //! 4. The unseen modes (piston per piece, Fried's waffle) are removed as least squares does
 //!    (the minimum-norm representative), and NaN written outside the mask.
 //!
+//! Without a mask (every domain full, one piece each) square.rs does the same in closed
+//! form: the chains' offsets telescope into row and column sums, the domains write into
+//! the output directly, domain rows are shared by the threads, and four domains of a row
+//! are solved side by side in SIMD lanes (see its notes); tested against this path.
+//!
 //! The domain size trades noise (and a little accuracy) for speed: a chain's constant is fixed
 //! from one neighbouring chain, so noise accumulates along chains (a random walk over D
 //! points); small domains keep the walks short and leave the rest to the (optimal) coarse
@@ -38,7 +43,7 @@ use crate::null_space::{NullSpace, UnionFind};
 use crate::par::{self, Stop};
 use crate::pool::Pool;
 use crate::reconstructor::{Frames, FramesMut, Reconstructor};
-use crate::tuning::STACK_PARALLEL_MIN;
+use crate::tuning::{CURED_SPLIT_MIN_PHASE, STACK_PARALLEL_MIN};
 use faer::dyn_stack::{MemBuffer, MemStack};
 use faer::sparse::linalg::cholesky::{
     CholeskySymbolicParams, LltRef, SymbolicCholesky, SymmetricOrdering, factorize_symbolic_cholesky,
@@ -46,6 +51,9 @@ use faer::sparse::linalg::cholesky::{
 use faer::sparse::{SparseColMat, Triplet};
 use faer::{Conj, MatMut, Par, Side};
 use ndarray::{ArrayView2, Axis};
+use square::{Square, SquareWork};
+
+mod square;
 
 /// A chain: `len` points from local point `start`, `step` apart, joined by the
 /// differences `edges[edge0 ..]` (global difference indices); its constant from `links`.
@@ -117,6 +125,8 @@ pub struct CuReD {
     /// Each valid point's first occurrence (value index), and the points in several domains.
     first_occurrence: Vec<u32>,
     shared_points: Vec<u32>,
+    /// No mask: the closed-form path of square.rs instead of the chains.
+    whole_square: Option<Square>,
 }
 
 /// The grounded Laplacian of the nodes, factorized.
@@ -242,6 +252,8 @@ impl CuReD {
                 (a, b) => (a, b, 0.5 * h),
             })
             .collect();
+        let null_space = g.null_space_labels()?;
+        let whole_square = Square::new(g, domain, &null_space);
         Ok(CuReD {
             geometry: g.clone(),
             domain,
@@ -252,11 +264,12 @@ impl CuReD {
             values_len,
             occurrences,
             occurrence_start,
-            null_space: g.null_space_labels()?,
+            null_space,
             scratch: Pool::default(),
             square: !g.is_masked(),
             first_occurrence,
             shared_points,
+            whole_square,
         })
     }
 
@@ -268,18 +281,7 @@ impl CuReD {
     /// read) from the slopes gathered into `slopes` ([sx, sy], flat, contiguous).
     fn differences(&self, sx: &ArrayView2<f64>, sy: &ArrayView2<f64>, work: &mut Work) {
         let m = self.geometry.n() - 1;
-        // Contiguous frames are read in place; others are copied once.
-        let contiguous = |a: &ArrayView2<f64>| a.as_slice().is_some();
-        if !(contiguous(sx) && contiguous(sy)) {
-            work.slopes.resize(2 * m * m, 0.0);
-            let (x, y) = work.slopes.split_at_mut(m * m);
-            x.iter_mut().zip(sx.iter()).for_each(|(d, &v)| *d = v);
-            y.iter_mut().zip(sy.iter()).for_each(|(d, &v)| *d = v);
-        }
-        let (fx, fy) = match (sx.as_slice(), sy.as_slice()) {
-            (Some(x), Some(y)) => (x, y),
-            _ => work.slopes.split_at(m * m),
-        };
+        let (fx, fy) = flat_slopes(sx, sy, &mut work.slopes);
         if !self.square {
             // A lenslet outside the mask may hold NaN: unknown differences read 0 instead.
             let x_count = (m + 1) * m;
@@ -388,9 +390,10 @@ impl CuReD {
     }
 }
 
-/// One frame's buffers. A frame runs on one thread: splitting its stages over both cores
-/// (three hand-offs per frame) measured slower at N = 128 and 256 (289 against 146 µs and
-/// 808 against 676 µs); stacks are split over the threads by frames instead.
+/// One frame's buffers. A masked frame runs on one thread: splitting its stages over both
+/// cores (three hand-offs per frame) measured slower at N = 128 and 256 (289 against 146 µs
+/// and 808 against 676 µs); stacks are split over the threads by frames instead. The
+/// square path shares a large frame's domain rows out (`CURED_SPLIT_MIN_PHASE`).
 struct Work {
     slopes: Vec<f64>,
     diff: Vec<f64>,
@@ -402,6 +405,7 @@ struct Work {
     pistons: Vec<f64>,
     phase: Vec<f64>,
     stack: MemBuffer,
+    square: SquareWork,
 }
 
 impl Work {
@@ -420,8 +424,23 @@ impl Work {
             pistons: Vec::new(),
             phase: vec![0.0; c.geometry.n_phase()],
             stack,
+            square: SquareWork::default(),
         }
     }
+}
+
+/// A frame's sx and sy as flat row-major slices: contiguous frames read in place, others
+/// copied once into `copy`.
+fn flat_slopes<'a>(sx: &'a ArrayView2<f64>, sy: &'a ArrayView2<f64>, copy: &'a mut Vec<f64>) -> (&'a [f64], &'a [f64]) {
+    if let (Some(x), Some(y)) = (sx.as_slice(), sy.as_slice()) {
+        return (x, y);
+    }
+    let len = sx.len();
+    copy.resize(2 * len, 0.0);
+    let (x, y) = copy.split_at_mut(len);
+    x.iter_mut().zip(sx.iter()).for_each(|(d, &v)| *d = v);
+    y.iter_mut().zip(sy.iter()).for_each(|(d, &v)| *d = v);
+    (x, y)
 }
 
 /// A's column of every flat point index (u32::MAX outside the mask).
@@ -846,6 +865,8 @@ impl Reconstructor for CuReD {
         g.check_out(&out, frames)?;
         let n_phase = g.n_phase();
         let work_size = frames * n_phase;
+        // One frame over both threads when it is large enough; stacks split by frames.
+        let split = frames == 1 && n_phase >= CURED_SPLIT_MIN_PHASE && rayon::current_num_threads() > 1;
         par::for_each_run(out, work_size, STACK_PARALLEL_MIN, stop, |first, mut run| {
             self.scratch.with(
                 || Work::new(self),
@@ -855,14 +876,32 @@ impl Reconstructor for CuReD {
                         for k in 0..run.shape()[0] {
                             par::check(stop)?;
                             let f = first + k;
-                            self.frame(sx.index_axis(Axis(0), f), sy.index_axis(Axis(0), f), work, &mut phase);
+                            let (fx, fy) = (sx.index_axis(Axis(0), f), sy.index_axis(Axis(0), f));
+                            if let Some(square) = &self.whole_square {
+                                let mut frame = run.index_axis_mut(Axis(0), k);
+                                let in_place = frame.as_slice_mut().is_some();
+                                let Work { slopes, stack, square: square_work, means, .. } = &mut *work;
+                                let (x, y) = flat_slopes(&fx, &fy, slopes);
+                                let target = match frame.as_slice_mut() {
+                                    Some(flat) => flat,
+                                    None => &mut phase[..],
+                                };
+                                square.frame(x, y, self.coarse.as_ref(), target, square_work, stack, means, split);
+                                if !in_place && means.iter().all(|v| v.is_finite()) {
+                                    frame.iter_mut().zip(&phase).for_each(|(o, &v)| *o = v);
+                                }
+                            } else {
+                                self.frame(fx, fy, work, &mut phase);
+                            }
                             if work.means.iter().any(|v| !v.is_finite()) {
                                 // A NaN or infinite valid slope: the check names it.
                                 let one = ndarray::s![f..f + 1, .., ..];
                                 g.check_slopes(&sx.slice(one), &sy.slice(one))?;
                                 return Err(WfError::Numerical("CuReD: a non-finite phase from finite slopes".into()));
                             }
-                            self.write(&phase, &work.means, &mut run, k);
+                            if self.whole_square.is_none() {
+                                self.write(&phase, &work.means, &mut run, k);
+                            }
                         }
                         Ok(())
                     })();
@@ -905,9 +944,41 @@ mod tests {
             let fast = CuReD::new(&g, domain).unwrap();
             let mut general = CuReD::new(&g, domain).unwrap();
             general.square = false;
+            general.whole_square = None;
             general.domains.iter_mut().for_each(|d| d.full = false);
+            assert!(fast.whole_square.is_some());
             let (a, b) = (run(&fast, &sx, &sy), run(&general, &sx, &sy));
             let diff = (&a - &b).iter().fold(0.0f64, |m, v| m.max(v.abs()));
+            assert!(diff < 1e-12, "domain {domain}: {diff}");
+        }
+    }
+
+    #[test]
+    fn the_square_path_split_over_two_threads_is_the_same_bit_for_bit() {
+        // Bands pulled by two threads in any order write disjoint rows (their first row
+        // into `side`), so the result cannot depend on the split; and it is the chains'.
+        let n = 41;
+        let g = Geometry::new(Kind::Fried, n, None, 0.3).unwrap();
+        let (sx, sy) = slopes(n - 1, 11);
+        let pool = rayon::ThreadPoolBuilder::new().num_threads(2).build().unwrap();
+        for domain in [1, 3, 8, 13, 40] {
+            let c = CuReD::new(&g, domain).unwrap();
+            let square = c.whole_square.as_ref().expect("no mask: the square path");
+            let frame = |split: bool| {
+                let mut work = Work::new(&c);
+                let (mut out, mut means) = (vec![0.0; n * n], Vec::new());
+                let (x, y) = (sx.as_slice().unwrap(), sy.as_slice().unwrap());
+                pool.install(|| {
+                    let Work { square: w, stack, .. } = &mut work;
+                    square.frame(x, y, c.coarse.as_ref(), &mut out, w, stack, &mut means, split)
+                });
+                out
+            };
+            assert_eq!(frame(true), frame(false), "domain {domain}");
+            let mut general = CuReD::new(&g, domain).unwrap();
+            general.whole_square = None;
+            let want = run(&general, &sx, &sy);
+            let diff = want.iter().zip(frame(true)).fold(0.0f64, |m, (a, b)| m.max((a - b).abs()));
             assert!(diff < 1e-12, "domain {domain}: {diff}");
         }
     }

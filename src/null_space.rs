@@ -28,6 +28,16 @@ impl NullSpace {
         self.inv_count.len()
     }
 
+    /// The group of point `i`.
+    pub fn label(&self, i: usize) -> usize {
+        self.label[i] as usize
+    }
+
+    /// 1 / the size of group `g` (its mean's weight).
+    pub fn weight(&self, g: usize) -> f64 {
+        self.inv_count[g]
+    }
+
     /// Means of `value(i)` over each group, into `means` (resized to the group count).
     pub fn means(&self, value: impl Fn(usize) -> f64, means: &mut Vec<f64>) {
         means.clear();

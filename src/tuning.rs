@@ -57,5 +57,8 @@ pub const SPOTS_PARALLEL_MIN: usize = 1 << 16;
 /// DFT bins per detector pixel per axis: each pixel sums b x b samples of the spot's
 /// intensity (the detector integrates over its pixels instead of sampling at a point).
 pub const SPOT_BINS_PER_PIXEL: usize = 2;
+/// CuReD: one frame's domains split over two threads from this many phase points
+/// (measured in cured.rs).
+pub const CURED_SPLIT_MIN_PHASE: usize = 1 << 14;
 /// CuReD's domain: lenslets per side (see cured.rs for the trade-off; measured there).
 pub const DEFAULT_CURED_DOMAIN: usize = 8;

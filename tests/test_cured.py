@@ -34,7 +34,7 @@ def numpy_cured(sx, sy, h=1.0):
     return phase
 
 
-@pytest.mark.parametrize("n,h", [(5, 1.0), (12, 0.3), (33, 2.0)])
+@pytest.mark.parametrize("n,h", [(5, 1.0), (12, 0.3), (33, 2.0), (130, 0.7)])
 def test_one_domain_is_the_papers_cured(n, h):
     rng = np.random.default_rng(n)
     sx, sy = rng.normal(size=(2, n - 1, n - 1))
@@ -125,6 +125,21 @@ def test_stacks_dtypes_and_out():
     np.testing.assert_array_equal(out, stack[0])
     assert c.domain == 6 and wfr.CuReD(g).domain == 8 and wfr.CuReD(wfr.Geometry("fried", 5)).domain == 4
     assert isinstance(c, wfr.Reconstructor)
+
+
+def test_a_large_frame_over_both_threads_is_its_frame_in_a_stack():
+    """From N = 128 one frame's domains are shared by the threads (stacks split by frames):
+    the same numbers either way, into a strided out as well."""
+    g = wfr.Geometry("fried", 130)
+    sx, sy = np.random.default_rng(9).normal(size=(2, 3, 129, 129))
+    c = wfr.CuReD(g)
+    stack = c.reconstruct(sx, sy)
+    np.testing.assert_array_equal(c.reconstruct(sx[0], sy[0]), stack[0])
+    wide = np.zeros((130, 260))
+    out = wide[:, ::2]
+    assert c.reconstruct(sx[1], sy[1], out=out) is out
+    np.testing.assert_array_equal(out, stack[1])
+    assert not wide[:, 1::2].any()
 
 
 @pytest.mark.parametrize(
