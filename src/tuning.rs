@@ -57,8 +57,11 @@ pub const SPOTS_PARALLEL_MIN: usize = 1 << 16;
 /// DFT bins per detector pixel per axis: each pixel sums b x b samples of the spot's
 /// intensity (the detector integrates over its pixels instead of sampling at a point).
 pub const SPOT_BINS_PER_PIXEL: usize = 2;
-/// CuReD: one frame's domains split over two threads from this many phase points
-/// (measured in cured.rs).
-pub const CURED_SPLIT_MIN_PHASE: usize = 1 << 14;
+/// CuReD without a mask: one frame's domain rows are shared by the threads from this many
+/// phase points (N ≈ 182). Measured (Sapphire Rapids KVM, both in one process, one thread /
+/// two): N = 128 75 / 90 µs, 160 112-116 / 151, 192 239-250 / 212, 256 300-320 / 260-300,
+/// 512 1.23-1.29 / 0.90-0.98 ms. The second thread gains less than half: it did 10-11 of
+/// the 32 domain rows at N = 256 even when it started within 20 µs.
+pub const CURED_SPLIT_MIN_PHASE: usize = 1 << 15;
 /// CuReD's domain: lenslets per side (see cured.rs for the trade-off; measured there).
 pub const DEFAULT_CURED_DOMAIN: usize = 8;

@@ -128,14 +128,14 @@ def test_stacks_dtypes_and_out():
 
 
 def test_a_large_frame_over_both_threads_is_its_frame_in_a_stack():
-    """From N = 128 one frame's domains are shared by the threads (stacks split by frames):
-    the same numbers either way, into a strided out as well."""
-    g = wfr.Geometry("fried", 130)
-    sx, sy = np.random.default_rng(9).normal(size=(2, 3, 129, 129))
+    """From N = 182 one frame's domain rows are shared by the threads (stacks split by
+    frames): the same numbers either way, into a strided out as well."""
+    g = wfr.Geometry("fried", 190)
+    sx, sy = np.random.default_rng(9).normal(size=(2, 3, 189, 189))
     c = wfr.CuReD(g)
     stack = c.reconstruct(sx, sy)
     np.testing.assert_array_equal(c.reconstruct(sx[0], sy[0]), stack[0])
-    wide = np.zeros((130, 260))
+    wide = np.zeros((190, 380))
     out = wide[:, ::2]
     assert c.reconstruct(sx[1], sy[1], out=out) is out
     np.testing.assert_array_equal(out, stack[1])

@@ -60,9 +60,6 @@ pub(super) struct Square {
 /// lines, so within one domain every step waits on the last; across domains they do not.
 const LANES: usize = 4;
 
-/// The last pass's row blocks (pulled by the threads in turn, as the bands are).
-const FINISH_ITEMS: usize = 8;
-
 /// `solve_lanes`' buffers for L domains: per point, per row and per column, [f64; L] each.
 struct Lanes<const L: usize> {
     t: Vec<[f64; L]>,
@@ -94,6 +91,10 @@ struct Local {
     /// The band's differences.
     dx: Vec<f64>,
     dy: Vec<f64>,
+    /// `finish`'s per-column vectors (inner rows, the shared row) and whether made.
+    scale: Vec<f64>,
+    offset: Vec<f64>,
+    made: [bool; 3],
 }
 
 /// What a domain keeps for the pistons and the unseen modes.
@@ -236,10 +237,10 @@ impl Square {
         }
         let by_class = [class[0] * self.inv_size[0], class[1] * self.inv_size[1]];
         let pistons = &*pistons;
-        let rows = n.div_ceil(FINISH_ITEMS);
-        let items = out.chunks_mut(rows * n).enumerate();
-        let _ = par::for_each(items, threads, par::NEVER, |(k, out)| {
-            self.finish(out, k * rows, pistons, by_class);
+        let (first, rest) = out.split_at_mut((domain + 1).min(n) * n);
+        let owned = std::iter::once(first).chain(rest.chunks_mut(domain * n));
+        let _ = par::for_each(owned.enumerate(), threads, par::NEVER, |(bi, out)| {
+            locals.with(Local::default, |local| self.finish(bi, out, pistons, by_class, local));
             Ok(())
         });
     }
@@ -379,42 +380,70 @@ impl Square {
         }
     }
 
-    /// The last pass over point rows `row0 ..` held in `out`: pistons added, shared points
-    /// divided by their count, the classes' means (`by_class`) subtracted.
-    fn finish(&self, out: &mut [f64], row0: usize, pistons: &[f64], by_class: [f64; 2]) {
+    /// The last pass over the rows band `bi` owns (`out`, as in `band`): pistons added,
+    /// shared points divided by their count, the classes' means (`by_class`) subtracted,
+    /// as out = out s + b with per-column vectors s and b made once per kind of row (the
+    /// band's inner rows of either parity, and the row it shares with the next band).
+    fn finish(&self, bi: usize, out: &mut [f64], pistons: &[f64], by_class: [f64; 2], local: &mut Local) {
+        #[cfg(target_arch = "x86_64")]
+        if std::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU has AVX2, the one feature this copy was compiled for.
+            return unsafe { self.finish_avx2(bi, out, pistons, by_class, local) };
+        }
+        self.finish_any(bi, out, pistons, by_class, local)
+    }
+
+    /// `finish` compiled for AVX2 (the same operations in the same order).
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    fn finish_avx2(&self, bi: usize, out: &mut [f64], pistons: &[f64], by_class: [f64; 2], local: &mut Local) {
+        self.finish_any(bi, out, pistons, by_class, local)
+    }
+
+    #[inline(always)]
+    fn finish_any(&self, bi: usize, out: &mut [f64], pistons: &[f64], by_class: [f64; 2], local: &mut Local) {
         let (n, ps) = (self.n, self.per_side());
-        let domain = self.domain;
+        let (r0, rows) = self.bands[bi];
+        let first_owned = if bi == 0 { r0 } else { r0 + 1 };
+        let Local { scale, offset, made, .. } = local;
+        scale.resize(2 * n, 0.0);
+        offset.resize(3 * n, 0.0);
+        *made = [false; 3];
         for (k, out_row) in out.chunks_exact_mut(n).enumerate() {
-            let row = row0 + k;
-            let band = (row / domain).min(ps - 1);
-            let shared = band > 0 && row == self.bands[band].0;
-            // The pistons of the domains holding this row, per domain column.
-            let here = &pistons[band * ps..][..ps];
-            let above = &pistons[band.saturating_sub(1) * ps..][..ps];
-            let row_piston = |bj: usize| if shared { here[bj] + above[bj] } else { here[bj] };
-            let inv_kr = if shared { 0.5 } else { 1.0 };
-            // Means by the column's parity on this row.
-            let mean = [by_class[row % 2], by_class[(row + 1) % 2]];
-            let mut before = 0.0;
-            for bj in 0..ps {
-                let (c0, cols) = self.bands[bj];
-                let x = row_piston(bj);
-                if bj > 0 {
-                    out_row[c0] = (out_row[c0] + before + x) * (0.5 * inv_kr) - mean[c0 % 2];
+            let row = first_owned + k;
+            let shared = bi + 1 < ps && row == r0 + rows - 1;
+            // Kind of row: 0, 1 inner (by parity), 2 shared with band bi + 1.
+            let kind = if shared { 2 } else { row % 2 };
+            if !made[kind] {
+                let x = |bj: usize| {
+                    let p = pistons[bi * ps + bj];
+                    if shared { p + pistons[(bi + 1) * ps + bj] } else { p }
+                };
+                let inv_kr = if shared { 0.5 } else { 1.0 };
+                let s = &mut scale[usize::from(shared) * n..][..n];
+                let b = &mut offset[kind * n..][..n];
+                let mean = [by_class[row % 2], by_class[(row + 1) % 2]];
+                let mut before = 0.0;
+                for bj in 0..ps {
+                    let (c0, cols) = self.bands[bj];
+                    let xb = x(bj);
+                    if bj > 0 {
+                        s[c0] = 0.5 * inv_kr;
+                        b[c0] = (before + xb) * s[c0] - mean[c0 % 2];
+                    }
+                    before = xb;
+                    let start = c0 + usize::from(bj > 0);
+                    let end = c0 + cols - usize::from(bj + 1 < ps);
+                    for c in start..end {
+                        s[c] = inv_kr;
+                        b[c] = xb * inv_kr - mean[c % 2];
+                    }
                 }
-                before = x;
-                let start = c0 + usize::from(bj > 0);
-                let end = c0 + cols - usize::from(bj + 1 < ps);
-                let (m0, m1) = (mean[start % 2], mean[(start + 1) % 2]);
-                let mut pairs = out_row[start..end].chunks_exact_mut(2);
-                for p in &mut pairs {
-                    p[0] = (p[0] + x) * inv_kr - m0;
-                    p[1] = (p[1] + x) * inv_kr - m1;
-                }
-                for p in pairs.into_remainder() {
-                    *p = (*p + x) * inv_kr - m0;
-                }
+                made[kind] = true;
             }
+            let s = &scale[usize::from(shared) * n..][..n];
+            let b = &offset[kind * n..][..n];
+            out_row.iter_mut().zip(s.iter().zip(b)).for_each(|(o, (&s, &b))| *o = *o * s + b);
         }
     }
 }
@@ -451,12 +480,9 @@ fn solve_lanes<const L: usize>(sq: &Square, dx: &[f64], dy: &[f64], bi: usize, b
         t[0] = zero;
         let (mut x, mut sum) = (zero, zero);
         for (c, (t, h_col)) in t[1..].iter_mut().zip(&mut s.h_col[1..]).enumerate() {
-            let d: [f64; L] = std::array::from_fn(|j| dx[j][c]);
-            for j in 0..L {
-                x[j] += d[j];
-                sum[j] += x[j];
-                h_col[j] += x[j];
-            }
+            x = add(x, std::array::from_fn(|j| dx[j][c]));
+            sum = add(sum, x);
+            *h_col = add(*h_col, x);
             *t = x;
         }
         s.h_row[r] = sum;
@@ -467,13 +493,11 @@ fn solve_lanes<const L: usize>(sq: &Square, dx: &[f64], dy: &[f64], bi: usize, b
         let t = &mut s.t[r * cols..][..cols];
         let mut sum = zero;
         for (c, ((t, v), v_col)) in t.iter_mut().zip(&mut s.v).zip(&mut s.v_col).enumerate() {
-            let d: [f64; L] = std::array::from_fn(|j| dy[j][c]);
-            for j in 0..L {
-                v[j] += d[j];
-                v_col[j] += v[j];
-                sum[j] += v[j];
-                t[j] += v[j];
-            }
+            let vc = add(*v, std::array::from_fn(|j| dy[j][c]));
+            *v = vc;
+            *v_col = add(*v_col, vc);
+            sum = add(sum, vc);
+            *t = add(*t, vc);
         }
         s.v_row[r] = sum;
     }
@@ -500,17 +524,21 @@ fn solve_lanes<const L: usize>(sq: &Square, dx: &[f64], dy: &[f64], bi: usize, b
     let shift: [f64; L] =
         std::array::from_fn(|j| (g_total[j] + cols_f * o_total[j] - rows_f * q_total[j]) / (rows_f * cols_f));
     for q in s.h_col.iter_mut() {
-        for j in 0..L {
-            q[j] += shift[j];
+        *q = add(*q, shift);
+    }
+    for (t, &o) in s.t.chunks_exact_mut(cols).zip(&s.h_row) {
+        for (t, &q) in t.iter_mut().zip(&s.h_col) {
+            let sum = add(add(*t, o), q);
+            *t = std::array::from_fn(|j| 0.5 * sum[j]);
         }
     }
-    for (t, o) in s.t.chunks_exact_mut(cols).zip(&s.h_row) {
-        for (t, q) in t.iter_mut().zip(&s.h_col) {
-            for j in 0..L {
-                t[j] = 0.5 * (t[j] + o[j] + q[j]);
-            }
-        }
-    }
+}
+
+/// Lane-wise a + b: arrays by value, so that the compiler sees no aliasing and keeps
+/// them in SIMD registers.
+#[inline(always)]
+fn add<const L: usize>(a: [f64; L], b: [f64; L]) -> [f64; L] {
+    std::array::from_fn(|j| a[j] + b[j])
 }
 
 /// Lanes `write` (from `first`) of the domains (bi, bj ..) solved in `s`: φ into `out`
