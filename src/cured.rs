@@ -44,7 +44,7 @@ use crate::names::Kind;
 use crate::null_space::{NullSpace, UnionFind};
 use crate::par::{self, Stop};
 use crate::pool::Pool;
-use crate::reconstructor::{Frames, FramesMut, Reconstructor};
+use crate::reconstructor::{Frames, FramesMut, Reconstructor, Value};
 use crate::tuning::{CURED_SPLIT_MIN_PHASE, STACK_PARALLEL_MIN};
 use faer::dyn_stack::{MemBuffer, MemStack};
 use faer::sparse::linalg::cholesky::{
@@ -52,7 +52,7 @@ use faer::sparse::linalg::cholesky::{
 };
 use faer::sparse::{SparseColMat, Triplet};
 use faer::{Conj, MatMut, Par, Side};
-use ndarray::{ArrayView2, Axis};
+use ndarray::{ArrayView3, Axis};
 use square::{Square, SquareWork};
 
 mod square;
@@ -280,16 +280,15 @@ impl CuReD {
     }
 
     /// The point differences of one frame (h times averaged slopes; 0 where unknown, never
-    /// read) from the slopes gathered into `slopes` ([sx, sy], flat, contiguous).
-    fn differences(&self, sx: &ArrayView2<f64>, sy: &ArrayView2<f64>, work: &mut Work) {
+    /// read) from its flat row-major slopes.
+    fn differences<V: Value>(&self, fx: &[V], fy: &[V], work: &mut Work) {
         let m = self.geometry.n() - 1;
-        let (fx, fy) = flat_slopes(sx, sy, &mut work.slopes);
         if !self.square {
             // A lenslet outside the mask may hold NaN: unknown differences read 0 instead.
             let x_count = (m + 1) * m;
             for (d, (out, &(a, b, w))) in work.diff.iter_mut().zip(&self.gather).enumerate() {
                 let s = if d < x_count { fx } else { fy };
-                *out = if w == 0.0 { 0.0 } else { w * (s[a as usize] + s[b as usize]) };
+                *out = if w == 0.0 { 0.0 } else { w * (s[a as usize].f() + s[b as usize].f()) };
             }
             return;
         }
@@ -300,21 +299,21 @@ impl CuReD {
         for (k, row) in dx.chunks_exact_mut(m).enumerate() {
             let above = &fx[k.saturating_sub(1).min(m - 1) * m..][..m];
             let below = &fx[k.min(m - 1) * m..][..m];
-            row.iter_mut().zip(above.iter().zip(below)).for_each(|(d, (&a, &b))| *d = 0.5 * h * (a + b));
+            row.iter_mut().zip(above.iter().zip(below)).for_each(|(d, (&a, &b))| *d = 0.5 * h * (a.f() + b.f()));
         }
         for (k, row) in dy.chunks_exact_mut(n).enumerate() {
             let lenslets = &fy[k * m..][..m];
-            row[0] = h * lenslets[0];
-            row[m] = h * lenslets[m - 1];
+            row[0] = h * lenslets[0].f();
+            row[m] = h * lenslets[m - 1].f();
             for (d, w) in row[1..m].iter_mut().zip(lenslets.windows(2)) {
-                *d = 0.5 * h * (w[0] + w[1]);
+                *d = 0.5 * h * (w[0].f() + w[1].f());
             }
         }
     }
 
     /// One frame into `phase` (valid points, A's column order).
-    fn frame(&self, sx: ArrayView2<f64>, sy: ArrayView2<f64>, work: &mut Work, phase: &mut [f64]) {
-        self.differences(&sx, &sy, work);
+    fn frame<V: Value>(&self, fx: &[V], fy: &[V], work: &mut Work, phase: &mut [f64]) {
+        self.differences(fx, fy, work);
         let n = self.geometry.n();
         {
             let Work { diff, values, h, means, counts, .. } = &mut *work;
@@ -429,20 +428,6 @@ impl Work {
             square: SquareWork::default(),
         }
     }
-}
-
-/// A frame's sx and sy as flat row-major slices: contiguous frames read in place, others
-/// copied once into `copy`.
-fn flat_slopes<'a>(sx: &'a ArrayView2<f64>, sy: &'a ArrayView2<f64>, copy: &'a mut Vec<f64>) -> (&'a [f64], &'a [f64]) {
-    if let (Some(x), Some(y)) = (sx.as_slice(), sy.as_slice()) {
-        return (x, y);
-    }
-    let len = sx.len();
-    copy.resize(2 * len, 0.0);
-    let (x, y) = copy.split_at_mut(len);
-    x.iter_mut().zip(sx.iter()).for_each(|(d, &v)| *d = v);
-    y.iter_mut().zip(sy.iter()).for_each(|(d, &v)| *d = v);
-    (x, y)
 }
 
 /// A's column of every flat point index (u32::MAX outside the mask).
@@ -862,6 +847,24 @@ impl Reconstructor for CuReD {
     }
 
     fn reconstruct_until(&self, sx: Frames, sy: Frames, out: FramesMut, stop: Stop) -> Result<()> {
+        self.run(sx, sy, out, stop)
+    }
+
+    /// float32 slopes read as they are (no float64 copy first).
+    fn reconstruct_f32_until(
+        &self,
+        sx: ArrayView3<f32>,
+        sy: ArrayView3<f32>,
+        out: FramesMut,
+        stop: Stop,
+    ) -> Result<()> {
+        self.run(sx, sy, out, stop)
+    }
+}
+
+impl CuReD {
+    /// Stacks of either precision.
+    fn run<V: Value>(&self, sx: ArrayView3<V>, sy: ArrayView3<V>, out: FramesMut, stop: Stop) -> Result<()> {
         let g = &self.geometry;
         let frames = g.check_slope_shapes(&sx, &sy)?;
         g.check_out(&out, frames)?;
@@ -873,45 +876,58 @@ impl Reconstructor for CuReD {
             self.scratch.with(
                 || Work::new(self),
                 |work| {
-                    let mut phase = std::mem::take(&mut work.phase);
-                    let result = (|| {
-                        for k in 0..run.shape()[0] {
-                            par::check(stop)?;
-                            let f = first + k;
-                            let (fx, fy) = (sx.index_axis(Axis(0), f), sy.index_axis(Axis(0), f));
-                            if let Some(square) = &self.whole_square {
-                                let mut frame = run.index_axis_mut(Axis(0), k);
-                                let in_place = frame.as_slice_mut().is_some();
-                                let Work { slopes, stack, square: square_work, means, .. } = &mut *work;
-                                let (x, y) = flat_slopes(&fx, &fy, slopes);
-                                let target = match frame.as_slice_mut() {
-                                    Some(flat) => flat,
-                                    None => &mut phase[..],
-                                };
-                                square.frame(x, y, self.coarse.as_ref(), target, square_work, stack, means, split);
-                                if !in_place && means.iter().all(|v| v.is_finite()) {
-                                    frame.iter_mut().zip(&phase).for_each(|(o, &v)| *o = v);
-                                }
-                            } else {
-                                self.frame(fx, fy, work, &mut phase);
-                            }
-                            if work.means.iter().any(|v| !v.is_finite()) {
-                                // A NaN or infinite valid slope: the check names it.
-                                let one = ndarray::s![f..f + 1, .., ..];
-                                g.check_slopes(&sx.slice(one), &sy.slice(one))?;
-                                return Err(WfError::Numerical("CuReD: a non-finite phase from finite slopes".into()));
-                            }
-                            if self.whole_square.is_none() {
-                                self.write(&phase, &work.means, &mut run, k);
+                    for k in 0..run.shape()[0] {
+                        par::check(stop)?;
+                        let f = first + k;
+                        let (fx, fy) = (sx.index_axis(Axis(0), f), sy.index_axis(Axis(0), f));
+                        match (fx.as_slice(), fy.as_slice()) {
+                            // Contiguous frames are read in place; others copied once.
+                            (Some(x), Some(y)) => self.one_frame(x, y, work, &mut run, k, split),
+                            _ => {
+                                let mut copy = std::mem::take(&mut work.slopes);
+                                copy.clear();
+                                copy.extend(fx.iter().chain(fy.iter()).map(|v| v.f()));
+                                let (x, y) = copy.split_at(fx.len());
+                                self.one_frame(x, y, work, &mut run, k, split);
+                                work.slopes = copy;
                             }
                         }
-                        Ok(())
-                    })();
-                    work.phase = phase;
-                    result
+                        if work.means.iter().any(|v| !v.is_finite()) {
+                            // A NaN or infinite valid slope: the check names it.
+                            let one = ndarray::s![f..f + 1, .., ..];
+                            g.check_slopes(&sx.slice(one), &sy.slice(one))?;
+                            return Err(WfError::Numerical("CuReD: a non-finite phase from finite slopes".into()));
+                        }
+                    }
+                    Ok(())
                 },
             )
         })
+    }
+
+    /// Frame `k` of `run` from its flat slopes, its unseen modes' means left in `work.means`
+    /// (not finite if a slope is not; the frame is then not written, or not fully).
+    fn one_frame<V: Value>(&self, fx: &[V], fy: &[V], work: &mut Work, run: &mut FramesMut, k: usize, split: bool) {
+        let mut phase = std::mem::take(&mut work.phase);
+        if let Some(square) = &self.whole_square {
+            let mut frame = run.index_axis_mut(Axis(0), k);
+            let in_place = frame.as_slice_mut().is_some();
+            let Work { stack, square: square_work, means, .. } = &mut *work;
+            let target = match frame.as_slice_mut() {
+                Some(flat) => flat,
+                None => &mut phase[..],
+            };
+            square.frame(fx, fy, self.coarse.as_ref(), target, square_work, stack, means, split);
+            if !in_place && means.iter().all(|v| v.is_finite()) {
+                frame.iter_mut().zip(&phase).for_each(|(o, &v)| *o = v);
+            }
+        } else {
+            self.frame(fx, fy, work, &mut phase);
+            if work.means.iter().all(|v| v.is_finite()) {
+                self.write(&phase, &work.means, run, k);
+            }
+        }
+        work.phase = phase;
     }
 }
 

@@ -140,6 +140,11 @@ def test_a_large_frame_over_both_threads_is_its_frame_in_a_stack():
     assert c.reconstruct(sx[1], sy[1], out=out) is out
     np.testing.assert_array_equal(out, stack[1])
     assert not wide[:, 1::2].any()
+    # float32 slopes are read as they are: the phase of their float64 values, exactly.
+    x32, y32 = sx[2].astype(np.float32), sy[2].astype(np.float32)
+    want = c.reconstruct(x32.astype(np.float64), y32.astype(np.float64))
+    np.testing.assert_array_equal(c.reconstruct(x32, y32), want)
+    np.testing.assert_array_equal(c.reconstruct(np.asfortranarray(x32), y32), want)
 
 
 @pytest.mark.parametrize(

@@ -36,6 +36,7 @@ use crate::geometry::Geometry;
 use crate::null_space::NullSpace;
 use crate::par;
 use crate::pool::Pool;
+use crate::reconstructor::Value;
 use faer::dyn_stack::MemBuffer;
 
 pub(super) struct Square {
@@ -165,14 +166,14 @@ impl Square {
         self.bands.len()
     }
 
-    /// One frame from the flat slopes `fx`, `fy` ((N-1)², row-major) into `out` (N², the
+    /// One frame from the flat slopes `fx`, `fy` ((N-1)², row-major, either precision) into `out` (N², the
     /// unseen modes removed) and `means` (the groups' means that came off: non-finite iff a
     /// slope is). `split`: over two threads.
     #[allow(clippy::too_many_arguments)]
-    pub(super) fn frame(
+    pub(super) fn frame<V: Value>(
         &self,
-        fx: &[f64],
-        fy: &[f64],
+        fx: &[V],
+        fy: &[V],
         coarse: Option<&Coarse>,
         out: &mut [f64],
         work: &mut SquareWork,
@@ -286,10 +287,10 @@ impl Square {
     /// One band's domains, `LANES` at a time where they have the same size (all but
     /// perhaps the last), the rest one by one.
     #[allow(clippy::too_many_arguments)]
-    fn band(
+    fn band<V: Value>(
         &self,
-        fx: &[f64],
-        fy: &[f64],
+        fx: &[V],
+        fy: &[V],
         bi: usize,
         out: &mut [f64],
         side: &mut [f64],
@@ -308,10 +309,10 @@ impl Square {
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2")]
     #[allow(clippy::too_many_arguments)]
-    fn band_avx2(
+    fn band_avx2<V: Value>(
         &self,
-        fx: &[f64],
-        fy: &[f64],
+        fx: &[V],
+        fy: &[V],
         bi: usize,
         out: &mut [f64],
         side: &mut [f64],
@@ -325,10 +326,10 @@ impl Square {
     /// does not own it.
     #[inline(always)]
     #[allow(clippy::too_many_arguments)]
-    fn band_any(
+    fn band_any<V: Value>(
         &self,
-        fx: &[f64],
-        fy: &[f64],
+        fx: &[V],
+        fy: &[V],
         bi: usize,
         out: &mut [f64],
         side: &mut [f64],
@@ -348,14 +349,14 @@ impl Square {
             let row = r0 + r;
             let above = &fx[(row.max(1) - 1) * m..][..m];
             let below = &fx[row.min(m - 1) * m..][..m];
-            dx.iter_mut().zip(above.iter().zip(below)).for_each(|(d, (&a, &b))| *d = half_h * (a + b));
+            dx.iter_mut().zip(above.iter().zip(below)).for_each(|(d, (&a, &b))| *d = half_h * (a.f() + b.f()));
         }
         dy.resize((rows - 1) * n, 0.0);
         for (r, dy) in dy.chunks_exact_mut(n).enumerate() {
             let lenslets = &fy[(r0 + r) * m..][..m];
-            dy[0] = half_h * (lenslets[0] + lenslets[0]);
-            dy[m] = half_h * (lenslets[m - 1] + lenslets[m - 1]);
-            dy[1..m].iter_mut().zip(lenslets.windows(2)).for_each(|(d, w)| *d = half_h * (w[0] + w[1]));
+            dy[0] = half_h * (lenslets[0].f() + lenslets[0].f());
+            dy[m] = half_h * (lenslets[m - 1].f() + lenslets[m - 1].f());
+            dy[1..m].iter_mut().zip(lenslets.windows(2)).for_each(|(d, w)| *d = half_h * (w[0].f() + w[1].f()));
         }
         // Domains of the full size LANES at a time (the last group overlapping the one
         // before when fewer are left: recomputed, written once), then any smaller last one.
