@@ -109,9 +109,10 @@ pub struct CuReD {
     geometry: Geometry,
     domain: usize,
     domains: Vec<Domain>,
-    /// Per x- and y-difference d (x first): d = w (s[i0] + s[i1]) over the flat sx (sy) of
-    /// the lenslets beside it (i1 = i0 and w = h/2 for one lenslet; w = 0 for none).
-    gather: Vec<(u32, u32, f64)>,
+    /// The x- and y-differences (x first) that are not the mean of the two lenslets beside
+    /// them on the square (clamped on its edges): (d, i0, i1, w) with d = w (s[i0] + s[i1])
+    /// over the flat sx (sy), i1 = i0 for one lenslet inside the mask, w = 0 for none.
+    fixups: Vec<(u32, u32, u32, f64)>,
     /// Node pairs sharing a point: (value index of A, node A, value index of B, node B).
     shared: Vec<(u32, u32, u32, u32)>,
     coarse: Option<Coarse>,
@@ -122,8 +123,6 @@ pub struct CuReD {
     occurrence_start: Vec<u32>,
     null_space: NullSpace,
     scratch: Pool<Work>,
-    /// No mask: differences by whole rows (`differences`).
-    square: bool,
     /// Each valid point's first occurrence (value index), and the points in several domains.
     first_occurrence: Vec<u32>,
     shared_points: Vec<u32>,
@@ -245,13 +244,31 @@ impl CuReD {
         let shared_points: Vec<u32> =
             (0..n_phase).filter(|&c| occurrence_start[c + 1] - occurrence_start[c] > 1).map(|c| c as u32).collect();
         let coarse = Coarse::new(&shared, nodes)?;
+        // The differences whole rows of lenslets do not give (`differences`): unknown ones
+        // (0) and those with one lenslet beside them inside the mask.
         let h = g.pitch();
-        let gather = diff_lenslets
+        let natural = |d: usize| -> [u32; 2] {
+            let clamp = |j: usize| j.min(m - 1);
+            let (k, i, on_x) =
+                if d < x_count { (d / m, d % m, true) } else { ((d - x_count) / n, (d - x_count) % n, false) };
+            let pair = if on_x {
+                [clamp(k.saturating_sub(1)) * m + i, clamp(k) * m + i]
+            } else {
+                [k * m + clamp(i.saturating_sub(1)), k * m + clamp(i)]
+            };
+            pair.map(|p| p as u32)
+        };
+        let fixups = diff_lenslets
             .iter()
-            .map(|&[a, b]| match (a, b) {
-                (u32::MAX, _) => (0, 0, 0.0),
-                (a, u32::MAX) => (a, a, 0.5 * h),
-                (a, b) => (a, b, 0.5 * h),
+            .enumerate()
+            .filter_map(|(d, &[a, b])| {
+                let [na, nb] = natural(d);
+                match (a, b) {
+                    (u32::MAX, _) => Some((d as u32, 0, 0, 0.0)),
+                    // One lenslet: the rows give it only where the square's edge clamps.
+                    (a, u32::MAX) => (!(na == nb && a == na)).then_some((d as u32, a, a, 0.5 * h)),
+                    (a, b) => (a != na || b != nb).then_some((d as u32, a, b, 0.5 * h)),
+                }
             })
             .collect();
         let null_space = g.null_space_labels()?;
@@ -260,7 +277,7 @@ impl CuReD {
             geometry: g.clone(),
             domain,
             domains,
-            gather,
+            fixups,
             shared,
             coarse,
             values_len,
@@ -268,7 +285,6 @@ impl CuReD {
             occurrence_start,
             null_space,
             scratch: Pool::default(),
-            square: !g.is_masked(),
             first_occurrence,
             shared_points,
             whole_square,
@@ -283,16 +299,9 @@ impl CuReD {
     /// read) from its flat row-major slopes.
     fn differences<V: Value>(&self, fx: &[V], fy: &[V], work: &mut Work) {
         let m = self.geometry.n() - 1;
-        if !self.square {
-            // A lenslet outside the mask may hold NaN: unknown differences read 0 instead.
-            let x_count = (m + 1) * m;
-            for (d, (out, &(a, b, w))) in work.diff.iter_mut().zip(&self.gather).enumerate() {
-                let s = if d < x_count { fx } else { fy };
-                *out = if w == 0.0 { 0.0 } else { w * (s[a as usize].f() + s[b as usize].f()) };
-            }
-            return;
-        }
-        // The full square: whole rows, each difference the mean of the lenslets beside it.
+        // Whole rows, each difference the mean of the lenslets beside it on the square, then
+        // the fix-ups where the mask has fewer (a lenslet outside it may hold NaN: every
+        // difference reading one is fixed up).
         let h = self.geometry.pitch();
         let n = m + 1;
         let (dx, dy) = work.diff.split_at_mut(n * m);
@@ -308,6 +317,11 @@ impl CuReD {
             for (d, w) in row[1..m].iter_mut().zip(lenslets.windows(2)) {
                 *d = 0.5 * h * (w[0].f() + w[1].f());
             }
+        }
+        let x_count = n * m;
+        for &(d, a, b, w) in &self.fixups {
+            let s = if (d as usize) < x_count { fx } else { fy };
+            work.diff[d as usize] = if w == 0.0 { 0.0 } else { w * (s[a as usize].f() + s[b as usize].f()) };
         }
     }
 
@@ -380,7 +394,13 @@ impl CuReD {
                     *o = v - self.null_space.mean_of(means, i);
                 }
             }
-            _ => {
+            Some(flat) => {
+                flat.fill(f64::NAN);
+                for (i, (&v, &p)) in phase.iter().zip(g.phase_points()).enumerate() {
+                    flat[p as usize] = v - self.null_space.mean_of(means, i);
+                }
+            }
+            None => {
                 frame.fill(f64::NAN);
                 let n = g.n();
                 for (i, (&v, &p)) in phase.iter().zip(g.phase_points()).enumerate() {
@@ -416,7 +436,7 @@ impl Work {
         });
         Work {
             slopes: Vec::new(),
-            diff: vec![0.0; c.gather.len()],
+            diff: vec![0.0; 2 * c.geometry.n() * (c.geometry.n() - 1)],
             values: vec![0.0; c.values_len],
             h: Vec::new(),
             means: Vec::new(),
@@ -961,7 +981,6 @@ mod tests {
         for domain in [1, 4, 7, 22] {
             let fast = CuReD::new(&g, domain).unwrap();
             let mut general = CuReD::new(&g, domain).unwrap();
-            general.square = false;
             general.whole_square = None;
             general.domains.iter_mut().for_each(|d| d.full = false);
             assert!(fast.whole_square.is_some());
