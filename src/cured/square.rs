@@ -11,8 +11,11 @@
 //!   q_0 = 0,  q_c = q_{c-1} + [ΣV⁰(·, c-1) + Σdx(·, c-1) - ΣV⁰(·, c)] / rows;
 //! the vertical result is shifted by s = mean(H⁰ + o - V⁰ - q) and the two averaged:
 //!   φ(r, c) = ½ [H⁰ + V⁰](r, c) + ½ o_r + ½ (q_c + s).
-//! So one pass builds H⁰ (forming the x-differences from the slopes as it reads them), a
-//! second adds V⁰ (the y-differences likewise), a third writes φ. No difference is stored.
+//! Since Σdy(r-1, ·) = ΣV⁰(r, ·) - ΣV⁰(r-1, ·) and Σdx(·, c-1) = ΣH⁰(·, c) - ΣH⁰(·, c-1),
+//! with G = H⁰ - V⁰ the offsets are o_r = [ΣG(0, ·) - ΣG(r, ·)] / cols and q_c = [ΣG(·, c)
+//! - ΣG(·, 0)] / rows: only the row and column sums of H⁰ and V⁰ are needed. So one pass
+//! builds H⁰ with its sums, a second adds V⁰ with its sums, a third makes φ (the band's
+//! differences are formed once per domain row, whole rows at a time).
 //!
 //! The domains' pistons x. A point p in the k_p domains S_p (2 on a domain boundary, 4 at
 //! a corner) gives the pairs of S_p; domain A's right-hand side in the normal equations is
@@ -27,9 +30,10 @@
 //! Σ_{p ∈ B, class} 1 / k_p]: the first sum each domain keeps, the second is fixed
 //! (`weights`), so the last pass also subtracts them.
 //!
-//! One frame splits over two threads (`split`): the domain rows in two halves (the shared
-//! row between them written by the second half into `side`, added after), then the last
-//! pass by rows.
+//! Each domain row (band) writes only the output rows it owns (all but its first, which
+//! band b - 1 owns; band 0 all of its own) and its first row into its row of `side`, added
+//! after all bands; so the bands of one frame can be pulled by two threads in any order
+//! (`split`), then the last pass likewise, and the result does not depend on it.
 
 use super::Coarse;
 use crate::geometry::Geometry;
@@ -166,9 +170,9 @@ impl Square {
         self.bands.len()
     }
 
-    /// One frame from the flat slopes `fx`, `fy` ((N-1)², row-major, either precision) into `out` (N², the
-    /// unseen modes removed) and `means` (the groups' means that came off: non-finite iff a
-    /// slope is). `split`: over two threads.
+    /// One frame from the flat slopes `fx`, `fy` ((N-1)², row-major, either precision)
+    /// into `out` (N², the unseen modes removed) and `means` (the groups' means that came
+    /// off: non-finite iff a slope is). `split`: over two threads.
     #[allow(clippy::too_many_arguments)]
     pub(super) fn frame<V: Value>(
         &self,
@@ -236,10 +240,11 @@ impl Square {
         if means.iter().any(|v| !v.is_finite()) {
             return; // a non-finite slope: the caller names it
         }
-        let by_class = [class[0] * self.inv_size[0], class[1] * self.inv_size[1]];
+        let by_class = [means[self.group[0]], means[self.group[1]]];
         let pistons = &*pistons;
         let (first, rest) = out.split_at_mut((domain + 1).min(n) * n);
         let owned = std::iter::once(first).chain(rest.chunks_mut(domain * n));
+        // (Neither loop can fail: no stop is asked and every item returns Ok.)
         let _ = par::for_each(owned.enumerate(), threads, par::NEVER, |(bi, out)| {
             locals.with(Local::default, |local| self.finish(bi, out, pistons, by_class, local));
             Ok(())
