@@ -53,7 +53,7 @@ use faer::sparse::linalg::cholesky::{
 use faer::sparse::{SparseColMat, Triplet};
 use faer::{Conj, MatMut, Par, Side};
 use ndarray::{ArrayView3, Axis};
-use square::{Square, SquareWork};
+use square::{LANES, Square, SquareWork};
 
 mod square;
 
@@ -330,9 +330,36 @@ impl CuReD {
         self.differences(fx, fy, work);
         let n = self.geometry.n();
         {
-            let Work { diff, values, h, means, counts, .. } = &mut *work;
-            for d in &self.domains {
-                d.run(diff, n, &mut values[d.offset..][..d.points.len()], h, means, counts);
+            // Full domains LANES at a time where a band has that many in a row (the square
+            // path's kernel), the others one by one.
+            let Work { diff, values, h, means, counts, lanes, .. } = &mut *work;
+            let (m, d) = (n - 1, self.domain);
+            let mut i = 0;
+            while i < self.domains.len() {
+                let first = &self.domains[i];
+                let run = self.domains.get(i..i + LANES).filter(|run| {
+                    run.iter().enumerate().all(|(j, e)| {
+                        e.full
+                            && e.r0 == first.r0
+                            && e.rows == first.rows
+                            && e.cols == d + 1
+                            && e.c0 == first.c0 + j * d
+                    })
+                });
+                if let Some(run) = run {
+                    let (r0, rows) = (first.r0, first.rows);
+                    let dx = &diff[r0 * m..][..rows * m];
+                    let dy = &diff[n * m + r0 * n..][..(rows - 1) * n];
+                    square::solve_lanes(n, d, rows, (first.c0, first.cols), dx, dy, lanes);
+                    for (j, e) in run.iter().enumerate() {
+                        let v = &mut values[e.offset..][..e.points.len()];
+                        v.iter_mut().zip(&lanes.t).for_each(|(v, t)| *v = t[j]);
+                    }
+                    i += LANES;
+                } else {
+                    first.run(diff, n, &mut values[first.offset..][..first.points.len()], h, means, counts);
+                    i += 1;
+                }
             }
         }
         // Node pistons from the shared points, added to the domains' values.
@@ -427,6 +454,7 @@ struct Work {
     phase: Vec<f64>,
     stack: MemBuffer,
     square: SquareWork,
+    lanes: square::Lanes<LANES>,
 }
 
 impl Work {
@@ -446,6 +474,7 @@ impl Work {
             phase: vec![0.0; c.geometry.n_phase()],
             stack,
             square: SquareWork::default(),
+            lanes: square::Lanes::default(),
         }
     }
 }
@@ -987,6 +1016,33 @@ mod tests {
             let (a, b) = (run(&fast, &sx, &sy), run(&general, &sx, &sy));
             let diff = (&a - &b).iter().fold(0.0f64, |m, v| m.max(v.abs()));
             assert!(diff < 1e-12, "domain {domain}: {diff}");
+        }
+    }
+
+    #[test]
+    fn a_pupils_full_domains_in_lanes_equal_their_chains() {
+        // A masked geometry takes the general path; its full domains, four in a row, go
+        // through the square path's lane kernel: against the chains of every domain.
+        let n = 61;
+        let mask = crate::testing::circle(n, 0.25);
+        let g = Geometry::new(Kind::Fried, n, Some(&mask), 0.4).unwrap();
+        let (sx, sy) = slopes(n - 1, 5);
+        for domain in [2, 4, 6] {
+            let lanes = CuReD::new(&g, domain).unwrap();
+            assert!(lanes.whole_square.is_none());
+            let in_lanes = |c: &CuReD| {
+                c.domains.windows(LANES).filter(|w| w.iter().all(|d| d.full && d.cols == domain + 1)).count()
+            };
+            assert!(in_lanes(&lanes) > 0, "domain {domain}: no run of full domains");
+            let mut chains = CuReD::new(&g, domain).unwrap();
+            chains.domains.iter_mut().for_each(|d| d.full = false);
+            let (a, b) = (run(&lanes, &sx, &sy), run(&chains, &sx, &sy));
+            let diff = a
+                .iter()
+                .zip(&b)
+                .fold(0.0f64, |m, (x, y)| if x.is_nan() && y.is_nan() { m } else { m.max((x - y).abs()) });
+            assert!(diff < 1e-12, "domain {domain}: {diff}");
+            assert!(a.iter().filter(|v| v.is_nan()).count() == n * n - g.n_phase());
         }
     }
 

@@ -12,10 +12,10 @@
 //! the vertical result is shifted by s = mean(H⁰ + o - V⁰ - q) and the two averaged:
 //!   φ(r, c) = ½ [H⁰ + V⁰](r, c) + ½ o_r + ½ (q_c + s).
 //! Since Σdy(r-1, ·) = ΣV⁰(r, ·) - ΣV⁰(r-1, ·) and Σdx(·, c-1) = ΣH⁰(·, c) - ΣH⁰(·, c-1),
-//! with G = H⁰ - V⁰ the offsets are o_r = [ΣG(0, ·) - ΣG(r, ·)] / cols and q_c = [ΣG(·, c)
-//! - ΣG(·, 0)] / rows: only the row and column sums of H⁰ and V⁰ are needed. So one pass
-//! builds H⁰ with its sums, a second adds V⁰ with its sums, a third makes φ (the band's
-//! differences are formed once per domain row, whole rows at a time).
+//! with G = H⁰ - V⁰ the offsets are o_r = [ΣG(0, ·) - ΣG(r, ·)] / cols and
+//! q_c = [ΣG(·, c) - ΣG(·, 0)] / rows: only the row and column sums of H⁰ and V⁰ are
+//! needed. So one pass builds H⁰ with its sums, a second adds V⁰ with its sums, a third
+//! makes φ (the band's differences are formed once per domain row, whole rows at a time).
 //!
 //! The domains' pistons x. A point p in the k_p domains S_p (2 on a domain boundary, 4 at
 //! a corner) gives the pairs of S_p; domain A's right-hand side in the normal equations is
@@ -63,11 +63,11 @@ pub(super) struct Square {
 
 /// Domains of a band solved side by side, one per lane: the chains' sums run along the
 /// lines, so within one domain every step waits on the last; across domains they do not.
-const LANES: usize = 4;
+pub(super) const LANES: usize = 4;
 
 /// `solve_lanes`' buffers for L domains: per point, per row and per column, [f64; L] each.
-struct Lanes<const L: usize> {
-    t: Vec<[f64; L]>,
+pub(super) struct Lanes<const L: usize> {
+    pub(super) t: Vec<[f64; L]>,
     v: Vec<[f64; L]>,
     h_row: Vec<[f64; L]>,
     v_row: Vec<[f64; L]>,
@@ -371,17 +371,17 @@ impl Square {
         while bj < same_size {
             if same_size >= LANES {
                 let first = bj.min(same_size - LANES);
-                solve_lanes(self, &local.dx, &local.dy, bi, first, &mut local.four);
+                solve_lanes(n, self.domain, rows, self.bands[first], &local.dx, &local.dy, &mut local.four);
                 write_lanes(self, &local.four, bi, first, bj - first.., out, side, kept);
                 bj = first + LANES;
             } else {
-                solve_lanes(self, &local.dx, &local.dy, bi, bj, &mut local.one);
+                solve_lanes(n, self.domain, rows, self.bands[bj], &local.dx, &local.dy, &mut local.one);
                 write_lanes(self, &local.one, bi, bj, 0.., out, side, kept);
                 bj += 1;
             }
         }
         if same_size < ps {
-            solve_lanes(self, &local.dx, &local.dy, bi, ps - 1, &mut local.one);
+            solve_lanes(n, self.domain, rows, self.bands[ps - 1], &local.dx, &local.dy, &mut local.one);
             write_lanes(self, &local.one, bi, ps - 1, 0.., out, side, kept);
         }
     }
@@ -454,14 +454,22 @@ impl Square {
     }
 }
 
-/// Domains (bi, bj .. bj + L) of one size, solved side by side: φ into `s.t`, lane j
-/// domain bj + j (see the module notes for the sums), from the band's differences `dx`
-/// (rows x (N-1)) and `dy` ((rows-1) x N).
+/// L full domains of rows x cols points, one band's, from point column c0 on, `stride`
+/// columns apart, solved side by side: φ into `s.t` (row-major, lane j the j-th domain;
+/// see the module notes for the sums), from the band's differences `dx` (rows x (N-1))
+/// and `dy` ((rows-1) x N) on an N x N grid.
 #[inline(always)]
-fn solve_lanes<const L: usize>(sq: &Square, dx: &[f64], dy: &[f64], bi: usize, bj: usize, s: &mut Lanes<L>) {
-    let (n, m) = (sq.n, sq.n - 1);
-    let stride = sq.domain;
-    let ((_, rows), (c0, cols)) = (sq.bands[bi], sq.bands[bj]);
+#[allow(clippy::too_many_arguments)]
+pub(super) fn solve_lanes<const L: usize>(
+    n: usize,
+    stride: usize,
+    rows: usize,
+    (c0, cols): (usize, usize),
+    dx: &[f64],
+    dy: &[f64],
+    s: &mut Lanes<L>,
+) {
+    let m = n - 1;
     let zero = [0.0; L];
     let zeros = |b: &mut Vec<[f64; L]>, len: usize| {
         b.clear();
