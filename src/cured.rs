@@ -94,8 +94,8 @@ struct Domain {
     c0: usize,
     rows: usize,
     cols: usize,
-    /// Every point valid and every difference known: solved by `solve_full` (whole rows
-    /// and columns, no index lists).
+    /// Every point valid and every difference known: solved by the square path's kernel
+    /// (whole rows and columns, no index lists).
     full: bool,
     points: Vec<u32>,
     piece: Vec<u32>,
@@ -298,27 +298,13 @@ impl CuReD {
     /// The point differences of one frame (h times averaged slopes; 0 where unknown, never
     /// read) from its flat row-major slopes.
     fn differences<V: Value>(&self, fx: &[V], fy: &[V], work: &mut Work) {
-        let m = self.geometry.n() - 1;
         // Whole rows, each difference the mean of the lenslets beside it on the square, then
         // the fix-ups where the mask has fewer (a lenslet outside it may hold NaN: every
         // difference reading one is fixed up).
-        let h = self.geometry.pitch();
-        let n = m + 1;
-        let (dx, dy) = work.diff.split_at_mut(n * m);
-        for (k, row) in dx.chunks_exact_mut(m).enumerate() {
-            let above = &fx[k.saturating_sub(1).min(m - 1) * m..][..m];
-            let below = &fx[k.min(m - 1) * m..][..m];
-            row.iter_mut().zip(above.iter().zip(below)).for_each(|(d, (&a, &b))| *d = 0.5 * h * (a.f() + b.f()));
-        }
-        for (k, row) in dy.chunks_exact_mut(n).enumerate() {
-            let lenslets = &fy[k * m..][..m];
-            row[0] = h * lenslets[0].f();
-            row[m] = h * lenslets[m - 1].f();
-            for (d, w) in row[1..m].iter_mut().zip(lenslets.windows(2)) {
-                *d = 0.5 * h * (w[0].f() + w[1].f());
-            }
-        }
-        let x_count = n * m;
+        let n = self.geometry.n();
+        let x_count = n * (n - 1);
+        let (dx, dy) = work.diff.split_at_mut(x_count);
+        square::difference_rows(fx, fy, n, self.geometry.pitch(), 0, dx, dy);
         for &(d, a, b, w) in &self.fixups {
             let s = if (d as usize) < x_count { fx } else { fy };
             work.diff[d as usize] = if w == 0.0 { 0.0 } else { w * (s[a as usize].f() + s[b as usize].f()) };
@@ -330,10 +316,10 @@ impl CuReD {
         self.differences(fx, fy, work);
         let n = self.geometry.n();
         {
-            // Full domains LANES at a time where a band has that many in a row (the square
-            // path's kernel), the others one by one.
-            let Work { diff, values, h, means, counts, lanes, .. } = &mut *work;
-            let (m, d) = (n - 1, self.domain);
+            // Full domains by the square path's kernel, LANES at a time where a band has that
+            // many in a row, else alone; the others by their chains.
+            let Work { diff, values, h, means, counts, lanes, lane, .. } = &mut *work;
+            let d = self.domain;
             let mut i = 0;
             while i < self.domains.len() {
                 let first = &self.domains[i];
@@ -347,17 +333,13 @@ impl CuReD {
                     })
                 });
                 if let Some(run) = run {
-                    let (r0, rows) = (first.r0, first.rows);
-                    let dx = &diff[r0 * m..][..rows * m];
-                    let dy = &diff[n * m + r0 * n..][..(rows - 1) * n];
-                    square::solve_lanes(n, d, rows, (first.c0, first.cols), dx, dy, lanes);
-                    for (j, e) in run.iter().enumerate() {
-                        let v = &mut values[e.offset..][..e.points.len()];
-                        v.iter_mut().zip(&lanes.t).for_each(|(v, t)| *v = t[j]);
-                    }
+                    solve_in_lanes(n, d, run, diff, values, lanes);
                     i += LANES;
+                } else if first.full {
+                    solve_in_lanes(n, d, std::slice::from_ref(first), diff, values, lane);
+                    i += 1;
                 } else {
-                    first.run(diff, n, &mut values[first.offset..][..first.points.len()], h, means, counts);
+                    first.solve(diff, &mut values[first.offset..][..first.points.len()], h, means, counts);
                     i += 1;
                 }
             }
@@ -455,6 +437,7 @@ struct Work {
     stack: MemBuffer,
     square: SquareWork,
     lanes: square::Lanes<LANES>,
+    lane: square::Lanes<1>,
 }
 
 impl Work {
@@ -475,7 +458,31 @@ impl Work {
             stack,
             square: SquareWork::default(),
             lanes: square::Lanes::default(),
+            lane: square::Lanes::default(),
         }
+    }
+}
+
+/// Full domains of one band, `stride` columns apart, L = `run.len()` of them, solved side
+/// by side by the square path's kernel from the differences `diff` (of an N x N grid) into
+/// their places in `values`.
+fn solve_in_lanes<const L: usize>(
+    n: usize,
+    stride: usize,
+    run: &[Domain],
+    diff: &[f64],
+    values: &mut [f64],
+    lanes: &mut square::Lanes<L>,
+) {
+    debug_assert_eq!(run.len(), L);
+    let m = n - 1;
+    let (r0, rows) = (run[0].r0, run[0].rows);
+    let dx = &diff[r0 * m..][..rows * m];
+    let dy = &diff[n * m + r0 * n..][..(rows - 1) * n];
+    square::solve_lanes(n, stride, rows, (run[0].c0, run[0].cols), dx, dy, lanes);
+    for (j, e) in run.iter().enumerate() {
+        let v = &mut values[e.offset..][..e.points.len()];
+        v.iter_mut().zip(&lanes.t).for_each(|(v, t)| *v = t[j]);
     }
 }
 
@@ -565,84 +572,6 @@ impl Domain {
             horizontal,
             vertical,
         } // fmt: skip
-    }
-
-    /// `solve_full` or `solve`, as the domain is full or not; `h`, `means`, `counts` scratch.
-    #[allow(clippy::too_many_arguments)]
-    fn run(
-        &self,
-        diff: &[f64],
-        n: usize,
-        values: &mut [f64],
-        h: &mut Vec<f64>,
-        means: &mut Vec<f64>,
-        counts: &mut Vec<f64>,
-    ) {
-        if self.full {
-            self.solve_full(diff, n, values, h, means);
-        } else {
-            self.solve(diff, values, h, means, counts);
-        }
-    }
-
-    /// `solve` for a full domain: the same chains, as whole rows and columns.
-    fn solve_full(&self, diff: &[f64], n: usize, values: &mut [f64], v: &mut Vec<f64>, acc: &mut Vec<f64>) {
-        let (rows, cols, r0, c0) = (self.rows, self.cols, self.r0, self.c0);
-        let (dxs, dys) = diff.split_at(n * (n - 1));
-        let dx = |r: usize| &dxs[(r0 + r) * (n - 1) + c0..][..cols - 1];
-        let dy = |r: usize| &dys[(r0 + r) * n + c0..][..cols];
-        // Horizontal chains, each row placed from the row above.
-        for r in 0..rows {
-            let (done, rest) = values.split_at_mut(r * cols);
-            let row = &mut rest[..cols];
-            let mut x = 0.0;
-            row[0] = 0.0;
-            for (dst, &d) in row[1..].iter_mut().zip(dx(r)) {
-                x += d;
-                *dst = x;
-            }
-            if r > 0 {
-                let above = &done[(r - 1) * cols..];
-                let sum: f64 = above.iter().zip(dy(r - 1)).zip(row.iter()).map(|((&a, &d), &x)| a + d - x).sum();
-                let offset = sum / cols as f64;
-                row.iter_mut().for_each(|x| *x += offset);
-            }
-        }
-        // Vertical chains: cumulative sums down the columns, all columns at once.
-        v.clear();
-        v.resize(rows * cols, 0.0);
-        for r in 1..rows {
-            let (done, rest) = v.split_at_mut(r * cols);
-            for ((dst, &a), &d) in rest[..cols].iter_mut().zip(&done[(r - 1) * cols..]).zip(dy(r - 1)) {
-                *dst = a + d;
-            }
-        }
-        // Column c placed from column c - 1: its offset minus the previous one is the mean
-        // over the rows of v(r, c-1) + dx(r, c-1) - v(r, c).
-        acc.clear();
-        acc.resize(cols, 0.0);
-        for r in 0..rows {
-            let row = &v[r * cols..][..cols];
-            for ((a, w), &d) in acc[1..].iter_mut().zip(row.windows(2)).zip(dx(r)) {
-                *a += w[0] + d - w[1];
-            }
-        }
-        let mut offset = 0.0;
-        for a in acc.iter_mut() {
-            offset += *a / rows as f64;
-            *a = offset;
-        }
-        // Align the vertical result's mean to the horizontal one's, then average.
-        let mut shift = 0.0;
-        for (hr, vr) in values.chunks_exact(cols).zip(v.chunks_exact(cols)) {
-            shift += hr.iter().zip(vr).zip(acc.iter()).map(|((&h, &v), &o)| h - v - o).sum::<f64>();
-        }
-        shift /= (rows * cols) as f64;
-        for (hr, vr) in values.chunks_exact_mut(cols).zip(v.chunks_exact(cols)) {
-            for ((h, &v), &o) in hr.iter_mut().zip(vr).zip(acc.iter()) {
-                *h = 0.5 * (*h + v + o + shift);
-            }
-        }
     }
 
     /// The domain's phase (up to a piston per piece) into `values`.
@@ -1021,8 +950,8 @@ mod tests {
 
     #[test]
     fn a_pupils_full_domains_in_lanes_equal_their_chains() {
-        // A masked geometry takes the general path; its full domains, four in a row, go
-        // through the square path's lane kernel: against the chains of every domain.
+        // A masked geometry takes the general path; its full domains go through the square
+        // path's lane kernel (four in a row, or alone): against the chains of every domain.
         let n = 61;
         let mask = crate::testing::circle(n, 0.25);
         let g = Geometry::new(Kind::Fried, n, Some(&mask), 0.4).unwrap();

@@ -1,11 +1,11 @@
 //! CuReD on the whole square (no mask: every domain full, one piece each, Fried's unseen
-//! modes piston and waffle): the chains of `Domain::solve_full` in closed form, the domains
+//! modes piston and waffle): the chains of a full domain (cured.rs, step 2) in closed form, the domains
 //! written straight into the output, no index lists. Same result as the general path (to
 //! rounding; tested against it), a third of its passes over the points.
 //!
 //! A domain of rows x cols points. With H⁰ the rows' cumulative sums of the x-differences
-//! (H⁰(r, 0) = 0) and V⁰ the columns' of the y-differences (V⁰(0, c) = 0), `solve_full`
-//! places row r at H⁰(r, ·) + o_r and column c at V⁰(·, c) + q_c, each from the mean over
+//! (H⁰(r, 0) = 0) and V⁰ the columns' of the y-differences (V⁰(0, c) = 0), the chains
+//! place row r at H⁰(r, ·) + o_r and column c at V⁰(·, c) + q_c, each from the mean over
 //! the previous line, and those conditions telescope into sums the passes already make:
 //!   o_0 = 0,  o_r = o_{r-1} + [ΣH⁰(r-1, ·) + Σdy(r-1, ·) - ΣH⁰(r, ·)] / cols,
 //!   q_0 = 0,  q_c = q_{c-1} + [ΣV⁰(·, c-1) + Σdx(·, c-1) - ΣV⁰(·, c)] / rows;
@@ -343,26 +343,10 @@ impl Square {
     ) {
         let (n, m, ps) = (self.n, self.n - 1, self.per_side());
         let (r0, rows) = self.bands[bi];
-        let half_h = 0.5 * self.pitch;
-        // The band's differences, whole rows at a time. The x-difference of points (row, c)
-        // -(row, c+1) is the mean of the lenslets above and below it (the one beside it on
-        // the square's top and bottom rows); the y-difference of (k, col)-(k+1, col) that of
-        // the lenslets left and right (the one beside it on the left and right columns).
         let Local { dx, dy, .. } = local;
         dx.resize(rows * m, 0.0);
-        for (r, dx) in dx.chunks_exact_mut(m).enumerate() {
-            let row = r0 + r;
-            let above = &fx[(row.max(1) - 1) * m..][..m];
-            let below = &fx[row.min(m - 1) * m..][..m];
-            dx.iter_mut().zip(above.iter().zip(below)).for_each(|(d, (&a, &b))| *d = half_h * (a.f() + b.f()));
-        }
         dy.resize((rows - 1) * n, 0.0);
-        for (r, dy) in dy.chunks_exact_mut(n).enumerate() {
-            let lenslets = &fy[(r0 + r) * m..][..m];
-            dy[0] = half_h * (lenslets[0].f() + lenslets[0].f());
-            dy[m] = half_h * (lenslets[m - 1].f() + lenslets[m - 1].f());
-            dy[1..m].iter_mut().zip(lenslets.windows(2)).for_each(|(d, w)| *d = half_h * (w[0].f() + w[1].f()));
-        }
+        difference_rows(fx, fy, n, self.pitch, r0, dx, dy);
         // Domains of the full size LANES at a time (the last group overlapping the one
         // before when fewer are left: recomputed, written once), then any smaller last one.
         let full = self.bands[0].1;
@@ -451,6 +435,38 @@ impl Square {
             let b = &offset[kind * n..][..n];
             out_row.iter_mut().zip(s.iter().zip(b)).for_each(|(o, (&s, &b))| *o = *o * s + b);
         }
+    }
+}
+
+/// The point differences of `dx.len() / (N-1)` point rows from `first` on (x-differences,
+/// N-1 per row, into `dx`) and of the lenslet rows between them (y-differences, N per row,
+/// into `dy`), from the flat slopes of an N x N grid with lenslet pitch `h`. The
+/// x-difference of points (row, c)-(row, c+1) is the mean of the lenslets above and below it
+/// (the one beside it on the square's top and bottom rows); the y-difference of
+/// (k, col)-(k+1, col) that of the lenslets left and right (the one beside it on the left
+/// and right columns). A mask's edges are left to the caller.
+pub(super) fn difference_rows<V: Value>(
+    fx: &[V],
+    fy: &[V],
+    n: usize,
+    h: f64,
+    first: usize,
+    dx: &mut [f64],
+    dy: &mut [f64],
+) {
+    let m = n - 1;
+    let half_h = 0.5 * h;
+    for (r, dx) in dx.chunks_exact_mut(m).enumerate() {
+        let row = first + r;
+        let above = &fx[(row.max(1) - 1) * m..][..m];
+        let below = &fx[row.min(m - 1) * m..][..m];
+        dx.iter_mut().zip(above.iter().zip(below)).for_each(|(d, (&a, &b))| *d = half_h * (a.f() + b.f()));
+    }
+    for (r, dy) in dy.chunks_exact_mut(n).enumerate() {
+        let lenslets = &fy[(first + r) * m..][..m];
+        dy[0] = half_h * (lenslets[0].f() + lenslets[0].f());
+        dy[m] = half_h * (lenslets[m - 1].f() + lenslets[m - 1].f());
+        dy[1..m].iter_mut().zip(lenslets.windows(2)).for_each(|(d, w)| *d = half_h * (w[0].f() + w[1].f()));
     }
 }
 
