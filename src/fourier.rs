@@ -180,9 +180,11 @@ struct FieldPlan {
     /// `known` (the terms read measured entries only).
     copies: Vec<(u32, std::ops::Range<u32>)>,
     terms: Vec<Term>,
-    /// For each loop (row of x-slopes, column of y-slopes): its members and the entries
-    /// that take the correction (each gets -sum / receivers.len()).
-    loops: Vec<(Vec<u32>, Vec<u32>)>,
+    /// For each loop (row of x-slopes, column of y-slopes: a whole line of the torus): the
+    /// line and the entries that take the correction (each gets -line sum / receivers.len()).
+    loops: Vec<(u32, Vec<u32>)>,
+    /// The loops are columns of the torus (y-slopes), not rows.
+    column_loops: bool,
     /// Torus entries not measured (Gerchberg replaces them).
     unknown: Vec<u32>,
 }
@@ -271,6 +273,8 @@ struct Scratch<T> {
     ex: Vec<f64>,
     ey: Vec<f64>,
     means: Vec<f64>,
+    /// The extension's loop sums, one per line of the torus.
+    line_sums: Vec<f64>,
 }
 
 pub struct Fourier {
@@ -626,6 +630,7 @@ impl Fourier {
             ex: try_filled(n * (n - 1), 0.0, what)?,
             ey: try_filled(n * (n - 1), 0.0, what)?,
             means: Vec::new(),
+            line_sums: try_filled(p, 0.0, what)?,
         })
     }
 
@@ -765,7 +770,7 @@ impl Fourier {
         s: &mut Scratch<T>,
         stop: Stop,
     ) -> Result<bool> {
-        if !lay_slopes(plan, sx, sy, &mut s.buf) {
+        if !lay_slopes(plan, sx, sy, &mut s.buf, &mut s.line_sums) {
             return Ok(false);
         }
         for _ in 0..self.iterations {
@@ -778,7 +783,7 @@ impl Fourier {
             }
             self.inverse_complex(e, s);
             s.model.copy_from_slice(&s.buf);
-            lay_slopes(plan, sx, sy, &mut s.buf);
+            lay_slopes(plan, sx, sy, &mut s.buf, &mut s.line_sums);
             for &k in &plan.x.unknown {
                 s.buf[k as usize].re = s.model[k as usize].re;
             }
@@ -913,7 +918,13 @@ fn check_full_finite<S: Value>(sx: &ArrayView3<S>, sy: &ArrayView3<S>, n: usize)
 
 /// Writes the measured slopes, extended entries and loop corrections of `plan` into
 /// `buf`. Returns false if a measured slope is not finite.
-fn lay_slopes<T: Real, S: Value>(plan: &Plan, sx: &[S], sy: &[S], buf: &mut [Complex<T>]) -> bool {
+fn lay_slopes<T: Real, S: Value>(
+    plan: &Plan,
+    sx: &[S],
+    sy: &[S],
+    buf: &mut [Complex<T>],
+    line_sums: &mut [f64],
+) -> bool {
     buf.iter_mut().for_each(|z| *z = Complex::new(T::zero(), T::zero()));
     // A boolean OR has no latency chain (a float sum would), so this check is ~free.
     let mut bad = false;
@@ -947,19 +958,29 @@ fn lay_slopes<T: Real, S: Value>(plan: &Plan, sx: &[S], sy: &[S], buf: &mut [Com
         }
     }
     for (field, imag) in [(&plan.x, false), (&plan.y, true)] {
-        for (members, receivers) in &field.loops {
-            // Four partial sums: one running sum is a chain of dependent adds through
-            // gathered loads (at N = 512 half of this function's samples in perf).
-            let mut acc = [0.0f64; 4];
-            let quads = members.chunks_exact(4);
-            let tail: f64 = quads.remainder().iter().map(|&m| part(&mut buf[m as usize], imag).f()).sum();
-            for q in quads {
-                for k in 0..4 {
-                    acc[k] += part(&mut buf[q[k] as usize], imag).f();
+        if field.loops.is_empty() {
+            continue;
+        }
+        // Every line's sum in one pass in memory order: columns as a vector of running
+        // sums added row by row (summing each column down its stride was, at N = 512,
+        // most of the extension's cost over periodic), rows in eight partial sums.
+        let p = line_sums.len();
+        line_sums.fill(0.0);
+        for (r, row) in buf.chunks_exact_mut(p).enumerate() {
+            if field.column_loops {
+                for (sum, z) in line_sums.iter_mut().zip(row.iter_mut()) {
+                    *sum += part(z, imag).f();
                 }
+            } else {
+                let mut acc = [0.0f64; 8];
+                for (k, z) in row.iter_mut().enumerate() {
+                    acc[k % 8] += part(z, imag).f();
+                }
+                line_sums[r] = acc.iter().sum();
             }
-            let sum = (acc[0] + acc[1]) + (acc[2] + acc[3]) + tail;
-            let share = T::of(-sum / receivers.len() as f64);
+        }
+        for (line, receivers) in &field.loops {
+            let share = T::of(-line_sums[*line as usize] / receivers.len() as f64);
             for &r in receivers {
                 let z = part(&mut buf[r as usize], imag);
                 *z = *z + share;
@@ -1094,13 +1115,13 @@ fn extension_fill(
             field.extend(d, terms);
         }
     }
+    field.column_loops = transposed;
     for line in 0..n {
-        let members = try_collect((0..n).map(|a| idx(line, a)), PLAN)?;
-        let gaps: Vec<u32> = members.iter().copied().filter(|&k| gap[k as usize]).collect();
-        let receivers =
-            if gaps.is_empty() { members.iter().copied().filter(|&k| !measured[k as usize]).collect() } else { gaps };
+        let members = || (0..n).map(|a| idx(line, a));
+        let gaps: Vec<u32> = members().filter(|&k| gap[k as usize]).collect();
+        let receivers = if gaps.is_empty() { members().filter(|&k| !measured[k as usize]).collect() } else { gaps };
         if !receivers.is_empty() {
-            field.loops.push((members, receivers));
+            field.loops.push((line as u32, receivers));
         }
     }
     Ok(())
