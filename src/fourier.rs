@@ -1150,12 +1150,13 @@ fn mirror_plan(g: &Geometry) -> Result<Plan> {
     match g.kind() {
         Kind::Fried => {
             let m = n - 1; // cells per side
-            for r in 0..m {
-                for c in 0..m {
-                    let (rr, cc) = (p - 2 - r, p - 2 - c);
-                    for (dr, dc, sxs, sys) in
-                        [(r, c, 1.0, 1.0), (r, cc, -1.0, 1.0), (rr, c, 1.0, -1.0), (rr, cc, -1.0, -1.0)]
-                    {
+            // One image at a time: consecutive cells then make runs of a whole row.
+            for image in 0..4 {
+                for r in 0..m {
+                    for c in 0..m {
+                        let (rr, cc) = (p - 2 - r, p - 2 - c);
+                        let (dr, dc, sxs, sys) =
+                            [(r, c, 1.0, 1.0), (r, cc, -1.0, 1.0), (rr, c, 1.0, -1.0), (rr, cc, -1.0, -1.0)][image];
                         push(&mut x, r, c, m, at(dr, dc), sxs);
                         push(&mut y, r, c, m, at(dr, dc), sys);
                     }
@@ -1176,19 +1177,21 @@ fn mirror_plan(g: &Geometry) -> Result<Plan> {
             }
         }
         Kind::Hudgin | Kind::Southwell => {
-            // x-edges (N, N-1) and y-edges (N-1, N) of the (averaged, for Southwell) slopes.
-            for r in 0..n {
-                for c in 0..n - 1 {
-                    let (rr, cc) = (p - 1 - r, p - 2 - c);
-                    for (dr, dc, sign) in [(r, c, 1.0), (r, cc, -1.0), (rr, c, 1.0), (rr, cc, -1.0)] {
+            // x-edges (N, N-1) and y-edges (N-1, N) of the (averaged, for Southwell) slopes,
+            // one image at a time (runs of a whole row; interleaving the four images made
+            // every run one slope long, 40 % of a mirror frame's time at N = 64).
+            for image in 0..4 {
+                for r in 0..n {
+                    for c in 0..n - 1 {
+                        let (rr, cc) = (p - 1 - r, p - 2 - c);
+                        let (dr, dc, sign) = [(r, c, 1.0), (r, cc, -1.0), (rr, c, 1.0), (rr, cc, -1.0)][image];
                         push(&mut x, r, c, n - 1, at(dr, dc), sign);
                     }
                 }
-            }
-            for r in 0..n - 1 {
-                for c in 0..n {
-                    let (rr, cc) = (p - 2 - r, p - 1 - c);
-                    for (dr, dc, sign) in [(r, c, 1.0), (rr, c, -1.0), (r, cc, 1.0), (rr, cc, -1.0)] {
+                for r in 0..n - 1 {
+                    for c in 0..n {
+                        let (rr, cc) = (p - 2 - r, p - 1 - c);
+                        let (dr, dc, sign) = [(r, c, 1.0), (rr, c, -1.0), (r, cc, 1.0), (rr, cc, -1.0)][image];
                         push(&mut y, r, c, n, at(dr, dc), sign);
                     }
                 }
