@@ -185,8 +185,6 @@ struct FieldPlan {
     loops: Vec<(u32, Vec<u32>)>,
     /// The loops are columns of the torus (y-slopes), not rows.
     column_loops: bool,
-    /// Torus entries not measured (Gerchberg replaces them).
-    unknown: Vec<u32>,
 }
 
 impl FieldPlan {
@@ -259,8 +257,6 @@ fn complex_of<T: Real>(z: Complex64) -> Complex<T> {
 struct Scratch<T> {
     buf: Vec<Complex<T>>,
     tmp: Vec<Complex<T>>,
-    /// Gerchberg: model slopes of the current estimate.
-    model: Vec<Complex<T>>,
     fft: Vec<Complex<T>>,
     /// Half spectrum, P rows of P/2 + 1, for the real-output inverse along x.
     half: Vec<Complex<T>>,
@@ -421,7 +417,7 @@ fn fourier_bytes(g: &Geometry, p: usize, gerchberg: bool) -> u64 {
     let (p2, n2) = ((p * p) as u64, (g.n() * g.n()) as u64);
     let filters = 16 * p2 * if gerchberg { 3 } else { 2 };
     let plans = 2 * 24 * n2 + 4 * n2;
-    let scratch = 16 * p2 * if gerchberg { 3 } else { 2 } + 8 * p2 + 8 * p2 + 32 * n2;
+    let scratch = 16 * p2 * 2 + 8 * p2 + 8 * p2 + 32 * n2;
     filters + plans + scratch * rayon::current_num_threads().max(1) as u64
 }
 
@@ -620,7 +616,6 @@ impl Fourier {
         Ok(Scratch {
             buf: zeros(p * p)?,
             tmp: zeros(p * p)?,
-            model: if self.boundary == Boundary::Gerchberg { zeros(p * p)? } else { Vec::new() },
             fft: zeros(scratch_len)?,
             half: zeros(p * (p / 2 + 1))?,
             grid: try_filled(p * p, T::zero(), what)?,
@@ -782,14 +777,8 @@ impl Fourier {
                 *t = *t * m;
             }
             self.inverse_complex(e, s);
-            s.model.copy_from_slice(&s.buf);
-            lay_slopes(plan, sx, sy, &mut s.buf, &mut s.line_sums);
-            for &k in &plan.x.unknown {
-                s.buf[k as usize].re = s.model[k as usize].re;
-            }
-            for &k in &plan.y.unknown {
-                s.buf[k as usize].im = s.model[k as usize].im;
-            }
+            // The measured slopes over the model's; every other entry keeps the model's.
+            lay_measured(plan, sx, sy, &mut s.buf);
         }
         self.phase_spectrum(e, s, self.p / 2 + 1, &e.fa, &e.fb);
         self.inverse_real(e, s);
@@ -926,26 +915,7 @@ fn lay_slopes<T: Real, S: Value>(
     line_sums: &mut [f64],
 ) -> bool {
     buf.iter_mut().for_each(|z| *z = Complex::new(T::zero(), T::zero()));
-    // A boolean OR has no latency chain (a float sum would), so this check is ~free.
-    let mut bad = false;
-    for (runs, src, imag) in [(&plan.x.runs, sx, false), (&plan.y.runs, sy, true)] {
-        for run in runs {
-            let values = &src[run.src as usize..(run.src + run.len) as usize];
-            bad |= values.iter().fold(false, |b, v| b | !v.f().is_finite());
-            if run.step == 1 {
-                let d = run.dst as usize;
-                for (z, &v) in buf[d..d + values.len()].iter_mut().zip(values) {
-                    *part(z, imag) = T::of(run.sign * v.f());
-                }
-            } else {
-                let mut d = run.dst as isize;
-                for &v in values {
-                    *part(&mut buf[d as usize], imag) = T::of(run.sign * v.f());
-                    d += run.step as isize;
-                }
-            }
-        }
-    }
+    let finite = lay_measured(plan, sx, sy, buf);
     for (field, imag) in [(&plan.x, false), (&plan.y, true)] {
         for (dst, terms) in &field.copies {
             let value: f64 = field.terms[terms.start as usize..terms.end as usize]
@@ -984,6 +954,32 @@ fn lay_slopes<T: Real, S: Value>(
             for &r in receivers {
                 let z = part(&mut buf[r as usize], imag);
                 *z = *z + share;
+            }
+        }
+    }
+    finite
+}
+
+/// Writes the measured slopes of `plan` into `buf` (their part of each entry only). Returns
+/// false if one is not finite.
+fn lay_measured<T: Real, S: Value>(plan: &Plan, sx: &[S], sy: &[S], buf: &mut [Complex<T>]) -> bool {
+    // A boolean OR has no latency chain (a float sum would), so this check is ~free.
+    let mut bad = false;
+    for (runs, src, imag) in [(&plan.x.runs, sx, false), (&plan.y.runs, sy, true)] {
+        for run in runs {
+            let values = &src[run.src as usize..(run.src + run.len) as usize];
+            bad |= values.iter().fold(false, |b, v| b | !v.f().is_finite());
+            if run.step == 1 {
+                let d = run.dst as usize;
+                for (z, &v) in buf[d..d + values.len()].iter_mut().zip(values) {
+                    *part(z, imag) = T::of(run.sign * v.f());
+                }
+            } else {
+                let mut d = run.dst as isize;
+                for &v in values {
+                    *part(&mut buf[d as usize], imag) = T::of(run.sign * v.f());
+                    d += run.step as isize;
+                }
             }
         }
     }
@@ -1052,8 +1048,6 @@ fn extension_fill(
     // idx(line, along): torus index of entry `along` of loop `line`.
     let idx = |line: usize, along: usize| (if transposed { along * n + line } else { line * n + along }) as u32;
     let unmeasured = measured.iter().filter(|&&m| !m).count();
-    try_reserve(&mut field.unknown, unmeasured, PLAN)?;
-    field.unknown.extend((0..n * n).filter(|&k| !measured[k]).map(|k| k as u32));
     if !extend {
         return Ok(());
     }
