@@ -201,6 +201,17 @@ def bench_fourier(quick: bool) -> None:
             lambda: ext.reconstruct(sx, sy, out=out), lambda: per.reconstruct(sx, sy, out=out), max(reps // 6, 8)
         )
         row("Fourier extension against periodic (paired)", f"N={n}", paired_ext, paired_per, "wfrecon periodic")
+        # The other geometries' boundary cost (the real-time issue asked <= 1.3x periodic for each).
+        for kind in ("fried", "southwell"):
+            gk = wfr.Geometry(kind, n)
+            kx, ky = slopes_for(gk, rng)
+            ext_k, per_k = wfr.Fourier(gk, boundary="extension"), wfr.Fourier(gk, boundary="periodic")
+            pe, pp = paired_medians(
+                lambda: ext_k.reconstruct(kx, ky, out=out),
+                lambda: per_k.reconstruct(kx, ky, out=out),
+                max(reps // 6, 8),
+            )
+            row(f"Fourier extension against periodic (paired), {kind}", f"N={n}", pe, pp, "wfrecon periodic")
         frames = 32 if n <= 128 else 8
         sxs, sys_ = slopes_for(g, rng, frames)
         outs = np.empty((frames, n, n))
