@@ -3,6 +3,8 @@
 //! per-frame solve, float64 and from the float32 factor (N = 16..256), Fourier per frame
 //! (N = 16..256), centroiding and diffractive spot images (64² lenslets), CuReD (N =
 //! 64..256). `cargo bench`, or e.g. `cargo bench -- sparse/hudgin` for one group.
+//! `fourier-floor`: a periodic Hudgin frame beside the bare transforms it calls (the
+//! floor of this design with rustfft's kernels), float64 and float32, N = 64..512.
 
 use criterion::{BenchmarkId, Criterion, criterion_group, criterion_main};
 use ndarray::Array3;
@@ -10,6 +12,7 @@ use std::hint::black_box;
 use std::time::Duration;
 use wfrecon::centroid::{Centroider, Layout};
 use wfrecon::cured::CuReD;
+use wfrecon::fourier::Options;
 use wfrecon::par::NEVER;
 use wfrecon::spots::{LensletArray, SpotModel};
 use wfrecon::tuning::{DEFAULT_CURED_DOMAIN, DEFAULT_MEMORY_LIMIT, SPOT_BINS_PER_PIXEL};
@@ -77,6 +80,87 @@ fn fourier(c: &mut Criterion) {
                 group.bench_function(BenchmarkId::new(format!("{}/{}", kind.name(), boundary.name()), n), |b| {
                     b.iter(|| f.reconstruct(sx.view(), sy.view(), out.view_mut()).unwrap())
                 });
+            }
+        }
+    }
+    group.finish();
+}
+
+/// The transforms of one periodic frame and nothing else, as `Fourier::phase_spectrum` and
+/// `inverse_real` call them: P forward rows, a transpose, P forward rows, P/2 + 1 inverse
+/// rows, a transpose, P real-output inverse rows. Written out here (not called from the
+/// crate) so that the floor stays the library kernels' and not this crate's code.
+struct Transforms<T: rustfft::FftNum> {
+    p: usize,
+    fwd: std::sync::Arc<dyn rustfft::Fft<T>>,
+    inv: std::sync::Arc<dyn rustfft::Fft<T>>,
+    inv_real: std::sync::Arc<dyn realfft::ComplexToReal<T>>,
+    buf: Vec<rustfft::num_complex::Complex<T>>,
+    tmp: Vec<rustfft::num_complex::Complex<T>>,
+    half: Vec<rustfft::num_complex::Complex<T>>,
+    fft: Vec<rustfft::num_complex::Complex<T>>,
+    c2r: Vec<rustfft::num_complex::Complex<T>>,
+    grid: Vec<T>,
+}
+
+impl<T: rustfft::FftNum> Transforms<T> {
+    fn new(p: usize) -> Self {
+        let mut planner = rustfft::FftPlanner::<T>::new();
+        let (fwd, inv) = (planner.plan_fft_forward(p), planner.plan_fft_inverse(p));
+        let inv_real = realfft::RealFftPlanner::<T>::new().plan_fft_inverse(p);
+        let zero = rustfft::num_complex::Complex::new(T::zero(), T::zero());
+        let scratch = fwd.get_inplace_scratch_len().max(inv.get_inplace_scratch_len());
+        let buf = (0..p * p)
+            .map(|k| rustfft::num_complex::Complex::new(T::from_f64((k as f64).sin()).unwrap(), T::zero()))
+            .collect();
+        Transforms {
+            p,
+            buf,
+            tmp: vec![zero; p * p],
+            half: vec![zero; p * (p / 2 + 1)],
+            fft: vec![zero; scratch],
+            c2r: vec![zero; inv_real.get_scratch_len()],
+            grid: vec![T::zero(); p * p],
+            fwd,
+            inv,
+            inv_real,
+        }
+    }
+
+    fn run(&mut self) {
+        let (p, h) = (self.p, self.p / 2 + 1);
+        self.fwd.process_with_scratch(&mut self.buf, &mut self.fft);
+        transpose::transpose(&self.buf, &mut self.tmp, p, p);
+        self.fwd.process_with_scratch(&mut self.tmp, &mut self.fft);
+        self.inv.process_with_scratch(&mut self.tmp[..h * p], &mut self.fft);
+        transpose::transpose(&self.tmp[..h * p], &mut self.half, p, h);
+        for (row, out) in self.half.chunks_exact_mut(h).zip(self.grid.chunks_exact_mut(p)) {
+            row[0].im = T::zero();
+            row[h - 1].im = T::zero();
+            self.inv_real.process_with_scratch(row, out, &mut self.c2r).unwrap();
+        }
+    }
+}
+
+fn fourier_floor(c: &mut Criterion) {
+    let mut group = c.benchmark_group("fourier-floor");
+    for n in [64, 256, 512] {
+        let g = Geometry::new(Kind::Hudgin, n, None, 1.0).unwrap();
+        let (sx, sy) = slopes(&g, 1);
+        let mut out = Array3::zeros((1, n, n));
+        for single in [false, true] {
+            let dtype = if single { "f32" } else { "f64" };
+            let options = Options { boundary: Boundary::Periodic, single, ..Default::default() };
+            let f = Fourier::build(&g, &options).unwrap();
+            group.bench_function(BenchmarkId::new(format!("frame-{dtype}"), n), |b| {
+                b.iter(|| f.reconstruct(sx.view(), sy.view(), out.view_mut()).unwrap())
+            });
+            if single {
+                let mut t = Transforms::<f32>::new(n);
+                group.bench_function(BenchmarkId::new("transforms-f32", n), |b| b.iter(|| t.run()));
+            } else {
+                let mut t = Transforms::<f64>::new(n);
+                group.bench_function(BenchmarkId::new("transforms-f64", n), |b| b.iter(|| t.run()));
             }
         }
     }
@@ -172,5 +256,5 @@ fn cured(c: &mut Criterion) {
     group.finish();
 }
 
-criterion_group!(benches, assembly, build, reconstruct, sparse, fourier, centroids, spots, cured);
+criterion_group!(benches, assembly, build, reconstruct, sparse, fourier, fourier_floor, centroids, spots, cured);
 criterion_main!(benches);

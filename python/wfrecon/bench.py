@@ -130,10 +130,13 @@ def numpy_fourier_hudgin(n, h=1.0):
     return reconstruct
 
 
-def pyfftw_fourier_hudgin(n, threads: int, h=1.0, dtype=np.float64):
+def pyfftw_fourier_hudgin(n, threads: int, h=1.0, dtype=np.float64, transforms_only=False):
     """The same periodic Hudgin filter as a user would write it with pyfftw: FFTW plans
     (FFTW_MEASURE) for two real forward transforms and one real inverse, the filter applied
-    in place with numpy. None when pyfftw is not installed (pip install 'wfrecon[fftw]')."""
+    in place with numpy. None when pyfftw is not installed (pip install 'wfrecon[fftw]').
+    `transforms_only`: a function of no arguments running just the three planned transforms
+    20 times (no copies, filter or normalisation; 20 so that Python's call cost is spread
+    thin): FFTW's floor for this frame, to be divided by 20."""
     try:
         import pyfftw
     except ImportError:
@@ -151,6 +154,15 @@ def pyfftw_fourier_hudgin(n, threads: int, h=1.0, dtype=np.float64):
     fa = pyfftw.FFTW(a, A, axes=(0, 1), flags=flags, threads=threads)
     fb = pyfftw.FFTW(b, B, axes=(0, 1), flags=flags, threads=threads)
     inv = pyfftw.FFTW(A, out, axes=(0, 1), direction="FFTW_BACKWARD", flags=flags, threads=threads)
+    if transforms_only:
+
+        def transforms():
+            for _ in range(20):
+                fa.execute()
+                fb.execute()
+                inv.execute()
+
+        return transforms
 
     def reconstruct(sx, sy):
         a[:, : n - 1] = sx
@@ -192,6 +204,18 @@ def bench_fourier(quick: bool) -> None:
             fftw32 = [pyfftw_fourier_hudgin(n, t, dtype=np.float32) for t in (1, 2)]
             best32 = min(median_time(lambda: f(sx32, sy32), reps, warmup=5) for f in fftw32)
             row("Fourier periodic float32, hudgin, per frame", f"N={n}", ours32, best32, "pyfftw float32")
+            # FFTW's transforms alone: with the script's rows, how far any whole frame can go
+            # (criterion's fourier-floor group gives rustfft's, README "Real time").
+            for name, frame, dt in (("", ours, np.float64), (" float32", ours32, np.float32)):
+                bare = pyfftw_fourier_hudgin(n, 1, dtype=dt, transforms_only=True)
+                t_bare = median_time(bare, max(reps // 20, 10), warmup=1) / 20
+                row(
+                    f"Fourier periodic{name}, hudgin, per frame",
+                    f"N={n}",
+                    frame,
+                    t_bare,
+                    f"FFTW{name}'s three transforms alone (1 thread)",
+                )
         elif n == 64:
             print("| (pyfftw not installed: pip install 'wfrecon[fftw]' for its rows) | | | | |", flush=True)
         ext = wfr.Fourier(g, boundary="extension")
