@@ -204,14 +204,67 @@ impl FieldPlan {
 struct Plan {
     x: FieldPlan,
     y: FieldPlan,
+    /// The measured slopes of both fields as segments that cover the torus in memory order,
+    /// each `len` entries taking x and y from `src` positions (or 0 for `NONE`), when every
+    /// measured slope keeps its sign and no entry is measured twice (all but `Mirror`).
+    /// One pass writes whole complex entries, x and y side by side; laying the fields one
+    /// after the other into a zeroed buffer wrote every entry three times (zero, real part,
+    /// imaginary part), 12-14 % of a periodic frame at N = 64.
+    segments: Option<Vec<Segment>>,
 }
 
+/// `len` torus entries in a row from x-slopes `x..` and y-slopes `y..` (`NONE`: zeros).
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct Segment {
+    len: u32,
+    x: u32,
+    y: u32,
+}
+
+const NONE: u32 = u32::MAX;
+
 impl Plan {
-    fn new(mut x: FieldPlan, mut y: FieldPlan) -> Result<Plan> {
+    /// The plan of fields x and y on a torus of `p` x `p` entries.
+    fn new(mut x: FieldPlan, mut y: FieldPlan, p: usize) -> Result<Plan> {
         x.runs = runs(&x.known)?;
         y.runs = runs(&y.known)?;
-        Ok(Plan { x, y })
+        let segments = segments(&x, &y, p)?;
+        Ok(Plan { x, y, segments })
     }
+}
+
+/// The segments of `Plan::segments`: each entry's x and y source (or `NONE`), then runs of
+/// entries whose sources both continue by one (or both stay `NONE`), cut at row ends.
+fn segments(x: &FieldPlan, y: &FieldPlan, p: usize) -> Result<Option<Vec<Segment>>> {
+    if x.known.iter().chain(&y.known).any(|k| k.sign != 1.0) {
+        return Ok(None);
+    }
+    let mut source = [try_filled(p * p, NONE, PLAN)?, try_filled(p * p, NONE, PLAN)?];
+    for (field, src) in [x, y].into_iter().zip(source.iter_mut()) {
+        for k in &field.known {
+            if src[k.dst as usize] != NONE {
+                return Ok(None);
+            }
+            src[k.dst as usize] = k.src;
+        }
+    }
+    let mut out: Vec<Segment> = Vec::new();
+    for (i, (&xs, &ys)) in source[0].iter().zip(&source[1]).enumerate() {
+        let extends = match out.last() {
+            Some(last) if i % p != 0 => {
+                let end = |start: u32| if start == NONE { NONE } else { start + last.len };
+                end(last.x) == xs && end(last.y) == ys
+            }
+            _ => false,
+        };
+        if extends {
+            out.last_mut().expect("a segment").len += 1;
+        } else {
+            try_reserve(&mut out, 1, PLAN)?;
+            out.push(Segment { len: 1, x: xs, y: ys });
+        }
+    }
+    Ok(Some(out))
 }
 
 /// What a plan's allocations are called when the system refuses one.
@@ -914,8 +967,13 @@ fn lay_slopes<T: Real, S: Value>(
     buf: &mut [Complex<T>],
     line_sums: &mut [f64],
 ) -> bool {
-    buf.iter_mut().for_each(|z| *z = Complex::new(T::zero(), T::zero()));
-    let finite = lay_measured(plan, sx, sy, buf);
+    let finite = match &plan.segments {
+        Some(segments) => lay_segments(segments, sx, sy, buf),
+        None => {
+            buf.iter_mut().for_each(|z| *z = Complex::new(T::zero(), T::zero()));
+            lay_measured(plan, sx, sy, buf)
+        }
+    };
     for (field, imag) in [(&plan.x, false), (&plan.y, true)] {
         for (dst, terms) in &field.copies {
             let value: f64 = field.terms[terms.start as usize..terms.end as usize]
@@ -960,6 +1018,46 @@ fn lay_slopes<T: Real, S: Value>(
     finite
 }
 
+/// Writes every entry of `buf` from `segments` (measured slopes side by side, zeros
+/// elsewhere): the same values as zeroing `buf` and `lay_measured`. Returns false if a
+/// measured slope is not finite.
+fn lay_segments<T: Real, S: Value>(segments: &[Segment], sx: &[S], sy: &[S], buf: &mut [Complex<T>]) -> bool {
+    // The finiteness check rides in the copy loops (a boolean OR, no latency chain).
+    let mut bad = false;
+    let mut at = 0;
+    for seg in segments {
+        let (len, zero) = (seg.len as usize, T::zero());
+        let out = &mut buf[at..at + len];
+        at += len;
+        match (seg.x != NONE, seg.y != NONE) {
+            (true, true) => {
+                let (xs, ys) = (&sx[seg.x as usize..][..len], &sy[seg.y as usize..][..len]);
+                for ((z, a), b) in out.iter_mut().zip(xs).zip(ys) {
+                    let (a, b) = (a.f(), b.f());
+                    bad |= !a.is_finite() | !b.is_finite();
+                    *z = Complex::new(T::of(a), T::of(b));
+                }
+            }
+            (true, false) => {
+                for (z, a) in out.iter_mut().zip(&sx[seg.x as usize..][..len]) {
+                    let a = a.f();
+                    bad |= !a.is_finite();
+                    *z = Complex::new(T::of(a), zero);
+                }
+            }
+            (false, true) => {
+                for (z, b) in out.iter_mut().zip(&sy[seg.y as usize..][..len]) {
+                    let b = b.f();
+                    bad |= !b.is_finite();
+                    *z = Complex::new(zero, T::of(b));
+                }
+            }
+            (false, false) => out.fill(Complex::new(zero, zero)),
+        }
+    }
+    !bad
+}
+
 /// Writes the measured slopes of `plan` into `buf` (their part of each entry only). Returns
 /// false if one is not finite.
 fn lay_measured<T: Real, S: Value>(plan: &Plan, sx: &[S], sy: &[S], buf: &mut [Complex<T>]) -> bool {
@@ -997,7 +1095,7 @@ fn full_periodic_plan(n: usize) -> Result<Plan> {
         let known = try_collect((0..n * n).map(|k| Known { src: k as u32, dst: k as u32, sign: 1.0 }), PLAN)?;
         Ok(FieldPlan { known, ..Default::default() })
     };
-    Plan::new(field()?, field()?)
+    Plan::new(field()?, field()?, n)
 }
 
 /// P = N torus. Measured slopes (the geometry's valid ones; Southwell+Hudgin model: the
@@ -1029,7 +1127,7 @@ fn torus_plan(g: &Geometry, model: Model, extend: bool) -> Result<Plan> {
     let fried = model == Model::Fried;
     extension_fill(&mut x, n, false, extend, &mx, fried.then_some(&my[..]))?;
     extension_fill(&mut y, n, true, extend, &my, fried.then_some(&mx[..]))?;
-    Plan::new(x, y)
+    Plan::new(x, y, n)
 }
 
 /// The extension method on one field of an n x n torus (see the module notes). For
@@ -1192,7 +1290,7 @@ fn mirror_plan(g: &Geometry) -> Result<Plan> {
             }
         }
     }
-    Plan::new(x, y)
+    Plan::new(x, y, p)
 }
 
 #[cfg(test)]

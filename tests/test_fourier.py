@@ -441,3 +441,29 @@ def test_float32_wiener_and_bad_dtypes():
     assert wfr.Fourier(g).dtype == "float64"
     with pytest.raises(ValueError, match="'float64' or 'float32'"):
         wfr.Fourier(g, dtype="float16")
+
+
+@pytest.mark.parametrize("kind", ["fried", "hudgin", "southwell"])
+@pytest.mark.parametrize("boundary", ["periodic", "extension", "mirror", "gerchberg"])
+@pytest.mark.parametrize("dtype", ["float64", "float32"])
+def test_every_measured_slope_is_checked_and_no_other(kind, boundary, dtype):
+    """One NaN or infinity at any valid slope is refused, whichever way the plan lays it (x and
+    y side by side, x or y alone at the torus's last column and row, mirror images); one
+    outside the mask is not read."""
+    n = 7
+    mask = None if boundary in ("periodic", "mirror") else wfr.circular_mask(n)
+    g = wfr.Geometry(kind, n, mask=mask)
+    f = wfr.Fourier(g, boundary=boundary, dtype=dtype, **({"iterations": 2} if boundary == "gerchberg" else {}))
+    (a, b), (c, d) = g.slope_shapes
+    rng = np.random.default_rng(5)
+    sx, sy = rng.normal(size=(a, b)), rng.normal(size=(c, d))
+    for name, valid in zip(("sx", "sy"), g.slope_masks(), strict=True):
+        for index in np.ndindex(valid.shape):
+            for bad_value in (np.nan, -np.inf):
+                slopes = {"sx": sx.copy(), "sy": sy.copy()}
+                slopes[name][index] = bad_value
+                if valid[index]:
+                    with pytest.raises(ValueError, match=rf"{name}.*got 1 NaN"):
+                        f.reconstruct(slopes["sx"], slopes["sy"])
+                else:
+                    assert np.isfinite(f.reconstruct(slopes["sx"], slopes["sy"])[g.mask]).all()
