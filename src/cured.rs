@@ -109,9 +109,9 @@ pub struct CuReD {
     geometry: Geometry,
     domain: usize,
     domains: Vec<Domain>,
-    /// The x- and y-differences (x first) that are not the mean of the two lenslets beside
-    /// them on the square (clamped on its edges): (d, i0, i1, w) with d = w (s[i0] + s[i1])
-    /// over the flat sx (sy), i1 = i0 for one lenslet inside the mask, w = 0 for none.
+    /// The known x- and y-differences (x first) that are not the mean of the two lenslets
+    /// beside them on the square (clamped on its edges): (d, i0, i1, w) with
+    /// d = w (s[i0] + s[i1]) over the flat sx (sy), i1 = i0 for one lenslet inside the mask.
     fixups: Vec<(u32, u32, u32, f64)>,
     /// Node pairs sharing a point: (value index of A, node A, value index of B, node B).
     shared: Vec<(u32, u32, u32, u32)>,
@@ -244,8 +244,8 @@ impl CuReD {
         let shared_points: Vec<u32> =
             (0..n_phase).filter(|&c| occurrence_start[c + 1] - occurrence_start[c] > 1).map(|c| c as u32).collect();
         let coarse = Coarse::new(&shared, nodes)?;
-        // The differences whole rows of lenslets do not give (`differences`): unknown ones
-        // (0) and those with one lenslet beside them inside the mask.
+        // The known differences whole rows of lenslets do not give (`differences`): those
+        // with one lenslet beside them inside the mask, or two that are not the rows' pair.
         let h = g.pitch();
         let natural = |d: usize| -> [u32; 2] {
             let clamp = |j: usize| j.min(m - 1);
@@ -264,7 +264,11 @@ impl CuReD {
             .filter_map(|(d, &[a, b])| {
                 let [na, nb] = natural(d);
                 match (a, b) {
-                    (u32::MAX, _) => Some((d as u32, 0, 0, 0.0)),
+                    // Unknown: nothing reads it (a chain stops there, a full domain has
+                    // none), so whatever the rows gave (NaN beside a lenslet outside the
+                    // mask) stays; these were most fix-ups on a pupil (every difference
+                    // outside it), 5 % of a frame at N = 256.
+                    (u32::MAX, _) => None,
                     // One lenslet: the rows give it only where the square's edge clamps.
                     (a, u32::MAX) => (!(na == nb && a == na)).then_some((d as u32, a, a, 0.5 * h)),
                     (a, b) => (a != na || b != nb).then_some((d as u32, a, b, 0.5 * h)),
@@ -295,19 +299,19 @@ impl CuReD {
         self.domain
     }
 
-    /// The point differences of one frame (h times averaged slopes; 0 where unknown, never
-    /// read) from its flat row-major slopes.
+    /// The point differences of one frame (h times averaged slopes; where unknown, whatever
+    /// the rows gave, maybe NaN: never read) from its flat row-major slopes.
     fn differences<V: Value>(&self, fx: &[V], fy: &[V], work: &mut Work) {
         // Whole rows, each difference the mean of the lenslets beside it on the square, then
         // the fix-ups where the mask has fewer (a lenslet outside it may hold NaN: every
-        // difference reading one is fixed up).
+        // known difference reading one is fixed up).
         let n = self.geometry.n();
         let x_count = n * (n - 1);
         let (dx, dy) = work.diff.split_at_mut(x_count);
         square::difference_rows(fx, fy, n, self.geometry.pitch(), 0, dx, dy);
         for &(d, a, b, w) in &self.fixups {
             let s = if (d as usize) < x_count { fx } else { fy };
-            work.diff[d as usize] = if w == 0.0 { 0.0 } else { w * (s[a as usize].f() + s[b as usize].f()) };
+            work.diff[d as usize] = w * (s[a as usize].f() + s[b as usize].f());
         }
     }
 

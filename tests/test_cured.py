@@ -46,8 +46,8 @@ def test_one_domain_is_the_papers_cured(n, h):
 def test_a_plane_is_exact_for_every_domain(domain):
     g = wfr.Geometry("fried", 17, mask=wfr.circular_mask(17, obstruction=0.3), pitch=0.5)
     sx, sy = np.full((16, 16), 0.4), np.full((16, 16), -0.25)
-    mx, _ = g.slope_masks()
-    sx[~mx] = np.nan  # never read
+    mx, my = g.slope_masks()
+    sx[~mx], sy[~my] = np.nan, np.inf  # never read
     want = wfr.LeastSquares(g).reconstruct(sx, sy)
     np.testing.assert_allclose(wfr.CuReD(g, domain=domain).reconstruct(sx, sy), want, atol=1e-12)
 
