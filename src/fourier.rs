@@ -355,12 +355,13 @@ struct Engine<T> {
     /// Φ̂(k) = Ẑ(k) fa(k) + conj(Ẑ(-k)) fb(k) with Ẑ the transform of sx + i sy.
     fa: Vec<Complex<T>>,
     fb: Vec<Complex<T>>,
-    /// Gerchberg with a Wiener filter: the least-squares filters for the iterations (a
-    /// Wiener filter does not invert the model, so its model slopes would not converge to
-    /// the measured ones); the Wiener filters make the final pass.
+    /// Gerchberg: the filters of its iterations, which give the spectrum of the estimate's
+    /// model slopes, (Gx + i Gy) / h · Φ̂, in one pass: the least-squares filters times
+    /// (Gx + i Gy) / h, multiplied once here instead of over the spectrum every iteration.
+    /// Least-squares with a Wiener filter too (a Wiener filter does not invert the model, so
+    /// its model slopes would not converge to the measured ones); `fa`, `fb` make the final
+    /// pass.
     iteration_filters: Option<FilterPair<T>>,
-    /// Model slopes from the phase spectrum, (Gx + i Gy) / h (Gerchberg only).
-    model_slopes: Vec<Complex<T>>,
     /// Scratch for each thread that reconstructed at once (a pool: after warm-up a call
     /// allocates nothing).
     scratch: Pool<Scratch<T>>,
@@ -381,7 +382,6 @@ impl<T: Real> Engine<T> {
         fa: &[Complex64],
         fb: &[Complex64],
         iteration: Option<&(Vec<Complex64>, Vec<Complex64>)>,
-        model_slopes: &[Complex64],
     ) -> Result<Engine<T>> {
         let what = "the Fourier filters";
         let convert = |v: &[Complex64]| try_collect(v.iter().map(|&z| complex_of::<T>(z)), what);
@@ -396,7 +396,6 @@ impl<T: Real> Engine<T> {
                 Some((a, b)) => Some((convert(a)?, convert(b)?)),
                 None => None,
             },
-            model_slopes: convert(model_slopes)?,
             scratch: Pool::default(),
         })
     }
@@ -468,7 +467,7 @@ fn check_wiener(w: &Wiener) -> Result<()> {
 /// and one scratch per thread (the pool grows to the number of threads calling at once).
 fn fourier_bytes(g: &Geometry, p: usize, gerchberg: bool) -> u64 {
     let (p2, n2) = ((p * p) as u64, (g.n() * g.n()) as u64);
-    let filters = 16 * p2 * if gerchberg { 3 } else { 2 };
+    let filters = 16 * p2 * if gerchberg { 4 } else { 2 };
     let plans = 2 * 24 * n2 + 4 * n2;
     let scratch = 16 * p2 * 2 + 8 * p2 + 8 * p2 + 32 * n2;
     filters + plans + scratch * rayon::current_num_threads().max(1) as u64
@@ -539,7 +538,6 @@ impl Fourier {
         let mut fa = try_filled(p * p, zero, "the Fourier filters")?;
         let mut fb = try_filled(p * p, zero, "the Fourier filters")?;
         let gerchberg = boundary == Boundary::Gerchberg;
-        let mut model_slopes = if gerchberg { try_filled(p * p, zero, "the Fourier model")? } else { Vec::new() };
         let i = Complex64::new(0.0, 1.0);
         let h = g.pitch();
         let layout = match (g.kind(), model) {
@@ -581,21 +579,25 @@ impl Fourier {
                 let [fx, fy] = f[idx];
                 fa[idx] = (fx - i * fy) * (0.5 * scale);
                 fb[idx] = (fx + i * fy) * (0.5 * scale);
-                if gerchberg {
-                    let (gx, gy) = transfer(model, kx, ky, p);
-                    model_slopes[idx] = (gx + i * gy) / h;
-                }
             }
         }
         drop(f);
-        let iteration_filters = if gerchberg && wiener.is_some() {
+        let iteration_filters = if gerchberg {
             let (mut la, mut lb) =
                 (try_filled(p * p, zero, "the Fourier filters")?, try_filled(p * p, zero, "the Fourier filters")?);
             for kx in 0..p {
                 for ky in 0..p {
-                    let (fx, fy) = filters(inverted, kx, ky, p, h);
-                    la[kx * p + ky] = (fx - i * fy) * (0.5 * scale);
-                    lb[kx * p + ky] = (fx + i * fy) * (0.5 * scale);
+                    let idx = kx * p + ky;
+                    let (a, b) = match wiener {
+                        None => (fa[idx], fb[idx]),
+                        Some(_) => {
+                            let (fx, fy) = filters(inverted, kx, ky, p, h);
+                            ((fx - i * fy) * (0.5 * scale), (fx + i * fy) * (0.5 * scale))
+                        }
+                    };
+                    let (gx, gy) = transfer(model, kx, ky, p);
+                    let model_slopes = (gx + i * gy) / h;
+                    (la[idx], lb[idx]) = (a * model_slopes, b * model_slopes);
                 }
             }
             Some((la, lb))
@@ -612,11 +614,11 @@ impl Fourier {
             None
         };
         let engine = if options.single {
-            Precision::Single(Engine::new(p, &fa, &fb, iteration_filters.as_ref(), &model_slopes)?)
+            Precision::Single(Engine::new(p, &fa, &fb, iteration_filters.as_ref())?)
         } else {
-            Precision::Double(Engine::new(p, &fa, &fb, iteration_filters.as_ref(), &model_slopes)?)
+            Precision::Double(Engine::new(p, &fa, &fb, iteration_filters.as_ref())?)
         };
-        drop((fa, fb, iteration_filters, model_slopes));
+        drop((fa, fb, iteration_filters));
         let torus_index =
             try_collect(g.phase_points().iter().map(|&k| ((k as usize / n) * p + k as usize % n) as u32), PLAN)?;
         Ok(Fourier {
@@ -823,23 +825,25 @@ impl Fourier {
         }
         for _ in 0..self.iterations {
             par::check(stop)?;
-            let (fa, fb) = e.iteration_filters.as_ref().map_or((&e.fa, &e.fb), |(a, b)| (a, b));
+            let (fa, fb) = e.iteration_filters.as_ref().expect("Gerchberg's iteration filters");
+            // The spectrum of the estimate's model slopes, back in space: they replace the
+            // unmeasured ones.
             self.phase_spectrum(e, s, self.p, fa, fb);
-            // Model slopes of the estimate, back in space, replace the unmeasured ones.
-            for (t, m) in s.tmp.iter_mut().zip(&e.model_slopes) {
-                *t = *t * m;
-            }
             self.inverse_complex(e, s);
             // The measured slopes over the model's; every other entry keeps the model's.
-            lay_measured(plan, sx, sy, &mut s.buf);
+            match &plan.segments {
+                Some(segments) => lay_segments::<T, S, false>(segments, sx, sy, &mut s.buf),
+                None => lay_measured(plan, sx, sy, &mut s.buf),
+            };
         }
         self.phase_spectrum(e, s, self.p / 2 + 1, &e.fa, &e.fb);
         self.inverse_real(e, s);
         Ok(true)
     }
 
-    /// s.buf (torus slopes, row-major) -> s.tmp (phase spectrum, transposed layout
-    /// [kx][ky]), for the first `rows` values of kx.
+    /// s.buf (torus slopes, row-major) -> s.tmp (phase spectrum, or with Gerchberg's
+    /// iteration filters its model slopes' spectrum; transposed layout [kx][ky]), for the
+    /// first `rows` values of kx.
     fn phase_spectrum<T: Real>(
         &self,
         e: &Engine<T>,
@@ -968,7 +972,7 @@ fn lay_slopes<T: Real, S: Value>(
     line_sums: &mut [f64],
 ) -> bool {
     let finite = match &plan.segments {
-        Some(segments) => lay_segments(segments, sx, sy, buf),
+        Some(segments) => lay_segments::<T, S, true>(segments, sx, sy, buf),
         None => {
             buf.iter_mut().for_each(|z| *z = Complex::new(T::zero(), T::zero()));
             lay_measured(plan, sx, sy, buf)
@@ -1018,10 +1022,16 @@ fn lay_slopes<T: Real, S: Value>(
     finite
 }
 
-/// Writes every entry of `buf` from `segments` (measured slopes side by side, zeros
-/// elsewhere): the same values as zeroing `buf` and `lay_measured`. Returns false if a
-/// measured slope is not finite.
-fn lay_segments<T: Real, S: Value>(segments: &[Segment], sx: &[S], sy: &[S], buf: &mut [Complex<T>]) -> bool {
+/// Writes the measured slopes of `segments` into `buf`, and with `FRESH` zeros everywhere
+/// else (the same values as zeroing `buf` and `lay_measured`); without, every entry part
+/// not measured keeps its value (Gerchberg's model slopes). Returns false if a measured
+/// slope is not finite.
+fn lay_segments<T: Real, S: Value, const FRESH: bool>(
+    segments: &[Segment],
+    sx: &[S],
+    sy: &[S],
+    buf: &mut [Complex<T>],
+) -> bool {
     // The finiteness check rides in the copy loops (a boolean OR, no latency chain).
     let mut bad = false;
     let mut at = 0;
@@ -1042,17 +1052,21 @@ fn lay_segments<T: Real, S: Value>(segments: &[Segment], sx: &[S], sy: &[S], buf
                 for (z, a) in out.iter_mut().zip(&sx[seg.x as usize..][..len]) {
                     let a = a.f();
                     bad |= !a.is_finite();
-                    *z = Complex::new(T::of(a), zero);
+                    *z = Complex::new(T::of(a), if FRESH { zero } else { z.im });
                 }
             }
             (false, true) => {
                 for (z, b) in out.iter_mut().zip(&sy[seg.y as usize..][..len]) {
                     let b = b.f();
                     bad |= !b.is_finite();
-                    *z = Complex::new(zero, T::of(b));
+                    *z = Complex::new(if FRESH { zero } else { z.re }, T::of(b));
                 }
             }
-            (false, false) => out.fill(Complex::new(zero, zero)),
+            (false, false) => {
+                if FRESH {
+                    out.fill(Complex::new(zero, zero))
+                }
+            }
         }
     }
     !bad
