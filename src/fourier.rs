@@ -205,15 +205,16 @@ struct Plan {
     x: FieldPlan,
     y: FieldPlan,
     /// The measured slopes of both fields as segments that cover the torus in memory order,
-    /// each `len` entries taking x and y from `src` positions (or 0 for `NONE`), when every
-    /// measured slope keeps its sign and no entry is measured twice (all but `Mirror`).
+    /// when every measured slope keeps its sign and no entry is measured twice (all but
+    /// `Mirror`).
     /// One pass writes whole complex entries, x and y side by side; laying the fields one
     /// after the other into a zeroed buffer wrote every entry three times (zero, real part,
     /// imaginary part), 12-14 % of a periodic frame at N = 64.
     segments: Option<Vec<Segment>>,
 }
 
-/// `len` torus entries in a row from x-slopes `x..` and y-slopes `y..` (`NONE`: zeros).
+/// `len` torus entries in a row from x-slopes `x..` and y-slopes `y..` (`NONE`: not
+/// measured there).
 #[derive(Clone, Copy, Debug, PartialEq)]
 struct Segment {
     len: u32,
@@ -463,12 +464,14 @@ fn check_wiener(w: &Wiener) -> Result<()> {
     Ok(())
 }
 
-/// Bytes of a Fourier reconstructor on a P-torus: filters (and model slopes), the plans,
+/// Bytes of a Fourier reconstructor on a P-torus: filters (and Gerchberg's two), the plans,
 /// and one scratch per thread (the pool grows to the number of threads calling at once).
 fn fourier_bytes(g: &Geometry, p: usize, gerchberg: bool) -> u64 {
     let (p2, n2) = ((p * p) as u64, (g.n() * g.n()) as u64);
     let filters = 16 * p2 * if gerchberg { 4 } else { 2 };
-    let plans = 2 * 24 * n2 + 4 * n2;
+    // Known slopes and runs per field, the torus index; building the segments takes two
+    // u32 per torus entry for a moment.
+    let plans = 2 * 24 * n2 + 4 * n2 + 8 * p2;
     let scratch = 16 * p2 * 2 + 8 * p2 + 8 * p2 + 32 * n2;
     filters + plans + scratch * rayon::current_num_threads().max(1) as u64
 }
