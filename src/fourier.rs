@@ -206,8 +206,7 @@ struct Plan {
     y: FieldPlan,
     /// The measured slopes of both fields as segments that cover the torus in memory order,
     /// when every measured slope keeps its sign and no entry is measured twice (all but
-    /// `Mirror`).
-    /// One pass writes whole complex entries, x and y side by side; laying the fields one
+    /// `Mirror`). One pass writes whole complex entries, x and y side by side; laying the fields one
     /// after the other into a zeroed buffer wrote every entry three times (zero, real part,
     /// imaginary part), 12-14 % of a periodic frame at N = 64.
     segments: Option<Vec<Segment>>,
@@ -834,10 +833,7 @@ impl Fourier {
             self.phase_spectrum(e, s, self.p, fa, fb);
             self.inverse_complex(e, s);
             // The measured slopes over the model's; every other entry keeps the model's.
-            match &plan.segments {
-                Some(segments) => lay_segments::<T, S, false>(segments, sx, sy, &mut s.buf),
-                None => lay_measured(plan, sx, sy, &mut s.buf),
-            };
+            lay_measured(plan, sx, sy, &mut s.buf, false);
         }
         self.phase_spectrum(e, s, self.p / 2 + 1, &e.fa, &e.fb);
         self.inverse_real(e, s);
@@ -974,13 +970,7 @@ fn lay_slopes<T: Real, S: Value>(
     buf: &mut [Complex<T>],
     line_sums: &mut [f64],
 ) -> bool {
-    let finite = match &plan.segments {
-        Some(segments) => lay_segments::<T, S, true>(segments, sx, sy, buf),
-        None => {
-            buf.iter_mut().for_each(|z| *z = Complex::new(T::zero(), T::zero()));
-            lay_measured(plan, sx, sy, buf)
-        }
-    };
+    let finite = lay_measured(plan, sx, sy, buf, true);
     for (field, imag) in [(&plan.x, false), (&plan.y, true)] {
         for (dst, terms) in &field.copies {
             let value: f64 = field.terms[terms.start as usize..terms.end as usize]
@@ -1025,10 +1015,24 @@ fn lay_slopes<T: Real, S: Value>(
     finite
 }
 
-/// Writes the measured slopes of `segments` into `buf`, and with `FRESH` zeros everywhere
-/// else (the same values as zeroing `buf` and `lay_measured`); without, every entry part
-/// not measured keeps its value (Gerchberg's model slopes). Returns false if a measured
-/// slope is not finite.
+/// Writes the measured slopes of `plan` into `buf`, by its segments where it has them,
+/// else field by field; with `fresh`, zeros everywhere else, without, every entry part not
+/// measured keeps its value (Gerchberg's model slopes). Returns false if a measured slope
+/// is not finite.
+fn lay_measured<T: Real, S: Value>(plan: &Plan, sx: &[S], sy: &[S], buf: &mut [Complex<T>], fresh: bool) -> bool {
+    match (&plan.segments, fresh) {
+        (Some(segments), true) => lay_segments::<T, S, true>(segments, sx, sy, buf),
+        (Some(segments), false) => lay_segments::<T, S, false>(segments, sx, sy, buf),
+        (None, _) => {
+            if fresh {
+                buf.fill(Complex::new(T::zero(), T::zero()));
+            }
+            lay_fields(plan, sx, sy, buf)
+        }
+    }
+}
+
+/// `lay_measured` by segments, `FRESH` its `fresh` (the same values as `lay_fields`).
 fn lay_segments<T: Real, S: Value, const FRESH: bool>(
     segments: &[Segment],
     sx: &[S],
@@ -1075,9 +1079,10 @@ fn lay_segments<T: Real, S: Value, const FRESH: bool>(
     !bad
 }
 
-/// Writes the measured slopes of `plan` into `buf` (their part of each entry only). Returns
-/// false if one is not finite.
-fn lay_measured<T: Real, S: Value>(plan: &Plan, sx: &[S], sy: &[S], buf: &mut [Complex<T>]) -> bool {
+/// `lay_measured` field by field: each run of measured slopes into its part of the entries
+/// (the mirror plan, whose runs flip signs and run backwards). Returns false if a measured
+/// slope is not finite.
+fn lay_fields<T: Real, S: Value>(plan: &Plan, sx: &[S], sy: &[S], buf: &mut [Complex<T>]) -> bool {
     // A boolean OR has no latency chain (a float sum would), so this check is ~free.
     let mut bad = false;
     for (runs, src, imag) in [(&plan.x.runs, sx, false), (&plan.y.runs, sy, true)] {
