@@ -25,8 +25,10 @@
 //!   centred in its box gives positions from the box centre like the other methods, and
 //!   templates cut from a reference frame give the reference's centroids back for it.
 //!
-//! A box with no flux (Σ I ≤ 0, or a non-finite pixel) gets NaN for both coordinates and is
-//! counted; the caller reports the count.
+//! A box with no flux (Σ I ≤ 0, or a non-finite pixel), or whose centroid falls outside the
+//! box (possible only with negative pixels, e.g. dark-subtracted noise: a centre of gravity
+//! of mixed signs can lie anywhere), gets NaN for both coordinates and is counted; the
+//! caller reports the count and why.
 //!
 //! Why hand-written: no Rust crate centroids lenslet boxes, and numpy's reshape-and-sum
 //! reads the frame several times; here cog and tcog stream each lenslet row of the frame
@@ -324,9 +326,10 @@ fn band_cog_any<T: Pixel>(
             mx += k as f64 * s.to_f64();
             my += m.to_f64();
         }
-        if total > 0.0 && mx.is_finite() && my.is_finite() {
-            rx[lx] = mx / total - centre;
-            ry[lx] = my / total - centre;
+        let (x, y) = (mx / total - centre, my / total - centre);
+        if total > 0.0 && in_box(x, y, p) {
+            rx[lx] = x;
+            ry[lx] = y;
         } else {
             rx[lx] = f64::NAN;
             ry[lx] = f64::NAN;
@@ -334,6 +337,16 @@ fn band_cog_any<T: Pixel>(
         }
     }
     empty
+}
+
+/// Whether a centroid (x, y), from the box centre, lies in its p-pixel box (edges at ±p/2):
+/// with only positive pixels it always does; negative ones (dark-subtracted noise) can put
+/// a centre of gravity anywhere (+1 and -0.999 at opposite corners: -7000 px), which is no
+/// measurement of the box's spot. NaN and infinities are outside.
+#[inline]
+fn in_box(x: f64, y: f64, p: usize) -> bool {
+    let half = p as f64 / 2.0;
+    x.abs() <= half && y.abs() <= half
 }
 
 /// The per-box methods over one row of lenslets (`first` is the row's first lenslet index,
@@ -368,12 +381,12 @@ fn band_boxes(
             Centroider::Cog | Centroider::Tcog { .. } => unreachable!("streamed in band_cog"),
         };
         let centre = (p as f64 - 1.0) / 2.0;
-        match c {
-            Some((x, y)) => {
-                rx[lx] = x - centre;
-                ry[lx] = y - centre;
+        match c.map(|(x, y)| (x - centre, y - centre)) {
+            Some((x, y)) if in_box(x, y, p) => {
+                rx[lx] = x;
+                ry[lx] = y;
             }
-            None => {
+            _ => {
                 rx[lx] = f64::NAN;
                 ry[lx] = f64::NAN;
                 empty += 1;

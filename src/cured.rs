@@ -878,7 +878,7 @@ impl CuReD {
                             // A NaN or infinite valid slope: the check names it.
                             let one = ndarray::s![f..f + 1, .., ..];
                             g.check_slopes(&sx.slice(one), &sy.slice(one))?;
-                            return Err(WfError::Numerical("CuReD: a non-finite phase from finite slopes".into()));
+                            return Err(WfError::Overflow("CuReD: slopes this large".into()));
                         }
                     }
                     Ok(())

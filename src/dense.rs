@@ -83,6 +83,38 @@ pub fn build(g: &Geometry, normal: &GroundedNormal, stop: Stop) -> Result<Vec<f6
         });
         Ok(())
     })?;
+    // A ridge's exact correction (see `RidgeCorrection`): R += (P Z) K⁻¹ Uᵀ R, Uᵀ R the
+    // groups' row sums; the projection below leaves P Z as it is.
+    if let Some(ridge) = &normal.ridge {
+        let k = ridge.groups.len();
+        let mut sums = vec![0.0; k * m];
+        for (col, &j) in ridge.groups.iter().enumerate() {
+            for &p in &normal.groups[j] {
+                for (acc, v) in sums[col * m..(col + 1) * m].iter_mut().zip(&r[p * m..(p + 1) * m]) {
+                    *acc += v;
+                }
+            }
+        }
+        let mut t = vec![0.0; k * m];
+        for row in 0..k {
+            for col in 0..k {
+                let c = ridge.k_inverse[row * k + col];
+                for (acc, v) in t[row * m..(row + 1) * m].iter_mut().zip(&sums[col * m..(col + 1) * m]) {
+                    *acc += c * v;
+                }
+            }
+        }
+        for p in 0..n {
+            for col in 0..k {
+                let z = ridge.z[p * k + col];
+                if z != 0.0 {
+                    for (v, tv) in r[p * m..(p + 1) * m].iter_mut().zip(&t[col * m..(col + 1) * m]) {
+                        *v += z * tv;
+                    }
+                }
+            }
+        }
+    }
     // Projection: subtract each group's mean row (groups of one are grounded rows, zero).
     for group in normal.groups.iter().filter(|grp| grp.len() > 1) {
         let w = 1.0 / group.len() as f64;
@@ -229,6 +261,11 @@ impl DenseReconstruction {
                     g.gather_slopes(sx, sy, f, col)?;
                 }
                 self.matrix.apply(n, m, &ws.slopes[..m * k], &mut ws.phase[..n * k], k, &mut ws.product);
+                // The slopes were checked finite: a non-finite phase is an overflow of the
+                // product (huge slopes or matrix), answered by `reconstructor::scaled`.
+                if ws.phase[..n * k].iter().fold(false, |bad, v| bad | !v.is_finite()) {
+                    return Err(WfError::Overflow("the matrix times these slopes".into()));
+                }
                 for (f, col) in (first..).zip(ws.phase.chunks_exact(n)) {
                     g.scatter_phase(col, out, f);
                 }

@@ -1,7 +1,7 @@
 //! The one error type of wfrecon. The binding layer maps `Type` to `TypeError`,
 //! `MemoryLimit` to `wfrecon.MemoryLimitError` (a `ValueError`), `OutOfMemory` to
 //! `MemoryError`, `Interrupted` to the exception the signal handler raised
-//! (KeyboardInterrupt), `Numerical` to `RuntimeError` (a failure on valid input: a bug to
+//! (KeyboardInterrupt), `Overflow` to `OverflowError`, `Numerical` to `RuntimeError` (a failure on valid input: a bug to
 //! report) and every other variant to `ValueError`. Every message says what was expected
 //! and what came.
 
@@ -25,6 +25,9 @@ pub enum WfError {
     OutOfMemory { what: String, bytes: u64 },
     /// Long work stopped because the caller asked (Ctrl-C in Python).
     Interrupted,
+    /// A result that does not fit float64 although the input was finite (slopes near
+    /// 1e308, or a matrix whose products overflow): what would have overflowed.
+    Overflow(String),
     /// A computation that failed although the input was valid (should not happen).
     Numerical(String),
 }
@@ -68,6 +71,27 @@ pub fn try_collect<T>(items: impl ExactSizeIterator<Item = T>, what: &str) -> Re
     Ok(v)
 }
 
+/// Asks the system for `bytes` of address space at once and gives them back: a build whose
+/// pieces are not all allocated fallibly (a library's own vectors) checks first that its
+/// peak is there, so that a refusal is `OutOfMemory` and not an abort half-way. Pages are
+/// never touched, so with overcommit this costs nothing.
+pub fn probe(bytes: u64, what: &str) -> Result<()> {
+    let mut v: Vec<u8> = Vec::new();
+    let len = usize::try_from(bytes).map_err(|_| WfError::OutOfMemory { what: what.to_string(), bytes })?;
+    try_reserve(&mut v, len, what)
+}
+
+/// A faer error as ours: its allocation failures are `OutOfMemory` (the system refused,
+/// not a bug), anything else a numerical failure of `what`.
+pub fn faer_error(what: &str, e: &dyn fmt::Debug) -> WfError {
+    let text = format!("{e:?}");
+    if text.contains("OutOfMemory") {
+        WfError::OutOfMemory { what: what.to_string(), bytes: 0 }
+    } else {
+        WfError::Numerical(format!("{what}: {text}"))
+    }
+}
+
 pub(crate) fn human_bytes(b: u64) -> String {
     let gib = b as f64 / (1u64 << 30) as f64;
     if gib >= 1.0 { format!("{gib:.2} GiB") } else { format!("{:.1} MiB", b as f64 / (1u64 << 20) as f64) }
@@ -93,9 +117,14 @@ impl fmt::Display for WfError {
                 human_bytes(*needed),
                 human_bytes(*limit)
             ),
+            WfError::OutOfMemory { what, bytes: 0 } => write!(f, "{what}: the system refused the memory"),
             WfError::OutOfMemory { what, bytes } => {
                 write!(f, "{what}: the system refused {bytes} bytes ({})", human_bytes(*bytes))
             }
+            WfError::Overflow(what) => write!(
+                f,
+                "{what}: the result overflows float64 (magnitudes above 1.8e308) although the input is finite"
+            ),
             WfError::Interrupted => write!(f, "interrupted"),
             WfError::Numerical(msg) => write!(f, "numerical failure (please report): {msg}"),
         }

@@ -287,9 +287,15 @@ enum Model {
 /// with `Value::f`; `of` rounds a float64 into it.
 pub trait Real: FftNum + Float + Value {
     fn of(v: f64) -> Self;
+    /// The largest slope magnitude (at unit pitch) a frame takes directly: the transforms
+    /// grow values by at most P² (P <= 2 MAX_N = 2^15) and the filters by about P, so 2^60
+    /// of headroom below the type's range. Larger finite slopes are `WfError::Overflow`,
+    /// which the caller answers by reconstructing them scaled (`reconstructor::scaled`).
+    const SAFE_SLOPE: f64;
 }
 
 impl Real for f64 {
+    const SAFE_SLOPE: f64 = 8.98846567431158e288; // 2^(1024 - 64)
     #[inline(always)]
     fn of(v: f64) -> f64 {
         v
@@ -297,6 +303,7 @@ impl Real for f64 {
 }
 
 impl Real for f32 {
+    const SAFE_SLOPE: f64 = 2.9514790517935283e20; // 2^68 = 2^(128 - 60)
     #[inline(always)]
     fn of(v: f64) -> f32 {
         v as f32
@@ -726,7 +733,7 @@ impl Fourier {
                 } else {
                     g.check_slopes(sx, sy)?;
                 }
-                return Err(WfError::Numerical("non-finite slopes".into()));
+                return Err(WfError::Overflow("Fourier: slopes this large".into()));
             }
             self.write_phase(s, out_frame);
         }
@@ -822,7 +829,8 @@ impl Fourier {
         s: &mut Scratch<T>,
         stop: Stop,
     ) -> Result<bool> {
-        if !lay_slopes(plan, sx, sy, &mut s.buf, &mut s.line_sums) {
+        let limit = T::SAFE_SLOPE / self.geometry.pitch().max(1.0);
+        if !lay_slopes(plan, sx, sy, &mut s.buf, &mut s.line_sums, limit) {
             return Ok(false);
         }
         for _ in 0..self.iterations {
@@ -833,7 +841,7 @@ impl Fourier {
             self.phase_spectrum(e, s, self.p, fa, fb);
             self.inverse_complex(e, s);
             // The measured slopes over the model's; every other entry keeps the model's.
-            lay_measured(plan, sx, sy, &mut s.buf, false);
+            lay_measured(plan, sx, sy, &mut s.buf, false, limit);
         }
         self.phase_spectrum(e, s, self.p / 2 + 1, &e.fa, &e.fb);
         self.inverse_real(e, s);
@@ -962,15 +970,16 @@ fn check_full_finite<S: Value>(sx: &ArrayView3<S>, sy: &ArrayView3<S>, n: usize)
 }
 
 /// Writes the measured slopes, extended entries and loop corrections of `plan` into
-/// `buf`. Returns false if a measured slope is not finite.
+/// `buf`. Returns false if a measured slope is not finite or not below `limit` in size.
 fn lay_slopes<T: Real, S: Value>(
     plan: &Plan,
     sx: &[S],
     sy: &[S],
     buf: &mut [Complex<T>],
     line_sums: &mut [f64],
+    limit: f64,
 ) -> bool {
-    let finite = lay_measured(plan, sx, sy, buf, true);
+    let finite = lay_measured(plan, sx, sy, buf, true, limit);
     for (field, imag) in [(&plan.x, false), (&plan.y, true)] {
         for (dst, terms) in &field.copies {
             let value: f64 = field.terms[terms.start as usize..terms.end as usize]
@@ -1019,17 +1028,32 @@ fn lay_slopes<T: Real, S: Value>(
 /// else field by field; with `fresh`, zeros everywhere else, without, every entry part not
 /// measured keeps its value (Gerchberg's model slopes). Returns false if a measured slope
 /// is not finite.
-fn lay_measured<T: Real, S: Value>(plan: &Plan, sx: &[S], sy: &[S], buf: &mut [Complex<T>], fresh: bool) -> bool {
+fn lay_measured<T: Real, S: Value>(
+    plan: &Plan,
+    sx: &[S],
+    sy: &[S],
+    buf: &mut [Complex<T>],
+    fresh: bool,
+    limit: f64,
+) -> bool {
     match (&plan.segments, fresh) {
-        (Some(segments), true) => lay_segments::<T, S, true>(segments, sx, sy, buf),
-        (Some(segments), false) => lay_segments::<T, S, false>(segments, sx, sy, buf),
+        (Some(segments), true) => lay_segments::<T, S, true>(segments, sx, sy, buf, limit),
+        (Some(segments), false) => lay_segments::<T, S, false>(segments, sx, sy, buf, limit),
         (None, _) => {
             if fresh {
                 buf.fill(Complex::new(T::zero(), T::zero()));
             }
-            lay_fields(plan, sx, sy, buf)
+            lay_fields(plan, sx, sy, buf, limit)
         }
     }
+}
+
+/// True for a slope the transforms cannot take directly: NaN (which fails every
+/// comparison, hence the negated one), an infinity, or a finite value above `limit`.
+#[inline(always)]
+#[allow(clippy::neg_cmp_op_on_partial_ord)]
+fn unusable(v: f64, limit: f64) -> bool {
+    !(v.abs() <= limit)
 }
 
 /// `lay_measured` by segments, `FRESH` its `fresh` (the same values as `lay_fields`).
@@ -1038,8 +1062,10 @@ fn lay_segments<T: Real, S: Value, const FRESH: bool>(
     sx: &[S],
     sy: &[S],
     buf: &mut [Complex<T>],
+    limit: f64,
 ) -> bool {
-    // The finiteness check rides in the copy loops (a boolean OR, no latency chain).
+    // The check rides in the copy loops (a boolean OR, no latency chain): !(|v| <= limit)
+    // is true for NaN, infinities and the finite slopes too large to transform directly.
     let mut bad = false;
     let mut at = 0;
     for seg in segments {
@@ -1051,21 +1077,21 @@ fn lay_segments<T: Real, S: Value, const FRESH: bool>(
                 let (xs, ys) = (&sx[seg.x as usize..][..len], &sy[seg.y as usize..][..len]);
                 for ((z, a), b) in out.iter_mut().zip(xs).zip(ys) {
                     let (a, b) = (a.f(), b.f());
-                    bad |= !a.is_finite() | !b.is_finite();
+                    bad |= unusable(a, limit) | unusable(b, limit);
                     *z = Complex::new(T::of(a), T::of(b));
                 }
             }
             (true, false) => {
                 for (z, a) in out.iter_mut().zip(&sx[seg.x as usize..][..len]) {
                     let a = a.f();
-                    bad |= !a.is_finite();
+                    bad |= unusable(a, limit);
                     *z = Complex::new(T::of(a), if FRESH { zero } else { z.im });
                 }
             }
             (false, true) => {
                 for (z, b) in out.iter_mut().zip(&sy[seg.y as usize..][..len]) {
                     let b = b.f();
-                    bad |= !b.is_finite();
+                    bad |= unusable(b, limit);
                     *z = Complex::new(if FRESH { zero } else { z.re }, T::of(b));
                 }
             }
@@ -1082,13 +1108,13 @@ fn lay_segments<T: Real, S: Value, const FRESH: bool>(
 /// `lay_measured` field by field: each run of measured slopes into its part of the entries
 /// (the mirror plan, whose runs flip signs and run backwards). Returns false if a measured
 /// slope is not finite.
-fn lay_fields<T: Real, S: Value>(plan: &Plan, sx: &[S], sy: &[S], buf: &mut [Complex<T>]) -> bool {
+fn lay_fields<T: Real, S: Value>(plan: &Plan, sx: &[S], sy: &[S], buf: &mut [Complex<T>], limit: f64) -> bool {
     // A boolean OR has no latency chain (a float sum would), so this check is ~free.
     let mut bad = false;
     for (runs, src, imag) in [(&plan.x.runs, sx, false), (&plan.y.runs, sy, true)] {
         for run in runs {
             let values = &src[run.src as usize..(run.src + run.len) as usize];
-            bad |= values.iter().fold(false, |b, v| b | !v.f().is_finite());
+            bad |= values.iter().fold(false, |b, v| b | unusable(v.f(), limit));
             if run.step == 1 {
                 let d = run.dst as usize;
                 for (z, &v) in buf[d..d + values.len()].iter_mut().zip(values) {

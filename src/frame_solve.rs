@@ -7,7 +7,7 @@
 
 use crate::error::{Result, try_filled, try_reserve};
 use crate::geometry::Geometry;
-use crate::grounded::GroundedNormal;
+use crate::grounded::{GroundedNormal, RidgeCorrection};
 use crate::null_space::NullSpace;
 use crate::par::{self, Stop};
 use crate::pool::Pool;
@@ -135,6 +135,8 @@ pub struct FrameSolve {
     null_space: NullSpace,
     n_free: usize,
     pitch: f64,
+    /// A ridge's exact correction (see `RidgeCorrection`), shared with the normal equations.
+    ridge: Option<std::sync::Arc<RidgeCorrection>>,
     /// One per thread that solved at once.
     scratch: Pool<SolverScratch>,
 }
@@ -165,6 +167,7 @@ impl FrameSolve {
             null_space: normal.null_space.clone(),
             n_free: nf,
             pitch: g.pitch(),
+            ridge: normal.ridge.clone(),
             scratch: Pool::default(),
         }))
     }
@@ -315,9 +318,17 @@ impl FrameSolve {
         // Gathered in phase order (not scattered in factor order), so that two threads can
         // take a half each.
         let (x, means, labels, h) = (&x[..], &means[..], &self.null_space, self.pitch);
+        let mut t = Vec::new();
+        let ridge = self.ridge.as_ref().inspect(|r| r.coefficients(labels, means, &mut t));
+        let t = &t[..];
         let fill = |part: &mut [f64], first: usize| {
             for (i, (v, &k)) in part.iter_mut().zip(&self.column_of[first..]).enumerate() {
                 *v = (x[k as usize] - labels.mean_of(means, first + i)) * h;
+            }
+            if let Some(r) = ridge {
+                for (i, v) in part.iter_mut().enumerate() {
+                    *v += r.at(first + i, t) * h;
+                }
             }
         };
         let half = phase.len() / 2;

@@ -21,9 +21,10 @@
 //! changes: a ridge leaves none (nothing is grounded or removed), the Laplacian a piston per
 //! connected piece of the mask (L1 = 0 on each; Aφ = 0 and Lφ = 0 only for those).
 
-use crate::error::{Result, WfError, human_bytes, try_filled};
+use crate::error::{Result, WfError, faer_error, human_bytes, probe, try_filled, try_reserve};
 use crate::geometry::{Csr, Geometry};
 use crate::null_space::NullSpace;
+use crate::par::{NEVER, Stop};
 use faer::Par;
 use faer::Side;
 use faer::dyn_stack::{MemBuffer, MemStack, StackReq};
@@ -47,6 +48,19 @@ fn factor_entries_lower_bound(n_phase: usize) -> u64 {
     let n = n_phase.max(2) as u64;
     let log2 = 63 - n.leading_zeros() as u64;
     n * (4 * log2).saturating_sub(36).max(1)
+}
+
+/// Bytes a sparse build may pass through per phase point at its peak besides the factor:
+/// the measured 760-980 (see `BUILD_BYTES_PER_POINT`) with room to spare.
+const BUILD_PEAK_BYTES_PER_POINT: u64 = 1000;
+
+/// An upper estimate of a sparse build's peak, asked of the system before it starts: the
+/// factor at 4 log2(n) - 16 entries per point (above every fill measured: 64 against
+/// Fried's 62.9 at N = 1024, 40 against 38.1 at N = 128).
+pub fn sparse_build_peak_bytes(g: &Geometry) -> u64 {
+    let n = g.n_phase() as u64;
+    let log2 = 63 - n.max(2).leading_zeros() as u64;
+    8 * n * (4 * log2).saturating_sub(16).max(8) + BUILD_PEAK_BYTES_PER_POINT * n
 }
 
 /// What a sparse build will at least need, checked before anything is allocated: a huge N
@@ -96,24 +110,30 @@ pub struct GroundedNormal {
     pub d: Csr,
     pub symbolic: SymbolicCholesky<usize>,
     pub values: Vec<f64>,
+    /// With a ridge (α > 0): the exact Tikhonov solution from the grounded solve.
+    pub ridge: Option<std::sync::Arc<RidgeCorrection>>,
 }
 
 impl GroundedNormal {
     /// `per_frame`: lay the factor out for one-right-hand-side solves (the sparse method:
     /// always supernodal, fundamental supernodes); else for blocks (the dense build).
     pub fn new(g: &Geometry, per_frame: bool, memory_limit: u64) -> Result<Self> {
-        Self::with_terms(g, per_frame, memory_limit, &Terms::default(), false)
+        Self::with_terms(g, per_frame, memory_limit, &Terms::default(), false, NEVER)
     }
 
     /// `new` for weighted and regularised least squares (see the module notes).
     /// `float32_copy`: the caller will keep a float32 copy of the factor too (4 more bytes
-    /// per entry), counted in the memory check made before factorizing.
+    /// per entry), counted in the memory check made before factorizing. `stop` is asked
+    /// while the ordering and the factorization run (on a thread of their own: a call into
+    /// faer cannot be stopped half-way, so Ctrl-C returns at once and the abandoned
+    /// factorization finishes in the background, its memory freed when it does).
     pub fn with_terms(
         g: &Geometry,
         per_frame: bool,
         memory_limit: u64,
         terms: &Terms,
         float32_copy: bool,
+        stop: Stop,
     ) -> Result<Self> {
         let needed = sparse_build_bytes(g);
         if needed > memory_limit {
@@ -124,6 +144,10 @@ impl GroundedNormal {
                 "wfrecon.Fourier (no factorization)",
             ));
         }
+        // The build's peak (factor, operators, ordering, layout) asked of the system first:
+        // faer's own vectors and ours grow as they go, and a growth refused part-way would
+        // abort the process.
+        probe(sparse_build_peak_bytes(g), "the sparse least-squares build")?;
         let (a, d) = g.operators_at(1.0)?;
         let mut aw = a.clone();
         if let Some(w) = &terms.weights {
@@ -141,11 +165,14 @@ impl GroundedNormal {
             aw.scale_rows(w);
         }
         let h = g.pitch();
+        // A ridge keeps the grounding of plain least squares (its solution has no component
+        // in A's null space, see `RidgeCorrection`); the Laplacian prior sees all but a
+        // piston per piece.
         let (groups, prior) = match terms.prior {
             Prior::None => (g.null_space_groups()?, None),
-            // α = 0 is plain least squares (and its null space must be grounded).
-            Prior::Ridge(0.0) => (g.null_space_groups()?, None),
-            Prior::Ridge(alpha) => (Vec::new(), Some(ridge(g.n_phase(), alpha)?)),
+            Prior::Ridge(alpha) => {
+                (g.null_space_groups()?, (alpha != 0.0).then(|| ridge(g.n_phase(), alpha)).transpose()?)
+            }
             Prior::Laplacian(p) => (g.pieces()?, Some(biharmonic(g, h * h * p)?)),
         };
         let n = g.n_phase();
@@ -160,8 +187,13 @@ impl GroundedNormal {
         for (i, &p) in order[..n_free].iter().enumerate() {
             position[p] = i;
         }
-        // M = A₁ᵀWA₁ (+ h²Q), the lower triangle in system positions.
+        // M = A₁ᵀWA₁ (+ h²Q), the lower triangle in system positions; room for every
+        // product reserved first (fallibly: at N = 2048 this is a gigabyte).
+        let row_len = |m: &Csr, k: usize| m.indptr[k + 1] - m.indptr[k];
+        let products: usize = (0..a.nrows).map(|k| row_len(&aw, k) * row_len(&a, k)).sum::<usize>()
+            + prior.as_ref().map_or(0, |q| q.indptr[q.nrows]);
         let mut triplets = Vec::new();
+        try_reserve(&mut triplets, products, "the normal matrix's entries")?;
         let mut push = |i: usize, j: usize, v: f64| {
             let (pi, pj) = (position[i], position[j]);
             if pi != usize::MAX && pj != usize::MAX && pi >= pj {
@@ -182,10 +214,60 @@ impl GroundedNormal {
                 }
             }
         }
-        let numerical = |what: &str, e: &dyn std::fmt::Debug| WfError::Numerical(format!("{what}: {e:?}"));
         let normal = SparseColMat::<usize, f64>::try_new_from_triplets(n_free, n_free, &triplets)
-            .map_err(|e| numerical("assembling the normal matrix", &e))?;
+            .map_err(|e| faer_error("assembling the normal matrix", &e))?;
         drop(triplets);
+        let (symbolic, values) = factorize_interruptibly(normal, per_frame, memory_limit, n, float32_copy, stop)?;
+        let null_space = NullSpace::from_groups(&groups, n);
+        let mut normal = GroundedNormal { order, n_free, groups, null_space, a, aw, d, symbolic, values, ridge: None };
+        if let Prior::Ridge(alpha) = terms.prior
+            && alpha != 0.0
+        {
+            normal.ridge = RidgeCorrection::new(&normal, &position, alpha, memory_limit)?.map(std::sync::Arc::new);
+        }
+        Ok(normal)
+    }
+
+    /// System position of each phase point (usize::MAX for the grounded ones).
+    pub fn positions(&self) -> Vec<usize> {
+        let mut position = vec![usize::MAX; self.order.len()];
+        for (i, &p) in self.order[..self.n_free].iter().enumerate() {
+            position[p] = i;
+        }
+        position
+    }
+
+    fn llt(&self) -> LltRef<'_, usize, f64> {
+        LltRef::new(&self.symbolic, &self.values)
+    }
+
+    pub fn solve_scratch(&self, ncols: usize) -> StackReq {
+        self.symbolic.solve_in_place_scratch::<f64>(ncols, Par::Seq)
+    }
+
+    /// `x` (n_free x k, column-major) := M⁻¹ x, sequentially.
+    pub fn solve_in_place(&self, x: &mut [f64], k: usize, stack: &mut MemStack) {
+        self.llt().solve_in_place_with_conj(
+            Conj::No,
+            MatMut::from_column_major_slice_mut(x, self.n_free, k),
+            Par::Seq,
+            stack,
+        );
+    }
+}
+
+/// Orders and factorizes `normal` (n_free x n_free, lower triangle) on a thread of its
+/// own while this one asks `stop` (see `with_terms`); the factor's size is checked against
+/// `memory_limit` between the two steps and the factor and workspace allocated fallibly.
+fn factorize_interruptibly(
+    normal: SparseColMat<usize, f64>,
+    per_frame: bool,
+    memory_limit: u64,
+    n: usize,
+    float32_copy: bool,
+    stop: Stop,
+) -> Result<(SymbolicCholesky<usize>, Vec<f64>)> {
+    let work = move || -> Result<(SymbolicCholesky<usize>, Vec<f64>)> {
         let symbolic = factorize_symbolic_cholesky(
             normal.symbolic(),
             Side::Lower,
@@ -206,7 +288,7 @@ impl GroundedNormal {
                 ..Default::default()
             },
         )
-        .map_err(|e| numerical("ordering the normal matrix", &e))?;
+        .map_err(|e| faer_error("ordering the normal matrix", &e))?;
         // The exact factor size is known now: the same total checked again with it, then
         // the factor reserved fallibly (a refused allocation is a MemoryError, not an abort).
         let entries = symbolic.len_val();
@@ -244,37 +326,156 @@ impl GroundedNormal {
                 MemStack::new(&mut mem),
                 Default::default(),
             )
-            .map_err(|e| numerical("Cholesky of the grounded normal matrix", &e))?;
-        let null_space = NullSpace::from_groups(&groups, n);
-        Ok(GroundedNormal { order, n_free, groups, null_space, a, aw, d, symbolic, values })
+            .map_err(|e| faer_error("Cholesky of the grounded normal matrix", &e))?;
+        Ok((symbolic, values))
+    };
+    if stop() {
+        return Err(WfError::Interrupted);
     }
-
-    /// System position of each phase point (usize::MAX for the grounded ones).
-    pub fn positions(&self) -> Vec<usize> {
-        let mut position = vec![usize::MAX; self.order.len()];
-        for (i, &p) in self.order[..self.n_free].iter().enumerate() {
-            position[p] = i;
+    let (send, receive) = std::sync::mpsc::channel();
+    let spawned = std::thread::Builder::new().name("wfrecon-factorize".into()).spawn(move || {
+        let result = std::panic::catch_unwind(std::panic::AssertUnwindSafe(work));
+        let _ = send.send(result); // the caller may have gone (interrupted): nothing to tell
+    });
+    if spawned.is_err() {
+        return Err(WfError::OutOfMemory { what: "a thread for the factorization".into(), bytes: 0 });
+    }
+    loop {
+        match receive.recv_timeout(FACTORIZE_POLL) {
+            Ok(Ok(result)) => return result,
+            Ok(Err(panic)) => std::panic::resume_unwind(panic),
+            Err(std::sync::mpsc::RecvTimeoutError::Timeout) => {
+                if stop() {
+                    return Err(WfError::Interrupted);
+                }
+            }
+            Err(std::sync::mpsc::RecvTimeoutError::Disconnected) => {
+                return Err(WfError::Numerical("the factorization thread ended without a result".into()));
+            }
         }
-        position
+    }
+}
+
+/// How often the caller asks `stop` while the factorization runs.
+const FACTORIZE_POLL: std::time::Duration = std::time::Duration::from_millis(20);
+
+/// Tikhonov least squares on the grounded system, exactly.
+///
+/// min |Aφ - s|² + α|φ|² has its solution orthogonal to A's null space N (the groups'
+/// indicators, AN = 0: Aᵀs ⊥ N and AᵀA + αI keeps N and its complement). Solving the
+/// ungrounded AᵀA + αI instead puts an eigenvalue α on each unseen mode: for α near 1e-16
+/// rounding there is amplified 1/α times (3 rad off at N = 8), and below rounding the
+/// matrix is singular. Grounding keeps the system as well conditioned as plain least
+/// squares: write φ = ψ + N c with ψ zero at the grounded points; minimising over c gives
+/// c = -(NᵀN)⁻¹Nᵀψ and the cost |A_g ψ - s|² + α ψᵀ P ψ, P = I - N (NᵀN)⁻¹ Nᵀ, so
+///
+///     (M - α U G⁻¹ Uᵀ) ψ = A_gᵀ s,  M = A_gᵀA_g + α I,  U = N on the free points, G = NᵀN,
+///
+/// and φ = P ψ (the projection every solve already makes). By Woodbury, with y = M⁻¹ A_gᵀ s
+/// (the factor's solve) and Z = M⁻¹ U (k solves, made once):
+///
+///     ψ = y + Z K⁻¹ Uᵀ y,   K = G/α - Uᵀ Z   (k x k, positive definite),
+///
+/// and Uᵀ y is each group's size times its mean (grounded points counted as 0), which the
+/// projection computes anyway. So per frame: φ = P y + (P Z) K⁻¹ (|g| mean_g(y)), O(n k)
+/// more. As α -> 0, K⁻¹ -> 0 and the result tends to the minimum-norm least squares.
+pub struct RidgeCorrection {
+    /// The groups with more than one point (one-point groups are grounded whole: 0).
+    pub groups: Vec<usize>,
+    /// P Z in phase order, row-major (n_phase x k).
+    pub z: Vec<f64>,
+    /// K⁻¹ (k x k, row-major).
+    pub k_inverse: Vec<f64>,
+}
+
+impl RidgeCorrection {
+    fn new(normal: &GroundedNormal, position: &[usize], alpha: f64, memory_limit: u64) -> Result<Option<Self>> {
+        let groups: Vec<usize> = (0..normal.groups.len()).filter(|&j| normal.groups[j].len() > 1).collect();
+        let (k, nf, n) = (groups.len(), normal.n_free, position.len());
+        if k == 0 || nf == 0 {
+            return Ok(None);
+        }
+        let bytes = 8 * (k as u64) * (n as u64 + nf as u64);
+        if bytes > memory_limit {
+            return Err(over_limit(
+                format!("the ridge's correction for {k} separate pieces"),
+                bytes,
+                memory_limit,
+                "regularization=0 or fewer pieces in the mask",
+            ));
+        }
+        // Z = M⁻¹ U, column j the indicator of group j's free points.
+        let mut zs = try_filled(nf * k, 0.0, "the ridge's correction")?;
+        for (col, &j) in groups.iter().enumerate() {
+            for &p in &normal.groups[j] {
+                if position[p] != usize::MAX {
+                    zs[col * nf + position[p]] = 1.0;
+                }
+            }
+        }
+        let mut mem = MemBuffer::try_new(normal.solve_scratch(k))
+            .map_err(|_| WfError::OutOfMemory { what: "the ridge's correction".into(), bytes: 0 })?;
+        normal.solve_in_place(&mut zs, k, MemStack::new(&mut mem));
+        // K = G/α - Uᵀ Z.
+        let mut kk = vec![0.0; k * k];
+        for (row, &j) in groups.iter().enumerate() {
+            for col in 0..k {
+                let sum: f64 = normal.groups[j]
+                    .iter()
+                    .filter(|&&p| position[p] != usize::MAX)
+                    .map(|&p| zs[col * nf + position[p]])
+                    .sum();
+                kk[row * k + col] = -sum;
+            }
+            kk[row * k + row] += normal.groups[j].len() as f64 / alpha;
+        }
+        let k_inverse = invert_spd(&kk, k)?;
+        // P Z in phase order: each column less its mean over each group.
+        let mut z = try_filled(n * k, 0.0, "the ridge's correction")?;
+        for (p, &q) in position.iter().enumerate() {
+            if q != usize::MAX {
+                for col in 0..k {
+                    z[p * k + col] = zs[col * nf + q];
+                }
+            }
+        }
+        for group in normal.groups.iter().filter(|grp| grp.len() > 1) {
+            for col in 0..k {
+                let mean = group.iter().map(|&p| z[p * k + col]).sum::<f64>() / group.len() as f64;
+                group.iter().for_each(|&p| z[p * k + col] -= mean);
+            }
+        }
+        Ok(Some(RidgeCorrection { groups, z, k_inverse }))
     }
 
-    fn llt(&self) -> LltRef<'_, usize, f64> {
-        LltRef::new(&self.symbolic, &self.values)
+    /// t = K⁻¹ Uᵀ y from the groups' means of y (`means`, all groups), into `t` (k long).
+    pub fn coefficients(&self, normal_groups: &NullSpace, means: &[f64], t: &mut Vec<f64>) {
+        let k = self.groups.len();
+        t.clear();
+        t.extend((0..k).map(|row| {
+            (0..k)
+                .map(|col| {
+                    let j = self.groups[col];
+                    self.k_inverse[row * k + col] * means[j] / normal_groups.weight(j)
+                })
+                .sum::<f64>()
+        }));
     }
 
-    pub fn solve_scratch(&self, ncols: usize) -> StackReq {
-        self.symbolic.solve_in_place_scratch::<f64>(ncols, Par::Seq)
+    /// Σ_j (P Z)[p, j] t_j: what the correction adds at phase point `p`.
+    #[inline]
+    pub fn at(&self, p: usize, t: &[f64]) -> f64 {
+        let k = t.len();
+        self.z[p * k..(p + 1) * k].iter().zip(t).map(|(z, t)| z * t).sum()
     }
+}
 
-    /// `x` (n_free x k, column-major) := M⁻¹ x, sequentially.
-    pub fn solve_in_place(&self, x: &mut [f64], k: usize, stack: &mut MemStack) {
-        self.llt().solve_in_place_with_conj(
-            Conj::No,
-            MatMut::from_column_major_slice_mut(x, self.n_free, k),
-            Par::Seq,
-            stack,
-        );
-    }
+/// The inverse of a small symmetric positive definite matrix (row-major), by Cholesky.
+fn invert_spd(a: &[f64], k: usize) -> Result<Vec<f64>> {
+    let m = faer::Mat::from_fn(k, k, |i, j| a[i * k + j]);
+    let llt = m.llt(Side::Lower).map_err(|e| WfError::Numerical(format!("the ridge's correction matrix: {e:?}")))?;
+    let inv = faer::linalg::solvers::DenseSolveCore::inverse(&llt);
+    Ok((0..k * k).map(|i| inv[(i / k, i % k)]).collect())
 }
 
 /// α I on n points.

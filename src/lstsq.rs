@@ -111,7 +111,8 @@ impl LeastSquares {
             )?;
         }
         let (sparse, single) = (method == Method::Sparse, options.single);
-        let normal = GroundedNormal::with_terms(g, sparse, options.memory_limit, &options.terms, sparse && single)?;
+        let normal =
+            GroundedNormal::with_terms(g, sparse, options.memory_limit, &options.terms, sparse && single, stop)?;
         let (dense, frames) = match method {
             Method::Dense => {
                 let r = dense::build(g, &normal, stop)?;
@@ -168,6 +169,8 @@ impl LeastSquares {
     pub fn noise_propagation(&self, stop: Stop) -> Result<f64> {
         let sum_sq = match (&self.dense, &self.frames) {
             (Some(r), _) => r.matrix().sum_of_squares(),
+            // The streamed sum has no term for the ridge's correction: the matrix's, then.
+            (None, Some(_)) if self.normal.ridge.is_some() => self.matrix(stop)?.iter().map(|v| v * v).sum(),
             (None, Some(f)) => f.sum_of_squares(&self.geometry, &self.normal, stop)?,
             (None, None) => 0.0,
         };
@@ -261,8 +264,8 @@ impl LeastSquares {
     }
 
     /// The error for frames whose sparse solution came out non-finite: the bad slopes
-    /// named (the check the dense path makes up front), or, if every slope is finite, a
-    /// numerical error.
+    /// named (the check the dense path makes up front), or, if every slope is finite, an
+    /// overflow (answered by a scaled reconstruction, `reconstructor::scaled`).
     fn non_finite_error(&self, sx: &Frames, sy: &Frames, frames: std::ops::Range<usize>) -> WfError {
         let mut s = vec![0.0; self.geometry.n_slopes()];
         for f in frames {
@@ -270,7 +273,7 @@ impl LeastSquares {
                 return e;
             }
         }
-        WfError::Numerical("the least-squares solution is not finite (slopes too large?)".into())
+        WfError::Overflow("least squares: slopes this large".into())
     }
 }
 

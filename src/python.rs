@@ -11,10 +11,11 @@ use crate::linear::Linear;
 use crate::lstsq::{self, LeastSquares};
 use crate::names::{Boundary, CentroidMethod, Filter, Kind, Method};
 use crate::par::Stop;
-use crate::reconstructor::Reconstructor;
+use crate::reconstructor::{Reconstructor, scaled};
 use crate::spots::{LensletArray, SpotModel};
 use crate::tuning::{
-    DEFAULT_CURED_DOMAIN, DEFAULT_ITERATIONS, DEFAULT_MEMORY_LIMIT, MAX_ITERATIONS, MAX_N, SPOT_BINS_PER_PIXEL,
+    DEFAULT_CURED_DOMAIN, DEFAULT_ITERATIONS, DEFAULT_MEMORY_LIMIT, MAX_ITERATIONS, MAX_N, MAX_SPOT_TRANSFORM,
+    SPOT_BINS_PER_PIXEL,
 };
 use ndarray::{Array2, Array3, ArrayView3, ArrayViewD, Axis, Ix3};
 use numpy::{
@@ -348,6 +349,11 @@ impl PyGeometry {
         mask: Option<&Bound<'_, PyAny>>,
         pitch: Option<&Bound<'_, PyAny>>,
     ) -> PyResult<Self> {
+        if kind.is_none() {
+            let expected =
+                format!("one of {}", Kind::NAMES.iter().map(|k| format!("'{k}'")).collect::<Vec<_>>().join(", "));
+            return Err(WfError::wrong_type("kind", expected, "None").into());
+        }
         let kind: Kind = extract_name(Some(kind), "kind", Kind::NAMES, Kind::Fried)?;
         let n = extract_int(n, "n", &format!("an integer from 2 to {MAX_N} (phase points per side)"), 2)?;
         let pitch: f64 = match pitch {
@@ -438,7 +444,7 @@ impl PyGeometry {
         let (sx_view, sy_view, single) = self.slope_stacks(&sx_arr, &sy_arr)?;
         self.inner.check_slope_shapes(&sx_view, &sy_view)?;
         let (frames, m) = (sx_view.shape()[0], self.inner.n_slopes());
-        let mut out = Array2::<f64>::zeros((frames, m));
+        let mut out = try_array(ndarray::Ix2(frames, m), 0.0, "the stacked slopes")?;
         for (f, mut row) in out.outer_iter_mut().enumerate() {
             self.inner.stack_frame(&sx_view, &sy_view, f, row.as_slice_mut().expect("C order"));
         }
@@ -465,8 +471,8 @@ impl PyGeometry {
         };
         let ((xr, xc), (yr, yc)) = self.inner.slope_shapes();
         let frames = stack.nrows();
-        let mut sx = Array3::<f64>::zeros((frames, xr, xc));
-        let mut sy = Array3::<f64>::zeros((frames, yr, yc));
+        let mut sx = try_array(ndarray::Ix3(frames, xr, xc), 0.0, "sx")?;
+        let mut sy = try_array(ndarray::Ix3(frames, yr, yc), 0.0, "sy")?;
         for f in 0..frames {
             let row = stack.row(f);
             let values = row.as_slice().expect("owned C order");
@@ -505,7 +511,10 @@ impl PyGeometry {
         let g = &self.inner;
         let mask =
             if g.is_masked() { format!(", mask=<{} of {} points>", g.n_phase(), g.n() * g.n()) } else { String::new() };
-        format!("Geometry({:?}, {}{mask}, pitch={})", g.kind().name(), g.n(), g.pitch())
+        let h = g.pitch();
+        // Plain decimals as they are (pitch=0.15), exponents for extreme pitches (1e-200).
+        let pitch = if (1e-4..1e16).contains(&h.abs()) { format!("{h}") } else { format!("{h:e}") };
+        format!("Geometry({:?}, {}{mask}, pitch={pitch})", g.kind().name(), g.n())
     }
 }
 
@@ -526,13 +535,42 @@ fn reconstruct_py<'py>(
         let (sx_view, sy_view, single) = geometry.get().slope_stacks(&x, &y)?;
         let frames = sx_view.shape()[0];
         return write_phases(py, rec, frames, single, out, |o, stop| {
-            rec.reconstruct_f32_until(sx_view, sy_view, o, stop)
+            scaled(rec, sx_view, sy_view, o, stop, |x, y, o, stop| rec.reconstruct_f32_until(x, y, o, stop))
         });
     }
     let (sx_arr, sy_arr) = (as_f64_array(sx, "sx")?, as_f64_array(sy, "sy")?);
     let (sx_view, sy_view, single) = geometry.get().slope_stacks(&sx_arr, &sy_arr)?;
     let frames = sx_view.shape()[0];
-    write_phases(py, rec, frames, single, out, |o, stop| rec.reconstruct_until(sx_view, sy_view, o, stop))
+    write_phases(py, rec, frames, single, out, |o, stop| {
+        scaled(rec, sx_view, sy_view, o, stop, |x, y, o, stop| rec.reconstruct_until(x, y, o, stop))
+    })
+}
+
+/// A zero-filled float64 array of `dims` made by numpy, or the MemoryError numpy raises when
+/// it cannot be had (the numpy crate's constructors panic on that instead).
+fn zeros_f64<'py>(py: Python<'py>, dims: &[usize]) -> PyResult<Bound<'py, PyAny>> {
+    use numpy::Element;
+    use numpy::npyffi::{PY_ARRAY_API, npy_intp};
+    let mut d: Vec<npy_intp> = dims.iter().map(|&v| v as npy_intp).collect();
+    // SAFETY: PyArray_Zeros takes the dimensions by pointer (read only) and steals the
+    // reference to the descriptor; a null return has set the Python error fetched here.
+    unsafe {
+        let ptr = PY_ARRAY_API.PyArray_Zeros(
+            py,
+            d.len() as std::os::raw::c_int,
+            d.as_mut_ptr(),
+            f64::get_dtype(py).into_dtype_ptr(),
+            0,
+        );
+        Bound::from_owned_ptr_or_err(py, ptr)
+    }
+}
+
+/// A float64 ndarray of `shape` filled with `value`, allocated fallibly (MemoryError, not an
+/// abort, when the system refuses).
+fn try_array<D: ndarray::Dimension>(shape: D, value: f64, what: &str) -> PyResult<ndarray::Array<f64, D>> {
+    let data = crate::error::try_filled(shape.size(), value, what)?;
+    Ok(ndarray::Array::from_shape_vec(shape, data).expect("the shape's size"))
 }
 
 /// `out` checked (float64, the output shape) or made, then `run` fills it without the GIL.
@@ -562,8 +600,8 @@ fn write_phases<'py>(
             }
             o.clone()
         }
-        _ if single => PyArray2::<f64>::zeros(py, [n, n], false).into_any(),
-        _ => PyArray3::<f64>::zeros(py, [frames, n, n], false).into_any(),
+        _ if single => zeros_f64(py, &[n, n])?,
+        _ => zeros_f64(py, &[frames, n, n])?,
     };
     {
         let out_arr = out_obj.cast::<PyArrayDyn<f64>>()?;
@@ -1011,8 +1049,8 @@ fn centroid_boxes<'py>(
     }
     let layout = Layout::new(shape[0], shape[1], shape[2], p)?;
     let (ny, nx) = layout.lenslets();
-    let mut cx = vec![0.0; shape[0] * ny * nx];
-    let mut cy = vec![0.0; cx.len()];
+    let mut cx = crate::error::try_filled(shape[0] * ny * nx, 0.0, "the centroids")?;
+    let mut cy = crate::error::try_filled(cx.len(), 0.0, "the centroids")?;
     macro_rules! run {
         ($t:ty) => {{
             let a = frames.cast::<PyArray3<$t>>()?.readonly();
@@ -1072,7 +1110,7 @@ fn spot_images<'py>(
     }
     let data = screens.as_slice().map_err(|_| PyErr::from(WfError::invalid("screens", "C-contiguous", "strided")))?;
     let lit: Vec<bool> = lit.as_array().iter().copied().collect();
-    let mut out = vec![0.0f32; shape[0] * ny * p * nx * p];
+    let mut out = crate::error::try_filled(shape[0] * ny * p * nx * p, 0.0f32, "the spot images")?;
     let array = LensletArray { samples: shape[1], row_origins: &row_origins, col_origins: &col_origins, lit: &lit };
     run_detached(py, |stop| model.images(data, &array, flux, &mut out, stop))?;
     let out =
@@ -1102,6 +1140,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("FILTERS", PyTuple::new(m.py(), Filter::NAMES)?)?;
     m.add("CENTROID_METHODS", PyTuple::new(m.py(), CentroidMethod::NAMES)?)?;
     m.add("SPOT_BINS_PER_PIXEL", SPOT_BINS_PER_PIXEL)?;
+    m.add("MAX_SPOT_TRANSFORM", MAX_SPOT_TRANSFORM)?;
     m.add("DEFAULT_CURED_DOMAIN", DEFAULT_CURED_DOMAIN)?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     Ok(())

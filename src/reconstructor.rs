@@ -1,7 +1,7 @@
 //! The face every reconstructor shows: built once from a geometry, then slope frames in and
 //! phase frames out, as (F, rows, cols) stacks, asking a `Stop` between pieces of work.
 
-use crate::error::{Result, try_reserve};
+use crate::error::{Result, WfError, try_reserve};
 use crate::geometry::Geometry;
 use crate::par::{NEVER, Stop};
 use ndarray::{Array3, ArrayView3, ArrayViewMut3};
@@ -66,4 +66,50 @@ pub trait Reconstructor: Sync {
     fn reconstruct(&self, sx: Frames, sy: Frames, out: FramesMut) -> Result<()> {
         self.reconstruct_until(sx, sy, out, NEVER)
     }
+}
+
+/// `first(sx, sy, out, stop)` (a reconstructor's own call), and where it reports
+/// `WfError::Overflow` (finite slopes too large for its sums: near 1e308 in float64, 1e20
+/// into a float32 engine), the same reconstruction of the slopes scaled by a power of two
+/// into [-1, 1], the phase scaled back. Every reconstructor is linear and a power of two
+/// scales exactly, so this is the phase the unscaled sums would give without overflow; if
+/// the phase itself does not fit float64, `Overflow` (a clear error, not inf or NaN).
+pub fn scaled<S: Value>(
+    rec: &(dyn Reconstructor + Send + Sync),
+    sx: ArrayView3<S>,
+    sy: ArrayView3<S>,
+    mut out: FramesMut,
+    stop: Stop,
+    first: impl FnOnce(ArrayView3<S>, ArrayView3<S>, FramesMut, Stop) -> Result<()>,
+) -> Result<()> {
+    let what = match first(sx.view(), sy.view(), out.view_mut(), stop) {
+        Err(WfError::Overflow(what)) => what,
+        other => return other,
+    };
+    let largest = sx.iter().chain(sy.iter()).map(|v| v.f().abs()).filter(|v| v.is_finite()).fold(0.0, f64::max);
+    if largest == 0.0 {
+        return Err(WfError::Overflow(what));
+    }
+    // 2^e >= largest; applied as two halves so that neither factor leaves the range.
+    let e = largest.log2().ceil() as i32;
+    let (a, b) = (e / 2, e - e / 2);
+    let (down_a, down_b) = (2f64.powi(-a), 2f64.powi(-b));
+    let widen = |x: &ArrayView3<S>| -> Result<Array3<f64>> {
+        let mut data = Vec::new();
+        try_reserve(&mut data, x.len(), "the scaled copy of the slopes")?;
+        data.extend(x.iter().map(|&v| v.f() * down_a * down_b));
+        Ok(Array3::from_shape_vec(x.raw_dim(), data).expect("same shape"))
+    };
+    let (sxs, sys) = (widen(&sx)?, widen(&sy)?);
+    rec.reconstruct_until(sxs.view(), sys.view(), out.view_mut(), stop).map_err(|err| match err {
+        WfError::Overflow(_) => WfError::Overflow(what.clone()),
+        other => other,
+    })?;
+    let (up_a, up_b) = (2f64.powi(a), 2f64.powi(b));
+    let mut infinite = false;
+    for v in out.iter_mut() {
+        *v = *v * up_a * up_b;
+        infinite |= v.is_infinite();
+    }
+    if infinite { Err(WfError::Overflow(format!("{what} (the phase itself)"))) } else { Ok(()) }
 }

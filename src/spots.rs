@@ -32,7 +32,7 @@
 
 use crate::error::{Result, WfError};
 use crate::par::{self, Stop};
-use crate::tuning::SPOTS_PARALLEL_MIN;
+use crate::tuning::{MAX_SPOT_TRANSFORM, SPOTS_PARALLEL_MIN};
 use rustfft::num_complex::Complex32;
 use rustfft::{Fft, FftPlanner};
 use std::sync::Arc;
@@ -65,6 +65,16 @@ impl SpotModel {
     pub fn new(q: usize, p: usize, bins: usize, k: usize) -> Result<SpotModel> {
         if q == 0 || p == 0 || bins == 0 {
             return Err(WfError::invalid("spot model", "q, p, bins >= 1", format!("q={q}, p={p}, bins={bins}")));
+        }
+        if k > MAX_SPOT_TRANSFORM {
+            return Err(WfError::invalid(
+                "sampling",
+                format!(
+                    "oversample x sampling x {bins} (the spot transform's size) at most {MAX_SPOT_TRANSFORM} \
+                     (pixels per lambda/d: 2 is Nyquist)"
+                ),
+                format!("{q} x {} x {bins} = {k}", k as f64 / (q * bins) as f64),
+            ));
         }
         if k < q || p * bins > k {
             return Err(WfError::invalid(

@@ -54,6 +54,11 @@ pub const WCOG_TOLERANCE: f64 = 1e-7;
 /// Diffractive spots: two threads from this many transform points (frames x lenslets x
 /// K²): 64 lenslets of K = 32, ~0.1 ms of transforms.
 pub const SPOTS_PARALLEL_MIN: usize = 1 << 16;
+/// Largest spot transform K = oversample x sampling x bins accepted: each lit lenslet costs
+/// q + p b transforms of K points (about 7 ms per lenslet at K = 2^15), so beyond this a
+/// frame takes minutes and its buffers gigabytes (sampling = 1e6 asked K = 1.6e7: more
+/// than 120 s and 6.5 GB before this limit).
+pub const MAX_SPOT_TRANSFORM: usize = 1 << 15;
 /// DFT bins per detector pixel per axis: each pixel sums b x b samples of the spot's
 /// intensity (the detector integrates over its pixels instead of sampling at a point).
 pub const SPOT_BINS_PER_PIXEL: usize = 2;
