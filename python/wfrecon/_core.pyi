@@ -27,6 +27,7 @@ __all__ = [
     "MemoryLimitError",
     "Reconstructor",
     "SPOT_BINS_PER_PIXEL",
+    "MAX_SPOT_TRANSFORM",
     "__version__",
     "centroid_boxes",
     "spot_images",
@@ -43,6 +44,7 @@ BOUNDARIES: Final[tuple[str, ...]]
 FILTERS: Final[tuple[str, ...]]
 CENTROID_METHODS: Final[tuple[str, ...]]
 SPOT_BINS_PER_PIXEL: Final[int]
+MAX_SPOT_TRANSFORM: Final[int]
 DEFAULT_CURED_DOMAIN: Final[int]
 
 def centroid_boxes(

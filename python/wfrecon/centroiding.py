@@ -20,6 +20,7 @@ import warnings
 import numpy as np
 
 from . import _core
+from .screens import real_array
 
 #: The centroiding methods ``centroids`` accepts.
 CENTROID_METHODS: tuple[str, ...] = tuple(_core.CENTROID_METHODS)
@@ -81,32 +82,75 @@ def centroids(
       (``lenslet_boxes(reference, p)``) return the reference's centroids for it.
     - ``"brightest"``: CoG in a ``window`` x ``window`` window around the brightest pixel.
 
-    Lenslets with no flux (all pixels <= 0, or a NaN) give NaN and one RuntimeWarning
-    per call with their count.
+    A box gives NaN (and one RuntimeWarning per call counting them by cause) when it holds a
+    NaN or infinite pixel, when its flux is not positive (every pixel <= 0 once a threshold
+    or weight is applied), or when its centroid falls outside the box: with negative pixels
+    (dark-subtracted noise) a centre of gravity can lie anywhere, e.g. +1 and -0.999 at
+    opposite corners of an 8-pixel box put it 7000 px away, which measures nothing. A spot
+    is never outside its box when the pixels are >= 0.
+
+    Each method's parameter (``threshold`` for tcog, ``fwhm`` for wcog, ``template`` for
+    correlation, ``window`` for brightest) is an error with any other method.
     """
     a = _frames(frames, lenslet_pixels)
     if not isinstance(method, str) or method.lower() not in CENTROID_METHODS:
         raise ValueError(f"method: expected one of {', '.join(map(repr, CENTROID_METHODS))}, got {method!r}")
+    method = method.lower()
+    for name, value in (("threshold", threshold), ("fwhm", fwhm), ("template", template), ("window", window)):
+        if value is not None and METHOD_PARAMETERS[name] != method:
+            raise ValueError(
+                f"{name}: applies to method={METHOD_PARAMETERS[name]!r} only, got it with method={method!r}"
+            )
     p = int(lenslet_pixels)
     stack_shape, (rows, cols) = a.shape[:-2], a.shape[-2:]
     lenslets = (rows // p, cols // p)
     if template is not None:
-        t = np.asarray(template, dtype=float)
+        t = real_array(template, "template", "a reference spot image")
         if t.shape not in ((p, p), (*lenslets, p, p)):
             raise ValueError(
                 f"template: expected shape ({p}, {p}) or one per lenslet {(*lenslets, p, p)}, got {t.shape}"
             )
+        if not np.any(t > 0):
+            raise ValueError("template: expected a spot image with positive values, got none above 0")
         template = t
-    cx, cy, empty = _core.centroid_boxes(
-        a.reshape(-1, rows, cols), p, method, threshold=threshold, fwhm=fwhm, template=template, window=window
-    )
+    options = {"threshold": threshold, "fwhm": fwhm, "template": template, "window": window}
+    flat = a.reshape(-1, rows, cols)
+    cx, cy, empty = _core.centroid_boxes(flat, p, method, **options)
+    if empty and flat.dtype == np.float32:
+        # float32 pixels are summed in float32 (twice the SIMD lanes); near its range
+        # (~3e38) a box's sums overflow, so those frames are measured again in float64.
+        cx, cy, empty = _core.centroid_boxes(flat.astype(np.float64), p, method, **options)
     if empty:
-        warnings.warn(
-            f"{empty} lenslet box(es) without flux (or with a NaN pixel): their centroids are NaN",
-            RuntimeWarning,
-            stacklevel=2,
-        )
+        warnings.warn(_why_no_centroid(flat, p, method, cx, fwhm), RuntimeWarning, stacklevel=2)
     return cx.reshape(*stack_shape, *lenslets), cy.reshape(*stack_shape, *lenslets)
+
+
+#: Each centroider's own parameter: given with another method, an error (not ignored).
+METHOD_PARAMETERS = {"threshold": "tcog", "fwhm": "wcog", "template": "correlation", "window": "brightest"}
+
+
+def _why_no_centroid(frames: np.ndarray, p: int, method: str, cx: np.ndarray, fwhm) -> str:
+    """The warning for the boxes whose centroids came out NaN, counted by cause."""
+    f, rows, cols = frames.shape
+    boxes = frames.reshape(f, rows // p, p, cols // p, p).astype(float)
+    nan = np.isnan(cx)
+    bad_pixel = ~np.isfinite(boxes).all(axis=(2, 4))
+    with np.errstate(invalid="ignore", over="ignore"):
+        dark = ~bad_pixel & ~(boxes.sum(axis=(2, 4)) > 0)
+    other = int((nan & ~bad_pixel & ~dark).sum())
+    parts = []
+    if (nan & bad_pixel).any():
+        parts.append(f"{int((nan & bad_pixel).sum())} with a NaN or infinite pixel")
+    if (nan & dark).any():
+        parts.append(f"{int((nan & dark).sum())} without flux (pixels sum to <= 0)")
+    if other:
+        cause = {
+            "wcog": f"whose weight (fwhm={fwhm} px) leaves no positive flux, or whose centroid falls outside the box",
+            "correlation": "whose correlation with the template has no peak inside the box",
+            "tcog": "whose centroid falls outside the box (negative pixels)",
+        }.get(method, "whose centroid falls outside the box (negative pixels)")
+        parts.append(f"{other} {cause}")
+    return f"{int(nan.sum())} lenslet box(es) give no centroid (NaN): " + "; ".join(parts)
 
 
 def lenslet_boxes(frame, lenslet_pixels: int) -> np.ndarray:
@@ -132,7 +176,15 @@ def valid_lenslets(frames, lenslet_pixels: int, fraction: float = 0.5) -> np.nda
     ``fraction`` of the brightest lenslet's. Boolean (rows / p, cols / p)."""
     if isinstance(fraction, bool) or not isinstance(fraction, (int, float)) or not (0.0 <= fraction <= 1.0):
         raise ValueError(f"fraction: expected a fraction of the brightest lenslet's flux in [0, 1], got {fraction!r}")
-    flux = lenslet_flux(frames, lenslet_pixels)
+    a = _frames(frames, lenslet_pixels)
+    bad = ~np.isfinite(a)
+    if bad.any():
+        where = tuple(int(i) for i in np.argwhere(bad)[0])
+        raise ValueError(
+            f"frames: expected finite pixel values, got {int(bad.sum())} NaN or infinite pixel(s) (the first at "
+            f"index {where}); replace them (e.g. by 0 or a neighbour's value) or drop those frames"
+        )
+    flux = lenslet_flux(a, lenslet_pixels)
     flux = flux.reshape(-1, *flux.shape[-2:]).sum(axis=0)
     peak = flux.max()
     if not (np.isfinite(peak) and peak > 0):

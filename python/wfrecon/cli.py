@@ -310,7 +310,10 @@ def build_parser() -> argparse.ArgumentParser:
         "with --images --wavelength and --pixel-scale)",
     )
     p.add_argument(
-        "--boundary", choices=study.BOUNDARIES, default="extension", help="Fourier boundary (default extension)"
+        "--boundary",
+        choices=study.BOUNDARIES,
+        default=None,
+        help="Fourier boundary, with --method fourier (default extension)",
     )
     p.add_argument(
         "--pitch",
@@ -399,6 +402,7 @@ def _study_errors():
 def _run_report(run, args, extra_files: str = "") -> None:
     """Runs a report study (paper, noise) with the run options of `args` and says what it
     wrote."""
+    check_writable(args.out, folder=True)
     client, executor = _executor(args)
     try:
         result = run(
@@ -469,6 +473,7 @@ def cmd_sweep(args):
         )
     except ValueError as e:  # Sweep validates every parameter
         raise UsageError(str(e)) from None
+    check_writable(args.out, folder=True)
     client, executor = _executor(args)
     try:
         path = run_study(
@@ -560,6 +565,51 @@ def _check_out(out: Path) -> None:
         raise UsageError(f"--out {out}: expected a .npy or .fits file in an existing folder")
 
 
+def _report_paths(out: Path) -> tuple[Path, Path, Path]:
+    """The phase file and the OUT.json and OUT.png written beside it."""
+    stem = out.with_name(out.name[: -len(".fits.gz")] if out.name.lower().endswith(".fits.gz") else out.stem)
+    return out, stem.with_suffix(".json"), stem.with_suffix(".png")
+
+
+def _same_file(a: Path, b: Path) -> bool:
+    try:
+        return a.resolve() == b.resolve() or (a.exists() and b.exists() and a.samefile(b))
+    except OSError:
+        return False
+
+
+def check_outputs_are_not_inputs(outputs, inputs) -> None:
+    """An output that names an input (itself, through a link, or by another path) would
+    destroy it: refused before anything is read or written."""
+    for o in outputs:
+        for option, i in inputs:
+            if i is not None and _same_file(Path(o), Path(i)):
+                raise UsageError(
+                    f"output {o} is the {option} file {i}: choose another --out (inputs are never written)"
+                )
+
+
+def check_writable(path: Path, *, folder: bool = False) -> None:
+    """That `path` (a file, or with `folder` a folder, made if missing) can be written, by
+    trying: the checks run before any work, so that no run ends in a PermissionError after
+    its computing or leaves a result without its report. Nothing is left behind."""
+    import tempfile
+
+    try:
+        if folder:
+            path.mkdir(parents=True, exist_ok=True)
+            with tempfile.TemporaryFile(dir=path):
+                pass
+        elif path.exists():
+            with open(path, "ab"):
+                pass
+        else:
+            with tempfile.TemporaryFile(dir=path.parent):
+                pass
+    except OSError as e:
+        raise UsageError(f"{path}: cannot write here ({e.strerror or e}); choose another path") from None
+
+
 def _read_fits_slopes(args):
     """(geometry, sx, sy) from a FITS slope file: image HDUs SX and SY (and MASK), or a
     primary image of stacked slopes; PITCH from the header."""
@@ -629,6 +679,13 @@ def _slopes_from_frames(args):
     }
     if args.centroid in needs and needs[args.centroid][1] is None:
         raise UsageError(f"--centroid {args.centroid} needs {needs[args.centroid][0]}")
+    for method, (option, value) in needs.items():
+        if value is not None and args.centroid != method:
+            raise UsageError(f"{option} applies to --centroid {method}: drop it or add --centroid {method}")
+    if args.window is not None and args.window > args.lenslet_pixels:
+        raise UsageError(
+            f"--window: expected at most --lenslet-pixels = {args.lenslet_pixels} pixels per side, got {args.window}"
+        )
     if args.threshold is not None and not args.threshold < 1:
         raise UsageError(f"--threshold: expected a fraction of each lenslet's peak below 1, got {args.threshold}")
     if args.valid_fraction > 1:
@@ -715,6 +772,15 @@ def cmd_reconstruct(args):
 
     out = args.out
     _check_out(out)
+    outputs = _report_paths(out)
+    check_outputs_are_not_inputs(outputs, [("SLOPES", args.slopes), ("--reference", args.reference)])
+    for path in outputs:
+        check_writable(path)
+    if args.boundary is not None and args.method != "fourier":
+        raise UsageError(f"--boundary applies to --method fourier: drop it or add --method fourier (got {args.method})")
+    args.boundary = args.boundary or "extension"
+    if args.images and args.n is not None:
+        raise UsageError("--n applies to stacked slopes; with --images the frames give N (drop --n)")
     frame_options = {
         "--lenslet-pixels": args.lenslet_pixels, "--reference": args.reference, "--threshold": args.threshold,
         "--fwhm": args.fwhm, "--window": args.window, "--wavelength": args.wavelength,
@@ -743,12 +809,16 @@ def cmd_reconstruct(args):
         phase = rec.reconstruct(sx, sy)
     except (ValueError, TypeError) as e:  # the slopes' shapes and values, checked by the reconstructor
         raise UsageError(f"{args.slopes}: {e}") from None
+    # A FITS card holds 80 characters: BUNIT gets a short unit, the full sentence goes in a
+    # long-string card (astropy writes CONTINUE cards for it).
+    unit_code = "rad" if units == "rad" else ("pixel pitch" if args.images else "slope unit pitch")
     header = {
+        "UNITS": (units, None),
         "GEOMETRY": (g.kind, "sampling geometry"),
         "N": (g.n, "phase points per side"),
         "PITCH": (g.pitch, "lenslet pitch (m when the optics are given)"),
         "METHOD": (args.method, "reconstructor"),
-        "BUNIT": (units[:68], "phase units"),
+        "BUNIT": (unit_code, "phase units (UNITS below says more)"),
         "INPUT": (args.slopes.name[:68], "slopes or frames file"),
         "NFRAMES": (1 if phase.ndim == 2 else phase.shape[0], "frames"),
     }
@@ -779,7 +849,7 @@ def cmd_reconstruct(args):
         )
     write_phase(out, phase, header)
     mask = g.mask
-    stem = out.with_name(out.name[: -len(".fits.gz")] if out.name.lower().endswith(".fits.gz") else out.stem)
+    _, report_path, figure_path = outputs
     report = {
         "frames": phase_report(phase, mask),
         "units": units,
@@ -803,17 +873,22 @@ def cmd_reconstruct(args):
             wavelength=args.wavelength,
             pixel_scale_arcsec=args.pixel_scale,
         )
-    write_report(stem.with_suffix(".json"), report)
+    write_report(report_path, report)
     title = f"{args.method} {g.kind} N={g.n}"
-    plot_phase(stem.with_suffix(".png"), phase, units if len(units) < 12 else "see json", title)
+    plot_phase(figure_path, phase, units if len(units) < 12 else "see json", title)
     print(
         f"wrote {out}: phase {phase.shape}, {args.method} {g.kind} N={g.n}, pitch {g.pitch}, units {units}; "
-        f"{stem.with_suffix('.json').name} and {stem.with_suffix('.png').name} beside it"
+        f"{report_path.name} and {figure_path.name} beside it"
     )
 
 
 def cmd_bench(args):
     from . import bench
+
+    if args.plot is not None:
+        if args.plot.suffix.lower() != ".png":
+            raise UsageError(f"--plot {args.plot}: expected a file name ending in .png")
+        check_writable(args.plot)
 
     bench.main(
         ["--quick"] * args.quick

@@ -17,7 +17,7 @@ import numpy as np
 
 from . import turbulence
 from ._core import DEFAULT_MEMORY_LIMIT, Geometry, MemoryLimitError
-from .reconstructors import noise_vector
+from .reconstructors import noise_ratio, noise_vector
 
 
 def _real(a, what: str) -> np.ndarray:
@@ -61,16 +61,31 @@ def _per_frame(fn, truth, estimate, mask):
     return np.array([fn(tf[v], ef[v]) for tf, ef, v in zip(t, e, valid, strict=True)]).reshape(lead)
 
 
+def _unit(a: np.ndarray) -> tuple[np.ndarray, float]:
+    """a / s and s, s the largest |a| rounded to a power of two (exact, and far from
+    overflow or underflow in the sums of squares): scores of any finite values."""
+    largest = float(np.max(np.abs(a))) if a.size else 0.0
+    if largest == 0.0:
+        return a, 1.0
+    scale = 2.0 ** np.ceil(np.log2(largest))
+    return a / scale, scale
+
+
 def _pearson(t, e):
-    t = t - t.mean()
-    e = e - e.mean()
+    # Scale-invariant: each side to [-1, 1] first (values near 1e200 overflow the sums).
+    t, e = _unit(t)[0], _unit(e)[0]
+    t, e = t - t.mean(), e - e.mean()
     denom = np.sqrt(np.dot(t, t) * np.dot(e, e))
     return float(np.dot(t, e) / denom) if denom > 0 else float("nan")
 
 
 def _rms(t, e):
-    d = t - e
-    return float(np.sqrt(np.mean((d - d.mean()) ** 2)))
+    # Each side scaled to a common power of two first: the difference of values near 1e308
+    # overflows, and their squares from 1e155 on.
+    _, scale = _unit(np.concatenate([t, e]))
+    d = t / scale - e / scale
+    d, inner = _unit(d - d.mean())
+    return float(np.sqrt(np.mean(d**2)) * inner * scale)
 
 
 def correlation(truth, estimate, mask=None):
@@ -144,16 +159,23 @@ def expected_error(reconstructor, geometry: Geometry, *, r0: float, L0: float = 
     if not isinstance(geometry, Geometry):
         raise TypeError(f"geometry: expected a wfrecon.Geometry, got {type(geometry).__name__}")
     r0, L0 = turbulence._check_turbulence(r0, L0)
+    if not isinstance(per_point, (bool, np.bool_)):
+        raise TypeError(f"per_point: expected True or False, got {type(per_point).__name__}")
     sigma = noise_vector(geometry, noise)
-    r = reconstructor_matrix(reconstructor, geometry)
-    css = turbulence.slope_covariance(geometry, r0, L0)
-    css[np.diag_indices_from(css)] += sigma**2
-    cross = r @ turbulence.phase_slope_covariance(geometry, r0, L0).T  # R C_sφ
-    cov = -0.5 * turbulence.point_structure(geometry, r0, L0) - cross - cross.T + r @ css @ r.T
+    # At unit pitch and r0 = 1 pitch (as MAP builds its matrix): with s = (h/r0)^(5/3) and
+    # R1 = R/h, Cov(e) = s Cov1(e; R1, λ), λ = σ² h²/s; so no product of extreme scales
+    # is formed before the last one.
+    r = reconstructor_matrix(reconstructor, geometry) / geometry.pitch
+    unit, L0_pitches = turbulence._unit_geometry(geometry), L0 / geometry.pitch
+    css = turbulence._slope_covariance_unit(unit, L0_pitches, turbulence.QUADRATURE_NODES)
+    css[np.diag_indices_from(css)] += noise_ratio(geometry, r0, sigma, limit=math.inf)
+    cross = r @ turbulence._phase_slope_covariance_unit(unit, L0_pitches, turbulence.QUADRATURE_NODES).T
+    cov = -0.5 * turbulence._point_structure_unit(unit, L0_pitches) - cross - cross.T + r @ css @ r.T
     cov -= cov.mean(axis=0, keepdims=True)
     cov -= cov.mean(axis=1, keepdims=True)
+    scale = turbulence._scale(geometry, r0, 0)
     if not per_point:
-        return float(np.trace(cov) / geometry.n_phase)
+        return float(np.trace(cov) / geometry.n_phase) * scale
     out = np.full((geometry.n, geometry.n), np.nan)
-    out[geometry.mask] = np.diag(cov)
+    out[geometry.mask] = np.diag(cov) * scale
     return out

@@ -58,6 +58,7 @@ from ._core import (
     MemoryLimitError,
     Reconstructor,
 )
+from .screens import real_array
 
 __all__ = [
     "BOUNDARIES",
@@ -83,6 +84,8 @@ def noise_vector(geometry: Geometry, noise) -> np.ndarray:
     expected = "a standard deviation >= 0 (the slopes' units), or a pair of arrays shaped like sx and sy"
     if isinstance(noise, (bool, np.bool_)) or noise is None:
         raise TypeError(f"noise: expected {expected}, got {type(noise).__name__}")
+    if isinstance(noise, (complex, np.complexfloating, str, bytes)):
+        raise TypeError(f"noise: expected {expected}, got {type(noise).__name__}")
     if not isinstance(noise, (tuple, list, np.ndarray)):
         try:
             sigma = np.full(geometry.n_slopes, float(noise))
@@ -99,7 +102,10 @@ def noise_vector(geometry: Geometry, noise) -> np.ndarray:
                     f"{name}: expected shape {shape} (like {'sx' if name.endswith('0]') else 'sy'}), "
                     f"got {np.shape(arr)}"
                 )
-        sigma = geometry.stack_slopes(np.asarray(noise[0], float), np.asarray(noise[1], float))
+        sigma = geometry.stack_slopes(
+            real_array(noise[0], "noise[0]", "slope-noise standard deviations"),
+            real_array(noise[1], "noise[1]", "slope-noise standard deviations"),
+        )
     bad = int(np.sum(~(np.isfinite(sigma) & (sigma >= 0))))
     if bad:
         raise ValueError(f"noise: expected finite standard deviations >= 0, got {bad} that are not")
@@ -117,17 +123,41 @@ def _solve_spd(m: np.ndarray, rhs: np.ndarray) -> np.ndarray:
         return scipy.linalg.pinvh(m, atol=0.0, rtol=1e-12 * m.shape[0]) @ rhs
 
 
+#: Noise-to-turbulence ratios λ (below) are held at most this: beyond it the slopes say
+#: nothing (R ~ 1/λ, zero to any precision that matters) and λ itself may not be finite.
+MAX_NOISE_RATIO = 1e200
+
+
+def noise_ratio(g: Geometry, r0: float, sigma: np.ndarray, limit: float = MAX_NOISE_RATIO) -> np.ndarray:
+    """λ = σ² h² (r0/h)^(5/3) per slope: the noise variance in units of the turbulence's
+    slope variance scale at unit pitch and r0 = 1 pitch, in logarithms (r0 = 1e-300,
+    σ = 1e200 or h = 1e-200 overflow the direct products)."""
+    with np.errstate(divide="ignore", over="ignore"):
+        log_ratio = 2 * np.log(sigma) + 2 * math.log(g.pitch) + 5 / 3 * (math.log(r0) - math.log(g.pitch))
+        return np.minimum(np.exp(log_ratio), limit)
+
+
 def _dense_matrix(g: Geometry, r0: float, L0: float, sigma: np.ndarray, aliasing: bool) -> np.ndarray:
-    """The dense MAP matrix (n_phase, n_slopes), global piston removed."""
+    """The dense MAP matrix (n_phase, n_slopes), global piston removed.
+
+    Scale-free: with s = (h/r0)^(5/3), C_ss = s/h² C1_ss, C_φs = s/h C1_φs (the covariances
+    at unit pitch and r0 = 1 pitch, L0/h), so R = C_φs (C_ss + σ²)⁻¹ = h C1_φs (C1_ss + λ)⁻¹
+    with λ = σ² h²/s (``noise_ratio``); the point model likewise. No product of r0, the
+    pitch or the noise is formed outside logarithms."""
+    unit = turbulence._unit_geometry(g)
+    L0_pitches = L0 / g.pitch
+    lam = noise_ratio(g, r0, sigma)
     if aliasing:
-        css = turbulence.slope_covariance(g, r0, L0)
-        css[np.diag_indices_from(css)] += sigma**2
-        r = _solve_spd(css, turbulence.phase_slope_covariance(g, r0, L0).T).T
+        css = turbulence._slope_covariance_unit(unit, L0_pitches, turbulence.QUADRATURE_NODES)
+        css[np.diag_indices_from(css)] += lam
+        cross = turbulence._phase_slope_covariance_unit(unit, L0_pitches, turbulence.QUADRATURE_NODES)
+        r = _solve_spd(css, cross.T).T
     else:
-        a, d = (op.toarray() for op in g.operators())
-        c_at = -0.5 * turbulence.point_structure(g, r0, L0) @ a.T  # C Aᵀ (A 1 = 0)
-        m = a @ c_at + (d * sigma**2) @ d.T  # A C Aᵀ + D Cn Dᵀ
+        a, d = (op.toarray() for op in unit.operators())
+        c_at = -0.5 * turbulence._point_structure_unit(unit, L0_pitches) @ a.T  # C Aᵀ (A 1 = 0)
+        m = a @ c_at + (d * lam) @ d.T  # A C Aᵀ + D Λ Dᵀ
         r = _solve_spd(m, c_at.T).T @ d
+    r = r * g.pitch
     return r - r.mean(axis=0)  # the global piston
 
 

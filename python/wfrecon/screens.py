@@ -36,6 +36,17 @@ def _generator(rng) -> np.random.Generator:
     raise TypeError(f"rng: expected None, an integer seed >= 0 or a numpy Generator, got {type(rng).__name__}")
 
 
+def real_array(value, what: str, units: str = "") -> np.ndarray:
+    """``value`` as a float64 array, for every public function that takes numbers: complex,
+    boolean, string and object arrays are a TypeError naming ``what`` (numpy alone would
+    drop an imaginary part with only a ComplexWarning)."""
+    a = np.asarray(value)
+    if a.dtype.kind not in "fiu":
+        kind = "complex numbers" if a.dtype.kind == "c" else f"dtype {a.dtype}"
+        raise TypeError(f"{what}: expected real numbers{f' ({units})' if units else ''}, got {kind}")
+    return a.astype(float, copy=False)
+
+
 def _positive_int(value, name: str, minimum: int = 1) -> int:
     if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < minimum:
         raise ValueError(f"{name}: expected an integer >= {minimum}, got {value!r}")
@@ -43,13 +54,15 @@ def _positive_int(value, name: str, minimum: int = 1) -> int:
 
 
 def _positive_float(value, name: str, allow_inf: bool = False) -> float:
+    if isinstance(value, (bool, np.bool_, complex, np.complexfloating, str, bytes)):
+        raise TypeError(f"{name}: expected a real number > 0, got {type(value).__name__}")
     try:
         v = float(value)
     except (TypeError, ValueError):
         raise TypeError(f"{name}: expected a number > 0, got {type(value).__name__}") from None
     if not (v > 0 and (np.isfinite(v) or (allow_inf and v == np.inf))):
         raise ValueError(
-            f"{name}: expected a {'positive number or inf' if allow_inf else 'finite number > 0'}, got {value!r}"
+            f"{name}: expected {'a number > 0 or inf' if allow_inf else 'a finite number > 0'}, got {value!r}"
         )
     return v
 
@@ -83,26 +96,86 @@ def _interpolate_nodes(nodes: np.ndarray, samples: int, order: int) -> np.ndarra
     return spline(x, x)
 
 
-_VK_B = 2 ** (-5 / 6) * math.gamma(11 / 6) / math.pi ** (8 / 3) * (24 / 5 * math.gamma(6 / 5)) ** (5 / 6)
 _KOLMOGOROV = 2 * (24 / 5 * math.gamma(6 / 5)) ** (5 / 6)  # 6.8839
+_NU = 5 / 6
+#: The von Kármán ratio f(x) = D_vK / D_Kolmogorov (x = 2π r / L0) is summed as a series
+#: below this x and from the Bessel function K_{5/6} above (where b0 - x^ν K_ν(x) has no
+#: cancellation left: at x = 1 it is half of b0).
+_VK_SERIES_BELOW = 1.0
+_VK_SERIES_TERMS = 30  # (x/2)^(2k) / (k! Γ(k + ν + 1)) < 1e-70 at x = 1, k = 30
+_VK_B0 = 2 ** (_NU - 1) * math.gamma(_NU)  # lim x^ν K_ν(x), x -> 0
+_VK_LOG_C = math.log(math.pi / (2 * math.sin(_NU * math.pi)) * 2**-_NU / math.gamma(1 + _NU))
+#: Beyond this x, x^ν K_ν(x) < 1e-300: the structure function has saturated.
+_VK_SATURATED = 700.0
+
+
+def _log_vk_ratio(log_x: np.ndarray) -> np.ndarray:
+    """log f(x), f = D_vK(r) / D_Kolmogorov(r) in (0, 1], x = 2π r / L0 given as log x
+    (so that x = 0 and x = inf are reachable without overflow).
+
+    Derivation. B(r) ∝ x^ν K_ν(x) (ν = 5/6), D ∝ b0 - x^ν K_ν(x), b0 = 2^(ν-1) Γ(ν). With
+    K_ν = π/(2 sin νπ) (I_-ν - I_ν) and the series of I_±ν:
+
+        f(x) = Γ(1+ν) [ Σ_{k>=0} (x/2)^(2k) / (k! Γ(k+ν+1)) - Σ_{k>=1} (x/2)^(2k-2ν) / (k! Γ(k-ν+1)) ],
+
+    f(0) = 1 (Kolmogorov), no cancellation for small x (the direct form b0 - x^ν K_ν loses
+    every digit there: at L0 = 1e8 m and r = 1 mm it was 35x Kolmogorov). For x >= 1,
+    f = (b0 - x^ν K_ν(x)) / (c x^(2ν)), c the Kolmogorov coefficient, in logarithms.
+    """
+    log_x = np.asarray(log_x, dtype=float)
+    out = np.empty_like(log_x)
+    small = log_x < math.log(_VK_SERIES_BELOW)
+    if small.any():
+        lx = log_x[small]
+        log_half = lx - math.log(2.0)
+        first = np.full_like(lx, 1 / math.gamma(_NU + 1))  # k = 0 (also at x = 0, log_half = -inf)
+        second = np.zeros_like(lx)
+        for k in range(1, _VK_SERIES_TERMS):
+            first += np.exp(2 * k * log_half - math.lgamma(k + 1) - math.lgamma(k + _NU + 1))
+            second += np.exp((2 * k - 2 * _NU) * log_half - math.lgamma(k + 1) - math.lgamma(k - _NU + 1))
+        out[small] = np.log(math.gamma(1 + _NU) * (first - second))
+    large = ~small
+    if large.any():
+        lx = log_x[large]
+        x = np.exp(np.minimum(lx, math.log(_VK_SATURATED)))
+        bessel = np.where(lx < math.log(_VK_SATURATED), x**_NU * scipy.special.kv(_NU, x), 0.0)
+        out[large] = np.log(_VK_B0 - bessel) - _VK_LOG_C - 2 * _NU * lx
+    return np.minimum(out, 0.0)  # von Kármán never exceeds Kolmogorov (f <= 1; rounding only)
+
+
+def _turbulence_scales(r0, L0) -> tuple[float, float]:
+    """r0 > 0 finite and L0 > 0 or inf, metres, as floats (bools and complex refused)."""
+    return _positive_float(r0, "r0"), _positive_float(L0, "L0", allow_inf=True)
+
+
+def _distances(r) -> np.ndarray:
+    a = real_array(r, "r", "distances in metres")
+    if np.any(a < 0) or np.isnan(a).any():
+        raise ValueError("r: expected distances >= 0 (metres), got negative or NaN values")
+    return a
 
 
 def von_karman_structure_function(r, r0: float, L0: float = np.inf) -> np.ndarray:
-    """Phase structure function D(r) = 2 [B(0) - B(r)] in rad² of von Kármán turbulence, with
-    B(r) = (L0/r0)^(5/3) 2^(-5/6) Γ(11/6) / π^(8/3) [24/5 Γ(6/5)]^(5/6) x^(5/6) K_{5/6}(x),
-    x = 2π r / L0; Kolmogorov's 6.88 (r/r0)^(5/3) when L0 is infinite."""
-    r = np.asarray(r, dtype=float)
-    if np.isinf(L0):
-        return _KOLMOGOROV * (r / r0) ** (5 / 3)
-    x = 2 * np.pi * np.maximum(r, 1e-300) / L0
-    b0 = _VK_B * 2 ** (-1 / 6) * math.gamma(5 / 6)
-    b = _VK_B * x ** (5 / 6) * scipy.special.kv(5 / 6, x)
-    return np.where(r > 0, 2 * (L0 / r0) ** (5 / 3) * (b0 - b), 0.0)
+    """Phase structure function D(r) = 2 [B(0) - B(r)] in rad² of von Kármán turbulence
+    (r, r0, L0 in metres): Kolmogorov's 6.88 (r/r0)^(5/3) times the ratio f(2π r / L0) in
+    (0, 1] (``_log_vk_ratio``: a series where the Bessel form cancels), so every L0 from
+    1e-300 to inf is exact to rounding and never above Kolmogorov. Evaluated in logarithms:
+    it overflows only where D itself does."""
+    r = _distances(r)
+    r0, L0 = _turbulence_scales(r0, L0)
+    with np.errstate(divide="ignore"):
+        log_r = np.log(r)  # -inf at r = 0: D = 0
+    log_d = math.log(_KOLMOGOROV) + 5 / 3 * (log_r - math.log(r0))
+    if not np.isinf(L0):
+        log_d = log_d + _log_vk_ratio(math.log(2 * math.pi) + log_r - math.log(L0))
+    with np.errstate(over="ignore"):
+        return np.exp(log_d)
 
 
 def von_karman_psd(f, r0: float, L0: float = np.inf) -> np.ndarray:
     """Phase power spectral density 0.023 r0^(-5/3) (f² + 1/L0²)^(-11/6), rad² m², f in cycles/m."""
-    f = np.asarray(f, dtype=float)
+    f = real_array(f, "f", "spatial frequencies in cycles per metre")
+    r0, L0 = _turbulence_scales(r0, L0)
     return 0.023 * r0 ** (-5 / 3) * (f**2 + (0.0 if np.isinf(L0) else 1.0 / L0**2)) ** (-11 / 6)
 
 
@@ -206,7 +279,7 @@ def structure_function(screens, max_lag: int | None = None) -> tuple[np.ndarray,
     Averages (φ(x + r) - φ(x))² over positions, screens, and the x and y directions, for
     integer lags r = 1 .. max_lag (default n // 2). Returns (lags, D) with lags in pixels.
     """
-    s = np.asarray(screens, dtype=float)
+    s = real_array(screens, "screens", "phase in radians")
     if s.ndim == 2:
         s = s[None]
     n = min(s.shape[1:])

@@ -41,9 +41,13 @@ import numpy as np
 from . import _core
 from ._core import Geometry
 from .centroiding import CENTROID_METHODS, centroids, lenslet_boxes
-from .screens import _generator
+from .screens import _generator, real_array
 
 OPTICS = ("geometric", "diffractive")
+#: Largest mean count a detector pixel or lenslet may be asked for (photons per lenslet,
+#: background per pixel) and largest read noise, electrons: numpy's Poisson draws stop near
+#: 9.2e18, and 1e15 e- is far past any camera's full well.
+MAX_ELECTRONS = 1e15
 
 
 class ShackHartmann:
@@ -142,7 +146,13 @@ class ShackHartmann:
         fixed.update(
             _detector(geometry, q, optics, lenslet_pixels, sampling, photons, read_noise, background, centroid)
         )
-        fixed["_centroid_options"] = {"threshold": threshold, "fwhm": fwhm, "window": window}
+        options = {"threshold": threshold, "fwhm": fwhm, "window": window}
+        fixed["_centroid_options"] = options
+        if optics == "geometric":
+            given = [k for k, v in options.items() if v is not None]
+            if centroid != "cog" or given:
+                name = given[0] if given else f"centroid={centroid!r}"
+                raise ValueError(f"{name}: centroiding applies to camera spots; add optics='diffractive' or drop it")
         for name, value in fixed.items():
             object.__setattr__(self, name, value)
         if optics == "diffractive" and centroid == "correlation":
@@ -168,7 +178,7 @@ class ShackHartmann:
         return text + ")"
 
     def _check(self, screen) -> np.ndarray:
-        s = np.asarray(screen, dtype=float)
+        s = real_array(screen, "screen", "phase in radians")
         if s.shape[-2:] != (self.lattice_size, self.lattice_size):
             raise ValueError(
                 f"screen: expected shape ({self.lattice_size}, {self.lattice_size}) "
@@ -247,6 +257,14 @@ def _number(value, what: str, expected: str, minimum: float = 0.0, strict: bool 
     return v
 
 
+def _electrons(value, what: str, expected: str, strict: bool = False) -> float:
+    """A detector count (``_number``) at most ``MAX_ELECTRONS``."""
+    v = _number(value, what, expected, strict=strict)
+    if v > MAX_ELECTRONS:
+        raise ValueError(f"{what}: expected {expected} and at most {MAX_ELECTRONS:g} electrons, got {value!r}")
+    return v
+
+
 def _detector(geometry, q, optics, lenslet_pixels, sampling, photons, read_noise, background, centroid) -> dict:
     """The validated detector attributes of a sensor."""
     if optics not in OPTICS:
@@ -280,6 +298,12 @@ def _detector(geometry, q, optics, lenslet_pixels, sampling, photons, read_noise
             f"sampling: expected oversample x sampling x {bins} to be a whole number (the FFT size), "
             f"got {q} x {s} x {bins} = {k}"
         )
+    if k > _core.MAX_SPOT_TRANSFORM:
+        raise ValueError(
+            f"sampling: expected oversample x sampling x {bins} (each lenslet's spot transform) at most "
+            f"{_core.MAX_SPOT_TRANSFORM} (beyond it a frame takes minutes and gigabytes; 2 pixels per lambda/d is "
+            f"Nyquist), got {q} x {s:g} x {bins} = {k:g}"
+        )
     if lenslet_pixels > q * s + 1e-9:
         raise ValueError(
             f"lenslet_pixels: expected at most oversample x sampling = {q * s:g} (the field of view {q} screen samples "
@@ -292,9 +316,9 @@ def _detector(geometry, q, optics, lenslet_pixels, sampling, photons, read_noise
         sampling=s,
         photons=None
         if photons is None
-        else _number(photons, "photons", "photons per lenslet per frame, > 0", strict=True),
-        read_noise=_number(read_noise, "read_noise", "electrons rms, >= 0"),
-        background=_number(background, "background", "photo-electrons per pixel, >= 0"),
+        else _electrons(photons, "photons", "photons per lenslet per frame, > 0", strict=True),
+        read_noise=_electrons(read_noise, "read_noise", "electrons rms, >= 0"),
+        background=_electrons(background, "background", "photo-electrons per pixel, >= 0"),
         _fft_size=int(round(k)),
         _origins=np.arange(geometry.n) * q if geometry.kind == "southwell" else np.arange(geometry.n - 1) * q + q // 2,
         _lit=np.ascontiguousarray(geometry.slope_masks()[0]),

@@ -39,6 +39,7 @@ import multiprocessing
 import os
 import platform
 import sys
+import threading
 import time
 import warnings
 import zlib
@@ -48,6 +49,7 @@ from pathlib import Path
 import numpy as np
 
 from . import _core, metrics, screens
+from .centroiding import METHOD_PARAMETERS
 from .sensor import ShackHartmann
 
 try:
@@ -201,15 +203,20 @@ class Sweep:
             )
         if not self.centroids:
             raise ValueError(f"centroid: expected at least one of {', '.join(CENTROIDS)}, got none")
-        # The sensor checks the rest (pixels, sampling, noise, each centroider's parameter).
+        # The sensor checks the rest (pixels, sampling, each photon level with the read
+        # noise, each centroider's parameter) for every sensor the rows will make, before
+        # any file is written; a centroider's parameter without that centroider is an error.
+        for name, owner in METHOD_PARAMETERS.items():
+            if getattr(self, name, None) is not None and owner not in self.centroids:
+                raise ValueError(f"{name}: applies to centroid {owner!r}, which is not among {list(self.centroids)}")
         g = _core.Geometry(self.geometries[0], 4)
-        photons = 1.0 if self.read_noise else None
-        for c in self.centroids:
-            ShackHartmann(
-                g, oversample=self.oversample, optics="diffractive", lenslet_pixels=self.lenslet_pixels,
-                sampling=self.sampling, photons=photons, read_noise=self.read_noise, centroid=c,
-                threshold=self.threshold, fwhm=self.fwhm, window=self.window,
-            )  # fmt: skip
+        for photons in self.photons:
+            for c in self.centroids:
+                ShackHartmann(
+                    g, oversample=self.oversample, optics="diffractive", lenslet_pixels=self.lenslet_pixels,
+                    sampling=self.sampling, photons=None if math.isinf(photons) else photons,
+                    read_noise=self.read_noise, centroid=c, **_own_options(c, self.threshold, self.fwhm, self.window),
+                )  # fmt: skip
 
     def screen_bytes(self, n: int) -> int:
         """Bytes of one trial's screen at this n: the lattice (float64) and, for von
@@ -386,7 +393,7 @@ def run_unit(unit: Unit) -> list[dict]:
                 sh = ShackHartmann(
                     g, oversample=oversample, optics="diffractive", lenslet_pixels=p, sampling=sampling,
                     photons=None if math.isinf(photons) else photons, read_noise=read_noise, centroid=centroid,
-                    threshold=threshold, fwhm=fwhm, window=window,
+                    **_own_options(centroid, threshold, fwhm, window),
                     rng=_rng(seed, "detector", unit.screen, unit.m, _fmt(unit.r0), n, unit.trial, kind, float(photons)),
                 )  # fmt: skip
             if optics == "geometric":
@@ -478,9 +485,28 @@ def run_units(units: list[Unit]) -> list[dict]:
     return [row for unit in units for row in run_unit(unit)]
 
 
+def _own_options(centroid: str, threshold, fwhm, window) -> dict:
+    """The one parameter of ``centroid`` (threshold for tcog, ...) a sweep's sensor takes."""
+    given = {"threshold": threshold, "fwhm": fwhm, "window": window}
+    return {k: v for k, v in given.items() if METHOD_PARAMETERS[k] == centroid}
+
+
+#: How often a worker process checks that the study that started it is still there.
+PARENT_POLL_SECONDS = 0.5
+
+
 def _init_worker():
     # One Rust thread per worker process: the processes already fill the cores.
     os.environ.setdefault("RAYON_NUM_THREADS", "1")
+    # A worker outlives a parent killed with SIGKILL (no chance to shut the pool down): it
+    # would be reparented and go on computing for nobody. It exits when its parent changes.
+    threading.Thread(target=_exit_with_parent, args=(os.getppid(),), daemon=True).start()
+
+
+def _exit_with_parent(parent: int) -> None:
+    while os.getppid() == parent:
+        time.sleep(PARENT_POLL_SECONDS)
+    os._exit(1)
 
 
 def _csv_line(row: dict, columns: list[str] = COLUMNS) -> str:
@@ -516,7 +542,10 @@ def _valid_lines(path: Path, wanted: dict[tuple, int]) -> tuple[dict[tuple, str]
     body = lines[1:-1] if lines[0] == ",".join(COLUMNS) else lines[:-1]
     kept: dict[tuple, str] = {}
     for line in body:
-        fields = next(csv.reader([line]), [])
+        try:
+            fields = next(csv.reader([line]), [])
+        except csv.Error:  # NUL bytes, a stray carriage return: junk, dropped like the rest
+            fields = []
         key = tuple(fields[: len(KEY_COLUMNS)])
         ok = len(fields) == len(COLUMNS) and key in wanted and key not in kept
         if ok:

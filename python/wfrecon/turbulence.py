@@ -47,7 +47,7 @@ import math
 import numpy as np
 
 from ._core import Geometry
-from .screens import von_karman_structure_function
+from .screens import _positive_float, _turbulence_scales, von_karman_structure_function
 
 #: Gauss-Legendre nodes per half-pitch panel, for slopes within NEAR pitches of each other
 #: (where D's r^(5/3) point can sit on a panel edge), and beyond (smooth integrands).
@@ -62,15 +62,20 @@ def structure_function(r, r0: float, L0: float = np.inf) -> np.ndarray:
 
 
 def _check_turbulence(r0, L0) -> tuple[float, float]:
-    try:
-        r0, L0 = float(r0), float(L0)
-    except (TypeError, ValueError):
-        raise TypeError(f"r0, L0: expected numbers (metres), got {type(r0).__name__}, {type(L0).__name__}") from None
-    if not (np.isfinite(r0) and r0 > 0):
-        raise ValueError(f"r0: expected a finite number > 0 (metres), got {r0!r}")
-    if not (L0 > 0 and not np.isnan(L0)):
-        raise ValueError(f"L0: expected a number > 0 (metres) or inf, got {L0!r}")
-    return r0, L0
+    """r0 (finite, > 0) and L0 (> 0 or inf), metres; bools, complex and strings refused."""
+    return _turbulence_scales(r0, L0)
+
+
+def _check_geometry(geometry) -> Geometry:
+    if not isinstance(geometry, Geometry):
+        raise TypeError(f"geometry: expected a wfrecon.Geometry, got {type(geometry).__name__}")
+    return geometry
+
+
+def _check_nodes(nodes) -> int:
+    if isinstance(nodes, bool) or not isinstance(nodes, (int, np.integer)) or nodes < 1:
+        raise ValueError(f"nodes: expected an integer >= 1 (Gauss-Legendre nodes per half-pitch panel), got {nodes!r}")
+    return int(nodes)
 
 
 @functools.lru_cache(maxsize=8)
@@ -99,26 +104,34 @@ def lenslet_corners(geometry: Geometry) -> tuple[np.ndarray, np.ndarray]:
 
 class _Structure:
     """D(r) for one (r0, L0), fast: Kolmogorov's power law, or for von Kármán a cubic spline
-    of log(D(r) / r^(5/3)) in log r (smooth: the ratio falls from Kolmogorov's constant as r
-    nears L0), exact to ~1e-10 relative; the quadratures evaluate it millions of times."""
+    of log f(x) in log x (f = D / D_Kolmogorov, x = 2π r / L0; smooth, from 0 at small x
+    to the saturated -5/3 log x + const), exact to ~1e-10 relative; the quadratures evaluate
+    it millions of times. Below 1e-6 min(r0, L0) the ratio is held at its value there."""
 
     def __init__(self, r0: float, L0: float, rmax: float):
+        from .screens import _log_vk_ratio
+
         self.r0, self.L0 = r0, L0
+        self.log_kolmogorov = math.log(von_karman_structure_function(1.0, 1.0)) - 5 / 3 * math.log(r0)
         if np.isinf(L0):
             self.spline = None
             return
         import scipy.interpolate
 
         self.rmin = 1e-6 * min(r0, L0)
-        r = np.geomspace(self.rmin, max(rmax, 10 * self.rmin) * 1.01, 1200)
-        ratio = von_karman_structure_function(r, r0, L0) / r ** (5 / 3)
-        self.spline = scipy.interpolate.CubicSpline(np.log(r), np.log(ratio))
+        log_x = math.log(2 * math.pi) - math.log(L0)
+        knots = np.linspace(math.log(self.rmin), math.log(max(rmax, 10 * self.rmin) * 1.01), 1200)
+        self.log_x = log_x
+        self.spline = scipy.interpolate.CubicSpline(knots, _log_vk_ratio(knots + log_x))
 
     def __call__(self, r: np.ndarray) -> np.ndarray:
-        if self.spline is None:
-            return von_karman_structure_function(r, self.r0, self.L0)
-        logr = np.log(np.maximum(r, self.rmin))
-        return np.where(r > 0, np.exp(self.spline(logr)) * r ** (5 / 3), 0.0)
+        with np.errstate(divide="ignore"):
+            log_r = np.log(r)
+        log_d = self.log_kolmogorov + 5 / 3 * log_r
+        if self.spline is not None:
+            log_d = log_d + self.spline(np.maximum(log_r, math.log(self.rmin)))
+        with np.errstate(over="ignore"):
+            return np.where(r > 0, np.exp(log_d), 0.0)
 
 
 def _d(x, y, h, structure):
@@ -166,7 +179,10 @@ def _by_displacement(kind, a: np.ndarray, b: np.ndarray, h, r0, L0, nodes) -> np
     """The (len(a), len(b)) block of covariances between slopes with corners `a` and `b`.
     The statistics are stationary: every displacement a - b in the (half-pitch) box the
     corners span is integrated once into a table, and the block is read from it row block by
-    row block (no len(a) x len(b) x 2 temporary)."""
+    row block (no len(a) x len(b) x 2 temporary). An empty side (a geometry whose mask
+    leaves no x- or no y-slope, e.g. one row of Hudgin points) is an empty block."""
+    if len(a) == 0 or len(b) == 0:
+        return np.empty((len(a), len(b)))
     ia, ib = (np.round(c * 2).astype(np.int64) for c in (a, b))
     lo = ia.min(0) - ib.max(0)
     span = ia.max(0) - ib.min(0) - lo + 1
@@ -180,12 +196,33 @@ def _by_displacement(kind, a: np.ndarray, b: np.ndarray, h, r0, L0, nodes) -> np
     return out
 
 
+def _unit_geometry(geometry: Geometry) -> Geometry:
+    """The same geometry at unit pitch (lengths in pitches)."""
+    return Geometry(geometry.kind, geometry.n, mask=geometry.mask, pitch=1.0)
+
+
+def _scale(geometry: Geometry, r0: float, power: int) -> float:
+    """(h/r0)^(5/3) / h^power, in logarithms (no intermediate overflow): what turns a
+    covariance at unit pitch and r0 = 1 pitch into metres (power 2 for slope-slope, 1 for
+    phase-slope, 0 for phase-phase)."""
+    log_h = math.log(geometry.pitch)
+    with np.errstate(over="ignore"):
+        return float(np.exp(5 / 3 * (log_h - math.log(r0)) - power * log_h))
+
+
 def slope_covariance(geometry: Geometry, r0: float, L0: float = np.inf, *, nodes: int = QUADRATURE_NODES) -> np.ndarray:
     """Covariance (n_slopes, n_slopes) of the lenslet-mean slopes of `geometry`'s valid
     slopes (stacked order), in (rad/m)², for turbulence of Fried parameter r0 and outer scale
-    L0 (metres); the pitch is the geometry's, in metres."""
+    L0 (metres); the pitch is the geometry's, in metres. Computed at unit pitch and r0 = 1
+    pitch (the statistics scale as (h/r0)^(5/3)), then scaled: any pitch and r0."""
+    geometry, nodes = _check_geometry(geometry), _check_nodes(nodes)
     r0, L0 = _check_turbulence(r0, L0)
-    h = geometry.pitch
+    return _slope_covariance_unit(_unit_geometry(geometry), L0 / geometry.pitch, nodes) * _scale(geometry, r0, 2)
+
+
+def _slope_covariance_unit(geometry: Geometry, L0: float, nodes: int) -> np.ndarray:
+    """``slope_covariance`` at unit pitch and r0 = 1 (L0 in pitches)."""
+    h, r0 = 1.0, 1.0
     cx, cy = lenslet_corners(geometry)
     xx = _by_displacement("xx", cx, cx, h, r0, L0, nodes)
     yy = _by_displacement("yy", cy, cy, h, r0, L0, nodes)
@@ -201,8 +238,15 @@ def phase_slope_covariance(
     """Cross-covariance (n_phase, n_slopes) of the phase at the valid points with the
     lenslet-mean slopes, in rad²/m, up to a term constant over the phase points (B(0) times
     the slope's zero-sum weights: exactly zero; see the module notes)."""
+    geometry, nodes = _check_geometry(geometry), _check_nodes(nodes)
     r0, L0 = _check_turbulence(r0, L0)
-    h = geometry.pitch
+    unit = _phase_slope_covariance_unit(_unit_geometry(geometry), L0 / geometry.pitch, nodes)
+    return unit * _scale(geometry, r0, 1)
+
+
+def _phase_slope_covariance_unit(geometry: Geometry, L0: float, nodes: int) -> np.ndarray:
+    """``phase_slope_covariance`` at unit pitch and r0 = 1 (L0 in pitches)."""
+    h, r0 = 1.0, 1.0
     cx, cy = lenslet_corners(geometry)
     rows, cols = np.nonzero(geometry.mask)
     points = np.stack([cols, rows], 1).astype(float)
@@ -210,6 +254,8 @@ def phase_slope_covariance(
     out = np.empty((len(points), len(cx) + len(cy)))
     ip = np.round(points * 2).astype(np.int64)
     for block, corners, along_x in [(slice(0, len(cx)), cx, True), (slice(len(cx), None), cy, False)]:
+        if len(corners) == 0:
+            continue  # no slope of this direction is valid
         ic = np.round(corners * 2).astype(np.int64)
         lo = ip.min(0) - ic.max(0)
         span = ip.max(0) - ic.min(0) - lo + 1
@@ -230,10 +276,16 @@ def phase_slope_covariance(
 
 def point_structure(geometry: Geometry, r0: float, L0: float = np.inf) -> np.ndarray:
     """D(|p_i - p_j|) (n_phase, n_phase) between the valid phase points, rad²."""
+    geometry = _check_geometry(geometry)
     r0, L0 = _check_turbulence(r0, L0)
+    return _point_structure_unit(geometry, L0 / geometry.pitch) * _scale(geometry, r0, 0)
+
+
+def _point_structure_unit(geometry: Geometry, L0: float) -> np.ndarray:
+    """``point_structure`` at unit pitch and r0 = 1 (L0 in pitches)."""
     rows, cols = np.nonzero(geometry.mask)
-    r = geometry.pitch * np.hypot(cols[:, None] - cols[None, :], rows[:, None] - rows[None, :])
-    return von_karman_structure_function(r, r0, L0)
+    r = np.hypot(cols[:, None] - cols[None, :], rows[:, None] - rows[None, :])
+    return von_karman_structure_function(r, 1.0, L0)
 
 
 def laplacian_variance(pitch: float, r0: float, L0: float = np.inf) -> float:
@@ -241,6 +293,7 @@ def laplacian_variance(pitch: float, r0: float, L0: float = np.inf) -> float:
     of `pitch` metres: with c = (-4 at the centre, 1 at the four neighbours), Σc = 0 and
     Var = -½ Σ_jk c_j c_k D(r_jk) = 16 D(h) - 4 D(√2 h) - 2 D(2h). The biharmonic prior
     C⁻¹ ≈ LᵀL / Var treats the Laplacian as white (MAOS's scaling, derived)."""
+    pitch = _positive_float(pitch, "pitch")
     r0, L0 = _check_turbulence(r0, L0)
     d = von_karman_structure_function(np.array([1.0, np.sqrt(2.0), 2.0]) * pitch, r0, L0)
     return float(16 * d[0] - 4 * d[1] - 2 * d[2])
@@ -267,8 +320,12 @@ def laplacian_variance(pitch: float, r0: float, L0: float = np.inf) -> float:
 #: Displacements whose pair count is below this fraction of the largest are left out of the
 #: fit (a few pairs at the pupil's far corners estimate nothing).
 MIN_PAIR_FRACTION = 0.25
-#: Blocks of frames for the jackknife uncertainties.
+#: Blocks of frames for the jackknife uncertainties, and the fewest frames they are made
+#: from: every block then holds two frames or more, so each left-out sample is the same
+#: estimator (temporal means removed). With fewer frames the errors are NaN: a jackknife
+#: over single frames understated them about 3x (rms z-score 3.1 at 2 frames, 12 seeds).
 JACKKNIFE_BLOCKS = 10
+MIN_ERROR_FRAMES = 2 * JACKKNIFE_BLOCKS
 #: Outer scales scanned when L0 is fitted: from 2 pitches to this many times the aperture
 #: (log-spaced), and infinity.
 L0_SCAN_POINTS, L0_SCAN_MAX_APERTURES = 40, 1000.0
@@ -377,7 +434,7 @@ class _Lags:
             counts = np.rint(_correlation(mask, mask)).astype(np.int64)
             r, c = mask.shape[1:]
             dr, dc = np.meshgrid(np.arange(2 * r - 1) - (r - 1), np.arange(2 * c - 1) - (c - 1), indexing="ij")
-            use = (counts >= MIN_PAIR_FRACTION * counts.max()) & (np.hypot(dr, dc) >= 1)
+            use = (counts > 0) & (counts >= MIN_PAIR_FRACTION * counts.max()) & (np.hypot(dr, dc) >= 1)
             keys.append(np.stack([dc[use], dr[use]], 1) * 2)  # (x, y) in half pitches
             kinds += [kind] * int(use.sum())
             pairs.append(counts[use])
@@ -386,15 +443,21 @@ class _Lags:
         self.kinds = np.array(kinds)
         self.pairs = np.concatenate(pairs)
         self.lags = np.concatenate([np.hypot(*(k / 2.0).T) for k in keys])
+        if len(self.lags) == 0:
+            raise ValueError(
+                f"geometry: expected lenslets at least one pitch apart to compare, got {geometry!r} with "
+                f"{geometry.n_slopes} valid slope(s) and no such pair"
+            )
 
     def theory(self, L0: float) -> np.ndarray:
-        """Dt = 2 (T(0) - T(Δ)) at the fitted displacements, r0 = 1 m, (rad/m)²."""
+        """Dt = 2 (T(0) - T(Δ)) at the fitted displacements, at unit pitch and r0 = 1 pitch
+        ((rad/pitch)²; L0 in metres): the fit scales it (``_physical``)."""
         h = self.geometry.pitch
-        span = max(np.abs(k).max() for k in self.keys) / 2 + 2
-        structure = _Structure(1.0, L0, h * span * np.sqrt(2))
+        span = max(np.abs(k).max() for k in self.keys if len(k)) / 2 + 2
+        structure = _Structure(1.0, L0 / h, span * np.sqrt(2))
         parts = []
         for kind, k in zip(("xx", "yy"), self.keys, strict=True):
-            t = _tabulate(kind, np.vstack([np.zeros((1, 2), np.int64), k]), h, structure, QUADRATURE_NODES)
+            t = _tabulate(kind, np.vstack([np.zeros((1, 2), np.int64), k]), 1.0, structure, QUADRATURE_NODES)
             parts.append(2 * (t[0] - t[1:]))
         return np.concatenate(parts)
 
@@ -415,9 +478,11 @@ class _Lags:
 
 
 def _fit(lags: _Lags, tables, measured):
-    """(r0, L0, σ², index of the best table) for one measurement; tables [(L0, Dt)]: for each,
-    (a, σ²) by least squares weighted by pairs / Ds² (each lag's relative error counts: the
-    small lags, which hold the noise, are not drowned by the large ones)."""
+    """(A, L0, Σ², index of the best table) for one measurement of scaled slopes (see
+    ``estimate_turbulence``): measured = A Dt + 2 Σ², Dt at unit pitch and r0 = 1 pitch;
+    tables [(L0, Dt)]: for each, (A, Σ²) by least squares weighted by pairs / Ds² (each
+    lag's relative error counts: the small lags, which hold the noise, are not drowned by
+    the large ones)."""
     if not np.all(measured > 0):
         raise ValueError(
             "sx, sy: expected slopes that vary between lenslets (turbulence, rad per metre), got "
@@ -436,7 +501,17 @@ def _fit(lags: _Lags, tables, measured):
             "sx, sy: the slopes' structure function does not grow with separation; expected slopes "
             "of turbulence (rad per metre), not noise alone"
         )
-    return a ** (-3 / 5), L0, noise2, index
+    return a, L0, noise2, index
+
+
+def _physical(a: float, noise2: float, pitch: float, log_scale: float) -> tuple[float, float]:
+    """(r0 in metres, σ in rad/m, 0 for a negative Σ²) from a fit of slopes multiplied by
+    c = e^log_scale:
+    A = c² (h/r0)^(5/3) / h², Σ² = c² σ², in logarithms (the slopes may be 1e160 or
+    1e-160 rad/m, whose squares are not floats)."""
+    log_h = math.log(pitch)
+    r0 = math.exp(log_h - 0.6 * (math.log(a) + 2 * log_h - 2 * log_scale))
+    return r0, math.sqrt(max(noise2, 0.0)) * math.exp(-log_scale)
 
 
 def estimate_turbulence(sx, sy, geometry: Geometry, *, L0=None) -> TurbulenceEstimate:
@@ -451,7 +526,10 @@ def estimate_turbulence(sx, sy, geometry: Geometry, *, L0=None) -> TurbulenceEst
     apertures much smaller than L0). Frames are taken as independent (frames of frozen flow
     at a high rate are not; the uncertainties assume they are). Each slope's temporal mean is
     removed first (static aberrations and centroid offsets are not turbulence); a single
-    frame is fitted from its spatial averages alone, with NaN uncertainties.
+    frame is fitted from its spatial averages alone. Uncertainties (jackknife over
+    ``JACKKNIFE_BLOCKS`` blocks) need ``MIN_ERROR_FRAMES`` (20) frames; with fewer they are
+    NaN. The fit is scale-free (slopes of 1e-160 or 1e160 rad/m give the same r0 relative
+    to the pitch), and needs two lenslets at least one pitch apart (ValueError otherwise).
     """
     if not isinstance(geometry, Geometry):
         raise TypeError(f"geometry: expected a wfrecon.Geometry, got {type(geometry).__name__}")
@@ -466,28 +544,44 @@ def estimate_turbulence(sx, sy, geometry: Geometry, *, L0=None) -> TurbulenceEst
     else:
         scales = [float(L0)]
     tables = [(scale, lags.theory(scale)) for scale in scales]
-    measured = lags.measure(x, y)
-    r0, L0_hat, noise2, best = _fit(lags, tables, measured)
+    # Scale-free: the slopes times a power of two c that brings the largest to [1/2, 1)
+    # (exact), the fit in those units, r0 and σ back through logarithms (``_physical``).
+    largest = max(float(np.abs(x).max()), float(np.abs(y).max()))
+    if not largest > 0:
+        raise ValueError("sx, sy: expected slopes that vary (turbulence, rad per metre), got all zero")
+    exponent = -math.frexp(largest)[1]
+    x, y = np.ldexp(x, exponent), np.ldexp(y, exponent)
+    log_scale = exponent * math.log(2.0)
+    a, L0_hat, noise2_scaled, best = _fit(lags, tables, lags.measure(x, y))
+    r0, noise = _physical(a, noise2_scaled, geometry.pitch, log_scale)
     frames = x.shape[0]
     errors = [math.nan] * 3
-    if frames >= 2:
-        blocks = np.array_split(np.arange(frames), min(JACKKNIFE_BLOCKS, frames))
+    if frames >= MIN_ERROR_FRAMES:
+        blocks = np.array_split(np.arange(frames), JACKKNIFE_BLOCKS)
         estimates = []
         for block in blocks:
             keep = np.setdiff1d(np.arange(frames), block)
-            r0_k, L0_k, n2_k, _ = _fit(lags, tables, lags.measure(x[keep], y[keep]))
-            estimates.append((r0_k, math.log(L0_k), math.sqrt(max(n2_k, 0.0))))
+            a_k, L0_k, n2_k, _ = _fit(lags, tables, lags.measure(x[keep], y[keep]))
+            r0_k, noise_k = _physical(a_k, n2_k, geometry.pitch, log_scale)
+            estimates.append((r0_k, math.log(L0_k), noise_k))
         est = np.array(estimates)
         k = len(blocks)
-        with np.errstate(invalid="ignore"):
-            errors = list(np.sqrt((k - 1) / k * np.sum((est - est.mean(0)) ** 2, axis=0)))
+        with np.errstate(invalid="ignore"):  # each column scaled first: r0 may be 1e191 m
+            scale = np.where(np.isfinite(est).all(0), np.abs(est).max(0), 1.0)
+            scale[scale == 0] = 1.0
+            z = est / scale
+            errors = list(np.sqrt((k - 1) / k * np.sum((z - z.mean(0)) ** 2, axis=0)) * scale)
         # L0's error from its logarithm's (relative), inf if a block preferred L0 = inf
         errors[1] = 0.0 if L0 is not None else (errors[1] * L0_hat if np.isfinite(est[:, 1]).all() else math.inf)
-    a = r0 ** (-5 / 3)
+    measured = lags.measure(x, y)
+    with np.errstate(over="ignore"):  # (rad/m)², as the user's slopes give them (inf past 1e308)
+        unscale = np.exp(-2 * log_scale)
+        fitted = (a * tables[best][1] + 2 * noise2_scaled) * unscale
+        measured = measured * unscale
     return TurbulenceEstimate(
         r0=float(r0),
         L0=float(L0_hat),
-        noise=math.sqrt(max(noise2, 0.0)),
+        noise=noise,
         r0_error=float(errors[0]),
         L0_error=float(errors[1]),
         noise_error=float(errors[2]),
@@ -497,5 +591,5 @@ def estimate_turbulence(sx, sy, geometry: Geometry, *, L0=None) -> TurbulenceEst
         kinds=lags.kinds,
         pairs=lags.pairs,
         measured=measured,
-        fitted=a * tables[best][1] + 2 * noise2,
+        fitted=fitted,
     )

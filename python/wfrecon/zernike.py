@@ -8,18 +8,18 @@ piston, 2 tilt along x (``2 rho cos theta``), 3 tilt along y, 4 defocus, 5-6 ast
 sin(m theta). Normalised to unit rms over the unit disk:
 ``Z_j = sqrt(n + 1) R_n^m(rho)`` (m = 0) or ``sqrt(2 (n + 1)) R_n^m(rho) cos|sin (m theta)``.
 
-Written here rather than taken from aotools or hcipy: aotools' ``zernikeArray`` fixes its
-own grid (unit radius at the outer pixel centres, (N - 1)/2 pitches, not the pupil's N/2),
-and hcipy needs its Field and Grid types and a large dependency for a formula of a few
-lines; both are checked against here in the tests' derivation (orthonormality on a fine
-grid, Noll's table of the first modes).
+Written here rather than taken from aotools or hcipy: aotools' ``zernikeArray`` makes its
+own square grid (its unit radius is also N/2 pixels) rather than taking the pupil's mask
+and points, and hcipy needs its Field and Grid types for a formula of a few lines; the
+tests check these against their derivation (orthonormality on a fine grid, Noll's table of
+the first modes, the radial recurrence against exact rational arithmetic).
 """
 
 from __future__ import annotations
 
-from math import factorial
-
 import numpy as np
+
+from .screens import real_array
 
 
 def noll_indices(j: int) -> tuple[int, int]:
@@ -32,13 +32,40 @@ def noll_indices(j: int) -> tuple[int, int]:
     return n, (-m if (m and j % 2) else m)
 
 
-def _radial(n: int, m: int, rho: np.ndarray) -> np.ndarray:
+def _radial(n: int, m: int, rho: np.ndarray, cache: dict) -> np.ndarray:
+    """R_n^|m|(rho) by Kintner's three-term recurrence in n at fixed m (the Jacobi
+    polynomials' recurrence, stable on the unit disk), from R_m^m = rho^m and
+    R_{m+2}^m = (m+2) rho^(m+2) - (m+1) rho^m:
+
+        K1 R_n = (K2 rho² + K3) R_{n-2} + K4 R_{n-4},
+        K1 = (n+m)(n-m)(n-2)/2, K2 = 2n(n-1)(n-2), K3 = -m²(n-1) - n(n-1)(n-2),
+        K4 = -n(n+m-2)(n-m-2)/2.
+
+    The explicit sum of factorials cancels catastrophically at high order (|Z| reached 329
+    at Noll j = 1500 on a 32-point disk, bound sqrt(2(n+1)) = 10.5; 5.5e13 at j = 5000).
+    ``cache`` keeps (n, m) -> R for the modes of one basis."""
     m = abs(m)
-    out = np.zeros_like(rho)
-    for k in range((n - m) // 2 + 1):
-        c = (-1) ** k * factorial(n - k) / (factorial(k) * factorial((n + m) // 2 - k) * factorial((n - m) // 2 - k))
-        out += c * rho ** (n - 2 * k)
+    key = (n, m)
+    if key in cache:
+        return cache[key]
+    if n == m:
+        out = rho**m
+    elif n == m + 2:
+        out = (m + 2) * rho ** (m + 2) - (m + 1) * rho**m
+    else:
+        k1 = (n + m) * (n - m) * (n - 2) / 2
+        k2 = 2 * n * (n - 1) * (n - 2)
+        k3 = -(m**2) * (n - 1) - n * (n - 1) * (n - 2)
+        k4 = -n * (n + m - 2) * (n - m - 2) / 2
+        out = ((k2 * rho**2 + k3) * _radial(n - 2, m, rho, cache) + k4 * _radial(n - 4, m, rho, cache)) / k1
+    cache[key] = out
     return out
+
+
+#: The largest distance from the centre, in unit radii, at which modes are evaluated: the
+#: polynomials are defined on the unit disk and grow as rho^n outside it (a square pupil's
+#: corners sit at 1.41 with the default radius).
+MAX_RHO = 2.0
 
 
 def _check_mask(mask) -> np.ndarray:
@@ -65,13 +92,22 @@ def basis(mask, n_modes: int, *, radius: float | None = None) -> np.ndarray:
     r_unit = n / 2 if radius is None else float(radius)
     if not (np.isfinite(r_unit) and r_unit > 0):
         raise ValueError(f"radius: expected a finite radius > 0 in pitches, got {radius!r}")
-    c = (np.arange(n) - (n - 1) / 2) / r_unit
-    x, y = np.meshgrid(c, c)  # x along columns, y along rows
-    rho, theta = np.hypot(x, y), np.arctan2(y, x)
+    c = np.arange(n) - (n - 1) / 2
+    x, y = np.meshgrid(c, c)  # x along columns, y along rows, in pitches
+    distance, theta = np.hypot(x, y), np.arctan2(y, x)
+    reach = float(distance[m].max())
+    if reach > MAX_RHO * r_unit:
+        raise ValueError(
+            f"radius: expected a unit radius that puts the mask's points within {MAX_RHO:g} unit radii of the centre "
+            f"(Zernike polynomials live on the unit disk), got {radius!r} pitches for points {reach:.4g} pitches out"
+        )
+    rho = distance / r_unit
+    rho[~m] = 0.0  # outside the mask: not evaluated (NaN below)
     modes = np.empty((count, n, n))
+    cache: dict = {}
     for j in range(1, count + 1):
         order, azimuth = noll_indices(j)
-        z = _radial(order, azimuth, rho)
+        z = _radial(order, azimuth, rho, cache).copy()
         if azimuth == 0:
             z *= np.sqrt(order + 1)
         else:
@@ -86,7 +122,7 @@ def fit(phase, mask, n_modes: int, *, radius: float | None = None) -> np.ndarray
     (F, n_modes). A phase made of sampled Zernikes gives its coefficients back exactly."""
     m = _check_mask(mask)
     count = _check_modes(n_modes)
-    p = np.asarray(phase, dtype=float)
+    p = real_array(phase, "phase", "radians")
     if p.shape[-2:] != m.shape or p.ndim not in (2, 3):
         raise ValueError(f"phase: expected shape {m.shape} or (F, {m.shape[0]}, {m.shape[1]}), got {p.shape}")
     if count > m.sum():
