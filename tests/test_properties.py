@@ -158,8 +158,26 @@ anything = st.one_of(
 def test_bad_geometry_arguments_raise_value_or_type_errors(kind, n, mask, pitch):
     if isinstance(mask, int) and not isinstance(mask, bool) and mask >= 0 and type(n) is int and 0 < n < 40:
         mask = np.random.default_rng(mask).random((n, n)) < 0.5  # a random mask of the right shape
+    valid = (
+        isinstance(kind, str)
+        and kind in wfr.GEOMETRIES
+        and type(n) is int
+        and 2 <= n < 40
+        and mask is None
+        and (pitch is None or (type(pitch) is float and np.isfinite(pitch) and pitch > 0))
+    )
+    outcome(valid, lambda: wfr.Geometry(kind, n, mask=mask, pitch=pitch))
+
+
+def outcome(valid: bool, call):
+    """A call that must succeed when its arguments are valid (a fuzzer that only catches
+    errors would pass if every call were refused), and otherwise raise ValueError or
+    TypeError."""
+    if valid:
+        call()
+        return
     try:
-        wfr.Geometry(kind, n, mask=mask, pitch=pitch)
+        call()
     except (ValueError, TypeError):
         pass
 
@@ -177,14 +195,13 @@ def test_bad_reconstructor_arguments_raise_value_or_type_errors(
     method, memory_limit, dtype, boundary, iterations, filter
 ):
     g = wfr.Geometry("fried", 5)
-    for make in [
-        lambda: wfr.LeastSquares(g, method=method, memory_limit=memory_limit, dtype=dtype),
+    named = memory_limit is None and isinstance(method, str) and method in wfr.reconstructors.METHODS
+    outcome(named and dtype is None, lambda: wfr.LeastSquares(g, method=method, memory_limit=memory_limit, dtype=dtype))
+    plain = memory_limit is None and iterations is None and filter is None
+    outcome(
+        plain and isinstance(boundary, str) and boundary in wfr.reconstructors.BOUNDARIES,
         lambda: wfr.Fourier(g, boundary=boundary, iterations=iterations, filter=filter, memory_limit=memory_limit),
-    ]:
-        try:
-            make()
-        except (ValueError, TypeError):
-            pass
+    )
 
 
 slope_like = st.one_of(
@@ -215,13 +232,18 @@ def test_bad_slopes_raise_value_or_type_errors(sx, sy, out, nan):
     if nan and isinstance(sx, np.ndarray) and sx.dtype.kind == "f" and sx.size:
         sx = sx.copy()
         sx.flat[sx.size // 2] = np.nan
+    mx, my = g.slope_masks()
+    valid = (
+        out is None
+        and all(isinstance(a, np.ndarray) and a.dtype.kind == "f" for a in (sx, sy))
+        and (sx.shape, sy.shape) == g.slope_shapes
+        and np.isfinite(sx[mx]).all()
+        and np.isfinite(sy[my]).all()
+    )
     for rec in [wfr.LeastSquares(g, method="dense"), wfr.LeastSquares(g, method="sparse"), wfr.Fourier(g)]:
-        try:
-            rec.reconstruct(sx, sy, out=out)
-        except (ValueError, TypeError):
-            pass
-    for call in [lambda: g.stack_slopes(sx, sy), lambda: g.split_slopes(sx)]:
-        try:
-            call()
-        except (ValueError, TypeError):
-            pass
+        outcome(valid, lambda rec=rec: rec.reconstruct(sx, sy, out=out))
+    outcome(valid, lambda: g.stack_slopes(sx, sy))
+    try:
+        g.split_slopes(sx)
+    except (ValueError, TypeError):
+        pass

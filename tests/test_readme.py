@@ -3,6 +3,8 @@
 import re
 from pathlib import Path
 
+import numpy as np
+
 README = Path(__file__).resolve().parents[1] / "README.md"
 
 
@@ -10,8 +12,17 @@ def test_quickstart_runs(capsys):
     blocks = re.findall(r"```python\n(.*?)```", README.read_text(), flags=re.S)
     assert blocks, "no python block in README.md"
     exec(compile(blocks[0], "README quickstart", "exec"), {})
-    first = capsys.readouterr().out.split()[0]
-    assert float(first) < 1e-10  # the reconstruction error it prints
+    lines = capsys.readouterr().out.strip().splitlines()
+    assert len(lines) == 4, lines
+    assert float(lines[0]) < 1e-10  # least squares on exact slopes: rounding (its comment says ~2e-13)
+    assert 0.95 < float(lines[1]) <= 1.0  # the simulation chain's correlation
+    found = re.match(r"TurbulenceEstimate\(r0=([\d.]+) ± .*noise=([\d.]+) ± .*\) ([\d.e+-]+)$", lines[2])
+    assert found, lines[2]
+    r0, noise, expected = (float(v) for v in found.groups())
+    assert abs(r0 / 0.15 - 1) < 0.1 and abs(noise / 20.0 - 1) < 0.15  # the truth it was drawn with
+    assert 0 < expected < 100  # rad² per point, finite
+    coefficients = [float(v) for v in lines[3].strip("[]").split()]
+    assert len(coefficients) == 4 and all(np.isfinite(coefficients))
 
 
 def test_declared_defaults_are_the_defaults_in_use():

@@ -168,7 +168,7 @@ def expected_error(reconstructor, geometry: Geometry, *, r0: float, L0: float = 
     r = reconstructor_matrix(reconstructor, geometry) / geometry.pitch
     unit, L0_pitches = turbulence._unit_geometry(geometry), L0 / geometry.pitch
     css = turbulence._slope_covariance_unit(unit, L0_pitches, turbulence.QUADRATURE_NODES)
-    css[np.diag_indices_from(css)] += noise_ratio(geometry, r0, sigma, limit=math.inf)
+    css[np.diag_indices_from(css)] += noise_ratio(geometry, r0, sigma)
     cross = r @ turbulence._phase_slope_covariance_unit(unit, L0_pitches, turbulence.QUADRATURE_NODES).T
     cov = -0.5 * turbulence._point_structure_unit(unit, L0_pitches) - cross - cross.T + r @ css @ r.T
     cov -= cov.mean(axis=0, keepdims=True)

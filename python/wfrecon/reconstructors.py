@@ -123,18 +123,14 @@ def _solve_spd(m: np.ndarray, rhs: np.ndarray) -> np.ndarray:
         return scipy.linalg.pinvh(m, atol=0.0, rtol=1e-12 * m.shape[0]) @ rhs
 
 
-#: Noise-to-turbulence ratios λ (below) are held at most this: beyond it the slopes say
-#: nothing (R ~ 1/λ, zero to any precision that matters) and λ itself may not be finite.
-MAX_NOISE_RATIO = 1e200
-
-
-def noise_ratio(g: Geometry, r0: float, sigma: np.ndarray, limit: float = MAX_NOISE_RATIO) -> np.ndarray:
+def noise_ratio(g: Geometry, r0: float, sigma: np.ndarray) -> np.ndarray:
     """λ = σ² h² (r0/h)^(5/3) per slope: the noise variance in units of the turbulence's
     slope variance scale at unit pitch and r0 = 1 pitch, in logarithms (r0 = 1e-300,
-    σ = 1e200 or h = 1e-200 overflow the direct products)."""
+    σ = 1e200 or h = 1e-200 overflow the direct products). inf where the noise swamps
+    every turbulence the floats can hold: such a slope says nothing."""
     with np.errstate(divide="ignore", over="ignore"):
         log_ratio = 2 * np.log(sigma) + 2 * math.log(g.pitch) + 5 / 3 * (math.log(r0) - math.log(g.pitch))
-        return np.minimum(np.exp(log_ratio), limit)
+        return np.exp(log_ratio)
 
 
 def _dense_matrix(g: Geometry, r0: float, L0: float, sigma: np.ndarray, aliasing: bool) -> np.ndarray:
@@ -147,16 +143,22 @@ def _dense_matrix(g: Geometry, r0: float, L0: float, sigma: np.ndarray, aliasing
     unit = turbulence._unit_geometry(g)
     L0_pitches = L0 / g.pitch
     lam = noise_ratio(g, r0, sigma)
+    seen = np.isfinite(lam)  # an infinitely noisy slope gets a zero column: it is left out
+    r = np.zeros((g.n_phase, g.n_slopes))
     if aliasing:
-        css = turbulence._slope_covariance_unit(unit, L0_pitches, turbulence.QUADRATURE_NODES)
-        css[np.diag_indices_from(css)] += lam
-        cross = turbulence._phase_slope_covariance_unit(unit, L0_pitches, turbulence.QUADRATURE_NODES)
-        r = _solve_spd(css, cross.T).T
+        css = turbulence._slope_covariance_unit(unit, L0_pitches, turbulence.QUADRATURE_NODES)[np.ix_(seen, seen)]
+        css[np.diag_indices_from(css)] += lam[seen]
+        cross = turbulence._phase_slope_covariance_unit(unit, L0_pitches, turbulence.QUADRATURE_NODES)[:, seen]
+        if seen.any():
+            r[:, seen] = _solve_spd(css, cross.T).T
     else:
         a, d = (op.toarray() for op in unit.operators())
+        kept = ~(d[:, ~seen] != 0).any(axis=1)  # the equations that read only seen slopes
+        a, d = a[kept], d[kept]
         c_at = -0.5 * turbulence._point_structure_unit(unit, L0_pitches) @ a.T  # C Aᵀ (A 1 = 0)
-        m = a @ c_at + (d * lam) @ d.T  # A C Aᵀ + D Λ Dᵀ
-        r = _solve_spd(m, c_at.T).T @ d
+        m = a @ c_at + (d[:, seen] * lam[seen]) @ d[:, seen].T  # A C Aᵀ + D Λ Dᵀ
+        if kept.any():
+            r = _solve_spd(m, c_at.T).T @ d
     r = r * g.pitch
     return r - r.mean(axis=0)  # the global piston
 

@@ -495,12 +495,15 @@ def _own_options(centroid: str, threshold, fwhm, window) -> dict:
 PARENT_POLL_SECONDS = 0.5
 
 
-def _init_worker():
+def _init_worker(parent: int | None = None):
     # One Rust thread per worker process: the processes already fill the cores.
     os.environ.setdefault("RAYON_NUM_THREADS", "1")
     # A worker outlives a parent killed with SIGKILL (no chance to shut the pool down): it
-    # would be reparented and go on computing for nobody. It exits when its parent changes.
-    threading.Thread(target=_exit_with_parent, args=(os.getppid(),), daemon=True).start()
+    # would be reparented and go on computing for nobody. It exits when its parent is not
+    # the study's any more (the study's pid is passed: a parent killed while this worker
+    # was still importing has already been replaced by the time it gets here).
+    if parent is not None:
+        threading.Thread(target=_exit_with_parent, args=(parent,), daemon=True).start()
 
 
 def _exit_with_parent(parent: int) -> None:
@@ -761,7 +764,10 @@ def _execute(units: list[Unit], workers: int | None, executor: cf.Executor | Non
     chunks = [units[i : i + size] for i in range(0, len(units), size)]
     own = executor is None
     pool = executor or cf.ProcessPoolExecutor(
-        max_workers=n_workers, mp_context=multiprocessing.get_context("spawn"), initializer=_init_worker
+        max_workers=n_workers,
+        mp_context=multiprocessing.get_context("spawn"),
+        initializer=_init_worker,
+        initargs=(os.getpid(),),
     )
     try:
         futures = {pool.submit(run_units, c): len(c) for c in chunks}
