@@ -3,9 +3,12 @@
 //! Pure Rust core, one concept per file: the names users pass (`names`), limits and
 //! tuning constants (`tuning`), geometries and their operators (`geometry`, `null_space`),
 //! least squares (`grounded` factorization, `dense` reconstructor, `frame_solve` with its
-//! `supernodal` kernels, the `lstsq` front), Fourier reconstructors (`fourier`), parallel
-//! loops that can be interrupted (`par`, `pool`), the face every reconstructor shows
-//! (`reconstructor`) and the one error type (`error`). The
+//! `supernodal` kernels, the `lstsq` front, `linear` for a given matrix), Fourier
+//! reconstructors (`fourier`, with the Wiener filters of `wiener`), the cumulative
+//! reconstructor (`cured`), camera frames (`centroid`, and the diffractive `spots`),
+//! parallel loops that can be interrupted (`par`, `pool`), the face every reconstructor
+//! shows (`reconstructor`) and the one error type (`error`); `testing` holds the unit
+//! tests' helpers. The
 //! optional `python` feature adds the PyO3 binding module that maturin builds into
 //! `wfrecon._core`.
 

@@ -2,7 +2,9 @@
 factorization, matrix, FFT plans and filters made there) and then called per frame or on
 stacks with ``reconstruct(sx, sy, out=None)``: NaN outside the mask, the GIL released,
 Ctrl-C honoured between frames. Slopes are phase per unit length (rad per metre when the
-pitch is in metres); the phase comes out in radians.
+pitch is in metres); the phase comes out in the slopes' units times the pitch's: radians
+for rad/m and metres (``wfrecon reconstruct --images`` without the optics gives centroid
+pixels times pitches, and says so in its outputs).
 
 * :class:`LeastSquares` -- the minimum-norm least-squares solution pinv(A) @ D @ s (the
   paper's "vector matrix multiply"): ``method="dense"`` keeps R = pinv(A) D and multiplies,
