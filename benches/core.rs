@@ -10,7 +10,7 @@ use criterion::{BenchmarkId, Criterion, criterion_group, criterion_main};
 use ndarray::Array3;
 use std::hint::black_box;
 use std::time::Duration;
-use wfrecon::centroid::{Centroider, Layout};
+use wfrecon::centroid::{BoxLayout, Centroider};
 use wfrecon::cured::CuReD;
 use wfrecon::fourier::Options;
 use wfrecon::par::NEVER;
@@ -197,7 +197,7 @@ fn sparse(c: &mut Criterion) {
 fn centroids(c: &mut Criterion) {
     let (p, lenslets) = (16, 64);
     let side = p * lenslets;
-    let layout = Layout::new(1, side, side, p).unwrap();
+    let layout = BoxLayout::new(1, side, side, p).unwrap();
     let frame: Vec<f32> = (0..side * side).map(|i| 1.0 + ((i * 7919) % 1000) as f32).collect();
     let frame16: Vec<u16> = frame.iter().map(|&v| v as u16).collect();
     let (mut cx, mut cy) = (vec![0.0; lenslets * lenslets], vec![0.0; lenslets * lenslets]);

@@ -140,16 +140,16 @@ impl Centroider {
 
 /// Frames (F, H, W), C order, cut into p x p lenslet boxes.
 #[derive(Clone, Copy, Debug)]
-pub struct Layout {
+pub struct BoxLayout {
     pub frames: usize,
     pub height: usize,
     pub width: usize,
     pub p: usize,
 }
 
-impl Layout {
+impl BoxLayout {
     /// Checks that H and W are multiples of p (p >= 1).
-    pub fn new(frames: usize, height: usize, width: usize, p: usize) -> Result<Layout> {
+    pub fn new(frames: usize, height: usize, width: usize, p: usize) -> Result<BoxLayout> {
         if p == 0 {
             return Err(WfError::invalid("lenslet_pixels", "an integer >= 1", "0"));
         }
@@ -160,7 +160,7 @@ impl Layout {
                 format!("a frame of {height} x {width} pixels"),
             ));
         }
-        Ok(Layout { frames, height, width, p })
+        Ok(BoxLayout { frames, height, width, p })
     }
 
     /// Lenslet rows and columns (Ny, Nx).
@@ -173,13 +173,13 @@ impl Layout {
 /// in pixels from the box centres. Returns the number of boxes with no flux (NaN).
 pub fn centroids<T: Pixel>(
     data: &[T],
-    layout: Layout,
+    layout: BoxLayout,
     method: &Centroider,
     cx: &mut [f64],
     cy: &mut [f64],
     stop: Stop,
 ) -> Result<usize> {
-    let Layout { frames, height, width, p } = layout;
+    let BoxLayout { frames, height, width, p } = layout;
     let (ny, nx) = layout.lenslets();
     assert_eq!(data.len(), frames * height * width, "frames");
     assert!(cx.len() == frames * ny * nx && cy.len() == cx.len(), "outputs");
@@ -255,6 +255,8 @@ fn band_cog<T: Pixel>(
     band_cog_any(band, width, p, threshold, rx, ry)
 }
 
+// The AVX2 copy repeats the signature (a `target_feature` function must be its own item):
+// declared boilerplate, the body is the one `band_cog_any`.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
 fn band_cog_avx2<T: Pixel>(
@@ -553,7 +555,7 @@ mod tests {
     #[test]
     fn every_method_finds_a_centred_and_a_shifted_spot() {
         let p = 12;
-        let layout = Layout::new(1, p, 2 * p, p).unwrap();
+        let layout = BoxLayout::new(1, p, 2 * p, p).unwrap();
         let (sx, sy) = (0.37, -0.81);
         let mut frame = vec![0.0; p * 2 * p];
         let centre = (p as f64 - 1.0) / 2.0;
@@ -582,14 +584,14 @@ mod tests {
 
     #[test]
     fn dark_boxes_are_nan_and_counted_and_sizes_checked() {
-        let layout = Layout::new(2, 4, 8, 4).unwrap();
+        let layout = BoxLayout::new(2, 4, 8, 4).unwrap();
         let frames = vec![0u16; 2 * 4 * 8];
         let (mut cx, mut cy) = (vec![0.0; 4], vec![0.0; 4]);
         for m in [Centroider::Cog, Centroider::Tcog { threshold: 0.5 }, Centroider::Brightest { window: 2 }] {
             assert_eq!(centroids(&frames, layout, &m, &mut cx, &mut cy, NEVER).unwrap(), 4);
             assert!(cx.iter().chain(&cy).all(|v| v.is_nan()));
         }
-        assert!(Layout::new(1, 5, 8, 4).is_err());
+        assert!(BoxLayout::new(1, 5, 8, 4).is_err());
         let bad = centroids(&frames, layout, &Centroider::Tcog { threshold: 1.0 }, &mut cx, &mut cy, NEVER);
         assert!(bad.unwrap_err().to_string().contains("0 <= threshold < 1"));
     }

@@ -44,7 +44,7 @@ use crate::names::Kind;
 use crate::null_space::{NullSpace, UnionFind};
 use crate::par::{self, Stop};
 use crate::pool::Pool;
-use crate::reconstructor::{Frames, FramesMut, Reconstructor, Value};
+use crate::reconstructor::{FramesMut, Value};
 use crate::tuning::{CURED_SPLIT_MIN_PHASE, STACK_PARALLEL_MIN};
 use faer::dyn_stack::{MemBuffer, MemStack};
 use faer::sparse::linalg::cholesky::{
@@ -823,33 +823,13 @@ impl Coarse {
     }
 }
 
-impl Reconstructor for CuReD {
-    fn geometry(&self) -> &Geometry {
-        &self.geometry
-    }
-
-    fn reconstruct_until(&self, sx: Frames, sy: Frames, out: FramesMut, stop: Stop) -> Result<()> {
-        self.run(sx, sy, out, stop)
-    }
-
-    /// float32 slopes read as they are (no float64 copy first).
-    fn reconstruct_f32_until(
-        &self,
-        sx: ArrayView3<f32>,
-        sy: ArrayView3<f32>,
-        out: FramesMut,
-        stop: Stop,
-    ) -> Result<()> {
-        self.run(sx, sy, out, stop)
-    }
-}
+crate::reconstructor::reconstructor_of_either_precision!(CuReD);
 
 impl CuReD {
     /// Stacks of either precision.
     fn run<V: Value>(&self, sx: ArrayView3<V>, sy: ArrayView3<V>, out: FramesMut, stop: Stop) -> Result<()> {
         let g = &self.geometry;
-        let frames = g.check_slope_shapes(&sx, &sy)?;
-        g.check_out(&out, frames)?;
+        let frames = g.check_frames(&sx, &sy, &out)?;
         let n_phase = g.n_phase();
         let work_size = frames * n_phase;
         // One frame over both threads when it is large enough; stacks split by frames.
@@ -918,6 +898,7 @@ mod tests {
     use super::*;
     use crate::lstsq::LeastSquares;
     use crate::names::Method;
+    use crate::reconstructor::Reconstructor;
     use ndarray::Array3;
 
     fn slopes(m: usize, seed: u64) -> (Array3<f64>, Array3<f64>) {

@@ -77,9 +77,9 @@ pub use crate::names::{Boundary, Filter};
 use crate::null_space::NullSpace;
 use crate::par::{self, Stop};
 use crate::pool::Pool;
-use crate::reconstructor::{Frames, FramesMut, Reconstructor, Value};
+use crate::reconstructor::{FramesMut, Value};
 use crate::tuning::{DEFAULT_ITERATIONS, DEFAULT_MEMORY_LIMIT, MAX_ITERATIONS, STACK_PARALLEL_MIN};
-use crate::wiener::{self, Layout, Wiener};
+use crate::wiener::{self, SlopeLayout, Wiener};
 use ndarray::{ArrayView3, Axis};
 use realfft::{ComplexToReal, RealFftPlanner};
 use rustfft::num_complex::{Complex, Complex64};
@@ -437,12 +437,17 @@ fn transfer(model: Model, kx: usize, ky: usize, p: usize) -> (Complex64, Complex
     }
 }
 
+/// |G|² below this is a mode no slope sees (piston, Fried's waffle): its filter is 0. A seen
+/// mode next to an unseen one has |G|² of about (2π/P)² (3.7e-8 at the largest P, 2 MAX_N);
+/// an unseen one is 0 up to rounding.
+const UNSEEN_DENOMINATOR: f64 = 1e-12;
+
 /// The filters Fx, Fy with Φ̂ = Fx Ŝx + Fy Ŝy (pitch h, no 1/P²) of the model the filter
 /// inverts.
 fn filters(model: Model, kx: usize, ky: usize, p: usize, h: f64) -> (Complex64, Complex64) {
     let (gx, gy) = transfer(model, kx, ky, p);
     let den = gx.norm_sqr() + gy.norm_sqr();
-    if den < 1e-12 {
+    if den < UNSEEN_DENOMINATOR {
         return (Complex64::new(0.0, 0.0), Complex64::new(0.0, 0.0));
     }
     match model {
@@ -550,8 +555,8 @@ impl Fourier {
         let i = Complex64::new(0.0, 1.0);
         let h = g.pitch();
         let layout = match (g.kind(), model) {
-            (Kind::Southwell, Model::Hudgin) => Layout::SouthwellEdges,
-            (kind, _) => Layout::Raw(kind),
+            (Kind::Southwell, Model::Hudgin) => SlopeLayout::SouthwellEdges,
+            (kind, _) => SlopeLayout::Raw(kind),
         };
         // Fx, Fy per frequency (layout [kx][ky]); Wiener filters made exactly Hermitian.
         let mut f = try_filled(p * p, [zero; 2], "the Fourier filters")?;
@@ -668,7 +673,7 @@ impl Fourier {
     }
 
     /// True when the transforms run in float32.
-    pub fn single(&self) -> bool {
+    pub fn single_precision(&self) -> bool {
         matches!(self.engine, Precision::Single(_))
     }
 
@@ -904,28 +909,10 @@ impl Fourier {
     }
 }
 
-impl Reconstructor for Fourier {
-    fn geometry(&self) -> &Geometry {
-        &self.geometry
-    }
-
-    /// Stacks are split into one run of frames per thread, each with its own scratch;
-    /// `stop` is asked between frames and Gerchberg iterations.
-    fn reconstruct_until(&self, sx: Frames, sy: Frames, out: FramesMut, stop: Stop) -> Result<()> {
-        self.run(sx, sy, out, stop)
-    }
-
-    /// float32 slopes go straight into the transforms' buffers (no float64 copy first).
-    fn reconstruct_f32_until(
-        &self,
-        sx: ArrayView3<f32>,
-        sy: ArrayView3<f32>,
-        out: FramesMut,
-        stop: Stop,
-    ) -> Result<()> {
-        self.run(sx, sy, out, stop)
-    }
-}
+// Stacks are split into one run of frames per thread, each with its own scratch; `stop` is
+// asked between frames and Gerchberg iterations; float32 slopes go straight into the
+// transforms' buffers.
+crate::reconstructor::reconstructor_of_either_precision!(Fourier);
 
 impl Fourier {
     /// Stacks of either precision: one run of frames per thread, each with its own scratch.
@@ -1344,6 +1331,7 @@ fn mirror_plan(g: &Geometry) -> Result<Plan> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::reconstructor::Reconstructor;
     use crate::testing::{circle, frames, lcg, least_squares, max_diff, slopes_of};
     use ndarray::{Array2, Array3};
 

@@ -533,6 +533,14 @@ impl Geometry {
     }
 
     /// Checks an output stack (F, N, N).
+    /// `check_slope_shapes` and `check_out` together, as every reconstructor starts: the
+    /// frame count.
+    pub fn check_frames<S>(&self, sx: &ArrayView3<S>, sy: &ArrayView3<S>, out: &ArrayViewMut3<f64>) -> Result<usize> {
+        let frames = self.check_slope_shapes(sx, sy)?;
+        self.check_out(out, frames)?;
+        Ok(frames)
+    }
+
     pub fn check_out(&self, out: &ArrayViewMut3<f64>, frames: usize) -> Result<()> {
         let n = self.n;
         if out.shape() != [frames, n, n] {

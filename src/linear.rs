@@ -32,8 +32,7 @@ impl Reconstructor for Linear {
 
     fn reconstruct_until(&self, sx: Frames, sy: Frames, mut out: FramesMut, stop: Stop) -> Result<()> {
         let g = &self.geometry;
-        let frames = g.check_slope_shapes(&sx, &sy)?;
-        g.check_out(&out, frames)?;
+        g.check_frames(&sx, &sy, &out)?;
         self.dense.reconstruct(g, &sx, &sy, &mut out, stop)
     }
 }

@@ -286,8 +286,7 @@ impl Reconstructor for LeastSquares {
     /// (its solve split in two when large); a stack in runs per thread and blocks.
     fn reconstruct_until(&self, sx: Frames, sy: Frames, mut out: FramesMut, stop: Stop) -> Result<()> {
         let g = &self.geometry;
-        let frames = g.check_slope_shapes(&sx, &sy)?;
-        g.check_out(&out, frames)?;
+        let frames = g.check_frames(&sx, &sy, &out)?;
         match (&self.dense, &self.frames) {
             _ if frames == 0 => Ok(()),
             (Some(r), _) => r.reconstruct(g, &sx, &sy, &mut out, stop),

@@ -2,7 +2,7 @@
 //! Python exceptions, Ctrl-C noticed by long work, and panics caught so that none crosses
 //! into Python.
 
-use crate::centroid::{Centroider, Layout, centroids};
+use crate::centroid::{BoxLayout, Centroider, centroids};
 use crate::cured::CuReD;
 use crate::error::WfError;
 use crate::fourier::{self, Fourier};
@@ -902,7 +902,7 @@ impl PyFourier {
     /// "float64", or "float32" (transforms and filters in single precision).
     #[getter]
     fn dtype(&self) -> &'static str {
-        if self.inner.single() { "float32" } else { "float64" }
+        if self.inner.single_precision() { "float32" } else { "float64" }
     }
     /// "least-squares" or "modified-hudgin".
     #[getter]
@@ -1047,7 +1047,7 @@ fn centroid_boxes<'py>(
     if shape.len() != 3 {
         return Err(WfError::shape("frames", "(F, rows, cols)", fmt_shape(&shape)).into());
     }
-    let layout = Layout::new(shape[0], shape[1], shape[2], p)?;
+    let layout = BoxLayout::new(shape[0], shape[1], shape[2], p)?;
     let (ny, nx) = layout.lenslets();
     let mut cx = crate::error::try_filled(shape[0] * ny * nx, 0.0, "the centroids")?;
     let mut cy = crate::error::try_filled(cx.len(), 0.0, "the centroids")?;

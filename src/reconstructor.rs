@@ -68,6 +68,40 @@ pub trait Reconstructor: Sync {
     }
 }
 
+/// `Reconstructor` for a type with a `geometry` field and a generic
+/// `run(&self, sx, sy, out, stop)` that reads float64 and float32 slopes alike (no float64
+/// copy of float32 slopes first): both entry points forward to it.
+macro_rules! reconstructor_of_either_precision {
+    ($t:ty) => {
+        impl $crate::reconstructor::Reconstructor for $t {
+            fn geometry(&self) -> &$crate::geometry::Geometry {
+                &self.geometry
+            }
+
+            fn reconstruct_until(
+                &self,
+                sx: $crate::reconstructor::Frames,
+                sy: $crate::reconstructor::Frames,
+                out: $crate::reconstructor::FramesMut,
+                stop: $crate::par::Stop,
+            ) -> $crate::error::Result<()> {
+                self.run(sx, sy, out, stop)
+            }
+
+            fn reconstruct_f32_until(
+                &self,
+                sx: ndarray::ArrayView3<f32>,
+                sy: ndarray::ArrayView3<f32>,
+                out: $crate::reconstructor::FramesMut,
+                stop: $crate::par::Stop,
+            ) -> $crate::error::Result<()> {
+                self.run(sx, sy, out, stop)
+            }
+        }
+    };
+}
+pub(crate) use reconstructor_of_either_precision;
+
 /// `first(sx, sy, out, stop)` (a reconstructor's own call), and where it reports
 /// `WfError::Overflow` (finite slopes too large for its sums: near 1e308 in float64, 1e20
 /// into a float32 engine), the same reconstruction of the slopes scaled by a power of two

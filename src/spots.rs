@@ -193,7 +193,7 @@ impl Work {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::centroid::{Centroider, Layout, centroids};
+    use crate::centroid::{BoxLayout, Centroider, centroids};
     use crate::par::NEVER;
 
     #[test]
@@ -213,13 +213,13 @@ mod tests {
         assert!(total > 0.9 && total <= 1.0 + 1e-5, "{total}");
         let frame: Vec<f64> = image.iter().map(|&v| v as f64).collect();
         let (mut cx, mut cy) = ([0.0], [0.0]);
-        centroids(&frame, Layout::new(1, p, p, p).unwrap(), &Centroider::Cog, &mut cx, &mut cy, NEVER).unwrap();
+        centroids(&frame, BoxLayout::new(1, p, p, p).unwrap(), &Centroider::Cog, &mut cx, &mut cy, NEVER).unwrap();
         // The box truncates the spot's wings a little asymmetrically; the shift is within 2 %.
         assert!((cx[0] - shift).abs() < 0.02 * shift && cy[0].abs() < 1e-5, "{cx:?} {cy:?}");
         let flat = vec![0.0; s * s];
         model.images(&flat, &array, 1.0, &mut image, NEVER).unwrap();
         let frame: Vec<f64> = image.iter().map(|&v| v as f64).collect();
-        centroids(&frame, Layout::new(1, p, p, p).unwrap(), &Centroider::Cog, &mut cx, &mut cy, NEVER).unwrap();
+        centroids(&frame, BoxLayout::new(1, p, p, p).unwrap(), &Centroider::Cog, &mut cx, &mut cy, NEVER).unwrap();
         assert!(cx[0].abs() < 1e-5 && cy[0].abs() < 1e-5, "{cx:?} {cy:?}");
     }
 }

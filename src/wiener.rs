@@ -52,7 +52,7 @@ pub struct Wiener {
 
 /// How the slopes sit on the torus.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Layout {
+pub enum SlopeLayout {
     /// The geometry's own slopes (Fried cells, Hudgin edges, Southwell points).
     Raw(Kind),
     /// Southwell slopes averaged onto the edges between points.
@@ -74,17 +74,17 @@ pub fn von_karman_psd(fx: f64, fy: f64, r0: f64, l0: f64) -> f64 {
 }
 
 /// The lenslets' mean-gradient response (rad/m per rad of phase) at (fx, fy).
-fn lenslet_response(layout: Layout, fx: f64, fy: f64, h: f64) -> [Complex64; 2] {
+fn lenslet_response(layout: SlopeLayout, fx: f64, fy: f64, h: f64) -> [Complex64; 2] {
     let i2pi = Complex64::new(0.0, 2.0 * PI);
     let s = sinc(fx * h) * sinc(fy * h);
     let shift = |dx: f64, dy: f64| cis(2.0 * PI * (fx * dx + fy * dy) * h);
     let (sx_centre, sy_centre) = match layout {
-        Layout::Raw(Kind::Fried) => ((0.5, 0.5), (0.5, 0.5)),
-        Layout::Raw(Kind::Hudgin) => ((0.5, 0.0), (0.0, 0.5)),
-        Layout::Raw(Kind::Southwell) | Layout::SouthwellEdges => ((0.0, 0.0), (0.0, 0.0)),
+        SlopeLayout::Raw(Kind::Fried) => ((0.5, 0.5), (0.5, 0.5)),
+        SlopeLayout::Raw(Kind::Hudgin) => ((0.5, 0.0), (0.0, 0.5)),
+        SlopeLayout::Raw(Kind::Southwell) | SlopeLayout::SouthwellEdges => ((0.0, 0.0), (0.0, 0.0)),
     };
     let mut g = [i2pi * fx * s * shift(sx_centre.0, sx_centre.1), i2pi * fy * s * shift(sy_centre.0, sy_centre.1)];
-    if layout == Layout::SouthwellEdges {
+    if layout == SlopeLayout::SouthwellEdges {
         let d = averaging(fx, fy, h);
         g = [g[0] * d[0], g[1] * d[1]];
     }
@@ -100,13 +100,13 @@ fn averaging(fx: f64, fy: f64, h: f64) -> [Complex64; 2] {
 /// F = (Fx, Fy) with Φ̂ = Fx ŝx + Fy ŝy at frequency (fx, fy) (cycles/m, centred). `model`:
 /// the point model's transfer (Gx, Gy) there (used when `aliasing` is false; for the raw
 /// Southwell layout the edge form `a`, whose data are d ŝ).
-pub fn filter(w: &Wiener, layout: Layout, fx: f64, fy: f64, h: f64, model: [Complex64; 2]) -> [Complex64; 2] {
+pub fn filter(w: &Wiener, layout: SlopeLayout, fx: f64, fy: f64, h: f64, model: [Complex64; 2]) -> [Complex64; 2] {
     let zero = Complex64::new(0.0, 0.0);
     if fx == 0.0 && fy == 0.0 {
         return [zero, zero]; // piston: removed anyway
     }
-    let raw_southwell = layout == Layout::Raw(Kind::Southwell);
-    let d = if layout == Layout::SouthwellEdges || (raw_southwell && !w.aliasing) {
+    let raw_southwell = layout == SlopeLayout::Raw(Kind::Southwell);
+    let d = if layout == SlopeLayout::SouthwellEdges || (raw_southwell && !w.aliasing) {
         averaging(fx, fy, h)
     } else {
         [Complex64::new(1.0, 0.0); 2]

@@ -17,6 +17,10 @@ import numpy as np
 
 from . import _core
 from .centroiding import CENTROID_METHODS
+from .pipeline import DEFAULT_VALID_FRACTION
+
+#: How long the command waits for a dask scheduler before saying it cannot reach it (s).
+DASK_CONNECT_SECONDS = 10
 
 
 class UsageError(Exception):
@@ -340,9 +344,9 @@ def build_parser() -> argparse.ArgumentParser:
     images.add_argument(
         "--valid-fraction",
         type=number(0, strict=False, what="a fraction of the brightest lenslet's flux"),
-        default=0.5,
+        default=DEFAULT_VALID_FRACTION,
         help="lenslets used: flux (of the reference, else of the frames) at least this fraction of the brightest "
-        "lenslet's (default 0.5)",
+        f"lenslet's (default {DEFAULT_VALID_FRACTION})",
     )
     images.add_argument(
         "--wavelength", type=number(0, strict=True, what="a wavelength in metres"), default=None, help="metres"
@@ -386,7 +390,7 @@ def _executor(args):
     except ImportError:
         raise UsageError("--dask needs dask.distributed: pip install 'wfrecon[dask]'") from None
     try:
-        client = Client(args.dask, timeout=10)
+        client = Client(args.dask, timeout=DASK_CONNECT_SECONDS)
     except Exception as e:  # noqa: BLE001 - any connection failure is a usage problem here
         raise UsageError(f"cannot reach the dask scheduler at {args.dask}: {e}") from None
     return client, client.get_executor()
@@ -553,9 +557,6 @@ def _read_slopes(args):
     return _stacked_slopes(args, data, pitch)
 
 
-ARCSEC = math.pi / (180 * 3600)  # radians
-
-
 def _check_out(out: Path) -> None:
     from .files import is_fits
 
@@ -656,13 +657,9 @@ def _stacked_slopes(args, data, pitch):
 
 
 def _slopes_from_frames(args):
-    """(geometry, sx, sy, units, what the frames gave) from camera frames (--images)."""
-    import warnings
-
-    import wfrecon as wfr
-
-    from .centroiding import centroids, lenslet_boxes, phase_mask, valid_lenslets
-    from .files import read_frames
+    """The frames pipeline's slopes (``pipeline.slopes_from_frames``) for --images, after
+    the checks of the options' combinations."""
+    from .pipeline import slopes_from_frames
 
     if args.geometry == "hudgin":
         raise UsageError("--images: expected --geometry southwell or fried (a lenslet array), got hudgin")
@@ -690,85 +687,18 @@ def _slopes_from_frames(args):
         raise UsageError(f"--threshold: expected a fraction of each lenslet's peak below 1, got {args.threshold}")
     if args.valid_fraction > 1:
         raise UsageError(f"--valid-fraction: expected a fraction in [0, 1], got {args.valid_fraction}")
-    p = args.lenslet_pixels
-    frames = read_frames(args.slopes)
-    rows, cols = frames.shape[-2:]
-    if rows % p or cols % p:
-        raise UsageError(
-            f"{args.slopes}: a frame of {rows} x {cols} pixels is not a whole number of {p} x {p}-pixel lenslets"
-        )
-    if rows != cols:
-        raise UsageError(f"{args.slopes}: expected a square lenslet array, got {rows // p} x {cols // p} lenslets")
-    reference = None
-    if args.reference is not None:
-        reference = read_frames(args.reference)
-        if reference.shape[-2:] != frames.shape[-2:]:
-            raise UsageError(
-                f"{args.reference}: expected frames of {rows} x {cols} pixels like {args.slopes.name}, "
-                f"got {reference.shape[-2:]}"
-            )
-    base = (reference if reference is not None else frames).astype(float)
-    base = base if base.ndim == 2 else base.mean(axis=0)
     try:
-        lit = valid_lenslets(base, p, args.valid_fraction)
-    except ValueError as e:
-        raise UsageError(f"{args.reference or args.slopes}: {e}") from None
-    options = {"method": args.centroid, "threshold": args.threshold, "fwhm": args.fwhm, "window": args.window}
-    if args.centroid == "correlation":
-        options["template"] = lenslet_boxes(base, p)
-    with warnings.catch_warnings():  # dark lenslets outside the pupil are expected; the valid ones are checked
-        warnings.simplefilter("ignore", RuntimeWarning)
-        cx, cy = centroids(frames, p, **options)
-        if reference is not None:
-            rx, ry = centroids(reference, p, **options)
-            if rx.ndim == 3:
-                rx, ry = np.nanmean(rx, axis=0), np.nanmean(ry, axis=0)
-            cx, cy = cx - rx, cy - ry
-    kind = args.geometry
-    mask = phase_mask(kind, lit)
-    n = lit.shape[0] if kind == "southwell" else lit.shape[0] + 1
-    if missing:  # no optics: slopes in centroid pixels per pitch
-        pitch, scale, units = 1.0, 1.0, "centroid px x pitch (x 2 pi pixel_scale pitch / wavelength for rad)"
-    else:
-        pitch, scale, units = args.pitch, 2 * math.pi * args.pixel_scale * ARCSEC / args.wavelength, "rad"
-    try:
-        g = wfr.Geometry(kind, n, mask=mask, pitch=pitch)
-    except ValueError as e:
-        raise UsageError(f"{args.slopes}: the valid lenslets give no usable pupil ({e})") from None
-    used = g.slope_masks()[0]
-    bad = ~np.isfinite(cx[..., used]) | ~np.isfinite(cy[..., used])
-    if bad.any():
-        where = np.argwhere(bad)[0]
-        raise UsageError(
-            f"{args.slopes}: {int(bad.sum())} centroid(s) of valid lenslets have no flux (first: frame "
-            f"{where[0] if bad.ndim > 1 else 0}); raise --valid-fraction or check the frames"
-        )
-    info = {"valid_lenslets": int(used.sum()), "frames_shape": list(frames.shape), "lit_mask": lit}
-    return g, cx * scale, cy * scale, units, info
-
-
-def _reconstructor(args, g, sx, sy):
-    import wfrecon as wfr
-
-    if args.method == "lsq":
-        return wfr.LeastSquares(g), None
-    if args.method == "fourier":
-        return wfr.Fourier(g, boundary=args.boundary), None
-    if args.method == "cured":
-        if g.kind != "fried":
-            raise UsageError(f"--method cured: expected --geometry fried, got {g.kind}")
-        return wfr.CuReD(g), None
-    if sx.ndim != 3 or sx.shape[0] < 2:
-        raise UsageError("--method map estimates r0, L0 and the noise from the frames: expected a stack of frames")
-    if args.pitch is None and g.pitch == 1.0:
-        raise UsageError("--method map needs slopes in rad/m: give --pitch in metres (and with --images the optics)")
-    est = wfr.estimate_turbulence(sx, sy, g)
-    rec = wfr.MAP(g, r0=est.r0, L0=est.L0, noise=max(est.noise, 0.0), aliasing=True, method="auto")
-    return rec, {"r0": est.r0, "L0": est.L0, "noise": est.noise}
+        return slopes_from_frames(
+            args.slopes, args.lenslet_pixels, args.geometry, reference=args.reference, centroid=args.centroid,
+            threshold=args.threshold, fwhm=args.fwhm, window=args.window, valid_fraction=args.valid_fraction,
+            pitch=args.pitch, wavelength=args.wavelength, pixel_scale=args.pixel_scale,
+        )  # fmt: skip
+    except ValueError as e:  # the files (FileProblem) and what the frames hold
+        raise UsageError(str(e)) from None
 
 
 def cmd_reconstruct(args):
-    from .files import FileProblem, is_fits, phase_report, plot_phase, write_phase, write_report
+    from .files import FileProblem, is_fits, plot_phase, write_phase, write_report
 
     out = args.out
     _check_out(out)
@@ -785,30 +715,33 @@ def cmd_reconstruct(args):
         "--lenslet-pixels": args.lenslet_pixels, "--reference": args.reference, "--threshold": args.threshold,
         "--fwhm": args.fwhm, "--window": args.window, "--wavelength": args.wavelength,
         "--pixel-scale": args.pixel_scale, "--centroid": None if args.centroid == "cog" else args.centroid,
-        "--valid-fraction": None if args.valid_fraction == 0.5 else args.valid_fraction,
+        "--valid-fraction": None if args.valid_fraction == DEFAULT_VALID_FRACTION else args.valid_fraction,
     }  # fmt: skip
     given = [k for k, v in frame_options.items() if v is not None]
     if given and not args.images:
         raise UsageError(f"{given[0]} applies to camera frames: add --images or drop it")
+    from .pipeline import Slopes, reconstruct
+
     try:
         if args.images:
-            g, sx, sy, units, info = _slopes_from_frames(args)
-        elif is_fits(args.slopes):
-            g, sx, sy = _read_fits_slopes(args)
-            units, info = "the slopes' units x the pitch's (rad for rad/m and metres)", {}
+            slopes = _slopes_from_frames(args)
         else:
-            g, sx, sy = _read_slopes(args)
-            units, info = "the slopes' units x the pitch's (rad for rad/m and metres)", {}
+            g, sx, sy = _read_fits_slopes(args) if is_fits(args.slopes) else _read_slopes(args)
+            slopes = Slopes(sx, sy, g, "the slopes' units x the pitch's (rad for rad/m and metres)")
     except FileProblem as e:
         raise UsageError(str(e)) from None
+    g, units = slopes.geometry, slopes.units
+    if args.method == "cured" and g.kind != "fried":
+        raise UsageError(f"--method cured: expected --geometry fried, got {g.kind}")
+    if args.method == "map" and (slopes.sx.ndim != 3 or slopes.sx.shape[0] < 2):
+        raise UsageError("--method map estimates r0, L0 and the noise from the frames: expected a stack of frames")
+    if args.method == "map" and args.pitch is None and g.pitch == 1.0:
+        raise UsageError("--method map needs slopes in rad/m: give --pitch in metres (and with --images the optics)")
     try:
-        rec, turbulence = _reconstructor(args, g, sx, sy)
-    except (ValueError, TypeError) as e:  # e.g. estimate_turbulence or MAP refusing these frames
+        result = reconstruct(slopes, args.method, boundary=args.boundary)
+    except (ValueError, TypeError) as e:  # estimate_turbulence, MAP or the reconstructor refusing these slopes
         raise UsageError(f"{args.slopes}: --method {args.method}: {e}") from None
-    try:
-        phase = rec.reconstruct(sx, sy)
-    except (ValueError, TypeError) as e:  # the slopes' shapes and values, checked by the reconstructor
-        raise UsageError(f"{args.slopes}: {e}") from None
+    phase, turbulence = result.phase, result.turbulence
     # A FITS card holds 80 characters: BUNIT gets a short unit, the full sentence goes in a
     # long-string card (astropy writes CONTINUE cards for it).
     unit_code = "rad" if units == "rad" else ("pixel pitch" if args.images else "slope unit pitch")
@@ -829,7 +762,7 @@ def cmd_reconstruct(args):
             LENSPIX=(args.lenslet_pixels, "pixels per lenslet side"),
             CENTROID=(args.centroid, "centroiding method"),
             VALIDFR=(args.valid_fraction, "valid lenslets: flux fraction of the brightest"),
-            NVALID=(info["valid_lenslets"], "valid lenslets used"),
+            NVALID=(slopes.valid_lenslets, "valid lenslets used"),
         )
         for key, value, comment in (
             ("THRESH", args.threshold, "tcog threshold (fraction of peak)"),
@@ -851,12 +784,12 @@ def cmd_reconstruct(args):
     mask = g.mask
     _, report_path, figure_path = outputs
     report = {
-        "frames": phase_report(phase, mask),
+        "frames": result.report,
         "units": units,
         "zernike": "Noll 1..21 (unit rms on the unit disk), x = column, y = row, unit radius N/2 pitches "
         "centred at ((N-1)/2, (N-1)/2), fitted over the valid points",
         "valid_points": int(mask.sum()),
-        "valid_lenslets": info.get("valid_lenslets"),
+        "valid_lenslets": slopes.valid_lenslets if args.images else None,
         "geometry": g.kind,
         "n": g.n,
         "pitch": g.pitch,

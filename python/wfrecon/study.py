@@ -341,22 +341,15 @@ def _models(method: str, models: tuple[str, ...]) -> tuple[str, ...]:
 def _reconstructor(method, kind, n, pitch, boundary, model, iterations, r0, L0, noise):
     """The study's reconstructor for one combination; noise in rad per pitch (MAP and Wiener
     take it in rad per metre: noise / pitch)."""
-    from .reconstructors import MAP
+    from .reconstructors import build_reconstructor
 
     g = _core.Geometry(kind, n, pitch=pitch)
-    iterations = iterations if boundary == "gerchberg" else None
-    if method == "lsq":
-        return _core.LeastSquares(g)
-    if method == "fourier":
-        return _core.Fourier(g, boundary=boundary, iterations=iterations)
-    if method == "cured":
-        return _core.CuReD(g)
-    sigma, aliasing = noise / pitch, model == "lenslet"
-    if method == "map":
-        return MAP(g, r0=r0, L0=L0, noise=sigma, aliasing=aliasing, method="dense")
-    if method == "map-sparse":
-        return MAP(g, r0=r0, L0=L0, noise=sigma, aliasing=False, method="sparse")
-    return _core.Fourier(g, boundary=boundary, iterations=iterations, r0=r0, L0=L0, noise=sigma, aliasing=aliasing)
+    if method not in PRIOR_METHODS:
+        return build_reconstructor(method, g, boundary=boundary, iterations=iterations)
+    return build_reconstructor(
+        method, g, boundary=boundary, iterations=iterations, r0=r0, L0=L0, noise=noise / pitch,
+        aliasing=model == "lenslet",
+    )  # fmt: skip
 
 
 def run_unit(unit: Unit) -> list[dict]:
@@ -749,6 +742,13 @@ def _jsonable(d: dict) -> dict:
     return {k: (list(v) if isinstance(v, tuple) else ("inf" if v == math.inf else v)) for k, v in d.items()}
 
 
+#: Units are sent to the workers in chunks: about this many chunks per worker (so the last
+#: ones finish close together), each of at most MAX_CHUNK_UNITS units (so progress and the
+#: rows on disk advance steadily).
+CHUNKS_PER_WORKER = 8
+MAX_CHUNK_UNITS = 64
+
+
 def _execute(units: list[Unit], workers: int | None, executor: cf.Executor | None):
     """Yields (rows, units done) as chunks finish."""
     if not units:
@@ -758,7 +758,7 @@ def _execute(units: list[Unit], workers: int | None, executor: cf.Executor | Non
             yield run_unit(u), 1
         return
     n_workers = workers or os.cpu_count() or 1
-    size = max(1, min(64, len(units) // (n_workers * 8) or 1))
+    size = max(1, min(MAX_CHUNK_UNITS, len(units) // (n_workers * CHUNKS_PER_WORKER) or 1))
     # Keep units of one N together: a worker then reuses its reconstructors.
     units = sorted(units, key=lambda u: (u.n, str(u.m), str(u.r0), u.trial))
     chunks = [units[i : i + size] for i in range(0, len(units), size)]

@@ -311,6 +311,8 @@ impl Square {
     }
 
     /// `band` compiled for AVX2 (the same operations in the same order).
+    /// (Its signature repeats `band`'s: a `target_feature` function must be its own item;
+    /// declared boilerplate, the body is the one `band_any`.)
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2")]
     #[allow(clippy::too_many_arguments)]
