@@ -269,3 +269,44 @@ def test_frame_options_without_images_exit_2(tmp_path):
         wfrecon("reconstruct", "s.npz", "--geometry", "fried", "--lenslet-pixels", "8", cwd=tmp_path),
         "--lenslet-pixels applies to camera frames: add --images",
     )
+
+
+@pytest.mark.parametrize("method", ["lsq", "map"])
+def test_the_pipeline_in_two_calls_is_what_the_command_writes(cube, method):
+    """A FITS cube to a phase map and a Zernike report in two library calls: the same
+    phase, bit for bit, and the same report as `wfrecon reconstruct --images`."""
+    import json
+
+    tmp, *_ = cube
+    out = f"pipe-{method}.fits"
+    run(
+        tmp, "cube.fits", "--images", "--lenslet-pixels", P, "--geometry", "southwell", "--reference", "ref.fits",
+        *OPTICS, "--method", method, "--out", out,
+    )  # fmt: skip
+    slopes = wfr.pipeline.slopes_from_frames(
+        tmp / "cube.fits", int(P), "southwell", reference=tmp / "ref.fits", pitch=float(PITCH),
+        wavelength=float(WAVELENGTH), pixel_scale=PIXEL_SCALE,
+    )  # fmt: skip
+    result = wfr.pipeline.reconstruct(slopes, method)
+    assert (
+        result.units == "rad"
+        and slopes.valid_lenslets == json.loads((tmp / f"pipe-{method}.json").read_text())["valid_lenslets"]
+    )
+    np.testing.assert_array_equal(result.phase, fits.getdata(tmp / out))
+    assert result.report == json.loads((tmp / f"pipe-{method}.json").read_text())["frames"]
+    assert (result.turbulence is not None) == (method == "map")
+
+
+def test_the_pipeline_refuses_what_it_cannot_do(cube):
+    tmp, *_ = cube
+    frames = fits.getdata(tmp / "cube.fits")
+    with pytest.raises(ValueError, match="go together"):
+        wfr.pipeline.slopes_from_frames(frames, int(P), "southwell", pitch=0.2)
+    with pytest.raises(ValueError, match="needs threshold"):
+        wfr.pipeline.slopes_from_frames(frames, int(P), "southwell", centroid="tcog")
+    slopes = wfr.pipeline.slopes_from_frames(frames, int(P), "southwell")  # no optics: pixels
+    assert slopes.units == wfr.pipeline.PIXEL_UNITS
+    with pytest.raises(ValueError, match="rad/m"):
+        wfr.pipeline.reconstruct(slopes, "map")
+    with pytest.raises(ValueError, match="method: expected one of"):
+        wfr.pipeline.reconstruct(slopes, "wiener")

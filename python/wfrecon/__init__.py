@@ -4,7 +4,8 @@ The package follows the data: ``screens`` (random phase, radians) -> ``Geometry`
 ``pupil`` (where phase and slopes sit) -> ``sensor`` (slopes, or camera images, from a
 screen) -> ``centroiding`` (frames -> centroids -> valid lenslets) ->
 ``reconstructors`` (slopes -> phase, in Rust; ``turbulence`` gives MAP its statistics) ->
-``metrics`` (scores) and ``zernike`` (modes, fits) -> ``files`` (FITS and reports) -> ``study`` and
+``metrics`` (scores) and ``zernike`` (modes, fits) -> ``files`` (FITS and reports); ``pipeline``
+joins frames -> slopes -> phase -> report in two calls -> ``study`` and
 ``paper`` (Monte Carlo studies) -> ``cli`` (the ``wfrecon`` command).
 
 Conventions: arrays ``[row, col] = [y, x]`` in C order; phase (N, N); slopes ``sx`` along x
@@ -12,7 +13,7 @@ Conventions: arrays ``[row, col] = [y, x]`` in C order; phase (N, N); slopes ``s
 phase per unit length (a slope times the pitch is a phase difference); NaN outside the mask.
 """
 
-from . import centroiding, files, metrics, reconstructors, screens, turbulence, zernike
+from . import centroiding, files, metrics, pipeline, reconstructors, screens, turbulence, zernike
 from ._core import GEOMETRIES, MAX_N, Geometry, __version__
 from .centroiding import centroids, lenslet_boxes, lenslet_flux, phase_mask, valid_lenslets
 from .metrics import correlation, expected_error, residual_rms, strehl
@@ -56,6 +57,7 @@ __all__ = [
     "lenslet_flux",
     "metrics",
     "phase_mask",
+    "pipeline",
     "reconstructors",
     "residual_rms",
     "screens",

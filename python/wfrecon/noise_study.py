@@ -29,7 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from . import _core, metrics, screens
-from .reconstructors import MAP
+from .reconstructors import build_reconstructor
 from .sensor import ShackHartmann
 from .study import GEOMETRIES, Sweep, _csv_line, _rng, _write_atomically, read_results, run_study
 from .turbulence import estimate_turbulence
@@ -102,7 +102,7 @@ def run_mismatch(out: Path, trials: int, seed: int, progress: bool) -> tuple[Pat
     rows, estimates, fits = [], [], {}
     steps = [(kind, q) for kind in GEOMETRIES for q in MISMATCH_RATIOS]
     bar = _progress(len(steps), 0, "noise: r0 mismatch", progress, unit="batch")
-    assumed: dict[str, dict[str, _core.Reconstructor | MAP]] = {}
+    assumed: dict[str, dict[str, _core.Reconstructor]] = {}
     screens_by_r0: dict[float, np.ndarray] = {}
     for kind, q in steps:
         r0_true = round(q * R0, 6)
@@ -139,16 +139,18 @@ def run_mismatch(out: Path, trials: int, seed: int, progress: bool) -> tuple[Pat
         )  # fmt: skip
         if kind not in assumed:
             assumed[kind] = {
-                "map": MAP(g, r0=R0, L0=L0, noise=sigma, aliasing=True, method="dense"),
-                "wiener": _core.Fourier(g, boundary=BOUNDARY, r0=R0, L0=L0, noise=sigma, aliasing=True),
+                name: build_reconstructor(name, g, boundary=BOUNDARY, r0=R0, L0=L0, noise=sigma)
+                for name in ("map", "wiener")
             }
-        recs: dict[str, _core.Reconstructor | MAP] = {
-            "lsq": _core.LeastSquares(g),
+        recs: dict[str, _core.Reconstructor] = {
+            "lsq": build_reconstructor("lsq", g),
             **assumed[kind],
-            "map-estimated": MAP(g, r0=est.r0, L0=est.L0, noise=est.noise, aliasing=True, method="dense"),
-            "wiener-estimated": _core.Fourier(
-                g, boundary=BOUNDARY, r0=est.r0, L0=est.L0, noise=est.noise, aliasing=True
-            ),
+            **{
+                f"{name}-estimated": build_reconstructor(
+                    name, g, boundary=BOUNDARY, r0=est.r0, L0=est.L0, noise=est.noise
+                )
+                for name in ("map", "wiener")
+            },
         }
         for method, rec in recs.items():
             rms = metrics.residual_rms(truth, rec.reconstruct(sx, sy))

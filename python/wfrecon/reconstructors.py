@@ -76,7 +76,9 @@ __all__ = [
     "LeastSquares",
     "Linear",
     "MemoryLimitError",
+    "RECONSTRUCTORS",
     "Reconstructor",
+    "build_reconstructor",
 ]
 
 
@@ -269,3 +271,49 @@ class MAP(Reconstructor):
 
     def __repr__(self) -> str:
         return f"MAP({self.geometry!r}, r0={self.r0}, L0={self.L0}, aliasing={self.aliasing}, method={self.method!r})"
+
+
+#: The reconstructor names ``build_reconstructor`` (and the command line's --method) know.
+RECONSTRUCTORS = ("lsq", "fourier", "cured", "map", "map-sparse", "wiener")
+
+
+def build_reconstructor(
+    name: str,
+    geometry: Geometry,
+    *,
+    boundary: str = "extension",
+    iterations: int | None = None,
+    r0: float | None = None,
+    L0: float = math.inf,
+    noise=0.0,
+    aliasing: bool = True,
+) -> Reconstructor:
+    """The one registry from a name to a reconstructor of ``geometry``, for the command line,
+    the studies and the pipeline:
+
+    * ``"lsq"``: ``LeastSquares``; ``"cured"``: ``CuReD`` (Fried);
+    * ``"fourier"``: ``Fourier`` with ``boundary`` (and ``iterations`` for gerchberg; ignored
+      by the other boundaries, where the study passes one for all);
+    * ``"map"``: the dense ``MAP`` (``aliasing``: lenslet model or the point model);
+      ``"map-sparse"``: the sparse point-model MAP; ``"wiener"``: ``Fourier`` with the
+      Wiener filter. These three need ``r0`` (metres) and take ``L0`` (metres) and ``noise``
+      (slope-noise standard deviation, rad per metre, or a pair of arrays).
+    """
+    if name not in RECONSTRUCTORS:
+        raise ValueError(f"unknown reconstructor {name!r}: expected one of {', '.join(map(repr, RECONSTRUCTORS))}")
+    iterations = iterations if boundary == "gerchberg" else None
+    if name == "lsq":
+        return LeastSquares(geometry)
+    if name == "fourier":
+        return Fourier(geometry, boundary=boundary, iterations=iterations)
+    if name == "cured":
+        if geometry.kind != "fried":
+            raise ValueError(f"reconstructor 'cured': expected a 'fried' geometry, got {geometry.kind!r}")
+        return CuReD(geometry)
+    if r0 is None:
+        raise ValueError(f"reconstructor {name!r}: expected r0= (metres): it knows the turbulence")
+    if name == "map":
+        return MAP(geometry, r0=r0, L0=L0, noise=noise, aliasing=aliasing, method="dense")
+    if name == "map-sparse":
+        return MAP(geometry, r0=r0, L0=L0, noise=noise, aliasing=False, method="sparse")
+    return Fourier(geometry, boundary=boundary, iterations=iterations, r0=r0, L0=L0, noise=noise, aliasing=aliasing)

@@ -1,0 +1,220 @@
+"""The frames pipeline as two calls: camera frames -> slopes, and slopes -> phase and report.
+
+``wfrecon reconstruct --images`` is these two calls between reading the options and writing
+the files::
+
+    slopes = wfr.pipeline.slopes_from_frames("frames.fits", 8, "southwell", reference="ref.fits",
+                                             pitch=0.2, wavelength=600e-9, pixel_scale=0.5)
+    result = wfr.pipeline.reconstruct(slopes, "map")   # phase (F, N, N), report, turbulence
+
+Steps of ``slopes_from_frames`` (units in each docstring):
+
+1. frames from a FITS/.npy/.npz path or an array, (rows, cols) or (F, rows, cols); a
+   reference (flat wavefront) likewise, of the same frame size;
+2. valid lenslets: flux of the reference (else the frames' mean) at least
+   ``valid_fraction`` of the brightest lenslet's (``centroiding.valid_lenslets``);
+3. centroids in pixels from the box centres (any ``centroiding.centroids`` method;
+   correlation templates are the reference's or the frames' mean boxes), less the
+   reference's (its frames' mean) when given;
+4. the geometry of the valid lenslets (``centroiding.phase_mask``): Southwell, or Fried with
+   the lenslets between its phase points;
+5. every valid lenslet must have a centroid in every frame (ValueError naming the first one
+   without), then pixels -> slopes: with ``pitch`` (m), ``wavelength`` (m) and
+   ``pixel_scale`` (arcsec per pixel) a centroid of c pixels is the slope
+   2π c pixel_scale / wavelength rad/m; without them the slopes stay in centroid pixels per
+   pitch (the phase comes out in centroid pixels x pitches, and ``units`` says so).
+
+``reconstruct`` builds the reconstructor by name (``reconstructors.build_reconstructor``;
+``"map"`` with r0, L0 and the noise from ``estimate_turbulence`` on the frames' own slopes),
+reconstructs every frame, and reports per frame the rms (piston removed), peak-to-valley
+and Noll Zernike coefficients 1..21 over the valid points (``files.phase_report``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+from ._core import Geometry
+from .centroiding import METHOD_PARAMETERS, centroids, lenslet_boxes, phase_mask, valid_lenslets
+from .reconstructors import MAP, Reconstructor, build_reconstructor
+
+#: Radians of angle per arcsecond.
+ARCSEC = math.pi / (180 * 3600)
+#: Lenslets used: flux at least this fraction of the brightest lenslet's.
+DEFAULT_VALID_FRACTION = 0.5
+#: The reconstructors ``reconstruct`` takes by name (the command line's --method).
+PIPELINE_METHODS = ("lsq", "fourier", "map", "cured")
+#: Units of slopes and phase without the optics (pixel scale, wavelength, pitch).
+PIXEL_UNITS = "centroid px x pitch (x 2 pi pixel_scale pitch / wavelength for rad)"
+
+
+@dataclasses.dataclass(frozen=True)
+class Slopes:
+    """What ``slopes_from_frames`` measured. ``sx``, ``sy``: the geometry's shapes, with a
+    leading frame axis for a cube, in rad/m (``units`` "rad") or in centroid pixels per pitch
+    without the optics; ``geometry``: the valid lenslets' (pitch in metres with the
+    optics, else 1); ``lit``: the valid-lenslet mask (lenslet rows, cols); ``frames_shape``:
+    the frames' shape."""
+
+    sx: np.ndarray
+    sy: np.ndarray
+    geometry: Geometry
+    units: str
+    lit: np.ndarray | None = None
+    frames_shape: tuple[int, ...] | None = None
+
+    @property
+    def valid_lenslets(self) -> int:
+        """Valid lenslets used (slopes of the geometry)."""
+        return int(self.geometry.slope_masks()[0].sum())
+
+
+@dataclasses.dataclass(frozen=True)
+class Reconstruction:
+    """What ``reconstruct`` gave: ``phase`` (N, N) or (F, N, N), NaN outside the mask, in
+    ``units`` (radians for slopes in rad/m and a pitch in metres); ``report``: per frame
+    {"rms", "pv", "zernike"} in the phase's units; ``turbulence``: {"r0", "L0", "noise"}
+    (m, m, rad/m) when MAP estimated them, else None; ``reconstructor`` the one used."""
+
+    phase: np.ndarray
+    geometry: Geometry
+    method: str
+    units: str
+    report: list[dict]
+    turbulence: dict | None
+    reconstructor: Reconstructor
+
+
+def _frames_of(frames, what: str) -> tuple[np.ndarray, str]:
+    """An array of frames and a name for messages, from a path or an array."""
+    if isinstance(frames, (str, Path)):
+        from .files import read_frames
+
+        path = Path(frames)
+        return read_frames(path), str(path)
+    return np.asarray(frames), what
+
+
+def slopes_from_frames(
+    frames,
+    lenslet_pixels: int,
+    kind: str,
+    *,
+    reference=None,
+    centroid: str = "cog",
+    threshold: float | None = None,
+    fwhm: float | None = None,
+    window: int | None = None,
+    valid_fraction: float = DEFAULT_VALID_FRACTION,
+    pitch: float | None = None,
+    wavelength: float | None = None,
+    pixel_scale: float | None = None,
+) -> Slopes:
+    """Slopes of camera frames (module notes, steps 1-5). ``frames`` and ``reference``: a
+    path (FITS, .npy, .npz) or an array; ``kind``: "southwell" or "fried"; ``lenslet_pixels``
+    p per lenslet side; ``centroid`` and its one parameter (``threshold`` for tcog, ``fwhm``
+    pixels for wcog, ``window`` pixels for brightest); ``pitch`` (m), ``wavelength`` (m),
+    ``pixel_scale`` (arcsec/px) all three or none. Raises ValueError (TypeError for wrong
+    kinds of values) naming the problem."""
+    if kind not in ("southwell", "fried"):
+        raise ValueError(f"kind: expected 'southwell' or 'fried' (a lenslet array), got {kind!r}")
+    optics = {"pitch": pitch, "wavelength": wavelength, "pixel_scale": pixel_scale}
+    missing = [k for k, v in optics.items() if v is None]
+    if 0 < len(missing) < 3:
+        raise ValueError(f"pitch, wavelength and pixel_scale go together: missing {', '.join(missing)}")
+    for name, value in optics.items():
+        if value is not None and not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+            raise ValueError(f"{name}: expected a finite number > 0, got {value!r}")
+    own = {"threshold": threshold, "fwhm": fwhm, "window": window}
+    needed = {method: name for name, method in METHOD_PARAMETERS.items() if name in own}
+    if centroid in needed and own[needed[centroid]] is None:
+        raise ValueError(f"centroid {centroid!r} needs {needed[centroid]}=")
+    data, source = _frames_of(frames, "frames")
+    p = lenslet_pixels
+    if data.ndim not in (2, 3):
+        raise ValueError(f"{source}: expected a frame (rows, cols) or a cube (frames, rows, cols), got {data.shape}")
+    rows, cols = data.shape[-2:]
+    if isinstance(p, bool) or not isinstance(p, (int, np.integer)) or p < 2:
+        raise ValueError(f"lenslet_pixels: expected an integer >= 2, got {p!r}")
+    if rows % p or cols % p:
+        raise ValueError(
+            f"{source}: a frame of {rows} x {cols} pixels is not a whole number of {p} x {p}-pixel lenslets"
+        )
+    if rows != cols:
+        raise ValueError(f"{source}: expected a square lenslet array, got {rows // p} x {cols // p} lenslets")
+    ref = None
+    if reference is not None:
+        ref, ref_source = _frames_of(reference, "reference")
+        if ref.shape[-2:] != data.shape[-2:]:
+            raise ValueError(
+                f"{ref_source}: expected frames of {rows} x {cols} pixels like {source}, got {ref.shape[-2:]}"
+            )
+    base = (ref if ref is not None else data).astype(float)
+    base = base if base.ndim == 2 else base.mean(axis=0)
+    try:
+        lit = valid_lenslets(base, p, valid_fraction)
+    except ValueError as e:
+        raise ValueError(f"{'reference' if ref is not None else source}: {e}") from None
+    options: dict = {k: v for k, v in own.items() if v is not None}
+    if centroid == "correlation":
+        options["template"] = lenslet_boxes(base, p)
+    with warnings.catch_warnings():  # dark lenslets outside the pupil are expected; the valid ones are checked
+        warnings.simplefilter("ignore", RuntimeWarning)
+        cx, cy = centroids(data, p, method=centroid, **options)
+        if ref is not None:
+            rx, ry = centroids(ref, p, method=centroid, **options)
+            if rx.ndim == 3:
+                rx, ry = np.nanmean(rx, axis=0), np.nanmean(ry, axis=0)
+            cx, cy = cx - rx, cy - ry
+    mask = phase_mask(kind, lit)
+    n = lit.shape[0] if kind == "southwell" else lit.shape[0] + 1
+    h, scale, units = 1.0, 1.0, PIXEL_UNITS  # no optics: slopes in centroid pixels per pitch
+    if pitch is not None and wavelength is not None and pixel_scale is not None:
+        h, scale, units = float(pitch), 2 * math.pi * pixel_scale * ARCSEC / wavelength, "rad"
+    try:
+        g = Geometry(kind, n, mask=mask, pitch=h)
+    except ValueError as e:
+        raise ValueError(f"{source}: the valid lenslets give no usable pupil ({e})") from None
+    used = g.slope_masks()[0]
+    bad = ~np.isfinite(cx[..., used]) | ~np.isfinite(cy[..., used])
+    if bad.any():
+        where = np.argwhere(bad)[0]
+        raise ValueError(
+            f"{source}: {int(bad.sum())} centroid(s) of valid lenslets have no flux (first: frame "
+            f"{where[0] if bad.ndim > 1 else 0}); raise valid_fraction or check the frames"
+        )
+    return Slopes(cx * scale, cy * scale, g, units, lit=lit, frames_shape=tuple(data.shape))
+
+
+def reconstruct(slopes: Slopes, method: str = "lsq", *, boundary: str = "extension", n_modes: int | None = None):
+    """The phase and report of ``slopes`` (a ``Slopes``) by the reconstructor ``method``
+    (one of ``PIPELINE_METHODS``; ``boundary`` for fourier; ``"map"`` estimates r0, L0 and the
+    noise from the slopes' frames, so it needs a stack of frames and slopes in rad/m).
+    ``n_modes``: Zernike modes in the report (default 21). Returns a ``Reconstruction``."""
+    from .files import REPORT_MODES, phase_report
+    from .turbulence import estimate_turbulence
+
+    if method not in PIPELINE_METHODS:
+        raise ValueError(f"method: expected one of {', '.join(map(repr, PIPELINE_METHODS))}, got {method!r}")
+    g, sx, sy = slopes.geometry, slopes.sx, slopes.sy
+    turbulence = None
+    rec: Reconstructor
+    if method == "map":
+        if sx.ndim != 3 or sx.shape[0] < 2:
+            raise ValueError("method 'map' estimates r0, L0 and the noise from the frames: expected a stack of frames")
+        if slopes.units == PIXEL_UNITS:
+            raise ValueError("method 'map' needs slopes in rad/m: give the optics (pitch, wavelength, pixel_scale)")
+        est = estimate_turbulence(sx, sy, g)
+        turbulence = {"r0": est.r0, "L0": est.L0, "noise": est.noise}
+        # "auto": dense (the lenslet model) where it fits, else sparse with a warning.
+        rec = MAP(g, r0=est.r0, L0=est.L0, noise=max(est.noise, 0.0), aliasing=True, method="auto")
+    else:
+        rec = build_reconstructor(method, g, boundary=boundary)
+    phase = rec.reconstruct(sx, sy)
+    report = phase_report(phase, g.mask, REPORT_MODES if n_modes is None else n_modes)
+    return Reconstruction(phase, g, method, slopes.units, report, turbulence, rec)
