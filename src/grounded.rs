@@ -369,12 +369,16 @@ const FACTORIZE_POLL: std::time::Duration = std::time::Duration::from_millis(20)
 /// squares: write φ = ψ + N c with ψ zero at the grounded points; minimising over c gives
 /// c = -(NᵀN)⁻¹Nᵀψ and the cost |A_g ψ - s|² + α ψᵀ P ψ, P = I - N (NᵀN)⁻¹ Nᵀ, so
 ///
-///     (M - α U G⁻¹ Uᵀ) ψ = A_gᵀ s,  M = A_gᵀA_g + α I,  U = N on the free points, G = NᵀN,
+/// ```text
+/// (M - α U G⁻¹ Uᵀ) ψ = A_gᵀ s,  M = A_gᵀA_g + α I,  U = N on the free points, G = NᵀN,
+/// ```
 ///
 /// and φ = P ψ (the projection every solve already makes). By Woodbury, with y = M⁻¹ A_gᵀ s
 /// (the factor's solve) and Z = M⁻¹ U (k solves, made once):
 ///
-///     ψ = y + Z K⁻¹ Uᵀ y,   K = G/α - Uᵀ Z   (k x k, positive definite),
+/// ```text
+/// ψ = y + Z K⁻¹ Uᵀ y,   K = G/α - Uᵀ Z   (k x k, positive definite),
+/// ```
 ///
 /// and Uᵀ y is each group's size times its mean (grounded points counted as 0), which the
 /// projection computes anyway. So per frame: φ = P y + (P Z) K⁻¹ (|g| mean_g(y)), O(n k)
