@@ -161,6 +161,8 @@ def recomputed(path):
 
 
 def test_cli_paper_end_to_end_and_the_summary_states_only_what_the_data_say(tmp_path):
+    # Runs the command as the noise study's test does (the same few setup lines: declared
+    # boilerplate of the end-to-end tests).
     import re
 
     out = tmp_path / "paper"

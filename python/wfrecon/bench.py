@@ -662,6 +662,7 @@ def bench_plot(path: str, quick: bool) -> None:
         style = "--" if ("numpy" in name or "pyfftw" in name) else "-"
         ax.plot(ns, ts, style, marker="o", label=name)
     grid = np.array(sizes, dtype=float)
+    # The two limit lines are two plot calls of the same shape (declared boilerplate).
     moved = 3 * 8 * grid**2  # two slope arrays in, one phase out (float64)
     ax.plot(
         grid,

@@ -221,6 +221,8 @@ def build_parser() -> argparse.ArgumentParser:
         "--screen", choices=study.SCREENS, default="phase-randomness", help="screen model (default phase-randomness)"
     )
     p.add_argument("--r0", type=float_list, default=(0.1,), help="von Karman r0 in metres, e.g. 0.05,0.1 (default 0.1)")
+    # One add_argument per option, each a declaration of its type, default and help (the same
+    # shape over and over: declared boilerplate, the way argparse is written).
     p.add_argument(
         "--L0",
         type=number(0, strict=True, allow_inf=True, what="an outer scale in metres"),
