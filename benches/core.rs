@@ -10,12 +10,12 @@ use criterion::{BenchmarkId, Criterion, criterion_group, criterion_main};
 use ndarray::Array3;
 use std::hint::black_box;
 use std::time::Duration;
-use wfrecon::centroid::{BoxLayout, Centroider};
+use wfrecon::core::par::NEVER;
+use wfrecon::core::tuning::{DEFAULT_CURED_DOMAIN, DEFAULT_MEMORY_LIMIT, SPOT_BINS_PER_PIXEL};
 use wfrecon::cured::CuReD;
 use wfrecon::fourier::Options;
-use wfrecon::par::NEVER;
-use wfrecon::spots::{LensletArray, SpotModel};
-use wfrecon::tuning::{DEFAULT_CURED_DOMAIN, DEFAULT_MEMORY_LIMIT, SPOT_BINS_PER_PIXEL};
+use wfrecon::sensor::centroid::{BoxLayout, Centroider};
+use wfrecon::sensor::spots::{LensletArray, SpotModel};
 use wfrecon::{Boundary, Fourier, Geometry, Kind, LeastSquares, Method, Reconstructor};
 
 const KINDS: [Kind; 3] = [Kind::Fried, Kind::Hudgin, Kind::Southwell];
@@ -211,11 +211,13 @@ fn centroids(c: &mut Criterion) {
         ("correlation", Centroider::Correlation { templates: template.clone() }),
     ] {
         group.bench_function(BenchmarkId::new(name, "f32"), |b| {
-            b.iter(|| wfrecon::centroid::centroids(&frame, layout, &method, &mut cx, &mut cy, NEVER).unwrap())
+            b.iter(|| wfrecon::sensor::centroid::centroids(&frame, layout, &method, &mut cx, &mut cy, NEVER).unwrap())
         });
     }
     group.bench_function(BenchmarkId::new("cog", "u16"), |b| {
-        b.iter(|| wfrecon::centroid::centroids(&frame16, layout, &Centroider::Cog, &mut cx, &mut cy, NEVER).unwrap())
+        b.iter(|| {
+            wfrecon::sensor::centroid::centroids(&frame16, layout, &Centroider::Cog, &mut cx, &mut cy, NEVER).unwrap()
+        })
     });
     group.finish();
 }

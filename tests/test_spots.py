@@ -112,7 +112,7 @@ def test_tcog_removes_the_pull_of_a_uniform_background():
 
 
 def brute_force(box, method, **kw):
-    """Each method's definition (src/centroid.rs) written plainly in numpy for one box."""
+    """Each method's definition (src/sensor/centroid.rs) written plainly in numpy for one box."""
     p = box.shape[0]
     k = np.arange(p, dtype=float)
     centre = (p - 1) / 2

@@ -511,7 +511,7 @@ def bench_optimal(quick: bool) -> None:
 
 
 def numpy_spot_images(screen: np.ndarray, sensor: wfr.ShackHartmann, fft2=np.fft.fft2) -> np.ndarray:
-    """The diffractive sensor's model (sensor.py, src/spots.rs) the straightforward numpy
+    """The diffractive sensor's model (sensor.py, src/sensor/spots.rs) the straightforward numpy
     way, for one screen: every lenslet's field zero-padded to K x K, a full complex fft2,
     the box's bins cropped and summed 2 x 2 into pixels. The baseline of the spots rows, and
     the tests' reference."""

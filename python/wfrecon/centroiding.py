@@ -6,7 +6,7 @@ are measured from the box centre (a spot centred on its box gives (0, 0); +x is 
 higher columns, +y towards higher rows). Lenslet ``[j, i]`` is the box of rows
 ``j p .. j p + p - 1`` and columns ``i p .. i p + p - 1``.
 
-The centroiders run in Rust over all frames and both cores (see ``src/centroid.rs`` for
+The centroiders run in Rust over all frames and both cores (see ``src/sensor/centroid.rs`` for
 each method's definition). Turning pixels into slopes: a centroid of c pixels is a spot
 tilt of c x pixel_scale (radians of angle), a wavefront slope of 2 pi c pixel_scale /
 wavelength (rad of phase per metre), and a phase step of that times the pitch across one

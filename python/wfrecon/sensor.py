@@ -25,7 +25,7 @@ lenslet array). The same lenslets form spots on a camera: each lenslet's image i
 Fraunhofer pattern of ``exp(i screen)`` over its ``oversample x oversample`` screen cells
 (phase at each cell's centre, the mean of its four corner samples), computed by a
 zero-padded FFT with ``sampling`` detector pixels per lambda/d, summed 2 x 2 FFT samples
-per pixel, on ``lenslet_pixels`` x ``lenslet_pixels`` pixels per lenslet (``src/spots.rs``
+per pixel, on ``lenslet_pixels`` x ``lenslet_pixels`` pixels per lenslet (``src/sensor/spots.rs``
 derives it). A wavefront slope g (rad/m) moves a spot by ``g d sampling / (2 pi)`` pixels
 (d the pitch), so slopes are centroids x ``2 pi / (d sampling)``. Screens are in radians at
 the sensing wavelength. Detector: ``photons`` per lenslet per frame (Poisson), a

@@ -1,5 +1,5 @@
 //! CuReD on the whole square (no mask: every domain full, one piece each, Fried's unseen
-//! modes piston and waffle): the chains of a full domain (cured.rs, step 2) in closed form, the domains
+//! modes piston and waffle): the chains of a full domain (chains.rs, step 2) in closed form, the domains
 //! written straight into the output, no index lists. Same result as the general path (to
 //! rounding; tested against it), a third of its passes over the points.
 //!
@@ -36,11 +36,11 @@
 //! (`split`), then the last pass likewise, and the result does not depend on it.
 
 use super::Coarse;
+use crate::core::par;
+use crate::core::pool::Pool;
+use crate::core::reconstructor::Value;
 use crate::geometry::Geometry;
-use crate::null_space::NullSpace;
-use crate::par;
-use crate::pool::Pool;
-use crate::reconstructor::Value;
+use crate::geometry::null_space::NullSpace;
 use faer::dyn_stack::MemBuffer;
 
 pub(super) struct Square {

@@ -35,10 +35,10 @@
 //! once (per-column running sums, vectorisable), and the per-box methods work on one box
 //! held in cache.
 
-use crate::error::{Result, WfError};
-use crate::names::CentroidMethod;
-use crate::par::{self, Stop};
-use crate::tuning::{CENTROID_PARALLEL_MIN, WCOG_ITERATIONS, WCOG_TOLERANCE};
+use crate::core::error::{Result, WfError};
+use crate::core::names::CentroidMethod;
+use crate::core::par::{self, Stop};
+use crate::core::tuning::{CENTROID_PARALLEL_MIN, WCOG_ITERATIONS, WCOG_TOLERANCE};
 use std::sync::atomic::{AtomicUsize, Ordering};
 
 /// A camera pixel type: frames come as float64, float32, uint16 or uint8. `Sum` is what the
@@ -523,7 +523,7 @@ fn correlation(image: &[f64], template: &[f64], p: usize) -> Option<(f64, f64)> 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::par::NEVER;
+    use crate::core::par::NEVER;
 
     /// A p x p box with a pixel-integrated Gaussian of σ pixels centred at (x, y) (box coordinates).
     fn gaussian_box(p: usize, x: f64, y: f64, sigma: f64) -> Vec<f64> {

@@ -33,19 +33,19 @@
 //! from one neighbouring chain, so noise accumulates along chains (a random walk over D
 //! points); small domains keep the walks short and leave the rest to the (optimal) coarse
 //! least squares, whose size grows as (N/D)². D = N - 1 is the plain CuReD of 2011.
-//! `DEFAULT_CURED_DOMAIN` (tuning.rs) is 8 from the README's table (`wfrecon bench --only
+//! `DEFAULT_CURED_DOMAIN` (core/tuning.rs) is 8 from the README's table (`wfrecon bench --only
 //! cured`): residual and noise within 10 % of the best domain size. It is not the fastest:
 //! at N = 256 (square path, both threads, one run) D = 4, 8, 16, 32, 64, 255 took 561, 270,
 //! 165, 176, 205, 240 µs; 16 has 18 % more noise than 8.
 
-use crate::error::{Result, WfError, try_filled};
+use crate::core::error::{Result, WfError, try_filled};
+use crate::core::names::Kind;
+use crate::core::par::{self, Stop};
+use crate::core::pool::Pool;
+use crate::core::reconstructor::{FramesMut, Value};
+use crate::core::tuning::{CURED_SPLIT_MIN_PHASE, STACK_PARALLEL_MIN};
 use crate::geometry::Geometry;
-use crate::names::Kind;
-use crate::null_space::{NullSpace, UnionFind};
-use crate::par::{self, Stop};
-use crate::pool::Pool;
-use crate::reconstructor::{FramesMut, Value};
-use crate::tuning::{CURED_SPLIT_MIN_PHASE, STACK_PARALLEL_MIN};
+use crate::geometry::null_space::{NullSpace, UnionFind};
 use faer::dyn_stack::{MemBuffer, MemStack};
 use faer::sparse::linalg::cholesky::{
     CholeskySymbolicParams, LltRef, SymbolicCholesky, SymmetricOrdering, factorize_symbolic_cholesky,
@@ -55,6 +55,9 @@ use faer::{Conj, MatMut, Par, Side};
 use ndarray::{ArrayView3, Axis};
 use square::{LANES, Square, SquareWork};
 
+// The square's fast path is a child of the chains (it uses their coarse solve), in the
+// folder beside them.
+#[path = "square.rs"]
 mod square;
 
 /// A chain: `len` points from local point `start`, `step` apart, joined by the
@@ -823,7 +826,7 @@ impl Coarse {
     }
 }
 
-crate::reconstructor::reconstructor_of_either_precision!(CuReD);
+crate::core::reconstructor::reconstructor_of_either_precision!(CuReD);
 
 impl CuReD {
     /// Stacks of either precision.
@@ -896,9 +899,9 @@ impl CuReD {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::core::names::Method;
+    use crate::core::reconstructor::Reconstructor;
     use crate::lstsq::LeastSquares;
-    use crate::names::Method;
-    use crate::reconstructor::Reconstructor;
     use ndarray::Array3;
 
     fn slopes(m: usize, seed: u64) -> (Array3<f64>, Array3<f64>) {
@@ -938,7 +941,7 @@ mod tests {
         // A masked geometry takes the general path; its full domains go through the square
         // path's lane kernel (four in a row, or alone): against the chains of every domain.
         let n = 61;
-        let mask = crate::testing::circle(n, 0.25);
+        let mask = crate::core::testing::circle(n, 0.25);
         let g = Geometry::new(Kind::Fried, n, Some(&mask), 0.4).unwrap();
         let (sx, sy) = slopes(n - 1, 5);
         for domain in [2, 4, 6] {

@@ -17,9 +17,9 @@ impl<T> Pool<T> {
     /// `with`, for scratch whose making can fail (a large allocation refused).
     pub fn try_with<R>(
         &self,
-        make: impl FnOnce() -> crate::error::Result<T>,
-        work: impl FnOnce(&mut T) -> crate::error::Result<R>,
-    ) -> crate::error::Result<R> {
+        make: impl FnOnce() -> crate::core::error::Result<T>,
+        work: impl FnOnce(&mut T) -> crate::core::error::Result<R>,
+    ) -> crate::core::error::Result<R> {
         let taken = self.items.lock().unwrap_or_else(|e| e.into_inner()).pop();
         let mut item = match taken {
             Some(item) => item,

@@ -30,9 +30,9 @@
 //! needed columns along y; everything else of the K x K transform is zero in or unused
 //! out. Float32 FFTs (rustfft, AVX where the CPU has it): the result is a float32 image.
 
-use crate::error::{Result, WfError};
-use crate::par::{self, Stop};
-use crate::tuning::{MAX_SPOT_TRANSFORM, SPOTS_PARALLEL_MIN};
+use crate::core::error::{Result, WfError};
+use crate::core::par::{self, Stop};
+use crate::core::tuning::{MAX_SPOT_TRANSFORM, SPOTS_PARALLEL_MIN};
 use rustfft::num_complex::Complex32;
 use rustfft::{Fft, FftPlanner};
 use std::sync::Arc;
@@ -193,8 +193,8 @@ impl Work {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::centroid::{BoxLayout, Centroider, centroids};
-    use crate::par::NEVER;
+    use crate::core::par::NEVER;
+    use crate::sensor::centroid::{BoxLayout, Centroider, centroids};
 
     #[test]
     fn a_tilt_moves_the_spot_by_g_d_sampling_over_two_pi_pixels() {

@@ -9,10 +9,10 @@
 //! ancestors (`Split`). A stack of frames instead shares each pass over the factor among
 //! several frames (`solve_block`).
 
-use crate::error::{Result, WfError, try_filled, try_reserve};
-use crate::par::both;
-use crate::reconstructor::Value;
-use crate::tuning::{SPLIT_MAX_TIME_FRACTION, SPLIT_SEARCH_STEPS};
+use crate::core::error::{Result, WfError, try_filled, try_reserve};
+use crate::core::par::both;
+use crate::core::reconstructor::Value;
+use crate::core::tuning::{SPLIT_MAX_TIME_FRACTION, SPLIT_SEARCH_STEPS};
 use faer::sparse::linalg::cholesky::{SymbolicCholesky, SymbolicCholeskyRaw};
 use std::ops::Range;
 
@@ -639,7 +639,7 @@ fn dot<V: Value>(a: &[V], b: &[f64]) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::testing::lcg;
+    use crate::core::testing::lcg;
     use faer::Par;
     use faer::Side;
     use faer::dyn_stack::{MemBuffer, MemStack};

@@ -3,11 +3,11 @@
 //! a user may bring a calibrated one). NaN outside the mask, stacks, Ctrl-C, as every
 //! reconstructor.
 
-use crate::dense::DenseReconstruction;
-use crate::error::Result;
+use crate::core::error::Result;
+use crate::core::par::Stop;
+use crate::core::reconstructor::{Frames, FramesMut, Reconstructor};
 use crate::geometry::Geometry;
-use crate::par::Stop;
-use crate::reconstructor::{Frames, FramesMut, Reconstructor};
+use crate::lstsq::dense::DenseReconstruction;
 
 pub struct Linear {
     geometry: Geometry,

@@ -21,10 +21,10 @@
 //! changes: a ridge leaves none (nothing is grounded or removed), the Laplacian a piston per
 //! connected piece of the mask (L1 = 0 on each; Aφ = 0 and Lφ = 0 only for those).
 
-use crate::error::{Result, WfError, faer_error, human_bytes, probe, try_filled, try_reserve};
+use crate::core::error::{Result, WfError, faer_error, human_bytes, probe, try_filled, try_reserve};
+use crate::core::par::Stop;
+use crate::geometry::null_space::NullSpace;
 use crate::geometry::{Csr, Geometry};
-use crate::null_space::NullSpace;
-use crate::par::{NEVER, Stop};
 use faer::Par;
 use faer::Side;
 use faer::dyn_stack::{MemBuffer, MemStack, StackReq};
@@ -103,9 +103,8 @@ pub struct GroundedNormal {
     /// grounded), and the same as labels.
     pub groups: Vec<Vec<usize>>,
     pub null_space: NullSpace,
-    /// A and D at unit pitch, and A with each row times its weight (A₁ᵀW is `aw`ᵀ): the
+    /// D at unit pitch, and A with each row times its weight (A₁ᵀW is `aw`ᵀ): the
     /// right-hand side is `aw`ᵀ D s.
-    pub a: Csr,
     pub aw: Csr,
     pub d: Csr,
     pub symbolic: SymbolicCholesky<usize>,
@@ -115,13 +114,9 @@ pub struct GroundedNormal {
 }
 
 impl GroundedNormal {
-    /// `per_frame`: lay the factor out for one-right-hand-side solves (the sparse method:
-    /// always supernodal, fundamental supernodes); else for blocks (the dense build).
-    pub fn new(g: &Geometry, per_frame: bool, memory_limit: u64) -> Result<Self> {
-        Self::with_terms(g, per_frame, memory_limit, &Terms::default(), false, NEVER)
-    }
-
-    /// `new` for weighted and regularised least squares (see the module notes).
+    /// The normal equations of least squares with `terms` (weights, a prior; see the module
+    /// notes). `per_frame`: lay the factor out for one-right-hand-side solves (the sparse
+    /// method: always supernodal, fundamental supernodes); else for blocks (the dense build).
     /// `float32_copy`: the caller will keep a float32 copy of the factor too (4 more bytes
     /// per entry), counted in the memory check made before factorizing. `stop` is asked
     /// while the ordering and the factorization run (on a thread of their own: a call into
@@ -219,7 +214,7 @@ impl GroundedNormal {
         drop(triplets);
         let (symbolic, values) = factorize_interruptibly(normal, per_frame, memory_limit, n, float32_copy, stop)?;
         let null_space = NullSpace::from_groups(&groups, n);
-        let mut normal = GroundedNormal { order, n_free, groups, null_space, a, aw, d, symbolic, values, ridge: None };
+        let mut normal = GroundedNormal { order, n_free, groups, null_space, aw, d, symbolic, values, ridge: None };
         if let Prior::Ridge(alpha) = terms.prior
             && alpha != 0.0
         {

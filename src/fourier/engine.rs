@@ -70,16 +70,16 @@
 //! Output: the phase at the valid points with the modes no slope sees removed (piston per
 //! piece, for Fried also waffle), as `LeastSquares` does, and NaN outside the mask.
 
-use crate::error::{Result, WfError, try_collect, try_filled, try_reserve};
+use crate::core::error::{Result, WfError, try_collect, try_filled, try_reserve};
+use crate::core::names::Kind;
+pub use crate::core::names::{Boundary, Filter};
+use crate::core::par::{self, Stop};
+use crate::core::pool::Pool;
+use crate::core::reconstructor::{FramesMut, Value};
+use crate::core::tuning::{DEFAULT_ITERATIONS, DEFAULT_MEMORY_LIMIT, MAX_ITERATIONS, STACK_PARALLEL_MIN};
+use crate::fourier::wiener::{self, SlopeLayout, Wiener};
+use crate::geometry::null_space::NullSpace;
 use crate::geometry::{Geometry, fmt_shape};
-use crate::names::Kind;
-pub use crate::names::{Boundary, Filter};
-use crate::null_space::NullSpace;
-use crate::par::{self, Stop};
-use crate::pool::Pool;
-use crate::reconstructor::{FramesMut, Value};
-use crate::tuning::{DEFAULT_ITERATIONS, DEFAULT_MEMORY_LIMIT, MAX_ITERATIONS, STACK_PARALLEL_MIN};
-use crate::wiener::{self, SlopeLayout, Wiener};
 use ndarray::{ArrayView3, Axis};
 use realfft::{ComplexToReal, RealFftPlanner};
 use rustfft::num_complex::{Complex, Complex64};
@@ -912,7 +912,7 @@ impl Fourier {
 // Stacks are split into one run of frames per thread, each with its own scratch; `stop` is
 // asked between frames and Gerchberg iterations; float32 slopes go straight into the
 // transforms' buffers.
-crate::reconstructor::reconstructor_of_either_precision!(Fourier);
+crate::core::reconstructor::reconstructor_of_either_precision!(Fourier);
 
 impl Fourier {
     /// Stacks of either precision: one run of frames per thread, each with its own scratch.
@@ -1331,8 +1331,8 @@ fn mirror_plan(g: &Geometry) -> Result<Plan> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::reconstructor::Reconstructor;
-    use crate::testing::{circle, frames, lcg, least_squares, max_diff, slopes_of};
+    use crate::core::reconstructor::Reconstructor;
+    use crate::core::testing::{circle, frames, lcg, least_squares, max_diff, slopes_of};
     use ndarray::{Array2, Array3};
 
     /// Band-limited periodic phase on an n-torus: (amplitude, kx, ky, phase) modes.

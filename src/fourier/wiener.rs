@@ -31,7 +31,7 @@
 //! The filters are made Hermitian (F(-f) = conj F(f)) by averaging F(f) with conj F(-f),
 //! which changes only the Nyquist lines, where the alias window is not symmetric.
 
-use crate::names::Kind;
+use crate::core::names::Kind;
 use rustfft::num_complex::Complex64;
 use std::f64::consts::PI;
 

@@ -1,13 +1,13 @@
 //! The dense least-squares reconstructor R = pinv(A) D: built from the grounded sparse
 //! factorization (never a dense factorization), then one matrix product per frame.
 
-use crate::error::{Result, WfError, try_filled};
+use crate::core::error::{Result, WfError, try_filled};
+use crate::core::par::{self, Stop};
+use crate::core::pool::Pool;
+use crate::core::reconstructor::{Frames, FramesMut};
+use crate::core::tuning::{BUILD_BATCH, DENSE_CHUNK_FRAMES, DENSE_PARALLEL_MIN, DENSE32_PARALLEL_MIN};
 use crate::geometry::Geometry;
-use crate::grounded::{GroundedNormal, over_limit};
-use crate::par::{self, Stop};
-use crate::pool::Pool;
-use crate::reconstructor::{Frames, FramesMut};
-use crate::tuning::{BUILD_BATCH, DENSE_CHUNK_FRAMES, DENSE_PARALLEL_MIN, DENSE32_PARALLEL_MIN};
+use crate::lstsq::grounded::{GroundedNormal, over_limit};
 use faer::dyn_stack::{MemBuffer, MemStack};
 use faer::linalg::matmul::matmul;
 use faer::{Accum, MatMut, MatRef, Par};
@@ -241,9 +241,12 @@ impl DenseReconstruction {
             return Err(WfError::NonFinite { what: "matrix".into(), count: bad });
         }
         let matrix = if single {
-            DenseMatrix::F32(crate::error::try_collect(rows.iter().map(|&v| v as f32), "the reconstructor matrix")?)
+            DenseMatrix::F32(crate::core::error::try_collect(
+                rows.iter().map(|&v| v as f32),
+                "the reconstructor matrix",
+            )?)
         } else {
-            DenseMatrix::F64(crate::error::try_collect(rows.iter().copied(), "the reconstructor matrix")?)
+            DenseMatrix::F64(crate::core::error::try_collect(rows.iter().copied(), "the reconstructor matrix")?)
         };
         Ok(DenseReconstruction::new(matrix))
     }

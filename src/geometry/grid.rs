@@ -24,11 +24,11 @@
 //! 2³²), allocated fallibly: at N = 16384 it holds 3.25 GiB (Hudgin; Southwell 5.25 GiB,
 //! before 14 GiB and more) and a refused allocation is an error, not an abort.
 
-use crate::error::{Result, WfError, try_collect, try_filled, try_reserve};
-pub use crate::names::Kind;
-use crate::null_space::{NullSpace, UnionFind};
-use crate::reconstructor::Value;
-use crate::tuning::MAX_N;
+use crate::core::error::{Result, WfError, try_collect, try_filled, try_reserve};
+pub use crate::core::names::Kind;
+use crate::core::reconstructor::Value;
+use crate::core::tuning::MAX_N;
+use crate::geometry::null_space::{NullSpace, UnionFind};
 use ndarray::{ArrayView2, ArrayView3, ArrayViewMut2, ArrayViewMut3, Axis};
 
 /// A sparse matrix in compressed sparse row form (the layout of scipy's csr_array).

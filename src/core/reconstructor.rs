@@ -1,9 +1,9 @@
 //! The face every reconstructor shows: built once from a geometry, then slope frames in and
 //! phase frames out, as (F, rows, cols) stacks, asking a `Stop` between pieces of work.
 
-use crate::error::{Result, WfError, try_reserve};
+use crate::core::error::{Result, WfError, try_reserve};
+use crate::core::par::{NEVER, Stop};
 use crate::geometry::Geometry;
-use crate::par::{NEVER, Stop};
 use ndarray::{Array3, ArrayView3, ArrayViewMut3};
 
 /// A float64 or float32 number read as float64: slopes given in either precision, the
@@ -73,18 +73,18 @@ pub trait Reconstructor: Sync {
 /// copy of float32 slopes first): both entry points forward to it.
 macro_rules! reconstructor_of_either_precision {
     ($t:ty) => {
-        impl $crate::reconstructor::Reconstructor for $t {
+        impl $crate::core::reconstructor::Reconstructor for $t {
             fn geometry(&self) -> &$crate::geometry::Geometry {
                 &self.geometry
             }
 
             fn reconstruct_until(
                 &self,
-                sx: $crate::reconstructor::Frames,
-                sy: $crate::reconstructor::Frames,
-                out: $crate::reconstructor::FramesMut,
-                stop: $crate::par::Stop,
-            ) -> $crate::error::Result<()> {
+                sx: $crate::core::reconstructor::Frames,
+                sy: $crate::core::reconstructor::Frames,
+                out: $crate::core::reconstructor::FramesMut,
+                stop: $crate::core::par::Stop,
+            ) -> $crate::core::error::Result<()> {
                 self.run(sx, sy, out, stop)
             }
 
@@ -92,9 +92,9 @@ macro_rules! reconstructor_of_either_precision {
                 &self,
                 sx: ndarray::ArrayView3<f32>,
                 sy: ndarray::ArrayView3<f32>,
-                out: $crate::reconstructor::FramesMut,
-                stop: $crate::par::Stop,
-            ) -> $crate::error::Result<()> {
+                out: $crate::core::reconstructor::FramesMut,
+                stop: $crate::core::par::Stop,
+            ) -> $crate::core::error::Result<()> {
                 self.run(sx, sy, out, stop)
             }
         }

@@ -6,7 +6,7 @@
 //! (one wake-up fewer) and can look for Ctrl-C between items, which only the thread that
 //! called from Python can do.
 
-use crate::error::{Result, WfError};
+use crate::core::error::{Result, WfError};
 use ndarray::{ArrayViewMut3, Axis};
 use std::sync::Mutex;
 use std::sync::atomic::{AtomicBool, Ordering};

@@ -1,11 +1,11 @@
 //! Helpers for the unit tests: deterministic numbers, slopes of a phase through the
 //! geometry's own operator, and the reference answers tests compare with.
 
+use crate::core::names::Method;
+use crate::core::reconstructor::Reconstructor;
+use crate::core::tuning::DEFAULT_MEMORY_LIMIT;
 use crate::geometry::Geometry;
 use crate::lstsq::LeastSquares;
-use crate::names::Method;
-use crate::reconstructor::Reconstructor;
-use crate::tuning::DEFAULT_MEMORY_LIMIT;
 use ndarray::{Array2, Array3, Axis};
 
 /// Deterministic pseudo-random numbers in [-0.5, 0.5) (no rand dependency).

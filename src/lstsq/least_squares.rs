@@ -18,16 +18,16 @@
 //! On the cache-resident factors measured here the solve is bound by its index-driven
 //! gathers and scatters more than by the bytes of L, so the copy gains 1.0-1.3x, not 2x.
 
-use crate::dense::{self, DenseMatrix, DenseReconstruction, check_dense_memory, dense_build_bytes};
-use crate::error::{Result, WfError, try_reserve};
-use crate::frame_solve::{FrameSolve, SolverScratch};
+use crate::core::error::{Result, WfError, try_reserve};
+pub use crate::core::names::Method;
+use crate::core::par::{self, NEVER, Stop};
+use crate::core::reconstructor::{Frames, FramesMut, Reconstructor};
+use crate::core::tuning::{DEFAULT_MEMORY_LIMIT, SPLIT_SOLVE_MIN_PHASE, STACK_PARALLEL_MIN};
 use crate::geometry::Geometry;
-use crate::grounded::GroundedNormal;
-pub use crate::grounded::{Prior, Terms};
-pub use crate::names::Method;
-use crate::par::{self, NEVER, Stop};
-use crate::reconstructor::{Frames, FramesMut, Reconstructor};
-use crate::tuning::{DEFAULT_MEMORY_LIMIT, SPLIT_SOLVE_MIN_PHASE, STACK_PARALLEL_MIN};
+use crate::lstsq::dense::{self, DenseMatrix, DenseReconstruction, check_dense_memory, dense_build_bytes};
+use crate::lstsq::frame_solve::{FrameSolve, SolverScratch};
+use crate::lstsq::grounded::GroundedNormal;
+pub use crate::lstsq::grounded::{Prior, Terms};
 use ndarray::{ArrayView2, ArrayView3, Axis, CowArray, Ix2};
 
 /// How to build a `LeastSquares`.
@@ -323,8 +323,8 @@ fn frame_pair<'a>(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::names::Kind;
-    use crate::testing::lcg;
+    use crate::core::names::Kind;
+    use crate::core::testing::lcg;
     use ndarray::Array3;
 
     #[test]
@@ -361,7 +361,7 @@ mod tests {
     #[test]
     fn sparse_memory_is_checked_before_assembly_and_again_with_the_factor() {
         let g = Geometry::new(Kind::Fried, 64, None, 1.0).unwrap();
-        let bound = crate::grounded::sparse_build_bytes(&g);
+        let bound = crate::lstsq::grounded::sparse_build_bytes(&g);
         let err = LeastSquares::new(&g, Method::Sparse, bound - 1).err().unwrap();
         assert!(matches!(&err, WfError::MemoryLimit { what, .. } if what.contains("(at least)")), "{err}");
         // The bound lets it through; the exact factor (larger than its lower bound) does not.
@@ -377,8 +377,8 @@ mod tests {
         for kind in [Kind::Fried, Kind::Hudgin, Kind::Southwell] {
             let (sx, sy, unit) = {
                 let g = Geometry::new(kind, 7, None, 1.0).unwrap();
-                let (sx, sy) = crate::testing::frames(&g, &lcg(5, g.n_slopes()));
-                let out = crate::testing::least_squares(&g, &sx, &sy);
+                let (sx, sy) = crate::core::testing::frames(&g, &lcg(5, g.n_slopes()));
+                let out = crate::core::testing::least_squares(&g, &sx, &sy);
                 (sx, sy, out)
             };
             for h in [1e-300, 1e200] {

@@ -3,16 +3,16 @@
 //! -> phase, for one frame (its solve split over two threads when large) or blocks of
 //! frames sharing each pass over the factor.
 //!
-//! Everything is at unit pitch (see grounded.rs) and the phase is scaled by h at the end.
+//! Everything is at unit pitch (see grounded.rs, beside this file) and the phase is scaled by h at the end.
 
-use crate::error::{Result, try_filled, try_reserve};
+use crate::core::error::{Result, try_filled, try_reserve};
+use crate::core::par::{self, Stop};
+use crate::core::pool::Pool;
+use crate::core::reconstructor::Value;
 use crate::geometry::Geometry;
-use crate::grounded::{GroundedNormal, RidgeCorrection};
-use crate::null_space::NullSpace;
-use crate::par::{self, Stop};
-use crate::pool::Pool;
-use crate::reconstructor::Value;
-use crate::supernodal::SupernodalFactor;
+use crate::geometry::null_space::NullSpace;
+use crate::lstsq::grounded::{GroundedNormal, RidgeCorrection};
+use crate::lstsq::supernodal::SupernodalFactor;
 
 /// A sparse matrix by rows, every row padded to the same length with zero weights (the
 /// rows of A_gᵀ D have 2 to 8 entries): no row pointers to read, 32-bit column indices.
@@ -261,7 +261,7 @@ impl FrameSolve {
         };
         let mut partial = try_filled(nf.div_ceil(K), 0.0, "the noise propagation's partial sums")?;
         let buffers: Pool<(Vec<f64>, Vec<f64>, Vec<f64>)> = Pool::default();
-        let threads = par::threads_for(nf, crate::tuning::STACK_PARALLEL_MIN, partial.len());
+        let threads = par::threads_for(nf, crate::core::tuning::STACK_PARALLEL_MIN, partial.len());
         par::for_each(partial.iter_mut().enumerate(), threads, stop, |(b, sum)| {
             buffers.with(
                 || (vec![0.0; nf * K], vec![0.0; nx + ny], Vec::new()),

@@ -2,7 +2,7 @@
 //! its canonical names in one list. The binding exports these lists to Python (so the
 //! package, the CLI and the tests read them from here rather than spelling them again).
 
-use crate::error::{Result, WfError};
+use crate::core::error::{Result, WfError};
 
 /// Declares a named enum: `name()`, `ALL`, `NAMES` and a case-insensitive `FromStr`
 /// (aliases accepted on input, never produced).

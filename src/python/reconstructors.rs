@@ -1,0 +1,457 @@
+//! `reconstruct` shared by every reconstructor, and the classes: Reconstructor,
+//! LeastSquares, Linear, Fourier, CuReD.
+
+use super::*;
+
+/// Every reconstructor's `reconstruct`: slopes in (2-D frames or 3-D stacks, any real
+/// dtype and layout), `out` checked or made, the work run without the GIL.
+pub(super) fn reconstruct_py<'py>(
+    py: Python<'py>,
+    geometry: &Py<PyGeometry>,
+    rec: &(dyn Reconstructor + Send + Sync),
+    sx: &Bound<'py, PyAny>,
+    sy: &Bound<'py, PyAny>,
+    out: Option<&Bound<'py, PyAny>>,
+) -> PyResult<Bound<'py, PyAny>> {
+    if let (Ok(x), Ok(y)) = (sx.cast::<PyArrayDyn<f32>>(), sy.cast::<PyArrayDyn<f32>>()) {
+        // float32 slopes go to the reconstructor as they are (Fourier reads them directly,
+        // the others make their float64 copy without the GIL).
+        let (x, y) = (x.readonly(), y.readonly());
+        let (sx_view, sy_view, single) = geometry.get().slope_stacks(&x, &y)?;
+        let frames = sx_view.shape()[0];
+        return write_phases(py, rec, frames, single, out, |o, stop| {
+            scaled(rec, sx_view, sy_view, o, stop, |x, y, o, stop| rec.reconstruct_f32_until(x, y, o, stop))
+        });
+    }
+    let (sx_arr, sy_arr) = (as_f64_array(sx, "sx")?, as_f64_array(sy, "sy")?);
+    let (sx_view, sy_view, single) = geometry.get().slope_stacks(&sx_arr, &sy_arr)?;
+    let frames = sx_view.shape()[0];
+    write_phases(py, rec, frames, single, out, |o, stop| {
+        scaled(rec, sx_view, sy_view, o, stop, |x, y, o, stop| rec.reconstruct_until(x, y, o, stop))
+    })
+}
+
+/// `out` checked (float64, the output shape) or made, then `run` fills it without the GIL.
+pub(super) fn write_phases<'py>(
+    py: Python<'py>,
+    rec: &(dyn Reconstructor + Send + Sync),
+    frames: usize,
+    single: bool,
+    out: Option<&Bound<'py, PyAny>>,
+    run: impl FnOnce(crate::core::reconstructor::FramesMut, Stop) -> Result<(), WfError> + Send,
+) -> PyResult<Bound<'py, PyAny>> {
+    let n = rec.geometry().n();
+    let out_obj: Bound<'py, PyAny> = match out {
+        Some(o) if !o.is_none() => {
+            let arr = o.cast::<PyArrayDyn<f64>>().map_err(|_| {
+                let got = match o.cast::<PyUntypedArray>() {
+                    Ok(u) => {
+                        format!("an array of dtype {}", u.dtype().str().map(|s| s.to_string()).unwrap_or_default())
+                    }
+                    Err(_) => type_name(o),
+                };
+                PyErr::from(WfError::wrong_type("out", "a float64 numpy array", got))
+            })?;
+            let expected = if single { vec![n, n] } else { vec![frames, n, n] };
+            if arr.shape() != expected.as_slice() {
+                return Err(WfError::shape("out", fmt_shape(&expected), fmt_shape(arr.shape())).into());
+            }
+            o.clone()
+        }
+        _ if single => zeros_f64(py, &[n, n])?,
+        _ => zeros_f64(py, &[frames, n, n])?,
+    };
+    {
+        let out_arr = out_obj.cast::<PyArrayDyn<f64>>()?;
+        let mut rw = out_arr.try_readwrite().map_err(|e| {
+            PyErr::from(WfError::invalid("out", "a writeable array not shared with the inputs", e.to_string()))
+        })?;
+        let out_view = rw.as_array_mut();
+        let out_view = if single { out_view.insert_axis(Axis(0)) } else { out_view };
+        let out_view = out_view.into_dimensionality::<Ix3>().expect("3-D");
+        run_detached(py, move |stop| run(out_view, stop))?;
+    }
+    Ok(out_obj)
+}
+
+/// What every reconstructor shares: its geometry and `reconstruct`. LeastSquares, Fourier
+/// and Linear are its kinds; `Reconstructor(engine)` shares another reconstructor's engine,
+/// for Python subclasses that choose one at construction (wfrecon.MAP).
+#[pyclass(name = "Reconstructor", module = "wfrecon", subclass, frozen)]
+pub struct PyReconstructor {
+    rec: Arc<dyn Reconstructor + Send + Sync>,
+    geometry: Py<PyGeometry>,
+}
+
+#[pymethods]
+impl PyReconstructor {
+    #[new]
+    #[pyo3(signature = (engine, /))]
+    fn new(py: Python<'_>, engine: &Bound<'_, PyAny>) -> PyResult<Self> {
+        let engine = engine
+            .cast::<PyReconstructor>()
+            .map_err(|_| PyErr::from(WfError::wrong_type("engine", "a wfrecon reconstructor", type_name(engine))))?;
+        let e = engine.get();
+        Ok(PyReconstructor { rec: e.rec.clone(), geometry: e.geometry.clone_ref(py) })
+    }
+
+    #[getter]
+    fn geometry(&self, py: Python<'_>) -> Py<PyGeometry> {
+        self.geometry.clone_ref(py)
+    }
+
+    /// Phase (N, N) in radians from sx, sy (rad per pitch unit), or a stack (F, N, N) from
+    /// stacks (F, ...). NaN outside the mask; the unseen modes (piston, Fried waffle, ...)
+    /// are zero. `out=` (float64, the output shape) is filled and returned without
+    /// allocating. Periodic Fourier also takes Fried and Hudgin slopes on the full (N, N)
+    /// torus, wrap-around differences included.
+    #[pyo3(signature = (sx, sy, out=None))]
+    fn reconstruct<'py>(
+        &self,
+        py: Python<'py>,
+        sx: &Bound<'py, PyAny>,
+        sy: &Bound<'py, PyAny>,
+        out: Option<&Bound<'py, PyAny>>,
+    ) -> PyResult<Bound<'py, PyAny>> {
+        reconstruct_py(py, &self.geometry, &*self.rec, sx, sy, out)
+    }
+}
+
+/// Least-squares reconstructor: the minimum-norm solution pinv(A) @ D @ s, in the units
+/// of the slopes times the pitch (rad for slopes in rad per pitch unit). dtype="float32":
+/// each frame reads single precision (the dense R, or a float32 copy of the sparse factor
+/// beside the float64 one), results float64 and within ~1e-5 relative of float64.
+#[pyclass(name = "LeastSquares", module = "wfrecon", extends = PyReconstructor, frozen)]
+pub struct PyLeastSquares {
+    inner: Arc<LeastSquares>,
+}
+
+#[pymethods]
+impl PyLeastSquares {
+    #[new]
+    #[pyo3(signature = (geometry, method=None, memory_limit=None, dtype=None, *, noise=None, regularization=None, biharmonic=None),
+           text_signature = "(geometry, method='auto', memory_limit=2147483648, dtype='float64', *, noise=None, regularization=None, biharmonic=None)")]
+    #[allow(clippy::too_many_arguments)]
+    fn new(
+        py: Python<'_>,
+        geometry: &Bound<'_, PyAny>,
+        method: Option<&Bound<'_, PyAny>>,
+        memory_limit: Option<&Bound<'_, PyAny>>,
+        dtype: Option<&Bound<'_, PyAny>>,
+        noise: Option<&Bound<'_, PyAny>>,
+        regularization: Option<&Bound<'_, PyAny>>,
+        biharmonic: Option<&Bound<'_, PyAny>>,
+    ) -> PyResult<PyClassInitializer<Self>> {
+        let geometry = extract_geometry(geometry)?;
+        let g = geometry.get().inner.clone();
+        let sigma = extract_noise(noise, &g)?;
+        let weights = sigma.map(|s| g.equation_weights(&s)).transpose()?;
+        let regularization =
+            extract_number(regularization, "regularization", "a finite number >= 0 (dimensionless)", false)?;
+        let biharmonic =
+            extract_number(biharmonic, "biharmonic", "a finite number > 0 (1/rad²: 1/Var of the Laplacian)", true)?;
+        let prior = match (regularization, biharmonic) {
+            (None, None) => lstsq::Prior::None,
+            (Some(alpha), None) => lstsq::Prior::Ridge(alpha),
+            (None, Some(p)) => lstsq::Prior::Laplacian(p),
+            (Some(_), Some(_)) => {
+                let expected = "one prior: regularization= (a ridge) or biharmonic= (a Laplacian prior)";
+                return Err(WfError::invalid("regularization, biharmonic", expected, "both").into());
+            }
+        };
+        let options = lstsq::Options {
+            method: extract_name(method, "method", Method::NAMES, Method::Auto)?,
+            memory_limit: extract_bytes(memory_limit)?,
+            single: extract_single(dtype)?,
+            terms: lstsq::Terms { weights, prior },
+        };
+        let inner = Arc::new(run_detached(py, move |stop| LeastSquares::build(&g, &options, stop))?);
+        let base = PyReconstructor { rec: inner.clone(), geometry: geometry.unbind() };
+        Ok(PyClassInitializer::from(base).add_subclass(PyLeastSquares { inner }))
+    }
+
+    /// "dense" or "sparse" ("auto" resolved).
+    #[getter]
+    fn method(&self) -> &'static str {
+        self.inner.method().name()
+    }
+
+    /// The reconstructor matrix R = pinv(A) @ D, shape (n_phase, n_slopes), acting on the
+    /// stacked valid-slope vector (Geometry.stack_slopes). The sparse method computes it
+    /// on request (n_phase solves), within the memory limit.
+    fn matrix<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray2<f64>>> {
+        let inner = &self.inner;
+        let data = run_detached(py, move |stop| inner.matrix(stop))?;
+        let g = inner.geometry();
+        let a = Array2::from_shape_vec((g.n_phase(), g.n_slopes()), data).expect("shape");
+        Ok(PyArray2::from_owned_array(py, a))
+    }
+
+    /// trace(R Rᵀ) / n_phase: mean phase variance per point (rad²) for white slope noise of
+    /// unit variance (1 (rad / pitch unit)²). The sparse method computes it from solves,
+    /// without R (n_phase solves).
+    fn noise_propagation(&self, py: Python<'_>) -> PyResult<f64> {
+        let inner = &self.inner;
+        run_detached(py, move |stop| inner.noise_propagation(stop))
+    }
+
+    /// "float32" when each frame reads single precision: the dense R, or the sparse
+    /// method's float32 copy of its factor (outputs are float64 either way; matrix() and
+    /// noise_propagation() stay float64), else "float64".
+    #[getter]
+    fn dtype(&self) -> &'static str {
+        if self.inner.single_precision() { "float32" } else { "float64" }
+    }
+
+    /// Entries of the sparse Cholesky factor of the grounded normal matrix.
+    #[getter]
+    fn factor_nnz(&self) -> usize {
+        self.inner.factor_nnz()
+    }
+
+    fn __repr__(&self) -> String {
+        let g = self.inner.geometry();
+        format!("LeastSquares({:?} N={}, method={:?})", g.kind().name(), g.n(), self.method())
+    }
+}
+
+/// A reconstructor given by its matrix: phase = R @ s on the stacked valid slopes
+/// (Geometry.stack_slopes), R of shape (n_phase, n_slopes), e.g. a calibrated reconstructor
+/// or the minimum-variance one wfrecon.MAP builds. NaN outside the mask; R is kept as given
+/// (no mode is removed). dtype="float32" keeps it in single precision.
+#[pyclass(name = "Linear", module = "wfrecon", extends = PyReconstructor, frozen)]
+pub struct PyLinear {
+    inner: Arc<Linear>,
+}
+
+#[pymethods]
+impl PyLinear {
+    #[new]
+    #[pyo3(signature = (geometry, matrix, dtype=None), text_signature = "(geometry, matrix, dtype='float64')")]
+    fn new(
+        py: Python<'_>,
+        geometry: &Bound<'_, PyAny>,
+        matrix: &Bound<'_, PyAny>,
+        dtype: Option<&Bound<'_, PyAny>>,
+    ) -> PyResult<PyClassInitializer<Self>> {
+        let geometry = extract_geometry(geometry)?;
+        let g = geometry.get().inner.clone();
+        let single = extract_single(dtype)?;
+        let r = as_f64_array(matrix, "matrix")?;
+        let (n, m) = (g.n_phase(), g.n_slopes());
+        if r.shape() != [n, m] {
+            let expected = format!("({n}, {m}) (the geometry's n_phase, n_slopes)");
+            return Err(WfError::shape("matrix", expected, fmt_shape(r.shape())).into());
+        }
+        let rows = r.as_array().as_standard_layout().into_owned();
+        let rows = rows.as_slice().expect("standard layout");
+        let inner = Arc::new(run_detached(py, move |_| Linear::new(&g, rows, single))?);
+        let base = PyReconstructor { rec: inner.clone(), geometry: geometry.unbind() };
+        Ok(PyClassInitializer::from(base).add_subclass(PyLinear { inner }))
+    }
+
+    /// R (n_phase, n_slopes), a copy.
+    fn matrix<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray2<f64>> {
+        let g = self.inner.geometry();
+        let a =
+            Array2::from_shape_vec((g.n_phase(), g.n_slopes()), self.inner.dense().matrix().to_f64()).expect("shape");
+        PyArray2::from_owned_array(py, a)
+    }
+
+    /// "float32" or "float64": the precision R is kept in.
+    #[getter]
+    fn dtype(&self) -> &'static str {
+        if matches!(self.inner.dense().matrix(), crate::lstsq::dense::DenseMatrix::F32(_)) {
+            "float32"
+        } else {
+            "float64"
+        }
+    }
+
+    fn __repr__(&self) -> String {
+        let g = self.inner.geometry();
+        format!("Linear({:?} N={}, {} x {})", g.kind().name(), g.n(), g.n_phase(), g.n_slopes())
+    }
+}
+
+/// Fourier reconstructor: O(N² log N) per frame, FFT plans and filters made once.
+/// boundary: "periodic" | "extension" (default) | "mirror" | "gerchberg" (with
+/// `iterations`, default 10). Masks need "extension" or "gerchberg". filter (Fried only):
+/// "least-squares" (default) or "modified-hudgin". With r0 (metres) the Wiener filter for
+/// von Kármán turbulence (outer scale L0, metres) and white slope noise (`noise`, standard
+/// deviation in rad per metre); aliasing=True models the lenslets' averaging and the
+/// frequencies they fold into the band (formulas in src/fourier/wiener.rs).
+#[pyclass(name = "Fourier", module = "wfrecon", extends = PyReconstructor, frozen)]
+pub struct PyFourier {
+    inner: Arc<Fourier>,
+}
+
+#[pymethods]
+impl PyFourier {
+    #[new]
+    #[pyo3(signature = (geometry, boundary=None, iterations=None, filter=None, memory_limit=None, *, r0=None, L0=None, noise=None, aliasing=None, dtype=None),
+           text_signature = "(geometry, boundary='extension', iterations=None, filter='least-squares', memory_limit=2147483648, *, r0=None, L0=math.inf, noise=0.0, aliasing=False, dtype='float64')")]
+    #[allow(clippy::too_many_arguments, non_snake_case)]
+    fn new(
+        py: Python<'_>,
+        geometry: &Bound<'_, PyAny>,
+        boundary: Option<&Bound<'_, PyAny>>,
+        iterations: Option<&Bound<'_, PyAny>>,
+        filter: Option<&Bound<'_, PyAny>>,
+        memory_limit: Option<&Bound<'_, PyAny>>,
+        r0: Option<&Bound<'_, PyAny>>,
+        L0: Option<&Bound<'_, PyAny>>,
+        noise: Option<&Bound<'_, PyAny>>,
+        aliasing: Option<&Bound<'_, PyAny>>,
+        dtype: Option<&Bound<'_, PyAny>>,
+    ) -> PyResult<PyClassInitializer<Self>> {
+        let geometry = extract_geometry(geometry)?;
+        let single = extract_single(dtype)?;
+        let r0 = extract_number(r0, "r0", "a finite number > 0 (metres)", true)?;
+        let l0 = match L0.filter(|o| !o.is_none()) {
+            None => f64::INFINITY,
+            Some(o) => {
+                let v: f64 = o.extract().map_err(|_| {
+                    PyErr::from(WfError::wrong_type("L0", "a number > 0 (metres) or inf", type_name(o)))
+                })?;
+                if v.is_nan() || v <= 0.0 {
+                    return Err(WfError::invalid("L0", "a number > 0 (metres) or inf", v.to_string()).into());
+                }
+                v
+            }
+        };
+        let noise = extract_number(noise, "noise", "a finite standard deviation >= 0 (rad per metre)", false)?;
+        let aliasing = match aliasing.filter(|o| !o.is_none()) {
+            None => false,
+            Some(o) if o.is_instance_of::<PyBool>() => o.extract::<bool>()?,
+            Some(o) => return Err(WfError::wrong_type("aliasing", "True or False", type_name(o)).into()),
+        };
+        let wiener = match r0 {
+            Some(r0) => Some(crate::fourier::wiener::Wiener { r0, l0, noise: noise.unwrap_or(0.0), aliasing }),
+            None if noise.is_some() || aliasing || l0.is_finite() => {
+                let what = "r0";
+                return Err(WfError::invalid(
+                    what,
+                    "a Fried parameter (metres) for the Wiener filter's noise, L0 and aliasing",
+                    "none",
+                )
+                .into());
+            }
+            None => None,
+        };
+        let expected = format!("an integer from 0 to {MAX_ITERATIONS} (Gerchberg iterations)");
+        let options = fourier::Options {
+            boundary: extract_name(boundary, "boundary", Boundary::NAMES, Boundary::Extension)?,
+            iterations: iterations
+                .filter(|i| !i.is_none())
+                .map(|i| extract_int(i, "iterations", &expected, 0))
+                .transpose()?,
+            filter: extract_name(filter, "filter", Filter::NAMES, Filter::LeastSquares)?,
+            memory_limit: extract_bytes(memory_limit)?,
+            wiener,
+            single,
+        };
+        let g = geometry.get().inner.clone();
+        let inner = Arc::new(run_detached(py, move |_| Fourier::build(&g, &options))?);
+        let base = PyReconstructor { rec: inner.clone(), geometry: geometry.unbind() };
+        Ok(PyClassInitializer::from(base).add_subclass(PyFourier { inner }))
+    }
+
+    #[getter]
+    fn boundary(&self) -> &'static str {
+        self.inner.boundary().name()
+    }
+    /// "float64", or "float32" (transforms and filters in single precision).
+    #[getter]
+    fn dtype(&self) -> &'static str {
+        if self.inner.single_precision() { "float32" } else { "float64" }
+    }
+    /// "least-squares" or "modified-hudgin".
+    #[getter]
+    fn filter(&self) -> &'static str {
+        self.inner.filter().name()
+    }
+    /// Gerchberg iterations (0 for the other boundaries).
+    #[getter]
+    fn iterations(&self) -> usize {
+        self.inner.iterations()
+    }
+    /// Side of the periodic grid the FFTs run on (N, or 2N for "mirror").
+    #[getter]
+    fn grid(&self) -> usize {
+        self.inner.grid()
+    }
+    /// Fried parameter (metres) of the Wiener filter, None for the least-squares filters.
+    #[getter]
+    fn r0(&self) -> Option<f64> {
+        self.inner.wiener().map(|w| w.r0)
+    }
+    /// Outer scale (metres, inf for Kolmogorov) of the Wiener filter, None without one.
+    #[getter]
+    #[allow(non_snake_case)]
+    fn L0(&self) -> Option<f64> {
+        self.inner.wiener().map(|w| w.l0)
+    }
+    /// Slope-noise standard deviation (rad per metre) the Wiener filter assumes, None without one.
+    #[getter]
+    fn noise(&self) -> Option<f64> {
+        self.inner.wiener().map(|w| w.noise)
+    }
+    /// Whether the Wiener filter models the lenslets' averaging and aliasing.
+    #[getter]
+    fn aliasing(&self) -> bool {
+        self.inner.wiener().is_some_and(|w| w.aliasing)
+    }
+
+    fn __repr__(&self) -> String {
+        let g = self.inner.geometry();
+        format!(
+            "Fourier({:?} N={}, boundary={:?}, filter={:?}, dtype={:?})",
+            g.kind().name(),
+            g.n(),
+            self.boundary(),
+            self.filter(),
+            self.dtype()
+        )
+    }
+}
+
+/// CuReD, the cumulative reconstructor with domain decomposition (Fried geometry): O(N²)
+/// per frame, no matrix. `domain`: lenslets per domain side, 1 to N - 1 (None: 8, or N - 1
+/// when there are fewer lenslets); smaller domains propagate less noise, larger ones are a
+/// little faster (see cured/chains.rs).
+#[pyclass(name = "CuReD", module = "wfrecon", extends = PyReconstructor, frozen)]
+pub struct PyCuReD {
+    inner: Arc<CuReD>,
+}
+
+#[pymethods]
+impl PyCuReD {
+    #[new]
+    #[pyo3(signature = (geometry, domain=None), text_signature = "(geometry, domain=None)")]
+    fn new(
+        py: Python<'_>,
+        geometry: &Bound<'_, PyAny>,
+        domain: Option<&Bound<'_, PyAny>>,
+    ) -> PyResult<PyClassInitializer<Self>> {
+        let geometry = extract_geometry(geometry)?;
+        let g = geometry.get().inner.clone();
+        let domain = match domain.filter(|d| !d.is_none()) {
+            Some(d) => extract_int(d, "domain", "lenslets per domain side, an integer from 1 to N - 1", 0)?,
+            None => DEFAULT_CURED_DOMAIN.min(g.n().saturating_sub(1).max(1)),
+        };
+        let inner = Arc::new(run_detached(py, move |_| CuReD::new(&g, domain))?);
+        let base = PyReconstructor { rec: inner.clone(), geometry: geometry.unbind() };
+        Ok(PyClassInitializer::from(base).add_subclass(PyCuReD { inner }))
+    }
+
+    /// Lenslets per domain side.
+    #[getter]
+    fn domain(&self) -> usize {
+        self.inner.domain()
+    }
+
+    fn __repr__(&self) -> String {
+        format!("CuReD('fried' N={}, domain={})", self.inner.geometry().n(), self.inner.domain())
+    }
+}

@@ -1,0 +1,5 @@
+//! Camera frames: lenslet-box centroiders (`centroid`) and diffractive Shack-Hartmann spots
+//! (`spots`).
+
+pub mod centroid;
+pub mod spots;
