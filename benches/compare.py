@@ -8,7 +8,7 @@ import sys
 
 os.environ["OPENBLAS_NUM_THREADS"] = "1"
 
-from wfrecon.bench import main  # noqa: E402
+from wfrecon.tools.bench import main  # noqa: E402
 
 if __name__ == "__main__":
     main(sys.argv[1:])

@@ -11,14 +11,18 @@ import time
 import numpy as np
 import pytest
 
-from wfrecon import cli
+from wfrecon.tools import cli
 
 SWEEP = ["sweep", "--method", "lsq,fourier", "--n", "4:9", "--m", "6", "--trials", "2", "--no-progress"]
 
 
 def wfrecon(*args, cwd=None, timeout=300):
     return subprocess.run(
-        [sys.executable, "-m", "wfrecon.cli", *map(str, args)], capture_output=True, text=True, cwd=cwd, timeout=timeout
+        [sys.executable, "-m", "wfrecon.tools.cli", *map(str, args)],
+        capture_output=True,
+        text=True,
+        cwd=cwd,
+        timeout=timeout,
     )
 
 
@@ -222,7 +226,7 @@ def test_two_runs_cannot_share_an_output_folder(tmp_path):
         out,
     ]
     first = subprocess.Popen(
-        [sys.executable, "-m", "wfrecon.cli", *map(str, slow)],
+        [sys.executable, "-m", "wfrecon.tools.cli", *map(str, slow)],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,

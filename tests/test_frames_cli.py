@@ -213,7 +213,7 @@ def test_a_sweep_on_diffractive_spots_against_photons(tmp_path):
     done = wfrecon(*args)
     assert done.returncode == 0, done.stderr
     assert "photons.png" in done.stdout and (tmp_path / "sw" / "photons.png").read_bytes()[:4] == b"\x89PNG"
-    from wfrecon.study import read_results
+    from wfrecon.tools.study import read_results
 
     rows = read_results(tmp_path / "sw" / "results.csv")
     assert len(rows) == 2 * 2 * 2 * 2 * 3  # photons x centroids x methods x geometries x trials

@@ -16,7 +16,7 @@ import pytest
 from test_hardening import CAPPED, run_python
 
 import wfrecon as wfr
-from wfrecon.cli import main
+from wfrecon.tools.cli import main
 
 LINUX = pytest.mark.skipif(not sys.platform.startswith("linux"), reason="RLIMIT_AS and /proc are Linux's")
 
@@ -361,7 +361,7 @@ def test_ctrl_c_stops_a_sparse_build_promptly():
 def test_workers_exit_when_the_study_is_killed(tmp_path):
     psutil = pytest.importorskip("psutil")
     parent = subprocess.Popen(
-        [sys.executable, "-m", "wfrecon.cli", "sweep", "--n", "8:30", "--trials", "400", "--workers", "2",
+        [sys.executable, "-m", "wfrecon.tools.cli", "sweep", "--n", "8:30", "--trials", "400", "--workers", "2",
          "--out", str(tmp_path / "s"), "--no-progress"],
         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
     )  # fmt: skip
@@ -474,7 +474,7 @@ def test_fits_units_fit_their_cards(tmp_path):
     np.save(frames, spots)
     out = tmp_path / "p.fits"
     done = subprocess.run(
-        [sys.executable, "-W", "error::astropy.io.fits.verify.VerifyWarning", "-m", "wfrecon.cli", "reconstruct",
+        [sys.executable, "-W", "error::astropy.io.fits.verify.VerifyWarning", "-m", "wfrecon.tools.cli", "reconstruct",
          str(frames), "--images", "--lenslet-pixels", "8", "--geometry", "southwell", "--out", str(out)],
         capture_output=True, text=True, env={**os.environ, "PYTHONWARNINGS": ""},
     )  # fmt: skip

@@ -12,8 +12,8 @@ from scipy.special import erf
 
 import wfrecon as wfr
 from wfrecon import zernike
-from wfrecon.bench import numpy_cog, numpy_spot_images
 from wfrecon.screens import von_karman
+from wfrecon.tools.bench import numpy_cog, numpy_spot_images
 
 
 def gaussian_box(p, x, y, sigma):

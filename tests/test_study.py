@@ -10,8 +10,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from wfrecon import study
-from wfrecon.study import Sweep, Unit, read_results, run_study
+from wfrecon.tools import study
+from wfrecon.tools.study import Sweep, Unit, read_results, run_study
 
 SMALL = Sweep(methods=("lsq", "fourier"), boundaries=("periodic", "extension"), n=(4, 9, 16), m=(6, 12), trials=3)
 
@@ -88,7 +88,7 @@ def test_resume_repairs_a_torn_line_and_fills_gaps(tmp_path):
 
 
 def wfrecon_cmd(*args):
-    return [sys.executable, "-m", "wfrecon.cli", *args]
+    return [sys.executable, "-m", "wfrecon.tools.cli", *args]
 
 
 def test_kill_and_resume_a_real_run(tmp_path):
@@ -279,7 +279,7 @@ def test_cli_noise_end_to_end_and_its_summary_is_the_data(tmp_path):
     import csv
     import re
 
-    from wfrecon import noise_study as ns
+    from wfrecon.tools import noise_study as ns
 
     out = tmp_path / "noise"
     done = subprocess.run(

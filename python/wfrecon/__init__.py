@@ -1,12 +1,13 @@
 """wfrecon: wavefront reconstruction from slope measurements.
 
-The package follows the data: ``screens`` (random phase, radians) -> ``Geometry`` and
-``pupil`` (where phase and slopes sit) -> ``sensor`` (slopes, or camera images, from a
-screen) -> ``centroiding`` (frames -> centroids -> valid lenslets) ->
+The package follows the data, the physics first: ``screens`` (random phase, radians) ->
+``Geometry`` and ``pupil`` (where phase and slopes sit) -> ``sensor`` (slopes, or camera
+images, from a screen) -> ``centroiding`` (frames -> centroids -> valid lenslets) ->
 ``reconstructors`` (slopes -> phase, in Rust; ``turbulence`` gives MAP its statistics) ->
-``metrics`` (scores) and ``zernike`` (modes, fits) -> ``files`` (FITS and reports); ``pipeline``
-joins frames -> slopes -> phase -> report in two calls -> ``study`` and
-``paper`` (Monte Carlo studies) -> ``cli`` (the ``wfrecon`` command).
+``metrics`` (scores) and ``zernike`` (modes, fits) -> ``files`` (FITS and reports);
+``pipeline`` joins frames -> slopes -> phase -> report in two calls. The tools are apart,
+in ``wfrecon.tools``: ``study`` and ``paper``, ``noise_study`` (Monte Carlo studies),
+``bench`` and ``cli`` (the ``wfrecon`` command).
 
 Conventions: arrays ``[row, col] = [y, x]`` in C order; phase (N, N); slopes ``sx`` along x
 (axis 1) and ``sy`` along y (axis 0) with the shapes of ``Geometry.slope_shapes``; slopes in

@@ -28,11 +28,11 @@ from pathlib import Path
 
 import numpy as np
 
-from . import _core, metrics, screens
-from .reconstructors import build_reconstructor
-from .sensor import ShackHartmann
+from .. import _core, metrics, screens
+from ..reconstructors import build_reconstructor
+from ..sensor import ShackHartmann
+from ..turbulence import estimate_turbulence
 from .study import GEOMETRIES, Sweep, _csv_line, _rng, _write_atomically, read_results, run_study
-from .turbulence import estimate_turbulence
 
 N = 16
 PITCH = 0.15  # metres

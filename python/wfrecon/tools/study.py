@@ -48,9 +48,9 @@ from pathlib import Path
 
 import numpy as np
 
-from . import _core, metrics, screens
-from .centroiding import METHOD_PARAMETERS
-from .sensor import ShackHartmann
+from .. import _core, metrics, screens
+from ..centroiding import METHOD_PARAMETERS
+from ..sensor import ShackHartmann
 
 try:
     import fcntl
@@ -341,7 +341,7 @@ def _models(method: str, models: tuple[str, ...]) -> tuple[str, ...]:
 def _reconstructor(method, kind, n, pitch, boundary, model, iterations, r0, L0, noise):
     """The study's reconstructor for one combination; noise in rad per pitch (MAP and Wiener
     take it in rad per metre: noise / pitch)."""
-    from .reconstructors import build_reconstructor
+    from ..reconstructors import build_reconstructor
 
     g = _core.Geometry(kind, n, pitch=pitch)
     if method not in PRIOR_METHODS:

@@ -313,7 +313,7 @@ def bench_sparse(quick: bool) -> None:
 def bench_cured(quick: bool) -> None:
     """CuReD per frame against sparse least squares and Fourier (extension), Fried; its
     residual on noiseless von Kármán slopes (pitch = r0) and its noise propagation."""
-    from .screens import von_karman
+    from ..screens import von_karman
 
     rng = np.random.default_rng(3)
     for n in [64, 128] if quick else [64, 128, 256]:
@@ -427,7 +427,7 @@ def bench_screens(quick: bool) -> None:
     except ImportError:
         print("| von Kármán screen | - | (aotools not installed: pip install aotools) | | |", flush=True)
         return
-    from . import screens
+    from .. import screens
 
     def accuracy(make, count):
         """Worst |D/D_theory - 1| over lags 2..32 px of `count` 64 x 64 screens, L0 = 10 m."""
@@ -455,7 +455,7 @@ def _residuals(g, recs, pitch, r0, L0, noise_rad, screens_count, seed=0):
     """RMS residual (rad) of each reconstructor over von Kármán screens through the sensor
     (4 samples per pitch: enough to rank reconstructors, cheap at N = 256), with white slope
     noise of `noise_rad` rad per pitch."""
-    from . import screens
+    from .. import screens
 
     sensor = wfr.ShackHartmann(g, oversample=4)
     rng = np.random.default_rng(seed)
@@ -550,7 +550,7 @@ def numpy_cog(frame: np.ndarray, p: int) -> tuple[np.ndarray, np.ndarray]:
 
 
 def bench_spots(quick: bool) -> None:
-    from .screens import von_karman
+    from ..screens import von_karman
 
     lenslets = 32 if quick else 64
     frame = None

@@ -15,9 +15,9 @@ from pathlib import Path
 
 import numpy as np
 
-from . import _core
-from .centroiding import CENTROID_METHODS
-from .pipeline import DEFAULT_VALID_FRACTION
+from .. import _core
+from ..centroiding import CENTROID_METHODS
+from ..pipeline import DEFAULT_VALID_FRACTION
 
 #: How long the command waits for a dask scheduler before saying it cannot reach it (s).
 DASK_CONNECT_SECONDS = 10
@@ -560,7 +560,7 @@ def _read_slopes(args):
 
 
 def _check_out(out: Path) -> None:
-    from .files import is_fits
+    from ..files import is_fits
 
     if out.suffix != ".npy" and not is_fits(out):
         raise UsageError(f"--out {out}: expected a file name ending in .npy or .fits")
@@ -618,7 +618,7 @@ def _read_fits_slopes(args):
     primary image of stacked slopes; PITCH from the header."""
     import wfrecon as wfr
 
-    from .files import read_fits
+    from ..files import read_fits
 
     arrays, header = read_fits(args.slopes)
     pitch = args.pitch
@@ -661,7 +661,7 @@ def _stacked_slopes(args, data, pitch):
 def _slopes_from_frames(args):
     """The frames pipeline's slopes (``pipeline.slopes_from_frames``) for --images, after
     the checks of the options' combinations."""
-    from .pipeline import slopes_from_frames
+    from ..pipeline import slopes_from_frames
 
     if args.geometry == "hudgin":
         raise UsageError("--images: expected --geometry southwell or fried (a lenslet array), got hudgin")
@@ -700,7 +700,7 @@ def _slopes_from_frames(args):
 
 
 def cmd_reconstruct(args):
-    from .files import FileProblem, is_fits, plot_phase, write_phase, write_report
+    from ..files import FileProblem, is_fits, plot_phase, write_phase, write_report
 
     out = args.out
     _check_out(out)
@@ -722,7 +722,7 @@ def cmd_reconstruct(args):
     given = [k for k, v in frame_options.items() if v is not None]
     if given and not args.images:
         raise UsageError(f"{given[0]} applies to camera frames: add --images or drop it")
-    from .pipeline import Slopes, reconstruct
+    from ..pipeline import Slopes, reconstruct
 
     try:
         if args.images:
