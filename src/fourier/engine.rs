@@ -437,6 +437,131 @@ fn transfer(model: Model, kx: usize, ky: usize, p: usize) -> (Complex64, Complex
     }
 }
 
+/// The options' domains and combinations (the one place they are checked): the Gerchberg
+/// iterations in use (0 for the other boundaries).
+fn check_options(g: &Geometry, options: &Options) -> Result<usize> {
+    let Options { boundary, filter, wiener, .. } = *options;
+    if let Some(w) = &wiener {
+        check_wiener(w)?;
+    }
+    if g.is_masked() && !boundary.accepts_mask() {
+        return Err(WfError::invalid(
+            "mask",
+            format!("no mask with boundary '{}' (masks need boundary 'extension' or 'gerchberg')", boundary.name()),
+            format!("a mask with {} of {} valid points", g.n_phase(), g.n() * g.n()),
+        ));
+    }
+    let iterations = match (boundary, options.iterations) {
+        (Boundary::Gerchberg, None) => DEFAULT_ITERATIONS,
+        (Boundary::Gerchberg, Some(it)) if it <= MAX_ITERATIONS => it,
+        (Boundary::Gerchberg, Some(it)) => {
+            return Err(WfError::invalid(
+                "iterations",
+                format!("an integer from 0 to {MAX_ITERATIONS} (Gerchberg iterations)"),
+                it.to_string(),
+            ));
+        }
+        (_, None) => 0,
+        (_, Some(it)) => {
+            return Err(WfError::invalid(
+                "iterations",
+                "no iterations with this boundary (they apply to boundary='gerchberg' only)",
+                format!("iterations={it} with boundary '{}'", boundary.name()),
+            ));
+        }
+    };
+    if filter == Filter::ModifiedHudgin && g.kind() != Kind::Fried {
+        return Err(WfError::invalid(
+            "filter",
+            format!("'least-squares' for {} slopes ('modified-hudgin' is for Fried slopes)", g.kind().name()),
+            "'modified-hudgin'",
+        ));
+    }
+    Ok(iterations)
+}
+
+/// The spectrum's filters (Fa, Fb) = ((Fx - i Fy), (Fx + i Fy)) / (2 P²) on the P x P grid,
+/// `[kx][ky]`: the least-squares inverse of `inverted`, or the Wiener filter (made exactly
+/// Hermitian, as a real phase needs).
+fn spectrum_filters(
+    inverted: Model,
+    wiener: Option<&Wiener>,
+    layout: SlopeLayout,
+    p: usize,
+    h: f64,
+) -> Result<(Vec<Complex64>, Vec<Complex64>)> {
+    let scale = 1.0 / (p * p) as f64;
+    let zero = Complex64::default();
+    let i = Complex64::new(0.0, 1.0);
+    let mut f = try_filled(p * p, [zero; 2], "the Fourier filters")?;
+    for kx in 0..p {
+        for ky in 0..p {
+            f[kx * p + ky] = match wiener {
+                None => filters(inverted, kx, ky, p, h).into(),
+                Some(w) => {
+                    let (fx, fy) = (centred(kx, p) / (2.0 * PI * h), centred(ky, p) / (2.0 * PI * h));
+                    let (gx, gy) = transfer(inverted, kx, ky, p);
+                    wiener::filter(w, layout, fx, fy, h, [gx, gy])
+                }
+            };
+        }
+    }
+    if wiener.is_some() {
+        for kx in 0..p {
+            for ky in 0..p {
+                let (a, b) = (kx * p + ky, ((p - kx) % p) * p + (p - ky) % p);
+                if a < b {
+                    let sym = |u: Complex64, v: Complex64| (u + v.conj()) * 0.5;
+                    let fa_ = [sym(f[a][0], f[b][0]), sym(f[a][1], f[b][1])];
+                    f[b] = [fa_[0].conj(), fa_[1].conj()];
+                    f[a] = fa_;
+                } else if a == b {
+                    f[a] = [Complex64::new(f[a][0].re, 0.0), Complex64::new(f[a][1].re, 0.0)];
+                }
+            }
+        }
+    }
+    let mut fa = try_filled(p * p, zero, "the Fourier filters")?;
+    let mut fb = try_filled(p * p, zero, "the Fourier filters")?;
+    for (idx, [fx, fy]) in f.into_iter().enumerate() {
+        fa[idx] = (fx - i * fy) * (0.5 * scale);
+        fb[idx] = (fx + i * fy) * (0.5 * scale);
+    }
+    Ok((fa, fb))
+}
+
+/// Gerchberg's iteration filters: the least-squares filters (those of the spectrum, or the
+/// least-squares inverse when the last pass is Wiener's) times the model slopes
+/// (Gx + i Gy) / h, multiplied once here instead of over the spectrum every iteration.
+fn gerchberg_filters(
+    model: Model,
+    inverted: Model,
+    wiener: bool,
+    fa: &[Complex64],
+    fb: &[Complex64],
+    p: usize,
+    h: f64,
+) -> Result<(Vec<Complex64>, Vec<Complex64>)> {
+    let (scale, zero, i) = (1.0 / (p * p) as f64, Complex64::default(), Complex64::new(0.0, 1.0));
+    let (mut la, mut lb) =
+        (try_filled(p * p, zero, "the Fourier filters")?, try_filled(p * p, zero, "the Fourier filters")?);
+    for kx in 0..p {
+        for ky in 0..p {
+            let idx = kx * p + ky;
+            let (a, b) = if wiener {
+                let (fx, fy) = filters(inverted, kx, ky, p, h);
+                ((fx - i * fy) * (0.5 * scale), (fx + i * fy) * (0.5 * scale))
+            } else {
+                (fa[idx], fb[idx])
+            };
+            let (gx, gy) = transfer(model, kx, ky, p);
+            let model_slopes = (gx + i * gy) / h;
+            (la[idx], lb[idx]) = (a * model_slopes, b * model_slopes);
+        }
+    }
+    Ok((la, lb))
+}
+
 /// |G|² below this is a mode no slope sees (piston, Fried's waffle): its filter is 0. A seen
 /// mode next to an unseen one has |G|² of about (2π/P)² (3.7e-8 at the largest P, 2 MAX_N);
 /// an unseen one is 0 up to rounding.
@@ -494,42 +619,7 @@ impl Fourier {
 
     pub fn build(g: &Geometry, options: &Options) -> Result<Self> {
         let Options { boundary, filter, memory_limit, wiener, .. } = *options;
-        if let Some(w) = &wiener {
-            check_wiener(w)?;
-        }
-        if g.is_masked() && !boundary.accepts_mask() {
-            return Err(WfError::invalid(
-                "mask",
-                format!("no mask with boundary '{}' (masks need boundary 'extension' or 'gerchberg')", boundary.name()),
-                format!("a mask with {} of {} valid points", g.n_phase(), g.n() * g.n()),
-            ));
-        }
-        let iterations = match (boundary, options.iterations) {
-            (Boundary::Gerchberg, None) => DEFAULT_ITERATIONS,
-            (Boundary::Gerchberg, Some(it)) if it <= MAX_ITERATIONS => it,
-            (Boundary::Gerchberg, Some(it)) => {
-                return Err(WfError::invalid(
-                    "iterations",
-                    format!("an integer from 0 to {MAX_ITERATIONS} (Gerchberg iterations)"),
-                    it.to_string(),
-                ));
-            }
-            (_, None) => 0,
-            (_, Some(it)) => {
-                return Err(WfError::invalid(
-                    "iterations",
-                    "no iterations with this boundary (they apply to boundary='gerchberg' only)",
-                    format!("iterations={it} with boundary '{}'", boundary.name()),
-                ));
-            }
-        };
-        if filter == Filter::ModifiedHudgin && g.kind() != Kind::Fried {
-            return Err(WfError::invalid(
-                "filter",
-                format!("'least-squares' for {} slopes ('modified-hudgin' is for Fried slopes)", g.kind().name()),
-                "'modified-hudgin'",
-            ));
-        }
+        let iterations = check_options(g, options)?;
         let n = g.n();
         let model = match (g.kind(), boundary) {
             (Kind::Fried, _) => Model::Fried,
@@ -547,74 +637,13 @@ impl Fourier {
                 alternative: "a smaller N".into(),
             });
         }
-        let scale = 1.0 / (p * p) as f64;
-        let zero = Complex64::default();
-        let mut fa = try_filled(p * p, zero, "the Fourier filters")?;
-        let mut fb = try_filled(p * p, zero, "the Fourier filters")?;
-        let gerchberg = boundary == Boundary::Gerchberg;
-        let i = Complex64::new(0.0, 1.0);
-        let h = g.pitch();
         let layout = match (g.kind(), model) {
             (Kind::Southwell, Model::Hudgin) => SlopeLayout::SouthwellEdges,
             (kind, _) => SlopeLayout::Raw(kind),
         };
-        // Fx, Fy per frequency (layout [kx][ky]); Wiener filters made exactly Hermitian.
-        let mut f = try_filled(p * p, [zero; 2], "the Fourier filters")?;
-        for kx in 0..p {
-            for ky in 0..p {
-                f[kx * p + ky] = match &wiener {
-                    None => filters(inverted, kx, ky, p, h).into(),
-                    Some(w) => {
-                        let (fx, fy) = (centred(kx, p) / (2.0 * PI * h), centred(ky, p) / (2.0 * PI * h));
-                        let (gx, gy) = transfer(inverted, kx, ky, p);
-                        wiener::filter(w, layout, fx, fy, h, [gx, gy])
-                    }
-                };
-            }
-        }
-        if wiener.is_some() {
-            for kx in 0..p {
-                for ky in 0..p {
-                    let (a, b) = (kx * p + ky, ((p - kx) % p) * p + (p - ky) % p);
-                    if a < b {
-                        let sym = |u: Complex64, v: Complex64| (u + v.conj()) * 0.5;
-                        let fa_ = [sym(f[a][0], f[b][0]), sym(f[a][1], f[b][1])];
-                        f[b] = [fa_[0].conj(), fa_[1].conj()];
-                        f[a] = fa_;
-                    } else if a == b {
-                        f[a] = [Complex64::new(f[a][0].re, 0.0), Complex64::new(f[a][1].re, 0.0)];
-                    }
-                }
-            }
-        }
-        for kx in 0..p {
-            for ky in 0..p {
-                let idx = kx * p + ky;
-                let [fx, fy] = f[idx];
-                fa[idx] = (fx - i * fy) * (0.5 * scale);
-                fb[idx] = (fx + i * fy) * (0.5 * scale);
-            }
-        }
-        drop(f);
-        let iteration_filters = if gerchberg {
-            let (mut la, mut lb) =
-                (try_filled(p * p, zero, "the Fourier filters")?, try_filled(p * p, zero, "the Fourier filters")?);
-            for kx in 0..p {
-                for ky in 0..p {
-                    let idx = kx * p + ky;
-                    let (a, b) = match wiener {
-                        None => (fa[idx], fb[idx]),
-                        Some(_) => {
-                            let (fx, fy) = filters(inverted, kx, ky, p, h);
-                            ((fx - i * fy) * (0.5 * scale), (fx + i * fy) * (0.5 * scale))
-                        }
-                    };
-                    let (gx, gy) = transfer(model, kx, ky, p);
-                    let model_slopes = (gx + i * gy) / h;
-                    (la[idx], lb[idx]) = (a * model_slopes, b * model_slopes);
-                }
-            }
-            Some((la, lb))
+        let (fa, fb) = spectrum_filters(inverted, wiener.as_ref(), layout, p, g.pitch())?;
+        let iteration_filters = if boundary == Boundary::Gerchberg {
+            Some(gerchberg_filters(model, inverted, wiener.is_some(), &fa, &fb, p, g.pitch())?)
         } else {
             None
         };
