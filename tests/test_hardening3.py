@@ -395,6 +395,12 @@ def test_ignored_or_misread_arguments_are_errors(tmp_path, capsys):
         wfr.Geometry(None, 8)
     with pytest.raises(TypeError, match="r0"):
         wfr.MAP(g, r0=True, noise=1.0)
+    with pytest.raises(TypeError, match="r0"):
+        wfr.Fourier(g, r0=True)
+    with pytest.raises(ValueError, match="r0: expected a Fried parameter"):
+        wfr.Fourier(g, L0=float("nan"))  # an L0 without r0 is not ignored, whatever its value
+    with pytest.raises(ValueError, match="L0: expected a number > 0"):
+        wfr.Fourier(g, r0=0.1, L0=-1.0)  # checked once, in the core
     with pytest.raises(TypeError, match="per_point"):
         wfr.expected_error(wfr.LeastSquares(g), g, r0=0.1, per_point="no")
     box = np.ones((8, 8))

@@ -143,14 +143,21 @@ pub(super) fn extract_number(
     expected: &str,
     positive: bool,
 ) -> PyResult<Option<f64>> {
+    let Some(v) = extract_float(obj, what, expected)? else { return Ok(None) };
+    if !(v.is_finite() && (v > 0.0 || (!positive && v == 0.0))) {
+        return Err(WfError::invalid(what, expected, v.to_string()).into());
+    }
+    Ok(Some(v))
+}
+
+/// A float, or None when not given: the type checked here (bools and non-numbers are a
+/// TypeError), the value's domain left to the core, which checks it once.
+pub(super) fn extract_float(obj: Option<&Bound<'_, PyAny>>, what: &str, expected: &str) -> PyResult<Option<f64>> {
     let Some(obj) = obj.filter(|o| !o.is_none()) else { return Ok(None) };
     if obj.is_instance_of::<PyBool>() {
         return Err(WfError::wrong_type(what, expected, "bool").into());
     }
     let v: f64 = obj.extract().map_err(|_| PyErr::from(WfError::wrong_type(what, expected, type_name(obj))))?;
-    if !(v.is_finite() && (v > 0.0 || (!positive && v == 0.0))) {
-        return Err(WfError::invalid(what, expected, v.to_string()).into());
-    }
     Ok(Some(v))
 }
 

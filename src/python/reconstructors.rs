@@ -307,20 +307,10 @@ impl PyFourier {
     ) -> PyResult<PyClassInitializer<Self>> {
         let geometry = extract_geometry(geometry)?;
         let single = extract_single(dtype)?;
-        let r0 = extract_number(r0, "r0", "a finite number > 0 (metres)", true)?;
-        let l0 = match L0.filter(|o| !o.is_none()) {
-            None => f64::INFINITY,
-            Some(o) => {
-                let v: f64 = o.extract().map_err(|_| {
-                    PyErr::from(WfError::wrong_type("L0", "a number > 0 (metres) or inf", type_name(o)))
-                })?;
-                if v.is_nan() || v <= 0.0 {
-                    return Err(WfError::invalid("L0", "a number > 0 (metres) or inf", v.to_string()).into());
-                }
-                v
-            }
-        };
-        let noise = extract_number(noise, "noise", "a finite standard deviation >= 0 (rad per metre)", false)?;
+        // Types here; the values' domains are checked once, by the core (fourier's check_wiener).
+        let r0 = extract_float(r0, "r0", "a finite number > 0 (metres)")?;
+        let l0 = extract_float(L0, "L0", "a number > 0 (metres) or inf")?.unwrap_or(f64::INFINITY);
+        let noise = extract_float(noise, "noise", "a finite standard deviation >= 0 (rad per metre)")?;
         let aliasing = match aliasing.filter(|o| !o.is_none()) {
             None => false,
             Some(o) if o.is_instance_of::<PyBool>() => o.extract::<bool>()?,
@@ -328,7 +318,7 @@ impl PyFourier {
         };
         let wiener = match r0 {
             Some(r0) => Some(crate::fourier::wiener::Wiener { r0, l0, noise: noise.unwrap_or(0.0), aliasing }),
-            None if noise.is_some() || aliasing || l0.is_finite() => {
+            None if noise.is_some() || aliasing || l0 != f64::INFINITY => {
                 let what = "r0";
                 return Err(WfError::invalid(
                     what,
