@@ -115,12 +115,41 @@ def slopes_from_frames(
     wavelength: float | None = None,
     pixel_scale: float | None = None,
 ) -> Slopes:
-    """Slopes of camera frames (module notes, steps 1-5). ``frames`` and ``reference``: a
-    path (FITS, .npy, .npz) or an array; ``kind``: "southwell" or "fried"; ``lenslet_pixels``
-    p per lenslet side; ``centroid`` and its one parameter (``threshold`` for tcog, ``fwhm``
-    pixels for wcog, ``window`` pixels for brightest); ``pitch`` (m), ``wavelength`` (m),
-    ``pixel_scale`` (arcsec/px) all three or none. Raises ValueError (TypeError for wrong
-    kinds of values) naming the problem."""
+    """Slopes of camera frames (the module notes' steps 1-5).
+
+    Parameters
+    ----------
+    frames : str, Path or array
+        Camera frames, (rows, cols) or (F, rows, cols), in counts; a FITS, .npy or .npz path.
+    lenslet_pixels : int
+        Pixels per lenslet side, p.
+    kind : {"southwell", "fried"}
+        The geometry of the lenslet array.
+    reference : str, Path or array, optional
+        Frames of a flat wavefront, the same frame size; their centroids are subtracted.
+    centroid : str
+        A ``wfrecon.centroids`` method; ``threshold`` (fraction of each lenslet's peak) for
+        "tcog", ``fwhm`` (pixels) for "wcog", ``window`` (pixels) for "brightest".
+    valid_fraction : float
+        Lenslets used: flux at least this fraction of the brightest lenslet's.
+    pitch, wavelength, pixel_scale : float, optional
+        Lenslet pitch (m), wavelength (m) and pixel scale (arcsec per pixel), all three or
+        none: with them the slopes are in rad/m, without them in centroid pixels per pitch.
+
+    Returns
+    -------
+    Slopes
+        ``sx``, ``sy`` (the geometry's shapes, with the frame axis), the valid lenslets'
+        geometry, the units and the valid-lenslet mask.
+
+    Raises
+    ------
+    ValueError
+        Options that do not go together, frames that are not whole lenslets, NaN pixels, no
+        usable pupil, or a valid lenslet without a centroid (naming the first).
+    TypeError
+        Values of the wrong kind (complex frames, say).
+    """
     if kind not in ("southwell", "fried"):
         raise ValueError(f"kind: expected 'southwell' or 'fried' (a lenslet array), got {kind!r}")
     optics = {"pitch": pitch, "wavelength": wavelength, "pixel_scale": pixel_scale}
@@ -192,10 +221,33 @@ def slopes_from_frames(
 
 
 def reconstruct(slopes: Slopes, method: str = "lsq", *, boundary: str = "extension", n_modes: int | None = None):
-    """The phase and report of ``slopes`` (a ``Slopes``) by the reconstructor ``method``
-    (one of ``PIPELINE_METHODS``; ``boundary`` for fourier; ``"map"`` estimates r0, L0 and the
-    noise from the slopes' frames, so it needs a stack of frames and slopes in rad/m).
-    ``n_modes``: Zernike modes in the report (default 21). Returns a ``Reconstruction``."""
+    """The phase and report of measured slopes.
+
+    Parameters
+    ----------
+    slopes : Slopes
+        From ``slopes_from_frames`` (or made from slope files, as the command line does).
+    method : {"lsq", "fourier", "map", "cured"}
+        The reconstructor (``reconstructors.build_reconstructor``). "map" estimates r0, L0
+        and the noise from the slopes' frames (``estimate_turbulence``): a stack of frames in
+        rad/m is needed.
+    boundary : str
+        The Fourier boundary, for "fourier".
+    n_modes : int, optional
+        Noll Zernike modes in the report (default 21).
+
+    Returns
+    -------
+    Reconstruction
+        The phase (N, N) or (F, N, N) in the slopes' units times the pitch's (rad for rad/m
+        and metres), NaN outside the mask; per frame rms, PV and Zernike coefficients; the
+        estimated turbulence for "map".
+
+    Raises
+    ------
+    ValueError
+        An unknown method, or "map" without a stack of frames in rad/m.
+    """
     from .files import REPORT_MODES, phase_report
     from .turbulence import estimate_turbulence
 

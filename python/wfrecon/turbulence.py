@@ -275,7 +275,7 @@ def _phase_slope_covariance_unit(geometry: Geometry, L0: float, nodes: int) -> n
 
 
 def point_structure(geometry: Geometry, r0: float, L0: float = np.inf) -> np.ndarray:
-    """D(|p_i - p_j|) (n_phase, n_phase) between the valid phase points, rad²."""
+    """``D(|p_i - p_j|)`` (n_phase, n_phase) between the valid phase points, rad²."""
     geometry = _check_geometry(geometry)
     r0, L0 = _check_turbulence(r0, L0)
     return _point_structure_unit(geometry, L0 / geometry.pitch) * _scale(geometry, r0, 0)

@@ -23,7 +23,7 @@ from .screens import real_array
 
 
 def noll_indices(j: int) -> tuple[int, int]:
-    """(n, m) of Noll index j >= 1; m < 0 marks a sin(|m| theta) mode."""
+    """(n, m) of Noll index j >= 1; m < 0 marks a ``sin(|m| theta)`` mode."""
     if isinstance(j, bool) or not isinstance(j, (int, np.integer)) or j < 1:
         raise ValueError(f"j: expected a Noll index >= 1, got {j!r}")
     n = int((np.sqrt(8 * j - 7) - 1) // 2)
