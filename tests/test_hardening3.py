@@ -449,7 +449,7 @@ def test_the_turbulence_helpers_validate():
 def test_scores_of_any_finite_values():
     assert wfr.correlation([1.0, 2.0, 3.0], [1e200, -1e200, 3e200]) == pytest.approx(0.5, rel=1e-12)
     a, b = np.array([1.0, 2.0, 4.0]), np.array([0.5, 2.5, 3.0])
-    for k in (1e200, 1e-200, 1e307):
+    for k in (1e200, 1e-200, 1e307, 4e307):  # 4e307: values above 2^1023, whose next power of two overflows
         assert wfr.residual_rms(a * k, b * k) == pytest.approx(wfr.residual_rms(a, b) * k, rel=1e-12)
 
 

@@ -18,6 +18,7 @@ import numpy as np
 from . import turbulence
 from ._core import DEFAULT_MEMORY_LIMIT, Geometry, MemoryLimitError
 from .reconstructors import noise_ratio, noise_vector
+from .screens import to_unit
 
 
 def _real(a, what: str) -> np.ndarray:
@@ -61,31 +62,22 @@ def _per_frame(fn, truth, estimate, mask):
     return np.array([fn(tf[v], ef[v]) for tf, ef, v in zip(t, e, valid, strict=True)]).reshape(lead)
 
 
-def _unit(a: np.ndarray) -> tuple[np.ndarray, float]:
-    """a / s and s, s the largest |a| rounded to a power of two (exact, and far from
-    overflow or underflow in the sums of squares): scores of any finite values."""
-    largest = float(np.max(np.abs(a))) if a.size else 0.0
-    if largest == 0.0:
-        return a, 1.0
-    scale = 2.0 ** np.ceil(np.log2(largest))
-    return a / scale, scale
-
-
 def _pearson(t, e):
-    # Scale-invariant: each side to [-1, 1] first (values near 1e200 overflow the sums).
-    t, e = _unit(t)[0], _unit(e)[0]
+    # Scale-free: each side to [-1, 1] first (values near 1e200 overflow the sums).
+    t, e = to_unit(t)[0], to_unit(e)[0]
     t, e = t - t.mean(), e - e.mean()
     denom = np.sqrt(np.dot(t, t) * np.dot(e, e))
     return float(np.dot(t, e) / denom) if denom > 0 else float("nan")
 
 
 def _rms(t, e):
-    # Each side scaled to a common power of two first: the difference of values near 1e308
-    # overflows, and their squares from 1e155 on.
-    _, scale = _unit(np.concatenate([t, e]))
-    d = t / scale - e / scale
-    d, inner = _unit(d - d.mean())
-    return float(np.sqrt(np.mean(d**2)) * inner * scale)
+    # Both sides by one power of two first: the difference of values near 1e308 overflows,
+    # and their squares from 1e155 on.
+    scale = to_unit(np.concatenate([t, e]))[1]
+    d = np.ldexp(t, -scale) - np.ldexp(e, -scale)
+    d, inner = to_unit(d - d.mean())
+    with np.errstate(over="ignore"):  # an rms above 1.8e308 is inf, as it is
+        return float(np.ldexp(np.sqrt(np.mean(d**2)), scale + inner))
 
 
 def correlation(truth, estimate, mask=None):

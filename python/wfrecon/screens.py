@@ -47,6 +47,19 @@ def real_array(value, what: str, units: str = "") -> np.ndarray:
     return a.astype(float, copy=False)
 
 
+def to_unit(a) -> tuple[np.ndarray, int]:
+    """(a · 2^-e, e) with e = frexp(max |a|)[1]: the largest magnitude brought to [1/2, 1) by
+    a power of two, exactly, so that sums of squares neither overflow nor underflow; every
+    scale-free computation here (scores, the turbulence fit) goes through it. (a, 0) for
+    zeros or no values."""
+    a = np.asarray(a, dtype=float)
+    largest = float(np.max(np.abs(a))) if a.size else 0.0
+    if not (largest > 0 and math.isfinite(largest)):
+        return a, 0
+    e = math.frexp(largest)[1]
+    return np.ldexp(a, -e), e
+
+
 def _positive_int(value, name: str, minimum: int = 1) -> int:
     if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < minimum:
         raise ValueError(f"{name}: expected an integer >= {minimum}, got {value!r}")

@@ -47,7 +47,7 @@ import math
 import numpy as np
 
 from ._core import Geometry
-from .screens import _positive_float, _turbulence_scales, von_karman_structure_function
+from .screens import _positive_float, _turbulence_scales, to_unit, von_karman_structure_function
 
 #: Gauss-Legendre nodes per half-pitch panel, for slopes within NEAR pitches of each other
 #: (where D's r^(5/3) point can sit on a panel edge), and beyond (smooth integrands).
@@ -546,12 +546,11 @@ def estimate_turbulence(sx, sy, geometry: Geometry, *, L0=None) -> TurbulenceEst
     tables = [(scale, lags.theory(scale)) for scale in scales]
     # Scale-free: the slopes times a power of two c that brings the largest to [1/2, 1)
     # (exact), the fit in those units, r0 and σ back through logarithms (``_physical``).
-    largest = max(float(np.abs(x).max()), float(np.abs(y).max()))
-    if not largest > 0:
+    exponent = to_unit(np.concatenate([x.ravel(), y.ravel()]))[1]
+    if not (np.any(x) or np.any(y)):
         raise ValueError("sx, sy: expected slopes that vary (turbulence, rad per metre), got all zero")
-    exponent = -math.frexp(largest)[1]
-    x, y = np.ldexp(x, exponent), np.ldexp(y, exponent)
-    log_scale = exponent * math.log(2.0)
+    x, y = np.ldexp(x, -exponent), np.ldexp(y, -exponent)
+    log_scale = -exponent * math.log(2.0)
     a, L0_hat, noise2_scaled, best = _fit(lags, tables, lags.measure(x, y))
     r0, noise = _physical(a, noise2_scaled, geometry.pitch, log_scale)
     frames = x.shape[0]
