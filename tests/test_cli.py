@@ -7,6 +7,7 @@ import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -172,7 +173,6 @@ def test_reconstruct_out_must_be_a_npy_or_fits_file(slope_files, out, needle):
             ["sweep", "--boundary", "gerchberg", "--iterations", "20000"],
             ["iterations: expected an integer from 0 to 10000"],
         ),
-        (["bench", "--only", "foo"], ["unknown 'foo'"]),
         (["reconstruct", "x.npz", "--geometry", "hudgin", "--n", "1"], ["expected an integer >= 2"]),
     ],
 )
@@ -181,6 +181,16 @@ def test_bad_arguments_exit_2_with_one_line(args, needles, tmp_path):
     done = wfrecon(*args, *extra, cwd=tmp_path)
     one_line_exit_2(done, *needles)
     assert not done.stdout.strip(), done.stdout  # no table header before the error
+
+
+def test_bench_runs_the_checkouts_harness_and_checks_its_sections(tmp_path):
+    """`wfrecon bench` runs benches/compare.py of the checkout it is started in (the tests run
+    from one); outside a checkout it says why it cannot, before any work."""
+    root = Path(__file__).resolve().parents[1]
+    one_line_exit_2(wfrecon("bench", "--only", "foo", cwd=root), "unknown section 'foo'", "expected some of lsq,")
+    assert cli.find_bench_script((root / "tests",)) == root / "benches" / "compare.py"
+    with pytest.raises(cli.UsageError, match="source checkout, which the installed package does not include"):
+        cli.find_bench_script((tmp_path,))
 
 
 def test_corrupt_meta_json_on_resume_names_the_file(tmp_path):

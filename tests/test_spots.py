@@ -3,6 +3,7 @@ Shack-Hartmann images (against the numpy model, the tilt law, the geometric sens
 detector noise statistics, valid lenslets and their phase masks, Zernike fits."""
 
 import warnings
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -13,7 +14,11 @@ from scipy.special import erf
 import wfrecon as wfr
 from wfrecon import zernike
 from wfrecon.screens import von_karman
-from wfrecon.tools.bench import numpy_cog, numpy_spot_images
+from wfrecon.tools.cli import load_bench
+
+# The numpy models the bench times wfrecon against (benches/compare.py, not installed).
+_bench = load_bench(Path(__file__).resolve().parents[1] / "benches" / "compare.py")
+numpy_cog, numpy_spot_images = _bench.numpy_cog, _bench.numpy_spot_images
 
 
 def gaussian_box(p, x, y, sigma):

@@ -7,7 +7,7 @@ images, from a screen) -> ``centroiding`` (frames -> centroids -> valid lenslets
 ``metrics`` (scores) and ``zernike`` (modes, fits) -> ``files`` (FITS and reports);
 ``pipeline`` joins frames -> slopes -> phase -> report in two calls. The tools are apart,
 in ``wfrecon.tools``: ``study`` and ``paper``, ``noise_study`` (Monte Carlo studies),
-``bench`` and ``cli`` (the ``wfrecon`` command).
+and ``cli`` (the ``wfrecon`` command).
 
 Conventions: arrays ``[row, col] = [y, x]`` in C order; phase (N, N); slopes ``sx`` along x
 (axis 1) and ``sy`` along y (axis 0) with the shapes of ``Geometry.slope_shapes``; slopes in

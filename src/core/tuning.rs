@@ -1,6 +1,6 @@
 //! Limits, defaults and the cut-offs that decide when work is split over threads, in one
-//! place (as faer keeps its tuning constants). Each says what it was measured on; the
-//! machines are 2-core, so "threads" means both cores when each gets enough work.
+//! place (as faer keeps its tuning constants). Each says why in a line; the measurements are
+//! in docs/benchmarks.md. The machines are 2-core, so "threads" means both cores when each gets enough work.
 
 /// Largest N accepted (phase points per side): 16384² points already take gigabytes in
 /// the geometry alone, and every reconstructor checks its own memory before allocating.
@@ -25,10 +25,8 @@ pub const DENSE_PARALLEL_MIN: usize = 1 << 20;
 pub const DENSE32_PARALLEL_MIN: usize = 1 << 18;
 
 /// Sparse per-frame solve: one frame's substitution is split over two threads from this
-/// many phase points (N ≈ 91). Measured on the Sapphire Rapids KVM (one thread / two,
-/// Hudgin, medians of 3 runs): N = 64 88 / 139-183 µs (the hand-off costs more than it
-/// saves), N = 96 250-269 / 211-258 µs, N = 128 526-562 / 403-682 µs, N = 256 2.6-2.8 /
-/// 1.8-2.6 ms. (On the earlier AMD EPYC the split paid from N = 64, 1.5x.)
+/// many phase points (N ≈ 91): below it the hand-off costs more than it saves
+/// (measured: docs/benchmarks.md, "Thread cut-offs").
 pub const SPLIT_SOLVE_MIN_PHASE: usize = 1 << 13;
 /// The elimination-tree split is used only if it promises at most this fraction of the
 /// one-thread time (in factor entries read).
@@ -63,10 +61,8 @@ pub const MAX_SPOT_TRANSFORM: usize = 1 << 15;
 /// intensity (the detector integrates over its pixels instead of sampling at a point).
 pub const SPOT_BINS_PER_PIXEL: usize = 2;
 /// CuReD without a mask: one frame's domain rows are shared by the threads from this many
-/// phase points (N ≈ 182). Measured (Sapphire Rapids KVM, both in one process, one thread /
-/// two): N = 128 75 / 90 µs, 160 112-116 / 151, 192 239-250 / 212, 256 300-320 / 260-300,
-/// 512 1.23-1.29 / 0.90-0.98 ms. The second thread gains less than half: it did 10-11 of
-/// the 32 domain rows at N = 256 even when it started within 20 µs.
+/// phase points (N ≈ 182), where the second thread starts to pay (docs/benchmarks.md,
+/// "Thread cut-offs").
 pub const CURED_SPLIT_MIN_PHASE: usize = 1 << 15;
 /// CuReD's domain: lenslets per side (see cured.rs for the trade-off; measured there).
 pub const DEFAULT_CURED_DOMAIN: usize = 8;

@@ -33,10 +33,8 @@
 //! from one neighbouring chain, so noise accumulates along chains (a random walk over D
 //! points); small domains keep the walks short and leave the rest to the (optimal) coarse
 //! least squares, whose size grows as (N/D)². D = N - 1 is the plain CuReD of 2011.
-//! `DEFAULT_CURED_DOMAIN` (core/tuning.rs) is 8 from the README's table (`wfrecon bench --only
-//! cured`): residual and noise within 10 % of the best domain size. It is not the fastest:
-//! at N = 256 (square path, both threads, one run) D = 4, 8, 16, 32, 64, 255 took 561, 270,
-//! 165, 176, 205, 240 µs; 16 has 18 % more noise than 8.
+//! `DEFAULT_CURED_DOMAIN` (core/tuning.rs) is 8: residual and noise within 10 % of the best
+//! domain size, though not the fastest (docs/benchmarks.md, "CuReD's domain").
 
 use crate::core::error::{Result, WfError, try_filled};
 use crate::core::names::Kind;

@@ -25,7 +25,7 @@
 //!   vanishes only at (0, 0) and, through the zeroing, at waffle, so near-waffle noise is
 //!   not amplified as the least-squares Fried filter's 1/|G| does. The price is a model
 //!   error (the half-pitch shift is exact only for band-limited phase), measured in the
-//!   tests and the README.
+//!   tests and docs/guide.md.
 //! * Southwell (eq. 3, `Periodic`): the averaged relation (Ŝx (1 + e^{iu}) / 2 = (e^{iu} - 1) Φ̂ / h)
 //!   is a least-squares problem with a = e^{iu} - 1 and d = (1 + e^{iu}) / 2; its normal
 //!   equations give Φ̂ = h (conj(ax) dx Ŝx + conj(ay) dy Ŝy) / (|ax|² + |ay|²), i.e.
@@ -55,7 +55,7 @@
 //!     end, 0 without one), and y-slopes likewise with ∂y sx. Where the torus wraps, an
 //!     entry equally far from measured rows on both sides (the seam row of the full square)
 //!     takes the mean of both estimates. Measured on bicubic screens and the ideal sensor
-//!     (mean correlation, 40 screens each; the README has the table): N = 16, M = 12:
+//!     (mean correlation, 40 screens each; docs/guide.md has the table): N = 16, M = 12:
 //!     0.968 against 0.937 for plain copies, 0.748 for the seam filled with the mean of its
 //!     neighbours without closing the loops, 0.981 for least squares; N = 30, M = 12:
 //!     0.998 against 0.979 (least squares 0.999).

@@ -146,7 +146,7 @@ def _add_run_options(p, default_out):
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from . import bench, study
+    from . import study
 
     parser = _Parser(
         prog="wfrecon",
@@ -363,15 +363,17 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser(
         "bench",
-        help="time wfrecon against numpy/scipy side by side and print ratios",
-        description="Side-by-side timings in one process with OPENBLAS_NUM_THREADS=1.",
+        help="time wfrecon against numpy/scipy side by side and print ratios (in a source checkout)",
+        description="Side-by-side timings in one process with one BLAS thread: runs benches/compare.py of "
+        "the wfrecon source checkout the current folder is in (the baselines are development code, not "
+        "part of the installed package; python benches/compare.py is the same).",
     )
     p.add_argument("--quick", action="store_true", help="small sizes only")
     p.add_argument(
         "--only",
-        type=name_list(tuple(bench.SECTIONS)),
         default=None,
-        help=f"comma-separated sections ({','.join(bench.SECTIONS)})",
+        metavar="SECTIONS",
+        help="comma-separated sections: lsq,dense,sparse,fourier,screens,optimal,spots,cured,jitter (default all)",
     )
     p.add_argument(
         "--plot",
@@ -817,9 +819,46 @@ def cmd_reconstruct(args):
     )
 
 
-def cmd_bench(args):
-    from . import bench
+BENCH_SCRIPT = Path("benches") / "compare.py"
 
+
+def find_bench_script(starts: tuple[Path, ...] | None = None) -> Path:
+    """benches/compare.py of the source checkout the current folder (or, for an editable
+    install, this file) is in: a folder holding it beside Cargo.toml."""
+    if starts is None:
+        starts = (Path.cwd().resolve(), Path(__file__).resolve().parent)
+    for start in starts:
+        for folder in (start, *start.parents):
+            if (folder / BENCH_SCRIPT).is_file() and (folder / "Cargo.toml").is_file():
+                return folder / BENCH_SCRIPT
+    raise UsageError(
+        f"wfrecon bench runs {BENCH_SCRIPT} of a wfrecon source checkout, which the installed package does "
+        f"not include, and none contains {Path.cwd()}: run it from inside a checkout"
+    )
+
+
+def load_bench(script: Path | None = None):
+    """The bench harness (``script``, default :func:`find_bench_script`) as a module:
+    benches/ is not a package."""
+    import importlib.util
+
+    script = find_bench_script() if script is None else script
+    spec = importlib.util.spec_from_file_location("wfrecon_bench_compare", script)
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def cmd_bench(args):
+    bench = load_bench()
+    sections = [s for s in (args.only or "").split(",") if s]
+    unknown = [s for s in sections if s not in bench.SECTIONS]
+    if args.only is not None and (unknown or not sections):
+        raise UsageError(
+            f"--only {args.only!r}: unknown section {unknown[0]!r}" * bool(unknown)
+            + f"{'; ' * bool(unknown)}expected some of {','.join(bench.SECTIONS)}"
+        )
     if args.plot is not None:
         if args.plot.suffix.lower() != ".png":
             raise UsageError(f"--plot {args.plot}: expected a file name ending in .png")
@@ -827,7 +866,7 @@ def cmd_bench(args):
 
     bench.main(
         ["--quick"] * args.quick
-        + (["--only", ",".join(args.only)] if args.only else [])
+        + (["--only", ",".join(sections)] if sections else [])
         + (["--plot", str(args.plot)] if args.plot else [])
     )
 

@@ -42,7 +42,7 @@ NOISE_LEVELS = (0.0, 1.0, 2.0, 4.0, 8.0)  # rad per pitch
 PITCH_OVER_R0 = (0.5, 1.0, 1.67, 2.5)
 MISMATCH_RATIOS = (0.5, 0.71, 1.0, 1.41, 2.0)  # r0_true / r0_assumed
 MISMATCH_NOISE = 2.0  # rad per pitch
-BOUNDARY = "mirror"  # Fourier and Wiener: the boundary that propagates least noise (README)
+BOUNDARY = "mirror"  # Fourier and Wiener: the boundary that propagates least noise (docs/guide.md)
 
 #: (method, model) of studies 1 and 2, with their labels, in plotting order.
 CURVES = [

@@ -54,7 +54,7 @@ from ..sensor import ShackHartmann
 
 try:
     import fcntl
-except ImportError:  # not POSIX: no lock (documented in the README)
+except ImportError:  # not POSIX: no lock (documented in docs/studies.md)
     fcntl = None  # type: ignore[assignment]
 
 COLUMNS = [
