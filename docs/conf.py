@@ -17,7 +17,7 @@ myst_heading_anchors = 3
 autosummary_generate = True
 autodoc_default_options = {"members": True, "inherited-members": False}
 numpydoc_show_class_members = False
-numpydoc_validation_checks: set[str] = set()
+numpydoc_validation_checks = {"PR01", "PR02", "RT01"}
 nitpicky = True
 # Types that come from other projects (no network here for their inventories).
 nitpick_ignore_regex = [

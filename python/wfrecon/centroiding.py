@@ -91,6 +91,35 @@ def centroids(
 
     Each method's parameter (``threshold`` for tcog, ``fwhm`` for wcog, ``template`` for
     correlation, ``window`` for brightest) is an error with any other method.
+
+    Parameters
+    ----------
+    frames : array-like
+        Camera frames (..., rows, cols), counts; rows and cols multiples of ``lenslet_pixels``.
+    lenslet_pixels : int
+        Pixels per lenslet side, p.
+    method : {"cog", "tcog", "wcog", "correlation", "brightest"}
+        The centroider.
+    threshold : float, optional
+        For "tcog": a fraction of each lenslet's peak, 0 <= t < 1.
+    fwhm : float, optional
+        For "wcog": the weight's full width at half maximum, pixels.
+    template : array-like, optional
+        For "correlation": (p, p), or (rows / p, cols / p, p, p) one per lenslet.
+    window : int, optional
+        For "brightest": the window's side, pixels (1 to p).
+
+    Returns
+    -------
+    cx, cy : numpy.ndarray
+        Centroids in pixels from each box centre, (..., rows / p, cols / p) each, float64.
+
+    Raises
+    ------
+    ValueError
+        Frames that are not whole lenslets, an unknown method, a parameter of another method.
+    TypeError
+        Frames that are not real numbers.
     """
     a = _frames(frames, lenslet_pixels)
     if not isinstance(method, str) or method.lower() not in CENTROID_METHODS:
@@ -155,7 +184,20 @@ def _why_no_centroid(frames: np.ndarray, p: int, method: str, cx: np.ndarray, fw
 
 def lenslet_boxes(frame, lenslet_pixels: int) -> np.ndarray:
     """The p x p box of every lenslet of a frame (rows, cols): shape (rows / p, cols / p, p, p),
-    e.g. per-lenslet correlation templates from a reference frame."""
+    e.g. per-lenslet correlation templates from a reference frame.
+
+    Parameters
+    ----------
+    frame : array-like
+        One frame (rows, cols), counts.
+    lenslet_pixels : int
+        Pixels per lenslet side, p.
+
+    Returns
+    -------
+    numpy.ndarray
+        (rows / p, cols / p, p, p) float64.
+    """
     a = _frames(frame, lenslet_pixels, "frame")
     if a.ndim != 2:
         raise ValueError(f"frame: expected one frame (rows, cols), got shape {a.shape}")
@@ -164,7 +206,20 @@ def lenslet_boxes(frame, lenslet_pixels: int) -> np.ndarray:
 
 
 def lenslet_flux(frames, lenslet_pixels: int) -> np.ndarray:
-    """Total counts of every lenslet box, (..., rows / p, cols / p)."""
+    """Total counts of every lenslet box, (..., rows / p, cols / p).
+
+    Parameters
+    ----------
+    frames : array-like
+        Frames (..., rows, cols), counts.
+    lenslet_pixels : int
+        Pixels per lenslet side, p.
+
+    Returns
+    -------
+    numpy.ndarray
+        (..., rows / p, cols / p) float64, counts.
+    """
     a = _frames(frames, lenslet_pixels)
     p = int(lenslet_pixels)
     *stack, rows, cols = a.shape
@@ -173,7 +228,27 @@ def lenslet_flux(frames, lenslet_pixels: int) -> np.ndarray:
 
 def valid_lenslets(frames, lenslet_pixels: int, fraction: float = 0.5) -> np.ndarray:
     """Lenslets lit well enough to centroid: flux (summed over a stack) at least
-    ``fraction`` of the brightest lenslet's. Boolean (rows / p, cols / p)."""
+    ``fraction`` of the brightest lenslet's. Boolean (rows / p, cols / p).
+
+    Parameters
+    ----------
+    frames : array-like
+        Frames (..., rows, cols), counts (a stack is summed).
+    lenslet_pixels : int
+        Pixels per lenslet side, p.
+    fraction : float
+        The flux threshold, a fraction of the brightest lenslet's, in [0, 1].
+
+    Returns
+    -------
+    numpy.ndarray
+        Boolean (rows / p, cols / p).
+
+    Raises
+    ------
+    ValueError
+        NaN or infinite pixels, no light, or a fraction out of range.
+    """
     if isinstance(fraction, bool) or not isinstance(fraction, (int, float)) or not (0.0 <= fraction <= 1.0):
         raise ValueError(f"fraction: expected a fraction of the brightest lenslet's flux in [0, 1], got {fraction!r}")
     a = _frames(frames, lenslet_pixels)
@@ -202,6 +277,23 @@ def phase_mask(kind: str, lenslets: np.ndarray) -> np.ndarray:
     valid: a notch in the pupil), the corner shared with the fewest valid lenslets is
     dropped (the first in row-major order on ties), until no invalid lenslet is used: the
     geometry's valid slopes are then exactly a subset of the valid lenslets.
+
+    Parameters
+    ----------
+    kind : {"southwell", "fried"}
+        The geometry.
+    lenslets : array-like
+        Boolean mask of valid lenslets: (N, N) for Southwell, (N - 1, N - 1) for Fried.
+
+    Returns
+    -------
+    numpy.ndarray
+        Boolean (N, N) mask of phase points, for ``Geometry(kind, N, mask=...)``.
+
+    Raises
+    ------
+    ValueError
+        Another geometry, or a mask that is not 2-D boolean.
     """
     lit = np.asarray(lenslets)
     if lit.dtype != bool or lit.ndim != 2 or lit.shape[0] != lit.shape[1]:

@@ -28,7 +28,25 @@ def is_fits(path: Path) -> bool:
 
 def read_fits(path: Path) -> tuple[dict[str, np.ndarray], dict[str, object]]:
     """Every HDU of a FITS file that holds an array, by EXTNAME ("PRIMARY" for the first),
-    and the primary header updated with the first data HDU's."""
+    and the primary header updated with the first data HDU's.
+
+    Parameters
+    ----------
+    path : pathlib.Path
+        A FITS file.
+
+    Returns
+    -------
+    arrays : dict
+        EXTNAME -> numpy.ndarray.
+    header : dict
+        Keyword -> value.
+
+    Raises
+    ------
+    ValueError
+        A file that is not FITS, naming it.
+    """
     from astropy.io import fits
 
     if not path.exists():
@@ -54,7 +72,23 @@ def read_fits(path: Path) -> tuple[dict[str, np.ndarray], dict[str, object]]:
 
 def read_frames(path: Path) -> np.ndarray:
     """Camera frames from FITS (the first HDU with an image), .npy, or .npz (the array
-    'frames', or its only array): (rows, cols) or (F, rows, cols)."""
+    'frames', or its only array): (rows, cols) or (F, rows, cols).
+
+    Parameters
+    ----------
+    path : pathlib.Path
+        A FITS, .npy or .npz file.
+
+    Returns
+    -------
+    numpy.ndarray
+        (rows, cols) or (F, rows, cols), as stored.
+
+    Raises
+    ------
+    ValueError
+        A file that is not readable as frames, naming it.
+    """
     if is_fits(path):
         arrays, _ = read_fits(path)
         frames = next(iter(arrays.values()))
@@ -88,7 +122,17 @@ def read_frames(path: Path) -> np.ndarray:
 
 def write_phase(out: Path, phase: np.ndarray, header: dict[str, tuple[object, str]]) -> None:
     """The phase (N, N) or (F, N, N) to ``out``: FITS with ``header`` (key: (value, comment);
-    NaN outside the mask), or .npy."""
+    NaN outside the mask), or .npy.
+
+    Parameters
+    ----------
+    out : pathlib.Path
+        The file: FITS (.fits, .fit, .fts, .fits.gz) or .npy.
+    phase : numpy.ndarray
+        (N, N) or (F, N, N), radians (or the units ``header`` states).
+    header : dict
+        FITS keyword -> (value, comment).
+    """
     if is_fits(out):
         from astropy.io import fits
 
@@ -102,7 +146,22 @@ def write_phase(out: Path, phase: np.ndarray, header: dict[str, tuple[object, st
 
 def phase_report(phase: np.ndarray, mask: np.ndarray, n_modes: int = REPORT_MODES) -> list[dict[str, object]]:
     """Per frame: rms (piston removed) and peak-to-valley over ``mask``, and the Zernike
-    coefficients (Noll 1 .. n_modes, ``wfrecon.zernike`` conventions, the phase's units)."""
+    coefficients (Noll 1 .. n_modes, ``wfrecon.zernike`` conventions, the phase's units).
+
+    Parameters
+    ----------
+    phase : numpy.ndarray
+        (N, N) or (F, N, N), radians.
+    mask : numpy.ndarray
+        Boolean (N, N): the points reported.
+    n_modes : int
+        Zernike modes, Noll 1 .. n_modes.
+
+    Returns
+    -------
+    list of dict
+        One {"rms", "pv", "zernike"} per frame, in the phase's units.
+    """
     frames = phase.reshape(-1, *phase.shape[-2:])
     modes = min(n_modes, int(mask.sum()))
     coefs = zernike.fit(frames, mask, modes)

@@ -82,24 +82,83 @@ def _rms(t, e):
 
 def correlation(truth, estimate, mask=None):
     """Pearson correlation coefficient between truth and estimate (the paper's score):
-    dimensionless, blind to scale and offset. NaN when either has no variation."""
+    dimensionless, blind to scale and offset. NaN when either has no variation.
+
+    Parameters
+    ----------
+    truth, estimate : array-like
+        Phases of one shape (N, N) or stacks (F, N, N), radians; NaN outside the pupil.
+    mask : array-like, optional
+        Boolean (N, N): the points scored (default: where both are finite).
+
+    Returns
+    -------
+    float or numpy.ndarray
+        The coefficient in [-1, 1], one per frame for a stack.
+    """
     return _per_frame(_pearson, truth, estimate, mask)
 
 
 def residual_rms(truth, estimate, mask=None):
-    """RMS of truth - estimate with its piston removed, in the units of the phase (rad)."""
+    """RMS of truth - estimate with its piston removed, in the units of the phase (rad).
+
+    Parameters
+    ----------
+    truth, estimate : array-like
+        Phases of one shape (N, N) or stacks (F, N, N), radians; NaN outside the pupil.
+    mask : array-like, optional
+        Boolean (N, N): the points scored (default: where both are finite).
+
+    Returns
+    -------
+    float or numpy.ndarray
+        RMS residual in the phase's units (rad), one per frame for a stack.
+    """
     return _per_frame(_rms, truth, estimate, mask)
 
 
 def strehl(truth, estimate, mask=None):
-    """Maréchal estimate exp(-σ²) of the Strehl ratio, σ the residual RMS in radians."""
+    """Maréchal estimate exp(-σ²) of the Strehl ratio, σ the residual RMS in radians.
+
+    Parameters
+    ----------
+    truth, estimate : array-like
+        Phases of one shape (N, N) or stacks (F, N, N), radians at the wavelength of interest.
+    mask : array-like, optional
+        Boolean (N, N): the points scored (default: where both are finite).
+
+    Returns
+    -------
+    float or numpy.ndarray
+        exp(-σ²), dimensionless, one per frame for a stack.
+    """
     return np.exp(-(np.asarray(residual_rms(truth, estimate, mask)) ** 2))
 
 
 def reconstructor_matrix(reconstructor, geometry: Geometry, memory_limit: int = DEFAULT_MEMORY_LIMIT) -> np.ndarray:
     """R (n_phase, n_slopes), phase (rad) at the valid points from the stacked valid slopes:
     a matrix as given, an object's ``matrix()``, or, for any other linear reconstructor (a
-    Fourier one), its responses to the unit slope vectors (n_slopes reconstructions)."""
+    Fourier one), its responses to the unit slope vectors (n_slopes reconstructions).
+
+    Parameters
+    ----------
+    reconstructor : Reconstructor or array-like
+        The reconstructor, or a matrix (n_phase, n_slopes).
+    geometry : Geometry
+        Its geometry.
+    memory_limit : int
+        Bytes the matrix may take.
+
+    Returns
+    -------
+    numpy.ndarray
+        R (n_phase, n_slopes) float64.
+
+    Raises
+    ------
+    MemoryLimitError
+        The matrix would exceed ``memory_limit``.
+    """
     n, m = geometry.n_phase, geometry.n_slopes
     if isinstance(reconstructor, np.ndarray):
         r = _real(reconstructor, "reconstructor")
@@ -147,6 +206,31 @@ def expected_error(reconstructor, geometry: Geometry, *, r0: float, L0: float = 
     D enters, so Kolmogorov needs nothing special). Returns trace(Cov e)/n, or with
     ``per_point=True`` the (N, N) map of its diagonal (NaN outside the mask). Dense: for
     small N (the covariances are n_slopes²). Strehl ≈ exp(-expected_error).
+
+    Parameters
+    ----------
+    reconstructor : Reconstructor or array-like
+        A linear reconstructor of ``geometry``, or its matrix (n_phase, n_slopes).
+    geometry : Geometry
+        The geometry, pitch in metres.
+    r0 : float
+        Fried parameter, metres.
+    L0 : float
+        Outer scale, metres (inf: Kolmogorov).
+    noise : float or tuple of array-like
+        Slope-noise standard deviation, rad per metre.
+    per_point : bool
+        Return the map of the variance instead of its mean.
+
+    Returns
+    -------
+    float or numpy.ndarray
+        Residual variance, rad² (a float, or the (N, N) map with ``per_point``).
+
+    Raises
+    ------
+    ValueError
+        Parameters out of range, or a matrix of the wrong shape.
     """
     if not isinstance(geometry, Geometry):
         raise TypeError(f"geometry: expected a wfrecon.Geometry, got {type(geometry).__name__}")

@@ -59,7 +59,21 @@ class Slopes:
     leading frame axis for a cube, in rad/m (``units`` "rad") or in centroid pixels per pitch
     without the optics; ``geometry``: the valid lenslets' (pitch in metres with the
     optics, else 1); ``lit``: the valid-lenslet mask (lenslet rows, cols); ``frames_shape``:
-    the frames' shape."""
+    the frames' shape.
+
+    Parameters
+    ----------
+    sx, sy : numpy.ndarray
+        The slopes, rad/m (or centroid pixels per pitch).
+    geometry : Geometry
+        The valid lenslets' geometry.
+    units : str
+        "rad" with the optics, else ``PIXEL_UNITS``.
+    lit : numpy.ndarray, optional
+        Valid-lenslet mask.
+    frames_shape : tuple of int, optional
+        The frames' shape.
+    """
 
     sx: np.ndarray
     sy: np.ndarray
@@ -79,7 +93,25 @@ class Reconstruction:
     """What ``reconstruct`` gave: ``phase`` (N, N) or (F, N, N), NaN outside the mask, in
     ``units`` (radians for slopes in rad/m and a pitch in metres); ``report``: per frame
     {"rms", "pv", "zernike"} in the phase's units; ``turbulence``: {"r0", "L0", "noise"}
-    (m, m, rad/m) when MAP estimated them, else None; ``reconstructor`` the one used."""
+    (m, m, rad/m) when MAP estimated them, else None; ``reconstructor`` the one used.
+
+    Parameters
+    ----------
+    phase : numpy.ndarray
+        (N, N) or (F, N, N), in ``units``.
+    geometry : Geometry
+        The geometry reconstructed on.
+    method : str
+        The reconstructor's name.
+    units : str
+        The phase's units.
+    report : list of dict
+        Per frame {"rms", "pv", "zernike"}.
+    turbulence : dict, optional
+        {"r0", "L0", "noise"} when MAP estimated them.
+    reconstructor : Reconstructor
+        The reconstructor used.
+    """
 
     phase: np.ndarray
     geometry: Geometry
@@ -128,8 +160,10 @@ def slopes_from_frames(
     reference : str, Path or array, optional
         Frames of a flat wavefront, the same frame size; their centroids are subtracted.
     centroid : str
-        A ``wfrecon.centroids`` method; ``threshold`` (fraction of each lenslet's peak) for
-        "tcog", ``fwhm`` (pixels) for "wcog", ``window`` (pixels) for "brightest".
+        A ``wfrecon.centroids`` method.
+    threshold, fwhm, window : optional
+        The method's parameter: ``threshold`` (fraction of each lenslet's peak) for "tcog",
+        ``fwhm`` (pixels) for "wcog", ``window`` (pixels) for "brightest".
     valid_fraction : float
         Lenslets used: flux at least this fraction of the brightest lenslet's.
     pitch, wavelength, pixel_scale : float, optional

@@ -17,6 +17,25 @@ def circular_mask(n: int, diameter: float | None = None, obstruction: float = 0.
     side ``n h``); a point is valid when its distance from the centre is at most
     ``diameter / 2`` and at least ``obstruction * diameter / 2`` (``obstruction`` is the
     central obstruction as a fraction of the diameter, 0 <= obstruction < 1).
+
+    Parameters
+    ----------
+    n : int
+        Phase points per side, N >= 2.
+    diameter : float, optional
+        Pupil diameter in grid pitches (default ``n``).
+    obstruction : float
+        Central obstruction as a fraction of the diameter, 0 <= obstruction < 1.
+
+    Returns
+    -------
+    numpy.ndarray
+        Boolean (n, n), True at the valid phase points.
+
+    Raises
+    ------
+    ValueError
+        A size, diameter or obstruction out of range.
     """
     if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 2:
         raise ValueError(f"n: expected an integer >= 2, got {n!r}")

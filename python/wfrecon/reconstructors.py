@@ -204,6 +204,32 @@ class MAP(Reconstructor):
     phase points and m slopes) fit in ``memory_limit``, else sparse (with the point model:
     ``aliasing`` then reads False and a warning says so). ``dtype="float32"`` keeps a dense R
     in single precision.
+
+    Parameters
+    ----------
+    geometry : Geometry
+        The geometry, pitch in metres.
+    r0 : float
+        Fried parameter, metres.
+    L0 : float
+        Outer scale, metres (inf: Kolmogorov).
+    noise : float or tuple of array-like
+        Slope-noise standard deviation, rad per metre.
+    aliasing : bool
+        Model the lenslet averaging (dense only).
+    method : {"auto", "dense", "sparse"}
+        How the estimate is computed.
+    memory_limit : int
+        Bytes the build may take.
+    dtype : {"float64", "float32"}
+        Precision of a dense R.
+
+    Raises
+    ------
+    ValueError
+        Parameters out of range, or a method that cannot honour them.
+    MemoryLimitError
+        A dense build over ``memory_limit``.
     """
 
     r0: float
@@ -266,7 +292,13 @@ class MAP(Reconstructor):
 
     def matrix(self) -> np.ndarray:
         """R (n_phase, n_slopes) on the stacked valid slopes (the sparse method builds it on
-        request, within its memory limit)."""
+        request, within its memory limit).
+
+        Returns
+        -------
+        numpy.ndarray
+            R (n_phase, n_slopes) float64, rad per (rad/m).
+        """
         return self._engine.matrix()
 
     def __repr__(self) -> str:
@@ -298,6 +330,35 @@ def build_reconstructor(
       ``"map-sparse"``: the sparse point-model MAP; ``"wiener"``: ``Fourier`` with the
       Wiener filter. These three need ``r0`` (metres) and take ``L0`` (metres) and ``noise``
       (slope-noise standard deviation, rad per metre, or a pair of arrays).
+
+    Parameters
+    ----------
+    name : {"lsq", "fourier", "cured", "map", "map-sparse", "wiener"}
+        The reconstructor (``RECONSTRUCTORS``).
+    geometry : Geometry
+        Its geometry.
+    boundary : str
+        Fourier's boundary.
+    iterations : int, optional
+        Gerchberg iterations.
+    r0 : float, optional
+        Fried parameter, metres (MAP and Wiener).
+    L0 : float
+        Outer scale, metres.
+    noise : float or tuple of array-like
+        Slope-noise standard deviation, rad per metre.
+    aliasing : bool
+        The dense MAP's lenslet model.
+
+    Returns
+    -------
+    Reconstructor
+        The reconstructor.
+
+    Raises
+    ------
+    ValueError
+        An unknown name, or MAP/Wiener without ``r0``.
     """
     if name not in RECONSTRUCTORS:
         raise ValueError(f"unknown reconstructor {name!r}: expected one of {', '.join(map(repr, RECONSTRUCTORS))}")

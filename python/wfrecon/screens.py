@@ -90,6 +90,27 @@ def phase_randomness(m: int, samples: int, *, rng=None, order: int = 3) -> np.nd
     edges, is evaluated on a uniform lattice that includes both edges: sample k sits at
     ``k / (samples - 1)``. A larger M means a shorter coherence length (~ aperture / M).
     Values are in radians with unit variance at the nodes.
+
+    Parameters
+    ----------
+    m : int
+        Nodes per side, M >= 1 (the paper's phase randomness).
+    samples : int
+        Samples per side of the screen (a sensor's ``lattice_size``), >= 2.
+    rng : int, numpy.random.Generator or None
+        Seed or generator of the node values.
+    order : int
+        Spline degree, >= 1 (bicubic by default; at most M - 1 is used).
+
+    Returns
+    -------
+    numpy.ndarray
+        (samples, samples) float64, radians.
+
+    Raises
+    ------
+    ValueError
+        A size or order out of range.
     """
     m = _positive_int(m, "m")
     samples = _positive_int(samples, "samples", 2)
@@ -173,7 +194,27 @@ def von_karman_structure_function(r, r0: float, L0: float = np.inf) -> np.ndarra
     (r, r0, L0 in metres): Kolmogorov's 6.88 (r/r0)^(5/3) times the ratio f(2π r / L0) in
     (0, 1] (``_log_vk_ratio``: a series where the Bessel form cancels), so every L0 from
     1e-300 to inf is exact to rounding and never above Kolmogorov. Evaluated in logarithms:
-    it overflows only where D itself does."""
+    it overflows only where D itself does.
+
+    Parameters
+    ----------
+    r : float or array-like
+        Separations, metres (>= 0).
+    r0 : float
+        Fried parameter, metres.
+    L0 : float
+        Outer scale, metres (inf: Kolmogorov).
+
+    Returns
+    -------
+    numpy.ndarray
+        D(r) in rad², the shape of ``r``.
+
+    Raises
+    ------
+    ValueError
+        A negative or non-finite separation, or r0, L0 out of range.
+    """
     r = _distances(r)
     r0, L0 = _turbulence_scales(r0, L0)
     with np.errstate(divide="ignore"):
@@ -186,7 +227,22 @@ def von_karman_structure_function(r, r0: float, L0: float = np.inf) -> np.ndarra
 
 
 def von_karman_psd(f, r0: float, L0: float = np.inf) -> np.ndarray:
-    """Phase power spectral density 0.023 r0^(-5/3) (f² + 1/L0²)^(-11/6), rad² m², f in cycles/m."""
+    """Phase power spectral density 0.023 r0^(-5/3) (f² + 1/L0²)^(-11/6), rad² m², f in cycles/m.
+
+    Parameters
+    ----------
+    f : float or array-like
+        Spatial frequencies, cycles per metre.
+    r0 : float
+        Fried parameter, metres.
+    L0 : float
+        Outer scale, metres (inf: Kolmogorov).
+
+    Returns
+    -------
+    numpy.ndarray
+        The PSD in rad² m², the shape of ``f``.
+    """
     f = real_array(f, "f", "spatial frequencies in cycles per metre")
     r0, L0 = _turbulence_scales(r0, L0)
     return 0.023 * r0 ** (-5 / 3) * (f**2 + (0.0 if np.isinf(L0) else 1.0 / L0**2)) ** (-11 / 6)
@@ -215,6 +271,35 @@ def von_karman(
     the unpadded screens of common packages fall 5-20 % short at large lags). ``pad=1`` is
     4x cheaper and still within ~5 %. The Gaussian numbers are drawn in float32 (plenty for
     a random phase) and the screen is an inverse real FFT (scipy.fft, all cores).
+
+    Parameters
+    ----------
+    n : int
+        Samples per side.
+    pixel_scale : float
+        Sample spacing, metres.
+    r0 : float
+        Fried parameter, metres.
+    L0 : float
+        Outer scale, metres (inf: Kolmogorov).
+    subharmonics : bool
+        Add the low frequencies the FFT grid misses.
+    rng : int, numpy.random.Generator or None
+        Seed or generator.
+    pad : int
+        Synthesis grid, in multiples of ``n`` (>= 1).
+    levels : int
+        Subharmonic levels.
+
+    Returns
+    -------
+    numpy.ndarray
+        (n, n) float64, radians.
+
+    Raises
+    ------
+    ValueError
+        A size, scale or option out of range.
     """
     n = _positive_int(n, "n", 2)
     dx = _positive_float(pixel_scale, "pixel_scale")
@@ -291,6 +376,20 @@ def structure_function(screens, max_lag: int | None = None) -> tuple[np.ndarray,
 
     Averages (φ(x + r) - φ(x))² over positions, screens, and the x and y directions, for
     integer lags r = 1 .. max_lag (default n // 2). Returns (lags, D) with lags in pixels.
+
+    Parameters
+    ----------
+    screens : array-like
+        A screen (n, n) or a stack (F, n, n), radians.
+    max_lag : int, optional
+        Largest lag in pixels (default n // 2).
+
+    Returns
+    -------
+    lags : numpy.ndarray
+        Lags 1 .. max_lag, pixels.
+    D : numpy.ndarray
+        The structure function at those lags, rad².
     """
     s = real_array(screens, "screens", "phase in radians")
     if s.ndim == 2:

@@ -69,7 +69,40 @@ class ShackHartmann:
     ``lattice_size`` = N * oversample + 1, the samples per side of the screens it takes;
     ``optics`` and the detector's parameters.
     Immutable: these and what derives from them (the lenslet boxes) are fixed at
-    construction; make a new sensor to change one."""
+    construction; make a new sensor to change one.
+
+    Parameters
+    ----------
+    geometry : Geometry
+        The lenslet geometry, pitch in metres for diffractive optics.
+    oversample : int
+        Screen samples per pitch (even).
+    noise : float
+        White slope-noise standard deviation, rad per pitch unit (geometric optics).
+    rng : int, numpy.random.Generator or None
+        Seed or generator of the noise.
+    optics : {"geometric", "diffractive"}
+        Mean gradients, or camera images of the spots.
+    lenslet_pixels : int, optional
+        Pixels per lenslet side (diffractive).
+    sampling : float
+        Pixels per λ/d (diffractive; 2 = Nyquist).
+    photons : float, optional
+        Photo-electrons per lenslet per frame (None: noiseless).
+    read_noise : float
+        Read noise, e- rms per pixel.
+    background : float
+        Background, e- per pixel.
+    centroid : str
+        The centroider (diffractive).
+    threshold, fwhm, window : optional
+        The centroider's parameter (see ``wfrecon.centroids``).
+
+    Raises
+    ------
+    ValueError
+        Options out of range or that do not go together.
+    """
 
     geometry: Geometry
     oversample: int
@@ -187,7 +220,18 @@ class ShackHartmann:
         return s
 
     def truth(self, screen) -> np.ndarray:
-        """The screen at the phase points, (N, N) (or a stack)."""
+        """The screen at the phase points, (N, N) (or a stack).
+
+        Parameters
+        ----------
+        screen : array-like
+            (lattice_size, lattice_size) or (F, lattice_size, lattice_size), radians.
+
+        Returns
+        -------
+        numpy.ndarray
+            (N, N) or (F, N, N), radians.
+        """
         s = self._check(screen)
         i = self._truth_index
         return s[..., i[:, None], i[None, :]]
@@ -205,7 +249,18 @@ class ShackHartmann:
         """Camera frame(s) of the spots, float32: (Ny p, Nx p) for one screen (radians at the
         sensing wavelength, ``lattice_size`` square), (F, Ny p, Nx p) for a stack; in
         photo-electrons (unit flux per lenslet when ``photons`` is None). Lenslet [j, i] is
-        the box of rows j p .. j p + p - 1, columns i p .. i p + p - 1."""
+        the box of rows j p .. j p + p - 1, columns i p .. i p + p - 1.
+
+        Parameters
+        ----------
+        screen : array-like
+            (lattice_size, lattice_size) or (F, lattice_size, lattice_size), radians.
+
+        Returns
+        -------
+        numpy.ndarray
+            The frame(s), float32, photo-electrons.
+        """
         if self.optics != "diffractive":
             raise ValueError("images: this sensor has optics='geometric' (no spots); make it with optics='diffractive'")
         s = self._check(screen)
@@ -220,7 +275,18 @@ class ShackHartmann:
 
     def slopes(self, screen) -> tuple[np.ndarray, np.ndarray]:
         """(sx, sy) of the geometry's shapes for one screen or a stack (F, S, S); diffractive
-        slopes are NaN where a lenslet is dark."""
+        slopes are NaN where a lenslet is dark.
+
+        Parameters
+        ----------
+        screen : array-like
+            (lattice_size, lattice_size) or (F, lattice_size, lattice_size), radians.
+
+        Returns
+        -------
+        sx, sy : numpy.ndarray
+            The geometry's slope shapes (with the frame axis), rad per pitch unit.
+        """
         s = self._check(screen)
         h = self.geometry.pitch
         if self.optics == "diffractive":

@@ -57,7 +57,22 @@ NEAR = 3.0
 
 
 def structure_function(r, r0: float, L0: float = np.inf) -> np.ndarray:
-    """Phase structure function D(r) in rad², r in metres (von Kármán; Kolmogorov for L0 = inf)."""
+    """Phase structure function D(r) in rad², r in metres (von Kármán; Kolmogorov for L0 = inf).
+
+    Parameters
+    ----------
+    r : float or array-like
+        Separations, metres.
+    r0 : float
+        Fried parameter, metres.
+    L0 : float
+        Outer scale, metres (inf: Kolmogorov).
+
+    Returns
+    -------
+    numpy.ndarray
+        D(r), rad².
+    """
     return von_karman_structure_function(r, r0, L0)
 
 
@@ -91,7 +106,18 @@ def _panels(panels: tuple[float, ...], n: int) -> tuple[np.ndarray, np.ndarray]:
 
 def lenslet_corners(geometry: Geometry) -> tuple[np.ndarray, np.ndarray]:
     """Lower-left corners (x, y), in pitch units, of the lenslets of the valid sx and the
-    valid sy (in the stacked order of ``Geometry.stack_slopes``): arrays (n_sx, 2), (n_sy, 2)."""
+    valid sy (in the stacked order of ``Geometry.stack_slopes``): arrays (n_sx, 2), (n_sy, 2).
+
+    Parameters
+    ----------
+    geometry : Geometry
+        Fried or Southwell (lenslet slopes).
+
+    Returns
+    -------
+    x_corners, y_corners : numpy.ndarray
+        (n_sx, 2) and (n_sy, 2), pitches.
+    """
     mx, my = geometry.slope_masks()
     ry, cy = np.nonzero(my)
     rx, cx = np.nonzero(mx)
@@ -214,7 +240,24 @@ def slope_covariance(geometry: Geometry, r0: float, L0: float = np.inf, *, nodes
     """Covariance (n_slopes, n_slopes) of the lenslet-mean slopes of `geometry`'s valid
     slopes (stacked order), in (rad/m)², for turbulence of Fried parameter r0 and outer scale
     L0 (metres); the pitch is the geometry's, in metres. Computed at unit pitch and r0 = 1
-    pitch (the statistics scale as (h/r0)^(5/3)), then scaled: any pitch and r0."""
+    pitch (the statistics scale as (h/r0)^(5/3)), then scaled: any pitch and r0.
+
+    Parameters
+    ----------
+    geometry : Geometry
+        The geometry, pitch in metres.
+    r0 : float
+        Fried parameter, metres.
+    L0 : float
+        Outer scale, metres (inf: Kolmogorov).
+    nodes : int
+        Gauss-Legendre nodes per axis of the lenslet quadrature.
+
+    Returns
+    -------
+    numpy.ndarray
+        (n_slopes, n_slopes), (rad/m)².
+    """
     geometry, nodes = _check_geometry(geometry), _check_nodes(nodes)
     r0, L0 = _check_turbulence(r0, L0)
     return _slope_covariance_unit(_unit_geometry(geometry), L0 / geometry.pitch, nodes) * _scale(geometry, r0, 2)
@@ -237,7 +280,24 @@ def phase_slope_covariance(
 ) -> np.ndarray:
     """Cross-covariance (n_phase, n_slopes) of the phase at the valid points with the
     lenslet-mean slopes, in rad²/m, up to a term constant over the phase points (B(0) times
-    the slope's zero-sum weights: exactly zero; see the module notes)."""
+    the slope's zero-sum weights: exactly zero; see the module notes).
+
+    Parameters
+    ----------
+    geometry : Geometry
+        The geometry, pitch in metres.
+    r0 : float
+        Fried parameter, metres.
+    L0 : float
+        Outer scale, metres (inf: Kolmogorov).
+    nodes : int
+        Gauss-Legendre nodes per axis of the lenslet quadrature.
+
+    Returns
+    -------
+    numpy.ndarray
+        (n_phase, n_slopes), rad²/m.
+    """
     geometry, nodes = _check_geometry(geometry), _check_nodes(nodes)
     r0, L0 = _check_turbulence(r0, L0)
     unit = _phase_slope_covariance_unit(_unit_geometry(geometry), L0 / geometry.pitch, nodes)
@@ -275,7 +335,22 @@ def _phase_slope_covariance_unit(geometry: Geometry, L0: float, nodes: int) -> n
 
 
 def point_structure(geometry: Geometry, r0: float, L0: float = np.inf) -> np.ndarray:
-    """``D(|p_i - p_j|)`` (n_phase, n_phase) between the valid phase points, rad²."""
+    """``D(|p_i - p_j|)`` (n_phase, n_phase) between the valid phase points, rad².
+
+    Parameters
+    ----------
+    geometry : Geometry
+        The geometry, pitch in metres.
+    r0 : float
+        Fried parameter, metres.
+    L0 : float
+        Outer scale, metres (inf: Kolmogorov).
+
+    Returns
+    -------
+    numpy.ndarray
+        (n_phase, n_phase), rad².
+    """
     geometry = _check_geometry(geometry)
     r0, L0 = _check_turbulence(r0, L0)
     return _point_structure_unit(geometry, L0 / geometry.pitch) * _scale(geometry, r0, 0)
@@ -292,7 +367,22 @@ def laplacian_variance(pitch: float, r0: float, L0: float = np.inf) -> float:
     """Variance (rad²) of the 5-point Laplacian of the phase, Σ_neighbours φ - 4 φ, on a grid
     of `pitch` metres: with c = (-4 at the centre, 1 at the four neighbours), Σc = 0 and
     Var = -½ Σ_jk c_j c_k D(r_jk) = 16 D(h) - 4 D(√2 h) - 2 D(2h). The biharmonic prior
-    C⁻¹ ≈ LᵀL / Var treats the Laplacian as white (MAOS's scaling, derived)."""
+    C⁻¹ ≈ LᵀL / Var treats the Laplacian as white (MAOS's scaling, derived).
+
+    Parameters
+    ----------
+    pitch : float
+        Grid spacing h, metres.
+    r0 : float
+        Fried parameter, metres.
+    L0 : float
+        Outer scale, metres (inf: Kolmogorov).
+
+    Returns
+    -------
+    float
+        Var(Lφ), rad².
+    """
     pitch = _positive_float(pitch, "pitch")
     r0, L0 = _check_turbulence(r0, L0)
     d = von_karman_structure_function(np.array([1.0, np.sqrt(2.0), 2.0]) * pitch, r0, L0)
@@ -341,6 +431,21 @@ class TurbulenceEstimate:
     displacement used: ``lags`` (distance between the lenslets, pitch units), ``kinds``
     ("xx" or "yy"), ``pairs`` (lenslet pairs averaged), and the slope structure function
     ``measured`` and ``fitted`` ((rad/m)², noise's 2σ² included).
+
+    Parameters
+    ----------
+    r0, L0 : float
+        Fried parameter and outer scale, metres.
+    noise : float
+        Slope-noise standard deviation, rad per metre.
+    r0_error, L0_error, noise_error : float
+        Their jackknife standard errors.
+    frames : int
+        Frames fitted.
+    L0_fitted : bool
+        Whether L0 was fitted (else held).
+    lags, kinds, pairs, measured, fitted : numpy.ndarray
+        The fit, one entry per displacement (see above).
     """
 
     r0: float
@@ -365,7 +470,18 @@ class TurbulenceEstimate:
         )
 
     def plot(self, ax=None):
-        """Measured and fitted slope structure functions against lag (matplotlib axes)."""
+        """Measured and fitted slope structure functions against lag (matplotlib axes).
+
+        Parameters
+        ----------
+        ax : matplotlib.axes.Axes, optional
+            Where to draw (default a new figure's).
+
+        Returns
+        -------
+        matplotlib.axes.Axes
+            The axes drawn on.
+        """
         import matplotlib.pyplot as plt
 
         ax = ax if ax is not None else plt.gca()
@@ -530,6 +646,26 @@ def estimate_turbulence(sx, sy, geometry: Geometry, *, L0=None) -> TurbulenceEst
     ``JACKKNIFE_BLOCKS`` blocks) need ``MIN_ERROR_FRAMES`` (20) frames; with fewer they are
     NaN. The fit is scale-free (slopes of 1e-160 or 1e160 rad/m give the same r0 relative
     to the pitch), and needs two lenslets at least one pitch apart (ValueError otherwise).
+
+    Parameters
+    ----------
+    sx, sy : array-like
+        Slope frames (F, ...) of the geometry's shapes (or one frame), rad per metre.
+    geometry : Geometry
+        The geometry, pitch in metres.
+    L0 : float, optional
+        Outer scale to hold, metres (inf: Kolmogorov); None fits it.
+
+    Returns
+    -------
+    TurbulenceEstimate
+        r0, L0, the noise and their standard errors, and the fit.
+
+    Raises
+    ------
+    ValueError
+        Slopes of the wrong shape, no finite slope, or a geometry with no two lenslets a pitch
+        apart.
     """
     if not isinstance(geometry, Geometry):
         raise TypeError(f"geometry: expected a wfrecon.Geometry, got {type(geometry).__name__}")

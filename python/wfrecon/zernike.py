@@ -23,7 +23,18 @@ from .screens import real_array
 
 
 def noll_indices(j: int) -> tuple[int, int]:
-    """(n, m) of Noll index j >= 1; m < 0 marks a ``sin(|m| theta)`` mode."""
+    """(n, m) of Noll index j >= 1; m < 0 marks a ``sin(|m| theta)`` mode.
+
+    Parameters
+    ----------
+    j : int
+        Noll index, >= 1.
+
+    Returns
+    -------
+    tuple of int
+        The radial order n and the azimuthal frequency m.
+    """
     if isinstance(j, bool) or not isinstance(j, (int, np.integer)) or j < 1:
         raise ValueError(f"j: expected a Noll index >= 1, got {j!r}")
     n = int((np.sqrt(8 * j - 7) - 1) // 2)
@@ -85,7 +96,22 @@ def _check_modes(n_modes) -> int:
 
 def basis(mask, n_modes: int, *, radius: float | None = None) -> np.ndarray:
     """Zernike modes 1 .. n_modes sampled on the phase points, (n_modes, N, N), NaN outside
-    ``mask``. ``radius`` is the unit radius in pitches (default N/2)."""
+    ``mask``. ``radius`` is the unit radius in pitches (default N/2).
+
+    Parameters
+    ----------
+    mask : array-like
+        Boolean (N, N) mask of the phase points.
+    n_modes : int
+        Number of modes, Noll 1 .. n_modes.
+    radius : float, optional
+        Unit radius, pitches (default N / 2).
+
+    Returns
+    -------
+    numpy.ndarray
+        (n_modes, N, N), unit rms over the unit disk.
+    """
     m = _check_mask(mask)
     count = _check_modes(n_modes)
     n = m.shape[0]
@@ -119,7 +145,29 @@ def basis(mask, n_modes: int, *, radius: float | None = None) -> np.ndarray:
 def fit(phase, mask, n_modes: int, *, radius: float | None = None) -> np.ndarray:
     """Least-squares Zernike coefficients (Noll 1 .. n_modes, in the phase's units, rad) of
     a phase (N, N) or a stack (F, N, N) over the points of ``mask``: (n_modes,) or
-    (F, n_modes). A phase made of sampled Zernikes gives its coefficients back exactly."""
+    (F, n_modes). A phase made of sampled Zernikes gives its coefficients back exactly.
+
+    Parameters
+    ----------
+    phase : array-like
+        (N, N) or (F, N, N), radians.
+    mask : array-like
+        Boolean (N, N): the points fitted.
+    n_modes : int
+        Number of modes, Noll 1 .. n_modes.
+    radius : float, optional
+        Unit radius, pitches (default N / 2).
+
+    Returns
+    -------
+    numpy.ndarray
+        Coefficients (n_modes,) or (F, n_modes), the phase's units (rad).
+
+    Raises
+    ------
+    ValueError
+        Fewer valid points than modes, or a phase not finite on the mask.
+    """
     m = _check_mask(mask)
     count = _check_modes(n_modes)
     p = real_array(phase, "phase", "radians")

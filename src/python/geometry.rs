@@ -5,6 +5,24 @@ use super::*;
 /// Sampling geometry on an N x N phase grid: kind "fried", "hudgin" or "southwell", an
 /// optional boolean (N, N) mask of valid phase points and the pitch h (metres, or any
 /// length unit: slopes are then phase per that unit). Immutable.
+///
+/// Parameters
+/// ----------
+/// kind : {"fried", "hudgin", "southwell"}
+///     The sampling geometry.
+/// n : int
+///     Phase points per side, N, 2 to MAX_N.
+/// mask : numpy.ndarray, optional
+///     Boolean (N, N), the valid phase points (default all).
+/// pitch : float
+///     The pitch h, > 0 (metres for slopes in rad/m).
+///
+/// Raises
+/// ------
+/// ValueError
+///     An unknown kind, N out of range, a mask of the wrong shape, or a mask with no slope.
+/// TypeError
+///     A kind or size of the wrong type.
 #[pyclass(name = "Geometry", module = "wfrecon", frozen)]
 pub struct PyGeometry {
     pub(super) inner: Arc<Geometry>,
@@ -125,6 +143,16 @@ impl PyGeometry {
     /// The stacked valid-slope vector: concatenate([sx[valid], sy[valid]]), each in C
     /// order, shape (n_slopes,); for stacks (F, ...) of frames, (F, n_slopes). The layout
     /// of A, D and LeastSquares.matrix().
+    ///
+    /// Parameters
+    /// ----------
+    /// sx, sy : array-like
+    ///     Slopes of the shapes ``slope_shapes`` (with a leading frame axis for stacks).
+    ///
+    /// Returns
+    /// -------
+    /// numpy.ndarray
+    ///     (n_slopes,) or (F, n_slopes) float64.
     fn stack_slopes<'py>(
         &self,
         py: Python<'py>,
@@ -147,6 +175,16 @@ impl PyGeometry {
     }
     /// The inverse of stack_slopes: (sx, sy) from a stacked valid-slope vector (n_slopes,)
     /// or a stack of them (F, n_slopes), NaN where a slope is not valid.
+    ///
+    /// Parameters
+    /// ----------
+    /// slopes : array-like
+    ///     (n_slopes,) or (F, n_slopes).
+    ///
+    /// Returns
+    /// -------
+    /// sx, sy : numpy.ndarray
+    ///     The shapes ``slope_shapes`` (with the frame axis), float64.
     fn split_slopes<'py>(&self, py: Python<'py>, slopes: &Bound<'py, PyAny>) -> PyResult<Bound<'py, PyTuple>> {
         let arr = as_f64_array(slopes, "slopes")?;
         let view = arr.as_array();

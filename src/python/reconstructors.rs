@@ -77,6 +77,11 @@ pub(super) fn write_phases<'py>(
 /// What every reconstructor shares: its geometry and `reconstruct`. LeastSquares, Fourier
 /// and Linear are its kinds; `Reconstructor(engine)` shares another reconstructor's engine,
 /// for Python subclasses that choose one at construction (wfrecon.MAP).
+///
+/// Parameters
+/// ----------
+/// engine : Reconstructor
+///     The reconstructor whose engine is shared.
 #[pyclass(name = "Reconstructor", module = "wfrecon", subclass, frozen)]
 pub struct PyReconstructor {
     rec: Arc<dyn Reconstructor + Send + Sync>,
@@ -105,6 +110,25 @@ impl PyReconstructor {
     /// are zero. `out=` (float64, the output shape) is filled and returned without
     /// allocating. Periodic Fourier also takes Fried and Hudgin slopes on the full (N, N)
     /// torus, wrap-around differences included.
+    ///
+    /// Parameters
+    /// ----------
+    /// sx, sy : array-like
+    ///     Slopes of the geometry's shapes (or stacks (F, ...)), any real dtype, rad per pitch
+    ///     unit; values outside the valid slopes are ignored.
+    /// out : numpy.ndarray, optional
+    ///     float64, the output shape: filled and returned.
+    ///
+    /// Returns
+    /// -------
+    /// numpy.ndarray
+    ///     Phase (N, N) or (F, N, N), radians.
+    ///
+    /// Raises
+    /// ------
+    /// ValueError
+    ///     Slopes of the wrong shape, non-finite valid slopes, or an ``out`` of the wrong shape or
+    ///     dtype.
     #[pyo3(signature = (sx, sy, out=None))]
     fn reconstruct<'py>(
         &self,
@@ -121,6 +145,33 @@ impl PyReconstructor {
 /// of the slopes times the pitch (rad for slopes in rad per pitch unit). dtype="float32":
 /// each frame reads single precision (the dense R, or a float32 copy of the sparse factor
 /// beside the float64 one), results float64 and within ~1e-5 relative of float64.
+///
+/// Parameters
+/// ----------
+/// geometry : Geometry
+///     The geometry.
+/// method : {"auto", "dense", "sparse"}
+///     A dense R (small N), a sparse Cholesky solve per frame (any N), or the dense one while
+///     it fits in ``memory_limit``.
+/// memory_limit : int
+///     Bytes the build may take.
+/// dtype : {"float64", "float32"}
+///     The precision each frame reads.
+/// noise : float or tuple of array-like, optional
+///     Slope-noise standard deviation per slope (the slopes' units): weighted least squares.
+/// regularization : float, optional
+///     A ridge α >= 0 (dimensionless).
+/// biharmonic : float, optional
+///     A Laplacian prior's precision, 1 / Var(Lφ), 1/rad².
+///
+/// Raises
+/// ------
+/// ValueError
+///     Options out of range or that do not go together.
+/// MemoryLimitError
+///     A build over ``memory_limit``.
+/// MemoryError
+///     Memory the system refuses.
 #[pyclass(name = "LeastSquares", module = "wfrecon", extends = PyReconstructor, frozen)]
 pub struct PyLeastSquares {
     inner: Arc<LeastSquares>,
@@ -219,6 +270,20 @@ impl PyLeastSquares {
 /// (Geometry.stack_slopes), R of shape (n_phase, n_slopes), e.g. a calibrated reconstructor
 /// or the minimum-variance one wfrecon.MAP builds. NaN outside the mask; R is kept as given
 /// (no mode is removed). dtype="float32" keeps it in single precision.
+///
+/// Parameters
+/// ----------
+/// geometry : Geometry
+///     The geometry.
+/// matrix : array-like
+///     R (n_phase, n_slopes), rad per slope unit times the pitch's.
+/// dtype : {"float64", "float32"}
+///     The precision R is kept in.
+///
+/// Raises
+/// ------
+/// ValueError
+///     A matrix of the wrong shape or not finite.
 #[pyclass(name = "Linear", module = "wfrecon", extends = PyReconstructor, frozen)]
 pub struct PyLinear {
     inner: Arc<Linear>,
@@ -281,6 +346,37 @@ impl PyLinear {
 /// von Kármán turbulence (outer scale L0, metres) and white slope noise (`noise`, standard
 /// deviation in rad per metre); aliasing=True models the lenslets' averaging and the
 /// frequencies they fold into the band (formulas in src/fourier/wiener.rs).
+///
+/// Parameters
+/// ----------
+/// geometry : Geometry
+///     The geometry.
+/// boundary : {"periodic", "extension", "mirror", "gerchberg"}
+///     How the unknown slopes are filled.
+/// iterations : int, optional
+///     Gerchberg iterations, 0 to 10000 (default 10).
+/// filter : {"least-squares", "modified-hudgin"}
+///     The Fried filter.
+/// memory_limit : int
+///     Bytes the plans and filters may take.
+/// r0 : float, optional
+///     Fried parameter, metres: the Wiener filter.
+/// L0 : float
+///     Outer scale, metres (inf: Kolmogorov).
+/// noise : float
+///     Slope-noise standard deviation, rad per metre.
+/// aliasing : bool
+///     Model the lenslets' averaging and aliasing.
+/// dtype : {"float64", "float32"}
+///     The transforms' precision.
+///
+/// Raises
+/// ------
+/// ValueError
+///     Options out of range or that do not go together (a mask with a boundary that cannot
+///     take one, Wiener parameters without ``r0``).
+/// MemoryLimitError
+///     Plans over ``memory_limit``.
 #[pyclass(name = "Fourier", module = "wfrecon", extends = PyReconstructor, frozen)]
 pub struct PyFourier {
     inner: Arc<Fourier>,
@@ -410,6 +506,18 @@ impl PyFourier {
 /// per frame, no matrix. `domain`: lenslets per domain side, 1 to N - 1 (None: 8, or N - 1
 /// when there are fewer lenslets); smaller domains propagate less noise, larger ones are a
 /// little faster (see cured/chains.rs).
+///
+/// Parameters
+/// ----------
+/// geometry : Geometry
+///     A Fried geometry.
+/// domain : int, optional
+///     Lenslets per domain side, 1 to N - 1.
+///
+/// Raises
+/// ------
+/// ValueError
+///     Another geometry, or a domain out of range.
 #[pyclass(name = "CuReD", module = "wfrecon", extends = PyReconstructor, frozen)]
 pub struct PyCuReD {
     inner: Arc<CuReD>,
