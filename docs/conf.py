@@ -2,6 +2,8 @@
 numpydoc), a gallery of example scripts run at build time (sphinx-gallery), and narrative
 pages. Built in CI with warnings as errors and every cross-reference checked (nitpicky)."""
 
+import inspect
+
 project = "wfrecon"
 author = "the wfrecon developers"
 extensions = [
@@ -36,3 +38,17 @@ sphinx_gallery_conf = {
     "download_all_examples": False,
     "remove_config_comments": True,
 }
+
+
+def _no_type_docstring_for_data(app, what, name, obj, options, lines):
+    """A constant's page shows its value and the text api.rst gives it, not the docstring of
+    its type (``int([x]) -> integer``) that autodoc would otherwise take."""
+    doc = type(obj).__doc__
+    if what != "data" or not isinstance(doc, str) or not doc.strip() or not lines:
+        return
+    if lines[0].strip() == inspect.cleandoc(doc).splitlines()[0].strip():
+        lines.clear()
+
+
+def setup(app):
+    app.connect("autodoc-process-docstring", _no_type_docstring_for_data, priority=100)  # before numpydoc
