@@ -5,6 +5,8 @@ The package follows the data, the physics first: ``screens`` (random phase, radi
 images, from a screen) -> ``centroiding`` (frames -> centroids -> valid lenslets) ->
 ``reconstructors`` (slopes -> phase, in Rust; ``turbulence`` gives MAP its statistics) ->
 ``metrics`` (scores) and ``zernike`` (modes, fits) -> ``files`` (FITS and reports);
+the loop: ``atmosphere`` (frozen-flow turbulence) -> ``mirror`` (deformable mirror,
+interaction matrices) -> ``loop`` (the integrator, residuals, Strehl, PSF);
 ``pipeline`` joins frames -> slopes -> phase -> report in two calls. The tools are apart,
 in ``wfrecon.tools``: ``study`` and ``paper``, ``noise_study`` (Monte Carlo studies),
 and ``cli`` (the ``wfrecon`` command).
@@ -14,10 +16,25 @@ Conventions: arrays ``[row, col] = [y, x]`` in C order; phase (N, N); slopes ``s
 phase per unit length (a slope times the pitch is a phase difference); NaN outside the mask.
 """
 
-from . import centroiding, files, metrics, pipeline, reconstructors, screens, turbulence, zernike
+from . import (
+    atmosphere,
+    centroiding,
+    files,
+    loop,
+    metrics,
+    mirror,
+    pipeline,
+    reconstructors,
+    screens,
+    turbulence,
+    zernike,
+)
 from ._core import GEOMETRIES, MAX_N, Geometry, __version__
+from .atmosphere import FrozenFlow
 from .centroiding import centroids, lenslet_boxes, lenslet_flux, phase_mask, valid_lenslets
+from .loop import Loop, LoopResult
 from .metrics import correlation, expected_error, residual_rms, strehl
+from .mirror import DeformableMirror, interaction_matrix
 from .pupil import circular_mask
 from .reconstructors import (
     DEFAULT_MEMORY_LIMIT,
@@ -37,16 +54,21 @@ __all__ = [
     "GEOMETRIES",
     "MAX_N",
     "CuReD",
+    "DeformableMirror",
     "Fourier",
+    "FrozenFlow",
     "Geometry",
     "LeastSquares",
     "Linear",
+    "Loop",
+    "LoopResult",
     "MAP",
     "MemoryLimitError",
     "Reconstructor",
     "ShackHartmann",
     "TurbulenceEstimate",
     "__version__",
+    "atmosphere",
     "circular_mask",
     "centroiding",
     "centroids",
@@ -54,9 +76,12 @@ __all__ = [
     "estimate_turbulence",
     "expected_error",
     "files",
+    "interaction_matrix",
     "lenslet_boxes",
     "lenslet_flux",
+    "loop",
     "metrics",
+    "mirror",
     "phase_mask",
     "pipeline",
     "reconstructors",

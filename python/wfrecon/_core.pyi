@@ -170,7 +170,27 @@ class Fourier(Reconstructor):
 
 @final
 class Linear(Reconstructor):
-    def __new__(cls, geometry: Geometry, matrix: _Array, dtype: object = "float64") -> Self: ...
+    def __new__(
+        cls,
+        geometry: Geometry,
+        matrix: _Array,
+        dtype: object = "float64",
+        *,
+        output: Literal["phase", "commands"] = "phase",
+    ) -> Self: ...
+    @classmethod
+    def from_interaction_matrix(
+        cls,
+        im: object,
+        geometry: Geometry,
+        *,
+        method: Literal["tsvd", "tikhonov"] = "tsvd",
+        cutoff: float | None = None,
+        alpha: float | None = None,
+        dtype: object = "float64",
+    ) -> Linear: ...
+    @property
+    def output(self) -> Literal["phase", "commands"]: ...
     @property
     def dtype(self) -> Literal["float64", "float32"]: ...
     def matrix(self) -> npt.NDArray[np.float64]: ...

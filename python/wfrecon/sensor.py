@@ -313,6 +313,57 @@ class ShackHartmann:
             sy = sy + self.noise * self._rng.standard_normal(sy.shape)
         return sx, sy
 
+    def slope_matrix(self):
+        """The geometric sensor as a matrix: the stacked valid slopes
+        (``Geometry.stack_slopes``) are ``slope_matrix() @ screen.ravel()`` (noise aside),
+        the same trapezoid edge means ``slopes`` computes (2 (q + 1) entries per slope). Made
+        once per sensor; the loop senses through it.
+
+        Returns
+        -------
+        scipy.sparse.csr_array
+            (n_slopes, lattice_size²), rad per pitch unit per radian of screen.
+
+        Raises
+        ------
+        ValueError
+            A diffractive sensor (its slopes are not linear in the screen).
+        """
+        if self.optics != "geometric":
+            raise ValueError("slope_matrix: a diffractive sensor's slopes are not linear in the screen; use slopes()")
+        cached = self.__dict__.get("_slope_matrix")
+        if cached is not None:
+            return cached
+        import scipy.sparse as sp
+
+        q, size, h = self.oversample, self.lattice_size, self.geometry.pitch
+        w = np.ones(q + 1)
+        w[0] = w[-1] = 0.5
+        w /= q * h
+        k = np.arange(q + 1)
+        mx, my = self.geometry.slope_masks()
+        rows, cols, vals = [], [], []
+        offset = 0
+        for mask, (x0, x1, y0, y1), along_x in ((mx, self._x_boxes, True), (my, self._y_boxes, False)):
+            r, c = np.nonzero(mask)
+            slope = offset + np.arange(r.size)
+            if along_x:  # mean over rows y0 + k of s[., x1] - s[., x0]
+                lines = y0[r][:, None] + k[None, :]
+                far, near = lines * size + x1[c][:, None], lines * size + x0[c][:, None]
+            else:  # mean over columns x0 + k of s[y1, .] - s[y0, .]
+                lines = x0[c][:, None] + k[None, :]
+                far, near = y1[r][:, None] * size + lines, y0[r][:, None] * size + lines
+            for points, sign in ((far, 1.0), (near, -1.0)):
+                rows.append(np.repeat(slope, q + 1))
+                cols.append(points.ravel())
+                vals.append(np.tile(sign * w, r.size))
+            offset += r.size
+        shape = (self.geometry.n_slopes, size * size)
+        matrix = sp.csr_array((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=shape)
+        matrix.sum_duplicates()
+        self.__dict__["_slope_matrix"] = matrix
+        return matrix
+
 
 def _number(value, what: str, expected: str, minimum: float = 0.0, strict: bool = False) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):

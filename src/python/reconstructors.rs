@@ -269,7 +269,10 @@ impl PyLeastSquares {
 /// A reconstructor given by its matrix: phase = R @ s on the stacked valid slopes
 /// (Geometry.stack_slopes), R of shape (n_phase, n_slopes), e.g. a calibrated reconstructor
 /// or the minimum-variance one wfrecon.MAP builds. NaN outside the mask; R is kept as given
-/// (no mode is removed). dtype="float32" keeps it in single precision.
+/// (no mode is removed). dtype="float32" keeps it in single precision. With
+/// output="commands" the rows are a deformable mirror's actuators (its valid phase points)
+/// and the result is a command map, as `Linear.from_interaction_matrix` makes: `wfrecon.Loop`
+/// applies it as it is instead of fitting the mirror to a phase.
 ///
 /// Parameters
 /// ----------
@@ -279,6 +282,8 @@ impl PyLeastSquares {
 ///     R (n_phase, n_slopes), rad per slope unit times the pitch's.
 /// dtype : {"float64", "float32"}
 ///     The precision R is kept in.
+/// output : {"phase", "commands"}
+///     What R @ s is: a phase, or mirror commands (both radians at the sensing wavelength).
 ///
 /// Raises
 /// ------
@@ -287,21 +292,28 @@ impl PyLeastSquares {
 #[pyclass(name = "Linear", module = "wfrecon", extends = PyReconstructor, frozen)]
 pub struct PyLinear {
     inner: Arc<Linear>,
+    output: &'static str,
 }
+
+/// What a Linear reconstructor's R @ s is.
+const LINEAR_OUTPUTS: [&str; 2] = ["phase", "commands"];
 
 #[pymethods]
 impl PyLinear {
     #[new]
-    #[pyo3(signature = (geometry, matrix, dtype=None), text_signature = "(geometry, matrix, dtype='float64')")]
+    #[pyo3(signature = (geometry, matrix, dtype=None, *, output=None),
+           text_signature = "(geometry, matrix, dtype='float64', *, output='phase')")]
     fn new(
         py: Python<'_>,
         geometry: &Bound<'_, PyAny>,
         matrix: &Bound<'_, PyAny>,
         dtype: Option<&Bound<'_, PyAny>>,
+        output: Option<&Bound<'_, PyAny>>,
     ) -> PyResult<PyClassInitializer<Self>> {
         let geometry = extract_geometry(geometry)?;
         let g = geometry.get().inner.clone();
         let single = extract_single(dtype)?;
+        let output = extract_output(output)?;
         let r = as_f64_array(matrix, "matrix")?;
         let (n, m) = (g.n_phase(), g.n_slopes());
         if r.shape() != [n, m] {
@@ -312,7 +324,70 @@ impl PyLinear {
         let rows = rows.as_slice().expect("standard layout");
         let inner = Arc::new(run_detached(py, move |_| Linear::new(&g, rows, single))?);
         let base = PyReconstructor { rec: inner.clone(), geometry: geometry.unbind() };
-        Ok(PyClassInitializer::from(base).add_subclass(PyLinear { inner }))
+        Ok(PyClassInitializer::from(base).add_subclass(PyLinear { inner, output }))
+    }
+
+    /// A command matrix from a measured or modelled interaction matrix: R = pinv(im),
+    /// regularised, whose output is the command map (N, N) of the mirror the matrix was
+    /// measured with (its actuators are the geometry's valid phase points). The algebra is
+    /// `wfrecon.mirror.command_matrix` (numpy's SVD / solve).
+    ///
+    /// Parameters
+    /// ----------
+    /// im : scipy.sparse array or array-like
+    ///     The interaction matrix (n_slopes, n_actuators): stacked valid slopes (rad/m) per
+    ///     unit command (rad), as `wfrecon.interaction_matrix` makes.
+    /// geometry : Geometry
+    ///     The sensor's geometry (its valid phase points are the mirror's valid actuators).
+    /// method : {"tsvd", "tikhonov"}
+    ///     Truncated SVD, or Tikhonov regularisation.
+    /// cutoff : float, optional
+    ///     tsvd: singular values below cutoff x the largest are dropped (default 1e-2).
+    /// alpha : float, optional
+    ///     tikhonov: R = (imᵀ im + alpha s_max² I)⁻¹ imᵀ (default 1e-2).
+    /// dtype : {"float64", "float32"}
+    ///     The precision R is kept in.
+    ///
+    /// Returns
+    /// -------
+    /// Linear
+    ///     With output="commands".
+    ///
+    /// Raises
+    /// ------
+    /// ValueError
+    ///     A matrix that does not match the geometry, or a cut-off out of range.
+    #[classmethod]
+    #[pyo3(signature = (im, geometry, *, method=None, cutoff=None, alpha=None, dtype=None),
+           text_signature = "(im, geometry, *, method='tsvd', cutoff=None, alpha=None, dtype='float64')")]
+    fn from_interaction_matrix<'py>(
+        cls: &Bound<'py, pyo3::types::PyType>,
+        im: &Bound<'py, PyAny>,
+        geometry: &Bound<'py, PyAny>,
+        method: Option<&Bound<'py, PyAny>>,
+        cutoff: Option<&Bound<'py, PyAny>>,
+        alpha: Option<&Bound<'py, PyAny>>,
+        dtype: Option<&Bound<'py, PyAny>>,
+    ) -> PyResult<Bound<'py, PyAny>> {
+        let py = cls.py();
+        let geometry = extract_geometry(geometry)?;
+        let kwargs = pyo3::types::PyDict::new(py);
+        if let Some(method) = method {
+            kwargs.set_item("method", method)?;
+        }
+        kwargs.set_item("cutoff", cutoff)?;
+        kwargs.set_item("alpha", alpha)?;
+        let matrix = py.import("wfrecon.mirror")?.getattr("command_matrix")?.call((im, &geometry), Some(&kwargs))?;
+        let kwargs = pyo3::types::PyDict::new(py);
+        kwargs.set_item("dtype", dtype)?;
+        kwargs.set_item("output", "commands")?;
+        cls.call((geometry, matrix), Some(&kwargs))
+    }
+
+    /// "phase" or "commands": what R @ s is.
+    #[getter]
+    fn output(&self) -> &'static str {
+        self.output
     }
 
     /// R (n_phase, n_slopes), a copy.
@@ -335,8 +410,21 @@ impl PyLinear {
 
     fn __repr__(&self) -> String {
         let g = self.inner.geometry();
-        format!("Linear({:?} N={}, {} x {})", g.kind().name(), g.n(), g.n_phase(), g.n_slopes())
+        let output = if self.output == "phase" { String::new() } else { format!(", output={:?}", self.output) };
+        format!("Linear({:?} N={}, {} x {}{output})", g.kind().name(), g.n(), g.n_phase(), g.n_slopes())
     }
+}
+
+/// "phase" (the default) or "commands", checked.
+fn extract_output(obj: Option<&Bound<'_, PyAny>>) -> PyResult<&'static str> {
+    let Some(obj) = obj.filter(|o| !o.is_none()) else { return Ok(LINEAR_OUTPUTS[0]) };
+    let expected = "'phase' or 'commands'";
+    let text: String =
+        obj.extract().map_err(|_| PyErr::from(WfError::wrong_type("output", expected, type_name(obj))))?;
+    LINEAR_OUTPUTS
+        .into_iter()
+        .find(|o| *o == text)
+        .ok_or_else(|| WfError::invalid("output", expected, format!("{text:?}")).into())
 }
 
 /// Fourier reconstructor: O(N² log N) per frame, FFT plans and filters made once.

@@ -1,0 +1,195 @@
+"""Moving turbulence: von Kármán layers carried across the aperture by the wind (frozen flow).
+
+Model. Each layer l is a von Kármán screen of Fried parameter r0_l = r0 f_l^(-3/5) (the layer's
+fraction f_l of the integrated r0^(-5/3); the fractions sum to 1, so the layers' sum has the
+given r0) and outer scale L0, moving at v_l m/s towards direction θ_l (radians from +x
+towards +y: θ = 0 moves the turbulence towards higher columns). At step k (time k / rate) the
+phase at lattice point x is the layer's screen at x - v_l k / rate.
+
+Screens. One screen per layer is drawn at construction (``screens.von_karman``, subharmonics on)
+on the sensor's lattice spacing h / q, large enough that the window of the aperture stays inside
+it for ``steps`` frames: the phase never wraps or repeats within a run (a step past ``steps``
+is refused). Screens of side below 4 x the aperture are synthesised with the validated padding
+(pad 2, structure function within 3 % up to half the screen); larger ones with pad 1, whose
+shortfall shows only at lags approaching the screen's side, far beyond the aperture.
+
+Sub-pixel motion: bilinear interpolation between the four samples around the shifted window
+(a translation: the same four weights for every point, so a step is four scaled slices).
+Interpolation averages neighbours: half-way between samples on both axes (the worst case; on
+the samples nothing changes) the structure function is that of the four-point average,
+D'(r) = -1/2 sum_ij w_i w_j D(|p_i - p_j|) (w = +-1/4 at the corners around each end), 7 % below
+von Kármán's at 4 samples and 3 % at 8 (a lenslet at oversample 8), 1.3 % at 16. The tests check
+moved screens against D' and screens on whole samples against D.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .screens import _generator, _turbulence_scales, von_karman
+from .sensor import ShackHartmann
+
+#: Frames a FrozenFlow covers when none are given (1 s at 1 kHz).
+DEFAULT_FLOW_STEPS = 1000
+#: Largest screen side (samples) a layer may need: beyond it the wind times the run is more
+#: than the memory a screen should take (4096² float64 = 134 MB per layer, ~1 GB to make).
+MAX_SCREEN_SIDE = 4096
+
+
+class FrozenFlow:
+    """Frozen-flow turbulence on a sensor's screen lattice.
+
+    Parameters
+    ----------
+    sensor : ShackHartmann
+        The sensor whose lattice the screens are on (its pitch in metres).
+    r0 : float
+        Fried parameter of all the layers together, metres, at the sensing wavelength.
+    L0 : float
+        Outer scale, metres (inf: Kolmogorov).
+    layers : sequence of (float, float, float)
+        Per layer: fraction of r0^(-5/3) (fractions sum to 1), wind speed (m/s) and direction
+        (radians from +x towards +y).
+    rate : float
+        Frames per second (Hz).
+    rng : int, numpy.random.Generator or None
+        Seed or generator of the screens.
+    steps : int
+        Frames the run may last (steps 0 .. steps - 1).
+
+    Raises
+    ------
+    ValueError
+        Parameters out of range, fractions that do not sum to 1, or a wind that would need a
+        screen larger than ``MAX_SCREEN_SIDE`` samples for ``steps`` frames.
+    """
+
+    def __init__(
+        self,
+        sensor: ShackHartmann,
+        r0: float,
+        L0: float = 25.0,
+        layers=((1.0, 10.0, 0.0),),
+        rate: float = 1000.0,
+        rng=None,
+        *,
+        steps: int = DEFAULT_FLOW_STEPS,
+    ):
+        if not isinstance(sensor, ShackHartmann):
+            raise TypeError(f"sensor: expected a wfrecon.ShackHartmann, got {type(sensor).__name__}")
+        r0, L0 = _turbulence_scales(r0, L0)
+        if isinstance(rate, bool) or not isinstance(rate, (int, float, np.integer, np.floating)):
+            raise TypeError(f"rate: expected a frame rate in Hz, got {type(rate).__name__}")
+        if not (math.isfinite(rate) and rate > 0):
+            raise ValueError(f"rate: expected a positive finite frame rate in Hz, got {rate!r}")
+        if isinstance(steps, bool) or not isinstance(steps, (int, np.integer)) or steps < 1:
+            raise ValueError(f"steps: expected an integer >= 1 (frames the run may last), got {steps!r}")
+        parsed = _layers(layers)
+        gen = _generator(rng)
+        self.sensor, self.r0, self.L0, self.rate, self.steps = sensor, r0, L0, float(rate), int(steps)
+        self.layers = tuple(parsed)
+        size = sensor.lattice_size
+        self.pixel_scale = sensor.geometry.pitch / sensor.oversample  # metres per sample
+        self._screens: list[np.ndarray] = []
+        self._motion: list[tuple[np.ndarray, np.ndarray]] = []  # per layer: origin at step 0, shift per step
+        for fraction, speed, direction in parsed:
+            shift = speed / self.rate / self.pixel_scale * np.array([math.sin(direction), math.cos(direction)])
+            travel = shift * (self.steps - 1)  # (rows, cols) samples over the run
+            side = size + int(math.ceil(np.abs(travel).max())) + 2
+            if side > MAX_SCREEN_SIDE:
+                raise ValueError(
+                    f"layers: a wind of {speed} m/s over {self.steps} frames at {self.rate} Hz needs a screen of "
+                    f"{side} samples (at most {MAX_SCREEN_SIDE}): fewer steps, a coarser oversample, or less wind"
+                )
+            r0_layer = r0 * fraction ** (-3 / 5)
+            pad = 2 if side < 4 * size else 1
+            screen = von_karman(side, pixel_scale=self.pixel_scale, r0=r0_layer, L0=L0, rng=gen, pad=pad)
+            # The window moves against the wind through the screen: start where the run ends
+            # up at the far side, so every origin lies in [0, |travel|].
+            start = np.maximum(travel, 0.0)
+            self._screens.append(screen)
+            self._motion.append((start, shift))
+        self._out = np.empty((size, size))
+
+    def __repr__(self) -> str:
+        return (
+            f"FrozenFlow(r0={self.r0}, L0={self.L0}, layers={list(self.layers)}, rate={self.rate}, steps={self.steps})"
+        )
+
+    def screen(self, step: int, out: np.ndarray | None = None) -> np.ndarray:
+        """The turbulence at frame ``step`` on the sensor's lattice.
+
+        Parameters
+        ----------
+        step : int
+            Frame index, 0 .. steps - 1 (time step / rate).
+        out : numpy.ndarray, optional
+            (S, S) float64 to fill (no allocation).
+
+        Returns
+        -------
+        numpy.ndarray
+            (S, S) float64, radians at the sensing wavelength.
+
+        Raises
+        ------
+        ValueError
+            A step outside 0 .. steps - 1.
+        """
+        if isinstance(step, bool) or not isinstance(step, (int, np.integer)) or not 0 <= step < self.steps:
+            raise ValueError(
+                f"step: expected an integer from 0 to {self.steps - 1} (this FrozenFlow covers {self.steps} frames; "
+                f"make it with steps= for a longer run), got {step!r}"
+            )
+        size = self.sensor.lattice_size
+        total = np.zeros((size, size)) if out is None else out
+        if out is not None:
+            if out.shape != (size, size) or out.dtype != np.float64:
+                raise ValueError(
+                    f"out: expected a float64 array of shape ({size}, {size}), got {out.dtype} {out.shape}"
+                )
+            total[...] = 0.0
+        for screen, (start, shift) in zip(self._screens, self._motion, strict=True):
+            _add_translated(total, screen, start - shift * step, self._out)
+        return total
+
+
+def _add_translated(total: np.ndarray, screen: np.ndarray, origin: np.ndarray, scratch: np.ndarray) -> None:
+    """total += the screen's window at a sub-sample origin (rows, cols), bilinear."""
+    size = total.shape[0]
+    i0, j0 = int(math.floor(origin[0])), int(math.floor(origin[1]))
+    fy, fx = origin[0] - i0, origin[1] - j0
+    for di, wy in ((0, 1 - fy), (1, fy)):
+        for dj, wx in ((0, 1 - fx), (1, fx)):
+            w = wy * wx
+            if w == 0.0:
+                continue
+            np.multiply(screen[i0 + di : i0 + di + size, j0 + dj : j0 + dj + size], w, out=scratch)
+            total += scratch
+
+
+def _layers(layers) -> list[tuple[float, float, float]]:
+    try:
+        rows = [tuple(layer) for layer in layers]
+    except TypeError:
+        raise TypeError("layers: expected a sequence of (fraction, speed m/s, direction rad) triples") from None
+    if not rows:
+        raise ValueError("layers: expected at least one (fraction, speed m/s, direction rad) layer, got none")
+    parsed = []
+    for k, row in enumerate(rows):
+        if len(row) != 3 or any(
+            isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)) for v in row
+        ):
+            raise ValueError(f"layers[{k}]: expected (fraction, speed m/s, direction rad) numbers, got {row!r}")
+        fraction, speed, direction = (float(v) for v in row)
+        if not (0 < fraction <= 1 and math.isfinite(speed) and speed >= 0 and math.isfinite(direction)):
+            raise ValueError(
+                f"layers[{k}]: expected a fraction in (0, 1], a finite speed >= 0 and a finite direction, got {row!r}"
+            )
+        parsed.append((fraction, speed, direction))
+    total = sum(f for f, _, _ in parsed)
+    if abs(total - 1) > 1e-6:
+        raise ValueError(f"layers: the fractions of r0^(-5/3) must sum to 1, got {total:g}")
+    return parsed

@@ -1,0 +1,563 @@
+"""The correcting element of an adaptive-optics loop: a deformable mirror, its interaction
+matrix with a Shack-Hartmann sensor, and command matrices made from it.
+
+Model
+-----
+Actuators sit at the geometry's phase points (Fried: the lenslet corners, the classic Fried
+configuration; Southwell: the lenslet centres; Hudgin: its phase points), valid where the
+geometry's mask is. Commands are an (N, N) array in radians of phase at the sensing
+wavelength, NaN outside the mask, like every phase in wfrecon (a command of 1 raises the
+mirror's phase by 1 rad at its actuator when its neighbours are at 0). The mirror's phase is
+
+    surface(x, y) = sum_ij c_ij f((x - x_j) / h) f((y - y_i) / h),
+
+h the pitch, (x_j, y_i) actuator (i, j), f a one-dimensional profile: every influence function
+is separable, f(u) f(v), so the surface on a lattice is two small products, ``Fy @ C @ Fx.T``
+with ``Fx`` (lattice samples x actuator columns) made once. Profiles:
+
+* ``"gaussian"``: f(u) = coupling^(u²) = exp(ln(coupling) u²), so the surface at the
+  neighbouring actuator per unit command is ``coupling`` (OOPAO's ``mechCoupling``; its
+  influence exp(ln(c) (x² + y²) / h²) is this function). Cut to zero where f <
+  ``INFLUENCE_FLOOR``: |u| > sqrt(ln(floor) / ln(coupling)) (3.3 pitches at 0.35), which
+  gives the support the grouped pokes below rely on.
+* ``"linear"``: f(u) = max(0, 1 - |u|), the surface is the bilinear interpolant of the
+  commands (coupling 0 at the neighbours by construction).
+
+On the sensor's lattice (``ShackHartmann``: S = N q + 1 samples, sample k at k h / q from the
+aperture's corner) phase point [r, c] sits at sample (r q + q/2, c q + q/2).
+
+Fits
+----
+``fit_surface(screen, sensor, pupil)``: the least-squares fit over a pupil on the lattice,
+min |P (screen - H c)|², normal equations (Hᵀ P H + ε I) c = Hᵀ P screen (Hᵀ P H sparse,
+ε = ``FIT_RIDGE`` x its mean diagonal, LU-factorized once by scipy's ``splu``; Hᵀ P screen
+through the separable products): the mirror's fitting error, without sensor or reconstructor.
+
+``fit(phase)``: commands for a phase given at the phase points (a reconstructor's output).
+Without a sensor, the commands whose surface equals the phase at the valid points: with as many
+actuators as points this is interpolation, F c = phi, F = kron(Fy_p, Fx_p) the profile at the
+points (sparse, restricted to the valid ones, ``splu`` once; "linear": F = I). With a sensor
+(what ``Loop`` uses), the least-squares fit on its lattice of the phase's bilinear interpolant,
+``fit_surface(linear surface of phi)``. Why the loop needs the second: a Gaussian surface that
+matches the phase at the points overshoots between them at high spatial frequencies (F is 0.33
+at waffle for coupling 0.35 and its inverse amplifies), which the lenslets see. Measured on the
+20 x 20 Fried loop of the tests (circular pupil, least squares): the loop's optical gain
+(eigenvalues of fit ∘ R ∘ interaction matrix) reaches 2.17 with the point fit, unstable at
+gain 0.5 with delay 2, and 1.39 with the lattice fit (stable; its residual within 1 % of the
+interaction-matrix TSVD's).
+
+Interaction matrix
+------------------
+``interaction_matrix(sensor, dm)``: column k is d(stacked valid slopes) / d(command k),
+measured push-pull, (s(+a e_k) - s(-a e_k)) / (2 a), through a noiseless copy of the sensor
+model. Actuators are poked in groups: those whose indices agree modulo ``spacing`` along both
+axes (spacing = the least integer > 2 (support + 1/2) pitches: no lenslet sees two of them),
+so a group's slopes split exactly into its actuators' columns, each lenslet taken by the
+group actuator nearest it. ``spacing²`` pokes measure the whole matrix at any N (64 for the
+Gaussian at 0.35): exact for the geometric sensor (it is linear), and for the diffractive one
+the same as one actuator at a time (each lenslet sees only one poked actuator).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+
+from ._core import Geometry
+from .screens import real_array
+from .sensor import ShackHartmann
+
+INFLUENCES = ("gaussian", "linear")
+#: The Gaussian influence profile is cut to zero below this value (its support is then
+#: finite: 3.3 pitches at coupling 0.35, 2.5 at 0.15).
+INFLUENCE_FLOOR = 1e-5
+#: Push-pull amplitude of an interaction matrix, radians of command: any value is exact for
+#: the geometric sensor (linear); for the diffractive one, small enough to keep every spot
+#: within its linear range and large against rounding.
+DEFAULT_POKE = {"geometric": 1.0, "diffractive": 0.1}
+#: Command-matrix regularisation when none is given: the truncated SVD drops singular values
+#: below 1e-2 of the largest; Tikhonov adds 1e-2 of the largest squared.
+DEFAULT_CUTOFF = 1e-2
+DEFAULT_ALPHA = 1e-2
+COMMAND_METHODS = ("tsvd", "tikhonov")
+#: Relative ridge of the lattice fits (``fit_surface``): keeps actuators outside or at the
+#: edge of the pupil finite without changing the fit inside it (1e-9 of the mean diagonal).
+FIT_RIDGE = 1e-9
+#: Pokes measured per call of the sensor model (bounds the memory of the screens).
+POKE_BATCH = 16
+
+
+def _same_geometry(a: Geometry, b: Geometry) -> bool:
+    return a.kind == b.kind and a.n == b.n and a.pitch == b.pitch and np.array_equal(a.mask, b.mask)
+
+
+class DeformableMirror:
+    """A continuous-facesheet deformable mirror with actuators at a geometry's phase points.
+
+    Commands are (N, N) arrays (or stacks (F, N, N)) in radians of phase at the sensing
+    wavelength, NaN (or any value: ignored) outside the geometry's mask. See the module notes
+    for the influence model.
+
+    Parameters
+    ----------
+    geometry : Geometry
+        Where the actuators are: its phase points, valid where its mask is; pitch in metres.
+    influence : {"gaussian", "linear"}
+        The influence profile.
+    coupling : float
+        Gaussian: the surface at the neighbouring actuator per unit command, 0 < coupling < 1.
+        Not taken by "linear".
+
+    Raises
+    ------
+    ValueError
+        An unknown influence, or a coupling out of range or given with "linear".
+    TypeError
+        A geometry that is not a ``wfrecon.Geometry``.
+
+    Attributes
+    ----------
+    geometry : Geometry
+        The actuators' geometry.
+    support : float
+        Pitches beyond which an actuator's influence is zero.
+    n_actuators : int
+        Valid actuators (the geometry's valid phase points).
+    """
+
+    def __init__(self, geometry: Geometry, influence: str = "gaussian", coupling: float | None = None):
+        if not isinstance(geometry, Geometry):
+            raise TypeError(f"geometry: expected a wfrecon.Geometry, got {type(geometry).__name__}")
+        if influence not in INFLUENCES:
+            raise ValueError(f"influence: expected one of {', '.join(map(repr, INFLUENCES))}, got {influence!r}")
+        if influence == "linear":
+            if coupling is not None:
+                raise ValueError("coupling: the linear influence has none (0 at the neighbours); drop it")
+            support = 1.0
+        else:
+            coupling = 0.35 if coupling is None else coupling
+            if isinstance(coupling, bool) or not isinstance(coupling, (int, float, np.integer, np.floating)):
+                raise TypeError(f"coupling: expected a number in (0, 1), got {type(coupling).__name__}")
+            if not 0.0 < float(coupling) < 1.0:
+                raise ValueError(f"coupling: expected a number in (0, 1) (surface at the neighbour), got {coupling!r}")
+            coupling = float(coupling)
+            support = math.sqrt(math.log(INFLUENCE_FLOOR) / math.log(coupling))
+        self.geometry = geometry
+        self.influence = influence
+        self.coupling = coupling
+        self.support = support
+        self._valid = geometry.mask
+        self.n_actuators = int(self._valid.sum())
+        self._lattices: dict[int, np.ndarray] = {}
+        self._point_fit: spla.SuperLU | None = None
+        self._surface_fits: dict[tuple[int, bytes], tuple[object, np.ndarray]] = {}
+
+    def __repr__(self) -> str:
+        coupling = "" if self.influence == "linear" else f", coupling={self.coupling}"
+        return f"DeformableMirror({self.geometry!r}, influence={self.influence!r}{coupling})"
+
+    def profile(self, u) -> np.ndarray:
+        """The one-dimensional influence profile f(u), u in pitches (f(0) = 1).
+
+        Parameters
+        ----------
+        u : array-like
+            Distances from the actuator, pitches.
+
+        Returns
+        -------
+        numpy.ndarray
+            f(u), dimensionless, zero beyond ``support``.
+        """
+        u = np.asarray(u, dtype=float)
+        if self.influence == "linear":
+            return np.maximum(0.0, 1.0 - np.abs(u))
+        f = np.exp(math.log(self.coupling) * u * u)  # type: ignore[arg-type]
+        return np.where(f >= INFLUENCE_FLOOR, f, 0.0)
+
+    def _lattice_profile(self, oversample: int) -> np.ndarray:
+        """F (S, N): the profile of actuator column j at lattice sample k, S = N q + 1."""
+        if oversample not in self._lattices:
+            n, q = self.geometry.n, oversample
+            k = np.arange(n * q + 1)
+            u = k[:, None] / q - (np.arange(n)[None, :] + 0.5)
+            f = self.profile(u)
+            f.setflags(write=False)
+            self._lattices[oversample] = f
+        return self._lattices[oversample]
+
+    def _interpolant(self, oversample: int) -> np.ndarray:
+        """L (S, N): the bilinear (tent) profile on the lattice, for phase interpolants."""
+        key = -oversample
+        if key not in self._lattices:
+            n, q = self.geometry.n, oversample
+            u = np.arange(n * q + 1)[:, None] / q - (np.arange(n)[None, :] + 0.5)
+            f = np.maximum(0.0, 1.0 - np.abs(u))
+            f.setflags(write=False)
+            self._lattices[key] = f
+        return self._lattices[key]
+
+    def _surface(self, commands: np.ndarray, oversample: int, out: np.ndarray | None = None) -> np.ndarray:
+        """The surface of checked commands (zeros outside the mask): the loop's fast path."""
+        f = self._lattice_profile(oversample)
+        return np.matmul(f @ commands, f.T, out=out)
+
+    def _commands(self, commands) -> np.ndarray:
+        c = real_array(commands, "commands", "radians of phase at the actuators")
+        n = self.geometry.n
+        if c.shape[-2:] != (n, n):
+            raise ValueError(
+                f"commands: expected shape ({n}, {n}) (the geometry's phase points) or a stack, got {c.shape}"
+            )
+        return np.where(self._valid, np.nan_to_num(c, nan=0.0, posinf=0.0, neginf=0.0), 0.0)
+
+    def surface(self, commands, sensor: ShackHartmann) -> np.ndarray:
+        """The mirror's phase on ``sensor``'s screen lattice (the samples ``slopes`` reads).
+
+        Parameters
+        ----------
+        commands : array-like
+            (N, N) or (F, N, N), radians; values outside the mask are ignored.
+        sensor : ShackHartmann
+            A sensor of this geometry: its ``oversample`` fixes the lattice.
+
+        Returns
+        -------
+        numpy.ndarray
+            (S, S) or (F, S, S) float64, radians, S = ``sensor.lattice_size``.
+
+        Raises
+        ------
+        ValueError
+            Commands of the wrong shape, or a sensor of another geometry.
+        """
+        self._check_sensor(sensor)
+        return self._surface(self._commands(commands), sensor.oversample)
+
+    def _check_sensor(self, sensor) -> None:
+        if not isinstance(sensor, ShackHartmann):
+            raise TypeError(f"sensor: expected a wfrecon.ShackHartmann, got {type(sensor).__name__}")
+        if not _same_geometry(sensor.geometry, self.geometry):
+            raise ValueError(
+                f"sensor: its geometry {sensor.geometry!r} is not the mirror's {self.geometry!r} "
+                "(the actuators sit at the sensor geometry's phase points: make both from one Geometry)"
+            )
+
+    def at_points(self, commands) -> np.ndarray:
+        """The mirror's phase at the geometry's phase points, (N, N) (NaN outside the mask).
+
+        Parameters
+        ----------
+        commands : array-like
+            (N, N) or (F, N, N), radians.
+
+        Returns
+        -------
+        numpy.ndarray
+            The surface at the phase points, radians, the commands' shape.
+        """
+        n = self.geometry.n
+        f = self.profile(np.arange(n)[:, None] - np.arange(n)[None, :])
+        out = f @ self._commands(commands) @ f.T
+        return np.where(self._valid, out, np.nan)
+
+    def fit(self, phase, sensor: ShackHartmann | None = None, pupil=None) -> np.ndarray:
+        """Commands for a phase at the phase points: the surface equal to it at the valid
+        points, or with ``sensor`` the least-squares fit of its bilinear interpolant on the
+        sensor's lattice (module notes).
+
+        Parameters
+        ----------
+        phase : array-like
+            (N, N) or (F, N, N), radians (a reconstructor's output; NaN outside the mask).
+        sensor : ShackHartmann, optional
+            Fit on this sensor's lattice.
+        pupil : array-like, optional
+            Boolean (S, S): the lattice samples fitted (default ``loop.lattice_pupil``).
+
+        Returns
+        -------
+        numpy.ndarray
+            Commands of the same shape, radians, NaN outside the mask.
+
+        Raises
+        ------
+        ValueError
+            A phase of the wrong shape or not finite on the mask.
+        """
+        p = real_array(phase, "phase", "radians at the phase points")
+        n = self.geometry.n
+        if p.shape[-2:] != (n, n):
+            raise ValueError(
+                f"phase: expected shape ({n}, {n}) (the geometry's phase points) or a stack, got {p.shape}"
+            )
+        values = p[..., self._valid]
+        if not np.isfinite(values).all():
+            raise ValueError("phase: expected finite values inside the mask, got NaN or infinite values")
+        if sensor is not None:
+            if pupil is None:
+                from .loop import lattice_pupil
+
+                pupil = lattice_pupil(self.geometry, sensor.oversample)
+            return self.fit_surface(
+                self._interpolant(sensor.oversample)
+                @ np.where(self._valid, p, 0.0)
+                @ self._interpolant(sensor.oversample).T,
+                sensor,
+                pupil,
+            )
+        if self.influence == "linear":
+            c = values
+        else:
+            if self._point_fit is None:
+                self._point_fit = spla.splu(self._point_matrix().tocsc())
+            c = self._point_fit.solve(values.reshape(-1, values.shape[-1]).T).T.reshape(values.shape)
+        out = np.full(p.shape, np.nan)
+        out[..., self._valid] = c
+        return out
+
+    def _point_matrix(self) -> sp.csr_array:
+        """F (n_valid, n_valid): actuator k's surface at valid point i (sparse)."""
+        n = self.geometry.n
+        f1 = sp.csr_array(self.profile(np.arange(n)[:, None] - np.arange(n)[None, :]))
+        index = np.flatnonzero(self._valid.ravel())
+        return sp.csr_array(sp.kron(f1, f1, format="csr")[index][:, index])
+
+    def influence_matrix(self, sensor: ShackHartmann, pupil=None) -> sp.csr_array:
+        """H (lattice points, valid actuators): actuator k's surface at every lattice sample
+        (C order), optionally only the samples in ``pupil``.
+
+        Parameters
+        ----------
+        sensor : ShackHartmann
+            The sensor whose lattice is sampled.
+        pupil : array-like, optional
+            Boolean (S, S): the rows kept.
+
+        Returns
+        -------
+        scipy.sparse.csr_array
+            (S² or pupil points, n_actuators), radians per unit command.
+        """
+        self._check_sensor(sensor)
+        f = sp.csr_array(self._lattice_profile(sensor.oversample))
+        h = sp.kron(f, f, format="csr")[:, np.flatnonzero(self._valid.ravel())]
+        if pupil is not None:
+            h = h[np.flatnonzero(np.asarray(pupil, dtype=bool).ravel())]
+        return sp.csr_array(h)
+
+    def fit_surface(self, screen, sensor: ShackHartmann, pupil) -> np.ndarray:
+        """The commands whose surface best fits ``screen`` over ``pupil`` (least squares on
+        the lattice): the fitting-error floor of this mirror.
+
+        Parameters
+        ----------
+        screen : array-like
+            (S, S) or (F, S, S) on ``sensor``'s lattice, radians.
+        sensor : ShackHartmann
+            The sensor whose lattice the screen is on.
+        pupil : array-like
+            Boolean (S, S): the samples fitted.
+
+        Returns
+        -------
+        numpy.ndarray
+            Commands (N, N) or (F, N, N), radians, NaN outside the mask.
+        """
+        self._check_sensor(sensor)
+        s = real_array(screen, "screen", "radians on the sensor's lattice")
+        p = np.asarray(pupil, dtype=bool)
+        key = (sensor.oversample, np.packbits(p).tobytes())
+        if key not in self._surface_fits:
+            h = self.influence_matrix(sensor, p)
+            normal = h.T @ h
+            # A ridge of FIT_RIDGE x the mean diagonal: actuators the pupil does not see (or
+            # barely sees, at its edge) get commands near 0 instead of a singular system.
+            ridge = FIT_RIDGE * max(float(normal.diagonal().mean()), np.finfo(float).tiny)
+            normal = (normal + ridge * sp.eye_array(normal.shape[0])).tocsc()
+            self._surface_fits.clear()  # one pupil at a time: the factor is the memory
+            self._surface_fits[key] = (spla.splu(normal), p)
+        lu, _ = self._surface_fits[key]
+        f = self._lattice_profile(sensor.oversample)
+        rhs = f.T @ np.where(p, s, 0.0) @ f  # H^T P screen, through the separable profile
+        values = rhs[..., self._valid]
+        c = lu.solve(values.reshape(-1, values.shape[-1]).T).T.reshape(values.shape)  # type: ignore[attr-defined]
+        out = np.full(rhs.shape, np.nan)
+        out[..., self._valid] = c
+        return out
+
+    @property
+    def spacing(self) -> int:
+        """Actuators poked together are this many pitches apart along each axis."""
+        return int(math.floor(2 * (self.support + 0.5))) + 1
+
+
+def _noiseless(sensor: ShackHartmann) -> ShackHartmann:
+    """The sensor's model without noise (the interaction matrix is a calibration)."""
+    if sensor.optics == "geometric":
+        return ShackHartmann(sensor.geometry, sensor.oversample)
+    return ShackHartmann(
+        sensor.geometry,
+        sensor.oversample,
+        optics="diffractive",
+        lenslet_pixels=sensor.lenslet_pixels,
+        sampling=sensor.sampling,
+        centroid=sensor.centroid,
+        **{k: v for k, v in sensor._centroid_options.items() if v is not None},
+    )
+
+
+def slope_centres(geometry: Geometry) -> tuple[np.ndarray, np.ndarray]:
+    """Centres (y, x) of the lenslets of the stacked valid slopes, in phase-point units
+    (phase point [r, c] at (r, c)).
+
+    Parameters
+    ----------
+    geometry : Geometry
+        The sensor's geometry.
+
+    Returns
+    -------
+    y, x : numpy.ndarray
+        (n_slopes,) each.
+    """
+    mx, my = geometry.slope_masks()
+    rx, cx = np.nonzero(mx)
+    ry, cy = np.nonzero(my)
+    shift = {"fried": (0.5, 0.5, 0.5, 0.5), "southwell": (0.0, 0.0, 0.0, 0.0), "hudgin": (0.0, 0.5, 0.5, 0.0)}
+    a, b, c, d = shift[geometry.kind]
+    return np.concatenate([rx + a, ry + c]), np.concatenate([cx + b, cy + d])
+
+
+def interaction_matrix(sensor: ShackHartmann, dm: DeformableMirror, amplitude: float | None = None) -> sp.csr_array:
+    """The interaction matrix of a mirror seen by a sensor, measured push-pull in grouped
+    pokes through the noiseless sensor model (module notes).
+
+    Parameters
+    ----------
+    sensor : ShackHartmann
+        The sensor (its noise is left out; its optics and centroider are used).
+    dm : DeformableMirror
+        A mirror of the sensor's geometry.
+    amplitude : float, optional
+        Push-pull amplitude, radians of command (default ``DEFAULT_POKE`` for the optics).
+
+    Returns
+    -------
+    scipy.sparse.csr_array
+        (n_slopes, n_actuators): stacked valid slopes (``Geometry.stack_slopes``, rad per
+        pitch unit) per radian of command, actuators the valid phase points in C order.
+
+    Raises
+    ------
+    ValueError
+        A mirror of another geometry, or an amplitude that is not a positive finite number.
+    """
+    if not isinstance(dm, DeformableMirror):
+        raise TypeError(f"dm: expected a wfrecon.DeformableMirror, got {type(dm).__name__}")
+    dm._check_sensor(sensor)
+    amp = DEFAULT_POKE[sensor.optics] if amplitude is None else amplitude
+    if (
+        isinstance(amp, bool)
+        or not isinstance(amp, (int, float, np.integer, np.floating))
+        or not (math.isfinite(amp) and amp > 0)
+    ):
+        raise ValueError(f"amplitude: expected a positive finite number (radians of command), got {amplitude!r}")
+    g, quiet = dm.geometry, _noiseless(sensor)
+    n, s = g.n, dm.spacing
+    reach = dm.support + 0.5
+    actuator = np.full((n, n), -1)
+    actuator[dm._valid] = np.arange(dm.n_actuators)
+    yc, xc = slope_centres(g)
+    groups = [(a, b) for a in range(min(s, n)) for b in range(min(s, n))]
+    rows, cols, values = [], [], []
+    for start in range(0, len(groups), POKE_BATCH):
+        batch = groups[start : start + POKE_BATCH]
+        pokes = np.zeros((len(batch), n, n))
+        for k, (a, b) in enumerate(batch):
+            pokes[k, a::s, b::s] = amp
+        surfaces = dm.surface(pokes, quiet)
+        plus = g.stack_slopes(*quiet.slopes(surfaces))
+        minus = g.stack_slopes(*quiet.slopes(-surfaces))
+        response = (plus - minus) / (2 * amp)
+        for k, (a, b) in enumerate(batch):
+            i = a + s * np.round((yc - a) / s).astype(int)
+            j = b + s * np.round((xc - b) / s).astype(int)
+            inside = (i >= 0) & (i < n) & (j >= 0) & (j < n) & (np.abs(yc - i) < reach) & (np.abs(xc - j) < reach)
+            col = np.where(inside, actuator[np.clip(i, 0, n - 1), np.clip(j, 0, n - 1)], -1)
+            keep = (col >= 0) & (response[k] != 0)
+            rows.append(np.flatnonzero(keep))
+            cols.append(col[keep])
+            values.append(response[k][keep])
+    shape = (g.n_slopes, dm.n_actuators)
+    im = sp.csr_array((np.concatenate(values), (np.concatenate(rows), np.concatenate(cols))), shape=shape)
+    im.sum_duplicates()
+    return im
+
+
+def command_matrix(im, geometry: Geometry, *, method: str = "tsvd", cutoff=None, alpha=None) -> np.ndarray:
+    """A regularised pseudo-inverse of an interaction matrix: commands from slopes.
+
+    Parameters
+    ----------
+    im : scipy.sparse array or array-like
+        (n_slopes, n_actuators), the geometry's stacked valid slopes per radian of command.
+    geometry : Geometry
+        The sensor's geometry (its valid phase points are the actuators).
+    method : {"tsvd", "tikhonov"}
+        Truncated SVD, M = V S⁺ Uᵀ keeping singular values >= cutoff x the largest; or
+        Tikhonov, M = (imᵀ im + alpha s_max² I)⁻¹ imᵀ.
+    cutoff : float, optional
+        tsvd's relative cut-off, 0 <= cutoff < 1 (default ``DEFAULT_CUTOFF``).
+    alpha : float, optional
+        tikhonov's relative weight, > 0 (default ``DEFAULT_ALPHA``).
+
+    Returns
+    -------
+    numpy.ndarray
+        M (n_actuators, n_slopes), radians of command per (rad per pitch unit).
+
+    Raises
+    ------
+    ValueError
+        A matrix whose shape is not the geometry's (n_slopes, n_phase), an unknown method,
+        or a parameter of the other method or out of range.
+    """
+    if method not in COMMAND_METHODS:
+        raise ValueError(f"method: expected one of {', '.join(map(repr, COMMAND_METHODS))}, got {method!r}")
+    if method == "tsvd" and alpha is not None:
+        raise ValueError("alpha: a Tikhonov weight; the truncated SVD takes cutoff= (or method='tikhonov')")
+    if method == "tikhonov" and cutoff is not None:
+        raise ValueError("cutoff: a truncated-SVD cut-off; Tikhonov takes alpha= (or method='tsvd')")
+    a = im.toarray() if sp.issparse(im) else real_array(im, "im", "slopes per radian of command")
+    expected = (geometry.n_slopes, geometry.n_phase)
+    if a.shape != expected:
+        raise ValueError(
+            f"im: expected shape {expected} (the geometry's valid slopes x its valid phase points, the mirror's "
+            f"actuators), got {a.shape}: a matrix measured with another sensor or mirror?"
+        )
+    if not np.isfinite(a).all():
+        raise ValueError("im: expected finite values, got NaN or infinite entries")
+    u, sv, vt = np.linalg.svd(a, full_matrices=False)
+    if sv.size == 0 or sv[0] == 0:
+        raise ValueError("im: the interaction matrix is zero (no slope sees any actuator)")
+    if method == "tsvd":
+        c = DEFAULT_CUTOFF if cutoff is None else _fraction(cutoff, "cutoff", "a number in [0, 1)")
+        keep = sv >= c * sv[0]
+        return (vt[keep].T / sv[keep]) @ u[:, keep].T
+    w = DEFAULT_ALPHA if alpha is None else _fraction(alpha, "alpha", "a number > 0", positive=True)
+    # (AᵀA + w s0² I)⁻¹ Aᵀ = V diag(s / (s² + w s0²)) Uᵀ: the same SVD, no normal equations.
+    return (vt.T * (sv / (sv**2 + w * sv[0] ** 2))) @ u.T
+
+
+def _fraction(value, name: str, expected: str, positive: bool = False) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
+        raise TypeError(f"{name}: expected {expected}, got {type(value).__name__}")
+    v = float(value)
+    ok = v > 0 and math.isfinite(v) if positive else 0 <= v < 1
+    if not ok:
+        raise ValueError(f"{name}: expected {expected}, got {value!r}")
+    return v
