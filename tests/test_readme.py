@@ -25,6 +25,16 @@ def test_quickstart_runs(capsys):
     assert len(coefficients) == 4 and all(np.isfinite(coefficients))
 
 
+def test_the_minimal_loop_runs(capsys):
+    """The README's loop, as written: it converges (residual far below the turbulence's,
+    about 1.2 µm here) and its Strehls are consistent."""
+    blocks = re.findall(r"```python\n(.*?)```", README.read_text(), flags=re.S)
+    exec(compile(blocks[1], "README loop", "exec"), {})
+    residual, strehl, long_exposure = (float(v) for v in capsys.readouterr().out.split())
+    assert 60 < residual < 140  # nm; OOPAO gives 95 on this configuration (benches/peer_oopao_loop.py)
+    assert 0.5 < strehl < 1 and 0.5 < long_exposure < 1
+
+
 def test_declared_defaults_are_the_defaults_in_use():
     """The signatures Python shows (and the stubs, checked by stubtest in CI) state the
     defaults; constructing without the optional arguments must behave as stated."""
