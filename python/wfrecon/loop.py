@@ -5,7 +5,8 @@ Timing (``delay`` d, frames from an exposure to the mirror that corrects it). St
 1. the turbulence moves: phi_k = ``atmosphere.screen(k)`` (radians at the sensing wavelength);
 2. the residual is rho_k = phi_k - ``dm.surface(c_k)``; its rms over the pupil (piston removed)
    is the step's residual, and every ``psf_every``-th residual is kept for the long-exposure PSF;
-3. the sensor measures s_k = ``sensor.slopes(rho_k)`` and the reconstructor turns them into a
+3. the sensor measures s_k = ``sensor.slopes(rho_k)`` (a slope the diffractive sensor cannot
+   measure, a lenslet without a centroid at low flux, is taken as 0 and counted) and the reconstructor turns them into a
    correction Delta_k: commands as they are (a ``Linear`` with output="commands", e.g.
    ``Linear.from_interaction_matrix``), or a phase followed by ``dm.fit`` (any phase
    reconstructor: "reconstruct, then fit the mirror");
@@ -135,6 +136,9 @@ class LoopResult:
         Seconds spent per stage over the run.
     interrupted : bool
         Whether Ctrl-C ended the run early (the arrays hold the steps done).
+    dropped_slopes : int
+        Valid slopes the sensor could not measure (a lenslet without a centroid, diffractive
+        sensor at low flux), taken as 0 over the run.
     """
 
     residual: np.ndarray
@@ -148,6 +152,7 @@ class LoopResult:
     commands: np.ndarray | None = None
     timing: dict = field(default_factory=dict)
     interrupted: bool = False
+    dropped_slopes: int = 0
 
     @property
     def steps(self) -> int:
@@ -419,11 +424,22 @@ class Loop:
         weighted, count = np.empty(weights.size), float(weights.sum())
         # The geometric sensor is linear: one sparse product per frame (sensor.slope_matrix).
         linear_sensor = sensor.slope_matrix() if sensor.optics == "geometric" else None
+        mask_x, mask_y = g.slope_masks()
         rng = sensor._rng
+
+        dropped = [0]
 
         def sense(rho: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
             if linear_sensor is None:
-                return sensor.slopes(rho)
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore", RuntimeWarning)  # counted in dropped_slopes instead
+                    sx, sy = sensor.slopes(rho)
+                # A lenslet without a centroid (too few photons) measures nothing: 0, as a real
+                # controller holds it, and counted.
+                bad_x, bad_y = ~np.isfinite(sx), ~np.isfinite(sy)
+                dropped[0] += int(np.count_nonzero(bad_x & mask_x) + np.count_nonzero(bad_y & mask_y))
+                sx[bad_x], sy[bad_y] = 0.0, 0.0
+                return sx, sy
             v = linear_sensor @ rho.ravel()
             if sensor.noise > 0:
                 v += sensor.noise * rng.standard_normal(v.size)
@@ -509,6 +525,7 @@ class Loop:
             commands=None if commands_log is None else commands_log[:done],
             timing=timing,
             interrupted=interrupted,
+            dropped_slopes=dropped[0],
         )
 
 

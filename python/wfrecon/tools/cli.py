@@ -1,4 +1,4 @@
-"""The `wfrecon` command: paper | noise | sweep | reconstruct | bench.
+"""The `wfrecon` command: paper | noise | sweep | loop | reconstruct | bench.
 
 Exit codes: 0 done; 2 bad input (arguments, files, parameters that cannot work), with one
 line on stderr saying what was expected and what came; 1 anything else (a failure that is
@@ -155,7 +155,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--version", action="version", version=f"wfrecon {_core.__version__}")
     parser.add_argument("--debug", action="store_true", help="on a failure, show the Python traceback")
-    sub = parser.add_subparsers(dest="command", metavar="{paper,noise,sweep,reconstruct,bench}", parser_class=_Parser)
+    sub = parser.add_subparsers(
+        dest="command", metavar="{paper,noise,sweep,loop,reconstruct,bench}", parser_class=_Parser
+    )
 
     p = sub.add_parser(
         "paper",
@@ -177,6 +179,43 @@ def build_parser() -> argparse.ArgumentParser:
         "noise.png, aliasing.png, mismatch.png, estimate.png and summary.md (about 15 s on 2 cores at the defaults).",
     )
     _add_run_options(p, "results/noise")
+
+    from .loop_study import CONTROLLERS
+
+    p = sub.add_parser(
+        "loop",
+        help="the closed loop with every reconstructor against gain, photons and wind (loop.png, summary.md)",
+        description="An 8 m SCAO loop (20 x 20 Fried lenslets, Gaussian DM of 21 x 21 actuators, r0 0.15 m at "
+        "500 nm, L0 25 m, one frozen-flow layer, 1 kHz, delay 2) with least squares, Fourier, Wiener, MAP and "
+        "CuReD (each followed by the mirror fit) and the interaction-matrix TSVD: residual and H-band Strehl "
+        "against the integrator gain (0.1-0.8), photons per lenslet (3-1000, diffractive sensor) and wind "
+        "(5-40 m/s). Writes results.csv (one row per run, resumable), meta.json, timeseries.csv, psf.npz, "
+        "loop.png, strehl_time.png, psf.png and summary.md (about 2 minutes on 2 cores at the defaults).",
+    )
+    p.add_argument("--seeds", type=positive_int, default=2, help="atmospheres per point (default 2)")
+    p.add_argument("--steps", type=int_at_least(101), default=500, help="frames per run (default 500, 0.5 s)")
+    p.add_argument(
+        "--controllers",
+        type=name_list(CONTROLLERS),
+        default=CONTROLLERS,
+        help=f"comma-separated, some of {','.join(CONTROLLERS)} (default all)",
+    )
+    p.add_argument(
+        "--knobs",
+        type=name_list(("gain", "photons", "wind")),
+        default=("gain", "photons", "wind"),
+        help="comma-separated scans, some of gain,photons,wind (default all)",
+    )
+    p.add_argument(
+        "--seed", type=nonnegative_int, default=0, help="master seed; every atmosphere derives from it (default 0)"
+    )
+    p.add_argument("--out", type=Path, default=Path("results/loop"), help="output folder (default results/loop)")
+    p.add_argument("--workers", type=positive_int, default=None, help="local worker processes (default: all cores)")
+    p.add_argument(
+        "--dask", metavar="ADDRESS", default=None, help="run on a dask.distributed scheduler, e.g. tcp://host:8786"
+    )
+    p.add_argument("--resume", action="store_true", help="complete an interrupted run in --out")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
     p = sub.add_parser(
         "sweep",
@@ -443,6 +482,35 @@ def cmd_noise(args):
     from .noise_study import run_noise
 
     _run_report(run_noise, args, extra_files="mismatch.csv, estimates.csv, ")
+
+
+def cmd_loop(args):
+    from .loop_study import run_loop_study
+
+    check_writable(args.out, folder=True)
+    client, executor = _executor(args)
+    try:
+        result = run_loop_study(
+            args.out,
+            seeds=args.seeds,
+            steps=args.steps,
+            seed=args.seed,
+            workers=args.workers,
+            executor=executor,
+            resume=args.resume,
+            progress=not args.no_progress,
+            controllers=args.controllers,
+            knobs=args.knobs,
+        )
+    except _study_errors() as e:
+        raise UsageError(str(e)) from None
+    finally:
+        if client is not None:
+            client.close()
+    print(
+        f"wrote {result['csv'].name}, timeseries.csv, psf.npz, {', '.join(p.name for p in result['figures'])} and "
+        f"{result['summary'].name} in {args.out} ({result['seconds']:.1f} s)"
+    )
 
 
 def cmd_sweep(args):
@@ -875,6 +943,7 @@ COMMANDS = {
     "paper": cmd_paper,
     "noise": cmd_noise,
     "sweep": cmd_sweep,
+    "loop": cmd_loop,
     "reconstruct": cmd_reconstruct,
     "bench": cmd_bench,
 }

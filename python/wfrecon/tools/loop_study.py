@@ -1,0 +1,484 @@
+"""`wfrecon loop`: the closed loop with every reconstructor, against gain, photons and wind.
+
+The system (the configuration OOPAO was checked against, ``benches/peer_oopao_loop.py``): an 8 m
+circular pupil, 20 x 20 Fried lenslets (those whose four corners are in the pupil), a Gaussian
+mirror of 21 x 21 actuators (coupling 0.35), von Kármán turbulence (r0 = 0.15 m at 500 nm, L0 =
+25 m) in one frozen-flow layer, 1 kHz, an integrator with delay 2. Controllers (``CONTROLLERS``):
+least squares, Fourier (extension boundary), the lenslet-model Wiener filter and the dense lenslet
+MAP (both told r0, L0 and the slope noise), CuReD, each followed by the mirror's fit, and the
+interaction-matrix TSVD (cut-off 1e-2).
+
+Three scans, each point ``seeds`` independent atmospheres of ``steps`` frames, scored after
+``SKIP`` frames (the loop's convergence): the residual rms over the pupil (nm, each step's
+variance averaged) and the mean Maréchal Strehl in H band (1.65 µm):
+
+1. gain 0.1-0.8 (geometric sensor, 10 m/s);
+2. photons per lenslet per frame 3-1000 (the diffractive sensor: 8 x 8 pixels per lenslet at
+   Nyquist, centre of gravity thresholded at 10 % of the peak, 0.5 e- read noise; gain 0.5,
+   10 m/s); MAP and Wiener are told the slope noise measured on flat-wavefront frames at that
+   flux;
+3. wind 5-40 m/s (geometric, gain 0.5).
+
+The geometric sensor is noise-free: MAP and Wiener are told ``MODEL_NOISE`` (0.1 rad per pitch),
+a regulariser. Every run is one CSV row (results.csv, appended as it completes; ``resume``
+completes an interrupted folder); the base runs (gain 0.5, geometric, 10 m/s, first seed) are
+run again at the end for the Strehl-against-time figure and the PSF, into timeseries.csv and
+psf.npz. Figures: loop.png, strehl_time.png, psf.png; summary.md states only numbers computed
+from those files.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures as cf
+import csv
+import functools
+import json
+import math
+import os
+import time
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+from .. import _core
+from ..atmosphere import FrozenFlow
+from ..centroiding import phase_mask
+from ..loop import Loop
+from ..mirror import DeformableMirror, interaction_matrix
+from ..pupil import circular_mask
+from ..reconstructors import MAP, CuReD, Fourier, LeastSquares, Linear
+from ..sensor import ShackHartmann
+from .study import StudyError, _write_atomically
+
+LENSLETS = 20
+DIAMETER = 8.0  # metres
+OVERSAMPLE = 8
+R0, L0 = 0.15, 25.0  # metres, at WAVELENGTH
+WAVELENGTH = 500e-9  # metres: the sensing wavelength, where r0 is given
+SCIENCE = 1.65e-6  # metres: H band, the Strehl's wavelength
+RATE = 1000.0  # Hz
+DELAY = 2
+BASE_GAIN, BASE_WIND = 0.5, 10.0
+GAINS = (0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8)
+PHOTONS = (3.0, 10.0, 30.0, 100.0, 1000.0)
+WINDS = (5.0, 10.0, 20.0, 40.0)
+READ_NOISE = 0.5  # electrons rms, the diffractive scan
+LENSLET_PIXELS = 8
+THRESHOLD = 0.1  # the diffractive scan's thresholded centre of gravity: 10 % of each spot's peak
+MODEL_NOISE = 0.1  # rad per pitch: what MAP and Wiener are told about the noise-free geometric sensor
+SKIP = 100  # frames of convergence left out of the scores
+CONTROLLERS = ("lsq", "fourier", "wiener", "map", "cured", "im-tsvd")
+LABELS = {
+    "lsq": "least squares + fit",
+    "fourier": "Fourier (extension) + fit",
+    "wiener": "Wiener (lenslet model) + fit",
+    "map": "MAP (lenslet model) + fit",
+    "cured": "CuReD + fit",
+    "im-tsvd": "interaction-matrix TSVD",
+}
+KNOBS = {"gain": GAINS, "photons": PHOTONS, "wind": WINDS}
+COLUMNS = ["controller", "knob", "value", "seed", "residual_nm", "strehl_h", "seconds"]
+
+
+def _geometry():
+    lenslets = circular_mask(LENSLETS, diameter=LENSLETS)  # centres inside the 8 m circle
+    return _core.Geometry("fried", LENSLETS + 1, mask=phase_mask("fried", lenslets), pitch=DIAMETER / LENSLETS)
+
+
+@functools.lru_cache(maxsize=16)
+def _system(photons: float | None):
+    """The sensor, mirror and interaction matrix (cached per worker process)."""
+    g = _geometry()
+    if photons is None:
+        sensor = ShackHartmann(g, OVERSAMPLE)
+    else:
+        sensor = ShackHartmann(
+            g,
+            OVERSAMPLE,
+            optics="diffractive",
+            lenslet_pixels=LENSLET_PIXELS,
+            photons=photons,
+            read_noise=READ_NOISE,
+            centroid="tcog",
+            threshold=THRESHOLD,
+        )
+    dm = DeformableMirror(g, influence="gaussian", coupling=0.35)
+    return g, sensor, dm, interaction_matrix(sensor, dm)
+
+
+@functools.lru_cache(maxsize=16)
+def slope_noise(photons: float | None) -> float:
+    """The slope noise the optimal reconstructors are told, rad/m: MODEL_NOISE for the
+    geometric sensor, else the standard deviation of the slopes of 20 flat-wavefront frames."""
+    g, sensor, _, _ = _system(photons)
+    if photons is None:
+        return MODEL_NOISE / g.pitch
+    flat = np.zeros((20, sensor.lattice_size, sensor.lattice_size))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # the dark lenslets outside the pupil
+        sx, sy = sensor.slopes(flat)
+    v = np.stack([g.stack_slopes(a, b) for a, b in zip(sx, sy, strict=True)])
+    return float(np.std(v - v.mean(axis=0)))
+
+
+@functools.lru_cache(maxsize=64)
+def _controller(name: str, photons: float | None):
+    g, _, _, im = _system(photons)
+    noise = slope_noise(photons)
+    if name == "lsq":
+        return LeastSquares(g)
+    if name == "fourier":
+        return Fourier(g, boundary="extension")
+    if name == "wiener":
+        return Fourier(g, boundary="extension", r0=R0, L0=L0, noise=noise, aliasing=True)
+    if name == "map":
+        return MAP(g, r0=R0, L0=L0, noise=noise, aliasing=True, method="dense")
+    if name == "cured":
+        return CuReD(g)
+    if name == "im-tsvd":
+        return Linear.from_interaction_matrix(im, g, method="tsvd", cutoff=1e-2)
+    raise ValueError(f"controller: expected one of {', '.join(CONTROLLERS)}, got {name!r}")
+
+
+def _pupil(sensor) -> np.ndarray:
+    size = sensor.lattice_size
+    yy, xx = np.mgrid[:size, :size]
+    centre = (LENSLETS + 1) * OVERSAMPLE / 2  # the lenslet array's centre, samples
+    radius = DIAMETER / 2 / (sensor.geometry.pitch / OVERSAMPLE)
+    return (yy - centre) ** 2 + (xx - centre) ** 2 <= radius**2
+
+
+def run_one(controller: str, knob: str, value: float, seed: int, steps: int, master: int, keep: bool = False):
+    """One loop run: (row, result if keep)."""
+    started = time.perf_counter()
+    gain, wind, photons = BASE_GAIN, BASE_WIND, None
+    if knob == "gain":
+        gain = value
+    elif knob == "wind":
+        wind = value
+    else:
+        photons = value
+    g, sensor, dm, _ = _system(photons)
+    rec = _controller(controller, photons)
+    rng = np.random.default_rng([master, seed, int(wind * 1000)])
+    atm = FrozenFlow(sensor, r0=R0, L0=L0, layers=[(1.0, wind, 0.0)], rate=RATE, rng=rng, steps=steps)
+    loop = Loop(atm, sensor, rec, dm, gain=gain, delay=DELAY, wavelength=WAVELENGTH, pupil=_pupil(sensor))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # a gain scan crosses the stable range on purpose
+        result = loop.run(steps, progress=False)
+    row = {
+        "controller": controller,
+        "knob": knob,
+        "value": value,
+        "seed": seed,
+        "residual_nm": result.mean_residual_nm(SKIP),
+        "strehl_h": float(result.strehl(SCIENCE)[SKIP:].mean()),
+        "seconds": time.perf_counter() - started,
+    }
+    return row, (result if keep else None)
+
+
+def plan(seeds: int, controllers=CONTROLLERS, knobs=tuple(KNOBS)) -> list[tuple[str, str, float, int]]:
+    """The runs: (controller, knob, value, seed), every controller at every value of each knob."""
+    points = [(knob, v) for knob, values in KNOBS.items() if knob in knobs for v in values]
+    return [(c, knob, v, s) for knob, v in points for c in controllers for s in range(seeds)]
+
+
+def _key(row) -> tuple:
+    return (row["controller"], row["knob"], float(row["value"]), int(row["seed"]))
+
+
+def _read_rows(path: Path, wanted: set) -> list[dict]:
+    """The complete rows of a results file that the plan wants (junk and strays dropped)."""
+    rows: list[dict] = []
+    if not path.exists():
+        return rows
+    with open(path, newline="") as f:
+        for raw in csv.DictReader(f):
+            try:
+                numbers = {c: float(raw[c]) for c in ("value", "residual_nm", "strehl_h", "seconds")}
+                row: dict = {**raw, **numbers, "seed": int(raw["seed"])}
+            except (TypeError, ValueError, KeyError):
+                continue
+            if _key(row) in wanted and math.isfinite(numbers["seconds"]):
+                rows.append(row)
+    return rows
+
+
+def run_loop_study(
+    out,
+    *,
+    seeds: int = 2,
+    steps: int = 500,
+    seed: int = 0,
+    workers: int | None = None,
+    executor: cf.Executor | None = None,
+    resume: bool = False,
+    progress: bool = True,
+    controllers=CONTROLLERS,
+    knobs=tuple(KNOBS),
+) -> dict:
+    """Run the three scans into ``out`` (module notes) and write the figures and summary.
+
+    Parameters
+    ----------
+    out : str or pathlib.Path
+        Output folder.
+    seeds : int
+        Atmospheres per point.
+    steps : int
+        Frames per run (> ``SKIP``).
+    seed : int
+        Master seed.
+    workers : int, optional
+        Local worker processes (default: all cores).
+    executor : concurrent.futures.Executor, optional
+        Where to run (e.g. a dask client's), instead of local processes.
+    resume : bool
+        Complete an interrupted run in ``out``.
+    progress : bool
+        Show a progress bar.
+    controllers : sequence of str
+        Some of ``CONTROLLERS``.
+    knobs : sequence of str
+        Some of ``KNOBS`` ("gain", "photons", "wind"); the base runs are made in any case.
+
+    Returns
+    -------
+    dict
+        Paths ("csv", "figures", "summary") and "seconds".
+
+    Raises
+    ------
+    StudyError
+        An existing results folder without ``resume``, or one made with other settings.
+    """
+    out = Path(out)
+    if steps <= SKIP:
+        raise StudyError(f"steps: expected more than the {SKIP} frames of convergence left out, got {steps}")
+    unknown = [c for c in controllers if c not in CONTROLLERS]
+    if unknown:
+        raise StudyError(f"controller {unknown[0]!r}: expected some of {', '.join(CONTROLLERS)}")
+    strange = [k for k in knobs if k not in KNOBS]
+    if strange or not knobs:
+        raise StudyError(f"knobs: expected some of {', '.join(KNOBS)}, got {', '.join(knobs) or 'none'}")
+    started = time.perf_counter()
+    csv_path, meta_path = out / "results.csv", out / "meta.json"
+    meta = {
+        "study": "loop", "seeds": seeds, "steps": steps, "seed": seed,
+        "controllers": list(controllers), "knobs": list(knobs),
+    }  # fmt: skip
+    if csv_path.exists() and not resume:
+        raise StudyError(f"{csv_path} exists: add --resume to complete it, or choose another --out")
+    if resume and meta_path.exists():
+        try:
+            previous = json.loads(meta_path.read_text())
+        except ValueError:
+            raise StudyError(f"{meta_path}: not a readable study description") from None
+        if previous != meta:
+            raise StudyError(f"{meta_path}: made with other settings ({previous}); use another --out")
+    out.mkdir(parents=True, exist_ok=True)
+    _write_atomically(meta_path, json.dumps(meta, indent=1) + "\n")
+    tasks = plan(seeds, controllers, knobs)
+    done = _read_rows(csv_path, {(c, k, float(v), s) for c, k, v, s in tasks})
+    have = {_key(r) for r in done}
+    todo = [t for t in tasks if (t[0], t[1], float(t[2]), t[3]) not in have]
+    # Rewrite the kept rows (drops junk lines), then append each new row as it completes.
+    _write_atomically(csv_path, _csv_text(done))
+    from .study import _progress
+
+    bar = _progress(len(tasks), len(done), "loop", progress, unit="run")
+    try:
+        with open(csv_path, "a", newline="") as f:
+            writer = csv.DictWriter(f, COLUMNS)
+            for row in _execute(todo, steps, seed, workers, executor):
+                writer.writerow(row)
+                f.flush()
+                done.append(row)
+                bar.update(1)
+    finally:
+        bar.close()
+    base = {c: run_one(c, "gain", BASE_GAIN, 0, steps, seed, keep=True)[1] for c in controllers}
+    write_base(base, out)
+    seconds = time.perf_counter() - started
+    stats = aggregate(done)
+    figures = make_figures(stats, base, out)
+    summary = write_summary(stats, base, out, seeds, steps, seconds)
+    return {"csv": csv_path, "figures": figures, "summary": summary, "seconds": seconds}
+
+
+def write_base(base: dict, out: Path) -> None:
+    """The base runs' data behind the figures and the summary's first table: timeseries.csv
+    (per step and controller: residual nm, Strehl H) and psf.npz (each controller's
+    long-exposure PSF at 1.65 µm, float32, perfect peak = 1)."""
+    import io
+
+    buffer = io.StringIO()
+    writer = csv.writer(buffer)
+    writer.writerow(["step", "controller", "residual_nm", "strehl_h"])
+    for c, result in base.items():
+        for k, (nm, s) in enumerate(zip(result.residual_nm, result.strehl(SCIENCE), strict=True)):
+            writer.writerow([k, c, f"{nm:.6g}", f"{s:.6g}"])
+    _write_atomically(out / "timeseries.csv", buffer.getvalue())
+    psfs = {c: result.psf(SCIENCE, skip=SKIP).astype(np.float32) for c, result in base.items()}
+    np.savez_compressed(out / "psf.npz", **psfs)
+
+
+def _csv_text(rows: list[dict]) -> str:
+    import io
+
+    buffer = io.StringIO()
+    writer = csv.DictWriter(buffer, COLUMNS)
+    writer.writeheader()
+    for row in rows:
+        writer.writerow({k: row[k] for k in COLUMNS})
+    return buffer.getvalue()
+
+
+def _execute(tasks, steps, master, workers, executor):
+    if not tasks:
+        return
+    if executor is None and (workers == 1 or len(tasks) == 1):
+        for c, k, v, s in tasks:
+            yield run_one(c, k, v, s, steps, master)[0]
+        return
+    own = executor is None
+    pool = executor or cf.ProcessPoolExecutor(
+        max_workers=workers or os.cpu_count(), initializer=_init_worker, initargs=(os.getpid(),)
+    )
+    try:
+        futures = [pool.submit(run_one, c, k, v, s, steps, master) for c, k, v, s in tasks]
+        for future in cf.as_completed(futures):
+            yield future.result()[0]
+    finally:
+        if own:
+            pool.shutdown(cancel_futures=True)
+
+
+def _init_worker(parent: int) -> None:
+    """One thread per worker for Rust and BLAS: the processes fill the cores, and a loop
+    step's small products thrash when each process also spreads over both (measured: a gain
+    run 0.4 s alone, 4 s in each of two workers of two BLAS threads)."""
+    from threadpoolctl import threadpool_limits
+
+    from .study import _init_worker as study_worker
+
+    study_worker(parent)
+    threadpool_limits(1)
+
+
+def aggregate(rows: list[dict]) -> dict:
+    """{(controller, knob): (values, residual_nm, strehl_h)}: the rms residual and mean
+    Strehl over seeds at each knob value."""
+    groups: dict[tuple, dict[float, list[dict]]] = {}
+    for r in rows:
+        groups.setdefault((r["controller"], r["knob"]), {}).setdefault(float(r["value"]), []).append(r)
+    stats = {}
+    for key, by_value in groups.items():
+        values = sorted(by_value)
+        residual = [math.sqrt(np.mean([r["residual_nm"] ** 2 for r in by_value[v]])) for v in values]
+        strehl = [float(np.mean([r["strehl_h"] for r in by_value[v]])) for v in values]
+        stats[key] = (np.array(values), np.array(residual), np.array(strehl))
+    return stats
+
+
+def make_figures(stats: dict, base: dict, out: Path) -> list[Path]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    paths = []
+    fig, axes = plt.subplots(1, 3, figsize=(15, 4.5))
+    titles = {"gain": "integrator gain", "photons": "photons per lenslet per frame", "wind": "wind speed (m/s)"}
+    for ax, knob in zip(axes, KNOBS, strict=True):
+        if not any((c, knob) in stats for c in base):
+            ax.set_visible(False)
+            continue
+        for c in base:
+            if (c, knob) in stats:
+                values, residual, _ = stats[(c, knob)]
+                ax.plot(values, residual, "o-", label=LABELS[c], ms=4)
+        ax.set_xlabel(titles[knob])
+        ax.set_ylabel("residual rms (nm)")
+        if knob == "photons":
+            ax.set_xscale("log")
+        ax.set_yscale("log")
+        ax.grid(alpha=0.3, which="both")
+    axes[0].legend(fontsize="small")
+    fig.suptitle(f"{LENSLETS} x {LENSLETS} Fried SH, 8 m, r0 {R0} m at 500 nm, L0 {L0:g} m, 1 kHz, delay {DELAY}")
+    fig.tight_layout()
+    paths.append(out / "loop.png")
+    fig.savefig(paths[-1], dpi=100)
+    plt.close(fig)
+
+    fig, ax = plt.subplots(figsize=(8, 4.5))
+    for c, result in base.items():
+        ax.plot(np.arange(result.steps) / RATE, result.strehl(SCIENCE), label=LABELS[c], lw=0.8)
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel("Strehl at 1.65 µm (Maréchal)")
+    ax.set_title(f"gain {BASE_GAIN}, {BASE_WIND:g} m/s, geometric sensor")
+    ax.legend(fontsize="small")
+    fig.tight_layout()
+    paths.append(out / "strehl_time.png")
+    fig.savefig(paths[-1], dpi=100)
+    plt.close(fig)
+
+    name = "im-tsvd" if "im-tsvd" in base else next(iter(base))
+    psf = base[name].psf(SCIENCE, skip=SKIP)
+    centre, half = psf.shape[0] // 2, min(psf.shape[0] // 2, 48)
+    fig, ax = plt.subplots(figsize=(5.5, 4.5))
+    crop = psf[centre - half : centre + half, centre - half : centre + half]
+    image = ax.imshow(np.log10(np.maximum(crop, 1e-7)), vmin=-5, cmap="magma")
+    fig.colorbar(image, ax=ax, label="log10 PSF (perfect peak = 0)")
+    ax.set_title(f"{LABELS[name]}: long-exposure Strehl {psf.max():.3f} at 1.65 µm")
+    ax.set_xlabel("pixels of λ / 2D")
+    fig.tight_layout()
+    paths.append(out / "psf.png")
+    fig.savefig(paths[-1], dpi=100)
+    plt.close(fig)
+    return paths
+
+
+def write_summary(stats: dict, base: dict, out: Path, seeds: int, steps: int, seconds: float) -> Path:
+    lines = [
+        "# wfrecon loop",
+        "",
+        f"{LENSLETS} x {LENSLETS} Fried Shack-Hartmann on an 8 m pupil, Gaussian DM (coupling 0.35), r0 {R0} m at "
+        f"500 nm, L0 {L0:g} m, one layer, {RATE:g} Hz, delay {DELAY}; {seeds} atmospheres x {steps} frames per point, "
+        f"the first {SKIP} left out. Residual: rms over the pupil (nm); Strehl: Maréchal at 1.65 µm, mean over frames.",
+        "",
+        f"## Base configuration (gain {BASE_GAIN}, geometric sensor, {BASE_WIND:g} m/s)",
+        "",
+        "| controller | residual (nm) | Strehl H | long-exposure Strehl H (first atmosphere) |",
+        "|---|---|---|---|",
+    ]
+    for c, result in base.items():  # the numbers of timeseries.csv and psf.npz
+        strehl = float(result.strehl(SCIENCE)[SKIP:].mean())
+        lines.append(
+            f"| {LABELS[c]} | {result.mean_residual_nm(SKIP):.1f} | {strehl:.3f} | "
+            f"{result.long_exposure_strehl(SCIENCE, SKIP):.3f} |"
+        )
+    if any((c, "gain") in stats for c in base):
+        lines += ["", "## Best gain", "", "| controller | best gain | residual (nm) |", "|---|---|---|"]
+        for c in base:
+            values, residual, _ = stats[(c, "gain")]
+            i = int(np.argmin(residual))
+            lines.append(f"| {LABELS[c]} | {values[i]:g} | {residual[i]:.1f} |")
+    for knob, title, unit in (
+        ("photons", "Photons (diffractive sensor, gain 0.5)", "ph"),
+        ("wind", "Wind (gain 0.5)", "m/s"),
+    ):
+        if not any((c, knob) in stats for c in base):
+            continue
+        lines += ["", f"## {title}: residual (nm)", ""]
+        lines.append("| controller | " + " | ".join(f"{v:g} {unit}" for v in KNOBS[knob]) + " |")
+        lines.append("|---|" + "---|" * len(KNOBS[knob]))
+        for c in base:
+            _, residual, _ = stats[(c, knob)]
+            lines.append(f"| {LABELS[c]} | " + " | ".join(f"{v:.0f}" for v in residual) + " |")
+    lines += ["", f"Ran in {seconds:.0f} s. Figures: loop.png, strehl_time.png, psf.png; every row in results.csv.", ""]
+    path = out / "summary.md"
+    _write_atomically(path, "\n".join(lines))
+    return path
