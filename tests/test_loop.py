@@ -343,3 +343,57 @@ def test_loop_bad_input_and_interruption(monkeypatch):
         warnings.simplefilter("always")
         r = loop.run(50)
     assert r.interrupted and r.steps == 7 and any("interrupted after 7" in str(w.message) for w in caught)
+
+
+def test_modal_transfer_functions_and_the_identity_weights():
+    from wfrecon.modal import ModalGains, optical_gain, transfer_functions
+
+    f = np.linspace(1, 499, 50)
+    for delay in (1, 2, 3):
+        rej, noise = transfer_functions(f, 0.4, delay, 0.99, 1000.0)
+        np.testing.assert_allclose(rej + noise, 1.0, atol=1e-14)  # e = H_rej phi - H_n n, m = e + n
+    g, sensor, dm, rec, atm, loop = small_loop()
+    fourier = wfr.Fourier(g, boundary="extension")
+    same = ModalGains(fourier, np.full((g.n, g.n), 0.5), loop_gain=0.5)
+    sx, sy = sensor.slopes(atm.screen(3))
+    np.testing.assert_allclose(same.reconstruct(sx, sy), fourier.reconstruct(sx, sy), atol=1e-12)
+    assert optical_gain(wfr.ShackHartmann(g, oversample=4), frames=2) == pytest.approx(1.0, abs=1e-12)
+    with pytest.raises(ValueError, match="gains: expected finite values >= 0"):
+        ModalGains(fourier, np.full((3, 3), 0.5), loop_gain=0.5)
+
+
+def test_modal_gains_follow_the_noise():
+    """Telemetry of a noise-free loop gives high gains; the same loop with noise far above
+    the turbulence's slopes gives low ones (the optimum moves towards 0 as noise dominates)."""
+    from wfrecon.modal import optimize_modal_gains
+
+    means = []
+    for noise in (0.0, 20.0):
+        g, sensor, dm, _, atm, _ = small_loop(noise=noise, steps=1100)
+        fourier = wfr.Fourier(g, boundary="extension")
+        r = wfr.Loop(atm, sensor, fourier, dm, gain=0.3, delay=2).run(1100, telemetry=True)
+        gains = optimize_modal_gains(r.slopes, fourier, gain=0.3, delay=2, rate=500.0)
+        assert gains.shape == (g.n, g.n) and np.all((gains >= 0) & (gains < 1))
+        np.testing.assert_allclose(gains, np.roll(np.flip(gains), 1, axis=(0, 1)))  # k and -k: one gain
+        means.append(gains.mean())
+    assert means[1] < 0.5 * means[0], means
+
+
+def test_interaction_matrix_files_round_trip(tmp_path):
+    from wfrecon.files import FileProblem, read_interaction_matrix, write_interaction_matrix
+
+    g = wfr.Geometry("fried", 9, mask=wfr.circular_mask(9), pitch=0.5)
+    im = interaction_matrix(wfr.ShackHartmann(g, oversample=2), wfr.DeformableMirror(g))
+    path = tmp_path / "im.fits"
+    write_interaction_matrix(path, im, g)
+    back, geometry = read_interaction_matrix(path)
+    np.testing.assert_array_equal(back.toarray(), im.toarray())
+    assert (geometry.kind, geometry.n, geometry.pitch) == ("fried", 9, 0.5)
+    np.testing.assert_array_equal(geometry.mask, g.mask)
+    with pytest.raises(ValueError, match="expected shape"):
+        write_interaction_matrix(path, im[:, :-1], g)
+    from astropy.io import fits
+
+    fits.PrimaryHDU(np.zeros((3, 3))).writeto(tmp_path / "other.fits")
+    with pytest.raises(FileProblem, match="not an interaction matrix file"):
+        read_interaction_matrix(tmp_path / "other.fits")

@@ -6,7 +6,8 @@ images, from a screen) -> ``centroiding`` (frames -> centroids -> valid lenslets
 ``reconstructors`` (slopes -> phase, in Rust; ``turbulence`` gives MAP its statistics) ->
 ``metrics`` (scores) and ``zernike`` (modes, fits) -> ``files`` (FITS and reports);
 the loop: ``atmosphere`` (frozen-flow turbulence) -> ``mirror`` (deformable mirror,
-interaction matrices) -> ``loop`` (the integrator, residuals, Strehl, PSF);
+interaction matrices) -> ``loop`` (the integrator, residuals, Strehl, PSF) -> ``modal``
+(per-frequency gains from telemetry);
 ``pipeline`` joins frames -> slopes -> phase -> report in two calls. The tools are apart,
 in ``wfrecon.tools``: ``study`` and ``paper``, ``noise_study`` (Monte Carlo studies),
 and ``cli`` (the ``wfrecon`` command).
@@ -23,6 +24,7 @@ from . import (
     loop,
     metrics,
     mirror,
+    modal,
     pipeline,
     reconstructors,
     screens,
@@ -82,6 +84,7 @@ __all__ = [
     "loop",
     "metrics",
     "mirror",
+    "modal",
     "phase_mask",
     "pipeline",
     "reconstructors",

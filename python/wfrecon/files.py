@@ -200,3 +200,88 @@ def plot_phase(path: Path, phase: np.ndarray, units: str, title: str) -> None:
     fig.tight_layout()
     fig.savefig(path, dpi=100)
     plt.close(fig)
+
+
+def write_interaction_matrix(path: Path, im, geometry) -> None:
+    """An interaction matrix to FITS: the dense matrix (n_slopes, n_actuators) in the primary
+    HDU (rad per pitch unit per radian of command), the geometry's mask in the "MASK" HDU, and
+    the geometry in the header (GEOMETRY, N, PITCH), so ``read_interaction_matrix`` rebuilds
+    both.
+
+    Parameters
+    ----------
+    path : pathlib.Path
+        A FITS file name (written atomically: a temporary file, then renamed).
+    im : scipy.sparse array or array-like
+        (geometry.n_slopes, geometry.n_phase).
+    geometry : Geometry
+        The sensor's geometry (its valid phase points are the actuators).
+
+    Raises
+    ------
+    ValueError
+        A matrix whose shape is not the geometry's.
+    """
+    import os
+
+    import scipy.sparse as sp
+    from astropy.io import fits
+
+    a = im.toarray() if sp.issparse(im) else np.asarray(im, dtype=float)
+    if a.shape != (geometry.n_slopes, geometry.n_phase):
+        raise ValueError(
+            f"im: expected shape ({geometry.n_slopes}, {geometry.n_phase}) (the geometry's valid slopes x "
+            f"phase points), got {a.shape}"
+        )
+    primary = fits.PrimaryHDU(a.astype(np.float64))
+    primary.header["GEOMETRY"] = (geometry.kind, "wfrecon sampling geometry")
+    primary.header["N"] = (geometry.n, "phase points (actuators) per side")
+    primary.header["PITCH"] = (geometry.pitch, "lenslet pitch (m)")
+    primary.header["BUNIT"] = ("rad/m/rad", "slope per radian of command")
+    primary.header["CONTENT"] = ("interaction matrix", "rows: stacked valid slopes; cols: valid actuators")
+    mask = fits.ImageHDU(geometry.mask.astype(np.uint8), name="MASK")
+    path = Path(path)
+    partial = path.with_name(path.name + ".partial")
+    fits.HDUList([primary, mask]).writeto(partial, overwrite=True)
+    os.replace(partial, path)
+
+
+def read_interaction_matrix(path: Path):
+    """An interaction matrix written by ``write_interaction_matrix``.
+
+    Parameters
+    ----------
+    path : pathlib.Path
+        The FITS file.
+
+    Returns
+    -------
+    im : scipy.sparse.csr_array
+        (n_slopes, n_actuators).
+    geometry : Geometry
+        The geometry it was measured on.
+
+    Raises
+    ------
+    ValueError
+        A file that is not such a matrix, or whose matrix does not match its geometry.
+    """
+    import scipy.sparse as sp
+
+    from ._core import Geometry
+
+    arrays, header = read_fits(Path(path))
+    try:
+        kind, n, pitch = str(header["GEOMETRY"]), int(str(header["N"])), float(str(header["PITCH"]))
+        matrix, mask = arrays["PRIMARY"], arrays["MASK"].astype(bool)
+    except (KeyError, TypeError, ValueError):
+        raise FileProblem(
+            f"{path}: not an interaction matrix file (expected GEOMETRY, N, PITCH and a MASK HDU)"
+        ) from None
+    geometry = Geometry(kind, n, mask=mask, pitch=pitch)
+    if matrix.shape != (geometry.n_slopes, geometry.n_phase):
+        raise FileProblem(
+            f"{path}: a {matrix.shape} matrix for a geometry of {geometry.n_slopes} slopes and "
+            f"{geometry.n_phase} actuators (mismatched interaction matrix)"
+        )
+    return sp.csr_array(matrix.astype(np.float64)), geometry  # FITS is big-endian
