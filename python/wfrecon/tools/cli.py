@@ -367,6 +367,12 @@ def build_parser() -> argparse.ArgumentParser:
         help="lenslet pitch in metres (slopes: default the file's pitch, else 1)",
     )
     p.add_argument("--out", type=Path, default=Path("phase.npy"), help="output .fits or .npy file (default phase.npy)")
+    p.add_argument(
+        "--aot",
+        action="store_true",
+        help="SLOPES is an AO Telemetry (AOT) FITS file: its Shack-Hartmann's measurements, in the order its "
+        "subaperture mask gives, on --geometry fried (or southwell) lenslets (needs wfrecon[aot])",
+    )
     images = p.add_argument_group("camera frames (--images)")
     images.add_argument("--images", action="store_true", help="SLOPES is camera frames: centroid them first")
     images.add_argument("--lenslet-pixels", type=int_at_least(2), default=None, help="pixels per lenslet side")
@@ -598,6 +604,33 @@ def _numeric(array: np.ndarray, what: str, ndims: tuple[int, ...]) -> np.ndarray
     return array
 
 
+def _slopes_from_aot(args):
+    """The Slopes of an AOT file's first Shack-Hartmann (wfrecon.aot.read_aot)."""
+    import wfrecon as wfr
+
+    from ..aot import read_aot
+    from ..files import FileProblem
+    from ..pipeline import Slopes
+
+    if not args.slopes.exists():
+        raise FileProblem(f"{args.slopes}: no such file")
+    import warnings
+
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # aotpy's verification notes; a failure raises below
+            sx, sy, g, units = read_aot(args.slopes, kind=args.geometry)
+    except ImportError as e:
+        raise UsageError(str(e)) from None
+    except Exception as e:  # noqa: BLE001 - aotpy raises its own kinds for files it cannot read
+        raise FileProblem(f"{args.slopes}: not a readable AOT file ({type(e).__name__}: {e})") from None
+    if args.pitch is not None:
+        g = wfr.Geometry(g.kind, g.n, mask=g.mask, pitch=args.pitch)
+    if sx.shape[0] == 1:
+        sx, sy = sx[0], sy[0]
+    return Slopes(sx, sy, g, f"the file's slope units ({units or 'not stated'}) x the pitch's")
+
+
 def _read_slopes(args):
     """(geometry, sx, sy) from the SLOPES file and the options."""
     import wfrecon as wfr
@@ -783,6 +816,12 @@ def cmd_reconstruct(args):
     args.boundary = args.boundary or "extension"
     if args.images and args.n is not None:
         raise UsageError("--n applies to stacked slopes; with --images the frames give N (drop --n)")
+    if args.aot and (args.images or args.n is not None):
+        raise UsageError(
+            f"--aot: the file's subaperture mask gives N and the slopes; drop {'--images' if args.images else '--n'}"
+        )
+    if args.aot and args.geometry not in ("fried", "southwell"):
+        raise UsageError(f"--aot: expected --geometry fried or southwell (a lenslet array), got {args.geometry}")
     frame_options = {
         "--lenslet-pixels": args.lenslet_pixels, "--reference": args.reference, "--threshold": args.threshold,
         "--fwhm": args.fwhm, "--window": args.window, "--wavelength": args.wavelength,
@@ -797,6 +836,8 @@ def cmd_reconstruct(args):
     try:
         if args.images:
             slopes = _slopes_from_frames(args)
+        elif args.aot:
+            slopes = _slopes_from_aot(args)
         else:
             g, sx, sy = _read_fits_slopes(args) if is_fits(args.slopes) else _read_slopes(args)
             slopes = Slopes(sx, sy, g, "the slopes' units x the pitch's (rad for rad/m and metres)")
