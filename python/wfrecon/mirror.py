@@ -30,7 +30,7 @@ Fits
 ----
 ``fit_surface(screen, sensor, pupil)``: the least-squares fit over a pupil on the lattice,
 min |P (screen - H c)|², normal equations (Hᵀ P H + ε I) c = Hᵀ P screen (Hᵀ P H sparse,
-ε = ``FIT_RIDGE`` x its mean diagonal, LU-factorized once by scipy's ``splu``; Hᵀ P screen
+ε = ``FIT_RIDGE`` x its mean diagonal, factorized once as a band by LAPACK's Cholesky; Hᵀ P screen
 through the separable products): the mirror's fitting error, without sensor or reconstructor.
 
 ``fit(phase)``: commands for a phase given at the phase points (a reconstructor's output).
@@ -153,7 +153,7 @@ class DeformableMirror:
         self.n_actuators = int(self._valid.sum())
         self._lattices: dict[int, np.ndarray] = {}
         self._point_fit: spla.SuperLU | None = None
-        self._surface_fits: dict[tuple[int, bytes], tuple[object, np.ndarray]] = {}
+        self._surface_fits: dict[tuple[int, bytes], tuple[_BandedCholesky, np.ndarray]] = {}
 
     def __repr__(self) -> str:
         coupling = "" if self.influence == "linear" else f", coupling={self.coupling}"
@@ -379,12 +379,12 @@ class DeformableMirror:
             ridge = FIT_RIDGE * max(float(normal.diagonal().mean()), np.finfo(float).tiny)
             normal = (normal + ridge * sp.eye_array(normal.shape[0])).tocsc()
             self._surface_fits.clear()  # one pupil at a time: the factor is the memory
-            self._surface_fits[key] = (spla.splu(normal), p)
+            self._surface_fits[key] = (_BandedCholesky(normal), p)
         lu, _ = self._surface_fits[key]
         f = self._lattice_profile(sensor.oversample)
         rhs = f.T @ np.where(p, s, 0.0) @ f  # H^T P screen, through the separable profile
         values = rhs[..., self._valid]
-        c = lu.solve(values.reshape(-1, values.shape[-1]).T).T.reshape(values.shape)  # type: ignore[attr-defined]
+        c = lu.solve(values.reshape(-1, values.shape[-1]).T).T.reshape(values.shape)
         out = np.full(rhs.shape, np.nan)
         out[..., self._valid] = c
         return out
@@ -393,6 +393,28 @@ class DeformableMirror:
     def spacing(self) -> int:
         """Actuators poked together are this many pitches apart along each axis."""
         return int(math.floor(2 * (self.support + 0.5))) + 1
+
+
+class _BandedCholesky:
+    """The lattice fit's normal matrix factorized as a band (LAPACK dpbtrf / dpbtrs through
+    scipy.linalg): with the actuators in C order the matrix couples actuators up to about
+    2 x support rows apart, a band of ~ 7 N, and a banded solve is several times faster per
+    frame than SuperLU's general sparse one (measured at N = 65: 5 ms for splu's solve)."""
+
+    def __init__(self, normal):
+        import scipy.linalg
+
+        a = sp.coo_array(normal)
+        upper = a.col >= a.row
+        rows, cols, vals = a.row[upper], a.col[upper], a.data[upper]
+        width = int((cols - rows).max()) if vals.size else 0
+        band = np.zeros((width + 1, a.shape[0]))
+        band[width + rows - cols, cols] = vals
+        self._factor = scipy.linalg.cholesky_banded(band, lower=False)
+        self._solve = scipy.linalg.cho_solve_banded
+
+    def solve(self, b: np.ndarray) -> np.ndarray:
+        return self._solve((self._factor, False), b, check_finite=False)
 
 
 def _noiseless(sensor: ShackHartmann) -> ShackHartmann:
