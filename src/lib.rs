@@ -5,9 +5,10 @@
 //! interruptible parallel loops), `geometry` (grids, masks, operators, null space),
 //! `lstsq` (grounded normal equations, dense and sparse least squares, Linear), `fourier`
 //! (filters, boundaries, the engine, Wiener), `cured` (the cumulative reconstructor) and
-//! `sensor` (centroiding, diffractive spots). The optional `python` feature adds the PyO3
+//! `sensor` (centroiding, diffractive spots), `control` (the loop's mirror kernels). The optional `python` feature adds the PyO3
 //! binding module (`python`) that maturin builds into `wfrecon._core`.
 
+pub mod control;
 pub mod core;
 pub mod cured;
 pub mod fourier;

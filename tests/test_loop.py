@@ -261,9 +261,9 @@ def test_open_loop_is_the_turbulence_and_closing_it_corrects():
     *_, atm, loop = small_loop()
     sensor, dm, rec = loop.sensor, loop.dm, loop.reconstructor
     open_ = wfr.Loop(atm, sensor, rec, dm, mode="open").run(200)
-    np.testing.assert_array_equal(open_.residual[:: open_.residual.size], open_.turbulence[:1])
+    np.testing.assert_array_equal(open_.residual, open_.turbulence)  # the mirror off: the same rms
     closed = loop.run(200)
-    np.testing.assert_array_equal(closed.turbulence, open_.turbulence)
+    np.testing.assert_allclose(closed.turbulence, open_.turbulence, rtol=1e-12)  # the kernel's sums
     assert closed.mean_residual_nm(50) < 0.3 * open_.mean_residual_nm(50)
     fitting = wfr.Loop(atm, sensor, rec, dm, mode="fitting").run(200)
     assert fitting.mean_residual_nm(50) < closed.mean_residual_nm(50)  # the floor under the loop
@@ -397,3 +397,24 @@ def test_interaction_matrix_files_round_trip(tmp_path):
     fits.PrimaryHDU(np.zeros((3, 3))).writeto(tmp_path / "other.fits")
     with pytest.raises(FileProblem, match="not an interaction matrix file"):
         read_interaction_matrix(tmp_path / "other.fits")
+
+
+def test_the_rust_residual_kernel_is_the_numpy_surface():
+    """The loop's one-pass residual (banded profile, control/surface.rs) against the dense
+    separable product and numpy's rms; the lattice interpolant likewise."""
+    g = wfr.Geometry("fried", 17, mask=wfr.circular_mask(17), pitch=0.5)
+    sensor = wfr.ShackHartmann(g, oversample=8)  # 137² samples: both threads share the rows
+    dm = wfr.DeformableMirror(g, coupling=0.3)
+    rng = np.random.default_rng(4)
+    commands = np.where(g.mask, rng.normal(size=(17, 17)), 0.0)
+    screen = rng.normal(size=(sensor.lattice_size,) * 2)
+    pupil = lattice_pupil(g, 8)
+    out = np.empty_like(screen)
+    rms, screen_rms = dm._residual(commands, 8, screen, pupil.astype(float), out)
+    want = screen - dm.surface(commands, sensor)
+    np.testing.assert_allclose(out, want, atol=1e-12)
+    assert rms == pytest.approx(want[pupil].std(), rel=1e-12) and screen_rms == pytest.approx(
+        screen[pupil].std(), rel=1e-12
+    )
+    lin = dm._interpolant(8)
+    np.testing.assert_allclose(dm._interpolate(commands, 8), lin @ commands @ lin.T, atol=1e-12)

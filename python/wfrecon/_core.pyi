@@ -30,6 +30,8 @@ __all__ = [
     "MAX_SPOT_TRANSFORM",
     "__version__",
     "centroid_boxes",
+    "mirror_project",
+    "mirror_residual",
     "spot_images",
 ]
 
@@ -200,3 +202,14 @@ class CuReD(Reconstructor):
     def __new__(cls, geometry: Geometry, domain: int | None = None) -> Self: ...
     @property
     def domain(self) -> int: ...
+
+def mirror_residual(
+    profile: npt.NDArray[np.float64],
+    commands: npt.NDArray[np.float64],
+    screen: npt.NDArray[np.float64],
+    pupil: npt.NDArray[np.float64],
+    out: npt.NDArray[np.float64],
+) -> tuple[float, float]: ...
+def mirror_project(
+    profile: npt.NDArray[np.float64], screen: npt.NDArray[np.float64], out: npt.NDArray[np.float64]
+) -> None: ...

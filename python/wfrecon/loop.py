@@ -419,8 +419,9 @@ class Loop:
         correction = np.empty(g.phase_shape)
         pending: collections.deque = collections.deque()
         timing = dict.fromkeys(("turbulence", "mirror", "sensing", "reconstruction", "scoring"), 0.0)
-        screen, surface, rho = (np.empty((size, size)) for _ in range(3))
-        weights = self.pupil.ravel().astype(float)  # the piston-removed rms as two dot products
+        screen, rho = np.empty((size, size)), np.empty((size, size))
+        pupil_weights = self.pupil.astype(float)
+        weights = pupil_weights.ravel()  # the piston-removed rms as two dot products (open loop)
         weighted, count = np.empty(weights.size), float(weights.sum())
         # The geometric sensor is linear: one sparse product per frame (sensor.slope_matrix).
         linear_sensor = sensor.slope_matrix() if sensor.optics == "geometric" else None
@@ -472,8 +473,9 @@ class Loop:
                     commands_log[k] = commands[valid]  # type: ignore[index]
                 if self.mode == "open":
                     np.copyto(rho, phi)
-                else:
-                    np.subtract(phi, dm._surface(commands, q, out=surface), out=rho)
+                    scores = (rms(rho), rms(phi))
+                else:  # rho = phi - surface, and both rms, in one Rust pass (control/surface.rs)
+                    scores = dm._residual(commands, q, phi, pupil_weights, rho)
                 t2 = clock()
                 timing["mirror"] += t2 - t1
                 if self.mode == "closed" or telemetry:
@@ -491,11 +493,10 @@ class Loop:
                     pending.append(correction.copy())
                     if self.delay == 0:
                         commands = self.leak * commands + self.gain * pending.popleft()
-                        np.subtract(phi, dm._surface(commands, q, out=surface), out=rho)
+                        scores = dm._residual(commands, q, phi, pupil_weights, rho)
                 t4 = clock()
                 timing["reconstruction"] += t4 - t3
-                residual[k] = rms(rho)
-                turbulence[k] = rms(phi)
+                residual[k], turbulence[k] = scores
                 if k % self.psf_every == 0:
                     kept[k // self.psf_every] = rho[box]
                 if self.mode == "closed" and self.delay >= 1 and len(pending) == self.delay:

@@ -66,6 +66,7 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
+from . import _core
 from ._core import Geometry
 from .screens import real_array
 from .sensor import ShackHartmann
@@ -205,6 +206,24 @@ class DeformableMirror:
         f = self._lattice_profile(oversample)
         return np.matmul(f @ commands, f.T, out=out)
 
+    def _interpolate(self, phase: np.ndarray, oversample: int) -> np.ndarray:
+        """The bilinear interpolant of (N, N) phases (zeros outside the mask) on the lattice:
+        L phi Lᵀ, one frame through the banded kernel (the surface of the tent profile, as
+        0 - (-L phi Lᵀ)), stacks through numpy."""
+        lin = self._interpolant(oversample)
+        if phase.ndim != 2:
+            return lin @ phase @ lin.T
+        size = lin.shape[0]
+        out, zeros = np.empty((size, size)), np.zeros((size, size))
+        _core.mirror_residual(lin, np.ascontiguousarray(phase), zeros, zeros, out)
+        return np.negative(out, out=out)
+
+    def _residual(self, commands: np.ndarray, oversample: int, screen: np.ndarray, pupil: np.ndarray, out: np.ndarray):
+        """out = screen - surface(commands) for checked (N, N) commands (zeros outside the mask),
+        and the piston-removed rms of out and of screen over the float pupil weights: the loop's
+        step in one pass over the banded profile (``_core.mirror_residual``)."""
+        return _core.mirror_residual(self._lattice_profile(oversample), commands, screen, pupil, out)
+
     def _commands(self, commands) -> np.ndarray:
         c = real_array(commands, "commands", "radians of phase at the actuators")
         n = self.geometry.n
@@ -302,13 +321,7 @@ class DeformableMirror:
                 from .loop import lattice_pupil
 
                 pupil = lattice_pupil(self.geometry, sensor.oversample)
-            return self.fit_surface(
-                self._interpolant(sensor.oversample)
-                @ np.where(self._valid, p, 0.0)
-                @ self._interpolant(sensor.oversample).T,
-                sensor,
-                pupil,
-            )
+            return self.fit_surface(self._interpolate(np.where(self._valid, p, 0.0), sensor.oversample), sensor, pupil)
         if self.influence == "linear":
             c = values
         else:
@@ -382,7 +395,12 @@ class DeformableMirror:
             self._surface_fits[key] = (_BandedCholesky(normal), p)
         lu, _ = self._surface_fits[key]
         f = self._lattice_profile(sensor.oversample)
-        rhs = f.T @ np.where(p, s, 0.0) @ f  # H^T P screen, through the separable profile
+        masked = np.where(p, s, 0.0)
+        if masked.ndim == 2:  # H^T P screen through the banded profile (control/surface.rs)
+            rhs = np.empty((self.geometry.n, self.geometry.n))
+            _core.mirror_project(f, masked, rhs)
+        else:
+            rhs = f.T @ masked @ f
         values = rhs[..., self._valid]
         c = lu.solve(values.reshape(-1, values.shape[-1]).T).T.reshape(values.shape)
         out = np.full(rhs.shape, np.nan)

@@ -66,3 +66,6 @@ pub const SPOT_BINS_PER_PIXEL: usize = 2;
 pub const CURED_SPLIT_MIN_PHASE: usize = 1 << 15;
 /// CuReD's domain: lenslets per side (see cured.rs for the trade-off; measured there).
 pub const DEFAULT_CURED_DOMAIN: usize = 8;
+/// The mirror's surface kernel (control/surface.rs) shares its output rows between two threads
+/// from this many lattice samples (a 256 x 256 lattice; below it a pass is ~100 µs or less).
+pub const SURFACE_PARALLEL_MIN: usize = 1 << 16;

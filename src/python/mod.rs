@@ -2,14 +2,16 @@
 //! Python exceptions, Ctrl-C noticed by long work, and panics caught so that none crosses
 //! into Python. One file per concern: `runtime` (errors, the GIL, Ctrl-C, panics),
 //! `convert` (arguments and outputs), and one per class family: `geometry`,
-//! `reconstructors`, `sensor`.
+//! `reconstructors`, `sensor`, `control` (the loop's mirror kernels).
 
+mod control;
 mod convert;
 mod geometry;
 mod reconstructors;
 mod runtime;
 mod sensor;
 
+use control::*;
 use convert::*;
 use geometry::*;
 use reconstructors::*;
@@ -56,6 +58,8 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<PyCuReD>()?;
     m.add_function(wrap_pyfunction!(centroid_boxes, m)?)?;
     m.add_function(wrap_pyfunction!(spot_images, m)?)?;
+    m.add_function(wrap_pyfunction!(mirror_residual, m)?)?;
+    m.add_function(wrap_pyfunction!(mirror_project, m)?)?;
     m.add("MemoryLimitError", m.py().get_type::<MemoryLimitError>())?;
     m.add("DEFAULT_MEMORY_LIMIT", DEFAULT_MEMORY_LIMIT)?;
     m.add("MAX_N", MAX_N)?;
