@@ -452,15 +452,15 @@ def _study_errors():
     return (StudyError, _core.MemoryLimitError)
 
 
-def _run_report(run, args, extra_files: str = "") -> None:
-    """Runs a report study (paper, noise) with the run options of `args` and says what it
-    wrote."""
+def _run_report(run, args, extra_files: str = "", **options) -> None:
+    """Runs a report study (paper, noise, loop) with the run options of `args` (and the
+    study's own `options`; the trials by default) and says what it wrote."""
     check_writable(args.out, folder=True)
     client, executor = _executor(args)
     try:
         result = run(
             args.out,
-            trials=args.trials,
+            **(options or {"trials": args.trials}),
             seed=args.seed,
             workers=args.workers,
             executor=executor,
@@ -493,29 +493,14 @@ def cmd_noise(args):
 def cmd_loop(args):
     from .loop_study import run_loop_study
 
-    check_writable(args.out, folder=True)
-    client, executor = _executor(args)
-    try:
-        result = run_loop_study(
-            args.out,
-            seeds=args.seeds,
-            steps=args.steps,
-            seed=args.seed,
-            workers=args.workers,
-            executor=executor,
-            resume=args.resume,
-            progress=not args.no_progress,
-            controllers=args.controllers,
-            knobs=args.knobs,
-        )
-    except _study_errors() as e:
-        raise UsageError(str(e)) from None
-    finally:
-        if client is not None:
-            client.close()
-    print(
-        f"wrote {result['csv'].name}, timeseries.csv, psf.npz, {', '.join(p.name for p in result['figures'])} and "
-        f"{result['summary'].name} in {args.out} ({result['seconds']:.1f} s)"
+    _run_report(
+        run_loop_study,
+        args,
+        extra_files="timeseries.csv, psf.npz, ",
+        seeds=args.seeds,
+        steps=args.steps,
+        controllers=args.controllers,
+        knobs=args.knobs,
     )
 
 
