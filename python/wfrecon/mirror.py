@@ -108,9 +108,9 @@ class DeformableMirror:
         Where the actuators are: its phase points, valid where its mask is; pitch in metres.
     influence : {"gaussian", "linear"}
         The influence profile.
-    coupling : float
-        Gaussian: the surface at the neighbouring actuator per unit command, 0 < coupling < 1.
-        Not taken by "linear".
+    coupling : float, optional
+        Gaussian: the surface at the neighbouring actuator per unit command, 0 < coupling < 1
+        (default 0.35, OOPAO's). Not taken by "linear".
 
     Raises
     ------

@@ -20,7 +20,8 @@ Then for each mode and each candidate gain g the residual variance is
 and the mode's gain is the candidate of least J (``CANDIDATES`` gains from 0 to just inside the
 stable limit of the delay and leak: every candidate is stable). All modes at once are one matrix
 product (candidates x frequencies) @ (frequencies x modes). Temporal PSDs: Welch, Hann windows of
-``WELCH_SEGMENT`` frames, half overlap (scipy.signal.welch, two-sided: the modes are complex).
+``WELCH_SEGMENT`` frames (512: 2 Hz bins at 1 kHz; 128 lost the turbulence below 8 Hz), half
+overlap, no detrending (scipy.signal.welch, two-sided: the modes are complex).
 
 Applying them: ``ModalGains(reconstructor, gains, loop_gain)`` is a reconstructor whose output is
 ``ifft2(gains / loop_gain * fft2(phase))`` on the mask, so ``Loop(..., gain=loop_gain)`` runs each
@@ -112,7 +113,7 @@ def optimize_modal_gains(
     -------
     numpy.ndarray
         (N, N) gains per FFT frequency of the N x N phase grid (numpy.fft order), each in
-        [0, the stable limit).
+        [0, the stable limit / optical_gain).
 
     Raises
     ------
@@ -132,8 +133,9 @@ def optimize_modal_gains(
     phase = np.nan_to_num(reconstructor.reconstruct(np.nan_to_num(sx), np.nan_to_num(sy)))
     modes = np.fft.fft2(phase).reshape(s.shape[0], -1)  # (steps, modes)
     f, psd = scipy.signal.welch(modes, fs=rate, nperseg=WELCH_SEGMENT, axis=0, return_onesided=False, detrend=False)
-    # f = 0 left out: an integrator (leak 1) rejects it entirely, and the frame mean is a
-    # static offset the Welch detrending removes anyway.
+    # f = 0 left out: an integrator (leak 1) rejects it entirely (H_rej(0) = 0), so the
+    # closed-loop PSD there cannot be inverted. No detrending: a segment's mean is turbulence
+    # below 2 Hz that the gains must see.
     f, psd = f[f != 0], psd[f != 0]
     if not optical_gain > 0:
         raise ValueError(f"optical_gain: expected a positive factor, got {optical_gain!r}")

@@ -1,7 +1,7 @@
 """`wfrecon loop`: the closed loop with every reconstructor, against gain, photons and wind.
 
 The system (the configuration OOPAO was checked against, ``benches/peer_oopao_loop.py``): an 8 m
-circular pupil, 20 x 20 Fried lenslets (those whose four corners are in the pupil), a Gaussian
+circular pupil, 20 x 20 Fried lenslets (those whose centres are inside it), a Gaussian
 mirror of 21 x 21 actuators (coupling 0.35), von Kármán turbulence (r0 = 0.15 m at 500 nm, L0 =
 25 m) in one frozen-flow layer, 1 kHz, an integrator with delay 2. Controllers (``CONTROLLERS``):
 least squares, Fourier (extension boundary), the lenslet-model Wiener filter and the dense lenslet
