@@ -31,7 +31,6 @@ mode at its own gain, at the cost of two N x N FFTs per frame.
 from __future__ import annotations
 
 import numpy as np
-import scipy.signal
 
 from ._core import Geometry
 from .loop import stable_gain
@@ -129,6 +128,8 @@ def optimize_modal_gains(
         raise ValueError(f"slopes: expected at least {2 * WELCH_SEGMENT} frames of telemetry, got {s.shape[0]}")
     if not gain > 0:
         raise ValueError(f"gain: the telemetry's loop gain must be > 0 to invert its rejection, got {gain!r}")
+    import scipy.signal  # here, not at import: it pulls in scipy.stats (about 1 s for every `import wfrecon`)
+
     sx, sy = g.split_slopes(np.nan_to_num(s))
     phase = np.nan_to_num(reconstructor.reconstruct(np.nan_to_num(sx), np.nan_to_num(sy)))
     modes = np.fft.fft2(phase).reshape(s.shape[0], -1)  # (steps, modes)
