@@ -29,7 +29,7 @@ import math
 import numpy as np
 
 from .screens import _generator, _turbulence_scales, von_karman
-from .sensor import ShackHartmann
+from .sensor import ShackHartmann, _number
 
 #: Frames a FrozenFlow covers when none are given (1 s at 1 kHz).
 DEFAULT_FLOW_STEPS = 1000
@@ -80,10 +80,7 @@ class FrozenFlow:
         if not isinstance(sensor, ShackHartmann):
             raise TypeError(f"sensor: expected a wfrecon.ShackHartmann, got {type(sensor).__name__}")
         r0, L0 = _turbulence_scales(r0, L0)
-        if isinstance(rate, bool) or not isinstance(rate, (int, float, np.integer, np.floating)):
-            raise TypeError(f"rate: expected a frame rate in Hz, got {type(rate).__name__}")
-        if not (math.isfinite(rate) and rate > 0):
-            raise ValueError(f"rate: expected a positive finite frame rate in Hz, got {rate!r}")
+        rate = _number(rate, "rate", "a positive finite frame rate in Hz", strict=True)
         if isinstance(steps, bool) or not isinstance(steps, (int, np.integer)) or steps < 1:
             raise ValueError(f"steps: expected an integer >= 1 (frames the run may last), got {steps!r}")
         parsed = _layers(layers)

@@ -45,7 +45,7 @@ import numpy as np
 from ._core import Geometry
 from .atmosphere import FrozenFlow
 from .mirror import DeformableMirror, _same_geometry
-from .sensor import ShackHartmann
+from .sensor import ShackHartmann, _number
 
 LOOP_MODES = ("closed", "open", "fitting")
 #: Residual frames kept for the long-exposure PSF: one every this many steps (the mean PSF of
@@ -528,15 +528,6 @@ class Loop:
             interrupted=interrupted,
             dropped_slopes=dropped[0],
         )
-
-
-def _number(value, name: str, expected: str, minimum: float, strict: bool = False) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
-        raise TypeError(f"{name}: expected {expected}, got {type(value).__name__}")
-    v = float(value)
-    if not (math.isfinite(v) and (v > minimum if strict else v >= minimum)):
-        raise ValueError(f"{name}: expected {expected}, got {value!r}")
-    return v
 
 
 def _positive(value, name: str) -> float:

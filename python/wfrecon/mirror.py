@@ -152,7 +152,8 @@ class DeformableMirror:
         self.support = support
         self._valid = geometry.mask
         self.n_actuators = int(self._valid.sum())
-        self._lattices: dict[int, np.ndarray] = {}
+        self._lattices: dict[tuple[str, int], np.ndarray] = {}
+        self._default_pupils: dict[int, np.ndarray] = {}
         self._point_fit: spla.SuperLU | None = None
         self._surface_fits: dict[tuple[int, bytes], tuple[_BandedCholesky, np.ndarray]] = {}
 
@@ -179,27 +180,25 @@ class DeformableMirror:
         f = np.exp(math.log(self.coupling) * u * u)  # type: ignore[arg-type]
         return np.where(f >= INFLUENCE_FLOOR, f, 0.0)
 
-    def _lattice_profile(self, oversample: int) -> np.ndarray:
-        """F (S, N): the profile of actuator column j at lattice sample k, S = N q + 1."""
-        if oversample not in self._lattices:
-            n, q = self.geometry.n, oversample
-            k = np.arange(n * q + 1)
-            u = k[:, None] / q - (np.arange(n)[None, :] + 0.5)
-            f = self.profile(u)
-            f.setflags(write=False)
-            self._lattices[oversample] = f
-        return self._lattices[oversample]
-
-    def _interpolant(self, oversample: int) -> np.ndarray:
-        """L (S, N): the bilinear (tent) profile on the lattice, for phase interpolants."""
-        key = -oversample
+    def _on_lattice(self, kind: str, oversample: int) -> np.ndarray:
+        """(S, N), S = N q + 1: a profile of actuator column j at lattice sample k, made once:
+        the mirror's own ("influence") or the bilinear tent ("tent", for phase interpolants)."""
+        key = (kind, oversample)
         if key not in self._lattices:
             n, q = self.geometry.n, oversample
             u = np.arange(n * q + 1)[:, None] / q - (np.arange(n)[None, :] + 0.5)
-            f = np.maximum(0.0, 1.0 - np.abs(u))
+            f = self.profile(u) if kind == "influence" else np.maximum(0.0, 1.0 - np.abs(u))
             f.setflags(write=False)
             self._lattices[key] = f
         return self._lattices[key]
+
+    def _lattice_profile(self, oversample: int) -> np.ndarray:
+        """F (S, N): the mirror's profile on the lattice."""
+        return self._on_lattice("influence", oversample)
+
+    def _interpolant(self, oversample: int) -> np.ndarray:
+        """L (S, N): the bilinear (tent) profile on the lattice, for phase interpolants."""
+        return self._on_lattice("tent", oversample)
 
     def _surface(self, commands: np.ndarray, oversample: int, out: np.ndarray | None = None) -> np.ndarray:
         """The surface of checked commands (zeros outside the mask): the loop's fast path."""
@@ -317,10 +316,12 @@ class DeformableMirror:
         if not np.isfinite(values).all():
             raise ValueError("phase: expected finite values inside the mask, got NaN or infinite values")
         if sensor is not None:
-            if pupil is None:
-                from .loop import lattice_pupil
+            if pupil is None:  # made once per lattice: lattice_pupil walks the cells in Python
+                if sensor.oversample not in self._default_pupils:
+                    from .loop import lattice_pupil
 
-                pupil = lattice_pupil(self.geometry, sensor.oversample)
+                    self._default_pupils[sensor.oversample] = lattice_pupil(self.geometry, sensor.oversample)
+                pupil = self._default_pupils[sensor.oversample]
             return self.fit_surface(self._interpolate(np.where(self._valid, p, 0.0), sensor.oversample), sensor, pupil)
         if self.influence == "linear":
             c = values
