@@ -513,6 +513,39 @@ def bench_optimal(quick: bool) -> None:
         )
 
 
+def bench_lattice(quick: bool) -> None:
+    """The sparse lenslet-aware MAP (fine lattice, q = 2) beside sparse least squares on the
+    issue's pupil (circular, obstruction 0.14, pitch = r0 = 0.15 m, 1 rad of noise per
+    pitch): build time, factor entries and per-frame time, float64 and float32 factors."""
+    rng = np.random.default_rng(5)
+    for kind in ["fried", "southwell"]:
+        for n in [64] if quick else [128, 256]:
+            g = wfr.Geometry(kind, n, mask=wfr.circular_mask(n, obstruction=0.14), pitch=0.15)
+            sx, sy = slopes_for(g, rng)
+            out = np.empty((n, n))
+            t0 = time.perf_counter()
+            lsq = wfr.LeastSquares(g, method="sparse")
+            t_lsq_build = time.perf_counter() - t0
+            t0 = time.perf_counter()
+            lmap = wfr.MAP(g, r0=0.15, L0=25.0, noise=1.0 / 0.15, aliasing=True, method="sparse")
+            t_map_build = time.perf_counter() - t0
+            single = wfr.MAP(g, r0=0.15, L0=25.0, noise=1.0 / 0.15, aliasing=True, method="sparse", dtype="float32")
+            size = f"{kind} N={n}"
+            row("lattice MAP build (assembly + factorization)", size, t_map_build, t_lsq_build, "sparse least squares")
+            print(
+                f"| lattice MAP factor entries | {size} | {lmap._engine.factor_nnz} | {lsq.factor_nnz} | "
+                f"{lmap._engine.factor_nnz / lsq.factor_nnz:.1f}x |",
+                flush=True,
+            )
+            reps = 30 if n <= 128 else 10
+            t_lsq, t_map = paired_medians(
+                lambda: lsq.reconstruct(sx, sy, out=out), lambda: lmap.reconstruct(sx, sy, out=out), reps
+            )
+            row("lattice MAP per frame", size, t_map, t_lsq, "sparse least squares")
+            t32 = median_time(lambda: single.reconstruct(sx, sy, out=out), reps, warmup=2)
+            row("lattice MAP per frame, float32 factor", size, t32, t_lsq, "sparse least squares")
+
+
 def numpy_spot_images(screen: np.ndarray, sensor: wfr.ShackHartmann, fft2=np.fft.fft2) -> np.ndarray:
     """The diffractive sensor's model (sensor.py, src/sensor/spots.rs) the straightforward numpy
     way, for one screen: every lenslet's field zero-padded to K x K, a full complex fft2,
@@ -702,6 +735,7 @@ SECTIONS = {
     "fourier": bench_fourier,
     "screens": bench_screens,
     "optimal": bench_optimal,
+    "lattice": bench_lattice,
     "spots": bench_spots,
     "cured": bench_cured,
     "jitter": bench_jitter,

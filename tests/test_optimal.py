@@ -294,7 +294,7 @@ def test_regularised_least_squares_solves_its_normal_equations(rng):
         (
             lambda g: wfr.MAP(g, r0=0.1, noise=1.0, method="sparse", aliasing=True),
             ValueError,
-            r"aliasing: expected False with method='sparse'",
+            r"aliasing: expected False for a sparse Hudgin MAP",
         ),
         (
             lambda g: wfr.MAP(g, r0=0.1, noise=1.0, method="dense", memory_limit=10),

@@ -49,7 +49,7 @@ from .reconstructors import (
     Reconstructor,
 )
 from .sensor import ShackHartmann
-from .turbulence import TurbulenceEstimate, estimate_turbulence
+from .turbulence import TurbulenceEstimate, TurbulenceTracker, estimate_turbulence
 
 __all__ = [
     "DEFAULT_MEMORY_LIMIT",
@@ -69,6 +69,7 @@ __all__ = [
     "Reconstructor",
     "ShackHartmann",
     "TurbulenceEstimate",
+    "TurbulenceTracker",
     "__version__",
     "atmosphere",
     "circular_mask",

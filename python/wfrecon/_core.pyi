@@ -19,6 +19,7 @@ __all__ = [
     "Fourier",
     "GEOMETRIES",
     "Geometry",
+    "LatticeMap",
     "LeastSquares",
     "Linear",
     "MAX_ITERATIONS",
@@ -202,6 +203,23 @@ class CuReD(Reconstructor):
     def __new__(cls, geometry: Geometry, domain: int | None = None) -> Self: ...
     @property
     def domain(self) -> int: ...
+
+@final
+class LatticeMap(Reconstructor):
+    def __new__(
+        cls,
+        geometry: Geometry,
+        normal: tuple[npt.NDArray[np.int64], npt.NDArray[np.int64], npt.NDArray[np.float64]],
+        rhs: tuple[npt.NDArray[np.int64], npt.NDArray[np.int64], npt.NDArray[np.float64]],
+        read: npt.NDArray[np.int64],
+        pieces: npt.NDArray[np.int64],
+        memory_limit: int | float | None = None,
+        dtype: object = "float64",
+    ) -> Self: ...
+    @property
+    def factor_nnz(self) -> int: ...
+    @property
+    def dtype(self) -> Literal["float64", "float32"]: ...
 
 def mirror_residual(
     profile: npt.NDArray[np.float64],

@@ -43,6 +43,7 @@ import warnings
 import numpy as np
 import scipy.linalg
 
+from . import lattice as _lattice
 from . import turbulence
 from ._core import (
     BOUNDARIES,
@@ -60,6 +61,7 @@ from ._core import (
     MemoryLimitError,
     Reconstructor,
 )
+from ._core import LatticeMap as _LatticeMap
 from .screens import real_array
 
 __all__ = [
@@ -197,13 +199,23 @@ class MAP(Reconstructor):
     which no slope sees and whose variance is infinite) is removed. Everything else the prior
     informs is estimated (Fried's waffle, the relative pistons of separate pieces).
 
-    ``method``: "dense" (the matrix above, then one product per frame), "sparse" (large N:
-    the point model with a biharmonic prior, (AᵀWA + LᵀL/Var(Lφ)) φ = AᵀW D s through the
-    sparse Cholesky solve of LeastSquares; W = Cn⁻¹, for Southwell its diagonal; a piston per
-    piece is removed), or "auto": dense while its matrices (about 8 (2m² + 3nm) bytes for n
-    phase points and m slopes) fit in ``memory_limit``, else sparse (with the point model:
-    ``aliasing`` then reads False and a warning says so). ``dtype="float32"`` keeps a dense R
-    in single precision.
+    ``method``: "dense" (the matrices above, then one product per frame), "sparse" (large N,
+    no matrix: one sparse Cholesky solve per frame), or "auto": dense while its matrices
+    (about 8 (2m² + 3nm) bytes for n phase points and m slopes) fit in ``memory_limit``,
+    else sparse. The sparse MAPs:
+
+    * ``aliasing=True`` (Fried and Southwell): the lenslet-mean slopes made exact on a finer
+      lattice of ``lattice`` (q) samples per pitch, the biharmonic prior at the fine spacing,
+      the estimate read at the phase points (derivation: :mod:`wfrecon.lattice`); within
+      1-3 % of the dense lenslet MAP's residual at q = 2 (measured), at q² times the unknowns
+      of least squares. q = 1 on Fried is the point model.
+    * ``aliasing=False``: the point model with a biharmonic prior,
+      (AᵀWA + LᵀL/Var(Lφ)) φ = AᵀW D s through the sparse Cholesky solve of LeastSquares;
+      W = Cn⁻¹, for Southwell its diagonal.
+
+    Both remove a piston per connected piece. Hudgin (no lenslet squares) has only the point
+    model when sparse: "auto" with ``aliasing=True`` then falls back to it with a warning.
+    ``dtype="float32"`` keeps a dense R in single precision.
 
     Parameters
     ----------
@@ -216,9 +228,11 @@ class MAP(Reconstructor):
     noise : float or tuple of array-like
         Slope-noise standard deviation, rad per metre.
     aliasing : bool
-        Model the lenslet averaging (dense only).
+        Model the lenslets' averaging (and so the aliasing).
     method : {"auto", "dense", "sparse"}
         How the estimate is computed.
+    lattice : int
+        The sparse lenslet-aware MAP's fine samples per pitch q >= 1 (even for Southwell).
     memory_limit : int
         Bytes the build may take.
     dtype : {"float64", "float32"}
@@ -237,7 +251,9 @@ class MAP(Reconstructor):
     noise: np.ndarray  # per valid slope, rad per metre
     aliasing: bool
     method: str  # "dense" or "sparse"
-    _engine: Linear | LeastSquares
+    lattice: int | None  # fine samples per pitch of the sparse lenslet-aware MAP, else None
+    _engine: Linear | LeastSquares | _LatticeMap
+    _memory_limit: int
 
     def __new__(
         cls,
@@ -250,6 +266,7 @@ class MAP(Reconstructor):
         method: str = "auto",
         memory_limit: int = DEFAULT_MEMORY_LIMIT,
         dtype="float64",
+        lattice: int = _lattice.DEFAULT_LATTICE,
     ) -> MAP:
         if not isinstance(geometry, Geometry):
             raise TypeError(f"geometry: expected a wfrecon.Geometry, got {type(geometry).__name__}")
@@ -259,19 +276,20 @@ class MAP(Reconstructor):
             raise ValueError(f"unknown MAP method {method!r}: expected one of {', '.join(map(repr, METHODS))}")
         if not isinstance(aliasing, (bool, np.bool_)):
             raise TypeError(f"aliasing: expected True or False, got {type(aliasing).__name__}")
-        if method == "sparse" and aliasing:
+        if method == "sparse" and aliasing and geometry.kind == "hudgin":
             raise ValueError(
-                "aliasing: expected False with method='sparse' (the sparse MAP uses the point model; "
-                "the lenslet-aware one is dense), got True"
+                "aliasing: expected False for a sparse Hudgin MAP (the lenslet-aware sparse MAP needs Fried or "
+                "Southwell lenslets), got True"
             )
+        q = _lattice.check_lattice(lattice, geometry) if geometry.kind != "hudgin" else None
         n, m = geometry.n_phase, geometry.n_slopes
         dense_bytes = 8 * (2 * m * m + 3 * n * m)
         if method == "auto":
             method = "dense" if dense_bytes <= memory_limit else "sparse"
-            if method == "sparse" and aliasing:
+            if method == "sparse" and aliasing and geometry.kind == "hudgin":
                 warnings.warn(
                     f"MAP: the dense matrices ({dense_bytes} bytes) exceed memory_limit={memory_limit}; "
-                    "using the sparse MAP with the point model (aliasing=False)",
+                    "using the sparse MAP with the point model (aliasing=False: Hudgin has no lenslet squares)",
                     stacklevel=2,
                 )
                 aliasing = False
@@ -280,14 +298,18 @@ class MAP(Reconstructor):
                 f"a dense MAP with {n} phase points and {m} slopes would need {dense_bytes} bytes, above the memory "
                 f"limit of {memory_limit} bytes; raise memory_limit= or use method='sparse'"
             )
-        engine: Linear | LeastSquares
+        engine: Linear | LeastSquares | _LatticeMap
         if method == "dense":
             engine = Linear(geometry, _dense_matrix(geometry, r0, L0, sigma, bool(aliasing)), dtype=dtype)
+        elif aliasing:
+            assert q is not None
+            engine = _lattice.engine(geometry, r0, L0, noise_ratio(geometry, r0, sigma), q, memory_limit, dtype)
         else:
             engine = _sparse_engine(geometry, r0, L0, sigma, memory_limit)
         self = super().__new__(cls, engine)  # reconstruct() is the engine's, in Rust
-        self._engine = engine
+        self._engine, self._memory_limit = engine, int(memory_limit)
         self.r0, self.L0, self.noise, self.aliasing, self.method = r0, L0, sigma, bool(aliasing), method
+        self.lattice = q if method == "sparse" and aliasing else None
         return self
 
     def matrix(self) -> np.ndarray:
@@ -298,11 +320,37 @@ class MAP(Reconstructor):
         -------
         numpy.ndarray
             R (n_phase, n_slopes) float64, rad per (rad/m).
+
+        Raises
+        ------
+        MemoryLimitError
+            R over the memory limit the MAP was built with.
         """
-        return self._engine.matrix()
+        if not isinstance(self._engine, _LatticeMap):
+            return self._engine.matrix()
+        g = self.geometry
+        n, m = g.n_phase, g.n_slopes
+        if 8 * n * m > self._memory_limit:
+            raise MemoryLimitError(
+                f"R ({n} x {m}) would need {8 * n * m} bytes, above the memory limit of {self._memory_limit} bytes; "
+                "reconstruct() needs no matrix"
+            )
+        r = np.empty((n, m))
+        chunk = max(1, min(m, (64 << 20) // (8 * 2 * m)))  # unit slope frames, 64 MB at a time
+        for start in range(0, m, chunk):
+            stop = min(m, start + chunk)
+            unit = np.zeros((stop - start, m))
+            unit[np.arange(stop - start), np.arange(start, stop)] = 1.0
+            sx, sy = g.split_slopes(unit)
+            r[:, start:stop] = self._engine.reconstruct(np.nan_to_num(sx), np.nan_to_num(sy))[:, g.mask].T
+        return r
 
     def __repr__(self) -> str:
-        return f"MAP({self.geometry!r}, r0={self.r0}, L0={self.L0}, aliasing={self.aliasing}, method={self.method!r})"
+        extra = f", lattice={self.lattice}" if self.lattice is not None else ""
+        return (
+            f"MAP({self.geometry!r}, r0={self.r0}, L0={self.L0}, aliasing={self.aliasing}, "
+            f"method={self.method!r}{extra})"
+        )
 
 
 #: The reconstructor names ``build_reconstructor`` (and the command line's --method) know.

@@ -577,20 +577,36 @@ class _Lags:
             parts.append(2 * (t[0] - t[1:]))
         return np.concatenate(parts)
 
-    def measure(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    def measure(self, x: np.ndarray, y: np.ndarray, weights: np.ndarray | None = None) -> np.ndarray:
         """Measured structure functions at the fitted displacements, (rad/m)²: each slope's
         temporal mean removed first (static offsets are not turbulence) when there are two
-        frames or more, the degrees of freedom counted accordingly."""
+        frames or more, the degrees of freedom counted accordingly. ``weights`` (F,) weight
+        the frames (a tracker's forgetting): the weighted mean is removed and the sums
+        divided by V1 - V2/V1 (V1 = Σw, V2 = Σw²: F - 1 for equal weights), which keeps the
+        weighted variance unbiased."""
         frames = x.shape[0]
+        if weights is None:
+            dof = max(frames - 1, 1)
+        else:
+            w = np.asarray(weights, float)
+            v1 = float(w.sum())
+            dof = v1 - float(np.square(w).sum()) / v1 if frames > 1 else 1.0
         out = []
         for a, mask, where in zip((x, y), self.masks, self.where, strict=True):
-            if frames > 1:
-                a = a - a.mean(0)
-            squares = np.square(a).sum(0)[None]
+            if weights is None:
+                if frames > 1:
+                    a = a - a.mean(0)
+                squares = np.square(a).sum(0)[None]
+                weighted = a
+            else:
+                if frames > 1:
+                    a = a - np.tensordot(w, a, axes=1)[None] / v1
+                squares = np.tensordot(w, np.square(a), axes=1)[None]
+                weighted = a * np.sqrt(w)[:, None, None]
             # Σ (a_p - a_q)² over pairs = Σ a_p² m_q + Σ m_p a_q² - 2 Σ a_p a_q
-            total = _correlation(squares, mask) + _correlation(mask, squares) - 2 * _correlation(a, a)
+            total = _correlation(squares, mask) + _correlation(mask, squares) - 2 * _correlation(weighted, weighted)
             out.append(total[where])
-        return np.concatenate(out) / (self.pairs * max(frames - 1, 1))
+        return np.concatenate(out) / (self.pairs * dof)
 
 
 def _fit(lags: _Lags, tables, measured):
@@ -673,13 +689,25 @@ def estimate_turbulence(sx, sy, geometry: Geometry, *, L0=None) -> TurbulenceEst
     if L0 is not None:
         _check_turbulence(1.0, L0)
     lags = _Lags(geometry)
+    return _estimate(geometry, lags, _tables(geometry, lags, L0), x, y, L0)
+
+
+def _tables(geometry: Geometry, lags: _Lags, L0) -> list[tuple[float, np.ndarray]]:
+    """The theory at the fitted displacements for each outer scale fitted: the given L0, or
+    the scan (2 pitches to L0_SCAN_MAX_APERTURES apertures, and infinity)."""
     if L0 is None:
         h = geometry.pitch
         grid = np.geomspace(2 * h, L0_SCAN_MAX_APERTURES * h * geometry.n, L0_SCAN_POINTS)
         scales = [*map(float, grid), math.inf]
     else:
         scales = [float(L0)]
-    tables = [(scale, lags.theory(scale)) for scale in scales]
+    return [(scale, lags.theory(scale)) for scale in scales]
+
+
+def _estimate(geometry, lags, tables, x, y, L0, weights=None, errors=True) -> TurbulenceEstimate:
+    """The fit of ``estimate_turbulence`` on checked slope stacks x, y (zeros outside the
+    valid slopes), frames weighted by ``weights`` (None: equally), with the jackknife
+    errors if ``errors`` (else NaN)."""
     # Scale-free: the slopes times a power of two c that brings the largest to [1/2, 1)
     # (exact), the fit in those units, r0 and σ back through logarithms (``_physical``).
     exponent = to_unit(np.concatenate([x.ravel(), y.ravel()]))[1]
@@ -687,16 +715,19 @@ def estimate_turbulence(sx, sy, geometry: Geometry, *, L0=None) -> TurbulenceEst
         raise ValueError("sx, sy: expected slopes that vary (turbulence, rad per metre), got all zero")
     x, y = np.ldexp(x, -exponent), np.ldexp(y, -exponent)
     log_scale = -exponent * math.log(2.0)
-    a, L0_hat, noise2_scaled, best = _fit(lags, tables, lags.measure(x, y))
+    measured = lags.measure(x, y, weights)
+    a, L0_hat, noise2_scaled, best = _fit(lags, tables, measured)
     r0, noise = _physical(a, noise2_scaled, geometry.pitch, log_scale)
     frames = x.shape[0]
+    jackknife = errors
     errors = [math.nan] * 3
-    if frames >= MIN_ERROR_FRAMES:
+    if jackknife and frames >= MIN_ERROR_FRAMES:
         blocks = np.array_split(np.arange(frames), JACKKNIFE_BLOCKS)
         estimates = []
         for block in blocks:
             keep = np.setdiff1d(np.arange(frames), block)
-            a_k, L0_k, n2_k, _ = _fit(lags, tables, lags.measure(x[keep], y[keep]))
+            w_k = None if weights is None else weights[keep]
+            a_k, L0_k, n2_k, _ = _fit(lags, tables, lags.measure(x[keep], y[keep], w_k))
             r0_k, noise_k = _physical(a_k, n2_k, geometry.pitch, log_scale)
             estimates.append((r0_k, math.log(L0_k), noise_k))
         est = np.array(estimates)
@@ -708,7 +739,6 @@ def estimate_turbulence(sx, sy, geometry: Geometry, *, L0=None) -> TurbulenceEst
             errors = list(np.sqrt((k - 1) / k * np.sum((z - z.mean(0)) ** 2, axis=0)) * scale)
         # L0's error from its logarithm's (relative), inf if a block preferred L0 = inf
         errors[1] = 0.0 if L0 is not None else (errors[1] * L0_hat if np.isfinite(est[:, 1]).all() else math.inf)
-    measured = lags.measure(x, y)
     with np.errstate(over="ignore"):  # (rad/m)², as the user's slopes give them (inf past 1e308)
         unscale = np.exp(-2 * log_scale)
         fitted = (a * tables[best][1] + 2 * noise2_scaled) * unscale
@@ -728,3 +758,132 @@ def estimate_turbulence(sx, sy, geometry: Geometry, *, L0=None) -> TurbulenceEst
         measured=measured,
         fitted=fitted,
     )
+
+
+# --- Following r0 and the noise as they change -------------------------------------------
+#
+# The tracker keeps the last `window` frames in a ring buffer; `update` copies one frame in
+# (O(slopes): a copy and a finiteness check, nothing else). An estimate is the fit of
+# ``estimate_turbulence`` on the buffered frames, frame k steps old weighted by
+# forgetting^k: with forgetting = 1 it is exactly ``estimate_turbulence`` on the last
+# `window` frames (the same numbers, so the same bias). Why not per-frame running sums of
+# the structure function itself: its cross term Σ a_p a_q over every displacement is a 2-D
+# autocorrelation, an FFT per frame (~0.1 ms at N = 64, more than the sparse reconstruction
+# it would serve); done once per estimate over the buffered frames it is one batched FFT.
+
+#: Frames a TurbulenceTracker keeps unless told (the issue's window: r0 within 10 %).
+TRACKER_WINDOW = 200
+
+
+class TurbulenceTracker:
+    """Online estimate of r0 and the slope noise (and L0 if asked) from a stream of slope
+    frames: ``update(sx, sy)`` per frame (O(slopes)), ``estimate()`` when wanted.
+
+    The estimate is ``estimate_turbulence``'s fit on the last ``window`` frames, frame k steps
+    old weighted by ``forgetting``^k (1: a plain window, the same numbers as
+    ``estimate_turbulence`` on those frames; below 1: recent frames count more, an effective
+    memory of about 1 / (1 - forgetting) frames within the window). The jackknife errors are
+    not computed (NaN): they would cost ten fits per estimate.
+
+    Parameters
+    ----------
+    geometry : Geometry
+        The sensor's geometry, pitch in metres.
+    window : int
+        Frames kept, >= 2.
+    forgetting : float
+        Weight ratio between consecutive frames, in (0, 1].
+    L0 : float, optional
+        Outer scale to hold, metres (inf: Kolmogorov); None fits it (a scan per estimate).
+
+    Raises
+    ------
+    ValueError
+        A window below 2, a forgetting factor outside (0, 1], or an L0 <= 0.
+    """
+
+    def __init__(self, geometry: Geometry, *, window: int = TRACKER_WINDOW, forgetting: float = 1.0, L0=None):
+        if not isinstance(geometry, Geometry):
+            raise TypeError(f"geometry: expected a wfrecon.Geometry, got {type(geometry).__name__}")
+        if isinstance(window, (bool, np.bool_)) or not isinstance(window, (int, np.integer)):
+            raise TypeError(f"window: expected an integer >= 2 (frames), got {type(window).__name__}")
+        if window < 2:
+            raise ValueError(f"window: expected an integer >= 2 (frames), got {window}")
+        if isinstance(forgetting, (bool, np.bool_)) or not isinstance(forgetting, (int, float, np.floating)):
+            raise TypeError(f"forgetting: expected a number in (0, 1], got {type(forgetting).__name__}")
+        if not (0.0 < float(forgetting) <= 1.0):
+            raise ValueError(f"forgetting: expected a number in (0, 1], got {forgetting}")
+        if L0 is not None:
+            _check_turbulence(1.0, L0)
+        self.geometry, self.window, self.forgetting, self.L0 = geometry, int(window), float(forgetting), L0
+        self._lags = _Lags(geometry)
+        self._tables = _tables(geometry, self._lags, L0)
+        (xr, xc), (yr, yc) = geometry.slope_shapes
+        self._x = np.zeros((self.window, xr, xc))
+        self._y = np.zeros((self.window, yr, yc))
+        self._valid = geometry.slope_masks()
+        self._next = 0  # ring position of the next frame
+        self.frames = 0  # frames seen in all
+
+    def update(self, sx, sy) -> None:
+        """Adds one slope frame (or a stack, oldest first), rad per metre.
+
+        Parameters
+        ----------
+        sx, sy : array-like
+            One frame of the geometry's slope shapes, or a stack (F, ...).
+
+        Raises
+        ------
+        ValueError
+            Slopes of another geometry's shapes, or not finite at the valid slopes.
+        """
+        x, y = np.asarray(sx), np.asarray(sy)
+        if x.ndim == 3 or y.ndim == 3:
+            x, y = _slope_frames(self.geometry, sx, sy)  # checked and zeroed outside the mask
+            for fx, fy in zip(x, y, strict=True):
+                self._store(fx, fy)
+            return
+        if x.shape != self._x.shape[1:] or y.shape != self._y.shape[1:] or x.dtype.kind not in "fiu":
+            x, y = _slope_frames(self.geometry, sx, sy)  # the full check, for its message
+            x, y = x[0], y[0]
+        elif not (np.isfinite(x).all() and np.isfinite(y).all()):
+            x, y = _slope_frames(self.geometry, sx, sy)  # NaN outside the mask is allowed
+            x, y = x[0], y[0]
+        self._store(x, y)
+
+    def _store(self, x: np.ndarray, y: np.ndarray) -> None:
+        i = self._next
+        self._x[i] = x
+        self._y[i] = y
+        self._next = (i + 1) % self.window
+        self.frames += 1
+
+    def estimate(self) -> TurbulenceEstimate:
+        """The fit on the frames in the window (errors NaN).
+
+        Returns
+        -------
+        TurbulenceEstimate
+            r0 (m), L0 (m), noise (rad/m).
+
+        Raises
+        ------
+        ValueError
+            No frame yet, or slopes with no turbulence in them.
+        """
+        kept = min(self.frames, self.window)
+        if kept == 0:
+            raise ValueError("TurbulenceTracker: expected at least one frame (update() first), got none")
+        order = (self._next - kept + np.arange(kept)) % self.window  # oldest first
+        x, y = self._x[order], self._y[order]
+        x[:, ~self._valid[0]] = 0.0
+        y[:, ~self._valid[1]] = 0.0
+        weights = None if self.forgetting == 1.0 else self.forgetting ** np.arange(kept - 1, -1, -1, dtype=float)
+        return _estimate(self.geometry, self._lags, self._tables, x, y, self.L0, weights, errors=False)
+
+    def __repr__(self) -> str:
+        return (
+            f"TurbulenceTracker({self.geometry!r}, window={self.window}, forgetting={self.forgetting}, "
+            f"frames={self.frames})"
+        )

@@ -5,14 +5,19 @@
 //!
 //! Everything is at unit pitch (see grounded.rs, beside this file) and the phase is scaled by h at the end.
 
-use crate::core::error::{Result, try_filled, try_reserve};
+use crate::core::error::{Result, WfError, try_filled, try_reserve};
 use crate::core::par::{self, Stop};
 use crate::core::pool::Pool;
 use crate::core::reconstructor::Value;
+use crate::core::reconstructor::{Frames, FramesMut};
+use crate::core::tuning::{SPLIT_SOLVE_MIN_PHASE, STACK_PARALLEL_MIN};
 use crate::geometry::Geometry;
 use crate::geometry::null_space::NullSpace;
 use crate::lstsq::grounded::{GroundedNormal, RidgeCorrection};
 use crate::lstsq::supernodal::SupernodalFactor;
+use faer::sparse::linalg::cholesky::SymbolicCholesky;
+use ndarray::{ArrayView2, ArrayView3, Axis, CowArray, Ix2};
+use std::ops::Range;
 
 /// A sparse matrix by rows, every row padded to the same length with zero weights (the
 /// rows of A_gᵀ D have 2 to 8 entries): no row pointers to read, 32-bit column indices.
@@ -104,6 +109,16 @@ impl SlopeRows {
     }
 }
 
+/// A factorized system as the per-frame solve reads it, by system unknown: its right-hand
+/// side's row (entries over the valid slopes, stacked order) and the phase point it is, if
+/// any.
+pub struct System<'a> {
+    pub symbolic: &'a SymbolicCholesky<usize>,
+    pub values: &'a [f64],
+    pub rows: &'a [&'a [(usize, f64)]],
+    pub points: &'a [Option<usize>],
+}
+
 /// Per-thread scratch of the per-frame solve.
 pub struct SolverScratch {
     /// The right-hand side, then the solution, in factor order (plus a 0 for the grounded
@@ -129,8 +144,9 @@ pub struct FrameSolve {
     /// Phase point i is factor column `column_of[i]`; grounded points point past the end,
     /// at a 0 kept there.
     column_of: Vec<u32>,
-    /// The null-space groups in factor order (grounded points, which are 0, left out).
-    factor_null_space: NullSpace,
+    /// The null-space groups in factor order (grounded points, which are 0, left out), when
+    /// every unknown is a phase point; else the means are taken in phase order.
+    factor_null_space: Option<NullSpace>,
     /// The same groups in phase order.
     null_space: NullSpace,
     n_free: usize,
@@ -148,28 +164,136 @@ impl FrameSolve {
         if nf == 0 {
             return Ok(None);
         }
-        let factor = SupernodalFactor::new(&normal.symbolic, &normal.values)?;
-        // Factor column k is system unknown fwd[k] (faer: x_perm[k] = x[fwd[k]]).
-        let fwd = normal.symbolic.perm().map(|p| p.arrays().0.to_vec()).unwrap_or_else(|| (0..nf).collect());
         let rows_by_point = normal.d.transpose_times(&normal.aw);
-        let points: Vec<usize> = fwd.iter().map(|&k| normal.order[k]).collect();
-        let rhs = SlopeRows::new(g, &points.iter().map(|&p| &rows_by_point[p][..]).collect::<Vec<_>>())?;
-        let factor_null_space = normal.null_space.permuted(&points);
+        let rows: Vec<&[(usize, f64)]> = normal.order[..nf].iter().map(|&p| &rows_by_point[p][..]).collect();
+        let points: Vec<Option<usize>> = normal.order[..nf].iter().map(|&p| Some(p)).collect();
+        let system = System { symbolic: &normal.symbolic, values: &normal.values, rows: &rows, points: &points };
+        Self::from_system(g, system, &normal.null_space, normal.ridge.clone()).map(Some)
+    }
+
+    /// The per-frame solve of any factorized system whose unknowns include the valid phase
+    /// points (least squares: exactly them, less the grounded; the lattice MAP: the fine
+    /// lattice, some of whose points lie under phase points). `null_space`: the groups
+    /// whose means come off the phase (over the valid phase points; a grounded point,
+    /// which is no unknown, counts as 0).
+    pub fn from_system(
+        g: &Geometry,
+        system: System<'_>,
+        null_space: &NullSpace,
+        ridge: Option<std::sync::Arc<RidgeCorrection>>,
+    ) -> Result<Self> {
+        let nf = system.rows.len();
+        let factor = SupernodalFactor::new(system.symbolic, system.values)?;
+        // Factor column k is system unknown fwd[k] (faer: x_perm[k] = x[fwd[k]]).
+        let fwd = system.symbolic.perm().map(|p| p.arrays().0.to_vec()).unwrap_or_else(|| (0..nf).collect());
+        let rhs = SlopeRows::new(g, &fwd.iter().map(|&k| system.rows[k]).collect::<Vec<_>>())?;
+        let points: Vec<Option<usize>> = fwd.iter().map(|&k| system.points[k]).collect();
+        let factor_null_space = points.iter().copied().collect::<Option<Vec<usize>>>().map(|p| null_space.permuted(&p));
         let mut column_of = try_filled(g.n_phase(), nf as u32, "the per-frame solve's layout")?;
-        for (k, &p) in points.iter().enumerate() {
-            column_of[p] = k as u32;
+        for (k, p) in points.iter().enumerate() {
+            if let Some(p) = p {
+                column_of[*p] = k as u32;
+            }
         }
-        Ok(Some(FrameSolve {
+        Ok(FrameSolve {
             factor,
             rhs,
             column_of,
             factor_null_space,
-            null_space: normal.null_space.clone(),
+            null_space: null_space.clone(),
             n_free: nf,
             pitch: g.pitch(),
-            ridge: normal.ridge.clone(),
+            ridge,
             scratch: Pool::default(),
-        }))
+        })
+    }
+
+    /// Reconstructs the frames of `sx`, `sy` into `out`, reading the factor entries
+    /// `values` (float64, or a float32 copy): one frame on the calling thread, its solve
+    /// split over two threads when large; a stack in one run of frames per thread (when
+    /// each gets a few: a solve at N = 32 is ~40 µs), each run solved in blocks of 8, then
+    /// 4 (one pass over the factor per block), then one by one. `non_finite` makes the
+    /// error for frames whose solution was not finite.
+    #[allow(clippy::too_many_arguments)]
+    pub fn reconstruct<V: Value>(
+        &self,
+        g: &Geometry,
+        values: &[V],
+        sx: &Frames,
+        sy: &Frames,
+        mut out: FramesMut,
+        stop: Stop,
+        non_finite: &(dyn Fn(Range<usize>) -> WfError + Sync),
+    ) -> Result<()> {
+        let n = g.n_phase();
+        if sx.shape()[0] == 1 {
+            let two_threads = self.n_free >= SPLIT_SOLVE_MIN_PHASE && rayon::current_num_threads() > 1;
+            let (fx, fy) = frame_pair(sx, sy, 0);
+            let (fx, fy) = (fx.as_slice().expect("standard layout"), fy.as_slice().expect("standard layout"));
+            return self.with_scratch(|ws| {
+                let mut phase = std::mem::take(&mut ws.phase);
+                phase.resize(n, 0.0);
+                let finite = self.solve_frame(values, fx, fy, &mut phase, ws, two_threads);
+                if finite {
+                    g.scatter_phase(&phase, &mut out, 0);
+                }
+                ws.phase = phase;
+                if finite { Ok(()) } else { Err(non_finite(0..1)) }
+            });
+        }
+        let work = sx.shape()[0] * self.n_free;
+        par::for_each_run(out, work, STACK_PARALLEL_MIN, stop, |first, mut out_run| {
+            let count = out_run.shape()[0];
+            self.with_scratch(|ws| {
+                let mut phases = std::mem::take(&mut ws.phase);
+                let mut solve_run = || -> Result<()> {
+                    let mut done = 0;
+                    while done < count {
+                        par::check(stop)?;
+                        let block = [8, 4, 1].into_iter().find(|&b| count - done >= b).expect("1 fits");
+                        phases.resize(block * n, 0.0);
+                        let f0 = first + done;
+                        let finite = match block {
+                            8 => self.solve_frames::<_, 8>(values, sx, sy, f0, &mut phases, ws),
+                            4 => self.solve_frames::<_, 4>(values, sx, sy, f0, &mut phases, ws),
+                            _ => {
+                                let (fx, fy) = frame_pair(sx, sy, f0);
+                                let (fx, fy) = (fx.as_slice().expect("standard"), fy.as_slice().expect("standard"));
+                                self.solve_frame(values, fx, fy, &mut phases, ws, false)
+                            }
+                        };
+                        if !finite {
+                            return Err(non_finite(f0..f0 + block));
+                        }
+                        for (q, p) in phases.chunks_exact(n).enumerate() {
+                            g.scatter_phase(p, &mut out_run, done + q);
+                        }
+                        done += block;
+                    }
+                    Ok(())
+                };
+                let result = solve_run();
+                ws.phase = phases;
+                result
+            })
+        })
+    }
+
+    /// Frames f0..f0 + K of the stacks, solved as one block into `phases`.
+    fn solve_frames<V: Value, const K: usize>(
+        &self,
+        values: &[V],
+        sx: &Frames,
+        sy: &Frames,
+        f0: usize,
+        phases: &mut [f64],
+        ws: &mut SolverScratch,
+    ) -> bool {
+        let views: [_; K] = std::array::from_fn(|q| frame_pair(sx, sy, f0 + q));
+        let flat = std::array::from_fn(|q| {
+            (views[q].0.as_slice().expect("standard"), views[q].1.as_slice().expect("standard"))
+        });
+        self.solve_block::<_, K>(values, &flat, phases, ws)
     }
 
     /// Entries (work) of the two threads and of the sequential ancestors when one frame's
@@ -305,7 +429,11 @@ impl FrameSolve {
     /// NaN or infinite valid slope shows (every slope reaches some group's mean).
     fn finish(&self, x: &mut [f64], phase: &mut [f64], means: &mut Vec<f64>, two_threads: bool) -> bool {
         let nf = self.n_free;
-        self.factor_null_space.means(|k| x[k], means);
+        x[nf] = 0.0;
+        match &self.factor_null_space {
+            Some(groups) => groups.means(|k| x[k], means),
+            None => self.null_space.means(|i| x[self.column_of[i] as usize], means),
+        }
         let finite = if means.is_empty() {
             !x[..nf].iter().fold(false, |bad, v| bad | !v.is_finite()) // no group to carry a NaN
         } else {
@@ -314,7 +442,6 @@ impl FrameSolve {
         if !finite {
             return false;
         }
-        x[nf] = 0.0;
         // Gathered in phase order (not scattered in factor order), so that two threads can
         // take a half each.
         let (x, means, labels, h) = (&x[..], &means[..], &self.null_space, self.pitch);
@@ -341,4 +468,21 @@ impl FrameSolve {
         }
         true
     }
+}
+
+/// Frame `f` of both slope stacks as contiguous row-major arrays: borrowed when they are
+/// (the usual case), else copied once.
+fn frame_pair<'a>(
+    sx: &ArrayView3<'a, f64>,
+    sy: &ArrayView3<'a, f64>,
+    f: usize,
+) -> (CowArray<'a, f64, Ix2>, CowArray<'a, f64, Ix2>) {
+    let standard = |frame: ArrayView2<'a, f64>| {
+        if frame.is_standard_layout() {
+            CowArray::from(frame)
+        } else {
+            CowArray::from(frame.as_standard_layout().into_owned())
+        }
+    };
+    (standard(sx.index_axis_move(Axis(0), f)), standard(sy.index_axis_move(Axis(0), f)))
 }

@@ -254,7 +254,7 @@ impl GroundedNormal {
 /// Orders and factorizes `normal` (n_free x n_free, lower triangle) on a thread of its
 /// own while this one asks `stop` (see `with_terms`); the factor's size is checked against
 /// `memory_limit` between the two steps and the factor and workspace allocated fallibly.
-fn factorize_interruptibly(
+pub(crate) fn factorize_interruptibly(
     normal: SparseColMat<usize, f64>,
     per_frame: bool,
     memory_limit: u64,

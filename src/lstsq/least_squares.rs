@@ -20,15 +20,14 @@
 
 use crate::core::error::{Result, WfError, try_reserve};
 pub use crate::core::names::Method;
-use crate::core::par::{self, NEVER, Stop};
+use crate::core::par::{NEVER, Stop};
 use crate::core::reconstructor::{Frames, FramesMut, Reconstructor};
-use crate::core::tuning::{DEFAULT_MEMORY_LIMIT, SPLIT_SOLVE_MIN_PHASE, STACK_PARALLEL_MIN};
+use crate::core::tuning::DEFAULT_MEMORY_LIMIT;
 use crate::geometry::Geometry;
 use crate::lstsq::dense::{self, DenseMatrix, DenseReconstruction, check_dense_memory, dense_build_bytes};
-use crate::lstsq::frame_solve::{FrameSolve, SolverScratch};
+use crate::lstsq::frame_solve::FrameSolve;
 use crate::lstsq::grounded::GroundedNormal;
 pub use crate::lstsq::grounded::{Prior, Terms};
-use ndarray::{ArrayView2, ArrayView3, Axis, CowArray, Ix2};
 
 /// How to build a `LeastSquares`.
 #[derive(Clone, Debug)]
@@ -75,7 +74,7 @@ fn resolve(g: &Geometry, options: &Options) -> Result<Method> {
 }
 
 /// Each entry of `values` rounded to float32 (its memory was checked before factorizing).
-fn single_factor(values: &[f64]) -> Result<Vec<f32>> {
+pub(crate) fn single_factor(values: &[f64]) -> Result<Vec<f32>> {
     let mut single = Vec::new();
     try_reserve(&mut single, values.len(), "the float32 copy of the sparse factor")?;
     single.extend(values.iter().map(|&v| v as f32));
@@ -177,92 +176,6 @@ impl LeastSquares {
         Ok(sum_sq / self.geometry.n_phase() as f64)
     }
 
-    /// Sparse, one frame: on the calling thread, its solve split over two threads when
-    /// large.
-    fn reconstruct_sparse_frame(&self, fs: &FrameSolve, sx: &Frames, sy: &Frames, out: &mut FramesMut) -> Result<()> {
-        let n = self.geometry.n_phase();
-        let two_threads = n >= SPLIT_SOLVE_MIN_PHASE && rayon::current_num_threads() > 1;
-        let (fx, fy) = frame_pair(sx, sy, 0);
-        let (fx, fy) = (fx.as_slice().expect("standard layout"), fy.as_slice().expect("standard layout"));
-        fs.with_scratch(|ws| {
-            let mut phase = std::mem::take(&mut ws.phase);
-            phase.resize(n, 0.0);
-            let finite = with_solve_values!(self, v => fs.solve_frame(v, fx, fy, &mut phase, ws, two_threads));
-            if finite {
-                self.geometry.scatter_phase(&phase, out, 0);
-            }
-            ws.phase = phase;
-            if finite { Ok(()) } else { Err(self.non_finite_error(sx, sy, 0..1)) }
-        })
-    }
-
-    /// Sparse, a stack: one run of frames per thread (when each gets a few: a solve at
-    /// N = 32 is ~40 µs), each run solved in blocks of 8, then 4 (one pass over the factor
-    /// per block), then one by one.
-    fn reconstruct_sparse_stack(
-        &self,
-        fs: &FrameSolve,
-        sx: &Frames,
-        sy: &Frames,
-        out: FramesMut,
-        stop: Stop,
-    ) -> Result<()> {
-        let n = self.geometry.n_phase();
-        let work = sx.shape()[0] * n;
-        par::for_each_run(out, work, STACK_PARALLEL_MIN, stop, |first, mut out_run| {
-            let count = out_run.shape()[0];
-            fs.with_scratch(|ws| {
-                let mut phases = std::mem::take(&mut ws.phase);
-                let mut solve_run = || -> Result<()> {
-                    let mut done = 0;
-                    while done < count {
-                        par::check(stop)?;
-                        let block = [8, 4, 1].into_iter().find(|&b| count - done >= b).expect("1 fits");
-                        phases.resize(block * n, 0.0);
-                        let f0 = first + done;
-                        let finite = match block {
-                            8 => self.solve_block::<8>(fs, sx, sy, f0, &mut phases, ws),
-                            4 => self.solve_block::<4>(fs, sx, sy, f0, &mut phases, ws),
-                            _ => {
-                                let (fx, fy) = frame_pair(sx, sy, f0);
-                                let (fx, fy) = (fx.as_slice().expect("standard"), fy.as_slice().expect("standard"));
-                                with_solve_values!(self, v => fs.solve_frame(v, fx, fy, &mut phases, ws, false))
-                            }
-                        };
-                        if !finite {
-                            return Err(self.non_finite_error(sx, sy, f0..f0 + block));
-                        }
-                        for (q, p) in phases.chunks_exact(n).enumerate() {
-                            self.geometry.scatter_phase(p, &mut out_run, done + q);
-                        }
-                        done += block;
-                    }
-                    Ok(())
-                };
-                let result = solve_run();
-                ws.phase = phases;
-                result
-            })
-        })
-    }
-
-    /// Frames f0..f0 + K of the stacks, solved as one block into `phases`.
-    fn solve_block<const K: usize>(
-        &self,
-        fs: &FrameSolve,
-        sx: &Frames,
-        sy: &Frames,
-        f0: usize,
-        phases: &mut [f64],
-        ws: &mut SolverScratch,
-    ) -> bool {
-        let views: [_; K] = std::array::from_fn(|q| frame_pair(sx, sy, f0 + q));
-        let flat = std::array::from_fn(|q| {
-            (views[q].0.as_slice().expect("standard"), views[q].1.as_slice().expect("standard"))
-        });
-        with_solve_values!(self, v => fs.solve_block::<_, K>(v, &flat, phases, ws))
-    }
-
     /// The error for frames whose sparse solution came out non-finite: the bad slopes
     /// named (the check the dense path makes up front), or, if every slope is finite, an
     /// overflow (answered by a scaled reconstruction, `reconstructor::scaled`).
@@ -297,27 +210,12 @@ impl Reconstructor for LeastSquares {
                 (0..frames).for_each(|f| g.scatter_phase(&zeros, &mut out, f));
                 Ok(())
             }
-            (None, Some(fs)) if frames == 1 => self.reconstruct_sparse_frame(fs, &sx, &sy, &mut out),
-            (None, Some(fs)) => self.reconstruct_sparse_stack(fs, &sx, &sy, out, stop),
+            (None, Some(fs)) => {
+                let non_finite = |frames| self.non_finite_error(&sx, &sy, frames);
+                with_solve_values!(self, v => fs.reconstruct(g, v, &sx, &sy, out, stop, &non_finite))
+            }
         }
     }
-}
-
-/// Frame `f` of both slope stacks as contiguous row-major arrays: borrowed when they are
-/// (the usual case), else copied once.
-fn frame_pair<'a>(
-    sx: &ArrayView3<'a, f64>,
-    sy: &ArrayView3<'a, f64>,
-    f: usize,
-) -> (CowArray<'a, f64, Ix2>, CowArray<'a, f64, Ix2>) {
-    let standard = |frame: ArrayView2<'a, f64>| {
-        if frame.is_standard_layout() {
-            CowArray::from(frame)
-        } else {
-            CowArray::from(frame.as_standard_layout().into_owned())
-        }
-    };
-    (standard(sx.index_axis_move(Axis(0), f)), standard(sy.index_axis_move(Axis(0), f)))
 }
 
 #[cfg(test)]

@@ -7,6 +7,7 @@
 pub(crate) mod dense;
 pub(crate) mod frame_solve;
 pub(crate) mod grounded;
+pub mod lattice_map;
 mod least_squares;
 pub mod linear;
 pub(crate) mod supernodal;

@@ -56,6 +56,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<PyFourier>()?;
     m.add_class::<PyLinear>()?;
     m.add_class::<PyCuReD>()?;
+    m.add_class::<PyLatticeMap>()?;
     m.add_function(wrap_pyfunction!(centroid_boxes, m)?)?;
     m.add_function(wrap_pyfunction!(spot_images, m)?)?;
     m.add_function(wrap_pyfunction!(mirror_residual, m)?)?;

@@ -641,3 +641,121 @@ impl PyCuReD {
         format!("CuReD('fried' N={}, domain={})", self.inner.geometry().n(), self.inner.domain())
     }
 }
+
+/// The engine of the sparse lenslet-aware MAP (``wfrecon.MAP(..., aliasing=True,
+/// method="sparse")``, which assembles its system: ``wfrecon.lattice``). Factorizes the
+/// fine-lattice normal matrix once and solves it per frame.
+///
+/// Parameters
+/// ----------
+/// geometry : Geometry
+///     The sensor's geometry.
+/// normal : tuple of numpy.ndarray
+///     (rows, cols, values) of the normal matrix's lower triangle, unit pitch.
+/// rhs : tuple of numpy.ndarray
+///     (unknowns, slopes, values): Bᵀ Λ⁻¹ by entries, slopes in stacked order.
+/// read : numpy.ndarray
+///     int64 (n_phase,): the unknown under each valid phase point, -1 for a grounded one.
+/// pieces : numpy.ndarray
+///     int64 (n_phase,): each valid phase point's connected piece.
+/// memory_limit : int
+///     Bytes the factor may take.
+/// dtype : {"float64", "float32"}
+///     The precision of the factor the per-frame solves read.
+///
+/// Raises
+/// ------
+/// ValueError
+///     A system that does not match the geometry.
+/// MemoryLimitError
+///     A factor over ``memory_limit``.
+#[pyclass(name = "LatticeMap", module = "wfrecon._core", extends = PyReconstructor, frozen)]
+pub struct PyLatticeMap {
+    inner: Arc<lstsq::lattice_map::LatticeMap>,
+}
+
+/// An int64 array, as usizes (a negative entry is None).
+fn index_array(obj: &Bound<'_, PyAny>, what: &str) -> PyResult<Vec<Option<usize>>> {
+    let arr = obj
+        .cast::<numpy::PyArray1<i64>>()
+        .map_err(|_| PyErr::from(WfError::wrong_type(what, "a 1-D int64 numpy array", type_name(obj))))?;
+    let arr = arr.readonly();
+    Ok(arr.as_array().iter().map(|&v| usize::try_from(v).ok()).collect())
+}
+
+/// (indices, indices, values) of a sparse matrix by entries.
+fn entries(obj: &Bound<'_, PyAny>, what: &str) -> PyResult<(Vec<usize>, Vec<usize>, Vec<f64>)> {
+    let (i, j, v): (Bound<'_, PyAny>, Bound<'_, PyAny>, Bound<'_, PyAny>) = obj
+        .extract()
+        .map_err(|_| PyErr::from(WfError::wrong_type(what, "(rows, cols, values) arrays", type_name(obj))))?;
+    let index = |a: &Bound<'_, PyAny>| -> PyResult<Vec<usize>> {
+        index_array(a, what)?
+            .into_iter()
+            .map(|k| k.ok_or_else(|| PyErr::from(WfError::invalid(what, "indices >= 0", "a negative one"))))
+            .collect()
+    };
+    let (i, j) = (index(&i)?, index(&j)?);
+    let v = as_f64_array(&v, what)?.as_array().iter().copied().collect::<Vec<f64>>();
+    if i.len() != v.len() || j.len() != v.len() {
+        return Err(WfError::invalid(what, "three arrays of one length", "arrays of different lengths").into());
+    }
+    Ok((i, j, v))
+}
+
+#[pymethods]
+impl PyLatticeMap {
+    #[new]
+    #[pyo3(signature = (geometry, normal, rhs, read, pieces, memory_limit=None, dtype=None))]
+    #[allow(clippy::too_many_arguments)]
+    fn new(
+        py: Python<'_>,
+        geometry: &Bound<'_, PyAny>,
+        normal: &Bound<'_, PyAny>,
+        rhs: &Bound<'_, PyAny>,
+        read: &Bound<'_, PyAny>,
+        pieces: &Bound<'_, PyAny>,
+        memory_limit: Option<&Bound<'_, PyAny>>,
+        dtype: Option<&Bound<'_, PyAny>>,
+    ) -> PyResult<PyClassInitializer<Self>> {
+        let geometry = extract_geometry(geometry)?;
+        let g = geometry.get().inner.clone();
+        let memory_limit = extract_bytes(memory_limit)?;
+        let single = extract_single(dtype)?;
+        let (ni, nj, nv) = entries(normal, "normal")?;
+        let (ri, rj, rv) = entries(rhs, "rhs")?;
+        let read = index_array(read, "read")?;
+        let pieces = index_array(pieces, "pieces")?
+            .into_iter()
+            .map(|l| l.ok_or_else(|| PyErr::from(WfError::invalid("pieces", "labels >= 0", "a negative one"))))
+            .collect::<PyResult<Vec<usize>>>()?;
+        let n = ni.iter().chain(&nj).chain(&ri).max().map_or(0, |&k| k + 1);
+        let inner = Arc::new(run_detached(py, move |stop| {
+            let mut rows = vec![Vec::new(); n];
+            for ((k, j), v) in ri.into_iter().zip(rj).zip(rv) {
+                rows[k].push((j, v));
+            }
+            let normal = ni.into_iter().zip(nj).zip(nv).map(|((i, j), v)| (i, j, v)).collect();
+            let system = lstsq::lattice_map::LatticeSystem { n, normal, rhs: rows, read, pieces };
+            lstsq::lattice_map::LatticeMap::new(&g, system, memory_limit, single, stop)
+        })?);
+        let base = PyReconstructor { rec: inner.clone(), geometry: geometry.unbind() };
+        Ok(PyClassInitializer::from(base).add_subclass(PyLatticeMap { inner }))
+    }
+
+    /// Entries of the sparse Cholesky factor.
+    #[getter]
+    fn factor_nnz(&self) -> usize {
+        self.inner.factor_nnz()
+    }
+
+    /// "float32" when the per-frame solves read a float32 copy of the factor, else "float64".
+    #[getter]
+    fn dtype(&self) -> &'static str {
+        if self.inner.single_precision() { "float32" } else { "float64" }
+    }
+
+    fn __repr__(&self) -> String {
+        let g = self.inner.geometry();
+        format!("LatticeMap({:?} N={}, factor {} entries)", g.kind().name(), g.n(), self.inner.factor_nnz())
+    }
+}
