@@ -244,7 +244,7 @@ def test_tracker_bad_frames():
     outside the mask is ignored."""
     g = wfr.Geometry("fried", 8, mask=wfr.circular_mask(8))
     tracker = wfr.TurbulenceTracker(g, L0=25.0)
-    with pytest.raises(ValueError, match=r"expected at least one frame"):
+    with pytest.raises(ValueError, match=r"expected at least 1 frame .*got 0"):
         tracker.estimate()
     with pytest.raises(ValueError, match=r"sx: expected shape \(F, 7, 7\) or \(7, 7\), got \(8, 8\)"):
         tracker.update(np.zeros((8, 8)), np.zeros((8, 8)))  # Southwell's shapes

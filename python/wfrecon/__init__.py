@@ -32,7 +32,8 @@ from . import (
     zernike,
 )
 from ._core import GEOMETRIES, MAX_N, Geometry, __version__
-from .atmosphere import FrozenFlow
+from .adaptive import Adaptive
+from .atmosphere import FrozenFlow, SeeingWalk
 from .centroiding import centroids, lenslet_boxes, lenslet_flux, phase_mask, valid_lenslets
 from .loop import Loop, LoopResult
 from .metrics import correlation, expected_error, residual_rms, strehl
@@ -52,6 +53,7 @@ from .sensor import ShackHartmann
 from .turbulence import TurbulenceEstimate, TurbulenceTracker, estimate_turbulence
 
 __all__ = [
+    "Adaptive",
     "DEFAULT_MEMORY_LIMIT",
     "GEOMETRIES",
     "MAX_N",
@@ -59,6 +61,7 @@ __all__ = [
     "DeformableMirror",
     "Fourier",
     "FrozenFlow",
+    "SeeingWalk",
     "Geometry",
     "LeastSquares",
     "Linear",

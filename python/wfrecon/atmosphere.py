@@ -20,6 +20,13 @@ the samples nothing changes) the structure function is that of the four-point av
 D'(r) = -1/2 sum_ij w_i w_j D(|p_i - p_j|) (w = +-1/4 at the corners around each end), 7 % below
 von Kármán's at 4 samples and 3 % at 8 (a lenslet at oversample 8), 1.3 % at 16. The tests check
 moved screens against D' and screens on whole samples against D.
+
+Changing seeing (``SeeingWalk``): r0 follows a log-normal random walk, ln r0 an Ornstein-
+Uhlenbeck process about ln of the median with correlation time τ, reflected into [low, high].
+A von Kármán screen of Fried parameter r0 is the r0 = 1 m screen times r0^(-5/6) (its PSD is
+proportional to r0^(-5/3) at a fixed L0), so a FrozenFlow with a seeing series draws its
+screens once at its ``r0`` and scales step k's phase by (r0 / r0_k)^(5/6): at every step the
+statistics are von Kármán at r0_k, the flow's shape unchanged.
 """
 
 from __future__ import annotations
@@ -33,9 +40,79 @@ from .sensor import ShackHartmann, _number
 
 #: Frames a FrozenFlow covers when none are given (1 s at 1 kHz).
 DEFAULT_FLOW_STEPS = 1000
+#: SeeingWalk's defaults: the range r0 wanders over (metres) and its correlation time (s).
+SEEING_LOW, SEEING_HIGH, SEEING_TIME = 0.08, 0.20, 2.0
+
 #: Largest screen side (samples) a layer may need: beyond it the wind times the run is more
 #: than the memory a screen should take (4096² float64 = 134 MB per layer, ~1 GB to make).
 MAX_SCREEN_SIDE = 4096
+
+
+class SeeingWalk:
+    """A Fried parameter that changes with time: ln r0 an Ornstein-Uhlenbeck process about
+    ln sqrt(low high) (the median), stationary standard deviation ln(high / low) / 4 (so that
+    ±2σ spans the range), correlation time ``tau``, reflected into [low, high] (module notes).
+
+    Parameters
+    ----------
+    low, high : float
+        The range of r0, metres, 0 < low < high.
+    tau : float
+        Correlation time of ln r0, seconds.
+    rng : int, numpy.random.Generator or None
+        Seed or generator.
+    start : float, optional
+        r0 at step 0, metres (default the median).
+
+    Raises
+    ------
+    ValueError
+        A range or time out of bounds.
+    """
+
+    def __init__(self, low=SEEING_LOW, high=SEEING_HIGH, tau=SEEING_TIME, rng=None, *, start=None):
+        low = _number(low, "low", "a Fried parameter > 0 (metres)", strict=True)
+        high = _number(high, "high", "a Fried parameter > low (metres)", strict=True)
+        if not high > low:
+            raise ValueError(f"high: expected a Fried parameter above low = {low} m, got {high}")
+        self.low, self.high = low, high
+        self.tau = _number(tau, "tau", "a correlation time > 0 (seconds)", strict=True)
+        self.median = math.sqrt(low * high)
+        self.start = self.median if start is None else _number(start, "start", "r0 at step 0 (metres)", strict=True)
+        if not low <= self.start <= high:
+            raise ValueError(f"start: expected r0 in [{low}, {high}] m, got {self.start}")
+        self._rng = _generator(rng)
+
+    def __repr__(self) -> str:
+        return f"SeeingWalk(low={self.low}, high={self.high}, tau={self.tau})"
+
+    def sample(self, steps: int, rate: float) -> np.ndarray:
+        """r0 at each of ``steps`` frames at ``rate`` Hz (the exact OU update between frames).
+
+        Parameters
+        ----------
+        steps : int
+            Frames.
+        rate : float
+            Frames per second (Hz).
+
+        Returns
+        -------
+        numpy.ndarray
+            (steps,) r0 in metres, within [low, high].
+        """
+        lo, hi, mu = math.log(self.low), math.log(self.high), math.log(self.median)
+        sigma = (hi - lo) / 4
+        a = math.exp(-1.0 / (float(rate) * self.tau))
+        kicks = sigma * math.sqrt(1 - a * a) * self._rng.standard_normal(int(steps))
+        out = np.empty(int(steps))
+        x = math.log(self.start)
+        for k in range(int(steps)):
+            out[k] = x
+            x = mu + a * (x - mu) + kicks[k]
+            while not lo <= x <= hi:  # reflect (a kick of several ranges reflects again)
+                x = 2 * hi - x if x > hi else 2 * lo - x
+        return np.exp(out)
 
 
 class FrozenFlow:
@@ -58,12 +135,17 @@ class FrozenFlow:
         Seed or generator of the screens.
     steps : int
         Frames the run may last (steps 0 .. steps - 1).
+    seeing : SeeingWalk or array-like, optional
+        r0 changing with time: a SeeingWalk (sampled at ``rate`` for ``steps`` frames) or the
+        r0 of each step (metres, at least ``steps`` of them); the screens are drawn at ``r0``
+        and scaled per step (module notes). ``r0_at(step)`` reads it back.
 
     Raises
     ------
     ValueError
-        Parameters out of range, fractions that do not sum to 1, or a wind that would need a
-        screen larger than ``MAX_SCREEN_SIDE`` samples for ``steps`` frames.
+        Parameters out of range, fractions that do not sum to 1, a seeing series too short or
+        not positive, or a wind that would need a screen larger than ``MAX_SCREEN_SIDE``
+        samples for ``steps`` frames.
     """
 
     def __init__(
@@ -76,6 +158,7 @@ class FrozenFlow:
         rng=None,
         *,
         steps: int = DEFAULT_FLOW_STEPS,
+        seeing=None,
     ):
         if not isinstance(sensor, ShackHartmann):
             raise TypeError(f"sensor: expected a wfrecon.ShackHartmann, got {type(sensor).__name__}")
@@ -109,6 +192,33 @@ class FrozenFlow:
             self._screens.append(screen)
             self._motion.append((start, shift))
         self._out = np.empty((size, size))
+        self.seeing: np.ndarray | None = None
+        if isinstance(seeing, SeeingWalk):
+            self.seeing = seeing.sample(self.steps, self.rate)
+        elif seeing is not None:
+            series = np.asarray(seeing, dtype=float)
+            if series.ndim != 1 or series.size < self.steps or not np.all(np.isfinite(series) & (series > 0)):
+                raise ValueError(
+                    f"seeing: expected a SeeingWalk or at least {self.steps} finite r0 values > 0 (metres), "
+                    f"got {series.shape} values"
+                    + ("" if series.ndim != 1 or series.size < self.steps else ", some not finite and > 0")
+                )
+            self.seeing = series[: self.steps].copy()
+
+    def r0_at(self, step: int) -> float:
+        """The Fried parameter at frame ``step``, metres (``r0`` without a seeing series).
+
+        Parameters
+        ----------
+        step : int
+            Frame index.
+
+        Returns
+        -------
+        float
+            r0, metres.
+        """
+        return self.r0 if self.seeing is None else float(self.seeing[step])
 
     def __repr__(self) -> str:
         return (
@@ -150,6 +260,8 @@ class FrozenFlow:
             total[...] = 0.0
         for screen, (start, shift) in zip(self._screens, self._motion, strict=True):
             _add_translated(total, screen, start - shift * step, self._out)
+        if self.seeing is not None:
+            total *= (self.r0 / self.seeing[step]) ** (5 / 6)
         return total
 
 

@@ -43,6 +43,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ._core import Geometry
+from .adaptive import Adaptive
 from .atmosphere import FrozenFlow
 from .mirror import DeformableMirror, _same_geometry
 from .sensor import ShackHartmann, _number
@@ -369,6 +370,11 @@ class Loop:
                 RuntimeWarning,
                 stacklevel=2,
             )
+        if mode == "closed" and isinstance(reconstructor, Adaptive) and reconstructor.interaction is None:
+            raise ValueError(
+                "reconstructor: an Adaptive reconstructor in closed loop needs interaction= (its tracker reads "
+                "pseudo-open-loop slopes, s + IM c: the residual's slopes are not the turbulence's)"
+            )
         self.atmosphere, self.sensor, self.reconstructor, self.dm = atmosphere, sensor, reconstructor, dm
         self.mode, self.output = mode, output
         self.pupil = pupil
@@ -485,10 +491,14 @@ class Loop:
                 t3 = clock()
                 timing["sensing"] += t3 - t2
                 if self.mode == "closed":
+                    engine = rec
+                    if isinstance(rec, Adaptive):  # its tracker sees the turbulence: s + IM c
+                        rec.observe(*g.split_slopes(g.stack_slopes(sx, sy) + rec.interaction @ commands[valid]))
+                        engine = rec.current
                     if self.output == "commands":
-                        rec.reconstruct(sx, sy, out=correction)
+                        engine.reconstruct(sx, sy, out=correction)
                     else:
-                        correction = dm.fit(rec.reconstruct(sx, sy), sensor, self.pupil)
+                        correction = dm.fit(engine.reconstruct(sx, sy), sensor, self.pupil)
                     correction[~valid] = 0.0
                     pending.append(correction.copy())
                     if self.delay == 0:

@@ -609,12 +609,12 @@ class _Lags:
         return np.concatenate(out) / (self.pairs * dof)
 
 
-def _fit(lags: _Lags, tables, measured):
+def _fit(lags: _Lags, tables, measured, noise2=None):
     """(A, L0, Σ², index of the best table) for one measurement of scaled slopes (see
     ``estimate_turbulence``): measured = A Dt + 2 Σ², Dt at unit pitch and r0 = 1 pitch;
     tables [(L0, Dt)]: for each, (A, Σ²) by least squares weighted by pairs / Ds² (each
     lag's relative error counts: the small lags, which hold the noise, are not drowned by
-    the large ones)."""
+    the large ones). With ``noise2`` given (Σ² measured otherwise), A alone."""
     if not np.all(measured > 0):
         raise ValueError(
             "sx, sy: expected slopes that vary between lenslets (turbulence, rad per metre), got "
@@ -622,11 +622,15 @@ def _fit(lags: _Lags, tables, measured):
         )
     weights = lags.pairs / measured**2
     fits = []
+    known = noise2
     for i, (L0, t) in enumerate(tables):
-        design = np.stack([t, np.full_like(t, 2.0)], 1) * np.sqrt(weights)[:, None]
-        (a, noise2), *_ = np.linalg.lstsq(design, measured * np.sqrt(weights), rcond=None)
-        cost = float(np.sum(weights * (measured - a * t - 2 * noise2) ** 2))
-        fits.append((cost, float(a), float(noise2), L0, i))
+        if known is None:
+            design = np.stack([t, np.full_like(t, 2.0)], 1) * np.sqrt(weights)[:, None]
+            (a, n2), *_ = np.linalg.lstsq(design, measured * np.sqrt(weights), rcond=None)
+        else:
+            a, n2 = float(np.sum(weights * t * (measured - 2 * known)) / np.sum(weights * t * t)), known
+        cost = float(np.sum(weights * (measured - a * t - 2 * n2) ** 2))
+        fits.append((cost, float(a), float(n2), L0, i))
     _, a, noise2, L0, index = min(fits, key=lambda f: f[0])
     if not a > 0:
         raise ValueError(
@@ -634,6 +638,23 @@ def _fit(lags: _Lags, tables, measured):
             "of turbulence (rad per metre), not noise alone"
         )
     return a, L0, noise2, index
+
+
+def _temporal_noise2(lags: _Lags, x: np.ndarray, y: np.ndarray, weights) -> float:
+    """σ² from frames in time order: d_k = E[(s_t - s_(t-k))²] = 2σ² + D(k), with the
+    turbulence's D(k) ∝ k² while the flow moves a small fraction of a lenslet per frame (a
+    lenslet-mean slope changes linearly with a small shift), so 2σ² = (4 d_1 - d_2) / 3:
+    exact for a quadratic D, and free of r0 (which the spatial fit then reads alone). Each
+    difference pair weighted by the later frame's weight."""
+    count = int(lags.masks[0].sum() + lags.masks[1].sum())
+    d = []
+    for k in (1, 2):
+        total = np.zeros(x.shape[0] - k)
+        for a, mask in ((x, lags.masks[0]), (y, lags.masks[1])):
+            total += np.square((a[k:] - a[:-k]) * mask).sum(axis=(1, 2))
+        w = np.ones(total.size) if weights is None else np.asarray(weights)[k:]
+        d.append(float(w @ total) / (float(w.sum()) * count))
+    return max((4 * d[0] - d[1]) / 6, 0.0)
 
 
 def _physical(a: float, noise2: float, pitch: float, log_scale: float) -> tuple[float, float]:
@@ -704,10 +725,11 @@ def _tables(geometry: Geometry, lags: _Lags, L0) -> list[tuple[float, np.ndarray
     return [(scale, lags.theory(scale)) for scale in scales]
 
 
-def _estimate(geometry, lags, tables, x, y, L0, weights=None, errors=True) -> TurbulenceEstimate:
+def _estimate(geometry, lags, tables, x, y, L0, weights=None, errors=True, temporal=False) -> TurbulenceEstimate:
     """The fit of ``estimate_turbulence`` on checked slope stacks x, y (zeros outside the
     valid slopes), frames weighted by ``weights`` (None: equally), with the jackknife
-    errors if ``errors`` (else NaN)."""
+    errors if ``errors`` (else NaN); ``temporal``: the noise from consecutive frames
+    (``_temporal_noise2``), r0 and L0 fitted with it held."""
     # Scale-free: the slopes times a power of two c that brings the largest to [1/2, 1)
     # (exact), the fit in those units, r0 and σ back through logarithms (``_physical``).
     exponent = to_unit(np.concatenate([x.ravel(), y.ravel()]))[1]
@@ -716,7 +738,8 @@ def _estimate(geometry, lags, tables, x, y, L0, weights=None, errors=True) -> Tu
     x, y = np.ldexp(x, -exponent), np.ldexp(y, -exponent)
     log_scale = -exponent * math.log(2.0)
     measured = lags.measure(x, y, weights)
-    a, L0_hat, noise2_scaled, best = _fit(lags, tables, measured)
+    held = _temporal_noise2(lags, x, y, weights) if temporal else None
+    a, L0_hat, noise2_scaled, best = _fit(lags, tables, measured, held)
     r0, noise = _physical(a, noise2_scaled, geometry.pitch, log_scale)
     frames = x.shape[0]
     jackknife = errors
@@ -771,8 +794,10 @@ def _estimate(geometry, lags, tables, x, y, L0, weights=None, errors=True) -> Tu
 # autocorrelation, an FFT per frame (~0.1 ms at N = 64, more than the sparse reconstruction
 # it would serve); done once per estimate over the buffered frames it is one batched FFT.
 
-#: Frames a TurbulenceTracker keeps unless told (the issue's window: r0 within 10 %).
+#: Frames a TurbulenceTracker keeps unless told (the issue's window: r0 within 10 %), and
+#: where it may read the noise.
 TRACKER_WINDOW = 200
+TRACKER_NOISE = ("spatial", "temporal")
 
 
 class TurbulenceTracker:
@@ -795,14 +820,30 @@ class TurbulenceTracker:
         Weight ratio between consecutive frames, in (0, 1].
     L0 : float, optional
         Outer scale to hold, metres (inf: Kolmogorov); None fits it (a scan per estimate).
+    noise : {"spatial", "temporal"}
+        Where the noise is read: "spatial", ``estimate_turbulence``'s (the excess of the
+        slopes' variance over the turbulence's, fitted with r0: frames may be independent);
+        "temporal", from consecutive frames (frames in time order at a rate where the
+        turbulence moves a small fraction of a lenslet per frame: an AO loop's; σ² =
+        (4 d₁ - d₂) / 6 with d_k the mean squared change over k frames), r0 then fitted
+        with it held.
 
     Raises
     ------
     ValueError
-        A window below 2, a forgetting factor outside (0, 1], or an L0 <= 0.
+        A window below 2 (3 for "temporal"), a forgetting factor outside (0, 1], an L0 <= 0,
+        or an unknown noise method.
     """
 
-    def __init__(self, geometry: Geometry, *, window: int = TRACKER_WINDOW, forgetting: float = 1.0, L0=None):
+    def __init__(
+        self,
+        geometry: Geometry,
+        *,
+        window: int = TRACKER_WINDOW,
+        forgetting: float = 1.0,
+        L0=None,
+        noise: str = "spatial",
+    ):
         if not isinstance(geometry, Geometry):
             raise TypeError(f"geometry: expected a wfrecon.Geometry, got {type(geometry).__name__}")
         if isinstance(window, (bool, np.bool_)) or not isinstance(window, (int, np.integer)):
@@ -815,7 +856,12 @@ class TurbulenceTracker:
             raise ValueError(f"forgetting: expected a number in (0, 1], got {forgetting}")
         if L0 is not None:
             _check_turbulence(1.0, L0)
+        if noise not in TRACKER_NOISE:
+            raise ValueError(f"noise: expected one of {', '.join(map(repr, TRACKER_NOISE))}, got {noise!r}")
+        if noise == "temporal" and window < 3:
+            raise ValueError(f"window: expected at least 3 frames for noise='temporal', got {window}")
         self.geometry, self.window, self.forgetting, self.L0 = geometry, int(window), float(forgetting), L0
+        self.noise = noise
         self._lags = _Lags(geometry)
         self._tables = _tables(geometry, self._lags, L0)
         (xr, xc), (yr, yc) = geometry.slope_shapes
@@ -873,17 +919,22 @@ class TurbulenceTracker:
             No frame yet, or slopes with no turbulence in them.
         """
         kept = min(self.frames, self.window)
-        if kept == 0:
-            raise ValueError("TurbulenceTracker: expected at least one frame (update() first), got none")
+        least = 3 if self.noise == "temporal" else 1
+        if kept < least:
+            raise ValueError(
+                f"TurbulenceTracker: expected at least {least} frame{'s' if least > 1 else ''} (update() first), "
+                f"got {kept}"
+            )
         order = (self._next - kept + np.arange(kept)) % self.window  # oldest first
         x, y = self._x[order], self._y[order]
         x[:, ~self._valid[0]] = 0.0
         y[:, ~self._valid[1]] = 0.0
         weights = None if self.forgetting == 1.0 else self.forgetting ** np.arange(kept - 1, -1, -1, dtype=float)
-        return _estimate(self.geometry, self._lags, self._tables, x, y, self.L0, weights, errors=False)
+        temporal = self.noise == "temporal"
+        return _estimate(self.geometry, self._lags, self._tables, x, y, self.L0, weights, False, temporal)
 
     def __repr__(self) -> str:
         return (
             f"TurbulenceTracker({self.geometry!r}, window={self.window}, forgetting={self.forgetting}, "
-            f"frames={self.frames})"
+            f"noise={self.noise!r}, frames={self.frames})"
         )

@@ -131,8 +131,9 @@ positive_int = int_at_least(1)
 nonnegative_int = int_at_least(0)
 
 
-def _add_run_options(p, default_out):
-    p.add_argument("--trials", type=positive_int, default=100, help="Monte Carlo trials per point (default 100)")
+def _add_run_options(p, default_out, *, trials: bool = True):
+    if trials:
+        p.add_argument("--trials", type=positive_int, default=100, help="Monte Carlo trials per point (default 100)")
     p.add_argument(
         "--seed", type=nonnegative_int, default=0, help="master seed; every trial derives from it (default 0)"
     )
@@ -156,7 +157,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"wfrecon {_core.__version__}")
     parser.add_argument("--debug", action="store_true", help="on a failure, show the Python traceback")
     sub = parser.add_subparsers(
-        dest="command", metavar="{paper,noise,sweep,loop,reconstruct,bench}", parser_class=_Parser
+        dest="command", metavar="{paper,noise,sweep,loop,adaptive,reconstruct,bench}", parser_class=_Parser
     )
 
     p = sub.add_parser(
@@ -428,6 +429,31 @@ def build_parser() -> argparse.ArgumentParser:
         help="also time every reconstructor and the numpy/pyfftw baselines against N (16-1024) with the "
         "machine's bandwidth and flop limits, into PNG (log-log); with --only, just those sections before it",
     )
+
+    p = sub.add_parser(
+        "adaptive",
+        help="a reconstructor that follows r0 against fixed and oracle ones (adaptive.png, summary.md)",
+        description="16 x 16 Fried lenslets (pitch 0.15 m, 1 rad of slope noise per pitch), one frozen-flow "
+        "layer at 500 Hz whose r0 wanders over 0.08-0.20 m (a log-normal walk, 3 s correlation time); each "
+        "frame reconstructed by sparse lenslet-aware MAPs fixed at the median r0, adaptive (TurbulenceTracker: "
+        "500 frames, noise from consecutive frames; re-tuned every 100 frames when r0 or the noise moved 5 %%) and "
+        "an oracle told the true r0. Writes seed_K.npz (resumable), results.csv, meta.json, adaptive.png and "
+        "summary.md (about 15 s on 2 cores at the defaults).",
+    )
+    p.add_argument("--seeds", type=positive_int, default=2, help="atmospheres (default 2)")
+    p.add_argument("--steps", type=int_at_least(601), default=5000, help="frames per atmosphere (default 5000, 10 s)")
+    p.add_argument(
+        "--seed", type=nonnegative_int, default=0, help="master seed; every atmosphere derives from it (default 0)"
+    )
+    p.add_argument(
+        "--out", type=Path, default=Path("results/adaptive"), help="output folder (default results/adaptive)"
+    )
+    p.add_argument("--workers", type=positive_int, default=None, help="local worker processes (default: all cores)")
+    p.add_argument(
+        "--dask", metavar="ADDRESS", default=None, help="run on a dask.distributed scheduler, e.g. tcp://host:8786"
+    )
+    p.add_argument("--resume", action="store_true", help="complete an interrupted run in --out")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
     return parser
 
 
@@ -502,6 +528,12 @@ def cmd_loop(args):
         controllers=args.controllers,
         knobs=args.knobs,
     )
+
+
+def cmd_adaptive(args):
+    from .adaptive_study import run_adaptive_study
+
+    _run_report(run_adaptive_study, args, extra_files="seed_K.npz, ", seeds=args.seeds, steps=args.steps)
 
 
 def cmd_sweep(args):
@@ -970,6 +1002,7 @@ COMMANDS = {
     "noise": cmd_noise,
     "sweep": cmd_sweep,
     "loop": cmd_loop,
+    "adaptive": cmd_adaptive,
     "reconstruct": cmd_reconstruct,
     "bench": cmd_bench,
 }
