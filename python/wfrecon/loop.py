@@ -493,7 +493,9 @@ class Loop:
                 if self.mode == "closed":
                     engine = rec
                     if isinstance(rec, Adaptive):  # its tracker sees the turbulence: s + IM c
-                        rec.observe(*g.split_slopes(g.stack_slopes(sx, sy) + rec.interaction @ commands[valid]))
+                        im = rec.interaction
+                        assert im is not None  # checked in __init__
+                        rec.observe(*g.split_slopes(g.stack_slopes(sx, sy) + im @ commands[valid]))
                         engine = rec.current
                     if self.output == "commands":
                         engine.reconstruct(sx, sy, out=correction)
