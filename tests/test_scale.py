@@ -59,8 +59,8 @@ def test_lattice_map_solves_its_normal_equations(kind):
     lam = wfr.reconstructors.noise_ratio(g, R0, np.full(g.n_slopes, sigma))
     lat = lattice.FineLattice(g, 2)
     b, lap = lat.b.toarray(), lat.laplacian().toarray()
-    v1 = wfr.turbulence.laplacian_variance(0.5, 1.0, L0 / g.pitch)
-    m = b.T @ np.diag(1 / lam) @ b + lap.T @ lap / v1
+    v1 = wfr.turbulence.laplacian_variance(1.0, 1.0, L0 / g.pitch)
+    m = b.T @ np.diag(1 / lam) @ b + 4 * lap.T @ lap / v1  # q² LᵀL / V(h), q = 2
     rhs = b.T @ np.diag(1 / lam)
     x = np.linalg.lstsq(m, rhs, rcond=None)[0]  # singular only in the piston
     r = x[lat.read] * g.pitch

@@ -20,18 +20,24 @@ Derivation (lengths in pitches h, slopes times h, so that every operator is dime
   mean of the q² fine cells' Fried slopes: the sum over cells telescopes.) So s = B φ_f + n
   holds with no approximation but the bilinear one, B of 2 (q + 1) entries per slope; at
   q = 1 on Fried, B is Fried's own slope operator.
-* **The prior.** The biharmonic approximation of the von Kármán prior at the fine spacing:
-  C_f⁻¹ ≈ LᵀL / V, L the 5-point Laplacian on the fine lattice's points (zero flux at its
-  edge, as ``LeastSquares(biharmonic=)``), V = Var(Lφ) = 16 D(δ) - 4 D(√2 δ) - 2 D(2δ) at
-  δ = h/q (``turbulence.laplacian_variance``).
+* **The prior.** The biharmonic approximation of the von Kármán prior on the fine lattice,
+  C_f⁻¹ ≈ LᵀL q² / V(h): L the 5-point Laplacian on the fine lattice's points (zero flux at
+  its edge, as ``LeastSquares(biharmonic=)``), V(h) = Var(Lφ) = 16 D(h) - 4 D(√2 h) - 2 D(2h)
+  at the pitch (``turbulence.laplacian_variance``). Why q² / V(h) and not 1 / V(h/q): with
+  L φ ≈ δ² ∇²φ at spacing δ, φᵀLᵀLφ / V(δ) → (δ² / V(δ)) ∫ (∇²φ)² dA, a strength that falls
+  as δ^(1/3) (V ∝ δ^(5/3)) as the lattice is refined, whereas the slopes resolve scales of a
+  pitch: the strength is matched there, δ² / V → h² / V(h), which is q² / V(h) on L. At
+  q = 1 this is the point-model sparse MAP's prior. (Measured against 1 / V(h/q): 0-1.7 %
+  closer to the dense lenslet MAP on every case of the tests, e.g. Southwell N = 20 at 8 rad
+  per pitch 1.075 -> 1.058 x the dense residual.)
 * **The estimate.** With white noise Cn = diag(σ²), the MAP of φ_f minimises
-  (Bφ - hs)ᵀ (h² Cn)⁻¹ (Bφ - hs) + φᵀ LᵀL φ / V:
+  (Bφ - hs)ᵀ (h² Cn)⁻¹ (Bφ - hs) + q² φᵀ LᵀL φ / V(h):
 
-      (Bᵀ Λ⁻¹ B + LᵀL / V₁) ψ = Bᵀ Λ⁻¹ s,   φ = h ψ,
+      (Bᵀ Λ⁻¹ B + q² LᵀL / V₁) ψ = Bᵀ Λ⁻¹ s,   φ = h ψ,
 
   scale-free as the dense MAP: dividing the phase by the turbulence's scale
-  s₀^(1/2) = (h/r0)^(5/6) leaves λ = σ² h² (r0/h)^(5/3) (``noise_ratio``) and V₁ = V at r0 = 1
-  pitch (L0 in pitches), and the scale comes back in h ψ. The phase is read at the fine
+  s₀^(1/2) = (h/r0)^(5/6) leaves λ = σ² h² (r0/h)^(5/3) (``noise_ratio``) and V₁ = V(h) at
+  r0 = 1 pitch (L0 in pitches), and the scale comes back in h ψ. The phase is read at the fine
   points under the phase points; the piston of each connected piece of the lattice (LᵀL
   and B both miss it) is removed, as the sparse point-model MAP does.
 * **Exact slopes.** λ = 0 (no noise) would make the data term infinite; an exact slope is
@@ -161,13 +167,13 @@ class FineLattice:
 def normal_equations(geometry: Geometry, r0: float, L0: float, lam: np.ndarray, q: int):
     """The scale-free normal equations of the lattice MAP (see the module notes).
 
-    Returns the lattice, M = Bᵀ Λ⁻¹ B + LᵀL / V₁ (CSC, n_points x n_points) and Bᵀ Λ⁻¹
+    Returns the lattice, M = Bᵀ Λ⁻¹ B + q² LᵀL / V₁ (CSC, n_points x n_points) and Bᵀ Λ⁻¹
     (CSR, n_points x n_slopes)."""
     lattice = FineLattice(geometry, q)
     weights = np.where(np.isfinite(lam), 1.0 / np.maximum(lam, EXACT_NOISE_RATIO), 0.0)
     btw = (lattice.b.T @ scipy.sparse.diags_array(weights)).tocsr()
     laplacian = lattice.laplacian()
-    v1 = turbulence.laplacian_variance(1.0 / q, 1.0, L0 / geometry.pitch)
+    v1 = turbulence.laplacian_variance(1.0, 1.0, L0 / geometry.pitch) / q**2
     m = (btw @ lattice.b + (laplacian.T @ laplacian) / v1).tocsc()
     return lattice, m, btw
 
