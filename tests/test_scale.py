@@ -123,12 +123,12 @@ def test_sparse_lenslet_map_is_within_five_percent_of_the_dense_one(kind):
 def test_auto_takes_the_lattice_map_where_the_dense_one_does_not_fit():
     """method="auto" over the memory limit: the sparse lenslet-aware MAP (aliasing kept, no
     warning); for Hudgin the point model with a warning."""
-    g = wfr.Geometry("fried", 12, pitch=0.15)
-    m = wfr.MAP(g, r0=R0, noise=1.0, memory_limit=1 << 20)
+    g = wfr.Geometry("fried", 16, pitch=0.15)
+    m = wfr.MAP(g, r0=R0, noise=1.0, memory_limit=4 << 20)  # dense: 6 MB; the lattice's build: 2.5 MB
     assert (m.method, m.aliasing, m.lattice) == ("sparse", True, 2)
     assert "lattice=2" in repr(m)
     with pytest.warns(UserWarning, match="Hudgin has no lenslet squares"):
-        h = wfr.MAP(wfr.Geometry("hudgin", 12), r0=R0, noise=1.0, memory_limit=1 << 20)
+        h = wfr.MAP(wfr.Geometry("hudgin", 16), r0=R0, noise=1.0, memory_limit=4 << 20)
     assert (h.method, h.aliasing, h.lattice) == ("sparse", False, None)
 
 
@@ -138,7 +138,7 @@ def test_auto_takes_the_lattice_map_where_the_dense_one_does_not_fit():
         (dict(lattice=0), ValueError, r"lattice: expected an integer >= 1 .*got 0"),
         (dict(lattice=1.5), TypeError, r"lattice: expected an integer >= 1 .*got float"),
         (dict(lattice=True), TypeError, r"lattice: expected an integer"),
-        (dict(memory_limit=1000), wfr.MemoryLimitError, r"lattice MAP's sparse factor .* at least \d+ bytes"),
+        (dict(memory_limit=1000), wfr.MemoryLimitError, r"lattice MAP's sparse factor and its assembly .* at least"),
     ],
 )
 def test_lattice_map_bad_input(kwargs, exc, pattern):
@@ -256,3 +256,25 @@ def test_tracker_bad_frames():
     sx = np.where(g.slope_masks()[0], 1.0, np.nan)
     tracker.update(sx, sy)
     assert tracker.frames == 1
+
+
+def test_southwell_lattice_map_weights_the_noise_exactly():
+    """Southwell N = 20, pitch = r0, 40 screens: the lattice MAP (noise exact on the raw
+    slopes) within 4 % of the dense point MAP at 4 rad and 7 % at 8 (measured 2.3 and 5.7 %;
+    the point-model sparse MAP, whose weights keep a diagonal, 3.7 and 10.9 %), and 20 % below
+    least squares at 8 rad (measured 24 %)."""
+    from test_optimal import residuals
+
+    g = wfr.Geometry("southwell", 20, pitch=0.15)
+    for noise, within in [(4.0, 0.04), (8.0, 0.07)]:
+        sigma = noise / 0.15
+        recs = {
+            "lsq": wfr.LeastSquares(g),
+            "dense": wfr.MAP(g, r0=R0, L0=L0, noise=sigma, aliasing=False, method="dense"),
+            "lattice": wfr.MAP(g, r0=R0, L0=L0, noise=sigma, aliasing=True, method="sparse"),
+            "point": wfr.MAP(g, r0=R0, L0=L0, noise=sigma, aliasing=False, method="sparse"),
+        }
+        v = residuals(g, recs, 0.15, R0, noise, trials=40)
+        assert v["lattice"] < (1 + within) * v["dense"] and v["lattice"] < v["point"], (noise, v)
+        if noise == 8.0:
+            assert v["lattice"] < 0.8 * v["lsq"], v

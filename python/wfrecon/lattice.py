@@ -63,6 +63,13 @@ from ._core import Geometry
 #: Fine samples per pitch the sparse lenslet-aware MAP uses unless told (q = 2: the smallest
 #: lattice on which Southwell's phase points, the lenslet centres, are samples).
 DEFAULT_LATTICE = 2
+#: The build's memory, checked before assembling (``build_bytes_lower_bound``): factor entries
+#: per unknown measured (Fried, circular pupil, obstruction 0.14, q = 2) 94, 132, 171, 219 at
+#: N = 64, 128, 256, 512 (log2 n = 13.6 to 19.6), above 12 log2 n - 75 at every one; the
+#: assembly's peak besides the factor 2.4 kB per unknown at N = 512 (3.38 GB peak RSS less the
+#: 1.41 GB factor over 0.81 M unknowns).
+LATTICE_FILL_SLOPE, LATTICE_FILL_OFFSET = 12, 75
+LATTICE_BUILD_BYTES_PER_UNKNOWN = 2500
 #: The noise-to-turbulence ratio λ an exact (noise-free) slope is weighted with. Measured on
 #: the N = 33 pupils (30 screens, no noise): the residual is the same to 0.1 % from 1e-8 to
 #: 1e-3 (1 % worse at 1e-2); below 1e-6 the float32 factor loses it (2.2 rad instead of 0.39
@@ -178,12 +185,13 @@ def normal_equations(geometry: Geometry, r0: float, L0: float, lam: np.ndarray, 
     return lattice, m, btw
 
 
-def factor_bytes_lower_bound(n_unknowns: int) -> int:
-    """Bytes the lattice factor takes at least: the least-squares lower bound per unknown
-    (grounded.rs: 4 log2 n - 36 entries, below every 5- to 9-point grid's fill), which a
-    wider stencil only exceeds."""
+def build_bytes_lower_bound(n_unknowns: int) -> int:
+    """Bytes a lattice MAP's build takes at least: its factor at LATTICE_FILL_SLOPE log2 n -
+    LATTICE_FILL_OFFSET entries per unknown (below every fill measured) and the assembly's
+    LATTICE_BUILD_BYTES_PER_UNKNOWN."""
     log2 = max(int(n_unknowns).bit_length() - 1, 1)
-    return 8 * n_unknowns * max(4 * log2 - 36, 1)
+    per_unknown = max(LATTICE_FILL_SLOPE * log2 - LATTICE_FILL_OFFSET, 8)
+    return n_unknowns * (8 * per_unknown + LATTICE_BUILD_BYTES_PER_UNKNOWN)
 
 
 def engine(geometry: Geometry, r0: float, L0: float, lam: np.ndarray, q: int, memory_limit: int, dtype="float64"):
@@ -192,10 +200,11 @@ def engine(geometry: Geometry, r0: float, L0: float, lam: np.ndarray, q: int, me
     lower bound) and again, exactly, before the factorization."""
     from ._core import LatticeMap, MemoryLimitError
 
-    estimate = factor_bytes_lower_bound(q * q * geometry.n_phase)
+    unknowns = q * q * int(geometry.slope_masks()[0].sum())  # about one q x q block per lenslet
+    estimate = build_bytes_lower_bound(unknowns)
     if estimate > memory_limit:
         raise MemoryLimitError(
-            f"the lattice MAP's sparse factor (q = {q}, about {q * q * geometry.n_phase} unknowns) would need at "
+            f"the lattice MAP's sparse factor and its assembly (q = {q}, about {unknowns} unknowns) would need at "
             f"least {estimate} bytes, above the memory limit of {memory_limit} bytes; raise memory_limit=, "
             "or use aliasing=False (the point model) or wfrecon.Fourier"
         )

@@ -215,7 +215,8 @@ class MAP(Reconstructor):
 
     Both remove a piston per connected piece. Hudgin (no lenslet squares) has only the point
     model when sparse: "auto" with ``aliasing=True`` then falls back to it with a warning.
-    ``dtype="float32"`` keeps a dense R in single precision.
+    ``dtype="float32"`` keeps a dense R, or the lattice MAP's factor, in single precision (the
+    per-frame solves read half the bytes; accumulation stays float64).
 
     Parameters
     ----------
@@ -236,7 +237,7 @@ class MAP(Reconstructor):
     memory_limit : int
         Bytes the build may take.
     dtype : {"float64", "float32"}
-        Precision of a dense R.
+        Precision of a dense R or of the lattice MAP's factor.
 
     Raises
     ------
