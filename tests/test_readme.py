@@ -104,3 +104,16 @@ def test_the_stubs_literal_names_are_the_extensions():
                 elts = node.value.slice.elts if isinstance(node.value.slice, ast.Tuple) else [node.value.slice]
                 literals[target.id] = tuple(e.value for e in elts)
     assert literals == {"_Kind": core.GEOMETRIES, "_Boundary": core.BOUNDARIES, "_Filter": core.FILTERS}
+
+
+def test_the_large_n_block_runs():
+    """The README's large-N block, as written: N = 257 is past the dense MAP, so "auto" builds
+    the sparse lenslet-aware (lattice) MAP; the Adaptive starts from the same one."""
+    blocks = re.findall(r"```python\n(.*?)```", README.read_text(), flags=re.S)
+    import wfrecon as wfr
+
+    space: dict = {"wfr": wfr}
+    exec(compile(blocks[2], "README large N", "exec"), space)
+    rec, adaptive = space["rec"], space["adaptive"]
+    assert (rec.method, rec.aliasing, rec.lattice) == ("sparse", True, 2)
+    assert adaptive.current.lattice == 2 and adaptive.tracker.noise == "temporal"

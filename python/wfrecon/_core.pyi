@@ -214,7 +214,7 @@ class LatticeMap(Reconstructor):
         read: npt.NDArray[np.int64],
         pieces: npt.NDArray[np.int64],
         memory_limit: int | float | None = None,
-        dtype: object = "float64",
+        dtype: object = None,
     ) -> Self: ...
     @property
     def factor_nnz(self) -> int: ...

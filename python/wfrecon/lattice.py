@@ -100,8 +100,15 @@ class FineLattice:
 
     Attributes: ``shape`` (rows, cols) of the full lattice; ``points`` flat indices of the
     lattice points inside some valid lenslet (the unknowns, in this order); ``b`` (n_slopes,
-    n_points) CSR, slopes times h per fine phase; ``read`` (n_phase,) the unknown under each
-    valid phase point; ``pieces`` (n_points,) the connected piece of each unknown.
+    n_points) CSR, slopes times h (rad) per fine phase (rad); ``read`` (n_phase,) the unknown
+    under each valid phase point; ``pieces`` (n_points,) the connected piece of each unknown.
+
+    Parameters
+    ----------
+    geometry : Geometry
+        Fried or Southwell.
+    q : int
+        Fine samples per pitch (checked by ``check_lattice``).
     """
 
     def __init__(self, geometry: Geometry, q: int):
@@ -152,7 +159,13 @@ class FineLattice:
 
     def laplacian(self) -> scipy.sparse.csr_array:
         """The 5-point Laplacian on the unknowns, zero flux at the lattice's edge
-        (Σ neighbours - their count times the centre), dimensionless."""
+        (Σ neighbours - their count times the centre), dimensionless.
+
+        Returns
+        -------
+        scipy.sparse.csr_array
+            (n_points, n_points).
+        """
         side = self.shape[1]
         r, c = np.divmod(self.points, side)
         row_parts, col_parts = [], []
@@ -174,8 +187,29 @@ class FineLattice:
 def normal_equations(geometry: Geometry, r0: float, L0: float, lam: np.ndarray, q: int):
     """The scale-free normal equations of the lattice MAP (see the module notes).
 
-    Returns the lattice, M = Bᵀ Λ⁻¹ B + q² LᵀL / V₁ (CSC, n_points x n_points) and Bᵀ Λ⁻¹
-    (CSR, n_points x n_slopes)."""
+    Parameters
+    ----------
+    geometry : Geometry
+        Fried or Southwell, pitch in metres.
+    r0 : float
+        Fried parameter, metres (it enters through ``lam``).
+    L0 : float
+        Outer scale, metres.
+    lam : numpy.ndarray
+        λ per valid slope: the noise variance over the turbulence's slope scale
+        (``reconstructors.noise_ratio``); inf for a slope to leave out.
+    q : int
+        Fine samples per pitch.
+
+    Returns
+    -------
+    lattice : FineLattice
+        The lattice.
+    m : scipy.sparse.csc_array
+        M = Bᵀ Λ⁻¹ B + q² LᵀL / V₁ (n_points, n_points).
+    btw : scipy.sparse.csr_array
+        Bᵀ Λ⁻¹ (n_points, n_slopes).
+    """
     lattice = FineLattice(geometry, q)
     weights = np.where(np.isfinite(lam), 1.0 / np.maximum(lam, EXACT_NOISE_RATIO), 0.0)
     btw = (lattice.b.T @ scipy.sparse.diags_array(weights)).tocsr()

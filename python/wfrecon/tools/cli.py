@@ -207,16 +207,7 @@ def build_parser() -> argparse.ArgumentParser:
         default=("gain", "photons", "wind"),
         help="comma-separated scans, some of gain,photons,wind (default all)",
     )
-    p.add_argument(
-        "--seed", type=nonnegative_int, default=0, help="master seed; every atmosphere derives from it (default 0)"
-    )
-    p.add_argument("--out", type=Path, default=Path("results/loop"), help="output folder (default results/loop)")
-    p.add_argument("--workers", type=positive_int, default=None, help="local worker processes (default: all cores)")
-    p.add_argument(
-        "--dask", metavar="ADDRESS", default=None, help="run on a dask.distributed scheduler, e.g. tcp://host:8786"
-    )
-    p.add_argument("--resume", action="store_true", help="complete an interrupted run in --out")
-    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    _add_run_options(p, "results/adaptive", trials=False)
 
     p = sub.add_parser(
         "sweep",
@@ -436,24 +427,13 @@ def build_parser() -> argparse.ArgumentParser:
         description="16 x 16 Fried lenslets (pitch 0.15 m, 1 rad of slope noise per pitch), one frozen-flow "
         "layer at 500 Hz whose r0 wanders over 0.08-0.20 m (a log-normal walk, 3 s correlation time); each "
         "frame reconstructed by sparse lenslet-aware MAPs fixed at the median r0, adaptive (TurbulenceTracker: "
-        "500 frames, noise from consecutive frames; re-tuned every 100 frames when r0 or the noise moved 5 %%) and "
+        "500 frames, noise from consecutive frames; re-tuned every 100 frames when r0 or the noise moved 5 %) and "
         "an oracle told the true r0. Writes seed_K.npz (resumable), results.csv, meta.json, adaptive.png and "
         "summary.md (about 15 s on 2 cores at the defaults).",
     )
     p.add_argument("--seeds", type=positive_int, default=2, help="atmospheres (default 2)")
     p.add_argument("--steps", type=int_at_least(601), default=5000, help="frames per atmosphere (default 5000, 10 s)")
-    p.add_argument(
-        "--seed", type=nonnegative_int, default=0, help="master seed; every atmosphere derives from it (default 0)"
-    )
-    p.add_argument(
-        "--out", type=Path, default=Path("results/adaptive"), help="output folder (default results/adaptive)"
-    )
-    p.add_argument("--workers", type=positive_int, default=None, help="local worker processes (default: all cores)")
-    p.add_argument(
-        "--dask", metavar="ADDRESS", default=None, help="run on a dask.distributed scheduler, e.g. tcp://host:8786"
-    )
-    p.add_argument("--resume", action="store_true", help="complete an interrupted run in --out")
-    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    _add_run_options(p, "results/adaptive", trials=False)
     return parser
 
 
