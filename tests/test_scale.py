@@ -278,3 +278,21 @@ def test_southwell_lattice_map_weights_the_noise_exactly():
         assert v["lattice"] < (1 + within) * v["dense"] and v["lattice"] < v["point"], (noise, v)
         if noise == 8.0:
             assert v["lattice"] < 0.8 * v["lsq"], v
+
+
+@pytest.mark.parametrize(
+    "boundary,dtype", [("periodic", "float64"), ("extension", "float32"), ("gerchberg", "float64")]
+)
+def test_a_large_fourier_frame_split_over_two_threads_is_the_same_frame(boundary, dtype):
+    """N = 256 (P² at the split threshold): one frame runs its transforms, transposes and
+    filter on two threads (each half of the rows), a stack one frame per thread; the same
+    arithmetic, so the same phase bit for bit, whatever the boundary or precision."""
+    assert 256 * 256 >= 1 << 16  # FOURIER_SPLIT_MIN (src/core/tuning.rs)
+    g = wfr.Geometry("hudgin", 256, mask=None if boundary == "periodic" else wfr.circular_mask(256))
+    f = wfr.Fourier(g, boundary=boundary, dtype=dtype, iterations=2 if boundary == "gerchberg" else None)
+    (xr, xc), (yr, yc) = g.slope_shapes
+    rng = np.random.default_rng(9)
+    sx, sy = rng.standard_normal((2, xr, xc)), rng.standard_normal((2, yr, yc))
+    stack = f.reconstruct(sx, sy)
+    for k in range(2):
+        np.testing.assert_array_equal(f.reconstruct(sx[k], sy[k]), stack[k])

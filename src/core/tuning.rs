@@ -38,6 +38,10 @@ pub const SPLIT_SEARCH_STEPS: usize = 256;
 /// frames * P² (Fourier) reaches this: a solve or transform at N = 32 is ~10-40 µs.
 pub const STACK_PARALLEL_MIN: usize = 1 << 13;
 
+/// Torus points (P²) from which one Fourier frame's transforms and filter run on two threads
+/// (each half of the rows): measured in docs/benchmarks.md ("Fourier on two cores").
+pub const FOURIER_SPLIT_MIN: usize = 1 << 16;
+
 /// The dense method multiplies a stack in chunks of this many frames: one matrix product
 /// each (plenty for the product's blocking), bounded scratch, a Ctrl-C check between.
 pub const DENSE_CHUNK_FRAMES: usize = 64;

@@ -76,7 +76,9 @@ pub use crate::core::names::{Boundary, Filter};
 use crate::core::par::{self, Stop};
 use crate::core::pool::Pool;
 use crate::core::reconstructor::{FramesMut, Value};
-use crate::core::tuning::{DEFAULT_ITERATIONS, DEFAULT_MEMORY_LIMIT, MAX_ITERATIONS, STACK_PARALLEL_MIN};
+use crate::core::tuning::{
+    DEFAULT_ITERATIONS, DEFAULT_MEMORY_LIMIT, FOURIER_SPLIT_MIN, MAX_ITERATIONS, STACK_PARALLEL_MIN,
+};
 use crate::fourier::wiener::{self, SlopeLayout, Wiener};
 use crate::geometry::null_space::NullSpace;
 use crate::geometry::{Geometry, fmt_shape};
@@ -318,6 +320,11 @@ struct Scratch<T> {
     buf: Vec<Complex<T>>,
     tmp: Vec<Complex<T>>,
     fft: Vec<Complex<T>>,
+    /// The second thread's FFT and real-inverse scratch when one frame's work is split.
+    fft2: Vec<Complex<T>>,
+    c2r2: Vec<Complex<T>>,
+    /// Split this call's frame over two threads (one large frame, a second core free).
+    two: bool,
     /// Half spectrum, P rows of P/2 + 1, for the real-output inverse along x.
     half: Vec<Complex<T>>,
     /// The phase on the torus, P x P.
@@ -409,6 +416,53 @@ impl<T: Real> Engine<T> {
 }
 
 /// e^{it}
+/// `fft` over the rows (P long) of `buf`, on two threads with `two` (each half of the rows
+/// with its own scratch: rustfft's plans are shared, read-only).
+fn rows_fft<T: FftNum>(
+    fft: &dyn Fft<T>,
+    buf: &mut [Complex<T>],
+    p: usize,
+    scratch: &mut [Complex<T>],
+    spare: &mut [Complex<T>],
+    two: bool,
+) {
+    let rows = buf.len() / p;
+    if two && rows >= 2 {
+        let (lo, hi) = buf.split_at_mut(rows / 2 * p);
+        par::both(|| fft.process_with_scratch(lo, scratch), || fft.process_with_scratch(hi, spare));
+    } else {
+        fft.process_with_scratch(buf, scratch);
+    }
+}
+
+/// `input` (rows x cols, row-major) transposed into `out` (cols x rows), the transpose
+/// crate's; with `two`, each thread writes half of `out`'s rows, reading the columns it
+/// needs in tiles (the crate transposes whole matrices only, not a range of output rows).
+fn transpose_split<T: Copy + Send + Sync>(input: &[T], out: &mut [T], cols: usize, rows: usize, two: bool) {
+    if !two {
+        transpose::transpose(input, out, cols, rows);
+        return;
+    }
+    const TILE: usize = 32;
+    let part = |first: usize, out: &mut [T]| {
+        let count = out.len() / rows;
+        for c0 in (0..count).step_by(TILE) {
+            for r0 in (0..rows).step_by(TILE) {
+                for c in c0..(c0 + TILE).min(count) {
+                    let column = first + c;
+                    let dst = &mut out[c * rows..(c + 1) * rows];
+                    for r in r0..(r0 + TILE).min(rows) {
+                        dst[r] = input[r * cols + column];
+                    }
+                }
+            }
+        }
+    };
+    let mid = cols / 2;
+    let (lo, hi) = out.split_at_mut(mid * rows);
+    par::both(|| part(0, lo), || part(mid, hi));
+}
+
 fn cis(t: f64) -> Complex64 {
     Complex64::new(t.cos(), t.sin())
 }
@@ -715,6 +769,9 @@ impl Fourier {
             buf: zeros(p * p)?,
             tmp: zeros(p * p)?,
             fft: zeros(scratch_len)?,
+            fft2: zeros(scratch_len)?,
+            c2r2: zeros(e.inv_real.get_scratch_len())?,
+            two: false,
             half: zeros(p * (p / 2 + 1))?,
             grid: try_filled(p * p, T::zero(), what)?,
             c2r: zeros(e.inv_real.get_scratch_len())?,
@@ -894,19 +951,29 @@ impl Fourier {
         fb: &[Complex<T>],
     ) {
         let p = self.p;
-        e.fwd.process_with_scratch(&mut s.buf, &mut s.fft);
-        transpose::transpose(&s.buf, &mut s.tmp, p, p);
-        e.fwd.process_with_scratch(&mut s.tmp, &mut s.fft);
+        rows_fft(&*e.fwd, &mut s.buf, p, &mut s.fft, &mut s.fft2, s.two);
+        transpose_split(&s.buf, &mut s.tmp, p, p, s.two);
+        rows_fft(&*e.fwd, &mut s.tmp, p, &mut s.fft, &mut s.fft2, s.two);
         // Φ̂(k) = Ẑ(k) fa(k) + conj(Ẑ(-k)) fb(k); -k = ((p - kx) % p, (p - ky) % p).
-        for kx in 0..rows {
-            let nkx = (p - kx) % p;
-            let (z, zn) = (&s.tmp[kx * p..(kx + 1) * p], &s.tmp[nkx * p..(nkx + 1) * p]);
-            let (fa, fb) = (&fa[kx * p..(kx + 1) * p], &fb[kx * p..(kx + 1) * p]);
-            let o = &mut s.buf[kx * p..(kx + 1) * p];
-            o[0] = z[0] * fa[0] + zn[0].conj() * fb[0];
-            for ky in 1..p {
-                o[ky] = z[ky] * fa[ky] + zn[p - ky].conj() * fb[ky];
+        let spectrum = &s.tmp;
+        let filter = |first: usize, out: &mut [Complex<T>]| {
+            for (i, o) in out.chunks_exact_mut(p).enumerate() {
+                let kx = first + i;
+                let nkx = (p - kx) % p;
+                let (z, zn) = (&spectrum[kx * p..(kx + 1) * p], &spectrum[nkx * p..(nkx + 1) * p]);
+                let (fa, fb) = (&fa[kx * p..(kx + 1) * p], &fb[kx * p..(kx + 1) * p]);
+                o[0] = z[0] * fa[0] + zn[0].conj() * fb[0];
+                for ky in 1..p {
+                    o[ky] = z[ky] * fa[ky] + zn[p - ky].conj() * fb[ky];
+                }
             }
+        };
+        let out = &mut s.buf[..rows * p];
+        if s.two {
+            let (lo, hi) = out.split_at_mut(rows / 2 * p);
+            par::both(|| filter(0, lo), || filter(rows / 2, hi));
+        } else {
+            filter(0, out);
         }
         std::mem::swap(&mut s.buf, &mut s.tmp);
     }
@@ -914,9 +981,9 @@ impl Fourier {
     /// s.tmp (spectrum, transposed layout) -> s.buf (complex field, row-major).
     fn inverse_complex<T: Real>(&self, e: &Engine<T>, s: &mut Scratch<T>) {
         let p = self.p;
-        e.inv.process_with_scratch(&mut s.tmp, &mut s.fft);
-        transpose::transpose(&s.tmp, &mut s.buf, p, p);
-        e.inv.process_with_scratch(&mut s.buf, &mut s.fft);
+        rows_fft(&*e.inv, &mut s.tmp, p, &mut s.fft, &mut s.fft2, s.two);
+        transpose_split(&s.tmp, &mut s.buf, p, p, s.two);
+        rows_fft(&*e.inv, &mut s.buf, p, &mut s.fft, &mut s.fft2, s.two);
     }
 
     /// s.tmp (Hermitian spectrum, transposed layout, rows kx = 0..=P/2 used) -> s.grid
@@ -925,15 +992,26 @@ impl Fourier {
     fn inverse_real<T: Real>(&self, e: &Engine<T>, s: &mut Scratch<T>) {
         let p = self.p;
         let h = p / 2 + 1;
-        e.inv.process_with_scratch(&mut s.tmp[..h * p], &mut s.fft);
-        transpose::transpose(&s.tmp[..h * p], &mut s.half, p, h);
-        for (row, out) in s.half.chunks_exact_mut(h).zip(s.grid.chunks_exact_mut(p)) {
-            // Exactly real in theory at kx = 0 (and P/2 for even P); drop the rounding.
-            row[0].im = T::zero();
-            if p.is_multiple_of(2) {
-                row[h - 1].im = T::zero();
+        rows_fft(&*e.inv, &mut s.tmp[..h * p], p, &mut s.fft, &mut s.fft2, s.two);
+        transpose_split(&s.tmp[..h * p], &mut s.half, p, h, s.two);
+        let inverse = |half: &mut [Complex<T>], grid: &mut [T], c2r: &mut [Complex<T>]| {
+            for (row, out) in half.chunks_exact_mut(h).zip(grid.chunks_exact_mut(p)) {
+                // Exactly real in theory at kx = 0 (and P/2 for even P); drop the rounding.
+                row[0].im = T::zero();
+                if p.is_multiple_of(2) {
+                    row[h - 1].im = T::zero();
+                }
+                e.inv_real.process_with_scratch(row, out, c2r).expect("buffer sizes fixed at construction");
             }
-            e.inv_real.process_with_scratch(row, out, &mut s.c2r).expect("buffer sizes fixed at construction");
+        };
+        if s.two {
+            let mid = p / 2;
+            let (half_lo, half_hi) = s.half.split_at_mut(mid * h);
+            let (grid_lo, grid_hi) = s.grid.split_at_mut(mid * p);
+            let (c2r, c2r2) = (&mut s.c2r, &mut s.c2r2);
+            par::both(|| inverse(half_lo, grid_lo, c2r), || inverse(half_hi, grid_hi, c2r2));
+        } else {
+            inverse(&mut s.half, &mut s.grid, &mut s.c2r);
         }
     }
 }
@@ -952,13 +1030,24 @@ impl Fourier {
         let frames = if full { check_full_shapes(&sx, &sy)? } else { g.check_slope_shapes(&sx, &sy)? };
         g.check_out(&out, frames)?;
         let plan = if full { self.full_plan.as_ref().expect("full plan") } else { &self.plan };
+        // One large frame: its transforms and filter on two threads (a stack keeps one run
+        // of frames per thread instead).
+        let two = frames == 1 && self.p * self.p >= FOURIER_SPLIT_MIN && rayon::current_num_threads() > 1;
         par::for_each_run(out, frames * self.p * self.p, STACK_PARALLEL_MIN, stop, |first, part| match &self.engine {
-            Precision::Double(e) => e
-                .scratch
-                .try_with(|| self.new_scratch(e), |s| self.frames(e, plan, full, &sx, &sy, part, first, s, stop)),
-            Precision::Single(e) => e
-                .scratch
-                .try_with(|| self.new_scratch(e), |s| self.frames(e, plan, full, &sx, &sy, part, first, s, stop)),
+            Precision::Double(e) => e.scratch.try_with(
+                || self.new_scratch(e),
+                |s| {
+                    s.two = two;
+                    self.frames(e, plan, full, &sx, &sy, part, first, s, stop)
+                },
+            ),
+            Precision::Single(e) => e.scratch.try_with(
+                || self.new_scratch(e),
+                |s| {
+                    s.two = two;
+                    self.frames(e, plan, full, &sx, &sy, part, first, s, stop)
+                },
+            ),
         })
     }
 }
