@@ -284,11 +284,11 @@ def test_southwell_lattice_map_weights_the_noise_exactly():
     "boundary,dtype", [("periodic", "float64"), ("extension", "float32"), ("gerchberg", "float64")]
 )
 def test_a_large_fourier_frame_split_over_two_threads_is_the_same_frame(boundary, dtype):
-    """N = 256 (P² at the split threshold): one frame runs its transforms, transposes and
+    """N = 512 (P² at the split threshold): one frame runs its transforms, transposes and
     filter on two threads (each half of the rows), a stack one frame per thread; the same
     arithmetic, so the same phase bit for bit, whatever the boundary or precision."""
-    assert 256 * 256 >= 1 << 16  # FOURIER_SPLIT_MIN (src/core/tuning.rs)
-    g = wfr.Geometry("hudgin", 256, mask=None if boundary == "periodic" else wfr.circular_mask(256))
+    assert 512 * 512 >= 1 << 18  # FOURIER_SPLIT_MIN (src/core/tuning.rs)
+    g = wfr.Geometry("hudgin", 512, mask=None if boundary == "periodic" else wfr.circular_mask(512))
     f = wfr.Fourier(g, boundary=boundary, dtype=dtype, iterations=2 if boundary == "gerchberg" else None)
     (xr, xc), (yr, yc) = g.slope_shapes
     rng = np.random.default_rng(9)

@@ -38,9 +38,11 @@ pub const SPLIT_SEARCH_STEPS: usize = 256;
 /// frames * P² (Fourier) reaches this: a solve or transform at N = 32 is ~10-40 µs.
 pub const STACK_PARALLEL_MIN: usize = 1 << 13;
 
-/// Torus points (P²) from which one Fourier frame's transforms and filter run on two threads
-/// (each half of the rows): measured in docs/benchmarks.md ("Fourier on two cores").
-pub const FOURIER_SPLIT_MIN: usize = 1 << 16;
+/// Torus points (P²) from which one Fourier frame's transforms, transposes and filter run on
+/// two threads (each half of the rows): at P = 256 the split made float32 frames slower
+/// (0.62-0.76 ms against 0.43-0.50) and float64 no faster; from P = 512 it pays
+/// (docs/benchmarks.md, "Fourier on two cores").
+pub const FOURIER_SPLIT_MIN: usize = 1 << 18;
 
 /// The dense method multiplies a stack in chunks of this many frames: one matrix product
 /// each (plenty for the product's blocking), bounded scratch, a Ctrl-C check between.
