@@ -81,24 +81,13 @@ def test_lattice_of_one_sample_per_pitch_is_the_point_model_on_fried():
     assert np.abs(a - b).max() < 1e-8 * np.abs(b).max()
 
 
-def pupil_residuals(kind, recs, noise_rad, trials=30, n=33, pitch=0.15):
-    """RMS residual (rad) on the issue's pupil (N = 33, obstruction 0.14, pitch = r0) over
-    von Kármán screens through the sensor, white noise of `noise_rad` rad per pitch."""
-    g = wfr.Geometry(kind, n, pitch=pitch)
-    mask = wfr.circular_mask(n, obstruction=0.14)
-    sensor = wfr.ShackHartmann(g, oversample=8)
-    rng, noise_rng = np.random.default_rng(0), np.random.default_rng(1)
-    sigma = noise_rad / pitch
-    out = {k: [] for k in recs}
-    for _ in range(trials):
-        screen = screens.von_karman(sensor.lattice_size, pixel_scale=pitch / 8, r0=R0, L0=L0, rng=rng)
-        sx, sy = sensor.slopes(screen)
-        sx = sx + sigma * noise_rng.standard_normal(sx.shape)
-        sy = sy + sigma * noise_rng.standard_normal(sy.shape)
-        truth = sensor.truth(screen)
-        for k, r in recs.items():
-            out[k].append(wfr.residual_rms(truth, r.reconstruct(sx, sy), mask=mask))
-    return {k: float(np.sqrt(np.mean(np.square(v)))) for k, v in out.items()}
+def pupil_residuals(kind, recs, noise_rad, trials=30):
+    """RMS residual (rad) on the issue's pupil (N = 33, obstruction 0.14, pitch = r0 = 0.15
+    m): ``test_optimal.residuals`` with the pupil's geometry (its mask scores)."""
+    from test_optimal import residuals
+
+    g = wfr.Geometry(kind, 33, mask=wfr.circular_mask(33, obstruction=0.14), pitch=0.15)
+    return residuals(g, recs, 0.15, R0, noise_rad, trials=trials)
 
 
 @pytest.mark.parametrize("kind", ["fried", "southwell"])

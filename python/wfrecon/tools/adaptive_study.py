@@ -25,7 +25,6 @@ from __future__ import annotations
 import concurrent.futures as cf
 import csv
 import io
-import json
 import math
 import os
 import time
@@ -41,7 +40,7 @@ from ..pupil import circular_mask
 from ..reconstructors import MAP
 from ..sensor import ShackHartmann
 from ..turbulence import TurbulenceTracker
-from .study import StudyError, _write_atomically
+from .study import StudyError, _write_atomically, start_folder
 
 LENSLETS = 16  # Fried: N = 17 phase points per side
 PITCH, L0 = 0.15, 25.0  # metres
@@ -137,19 +136,8 @@ def run_adaptive_study(
     if steps <= WINDOW + EVERY:
         raise StudyError(f"steps: expected more than {WINDOW + EVERY} (the tracker's window and one look), got {steps}")
     started = time.perf_counter()
-    meta_path = out / "meta.json"
     meta = {"study": "adaptive", "seeds": seeds, "steps": steps, "seed": seed}
-    if meta_path.exists() and not resume:
-        raise StudyError(f"{meta_path} exists: add --resume to complete it, or choose another --out")
-    if resume and meta_path.exists():
-        try:
-            previous = json.loads(meta_path.read_text())
-        except ValueError:
-            raise StudyError(f"{meta_path}: not a readable study description") from None
-        if previous != meta:
-            raise StudyError(f"{meta_path}: made with other settings ({previous}); use another --out")
-    out.mkdir(parents=True, exist_ok=True)
-    _write_atomically(meta_path, json.dumps(meta, indent=1) + "\n")
+    start_folder(out, meta, resume, marker=out / "meta.json")
     todo = [s for s in range(seeds) if not (out / f"seed_{s}.npz").exists()]
     from .study import _progress
 

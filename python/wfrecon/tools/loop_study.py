@@ -32,7 +32,6 @@ from __future__ import annotations
 import concurrent.futures as cf
 import csv
 import functools
-import json
 import math
 import os
 import time
@@ -49,7 +48,7 @@ from ..mirror import DeformableMirror, interaction_matrix
 from ..pupil import circular_mask
 from ..reconstructors import MAP, CuReD, Fourier, LeastSquares, Linear
 from ..sensor import ShackHartmann
-from .study import StudyError, _write_atomically
+from .study import StudyError, _write_atomically, start_folder
 
 LENSLETS = 20
 DIAMETER = 8.0  # metres
@@ -264,22 +263,12 @@ def run_loop_study(
     if strange or not knobs:
         raise StudyError(f"knobs: expected some of {', '.join(KNOBS)}, got {', '.join(knobs) or 'none'}")
     started = time.perf_counter()
-    csv_path, meta_path = out / "results.csv", out / "meta.json"
+    csv_path = out / "results.csv"
     meta = {
         "study": "loop", "seeds": seeds, "steps": steps, "seed": seed,
         "controllers": list(controllers), "knobs": list(knobs),
     }  # fmt: skip
-    if csv_path.exists() and not resume:
-        raise StudyError(f"{csv_path} exists: add --resume to complete it, or choose another --out")
-    if resume and meta_path.exists():
-        try:
-            previous = json.loads(meta_path.read_text())
-        except ValueError:
-            raise StudyError(f"{meta_path}: not a readable study description") from None
-        if previous != meta:
-            raise StudyError(f"{meta_path}: made with other settings ({previous}); use another --out")
-    out.mkdir(parents=True, exist_ok=True)
-    _write_atomically(meta_path, json.dumps(meta, indent=1) + "\n")
+    start_folder(out, meta, resume, marker=csv_path)
     tasks = plan(seeds, controllers, knobs)
     done = _read_rows(csv_path, {(c, k, float(v), s) for c, k, v, s in tasks})
     have = {_key(r) for r in done}

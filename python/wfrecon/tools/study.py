@@ -650,6 +650,20 @@ def _human(b: float) -> str:
     return f"{b:.2f} PiB"
 
 
+def start_folder(out: Path, meta: dict, resume: bool, marker: Path) -> None:
+    """A report study's folder: refused if ``marker`` (its results) exists without ``resume``,
+    or if ``resume`` finds a meta.json of other settings; then made, with ``meta`` written."""
+    meta_path = out / "meta.json"
+    if marker.exists() and not resume:
+        raise StudyError(f"{marker} exists: add --resume to complete it, or choose another --out")
+    if resume and meta_path.exists():
+        previous = _read_meta(meta_path)
+        if previous != meta:
+            raise StudyError(f"{meta_path}: made with other settings ({previous}); use another --out")
+    out.mkdir(parents=True, exist_ok=True)
+    _write_atomically(meta_path, json.dumps(meta, indent=1) + "\n")
+
+
 def _read_meta(meta_path: Path) -> dict:
     try:
         return json.loads(meta_path.read_text())
