@@ -143,7 +143,9 @@ def run_adaptive_study(
 
     bar = _progress(seeds, seeds - len(todo), "adaptive", progress, unit="atmosphere")
     try:
-        for s, result in _execute(todo, steps, seed, workers, executor):
+        from .loop_study import execute
+
+        for (s, _, _), result in execute(run_seed, [(s, steps, seed) for s in todo], workers, executor):
             tmp = out / f"seed_{s}.tmp.npz"
             np.savez_compressed(tmp, **result)
             os.replace(tmp, out / f"seed_{s}.npz")
@@ -159,28 +161,6 @@ def run_adaptive_study(
     figures = [make_figure(runs[0], out)]
     summary = write_summary(runs, out, steps, seconds)
     return {"csv": csv_path, "figures": figures, "summary": summary, "seconds": seconds}
-
-
-def _execute(todo, steps, master, workers, executor):
-    if not todo:
-        return
-    if executor is None and (workers == 1 or len(todo) == 1):
-        for s in todo:
-            yield s, run_seed(s, steps, master)
-        return
-    from .loop_study import _init_worker
-
-    own = executor is None
-    pool = executor or cf.ProcessPoolExecutor(
-        max_workers=workers or os.cpu_count(), initializer=_init_worker, initargs=(os.getpid(),)
-    )
-    try:
-        futures = {pool.submit(run_seed, s, steps, master): s for s in todo}
-        for future in cf.as_completed(futures):
-            yield futures[future], future.result()
-    finally:
-        if own:
-            pool.shutdown(cancel_futures=True)
 
 
 def _scored(run: dict) -> np.ndarray:

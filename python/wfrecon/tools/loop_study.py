@@ -326,20 +326,28 @@ def _csv_text(rows: list[dict]) -> str:
 
 
 def _execute(tasks, steps, master, workers, executor):
+    for _, (row, _) in execute(run_one, [(*t, steps, master) for t in tasks], workers, executor):
+        yield row
+
+
+def execute(function, tasks, workers, executor):
+    """(task, function(*task)) for each task (a tuple of arguments), as they complete: in this
+    process for one worker or one task, else in local processes of one Rust and BLAS thread
+    each (``_init_worker``) or on ``executor``."""
     if not tasks:
         return
     if executor is None and (workers == 1 or len(tasks) == 1):
-        for c, k, v, s in tasks:
-            yield run_one(c, k, v, s, steps, master)[0]
+        for task in tasks:
+            yield task, function(*task)
         return
     own = executor is None
     pool = executor or cf.ProcessPoolExecutor(
         max_workers=workers or os.cpu_count(), initializer=_init_worker, initargs=(os.getpid(),)
     )
     try:
-        futures = [pool.submit(run_one, c, k, v, s, steps, master) for c, k, v, s in tasks]
+        futures = {pool.submit(function, *task): task for task in tasks}
         for future in cf.as_completed(futures):
-            yield future.result()[0]
+            yield futures[future], future.result()
     finally:
         if own:
             pool.shutdown(cancel_futures=True)
