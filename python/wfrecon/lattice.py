@@ -71,9 +71,10 @@ DEFAULT_LATTICE = 2
 LATTICE_FILL_SLOPE, LATTICE_FILL_OFFSET = 12, 75
 LATTICE_BUILD_BYTES_PER_UNKNOWN = 2500
 #: The noise-to-turbulence ratio λ an exact (noise-free) slope is weighted with. Measured on
-#: the N = 33 pupils (30 screens, no noise): the residual is the same to 0.1 % from 1e-8 to
-#: 1e-3 (1 % worse at 1e-2); below 1e-6 the float32 factor loses it (2.2 rad instead of 0.39
-#: at 1e-8, +0.3 % at 1e-6, equal at 1e-4): 1e-4 keeps the system well conditioned.
+#: the N = 33 pupils (30 screens, no noise, the prior then taken at the fine spacing): the
+#: residual is the same within 0.2 % from 1e-8 to 1e-3 (0.2-0.6 % worse at 1e-2); below 1e-6
+#: the float32 factor loses it (2.2 rad instead of 0.39 at 1e-8, +0.3 % at 1e-6, equal at
+#: 1e-4): 1e-4 keeps the system well conditioned.
 EXACT_NOISE_RATIO = 1e-4
 
 

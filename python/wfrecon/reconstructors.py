@@ -206,7 +206,7 @@ class MAP(Reconstructor):
 
     * ``aliasing=True`` (Fried and Southwell): the lenslet-mean slopes made exact on a finer
       lattice of ``lattice`` (q) samples per pitch, the biharmonic prior at the fine spacing,
-      the estimate read at the phase points (derivation: :mod:`wfrecon.lattice`); within
+      the estimate read at the phase points (derivation: the ``wfrecon.lattice`` module notes); within
       1-3 % of the dense lenslet MAP's residual at q = 2 (measured), at q² times the unknowns
       of least squares. q = 1 on Fried is the point model.
     * ``aliasing=False``: the point model with a biharmonic prior,
