@@ -65,7 +65,9 @@ ROWS: list[tuple[str, str, float, float]] = []
 
 def row(what: str, size: str, ours: float, theirs: float, baseline: str) -> None:
     ROWS.append((what, size, ours, theirs))
-    print(f"| {what} | {size} | {fmt(ours)} | {baseline} {fmt(theirs)} | {theirs / ours:.1f}x |", flush=True)
+    ratio = theirs / ours
+    shown = f"{ratio:.1f}x" if ratio >= 1 else f"{ratio:.2f}x"  # 0.13x, not 0.1x, for the slower rows
+    print(f"| {what} | {size} | {fmt(ours)} | {baseline} {fmt(theirs)} | {shown} |", flush=True)
 
 
 def slopes_for(g: wfr.Geometry, rng, frames: int | None = None):
