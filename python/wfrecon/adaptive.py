@@ -21,6 +21,7 @@ import math
 import numpy as np
 
 from ._core import Geometry
+from .mirror import _same_geometry
 from .turbulence import TurbulenceTracker
 
 #: Frames between looks at the tracker's estimate, and the relative change in r0 or the noise
@@ -82,7 +83,7 @@ class Adaptive:
         self.tracker = TurbulenceTracker(geometry, L0=25.0) if tracker is None else tracker
         if not isinstance(self.tracker, TurbulenceTracker):
             raise TypeError(f"tracker: expected a wfrecon.TurbulenceTracker, got {type(tracker).__name__}")
-        if not _same(self.tracker.geometry, geometry):
+        if not _same_geometry(self.tracker.geometry, geometry):
             raise ValueError(f"tracker: made for {self.tracker.geometry!r}, expected {geometry!r}")
         self.build, self.geometry = build, geometry
         self.every, self.tolerance = int(every), float(tolerance)
@@ -105,8 +106,9 @@ class Adaptive:
 
     def _rebuild(self, r0: float, noise: float) -> None:
         current = self.build(r0, noise)
-        if not _same(getattr(current, "geometry", None), self.geometry):
-            raise ValueError(f"build: made a reconstructor of {getattr(current, 'geometry', None)!r}, "
+        made = getattr(current, "geometry", None)
+        if not (isinstance(made, Geometry) and _same_geometry(made, self.geometry)):
+            raise ValueError(f"build: made a reconstructor of {made!r}, "
                              f"expected {self.geometry!r}")  # fmt: skip
         self.current, self.r0, self.noise = current, r0, noise
         self.history.append((self.frames, r0, noise))
@@ -160,12 +162,3 @@ class Adaptive:
             f"Adaptive({self.current!r}, r0={self.r0:.4g} m, noise={self.noise:.4g} rad/m, "
             f"rebuilt {len(self.history) - 1} times in {self.frames} frames)"
         )
-
-
-def _same(a, b) -> bool:
-    return (
-        isinstance(a, Geometry)
-        and isinstance(b, Geometry)
-        and (a.kind, a.n, a.pitch) == (b.kind, b.n, b.pitch)
-        and bool(np.array_equal(a.mask, b.mask))
-    )

@@ -90,8 +90,6 @@ def check_lattice(lattice, geometry: Geometry) -> int:
             f"lattice: expected an even number for Southwell (its phase points, the lenslet centres, "
             f"are fine samples only then), got {q}"
         )
-    if geometry.kind == "hudgin":
-        raise ValueError("geometry: expected Fried or Southwell (Shack-Hartmann lenslets), got Hudgin")
     return q
 
 
@@ -113,6 +111,8 @@ class FineLattice:
     """
 
     def __init__(self, geometry: Geometry, q: int):
+        if geometry.kind == "hudgin":
+            raise ValueError("geometry: expected Fried or Southwell (Shack-Hartmann lenslets), got Hudgin")
         self.q = q
         origin = 0.0 if geometry.kind == "fried" else -0.5
         corners = np.concatenate(turbulence.lenslet_corners(geometry))

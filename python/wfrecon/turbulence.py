@@ -48,6 +48,7 @@ import numpy as np
 
 from ._core import Geometry
 from .screens import _positive_float, _turbulence_scales, to_unit, von_karman_structure_function
+from .sensor import _number
 
 #: Gauss-Legendre nodes per half-pitch panel, for slopes within NEAR pitches of each other
 #: (where D's r^(5/3) point can sit on a panel edge), and beyond (smooth integrands).
@@ -850,10 +851,9 @@ class TurbulenceTracker:
             raise TypeError(f"window: expected an integer >= 2 (frames), got {type(window).__name__}")
         if window < 2:
             raise ValueError(f"window: expected an integer >= 2 (frames), got {window}")
-        if isinstance(forgetting, (bool, np.bool_)) or not isinstance(forgetting, (int, float, np.floating)):
-            raise TypeError(f"forgetting: expected a number in (0, 1], got {type(forgetting).__name__}")
-        if not (0.0 < float(forgetting) <= 1.0):
-            raise ValueError(f"forgetting: expected a number in (0, 1], got {forgetting}")
+        forgetting = _number(forgetting, "forgetting", "a number in (0, 1]", strict=True)
+        if forgetting > 1.0:
+            raise ValueError(f"forgetting: expected a number in (0, 1], got {forgetting!r}")
         if L0 is not None:
             _check_turbulence(1.0, L0)
         if noise not in TRACKER_NOISE:

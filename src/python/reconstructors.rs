@@ -683,18 +683,20 @@ fn index_array(obj: &Bound<'_, PyAny>, what: &str) -> PyResult<Vec<Option<usize>
     Ok(arr.as_array().iter().map(|&v| usize::try_from(v).ok()).collect())
 }
 
+/// An int64 array of indices >= 0, as usizes (a negative one is an error).
+fn nonnegative_indices(obj: &Bound<'_, PyAny>, what: &str) -> PyResult<Vec<usize>> {
+    index_array(obj, what)?
+        .into_iter()
+        .map(|k| k.ok_or_else(|| PyErr::from(WfError::invalid(what, "indices >= 0", "a negative one"))))
+        .collect()
+}
+
 /// (indices, indices, values) of a sparse matrix by entries.
 fn entries(obj: &Bound<'_, PyAny>, what: &str) -> PyResult<(Vec<usize>, Vec<usize>, Vec<f64>)> {
     let (i, j, v): (Bound<'_, PyAny>, Bound<'_, PyAny>, Bound<'_, PyAny>) = obj
         .extract()
         .map_err(|_| PyErr::from(WfError::wrong_type(what, "(rows, cols, values) arrays", type_name(obj))))?;
-    let index = |a: &Bound<'_, PyAny>| -> PyResult<Vec<usize>> {
-        index_array(a, what)?
-            .into_iter()
-            .map(|k| k.ok_or_else(|| PyErr::from(WfError::invalid(what, "indices >= 0", "a negative one"))))
-            .collect()
-    };
-    let (i, j) = (index(&i)?, index(&j)?);
+    let (i, j) = (nonnegative_indices(&i, what)?, nonnegative_indices(&j, what)?);
     let v = as_f64_array(&v, what)?.as_array().iter().copied().collect::<Vec<f64>>();
     if i.len() != v.len() || j.len() != v.len() {
         return Err(WfError::invalid(what, "three arrays of one length", "arrays of different lengths").into());
@@ -724,10 +726,7 @@ impl PyLatticeMap {
         let (ni, nj, nv) = entries(normal, "normal")?;
         let (ri, rj, rv) = entries(rhs, "rhs")?;
         let read = index_array(read, "read")?;
-        let pieces = index_array(pieces, "pieces")?
-            .into_iter()
-            .map(|l| l.ok_or_else(|| PyErr::from(WfError::invalid("pieces", "labels >= 0", "a negative one"))))
-            .collect::<PyResult<Vec<usize>>>()?;
+        let pieces = nonnegative_indices(pieces, "pieces")?;
         let n = ni.iter().chain(&nj).chain(&ri).max().map_or(0, |&k| k + 1);
         let inner = Arc::new(run_detached(py, move |stop| {
             let mut rows = vec![Vec::new(); n];
