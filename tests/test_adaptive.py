@@ -97,7 +97,7 @@ def test_closed_loop_tracker_sees_the_open_loop_slopes():
     """In wfrecon.Loop the Adaptive's tracker is fed s + IM c: for the geometric sensor and the
     push-pull interaction matrix this is the open-loop slopes of the turbulence (to 1e-9 of
     their scale), though the sensor sees only the residual; without interaction= the loop
-    refuses it."""
+    measures the matrix itself, to the same slopes."""
     g = wfr.Geometry("fried", 9, pitch=0.15)
     sensor = wfr.ShackHartmann(g, oversample=4)
     dm = wfr.DeformableMirror(g)
@@ -112,9 +112,10 @@ def test_closed_loop_tracker_sees_the_open_loop_slopes():
         scale = np.abs(sx).max()
         np.testing.assert_allclose(tracker._x[k], sx, rtol=0, atol=1e-9 * scale)
         np.testing.assert_allclose(tracker._y[k], sy, rtol=0, atol=1e-9 * scale)
-    plain = wfr.Adaptive(_map(g), g, r0=0.12, noise=1.0)
-    with pytest.raises(ValueError, match=r"needs interaction="):
-        wfr.Loop(atm, sensor, plain, dm)
+    own = wfr.TurbulenceTracker(g, window=steps, L0=25.0)
+    plain = wfr.Adaptive(_map(g), g, r0=0.12, noise=1.0, tracker=own, every=10_000)
+    wfr.Loop(atm, sensor, plain, dm, gain=0.5, delay=1).run(steps, progress=False)
+    np.testing.assert_allclose(own._x, tracker._x, rtol=0, atol=1e-12 * np.abs(tracker._x).max())
 
 
 def test_adaptive_study_end_to_end(tmp_path):

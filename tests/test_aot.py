@@ -61,11 +61,12 @@ def test_the_subaperture_mask_fixes_the_order(tmp_path):
     star = aotpy.NaturalGuideStar(uid="NGS")
     wfs = aotpy.ShackHartmann(
         uid="WFS", source=star, n_valid_subapertures=order.size, measurements=aotpy.Image("m", data),
-        subaperture_mask=aotpy.Image("mask", mask), subaperture_size=0.25,
+        subaperture_mask=aotpy.Image("mask", mask), subaperture_size=6,
     )  # fmt: skip
     system = aotpy.AOSystem(
-        ao_mode="SCAO", main_telescope=aotpy.MainTelescope(uid="T"), sources=[star], wavefront_sensors=[wfs]
-    )
+        ao_mode="SCAO", main_telescope=aotpy.MainTelescope(uid="T", enclosing_diameter=2.0), sources=[star],
+        wavefront_sensors=[wfs],
+    )  # fmt: skip
     system.write_to_file(tmp_path / "s.fits")
     sx, sy, g, _ = read_aot(tmp_path / "s.fits", kind="southwell")
     np.testing.assert_array_equal(sx[0][lenslets], truth_x[lenslets])
@@ -121,3 +122,95 @@ def test_reconstruct_reads_an_aot_file(tmp_path):
     fits.PrimaryHDU(np.zeros((3, 3))).writeto(junk)
     bad = run(junk, "--aot", "--geometry", "fried", "--out", tmp_path / "y.fits")
     assert bad.returncode == 2 and "not a readable AOT file" in bad.stderr, bad.stderr
+
+
+def _instrument_file(path, mask, data, *, unit, pixel_scale=None, wavelength=None, diameter=8.0, n_valid=None):
+    """An AOT file made by aotpy alone, as an instrument's translator makes one: subaperture size
+    in detector pixels (6), the telescope's diameter in metres, measurements in ``unit``."""
+    star = aotpy.NaturalGuideStar(uid="NGS")
+    detector = None if pixel_scale is None else aotpy.Detector(uid="DET", pixel_scale=pixel_scale)
+    wfs = aotpy.ShackHartmann(
+        uid="WFS", source=star, n_valid_subapertures=int((mask >= 0).sum()) if n_valid is None else n_valid,
+        measurements=aotpy.Image("gradients", data, unit=unit), subaperture_mask=aotpy.Image("mask", mask),
+        subaperture_size=6, wavelength=wavelength, detector=detector,
+    )  # fmt: skip
+    telescope = aotpy.MainTelescope(uid="VLT", enclosing_diameter=diameter)
+    aotpy.AOSystem(ao_mode="SCAO", main_telescope=telescope, sources=[star], wavefront_sensors=[wfs]).write_to_file(
+        path
+    )
+
+
+def test_an_instrument_file_gives_the_pitch_from_the_telescope_and_slopes_from_pixels(tmp_path):
+    """AOT units as the standard gives them, on a file aotpy alone wrote: the subaperture size is
+    6 detector pixels (not a 6 m pitch), the pitch is the 8 m telescope over ERIS's 40 subapertures,
+    and measurements in pixels become rad/m through the detector's pixel scale and the wavelength.
+    The phase of a known tilt comes back at its true size (it was 30x too large with a 6 m pitch)."""
+    from astropy.io import fits
+
+    mask = fits.getdata(Path(aotpy.__file__).parent / "data" / "ERIS" / "ho_subap.fits").astype(np.int64)
+    lenslets = mask >= 0
+    n_sub = int(lenslets.sum())
+    pixel_scale, wavelength = 1e-6, 0.6e-6  # rad per pixel, metres
+    tilt = 0.5  # pixels of spot shift along x in every subaperture
+    data = np.zeros((3, 2, n_sub))
+    data[:, 0] = tilt
+    _instrument_file(tmp_path / "eris.fits", mask, data, unit="pix", pixel_scale=pixel_scale, wavelength=wavelength)
+    sx, sy, g, units = read_aot(tmp_path / "eris.fits")
+    assert units == "rad/m" and g.pitch == pytest.approx(0.2) and g.n == 41
+    slope = 2 * np.pi * tilt * pixel_scale / wavelength  # rad/m
+    np.testing.assert_allclose(sx[:, lenslets], slope, rtol=1e-12)
+    phase = wfr.LeastSquares(g).reconstruct(sx[0], sy[0])
+    cols = np.arange(g.n) * g.pitch
+    ramp = np.broadcast_to(cols * slope, (g.n, g.n))
+    expected = np.where(g.mask, ramp - ramp[g.mask].mean(), np.nan)
+    np.testing.assert_allclose(phase[g.mask], expected[g.mask], rtol=1e-9, atol=1e-9)
+    # without the optics the pixels stay pixels, and the file says so
+    _instrument_file(tmp_path / "raw.fits", mask, data, unit="pix")
+    sx, _, g, units = read_aot(tmp_path / "raw.fits")
+    assert units == "pix" and sx[0][lenslets][0] == tilt and g.pitch == pytest.approx(0.2)
+
+
+@pytest.mark.parametrize(
+    ("change", "needle"),
+    [
+        (lambda m: np.where(m == 1, 0, m), "index 0 used twice"),
+        (lambda m: np.where(m == 3, 99, m), "indices outside"),
+        (lambda m: np.where(m == 2, -5, m), "expected -1 or an index >= 0"),
+        (lambda m: m.astype(float) + 0.5 * (m >= 0), "expected integer indices"),
+    ],
+)
+def test_index_maps_are_checked(tmp_path, change, needle):
+    """A repeated index would read one measurement twice and drop another; an out-of-range or
+    fractional one was a raw IndexError."""
+    lenslets = wfr.circular_mask(6)
+    mask = np.full((6, 6), -1, np.int64)
+    mask[lenslets] = np.arange(int(lenslets.sum()))
+    bad = change(mask)
+    with pytest.raises(ValueError, match=needle):
+        wfr.aot.check_index_map(bad)
+    data = np.zeros((1, 2, int(lenslets.sum())))
+    if bad.dtype.kind == "i":  # aotpy itself stores an integer map
+        _instrument_file(tmp_path / "m.fits", bad, data, unit="rad/m", n_valid=int(lenslets.sum()))
+        with pytest.raises(ValueError, match=needle):
+            read_aot(tmp_path / "m.fits")
+
+
+def test_write_aot_refuses_what_it_would_write_wrong(tmp_path):
+    g = wfr.Geometry("fried", 9, mask=wfr.circular_mask(9), pitch=0.5)
+    loop, result, im = small_run(g, steps=5)
+    path = tmp_path / "t.fits"
+    with pytest.raises(ValueError, match="transposed"):
+        write_aot(path, result, loop, im.T)
+    with pytest.raises(TypeError, match="complex"):
+        write_aot(path, result, loop, im.toarray() * (1 + 1j))
+    assert not path.exists()
+    write_aot(path, result, loop, im)
+    stamp = path.read_bytes()
+    with pytest.raises(ValueError, match="exists"):
+        write_aot(path, result, loop)
+    assert path.read_bytes() == stamp  # the user's file is kept
+    write_aot(path, result, loop, overwrite=True)
+    system = aotpy.AOSystem.read_from_file(path)
+    coords = np.array([(c.x, c.y) for c in system.wavefront_correctors[0].actuator_coordinates])
+    np.testing.assert_allclose(coords.mean(axis=0), 0.0, atol=1e-12)  # measured from the pupil's centre
+    assert system.wavefront_sensors[0].subaperture_size is None  # a geometric sensor has no pixels

@@ -63,12 +63,21 @@ def test_linear_mirror_interpolates_and_fits_are_exact_where_they_should_be():
     # Gaussian: the surface of fit(phase) equals the phase at the valid points.
     gauss = wfr.DeformableMirror(g, coupling=0.35)
     np.testing.assert_allclose(gauss.at_points(gauss.fit(phase))[g.mask], phase[g.mask], atol=1e-10)
-    # fit_surface is the least-squares fit over the pupil (dense lstsq of the influence matrix).
+    # fit_surface(piston=True) is the least-squares fit over the pupil (dense lstsq of the
+    # influence matrix); the default leaves the piston free: its residual is that of the lstsq
+    # with a piston column, and never above the other's.
     pupil = lattice_pupil(g, 2)
-    screen = rng.normal(size=(15, 15))
+    screen = rng.normal(size=(15, 15)) + 5.0
     h = gauss.influence_matrix(sensor, pupil).toarray()
     want = np.linalg.lstsq(h, screen[pupil], rcond=None)[0]
-    np.testing.assert_allclose(gauss.fit_surface(screen, sensor, pupil)[g.mask], want, rtol=1e-6, atol=1e-8)
+    np.testing.assert_allclose(
+        gauss.fit_surface(screen, sensor, pupil, piston=True)[g.mask], want, rtol=1e-6, atol=1e-6
+    )  # the ridge (FIT_RIDGE) moves commands of ~5 rad by ~1e-7
+    with_piston = np.hstack([h, np.ones((h.shape[0], 1))])
+    best = screen[pupil] - with_piston @ np.linalg.lstsq(with_piston, screen[pupil], rcond=None)[0]
+    free = screen[pupil] - h @ gauss.fit_surface(screen, sensor, pupil)[g.mask]
+    np.testing.assert_allclose(np.std(free), np.std(best), rtol=1e-8)
+    assert np.std(free) < np.std(screen[pupil] - h @ want)
 
 
 @pytest.mark.parametrize(("kind", "influence"), [("fried", "gaussian"), ("southwell", "gaussian"), ("fried", "linear")])
@@ -259,13 +268,13 @@ def test_the_integrator_applies_each_correction_delay_frames_later(delay):
 
 def test_open_loop_is_the_turbulence_and_closing_it_corrects():
     *_, atm, loop = small_loop()
-    sensor, dm, rec = loop.sensor, loop.dm, loop.reconstructor
-    open_ = wfr.Loop(atm, sensor, rec, dm, mode="open").run(200)
+    sensor, dm = loop.sensor, loop.dm
+    open_ = wfr.Loop(atm, sensor, None, dm, mode="open").run(200)
     np.testing.assert_array_equal(open_.residual, open_.turbulence)  # the mirror off: the same rms
     closed = loop.run(200)
     np.testing.assert_allclose(closed.turbulence, open_.turbulence, rtol=1e-12)  # the kernel's sums
     assert closed.mean_residual_nm(50) < 0.3 * open_.mean_residual_nm(50)
-    fitting = wfr.Loop(atm, sensor, rec, dm, mode="fitting").run(200)
+    fitting = wfr.Loop(atm, sensor, None, dm, mode="fitting").run(200)
     assert fitting.mean_residual_nm(50) < closed.mean_residual_nm(50)  # the floor under the loop
     # Strehl: Maréchal per step from the residual; long exposure from the mean PSF.
     np.testing.assert_allclose(closed.strehl(1.65e-6), np.exp(-((closed.residual * 500e-9 / 1.65e-6) ** 2)))

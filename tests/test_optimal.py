@@ -280,8 +280,12 @@ def test_regularised_least_squares_solves_its_normal_equations(rng):
 @pytest.mark.parametrize(
     "call,exc,pattern",
     [
-        (lambda g: wfr.MAP(g, r0=-1, noise=1.0), ValueError, r"r0: expected a finite number > 0"),
-        (lambda g: wfr.MAP(g, r0=0.1, L0=0, noise=1.0), ValueError, r"L0: expected a number > 0"),
+        (lambda g: wfr.MAP(g, r0=-1, noise=1.0), ValueError, r"r0: expected a Fried parameter in metres > 0"),
+        (
+            lambda g: wfr.MAP(g, r0=0.1, L0=0, noise=1.0),
+            ValueError,
+            r"L0: expected an outer scale in metres > 0 or inf",
+        ),
         (lambda g: wfr.MAP(g, r0=0.1, noise=-1.0), ValueError, r"noise: expected finite standard deviations >= 0"),
         (lambda g: wfr.MAP(g, r0=0.1, noise=np.nan), ValueError, r"noise: expected finite"),
         (
@@ -475,7 +479,7 @@ def test_estimate_turbulence_identities(rng):
     (lambda g, sx, sy: wfr.estimate_turbulence(sx.astype(complex), sy, g), TypeError, r"sx: expected a real array"),
     (lambda g, sx, sy: wfr.estimate_turbulence(0 * sx, 0 * sy, g), ValueError, r"expected slopes that vary"),
     (lambda g, sx, sy: wfr.estimate_turbulence(sx, sy, "hudgin"), TypeError, r"geometry: expected a wfrecon.Geometry"),
-    (lambda g, sx, sy: wfr.estimate_turbulence(sx, sy, g, L0=-1), ValueError, r"L0: expected a number > 0"),
+    (lambda g, sx, sy: wfr.estimate_turbulence(sx, sy, g, L0=-1), ValueError, r"L0: expected an outer scale in metres > 0 or inf"),
 ])  # fmt: skip
 def test_bad_estimate_input(call, exc, pattern):
     g = wfr.Geometry("hudgin", 5, pitch=0.1)

@@ -182,8 +182,9 @@ def noisy_frames(g, count, r0, noise, seed):
 
 def test_tracker_window_is_estimate_turbulence_on_its_frames():
     """forgetting = 1: after 300 frames through a window of 200 (the ring wrapped), the
-    estimate is estimate_turbulence's on the last 200 frames, to 1e-12; r0 within 10 % and the
-    noise within 15 % of the truth (r0 = 0.1 m, 20 rad/m)."""
+    estimate is estimate_turbulence's on the last 200 frames (the static part kept, as the
+    tracker keeps it), to 1e-12; r0 within 10 % and the noise within 15 % of the truth
+    (r0 = 0.1 m, 20 rad/m)."""
     g = wfr.Geometry("fried", 12, mask=wfr.circular_mask(12), pitch=0.15)
     sx, sy = noisy_frames(g, 300, 0.1, 20.0, seed=7)
     tracker = wfr.TurbulenceTracker(g, window=200, L0=25.0)
@@ -191,7 +192,7 @@ def test_tracker_window_is_estimate_turbulence_on_its_frames():
         tracker.update(sx[f], sy[f])
     tracker.update(sx[100:], sy[100:])  # a stack, oldest first
     got = tracker.estimate()
-    want = wfr.estimate_turbulence(sx[100:], sy[100:], g, L0=25.0)
+    want = wfr.estimate_turbulence(sx[100:], sy[100:], g, L0=25.0, remove_static=False)
     assert got.r0 == pytest.approx(want.r0, rel=1e-12) and got.noise == pytest.approx(want.noise, rel=1e-12)
     assert tracker.frames == 300 and np.isnan(got.r0_error)
     assert abs(got.r0 / 0.1 - 1) < 0.10 and abs(got.noise / 20.0 - 1) < 0.15, got

@@ -69,9 +69,9 @@ def test_least_squares_reaches_099_at_n30_m12():
 
 def test_existing_results_are_never_overwritten(tmp_path):
     run_study(SMALL, tmp_path, seed=1, workers=1, progress=False)
-    with pytest.raises(study.StudyError, match="already exists.*--resume"):
+    with pytest.raises(study.StudyError, match="holds a run of this study.*--resume"):
         run_study(SMALL, tmp_path, seed=1, workers=1, progress=False)
-    with pytest.raises(study.StudyError, match="other parameters"):
+    with pytest.raises(study.StudyError, match="other settings"):
         run_study(SMALL, tmp_path, seed=2, workers=1, progress=False, resume=True)
 
 

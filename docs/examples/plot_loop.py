@@ -22,8 +22,8 @@ atm = wfr.FrozenFlow(sensor, r0=0.15, L0=25.0, layers=[(1.0, 10.0, 0.0)], rate=1
 runs = {
     "interaction-matrix TSVD": wfr.Loop(atm, sensor, rec, dm, gain=0.5, delay=2).run(500),
     "least squares, then the mirror fit": wfr.Loop(atm, sensor, wfr.LeastSquares(g), dm, gain=0.5).run(500),
-    "open loop": wfr.Loop(atm, sensor, rec, dm, mode="open").run(500),
-    "the mirror's fit alone": wfr.Loop(atm, sensor, rec, dm, mode="fitting").run(500),
+    "open loop": wfr.Loop(atm, sensor, None, dm, mode="open").run(500),
+    "the mirror's fit alone": wfr.Loop(atm, sensor, None, dm, mode="fitting").run(500),
 }
 fig, (ax, ax_psf) = plt.subplots(1, 2, figsize=(11, 4.2))
 for name, result in runs.items():

@@ -21,7 +21,7 @@ import math
 import numpy as np
 
 from ._core import Geometry
-from .mirror import _same_geometry
+from .system import validation
 from .turbulence import TurbulenceTracker
 
 #: Frames between looks at the tracker's estimate, and the relative change in r0 or the noise
@@ -76,14 +76,14 @@ class Adaptive:
             raise TypeError(f"build: expected a callable build(r0, noise), got {type(build).__name__}")
         if not isinstance(geometry, Geometry):
             raise TypeError(f"geometry: expected a wfrecon.Geometry, got {type(geometry).__name__}")
-        if isinstance(every, (bool, np.bool_)) or not isinstance(every, (int, np.integer)) or every < 1:
-            raise ValueError(f"every: expected an integer >= 1 (frames), got {every!r}")
-        if isinstance(tolerance, bool) or not isinstance(tolerance, (int, float)) or not tolerance >= 0:
-            raise ValueError(f"tolerance: expected a relative change >= 0, got {tolerance!r}")
+        every = validation.integer(every, "every", 1, what="frames between looks at the estimate")
+        tolerance = validation.number(tolerance, "tolerance", "a relative change", minimum=0.0)
+        r0 = validation.positive(r0, "r0", "a Fried parameter in metres")
+        noise = validation.number(noise, "noise", "a slope-noise standard deviation in rad/m", minimum=0.0)
         self.tracker = TurbulenceTracker(geometry, L0=25.0) if tracker is None else tracker
         if not isinstance(self.tracker, TurbulenceTracker):
             raise TypeError(f"tracker: expected a wfrecon.TurbulenceTracker, got {type(tracker).__name__}")
-        if not _same_geometry(self.tracker.geometry, geometry):
+        if not validation.same_geometry(self.tracker.geometry, geometry):
             raise ValueError(f"tracker: made for {self.tracker.geometry!r}, expected {geometry!r}")
         self.build, self.geometry = build, geometry
         self.every, self.tolerance = int(every), float(tolerance)
@@ -91,25 +91,39 @@ class Adaptive:
         if interaction is not None:
             import scipy.sparse
 
-            im = scipy.sparse.csr_array(interaction)
+            im = (
+                interaction
+                if scipy.sparse.issparse(interaction)
+                else validation.finite_array(interaction, "interaction", "slopes per radian of command")
+            )
+            if im.dtype.kind not in "fiu":
+                raise TypeError(f"interaction: expected real numbers, got dtype {im.dtype}")
             if im.shape != (geometry.n_slopes, geometry.n_phase):
                 raise ValueError(
                     f"interaction: expected shape ({geometry.n_slopes}, {geometry.n_phase}) (slopes x actuators), "
                     f"got {im.shape}"
                 )
-            self.interaction = im
-        self.output = "phase"
+            self.interaction = scipy.sparse.csr_array(im, dtype=float)
         self.frames = 0
         #: (frame, r0 m, noise rad/m) of every rebuild, the first guess first.
         self.history: list[tuple[int, float, float]] = []
         self._rebuild(float(r0), float(noise))
 
+    @property
+    def output(self) -> str:
+        """What ``reconstruct`` returns: the current reconstructor's output ("phase", or
+        "commands" for a command matrix)."""
+        return getattr(self.current, "output", "phase")
+
     def _rebuild(self, r0: float, noise: float) -> None:
         current = self.build(r0, noise)
         made = getattr(current, "geometry", None)
-        if not (isinstance(made, Geometry) and _same_geometry(made, self.geometry)):
+        if not (isinstance(made, Geometry) and validation.same_geometry(made, self.geometry)):
             raise ValueError(f"build: made a reconstructor of {made!r}, "
                              f"expected {self.geometry!r}")  # fmt: skip
+        output = getattr(current, "output", "phase")
+        if hasattr(self, "current") and output != self.output:
+            raise ValueError(f"build: made a reconstructor of output {output!r}, the first one's was {self.output!r}")
         self.current, self.r0, self.noise = current, r0, noise
         self.history.append((self.frames, r0, noise))
 

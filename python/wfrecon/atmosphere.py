@@ -35,8 +35,9 @@ import math
 
 import numpy as np
 
-from .screens import _generator, _turbulence_scales, von_karman
-from .sensor import ShackHartmann, _number
+from .screens import _turbulence_scales, von_karman
+from .sensor import ShackHartmann
+from .system import validation
 
 #: Frames a FrozenFlow covers when none are given (1 s at 1 kHz).
 DEFAULT_FLOW_STEPS = 1000
@@ -46,6 +47,34 @@ SEEING_LOW, SEEING_HIGH, SEEING_TIME = 0.08, 0.20, 2.0
 #: Largest screen side (samples) a layer may need: beyond it the wind times the run is more
 #: than the memory a screen should take (4096² float64 = 134 MB per layer, ~1 GB to make).
 MAX_SCREEN_SIDE = 4096
+
+
+def screen_side(lattice_size: int, pixel_scale: float, speed: float, rate: float, steps: int) -> int:
+    """Samples per side of the screen a layer of wind ``speed`` (m/s) needs for ``steps``
+    frames at ``rate`` Hz over a lattice of ``lattice_size`` samples of ``pixel_scale`` metres
+    (the window's travel, rounded up, and two samples for the interpolation): what FrozenFlow
+    draws, and what a study checks against ``MAX_SCREEN_SIDE`` before it starts.
+
+    Parameters
+    ----------
+    lattice_size : int
+        The sensor's lattice, samples per side.
+    pixel_scale : float
+        Metres per sample.
+    speed : float
+        Wind speed, m/s.
+    rate : float
+        Frame rate, Hz.
+    steps : int
+        Frames.
+
+    Returns
+    -------
+    int
+        Samples per side.
+    """
+    travel = speed / rate / pixel_scale * (steps - 1)
+    return int(lattice_size + math.ceil(travel) + 2)
 
 
 class SeeingWalk:
@@ -71,17 +100,17 @@ class SeeingWalk:
     """
 
     def __init__(self, low=SEEING_LOW, high=SEEING_HIGH, tau=SEEING_TIME, rng=None, *, start=None):
-        low = _number(low, "low", "a Fried parameter > 0 (metres)", strict=True)
-        high = _number(high, "high", "a Fried parameter > low (metres)", strict=True)
+        low = validation.positive(low, "low", "a Fried parameter in metres")
+        high = validation.positive(high, "high", "a Fried parameter in metres, above low")
         if not high > low:
             raise ValueError(f"high: expected a Fried parameter above low = {low} m, got {high}")
         self.low, self.high = low, high
-        self.tau = _number(tau, "tau", "a correlation time > 0 (seconds)", strict=True)
+        self.tau = validation.positive(tau, "tau", "a correlation time in seconds")
         self.median = math.sqrt(low * high)
-        self.start = self.median if start is None else _number(start, "start", "r0 at step 0 (metres)", strict=True)
+        self.start = self.median if start is None else validation.positive(start, "start", "r0 at step 0 in metres")
         if not low <= self.start <= high:
             raise ValueError(f"start: expected r0 in [{low}, {high}] m, got {self.start}")
-        self._rng = _generator(rng)
+        self._rng = validation.generator(rng)
 
     def __repr__(self) -> str:
         return f"SeeingWalk(low={self.low}, high={self.high}, tau={self.tau})"
@@ -101,17 +130,21 @@ class SeeingWalk:
         numpy.ndarray
             (steps,) r0 in metres, within [low, high].
         """
+        steps = validation.integer(steps, "steps", 0, what="frames")
+        rate = validation.positive(rate, "rate", "a frame rate in Hz")
         lo, hi, mu = math.log(self.low), math.log(self.high), math.log(self.median)
         sigma = (hi - lo) / 4
-        a = math.exp(-1.0 / (float(rate) * self.tau))
-        kicks = sigma * math.sqrt(1 - a * a) * self._rng.standard_normal(int(steps))
-        out = np.empty(int(steps))
+        a = math.exp(-1.0 / (rate * self.tau))
+        kicks = sigma * math.sqrt(1 - a * a) * self._rng.standard_normal(steps)
+        out = np.empty(steps)
         x = math.log(self.start)
-        for k in range(int(steps)):
+        width = hi - lo
+        for k in range(steps):
             out[k] = x
             x = mu + a * (x - mu) + kicks[k]
-            while not lo <= x <= hi:  # reflect (a kick of several ranges reflects again)
-                x = 2 * hi - x if x > hi else 2 * lo - x
+            if not lo <= x <= hi:  # reflect: fold onto a period of 2 (hi - lo), then mirror
+                t = (x - lo) % (2 * width)
+                x = lo + (t if t <= width else 2 * width - t)
         return np.exp(out)
 
 
@@ -163,11 +196,10 @@ class FrozenFlow:
         if not isinstance(sensor, ShackHartmann):
             raise TypeError(f"sensor: expected a wfrecon.ShackHartmann, got {type(sensor).__name__}")
         r0, L0 = _turbulence_scales(r0, L0)
-        rate = _number(rate, "rate", "a positive finite frame rate in Hz", strict=True)
-        if isinstance(steps, bool) or not isinstance(steps, (int, np.integer)) or steps < 1:
-            raise ValueError(f"steps: expected an integer >= 1 (frames the run may last), got {steps!r}")
+        rate = validation.positive(rate, "rate", "a frame rate in Hz")
+        steps = validation.integer(steps, "steps", 1, what="frames the run may last")
         parsed = _layers(layers)
-        gen = _generator(rng)
+        gen = validation.generator(rng)
         self.sensor, self.r0, self.L0, self.rate, self.steps = sensor, r0, L0, float(rate), int(steps)
         self.layers = tuple(parsed)
         size = sensor.lattice_size
@@ -196,7 +228,7 @@ class FrozenFlow:
         if isinstance(seeing, SeeingWalk):
             self.seeing = seeing.sample(self.steps, self.rate)
         elif seeing is not None:
-            series = np.asarray(seeing, dtype=float)
+            series = validation.real_array(seeing, "seeing", "r0 per step in metres")
             if series.ndim != 1 or series.size < self.steps or not np.all(np.isfinite(series) & (series > 0)):
                 raise ValueError(
                     f"seeing: expected a SeeingWalk or at least {self.steps} finite r0 values > 0 (metres), "
@@ -245,7 +277,7 @@ class FrozenFlow:
         ValueError
             A step outside 0 .. steps - 1.
         """
-        if isinstance(step, bool) or not isinstance(step, (int, np.integer)) or not 0 <= step < self.steps:
+        if isinstance(step, (bool, np.bool_)) or not isinstance(step, (int, np.integer)) or not 0 <= step < self.steps:
             raise ValueError(
                 f"step: expected an integer from 0 to {self.steps - 1} (this FrozenFlow covers {self.steps} frames; "
                 f"make it with steps= for a longer run), got {step!r}"

@@ -10,15 +10,38 @@ Timing (``delay`` d, frames from an exposure to the mirror that corrects it). St
    correction Delta_k: commands as they are (a ``Linear`` with output="commands", e.g.
    ``Linear.from_interaction_matrix``), or a phase followed by ``dm.fit`` (any phase
    reconstructor: "reconstruct, then fit the mirror");
-4. the integrator: c_{k+1} = leak c_k + gain Delta_{k+1-d}. With d = 2 the mirror seen at step
-   k + 1 includes the slopes measured at step k - 1 (OOPAO's SCAO timing); d = 1 applies each
-   measurement at the next frame; d = 0 applies it within the frame (c_k is updated before the
-   residual of step 2 is taken, the lag-free reference).
+4. the control law (``control``):
 
-In mode space (a mode the mirror makes and the sensor sees with unit gain) the loop's closed-loop
-poles are the roots of z^D - leak z^(D-1) + gain = 0, D = max(d, 1): stable when all are inside
-the unit circle (gain < 2 for d = 1, gain < 1 for d = 2 at leak 1). ``Loop`` warns outside that
-range (the real loop's modes can have gains other than 1, so it is a warning, not an error).
+   * "integrator": c_{k+1} = leak c_k + gain Delta_{k+1-d}, Delta reconstructed from the
+     closed-loop slopes s_k (the residual's);
+   * "polc" (pseudo-open-loop control): the reconstructor sees the slopes the turbulence alone
+     would give, s_k + IM c_k (IM the interaction matrix, c_k the commands on the mirror during
+     exposure k), so Delta estimates the whole turbulence and the commands relax to it:
+     c_{k+1} = (1 - gain) c_k + gain Delta_{k+1-d}. This is what lets a minimum-variance
+     reconstructor's prior act on turbulence with the statistics it was built for (a residual's
+     are not); MAOS's default for tomography.
+
+   With d = 2 the mirror seen at step k + 1 includes the slopes measured at step k - 1
+   (OOPAO's SCAO timing); d = 1 applies each measurement at the next frame; d = 0 applies it
+   within the frame (c_k is updated before the residual of step 2 is taken, the lag-free
+   reference).
+
+Stability. In mode space (a mode the mirror makes, seen by the sensor with optical gain a
+relative to the reconstructor's model) the closed-loop poles are the roots of
+
+    integrator: z^D - leak z^(D-1) + gain a = 0,       polc: z^D - (1 - gain) z^(D-1) - gain (1 - a) = 0,
+
+D = max(d, 1) (for polc: Delta = a phi + (1 - a) c when the sensor's response differs from the
+model's by a). Stable when all are inside the unit circle (integrator at a = 1: gain < 2 for
+d = 1, gain < 1 for d = 2). ``stable_gain`` decides it by the Schur-Cohn recursion (O(D²), no
+roots: a delay of 3000 frames takes milliseconds). ``Loop`` estimates the largest a of its own
+modes (``optical_gain``: the dominant eigenvalue of commands -> sensor -> reconstructor ->
+commands, by power iteration, for a linear sensor) and warns when gain x a is outside the
+range: a warning, not an error (the user may mean it).
+
+Divergence: a step whose residual is not finite or exceeds ``DIVERGENCE_FACTOR`` times the
+turbulence's rms ends the run (with a warning naming the step): the result holds the steps up
+to it and ``diverged`` says which.
 
 Modes: "closed" (the above), "open" (mirror off, commands stay 0: the residual is the
 turbulence), "fitting" (each step the mirror takes ``dm.fit_surface`` of the turbulence on the
@@ -45,10 +68,18 @@ import numpy as np
 from ._core import Geometry
 from .adaptive import Adaptive
 from .atmosphere import FrozenFlow
-from .mirror import DeformableMirror, _same_geometry
-from .sensor import ShackHartmann, _number
+from .mirror import DeformableMirror, interaction_matrix
+from .screens import to_unit
+from .sensor import ShackHartmann, lattice_pupil
+from .system import validation
 
 LOOP_MODES = ("closed", "open", "fitting")
+#: Control laws (module notes).
+CONTROLS = ("integrator", "polc")
+#: A residual this many times the turbulence's rms (or not finite) is a diverged loop.
+DIVERGENCE_FACTOR = 10.0
+#: Power iterations of the optical-gain estimate (commands -> slopes -> commands).
+OPTICAL_GAIN_ITERATIONS = 30
 #: Residual frames kept for the long-exposure PSF: one every this many steps (the mean PSF of
 #: a subsample is unbiased; it bounds the memory and the FFTs).
 DEFAULT_PSF_EVERY = 10
@@ -58,56 +89,63 @@ DEFAULT_PSF_PAD = 2
 PROGRESS_FROM_STEPS = 2000
 
 
-def stable_gain(gain: float, leak: float, delay: int) -> bool:
-    """Whether an integrator of ``gain`` and ``leak`` with ``delay`` frames is stable on a mode
-    of unit optical gain (the roots of z^D - leak z^(D-1) + gain inside the unit circle).
+def stable_gain(
+    gain: float, leak: float = 1.0, delay: int = 2, *, optical_gain: float = 1.0, control: str = "integrator"
+) -> bool:
+    """Whether a control law of ``gain`` (and ``leak``) with ``delay`` frames is stable on a
+    mode seen with ``optical_gain`` (module notes: every closed-loop pole inside the unit
+    circle; a gain of 0 is the open loop, marginally stable, counted as stable).
 
     Parameters
     ----------
     gain : float
-        Integrator gain.
+        Loop gain, >= 0.
     leak : float
-        Leak factor, 0 < leak <= 1.
+        Leak factor, 0 < leak <= 1 (the integrator's).
     delay : int
-        Frames from the exposure to the correction (D = max(delay, 1)).
+        Frames from the exposure to the correction (D = max(delay, 1)), >= 0.
+    optical_gain : float
+        The mode's response relative to the reconstructor's model (1: as calibrated).
+    control : {"integrator", "polc"}
+        The control law.
 
     Returns
     -------
     bool
-        True when every closed-loop pole has modulus < 1.
+        True when every closed-loop pole has modulus < 1 (or the gain is 0).
     """
-    d = max(int(delay), 1)
+    gain = validation.number(gain, "gain", "a loop gain", minimum=0.0)
+    leak = validation.number(leak, "leak", "a leak factor", minimum=0.0, strict=True, maximum=1.0)
+    d = max(validation.integer(delay, "delay", 0, what="frames"), 1)
+    a = validation.number(optical_gain, "optical_gain", "an optical gain")
+    validation.choice(control, "control", CONTROLS)
+    if gain == 0.0:
+        return True
     poly = np.zeros(d + 1)
-    poly[0], poly[1] = 1.0, -leak
-    poly[d] += gain
-    return bool(np.all(np.abs(np.roots(poly)) < 1.0))
-
-
-def lattice_pupil(geometry: Geometry, oversample: int) -> np.ndarray:
-    """The lattice samples a loop scores: inside the valid lenslets (Fried, Southwell) or the
-    cells of the valid phase points (Hudgin), on ``ShackHartmann``'s lattice.
-
-    Parameters
-    ----------
-    geometry : Geometry
-        The sensor's geometry.
-    oversample : int
-        The sensor's samples per pitch.
-
-    Returns
-    -------
-    numpy.ndarray
-        Boolean (S, S), S = N oversample + 1.
-    """
-    n, q = geometry.n, oversample
-    pupil = np.zeros((n * q + 1, n * q + 1), bool)
-    if geometry.kind == "fried":
-        cells, offset = geometry.slope_masks()[0], q // 2
+    poly[0] = 1.0
+    if control == "integrator":
+        poly[1] -= leak
+        poly[d] += gain * a
     else:
-        cells, offset = geometry.mask, 0
-    for r, c in np.argwhere(cells):
-        pupil[r * q + offset : r * q + offset + q + 1, c * q + offset : c * q + offset + q + 1] = True
-    return pupil
+        poly[1] -= 1.0 - gain
+        poly[d] -= gain * (1.0 - a)
+    return _schur_stable(poly)
+
+
+def _schur_stable(poly: np.ndarray) -> bool:
+    """Every root of the real polynomial ``poly`` (highest degree first, poly[0] != 0) strictly
+    inside the unit circle, by the Schur-Cohn recursion: with p of degree m and reflection
+    k = p[m] / p[0], |k| < 1 at every step is necessary and sufficient, and the next
+    polynomial is (p[0] p(z) - p[m] p*(z)) / z, p* the reversed p (degree m - 1). Normalised
+    at each step (no over- or underflow at any degree)."""
+    p = np.asarray(poly, dtype=float)
+    while p.size > 1:
+        k = p[-1] / p[0]
+        if not abs(k) < 1.0:
+            return False
+        p = (p - k * p[::-1])[:-1]
+        p = p / p[0]
+    return True
 
 
 @dataclass
@@ -140,6 +178,9 @@ class LoopResult:
     dropped_slopes : int
         Valid slopes the sensor could not measure (a lenslet without a centroid, diffractive
         sensor at low flux), taken as 0 over the run.
+    diverged : int or None
+        The step at which the loop diverged (its residual not finite, or above
+        ``DIVERGENCE_FACTOR`` times the turbulence's), the last one held; None if it did not.
     """
 
     residual: np.ndarray
@@ -154,6 +195,7 @@ class LoopResult:
     timing: dict = field(default_factory=dict)
     interrupted: bool = False
     dropped_slopes: int = 0
+    diverged: int | None = None
 
     @property
     def steps(self) -> int:
@@ -164,6 +206,12 @@ class LoopResult:
     def residual_nm(self) -> np.ndarray:
         """Residual rms per step, nanometres of optical path."""
         return self.residual * self.wavelength / (2 * np.pi) * 1e9
+
+    def _skip(self, skip) -> int:
+        """``skip`` checked: an integer from 0 to steps - 1 (at least one step is scored)."""
+        if self.steps == 0:
+            raise ValueError("skip: the run holds no step to summarise")
+        return validation.integer(skip, "skip", 0, self.steps - 1, what="steps left out at the start of the run")
 
     def strehl(self, wavelength: float) -> np.ndarray:
         """Maréchal Strehl per step at a science wavelength.
@@ -178,7 +226,7 @@ class LoopResult:
         numpy.ndarray
             exp(-sigma²) per step, sigma the residual in radians at ``wavelength``.
         """
-        sigma = self.residual * self.wavelength / _positive(wavelength, "wavelength")
+        sigma = self.residual * self.wavelength / _wavelength(wavelength)
         return np.exp(-(sigma**2))
 
     def psf(self, wavelength: float, skip: int = 0) -> np.ndarray:
@@ -190,20 +238,21 @@ class LoopResult:
         wavelength : float
             Science wavelength, metres.
         skip : int
-            Steps left out at the start (the loop's convergence).
+            Steps left out at the start (the loop's convergence), 0 <= skip < steps.
 
         Returns
         -------
         numpy.ndarray
-            (P, P), P = psf_pad x the pupil box's side, centred (numpy.fft.fftshift); pixel
-            lambda / (psf_pad x box side) radians.
+            (P, P), P = psf_pad x the pupil box's side, centred (numpy.fft.fftshift: the star at
+            pixel (P // 2, P // 2)); pixel lambda / (psf_pad x box side) radians.
 
         Raises
         ------
         ValueError
-            No kept residual at or after ``skip``.
+            A skip out of range, or no kept residual at or after it.
         """
-        scale = self.wavelength / _positive(wavelength, "wavelength")
+        scale = self.wavelength / _wavelength(wavelength)
+        skip = self._skip(skip)
         use = self.kept[self.kept_steps >= skip]
         if use.shape[0] == 0:
             raise ValueError(
@@ -227,7 +276,7 @@ class LoopResult:
         wavelength : float
             Science wavelength, metres.
         skip : int
-            Steps left out at the start.
+            Steps left out at the start, 0 <= skip < steps.
 
         Returns
         -------
@@ -243,18 +292,20 @@ class LoopResult:
         Parameters
         ----------
         skip : int
-            Steps left out at the start.
+            Steps left out at the start, 0 <= skip < steps.
 
         Returns
         -------
         float
             Nanometres of optical path.
         """
-        return float(np.sqrt(np.mean(self.residual_nm[skip:] ** 2)))
+        values = self.residual_nm[self._skip(skip) :]
+        scaled, exponent = to_unit(values)  # 1e200 nm squared is not a float
+        return float(np.ldexp(np.sqrt(np.mean(scaled**2)), exponent))
 
 
 class Loop:
-    """A single-conjugate adaptive-optics loop with an integrator (module notes).
+    """A single-conjugate adaptive-optics loop (module notes).
 
     Parameters
     ----------
@@ -262,21 +313,28 @@ class Loop:
         The turbulence, on the sensor's lattice.
     sensor : ShackHartmann
         The wavefront sensor.
-    reconstructor : Reconstructor
+    reconstructor : Reconstructor or None
         Any wfrecon reconstructor of the sensor's geometry: phase out (followed by
-        ``dm.fit``), or a ``Linear`` with output="commands".
+        ``dm.fit``), or a ``Linear`` with output="commands". None (and only None) in the "open"
+        and "fitting" modes, which use none.
     dm : DeformableMirror
         The mirror, of the sensor's geometry.
     gain : float
-        Integrator gain, >= 0.
+        Loop gain, >= 0.
     leak : float
-        Leak factor, 0 < leak <= 1 (1: a pure integrator).
+        The integrator's leak factor, 0 < leak <= 1 (1: a pure integrator; polc takes none).
     delay : int
         Frames from an exposure to the mirror that corrects it, >= 0.
     wavelength : float
         The sensing wavelength, metres (where r0 is given; phases are radians there).
     mode : {"closed", "open", "fitting"}
         Closed loop, open loop (mirror off) or the mirror's fit alone.
+    control : {"integrator", "polc"}
+        The control law (module notes).
+    interaction : scipy.sparse array or array-like, optional
+        The interaction matrix (n_slopes, n_actuators) for the pseudo-open-loop slopes (polc, and
+        an ``Adaptive`` reconstructor's tracker); measured with ``interaction_matrix`` when needed
+        and not given.
     pupil : array-like, optional
         Boolean (S, S) on the lattice: where the residual is scored (default
         ``lattice_pupil``).
@@ -289,14 +347,15 @@ class Loop:
     ------
     ValueError
         A mirror, reconstructor or atmosphere of another geometry or lattice, a negative
-        delay or gain, a leak out of range, or an unknown mode.
+        delay or gain, a leak out of range, a reconstructor given to a mode that uses none, or an
+        unknown mode or control.
     TypeError
         Arguments of the wrong kind.
 
     Warns
     -----
     RuntimeWarning
-        A gain outside the integrator's stable range for this delay and leak.
+        A gain outside the stable range for this delay, leak and the loop's optical gain.
     """
 
     def __init__(
@@ -311,6 +370,8 @@ class Loop:
         wavelength: float = 500e-9,
         *,
         mode: str = "closed",
+        control: str = "integrator",
+        interaction=None,
         pupil=None,
         psf_every: int = DEFAULT_PSF_EVERY,
         psf_pad: int = DEFAULT_PSF_PAD,
@@ -322,8 +383,8 @@ class Loop:
         ):
             if not isinstance(value, kind):
                 raise TypeError(f"{name}: expected a wfrecon.{kind.__name__}, got {type(value).__name__}")
-        if mode not in LOOP_MODES:
-            raise ValueError(f"mode: expected one of {', '.join(map(repr, LOOP_MODES))}, got {mode!r}")
+        validation.choice(mode, "mode", LOOP_MODES)
+        validation.choice(control, "control", CONTROLS)
         dm._check_sensor(sensor)
         if atmosphere.sensor.lattice_size != sensor.lattice_size or atmosphere.pixel_scale != (
             sensor.geometry.pitch / sensor.oversample
@@ -333,26 +394,32 @@ class Loop:
                 f"{atmosphere.pixel_scale} m, the sensor's is {sensor.lattice_size} of "
                 f"{sensor.geometry.pitch / sensor.oversample} m: make it with this sensor"
             )
+        if mode != "closed" and reconstructor is not None:
+            what = "off" if mode == "open" else "fitted to the turbulence directly"
+            raise ValueError(
+                f"reconstructor: mode={mode!r} uses none (the mirror is {what}); pass None, or mode='closed'"
+            )
         output = getattr(reconstructor, "output", "phase")
-        rec_geometry = getattr(reconstructor, "geometry", None)
         if mode == "closed":
+            rec_geometry = getattr(reconstructor, "geometry", None)
             if not isinstance(rec_geometry, Geometry) or not callable(getattr(reconstructor, "reconstruct", None)):
                 raise TypeError(f"reconstructor: expected a wfrecon reconstructor, got {type(reconstructor).__name__}")
-            if not _same_geometry(rec_geometry, sensor.geometry):
+            if not validation.same_geometry(rec_geometry, sensor.geometry):
                 raise ValueError(
                     f"reconstructor: made for {rec_geometry!r}, the sensor's geometry is {sensor.geometry!r}"
                 )
-        self.gain = _number(gain, "gain", "an integrator gain >= 0", minimum=0.0)
-        self.leak = _number(leak, "leak", "a leak factor in (0, 1]", minimum=0.0, strict=True)
-        if self.leak > 1:
-            raise ValueError(f"leak: expected a leak factor in (0, 1], got {leak!r}")
-        if isinstance(delay, bool) or not isinstance(delay, (int, np.integer)) or delay < 0:
-            raise ValueError(f"delay: expected an integer >= 0 (frames from exposure to correction), got {delay!r}")
-        self.delay = int(delay)
-        self.wavelength = _positive(wavelength, "wavelength")
-        for name, count in (("psf_every", psf_every), ("psf_pad", psf_pad)):
-            if isinstance(count, bool) or not isinstance(count, (int, np.integer)) or count < 1:
-                raise ValueError(f"{name}: expected an integer >= 1, got {count!r}")
+            if output not in ("phase", "commands"):
+                raise ValueError(f"reconstructor: its output is {output!r}, expected 'phase' or 'commands'")
+        self.gain = validation.number(gain, "gain", "a loop gain", minimum=0.0)
+        self.leak = validation.number(leak, "leak", "a leak factor", minimum=0.0, strict=True, maximum=1.0)
+        if control == "polc" and self.leak != 1.0:
+            raise ValueError(
+                f"leak: pseudo-open-loop control has no leak (its commands relax to the estimate), got {leak}"
+            )
+        self.delay = validation.integer(delay, "delay", 0, what="frames from exposure to correction")
+        self.wavelength = _wavelength(wavelength)
+        self.psf_every = validation.integer(psf_every, "psf_every", 1, what="steps")
+        self.psf_pad = validation.integer(psf_pad, "psf_pad", 1)
         size = sensor.lattice_size
         if pupil is None:
             pupil = lattice_pupil(sensor.geometry, sensor.oversample)
@@ -363,22 +430,73 @@ class Loop:
             )
         if pupil.sum() < 2:
             raise ValueError("pupil: expected at least two lattice samples in the pupil")
-        if mode == "closed" and not stable_gain(self.gain, self.leak, self.delay):
-            warnings.warn(
-                f"gain {self.gain} with delay {self.delay} and leak {self.leak} is outside the integrator's "
-                "stable range (a closed-loop pole outside the unit circle): the loop will diverge",
-                RuntimeWarning,
-                stacklevel=2,
-            )
-        if mode == "closed" and isinstance(reconstructor, Adaptive) and reconstructor.interaction is None:
-            raise ValueError(
-                "reconstructor: an Adaptive reconstructor in closed loop needs interaction= (its tracker reads "
-                "pseudo-open-loop slopes, s + IM c: the residual's slopes are not the turbulence's)"
-            )
         self.atmosphere, self.sensor, self.reconstructor, self.dm = atmosphere, sensor, reconstructor, dm
-        self.mode, self.output = mode, output
+        self.mode, self.output, self.control = mode, output, control
         self.pupil = pupil
-        self.psf_every, self.psf_pad = int(psf_every), int(psf_pad)
+        self._interaction = None
+        if interaction is not None:
+            self._interaction = _interaction_matrix(interaction, sensor.geometry)
+        elif isinstance(reconstructor, Adaptive) and reconstructor.interaction is not None:
+            self._interaction = reconstructor.interaction
+        self._optical_gain: float | None = None
+        if mode == "closed" and self.gain > 0:
+            a = self.optical_gain()
+            if not stable_gain(self.gain, self.leak, self.delay, optical_gain=1.0 if a is None else a, control=control):
+                seen = "" if a is None else f" and the loop's optical gain {a:.3g}"
+                warnings.warn(
+                    f"gain {self.gain} with delay {self.delay}, leak {self.leak}{seen} is outside the {control}'s "
+                    "stable range (a closed-loop pole outside the unit circle): the loop will diverge",
+                    RuntimeWarning,
+                    stacklevel=2,
+                )
+
+    @property
+    def interaction(self):
+        """The interaction matrix the pseudo-open-loop slopes use (n_slopes, n_actuators),
+        measured on first use when not given."""
+        if self._interaction is None:
+            self._interaction = interaction_matrix(self.sensor, self.dm)
+        return self._interaction
+
+    def optical_gain(self) -> float | None:
+        """The largest modulus of the loop's modal gains: the dominant eigenvalue of commands ->
+        mirror -> sensor (noise-free) -> reconstructor [-> fit] -> commands, by power iteration
+        (``OPTICAL_GAIN_ITERATIONS``, a fixed start); 1 for a reconstructor that inverts the
+        sensor on what the mirror makes. None for a sensor that is not linear (diffractive).
+
+        Returns
+        -------
+        float or None
+            Dimensionless.
+        """
+        if self._optical_gain is not None or self.sensor.optics != "geometric" or self.mode != "closed":
+            return self._optical_gain
+        g, dm, q = self.sensor.geometry, self.dm, self.sensor.oversample
+        matrix = self.sensor.slope_matrix()
+        valid = g.mask
+        engine = self.reconstructor.current if isinstance(self.reconstructor, Adaptive) else self.reconstructor
+        c = np.zeros(g.phase_shape)
+        c[valid] = np.random.default_rng(0).standard_normal(int(valid.sum()))
+        norm = 0.0
+        for _ in range(OPTICAL_GAIN_ITERATIONS):
+            c /= max(float(np.linalg.norm(c[valid])), np.finfo(float).tiny)
+            sx, sy = g.split_slopes(matrix @ dm._surface(c, q).ravel())
+            c = self._correction(engine, np.nan_to_num(sx), np.nan_to_num(sy))
+            norm = float(np.linalg.norm(c[valid]))
+            if not (norm > 0 and math.isfinite(norm)):
+                break
+        self._optical_gain = norm if math.isfinite(norm) else None
+        return self._optical_gain
+
+    def _correction(self, engine, sx, sy) -> np.ndarray:
+        """Commands (N, N), zero outside the mask, for one slope frame."""
+        if self.output == "commands":
+            out = np.empty(self.sensor.geometry.phase_shape)
+            engine.reconstruct(sx, sy, out=out)
+        else:
+            out = self.dm.fit(engine.reconstruct(sx, sy), self.sensor, self.pupil)
+        out[~self.sensor.geometry.mask] = 0.0
+        return out
 
     def run(self, steps: int, *, telemetry: bool = False, progress: bool | None = None) -> LoopResult:
         """Run the loop from a flat mirror.
@@ -395,23 +513,24 @@ class Loop:
         Returns
         -------
         LoopResult
-            Residuals, Strehl and PSF methods, telemetry; on Ctrl-C the steps done, with
-            ``interrupted`` set.
+            Residuals, Strehl and PSF methods, telemetry; on Ctrl-C or divergence the steps done,
+            with ``interrupted`` or ``diverged`` set (and a RuntimeWarning).
 
         Raises
         ------
         ValueError
             More steps than the atmosphere covers.
         """
-        if isinstance(steps, bool) or not isinstance(steps, (int, np.integer)) or steps < 1:
-            raise ValueError(f"steps: expected an integer >= 1, got {steps!r}")
+        steps = validation.integer(steps, "steps", 1, what="frames")
         if steps > self.atmosphere.steps:
             raise ValueError(
                 f"steps: {steps} frames, but the atmosphere covers {self.atmosphere.steps} "
                 f"(make the FrozenFlow with steps={steps} or more)"
             )
+        telemetry = validation.boolean(telemetry, "telemetry")
         g, dm, sensor, rec = self.sensor.geometry, self.dm, self.sensor, self.reconstructor
         valid, q, size = g.mask, sensor.oversample, sensor.lattice_size
+        closed, polc = self.mode == "closed", self.control == "polc"
         rows, cols = np.nonzero(self.pupil)
         box = (slice(rows.min(), rows.max() + 1), slice(cols.min(), cols.max() + 1))
         pupil_box = self.pupil[box]
@@ -422,41 +541,28 @@ class Loop:
         commands_log = np.empty((steps, int(valid.sum()))) if telemetry else None
         # Commands are kept zero outside the mask (what the mirror ignores) and returned NaN there.
         commands = np.zeros(g.phase_shape)
-        correction = np.empty(g.phase_shape)
         pending: collections.deque = collections.deque()
         timing = dict.fromkeys(("turbulence", "mirror", "sensing", "reconstruction", "scoring"), 0.0)
         screen, rho = np.empty((size, size)), np.empty((size, size))
         pupil_weights = self.pupil.astype(float)
         weights = pupil_weights.ravel()  # the piston-removed rms as two dot products (open loop)
         weighted, count = np.empty(weights.size), float(weights.sum())
-        # The geometric sensor is linear: one sparse product per frame (sensor.slope_matrix).
-        linear_sensor = sensor.slope_matrix() if sensor.optics == "geometric" else None
-        mask_x, mask_y = g.slope_masks()
-        rng = sensor._rng
+        adaptive = closed and isinstance(rec, Adaptive)
+        im = self.interaction if closed and (polc or adaptive) else None
 
-        dropped = [0]
-
-        def sense(rho: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-            if linear_sensor is None:
-                with warnings.catch_warnings():
-                    warnings.simplefilter("ignore", RuntimeWarning)  # counted in dropped_slopes instead
-                    sx, sy = sensor.slopes(rho)
-                # A lenslet without a centroid (too few photons) measures nothing: 0, as a real
-                # controller holds it, and counted.
-                bad_x, bad_y = ~np.isfinite(sx), ~np.isfinite(sy)
-                dropped[0] += int(np.count_nonzero(bad_x & mask_x) + np.count_nonzero(bad_y & mask_y))
-                sx[bad_x], sy[bad_y] = 0.0, 0.0
-                return sx, sy
-            v = linear_sensor @ rho.ravel()
-            if sensor.noise > 0:
-                v += sensor.noise * rng.standard_normal(v.size)
-            return g.split_slopes(v)
+        dropped = 0
 
         def rms(values: np.ndarray) -> float:
             flat = values.ravel()
             np.multiply(flat, weights, out=weighted)
             mean = float(weights @ flat) / count
-            return math.sqrt(max(float(weighted @ flat) / count - mean * mean, 0.0))
+            variance = float(weighted @ flat) / count - mean * mean
+            return math.sqrt(max(variance, 0.0)) if math.isfinite(variance) else math.nan
+
+        def update(commands: np.ndarray, correction: np.ndarray) -> np.ndarray:
+            if polc:
+                return (1.0 - self.gain) * commands + self.gain * correction
+            return self.leak * commands + self.gain * correction
 
         show = steps >= PROGRESS_FROM_STEPS if progress is None else bool(progress)
         bar = None
@@ -466,6 +572,7 @@ class Loop:
             bar = tqdm(total=steps, desc=f"loop ({self.mode})", unit="step", mininterval=0.5)
         done = 0
         interrupted = False
+        diverged: int | None = None
         clock = time.perf_counter
         try:
             for k in range(steps):
@@ -484,37 +591,42 @@ class Loop:
                     scores = dm._residual(commands, q, phi, pupil_weights, rho)
                 t2 = clock()
                 timing["mirror"] += t2 - t1
-                if self.mode == "closed" or telemetry:
-                    sx, sy = sense(rho)
+                if closed or telemetry:
+                    v = sensor.measure(rho)
+                    # A lenslet without a centroid (too few photons) measures nothing: 0, as a real
+                    # controller holds it, and counted.
+                    bad = ~np.isfinite(v)
+                    if bad.any():
+                        dropped += int(np.count_nonzero(bad))
+                        v[bad] = 0.0
                     if telemetry:
-                        slopes[k] = g.stack_slopes(sx, sy)  # type: ignore[index]
+                        slopes[k] = v  # type: ignore[index]
                 t3 = clock()
                 timing["sensing"] += t3 - t2
-                if self.mode == "closed":
+                if closed:
                     engine = rec
-                    if isinstance(rec, Adaptive):  # its tracker sees the turbulence: s + IM c
-                        im = rec.interaction
-                        assert im is not None  # checked in __init__
-                        rec.observe(*g.split_slopes(g.stack_slopes(sx, sy) + im @ commands[valid]))
+                    if im is not None:  # the slopes of the turbulence alone: s + IM c
+                        v_open = v + im @ commands[valid]
+                    if adaptive:  # its tracker sees the turbulence
+                        rec.observe(*g.split_slopes(v_open))
                         engine = rec.current
-                    if self.output == "commands":
-                        engine.reconstruct(sx, sy, out=correction)
-                    else:
-                        correction = dm.fit(engine.reconstruct(sx, sy), sensor, self.pupil)
-                    correction[~valid] = 0.0
-                    pending.append(correction.copy())
+                    sx, sy = g.split_slopes(v_open if polc else v)
+                    pending.append(self._correction(engine, np.nan_to_num(sx), np.nan_to_num(sy)))
                     if self.delay == 0:
-                        commands = self.leak * commands + self.gain * pending.popleft()
+                        commands = update(commands, pending.popleft())
                         scores = dm._residual(commands, q, phi, pupil_weights, rho)
                 t4 = clock()
                 timing["reconstruction"] += t4 - t3
                 residual[k], turbulence[k] = scores
+                done = k + 1
                 if k % self.psf_every == 0:
                     kept[k // self.psf_every] = rho[box]
-                if self.mode == "closed" and self.delay >= 1 and len(pending) == self.delay:
-                    commands = self.leak * commands + self.gain * pending.popleft()
+                if not (math.isfinite(scores[0]) and scores[0] <= DIVERGENCE_FACTOR * max(scores[1], 1e-300)):
+                    diverged = k
+                    break
+                if closed and self.delay >= 1 and len(pending) == self.delay:
+                    commands = update(commands, pending.popleft())
                 timing["scoring"] += clock() - t4
-                done = k + 1
                 if bar is not None:
                     bar.update(1)
         except KeyboardInterrupt:
@@ -525,6 +637,14 @@ class Loop:
         finally:
             if bar is not None:
                 bar.close()
+        if diverged is not None:
+            warnings.warn(
+                f"loop diverged at step {diverged} of {steps}: residual {residual[diverged]:.3g} rad against the "
+                f"turbulence's {turbulence[diverged]:.3g} rad (more than {DIVERGENCE_FACTOR:g} times, or not finite); "
+                f"returning the {done} steps done (a lower gain, or see Loop.optical_gain())",
+                RuntimeWarning,
+                stacklevel=2,
+            )
         nkept = int(np.count_nonzero(kept_steps < done))
         return LoopResult(
             residual=residual[:done],
@@ -538,9 +658,23 @@ class Loop:
             commands=None if commands_log is None else commands_log[:done],
             timing=timing,
             interrupted=interrupted,
-            dropped_slopes=dropped[0],
+            dropped_slopes=dropped,
+            diverged=diverged,
         )
 
 
-def _positive(value, name: str) -> float:
-    return _number(value, name, "a positive finite wavelength in metres", minimum=0.0, strict=True)
+def _interaction_matrix(value, geometry: Geometry):
+    """An interaction matrix given by the user, as a csr array of the geometry's shape."""
+    import scipy.sparse as sp
+
+    a = value if sp.issparse(value) else validation.finite_array(value, "interaction", "slopes per radian of command")
+    if sp.issparse(a) and a.dtype.kind not in "fiu":
+        raise TypeError(f"interaction: expected real numbers (slopes per radian of command), got dtype {a.dtype}")
+    expected = (geometry.n_slopes, geometry.n_phase)
+    if a.shape != expected:
+        raise ValueError(f"interaction: expected shape {expected} (valid slopes x valid actuators), got {a.shape}")
+    return sp.csr_array(a, dtype=float)
+
+
+def _wavelength(value) -> float:
+    return validation.positive(value, "wavelength", "a wavelength in metres")

@@ -28,10 +28,19 @@ aperture's corner) phase point [r, c] sits at sample (r q + q/2, c q + q/2).
 
 Fits
 ----
-``fit_surface(screen, sensor, pupil)``: the least-squares fit over a pupil on the lattice,
-min |P (screen - H c)|², normal equations (Hᵀ P H + ε I) c = Hᵀ P screen (Hᵀ P H sparse,
-ε = ``FIT_RIDGE`` x its mean diagonal, factorized once as a band by LAPACK's Cholesky; Hᵀ P screen
-through the separable products): the mirror's fitting error, without sensor or reconstructor.
+``fit_surface(screen, sensor, pupil)``: the least-squares fit over a pupil on the lattice with
+the piston free (a residual is scored piston-removed, and a mirror that spends its stroke on the
+screen's piston fits the rest worse: 28 % more fitting error for Hudgin and Southwell actuators,
+which cannot make a piston at the pupil's edge), min over c and p of |P (screen - H c - p 1)|² +
+ε |c|². Eliminating p = (1ᵀ P screen - uᵀ c) / n (u = Hᵀ P 1, n = 1ᵀ P 1, the pupil's samples):
+
+    (B - u uᵀ / n) c = Hᵀ P screen - u (1ᵀ P screen) / n,   B = Hᵀ P H + ε I,
+
+solved by Sherman-Morrison on B's factor: c = y + w (uᵀ y / n) / (1 - uᵀ w / n), y = B⁻¹ rhs,
+w = B⁻¹ u made once (the denominator is the Schur complement of the augmented system, > 0).
+Hᵀ P H is sparse; ε = ``FIT_RIDGE`` x its mean diagonal; B is factorized once as a band by
+LAPACK's Cholesky; Hᵀ P screen goes through the separable products. ``piston=True`` fits the
+piston too (B c = Hᵀ P screen). The mirror's fitting error, without sensor or reconstructor.
 
 ``fit(phase)``: commands for a phase given at the phase points (a reconstructor's output).
 Without a sensor, the commands whose surface equals the phase at the valid points: with as many
@@ -67,9 +76,10 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
 from . import _core
-from ._core import Geometry
+from ._core import Geometry, MemoryLimitError
 from .screens import real_array
-from .sensor import ShackHartmann
+from .sensor import ShackHartmann, lattice_pupil
+from .system import validation
 
 INFLUENCES = ("gaussian", "linear")
 #: The Gaussian influence profile is cut to zero below this value (its support is then
@@ -89,10 +99,9 @@ COMMAND_METHODS = ("tsvd", "tikhonov")
 FIT_RIDGE = 1e-9
 #: Pokes measured per call of the sensor model (bounds the memory of the screens).
 POKE_BATCH = 16
-
-
-def _same_geometry(a: Geometry, b: Geometry) -> bool:
-    return a.kind == b.kind and a.n == b.n and a.pitch == b.pitch and np.array_equal(a.mask, b.mask)
+#: The lattice fit's banded factor may take at most this many bytes (a coupling near 1 makes
+#: every actuator see every other: the band is then the whole matrix).
+FIT_MEMORY_LIMIT = _core.DEFAULT_MEMORY_LIMIT
 
 
 class DeformableMirror:
@@ -155,7 +164,7 @@ class DeformableMirror:
         self._lattices: dict[tuple[str, int], np.ndarray] = {}
         self._default_pupils: dict[int, np.ndarray] = {}
         self._point_fit: spla.SuperLU | None = None
-        self._surface_fits: dict[tuple[int, bytes], tuple[_BandedCholesky, np.ndarray]] = {}
+        self._surface_fits: dict[tuple[int, bytes], tuple[_BandedCholesky, np.ndarray, np.ndarray, float]] = {}
 
     def __repr__(self) -> str:
         coupling = "" if self.influence == "linear" else f", coupling={self.coupling}"
@@ -230,7 +239,13 @@ class DeformableMirror:
             raise ValueError(
                 f"commands: expected shape ({n}, {n}) (the geometry's phase points) or a stack, got {c.shape}"
             )
-        return np.where(self._valid, np.nan_to_num(c, nan=0.0, posinf=0.0, neginf=0.0), 0.0)
+        bad = int(np.count_nonzero(~np.isfinite(c[..., self._valid])))
+        if bad:
+            raise ValueError(
+                f"commands: expected finite values at the {self.n_actuators} valid actuators, got {bad} NaN or "
+                "infinite (outside the mask any value is ignored)"
+            )
+        return np.where(self._valid, c, 0.0)
 
     def surface(self, commands, sensor: ShackHartmann) -> np.ndarray:
         """The mirror's phase on ``sensor``'s screen lattice (the samples ``slopes`` reads).
@@ -258,7 +273,7 @@ class DeformableMirror:
     def _check_sensor(self, sensor) -> None:
         if not isinstance(sensor, ShackHartmann):
             raise TypeError(f"sensor: expected a wfrecon.ShackHartmann, got {type(sensor).__name__}")
-        if not _same_geometry(sensor.geometry, self.geometry):
+        if not validation.same_geometry(sensor.geometry, self.geometry):
             raise ValueError(
                 f"sensor: its geometry {sensor.geometry!r} is not the mirror's {self.geometry!r} "
                 "(the actuators sit at the sensor geometry's phase points: make both from one Geometry)"
@@ -318,8 +333,6 @@ class DeformableMirror:
         if sensor is not None:
             if pupil is None:  # made once per lattice: lattice_pupil walks the cells in Python
                 if sensor.oversample not in self._default_pupils:
-                    from .loop import lattice_pupil
-
                     self._default_pupils[sensor.oversample] = lattice_pupil(self.geometry, sensor.oversample)
                 pupil = self._default_pupils[sensor.oversample]
             return self.fit_surface(self._interpolate(np.where(self._valid, p, 0.0), sensor.oversample), sensor, pupil)
@@ -363,38 +376,50 @@ class DeformableMirror:
             h = h[np.flatnonzero(np.asarray(pupil, dtype=bool).ravel())]
         return sp.csr_array(h)
 
-    def fit_surface(self, screen, sensor: ShackHartmann, pupil) -> np.ndarray:
+    def fit_surface(self, screen, sensor: ShackHartmann, pupil, *, piston: bool = False) -> np.ndarray:
         """The commands whose surface best fits ``screen`` over ``pupil`` (least squares on
-        the lattice): the fitting-error floor of this mirror.
+        the lattice, the piston free unless ``piston``; module notes): the fitting-error floor
+        of this mirror.
 
         Parameters
         ----------
         screen : array-like
-            (S, S) or (F, S, S) on ``sensor``'s lattice, radians.
+            (S, S) or (F, S, S) on ``sensor``'s lattice, radians, finite on the pupil.
         sensor : ShackHartmann
             The sensor whose lattice the screen is on.
         pupil : array-like
-            Boolean (S, S): the samples fitted.
+            Boolean (S, S): the samples fitted (at least one).
+        piston : bool
+            Fit the screen's piston over the pupil too (default: leave it free, as a residual
+            scored piston-removed wants).
 
         Returns
         -------
         numpy.ndarray
             Commands (N, N) or (F, N, N), radians, NaN outside the mask.
+
+        Raises
+        ------
+        ValueError
+            A screen or pupil of another shape, a screen not finite on the pupil, an empty pupil,
+            or a fit whose banded factor would exceed ``FIT_MEMORY_LIMIT`` bytes.
         """
         self._check_sensor(sensor)
+        piston = validation.boolean(piston, "piston")
+        size = sensor.lattice_size
         s = real_array(screen, "screen", "radians on the sensor's lattice")
-        p = np.asarray(pupil, dtype=bool)
+        if s.shape[-2:] != (size, size) or s.ndim not in (2, 3):
+            raise ValueError(
+                f"screen: expected shape ({size}, {size}) (the sensor's lattice) or a stack, got {s.shape}"
+            )
+        p = self._pupil(pupil, size)
+        if not np.isfinite(s[..., p]).all():
+            raise ValueError("screen: expected finite values on the pupil, got NaN or infinite values")
         key = (sensor.oversample, np.packbits(p).tobytes())
         if key not in self._surface_fits:
-            h = self.influence_matrix(sensor, p)
-            normal = h.T @ h
-            # A ridge of FIT_RIDGE x the mean diagonal: actuators the pupil does not see (or
-            # barely sees, at its edge) get commands near 0 instead of a singular system.
-            ridge = FIT_RIDGE * max(float(normal.diagonal().mean()), np.finfo(float).tiny)
-            normal = (normal + ridge * sp.eye_array(normal.shape[0])).tocsc()
             self._surface_fits.clear()  # one pupil at a time: the factor is the memory
-            self._surface_fits[key] = (_BandedCholesky(normal), p)
-        lu, _ = self._surface_fits[key]
+            self._surface_fits[key] = self._surface_fit(sensor, p)
+        factor, u, w, denominator = self._surface_fits[key]
         f = self._lattice_profile(sensor.oversample)
         masked = np.where(p, s, 0.0)
         if masked.ndim == 2:  # H^T P screen through the banded profile (control/surface.rs)
@@ -402,11 +427,55 @@ class DeformableMirror:
             _core.mirror_project(f, masked, rhs)
         else:
             rhs = f.T @ masked @ f
-        values = rhs[..., self._valid]
-        c = lu.solve(values.reshape(-1, values.shape[-1]).T).T.reshape(values.shape)
+        values = rhs[..., self._valid].reshape(-1, self.n_actuators).T  # (actuators, frames)
+        if piston:
+            c = factor.solve(values)
+        else:
+            count = float(p.sum())
+            values = values - np.outer(u, masked.reshape(-1, size * size).sum(axis=1) / count)
+            y = factor.solve(values)
+            c = y + np.outer(w, (u @ y) / (count * denominator))
         out = np.full(rhs.shape, np.nan)
-        out[..., self._valid] = c
+        out[..., self._valid] = c.T.reshape(rhs.shape[:-2] + (self.n_actuators,))
         return out
+
+    def _pupil(self, pupil, size: int) -> np.ndarray:
+        if pupil is None:
+            raise ValueError(
+                f"pupil: expected a boolean ({size}, {size}) lattice mask (e.g. wfrecon.sensor.lattice_pupil), got None"
+            )
+        p = np.asarray(pupil)
+        if p.dtype != bool or p.shape != (size, size):
+            raise ValueError(f"pupil: expected a boolean ({size}, {size}) lattice mask, got {p.dtype} {p.shape}")
+        if not p.any():
+            raise ValueError("pupil: expected at least one lattice sample to fit, got an empty mask")
+        return p
+
+    def _surface_fit(self, sensor, p: np.ndarray):
+        """(factor of B, u, w = B⁻¹ u, 1 - uᵀ w / n) of the piston-free fit over pupil p."""
+        from .system.interrupt import interruptible
+
+        n = self.geometry.n
+        # The band: actuator rows within 2 x support pitches of each other couple (C order).
+        band = min(self.n_actuators, int(math.ceil(2 * self.support + 1)) * n + n)
+        need = 8 * (band + 1) * self.n_actuators * 2  # the band and LAPACK's factor of it
+        if need > FIT_MEMORY_LIMIT:
+            raise MemoryLimitError(
+                f"the lattice fit of {self.n_actuators} actuators of support {self.support:.3g} pitches would factor a "
+                f"band of {band} diagonals ({need} bytes), above {FIT_MEMORY_LIMIT} bytes: a smaller coupling "
+                f"(now {self.coupling}) or fewer actuators"
+            )
+        h = self.influence_matrix(sensor, p)
+        normal = h.T @ h
+        # A ridge of FIT_RIDGE x the mean diagonal: actuators the pupil does not see (or
+        # barely sees, at its edge) get commands near 0 instead of a singular system.
+        ridge = FIT_RIDGE * max(float(normal.diagonal().mean()), np.finfo(float).tiny)
+        normal = (normal + ridge * sp.eye_array(normal.shape[0])).tocsc()
+        factor = interruptible(_BandedCholesky, normal)
+        u = np.asarray(h.sum(axis=0)).ravel()  # Hᵀ P 1
+        w = factor.solve(u)
+        denominator = max(1.0 - float(u @ w) / float(p.sum()), np.finfo(float).eps)
+        return factor, u, w, denominator
 
     @property
     def spacing(self) -> int:

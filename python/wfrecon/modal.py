@@ -34,6 +34,8 @@ import numpy as np
 
 from ._core import Geometry
 from .loop import stable_gain
+from .screens import to_unit
+from .system import validation
 
 #: Candidate gains per mode.
 CANDIDATES = 64
@@ -62,9 +64,19 @@ def transfer_functions(f, gain: float, delay: int, leak: float, rate: float) -> 
     rejection, noise : numpy.ndarray
         H_rej = 1 / (1 + C) and H_n = C / (1 + C), complex, the shape of ``f``.
     """
-    z = np.exp(2j * np.pi * np.asarray(f, dtype=float) / rate)
-    c = gain * z ** (1 - max(int(delay), 1)) / (z - leak)
+    gain, leak, delay, rate = _loop_parameters(gain, leak, delay, rate)
+    z = np.exp(2j * np.pi * validation.real_array(f, "f", "temporal frequencies in Hz") / rate)
+    c = gain * z ** (1 - max(delay, 1)) / (z - leak)
     return 1 / (1 + c), c / (1 + c)
+
+
+def _loop_parameters(gain, leak, delay, rate) -> tuple[float, float, int, float]:
+    return (
+        validation.number(gain, "gain", "a loop gain", minimum=0.0),
+        validation.number(leak, "leak", "a leak factor", minimum=0.0, strict=True, maximum=1.0),
+        validation.integer(delay, "delay", 0, what="frames from exposure to correction"),
+        validation.positive(rate, "rate", "a frame rate in Hz"),
+    )
 
 
 def _max_stable_gain(delay: int, leak: float) -> float:
@@ -121,16 +133,30 @@ def optimize_modal_gains(
         inverted with (0).
     """
     g: Geometry = reconstructor.geometry
-    s = np.asarray(slopes, dtype=float)
+    s = validation.real_array(slopes, "slopes", "stacked valid slopes per frame, rad/m")
     if s.ndim != 2 or s.shape[1] != g.n_slopes:
         raise ValueError(f"slopes: expected (steps, {g.n_slopes}) stacked valid slopes, got shape {s.shape}")
     if s.shape[0] < 2 * WELCH_SEGMENT:
         raise ValueError(f"slopes: expected at least {2 * WELCH_SEGMENT} frames of telemetry, got {s.shape[0]}")
+    bad = int(s.size - np.count_nonzero(np.isfinite(s)))
+    if bad:
+        raise ValueError(
+            f"slopes: expected finite telemetry (a loop's LoopResult.slopes holds 0 where a slope was not measured), "
+            f"got {bad} NaN or infinite values"
+        )
+    gain, leak, delay, rate = _loop_parameters(gain, leak, delay, rate)
     if not gain > 0:
         raise ValueError(f"gain: the telemetry's loop gain must be > 0 to invert its rejection, got {gain!r}")
+    optical_gain = validation.positive(optical_gain, "optical_gain", "the sensor's relative response")
+    # Scale-free: the telemetry times a power of two (exact) whose largest value is in [1/2, 1):
+    # slopes of 1e-150 rad/m have PSDs of 1e-300, below which the noise floor is rounding. The
+    # gains are the same at any scale (the costs scale together).
+    s, exponent = to_unit(s)
+    if exponent == 0 and not np.any(s):
+        raise ValueError("slopes: the telemetry is all zero (a loop that measured nothing): no gains to choose")
     import scipy.signal  # here, not at import: it pulls in scipy.stats (about 1 s for every `import wfrecon`)
 
-    sx, sy = g.split_slopes(np.nan_to_num(s))
+    sx, sy = g.split_slopes(s)
     phase = np.nan_to_num(reconstructor.reconstruct(np.nan_to_num(sx), np.nan_to_num(sy)))
     modes = np.fft.fft2(phase).reshape(s.shape[0], -1)  # (steps, modes)
     f, psd = scipy.signal.welch(modes, fs=rate, nperseg=WELCH_SEGMENT, axis=0, return_onesided=False, detrend=False)
@@ -138,8 +164,6 @@ def optimize_modal_gains(
     # closed-loop PSD there cannot be inverted. No detrending: a segment's mean is turbulence
     # below 2 Hz that the gains must see.
     f, psd = f[f != 0], psd[f != 0]
-    if not optical_gain > 0:
-        raise ValueError(f"optical_gain: expected a positive factor, got {optical_gain!r}")
     rejection, _ = transfer_functions(f, gain * optical_gain, delay, leak, rate)
     open_loop = psd / np.abs(rejection[:, None]) ** 2  # Phi + N per frequency and mode
     high = np.abs(f) >= rate / 4
@@ -215,16 +239,17 @@ class ModalGains:
         Gains of the wrong shape or not finite and >= 0, or a loop gain <= 0.
     """
 
-    output = "phase"
-
     def __init__(self, reconstructor, gains, loop_gain: float):
-        g = reconstructor.geometry
-        w = np.asarray(gains, dtype=float)
+        g = getattr(reconstructor, "geometry", None)
+        if not isinstance(g, Geometry) or not callable(getattr(reconstructor, "reconstruct", None)):
+            raise TypeError(f"reconstructor: expected a wfrecon reconstructor, got {type(reconstructor).__name__}")
+        w = validation.real_array(gains, "gains", "gains per FFT frequency")
         if w.shape != (g.n, g.n) or not np.all(np.isfinite(w)) or np.any(w < 0):
             raise ValueError(f"gains: expected finite values >= 0 of shape ({g.n}, {g.n}), got shape {w.shape}")
-        if not loop_gain > 0:
-            raise ValueError(f"loop_gain: expected a gain > 0, got {loop_gain!r}")
-        self.reconstructor, self.geometry, self.gains, self.loop_gain = reconstructor, g, w, float(loop_gain)
+        loop_gain = validation.positive(loop_gain, "loop_gain", "the Loop's gain")
+        self.reconstructor, self.geometry, self.gains, self.loop_gain = reconstructor, g, w, loop_gain
+        #: What ``reconstruct`` returns: the inner reconstructor's (a phase, or commands).
+        self.output = getattr(reconstructor, "output", "phase")
         self._weights = w / float(loop_gain)
         self._outside = ~g.mask
 

@@ -21,30 +21,10 @@ import scipy.fft
 import scipy.interpolate
 import scipy.special
 
+from .system import validation
 
-def _generator(rng) -> np.random.Generator:
-    if isinstance(rng, np.random.Generator):
-        return rng
-    if isinstance(rng, (int, np.integer)) and not isinstance(rng, bool) and rng < 0:
-        raise ValueError(f"rng: expected a seed >= 0 (or None, or a numpy Generator), got {rng}")
-    if (
-        rng is None
-        or isinstance(rng, np.random.SeedSequence)
-        or (isinstance(rng, (int, np.integer)) and not isinstance(rng, bool))
-    ):
-        return np.random.default_rng(rng)
-    raise TypeError(f"rng: expected None, an integer seed >= 0 or a numpy Generator, got {type(rng).__name__}")
-
-
-def real_array(value, what: str, units: str = "") -> np.ndarray:
-    """``value`` as a float64 array, for every public function that takes numbers: complex,
-    boolean, string and object arrays are a TypeError naming ``what`` (numpy alone would
-    drop an imaginary part with only a ComplexWarning)."""
-    a = np.asarray(value)
-    if a.dtype.kind not in "fiu":
-        kind = "complex numbers" if a.dtype.kind == "c" else f"dtype {a.dtype}"
-        raise TypeError(f"{what}: expected real numbers{f' ({units})' if units else ''}, got {kind}")
-    return a.astype(float, copy=False)
+_generator = validation.generator  # the names the rest of the package used; one implementation
+real_array = validation.real_array
 
 
 def to_unit(a) -> tuple[np.ndarray, int]:
@@ -58,26 +38,6 @@ def to_unit(a) -> tuple[np.ndarray, int]:
         return a, 0
     e = math.frexp(largest)[1]
     return np.ldexp(a, -e), e
-
-
-def _positive_int(value, name: str, minimum: int = 1) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < minimum:
-        raise ValueError(f"{name}: expected an integer >= {minimum}, got {value!r}")
-    return int(value)
-
-
-def _positive_float(value, name: str, allow_inf: bool = False) -> float:
-    if isinstance(value, (bool, np.bool_, complex, np.complexfloating, str, bytes)):
-        raise TypeError(f"{name}: expected a real number > 0, got {type(value).__name__}")
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise TypeError(f"{name}: expected a number > 0, got {type(value).__name__}") from None
-    if not (v > 0 and (np.isfinite(v) or (allow_inf and v == np.inf))):
-        raise ValueError(
-            f"{name}: expected {'a number > 0 or inf' if allow_inf else 'a finite number > 0'}, got {value!r}"
-        )
-    return v
 
 
 def phase_randomness(m: int, samples: int, *, rng=None, order: int = 3) -> np.ndarray:
@@ -112,9 +72,9 @@ def phase_randomness(m: int, samples: int, *, rng=None, order: int = 3) -> np.nd
     ValueError
         A size or order out of range.
     """
-    m = _positive_int(m, "m")
-    samples = _positive_int(samples, "samples", 2)
-    order = _positive_int(order, "order")
+    m = validation.integer(m, "m", 1)
+    samples = validation.integer(samples, "samples", 2)
+    order = validation.integer(order, "order", 1)
     nodes = _generator(rng).standard_normal((m, m))
     return _interpolate_nodes(nodes, samples, order)
 
@@ -179,7 +139,9 @@ def _log_vk_ratio(log_x: np.ndarray) -> np.ndarray:
 
 def _turbulence_scales(r0, L0) -> tuple[float, float]:
     """r0 > 0 finite and L0 > 0 or inf, metres, as floats (bools and complex refused)."""
-    return _positive_float(r0, "r0"), _positive_float(L0, "L0", allow_inf=True)
+    return validation.positive(r0, "r0", "a Fried parameter in metres"), validation.positive(
+        L0, "L0", "an outer scale in metres", allow_inf=True
+    )
 
 
 def _distances(r) -> np.ndarray:
@@ -245,7 +207,11 @@ def von_karman_psd(f, r0: float, L0: float = np.inf) -> np.ndarray:
     """
     f = real_array(f, "f", "spatial frequencies in cycles per metre")
     r0, L0 = _turbulence_scales(r0, L0)
-    return 0.023 * r0 ** (-5 / 3) * (f**2 + (0.0 if np.isinf(L0) else 1.0 / L0**2)) ** (-11 / 6)
+    # In logarithms, hypot for f² + 1/L0²: r0 = 1e-300 or f = 1e200 overflow the direct form
+    # (L0**2 raises OverflowError at 1e300), where the PSD itself is a float.
+    with np.errstate(divide="ignore", over="ignore"):
+        log_k = np.log(np.hypot(np.abs(f), 0.0 if np.isinf(L0) else 1.0 / L0))
+        return np.exp(math.log(0.023) - 5 / 3 * math.log(r0) - 11 / 3 * log_k)
 
 
 def von_karman(
@@ -301,16 +267,22 @@ def von_karman(
     ValueError
         A size, scale or option out of range.
     """
-    n = _positive_int(n, "n", 2)
-    dx = _positive_float(pixel_scale, "pixel_scale")
-    r0 = _positive_float(r0, "r0")
-    L0 = _positive_float(L0, "L0", allow_inf=True)
-    pad = _positive_int(pad, "pad")
-    levels = _positive_int(levels, "levels", 0)
+    n = validation.integer(n, "n", 2)
+    dx = validation.positive(pixel_scale, "pixel_scale", "a sample spacing in metres")
+    r0, L0 = _turbulence_scales(r0, L0)
+    pad = validation.integer(pad, "pad", 1)
+    levels = validation.integer(levels, "levels", 0)
     gen = _generator(rng)
+    # Scale-free: in units of the sample spacing (f in cycles per sample, r0 and L0 in
+    # samples) the PSD times df² is the same number, and r0 enters only as the factor
+    # (r0 / dx)^(-5/6) on the whole screen, taken in logarithms: pitch, r0 and L0 scaled
+    # together by 1e-100 or 1e100 give the same screen (the direct products under- or
+    # overflow there).
+    with np.errstate(over="ignore"):
+        amplitude_scale = math.exp(min(-5 / 6 * (math.log(r0) - math.log(dx)), 709.0))
+    L0_samples = L0 / dx if math.isfinite(L0) else math.inf
     size = n * pad
-    df = 1.0 / (size * dx)
-    amplitude = _half_spectrum_amplitude(size, dx, r0, L0, subharmonics)
+    amplitude = _half_spectrum_amplitude(size, L0_samples, subharmonics)
     # A real screen is the inverse real FFT of a Hermitian spectrum: draw the half plane,
     # each mode's pair carrying 2 A² (E|H|² = A²), and make the kx = 0 and kx = size/2
     # columns Hermitian themselves (the rest of their conjugates are implicit).
@@ -326,19 +298,27 @@ def von_karman(
             col[size // 2] = col[size // 2].real * np.sqrt(2)
     screen = scipy.fft.irfft2(spectrum, s=(size, size), workers=-1)[:n, :n] * (size * size)
     if subharmonics:
-        screen += _subharmonics(n, dx, df, r0, L0, levels, gen)
+        screen += _subharmonics(n, 1.0 / size, L0_samples, levels, gen)
+    with np.errstate(over="ignore"):
+        screen *= amplitude_scale
+    if not np.isfinite(screen).all():
+        raise ValueError(
+            f"r0: a screen of r0 = {r0:g} m on samples of {dx:g} m has a phase beyond the float range "
+            f"((pixel_scale / r0)^(5/6) = {amplitude_scale:g} rad per sample): a larger r0 or a finer pixel_scale"
+        )
     return screen
 
 
 @functools.lru_cache(maxsize=16)
-def _half_spectrum_amplitude(size, dx, r0, L0, subharmonics) -> np.ndarray:
-    """sqrt(PSD) df on the half plane kx >= 0 (read-only, cached: studies reuse it)."""
-    df = 1.0 / (size * dx)
-    fy = np.fft.fftfreq(size, dx)
-    fx = np.fft.rfftfreq(size, dx)
+def _half_spectrum_amplitude(size, L0, subharmonics) -> np.ndarray:
+    """sqrt(PSD) df on the half plane kx >= 0 at r0 = 1 sample, frequencies in cycles per
+    sample and L0 in samples (read-only, cached: studies reuse it)."""
+    df = 1.0 / size
+    fy = np.fft.fftfreq(size)
+    fx = np.fft.rfftfreq(size)
     f = np.hypot(fx[None, :], fy[:, None])
     f[0, 0] = 1.0
-    amplitude = np.sqrt(von_karman_psd(f, r0, L0)) * df
+    amplitude = np.sqrt(von_karman_psd(f, 1.0, L0)) * df
     amplitude[0, 0] = 0.0
     if subharmonics:
         # The 3 x 3 innermost FFT cells join the subharmonics (level 0), where the
@@ -348,21 +328,21 @@ def _half_spectrum_amplitude(size, dx, r0, L0, subharmonics) -> np.ndarray:
     return amplitude
 
 
-def _subharmonics(n, dx, df, r0, L0, levels, gen) -> np.ndarray:
-    """Low frequencies as sinusoids: levels p = 0 .. levels of 3 x 3 cells of side df/3^p
-    around the origin (the centre cell of each level is the next level). Each cell's
-    frequency is drawn uniformly inside the cell and its power is the PSD there times
-    the cell area, so the expected structure function is the integral of the PSD over
-    the cell at every lag (a single sample at the centre is biased where the spectrum is
-    steep, the reason unpadded Kolmogorov screens fall short)."""
-    x = np.arange(n) * dx
+def _subharmonics(n, df, L0, levels, gen) -> np.ndarray:
+    """Low frequencies as sinusoids (in samples, r0 = 1 sample, L0 in samples): levels
+    p = 0 .. levels of 3 x 3 cells of side df/3^p around the origin (the centre cell of each
+    level is the next level). Each cell's frequency is drawn uniformly inside the cell and its
+    power is the PSD there times the cell area, so the expected structure function is the
+    integral of the PSD over the cell at every lag (a single sample at the centre is biased
+    where the spectrum is steep, the reason unpadded Kolmogorov screens fall short)."""
+    x = np.arange(n, dtype=float)
     cells = np.array([(i, j) for i in (-1, 0, 1) for j in (-1, 0, 1) if (i, j) != (0, 0)], dtype=float)
     scale = df / 3.0 ** np.arange(levels + 1)
     k = len(cells) * len(scale)
     fy = ((cells[None, :, 0] + gen.uniform(-0.5, 0.5, (len(scale), len(cells)))) * scale[:, None]).ravel()
     fx = ((cells[None, :, 1] + gen.uniform(-0.5, 0.5, (len(scale), len(cells)))) * scale[:, None]).ravel()
     area = np.repeat(scale, len(cells))
-    amp = np.sqrt(von_karman_psd(np.hypot(fx, fy), r0, L0)) * area
+    amp = np.sqrt(von_karman_psd(np.hypot(fx, fy), 1.0, L0)) * area
     c = (gen.standard_normal(k) + 1j * gen.standard_normal(k)) * amp
     # Sum of Re(c e^{2πi(fx x + fy y)}) as one real (n, 2k) @ (2k, n) product.
     ey = np.exp(2j * np.pi * np.outer(x, fy)) * c

@@ -313,6 +313,37 @@ class ShackHartmann:
             sy = sy + self.noise * self._rng.standard_normal(sy.shape)
         return sx, sy
 
+    def measure(self, screen) -> np.ndarray:
+        """The measurement vector of one screen: the stacked valid slopes
+        (``Geometry.stack_slopes``) with the sensor's noise, NaN where a lenslet has no centroid
+        (a dark spot of the diffractive sensor). The geometric sensor measures through
+        ``slope_matrix`` (one sparse product: the loop's fast path).
+
+        Parameters
+        ----------
+        screen : array-like
+            (lattice_size, lattice_size), radians.
+
+        Returns
+        -------
+        numpy.ndarray
+            (n_slopes,) float64, rad per pitch unit.
+        """
+        s = self._check(screen)
+        if s.ndim != 2:
+            raise ValueError(f"screen: expected one screen ({self.lattice_size}, {self.lattice_size}), got {s.shape}")
+        if self.optics == "geometric":
+            v = self.slope_matrix() @ s.ravel()
+            if self.noise > 0:
+                v += self.noise * self._rng.standard_normal(v.size)
+            return v
+        import warnings
+
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)  # dark lenslets: NaN, the caller decides
+            sx, sy = self.slopes(s)
+        return self.geometry.stack_slopes(sx, sy)
+
     def slope_matrix(self):
         """The geometric sensor as a matrix: the stacked valid slopes
         (``Geometry.stack_slopes``) are ``slope_matrix() @ screen.ravel()`` (noise aside),
@@ -363,6 +394,33 @@ class ShackHartmann:
         matrix.sum_duplicates()
         self.__dict__["_slope_matrix"] = matrix
         return matrix
+
+
+def lattice_pupil(geometry: Geometry, oversample: int) -> np.ndarray:
+    """The lattice samples a loop scores: inside the valid lenslets (Fried, Southwell) or the
+    cells of the valid phase points (Hudgin), on ``ShackHartmann``'s lattice.
+
+    Parameters
+    ----------
+    geometry : Geometry
+        The sensor's geometry.
+    oversample : int
+        The sensor's samples per pitch.
+
+    Returns
+    -------
+    numpy.ndarray
+        Boolean (S, S), S = N oversample + 1.
+    """
+    n, q = geometry.n, oversample
+    pupil = np.zeros((n * q + 1, n * q + 1), bool)
+    if geometry.kind == "fried":
+        cells, offset = geometry.slope_masks()[0], q // 2
+    else:
+        cells, offset = geometry.mask, 0
+    for r, c in np.argwhere(cells):
+        pupil[r * q + offset : r * q + offset + q + 1, c * q + offset : c * q + offset + q + 1] = True
+    return pupil
 
 
 def _number(value, what: str, expected: str, minimum: float = 0.0, strict: bool = False) -> float:

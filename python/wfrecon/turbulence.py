@@ -47,8 +47,8 @@ import math
 import numpy as np
 
 from ._core import Geometry
-from .screens import _positive_float, _turbulence_scales, to_unit, von_karman_structure_function
-from .sensor import _number
+from .screens import _turbulence_scales, to_unit, von_karman_structure_function
+from .system import validation
 
 #: Gauss-Legendre nodes per half-pitch panel, for slopes within NEAR pitches of each other
 #: (where D's r^(5/3) point can sit on a panel edge), and beyond (smooth integrands).
@@ -384,7 +384,7 @@ def laplacian_variance(pitch: float, r0: float, L0: float = np.inf) -> float:
     float
         Var(Lφ), rad².
     """
-    pitch = _positive_float(pitch, "pitch")
+    pitch = validation.positive(pitch, "pitch", "a grid spacing in metres")
     r0, L0 = _check_turbulence(r0, L0)
     d = von_karman_structure_function(np.array([1.0, np.sqrt(2.0), 2.0]) * pitch, r0, L0)
     return float(16 * d[0] - 4 * d[1] - 2 * d[2])
@@ -417,6 +417,9 @@ MIN_PAIR_FRACTION = 0.25
 #: over single frames understated them about 3x (rms z-score 3.1 at 2 frames, 12 seeds).
 JACKKNIFE_BLOCKS = 10
 MIN_ERROR_FRAMES = 2 * JACKKNIFE_BLOCKS
+#: Frames whose slopes change by at most this fraction of the largest slope between frames
+#: are the same frame (rounding of a copy, not turbulence).
+STILL_FRAMES = 1e-12
 #: Outer scales scanned when L0 is fitted: from 2 pitches to this many times the aperture
 #: (log-spaced), and infinity.
 L0_SCAN_POINTS, L0_SCAN_MAX_APERTURES = 40, 1000.0
@@ -578,29 +581,36 @@ class _Lags:
             parts.append(2 * (t[0] - t[1:]))
         return np.concatenate(parts)
 
-    def measure(self, x: np.ndarray, y: np.ndarray, weights: np.ndarray | None = None) -> np.ndarray:
-        """Measured structure functions at the fitted displacements, (rad/m)²: each slope's
-        temporal mean removed first (static offsets are not turbulence) when there are two
-        frames or more, the degrees of freedom counted accordingly. ``weights`` (F,) weight
-        the frames (a tracker's forgetting): the weighted mean is removed and the sums
-        divided by V1 - V2/V1 (V1 = Σw, V2 = Σw²: F - 1 for equal weights), which keeps the
-        weighted variance unbiased."""
+    def measure(
+        self, x: np.ndarray, y: np.ndarray, weights: np.ndarray | None = None, remove_static: bool = True
+    ) -> np.ndarray:
+        """Measured structure functions at the fitted displacements, (rad/m)². With
+        ``remove_static`` each slope's temporal mean is removed first (static offsets are not
+        turbulence) when there are two frames or more, the degrees of freedom counted
+        accordingly: unbiased for independent frames, but frames of frozen flow share their
+        large scales, so the mean holds much of the turbulence and removing it biases r0 high
+        (44-57 % at 200 frames of a 10 m/s flow over 8 m: the tracker's default keeps it).
+        Without it, E[(s_p - s_q)²] = Ds + 2σ² whatever the frames' correlation. ``weights``
+        (F,) weight the frames (a tracker's forgetting): the weighted mean is removed and the
+        sums divided by V1 - V2/V1 (V1 = Σw, V2 = Σw²: F - 1 for equal weights; V1 without the
+        mean removed), which keeps the weighted variance unbiased."""
         frames = x.shape[0]
-        if weights is None:
-            dof = max(frames - 1, 1)
+        centre = remove_static and frames > 1
+        w = None if weights is None else np.asarray(weights, float)
+        if w is None:
+            dof = float(frames - 1 if centre else frames)
         else:
-            w = np.asarray(weights, float)
             v1 = float(w.sum())
-            dof = v1 - float(np.square(w).sum()) / v1 if frames > 1 else 1.0
+            dof = v1 - float(np.square(w).sum()) / v1 if centre else v1
         out = []
         for a, mask, where in zip((x, y), self.masks, self.where, strict=True):
-            if weights is None:
-                if frames > 1:
+            if w is None:
+                if centre:
                     a = a - a.mean(0)
                 squares = np.square(a).sum(0)[None]
                 weighted = a
             else:
-                if frames > 1:
+                if centre:
                     a = a - np.tensordot(w, a, axes=1)[None] / v1
                 squares = np.tensordot(w, np.square(a), axes=1)[None]
                 weighted = a * np.sqrt(w)[:, None, None]
@@ -668,7 +678,7 @@ def _physical(a: float, noise2: float, pitch: float, log_scale: float) -> tuple[
     return r0, math.sqrt(max(noise2, 0.0)) * math.exp(-log_scale)
 
 
-def estimate_turbulence(sx, sy, geometry: Geometry, *, L0=None) -> TurbulenceEstimate:
+def estimate_turbulence(sx, sy, geometry: Geometry, *, L0=None, remove_static: bool = True) -> TurbulenceEstimate:
     """Fried parameter r0, outer scale L0 (metres) and slope-noise standard deviation
     (rad per metre) from a stack of slope frames (F, ...) of ``geometry`` (its pitch in
     metres; masks allowed; values outside the valid slopes ignored), by fitting the structure
@@ -678,9 +688,13 @@ def estimate_turbulence(sx, sy, geometry: Geometry, *, L0=None) -> TurbulenceEst
     ``L0``: a number (metres, or inf) to hold it, or None to fit it from a scan of outer
     scales (it shows only at separations approaching L0: expect a wide uncertainty for
     apertures much smaller than L0). Frames are taken as independent (frames of frozen flow
-    at a high rate are not; the uncertainties assume they are). Each slope's temporal mean is
-    removed first (static aberrations and centroid offsets are not turbulence); a single
-    frame is fitted from its spatial averages alone. Uncertainties (jackknife over
+    at a high rate are not; the uncertainties assume they are). With ``remove_static`` (the
+    default) each slope's temporal mean is removed first (static aberrations and centroid
+    offsets are not turbulence): right for independent frames, biased for a time series of
+    frozen flow, whose mean over the frames holds part of the turbulence (r0 44-57 % high at
+    200 frames of a 10 m/s layer over 8 m): give ``remove_static=False`` for those (a
+    reference-subtracted sensor has no static offset to remove). A single frame is fitted
+    from its spatial averages alone; frames that never change are refused. Uncertainties (jackknife over
     ``JACKKNIFE_BLOCKS`` blocks) need ``MIN_ERROR_FRAMES`` (20) frames; with fewer they are
     NaN. The fit is scale-free (slopes of 1e-160 or 1e160 rad/m give the same r0 relative
     to the pitch), and needs two lenslets at least one pitch apart (ValueError otherwise).
@@ -693,6 +707,9 @@ def estimate_turbulence(sx, sy, geometry: Geometry, *, L0=None) -> TurbulenceEst
         The geometry, pitch in metres.
     L0 : float, optional
         Outer scale to hold, metres (inf: Kolmogorov); None fits it.
+    remove_static : bool
+        Remove each slope's mean over the frames first (independent frames with static
+        offsets); False for a time series (frozen flow at an AO rate).
 
     Returns
     -------
@@ -702,16 +719,17 @@ def estimate_turbulence(sx, sy, geometry: Geometry, *, L0=None) -> TurbulenceEst
     Raises
     ------
     ValueError
-        Slopes of the wrong shape, no finite slope, or a geometry with no two lenslets a pitch
-        apart.
+        Slopes of the wrong shape, no finite slope, frames that never change, or a geometry
+        with no two lenslets a pitch apart.
     """
     if not isinstance(geometry, Geometry):
         raise TypeError(f"geometry: expected a wfrecon.Geometry, got {type(geometry).__name__}")
+    remove_static = validation.boolean(remove_static, "remove_static")
     x, y = _slope_frames(geometry, sx, sy)
     if L0 is not None:
         _check_turbulence(1.0, L0)
     lags = _Lags(geometry)
-    return _estimate(geometry, lags, _tables(geometry, lags, L0), x, y, L0)
+    return _estimate(geometry, lags, _tables(geometry, lags, L0), x, y, L0, remove_static=remove_static)
 
 
 def _tables(geometry: Geometry, lags: _Lags, L0) -> list[tuple[float, np.ndarray]]:
@@ -726,11 +744,14 @@ def _tables(geometry: Geometry, lags: _Lags, L0) -> list[tuple[float, np.ndarray
     return [(scale, lags.theory(scale)) for scale in scales]
 
 
-def _estimate(geometry, lags, tables, x, y, L0, weights=None, errors=True, temporal=False) -> TurbulenceEstimate:
+def _estimate(
+    geometry, lags, tables, x, y, L0, weights=None, errors=True, temporal=False, remove_static=True
+) -> TurbulenceEstimate:
     """The fit of ``estimate_turbulence`` on checked slope stacks x, y (zeros outside the
     valid slopes), frames weighted by ``weights`` (None: equally), with the jackknife
     errors if ``errors`` (else NaN); ``temporal``: the noise from consecutive frames
-    (``_temporal_noise2``), r0 and L0 fitted with it held."""
+    (``_temporal_noise2``), r0 and L0 fitted with it held; ``remove_static``: each slope's
+    temporal mean removed (``_Lags.measure``)."""
     # Scale-free: the slopes times a power of two c that brings the largest to [1/2, 1)
     # (exact), the fit in those units, r0 and σ back through logarithms (``_physical``).
     exponent = to_unit(np.concatenate([x.ravel(), y.ravel()]))[1]
@@ -738,7 +759,18 @@ def _estimate(geometry, lags, tables, x, y, L0, weights=None, errors=True, tempo
         raise ValueError("sx, sy: expected slopes that vary (turbulence, rad per metre), got all zero")
     x, y = np.ldexp(x, -exponent), np.ldexp(y, -exponent)
     log_scale = -exponent * math.log(2.0)
-    measured = lags.measure(x, y, weights)
+    if x.shape[0] > 1 and (remove_static or temporal):
+        # Frames that never change (a frozen camera, copies of one frame): with the static part
+        # removed nothing is left but rounding (an r0 of 1e18 m), and consecutive frames say
+        # the noise is 0. Relative to the slopes' scale, which is 1/2 .. 1 here.
+        change = max(float(np.ptp(x, axis=0).max(initial=0.0)), float(np.ptp(y, axis=0).max(initial=0.0)))
+        if change <= STILL_FRAMES:
+            raise ValueError(
+                f"sx, sy: the {x.shape[0]} frames do not change (every slope the same in each, to "
+                f"{STILL_FRAMES:g} of the largest): a frozen camera or copies of one frame, which hold no "
+                "turbulence that moves" + ("" if temporal else "; to fit the one frame they hold, give it alone")
+            )
+    measured = lags.measure(x, y, weights, remove_static)
     held = _temporal_noise2(lags, x, y, weights) if temporal else None
     a, L0_hat, noise2_scaled, best = _fit(lags, tables, measured, held)
     r0, noise = _physical(a, noise2_scaled, geometry.pitch, log_scale)
@@ -751,7 +783,7 @@ def _estimate(geometry, lags, tables, x, y, L0, weights=None, errors=True, tempo
         for block in blocks:
             keep = np.setdiff1d(np.arange(frames), block)
             w_k = None if weights is None else weights[keep]
-            a_k, L0_k, n2_k, _ = _fit(lags, tables, lags.measure(x[keep], y[keep], w_k))
+            a_k, L0_k, n2_k, _ = _fit(lags, tables, lags.measure(x[keep], y[keep], w_k, remove_static))
             r0_k, noise_k = _physical(a_k, n2_k, geometry.pitch, log_scale)
             estimates.append((r0_k, math.log(L0_k), noise_k))
         est = np.array(estimates)
@@ -789,8 +821,11 @@ def _estimate(geometry, lags, tables, x, y, L0, weights=None, errors=True, tempo
 # The tracker keeps the last `window` frames in a ring buffer; `update` copies one frame in
 # (O(slopes): a copy and a finiteness check, nothing else). An estimate is the fit of
 # ``estimate_turbulence`` on the buffered frames, frame k steps old weighted by
-# forgetting^k: with forgetting = 1 it is exactly ``estimate_turbulence`` on the last
-# `window` frames (the same numbers, so the same bias). Why not per-frame running sums of
+# forgetting^k: with forgetting = 1 it is exactly ``estimate_turbulence(...,
+# remove_static=False)`` on the last `window` frames. The frames of a loop are a time series:
+# their mean over a window of frozen flow holds much of the turbulence (the wind carries 2 m
+# of it past an 8 m pupil in 200 frames at 10 m/s), so the tracker does not remove it unless
+# told (``remove_static=True``: static offsets in frames that are independent). Why not per-frame running sums of
 # the structure function itself: its cross term Σ a_p a_q over every displacement is a 2-D
 # autocorrelation, an FFT per frame (~0.1 ms at N = 64, more than the sparse reconstruction
 # it would serve); done once per estimate over the buffered frames it is one batched FFT.
@@ -808,8 +843,10 @@ class TurbulenceTracker:
     The estimate is ``estimate_turbulence``'s fit on the last ``window`` frames, frame k steps
     old weighted by ``forgetting``^k (1: a plain window, the same numbers as
     ``estimate_turbulence`` on those frames; below 1: recent frames count more, an effective
-    memory of about 1 / (1 - forgetting) frames within the window). The jackknife errors are
-    not computed (NaN): they would cost ten fits per estimate.
+    memory of about 1 / (1 - forgetting) frames within the window). Each slope's mean over
+    the window is kept (``remove_static=False``): removing it biases r0 high on frozen flow
+    (module notes). The jackknife errors are not computed (NaN): they would cost ten fits per
+    estimate.
 
     Parameters
     ----------
@@ -828,6 +865,9 @@ class TurbulenceTracker:
         turbulence moves a small fraction of a lenslet per frame: an AO loop's; σ² =
         (4 d₁ - d₂) / 6 with d_k the mean squared change over k frames), r0 then fitted
         with it held.
+    remove_static : bool
+        Remove each slope's mean over the window first: for independent frames with static
+        offsets (centroid references not subtracted), not for an AO loop's time series.
 
     Raises
     ------
@@ -844,16 +884,13 @@ class TurbulenceTracker:
         forgetting: float = 1.0,
         L0=None,
         noise: str = "spatial",
+        remove_static: bool = False,
     ):
         if not isinstance(geometry, Geometry):
             raise TypeError(f"geometry: expected a wfrecon.Geometry, got {type(geometry).__name__}")
-        if isinstance(window, (bool, np.bool_)) or not isinstance(window, (int, np.integer)):
-            raise TypeError(f"window: expected an integer >= 2 (frames), got {type(window).__name__}")
-        if window < 2:
-            raise ValueError(f"window: expected an integer >= 2 (frames), got {window}")
-        forgetting = _number(forgetting, "forgetting", "a number in (0, 1]", strict=True)
-        if forgetting > 1.0:
-            raise ValueError(f"forgetting: expected a number in (0, 1], got {forgetting!r}")
+        window = validation.integer(window, "window", 2, what="frames")
+        forgetting = validation.number(forgetting, "forgetting", "a number", minimum=0.0, strict=True, maximum=1.0)
+        self.remove_static = validation.boolean(remove_static, "remove_static")
         if L0 is not None:
             _check_turbulence(1.0, L0)
         if noise not in TRACKER_NOISE:
@@ -931,7 +968,9 @@ class TurbulenceTracker:
         y[:, ~self._valid[1]] = 0.0
         weights = None if self.forgetting == 1.0 else self.forgetting ** np.arange(kept - 1, -1, -1, dtype=float)
         temporal = self.noise == "temporal"
-        return _estimate(self.geometry, self._lags, self._tables, x, y, self.L0, weights, False, temporal)
+        return _estimate(
+            self.geometry, self._lags, self._tables, x, y, self.L0, weights, False, temporal, self.remove_static
+        )
 
     def __repr__(self) -> str:
         return (

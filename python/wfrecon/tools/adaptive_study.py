@@ -34,13 +34,13 @@ import numpy as np
 
 from .. import _core
 from ..adaptive import RETUNE_EVERY, Adaptive
-from ..atmosphere import SEEING_HIGH, SEEING_LOW, FrozenFlow, SeeingWalk
+from ..atmosphere import MAX_SCREEN_SIDE, SEEING_HIGH, SEEING_LOW, FrozenFlow, SeeingWalk, screen_side
 from ..metrics import residual_rms
 from ..pupil import circular_mask
 from ..reconstructors import MAP
 from ..sensor import ShackHartmann
 from ..turbulence import TurbulenceTracker
-from .study import StudyError, _write_atomically, start_folder
+from .study import StudyError, _FolderLock, _progress, _write_atomically, execute, start_folder
 
 LENSLETS = 16  # Fried: N = 17 phase points per side
 PITCH, L0 = 0.15, 25.0  # metres
@@ -51,6 +51,8 @@ TAU = 3.0  # s: the seeing's correlation time
 WINDOW, EVERY = 500, RETUNE_EVERY  # tracker frames; frames between looks and oracle rebuilds
 RECONSTRUCTORS = ("fixed", "adaptive", "oracle")
 COLUMNS = ["seed", "reconstructor", "residual_rad", "frames", "rebuilds"]
+#: The files the study writes besides meta.json (``study.claim_folder``).
+OUTPUTS = ("results.csv", "seed_*.npz", "adaptive.png", "summary.md")
 
 
 def _geometry():
@@ -135,32 +137,59 @@ def run_adaptive_study(
     out = Path(out)
     if steps <= WINDOW + EVERY:
         raise StudyError(f"steps: expected more than {WINDOW + EVERY} (the tracker's window and one look), got {steps}")
+    side = screen_side(_geometry().n * OVERSAMPLE + 1, PITCH / OVERSAMPLE, WIND, RATE, steps)
+    if side > MAX_SCREEN_SIDE:
+        raise StudyError(
+            f"steps: {steps} frames of the {WIND:g} m/s wind need a screen of {side} samples (at most "
+            f"{MAX_SCREEN_SIDE}): fewer steps"
+        )
     started = time.perf_counter()
-    meta = {"study": "adaptive", "seeds": seeds, "steps": steps, "seed": seed}
-    start_folder(out, meta, resume, marker=out / "meta.json")
-    todo = [s for s in range(seeds) if not (out / f"seed_{s}.npz").exists()]
-    from .study import _progress
-
-    bar = _progress(seeds, seeds - len(todo), "adaptive", progress, unit="atmosphere")
-    try:
-        from .loop_study import execute
-
-        for (s, _, _), result in execute(run_seed, [(s, steps, seed) for s in todo], workers, executor):
-            tmp = out / f"seed_{s}.tmp.npz"
-            np.savez_compressed(tmp, **result)
-            os.replace(tmp, out / f"seed_{s}.npz")
-            bar.update(1)
-    finally:
-        bar.close()
-    runs = {}
-    for s in range(seeds):
-        with np.load(out / f"seed_{s}.npz") as f:
-            runs[s] = {k: f[k] for k in f.files}
-    csv_path = write_results(runs, out)
-    seconds = time.perf_counter() - started
-    figures = [make_figure(runs[0], out)]
-    summary = write_summary(runs, out, steps, seconds)
+    start_folder(out, "adaptive", {"seeds": seeds, "steps": steps, "seed": seed}, OUTPUTS, resume)
+    with _FolderLock(out):
+        loaded = {s: _load_seed(out / f"seed_{s}.npz", steps) for s in range(seeds)}
+        runs = {s: run for s, run in loaded.items() if run is not None}
+        todo = [s for s in range(seeds) if s not in runs]
+        bar = _progress(seeds, seeds - len(todo), "adaptive", progress, unit="atmosphere")
+        try:
+            for (s, _, _), result in execute(run_seed, [(s, steps, seed) for s in todo], workers, executor):
+                tmp = out / f"seed_{s}.tmp.npz"
+                np.savez_compressed(tmp, **result)
+                os.replace(tmp, out / f"seed_{s}.npz")
+                runs[s] = result
+                bar.update(1)
+        finally:
+            bar.close()
+        runs = dict(sorted(runs.items()))
+        csv_path = write_results(runs, out)
+        seconds = time.perf_counter() - started
+        figures = [make_figure(runs[0], out)]
+        summary = write_summary(runs, out, steps, seconds)
     return {"csv": csv_path, "figures": figures, "summary": summary, "seconds": seconds}
+
+
+def _load_seed(path: Path, steps: int) -> dict | None:
+    """A finished atmosphere's file, or None when there is none or it is not one (a torn or
+    foreign file is said and recomputed)."""
+    if not path.exists():
+        return None
+    try:
+        with np.load(path, allow_pickle=False) as f:
+            run = {k: np.asarray(f[k]) for k in ("residual", "r0", "history")}
+        ok = (
+            run["residual"].shape == (len(RECONSTRUCTORS), steps)
+            and run["r0"].shape == (steps,)
+            and run["history"].ndim == 2
+            and run["history"].shape[1] == 3
+            and all(np.isfinite(v).all() for v in run.values())
+        )
+    except Exception:  # noqa: BLE001 - any unreadable file: a zip error, a missing key, random bytes
+        ok = False
+    if not ok:
+        import sys
+
+        sys.stderr.write(f"adaptive: {path}: not a complete atmosphere of this study; computing it again\n")
+        return None
+    return run
 
 
 def _scored(run: dict) -> np.ndarray:

@@ -207,7 +207,7 @@ def build_parser() -> argparse.ArgumentParser:
         default=("gain", "photons", "wind"),
         help="comma-separated scans, some of gain,photons,wind (default all)",
     )
-    _add_run_options(p, "results/adaptive", trials=False)
+    _add_run_options(p, "results/loop", trials=False)
 
     p = sub.add_parser(
         "sweep",
@@ -564,6 +564,7 @@ def cmd_sweep(args):
             resume=args.resume,
             progress=not args.no_progress,
             label="sweep",
+            outputs=("photons.png",),
         )
     except _study_errors() as e:
         raise UsageError(str(e)) from None

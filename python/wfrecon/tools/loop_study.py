@@ -33,7 +33,6 @@ import concurrent.futures as cf
 import csv
 import functools
 import math
-import os
 import time
 import warnings
 from pathlib import Path
@@ -41,14 +40,14 @@ from pathlib import Path
 import numpy as np
 
 from .. import _core
-from ..atmosphere import FrozenFlow
+from ..atmosphere import MAX_SCREEN_SIDE, FrozenFlow, screen_side
 from ..centroiding import phase_mask
 from ..loop import Loop
 from ..mirror import DeformableMirror, interaction_matrix
 from ..pupil import circular_mask
 from ..reconstructors import MAP, CuReD, Fourier, LeastSquares, Linear
 from ..sensor import ShackHartmann
-from .study import StudyError, _write_atomically, start_folder
+from .study import StudyError, _FolderLock, _progress, _write_atomically, execute, start_folder
 
 LENSLETS = 20
 DIAMETER = 8.0  # metres
@@ -77,7 +76,9 @@ LABELS = {
     "im-tsvd": "interaction-matrix TSVD",
 }
 KNOBS = {"gain": GAINS, "photons": PHOTONS, "wind": WINDS}
-COLUMNS = ["controller", "knob", "value", "seed", "residual_nm", "strehl_h", "seconds"]
+COLUMNS = ["controller", "knob", "value", "seed", "residual_nm", "strehl_h", "diverged", "seconds"]
+#: The files the study writes besides meta.json (``study.claim_folder``).
+OUTPUTS = ("results.csv", "timeseries.csv", "psf.npz", "loop.png", "strehl_time.png", "psf.png", "summary.md")
 
 
 def _geometry():
@@ -162,20 +163,38 @@ def run_one(controller: str, knob: str, value: float, seed: int, steps: int, mas
     rec = _controller(controller, photons)
     rng = np.random.default_rng([master, seed, int(wind * 1000)])
     atm = FrozenFlow(sensor, r0=R0, L0=L0, layers=[(1.0, wind, 0.0)], rate=RATE, rng=rng, steps=steps)
-    loop = Loop(atm, sensor, rec, dm, gain=gain, delay=DELAY, wavelength=WAVELENGTH, pupil=_pupil(sensor))
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)  # a gain scan crosses the stable range on purpose
+        loop = Loop(atm, sensor, rec, dm, gain=gain, delay=DELAY, wavelength=WAVELENGTH, pupil=_pupil(sensor))
         result = loop.run(steps, progress=False)
+    diverged = result.diverged is not None
     row = {
         "controller": controller,
         "knob": knob,
         "value": value,
         "seed": seed,
-        "residual_nm": result.mean_residual_nm(SKIP),
-        "strehl_h": float(result.strehl(SCIENCE)[SKIP:].mean()),
+        # A diverged run has no residual to speak of: NaN, and the step it diverged at.
+        "residual_nm": math.nan if diverged else result.mean_residual_nm(SKIP),
+        "strehl_h": math.nan if diverged else float(result.strehl(SCIENCE)[SKIP:].mean()),
+        "diverged": result.diverged if diverged else -1,
         "seconds": time.perf_counter() - started,
     }
     return row, (result if keep else None)
+
+
+def screen_check(steps: int, knobs) -> None:
+    """The frozen flow's screens for the fastest wind of the plan over ``steps`` frames, checked
+    before anything runs (FrozenFlow refuses one beyond MAX_SCREEN_SIDE, minutes into a study)."""
+    wind = max([BASE_WIND, *(WINDS if "wind" in knobs else ())])
+    g = _geometry()
+    size, pixel = g.n * OVERSAMPLE + 1, g.pitch / OVERSAMPLE
+    side = screen_side(size, pixel, wind, RATE, steps)
+    if side > MAX_SCREEN_SIDE:
+        longest = int((MAX_SCREEN_SIDE - size - 2) * RATE * pixel / wind) + 1
+        raise StudyError(
+            f"steps: {steps} frames of a {wind:g} m/s wind need a screen of {side} samples (at most "
+            f"{MAX_SCREEN_SIDE}); at most {longest} steps{' with the wind scan' if 'wind' in knobs else ''}"
+        )
 
 
 def plan(seeds: int, controllers=CONTROLLERS, knobs=tuple(KNOBS)) -> list[tuple[str, str, float, int]]:
@@ -188,21 +207,32 @@ def _key(row) -> tuple:
     return (row["controller"], row["knob"], float(row["value"]), int(row["seed"]))
 
 
-def _read_rows(path: Path, wanted: set) -> list[dict]:
-    """The complete rows of a results file that the plan wants (junk and strays dropped)."""
+def _read_rows(path: Path, wanted: set) -> tuple[list[dict], int]:
+    """The complete, valid rows of a results file that the plan wants, and how many lines were
+    dropped (junk, strays, rows whose numbers are out of range: a negative or infinite
+    residual, a Strehl outside [0, 1], a diverged run with a residual)."""
+    from .study import read_csv_rows
+
     rows: list[dict] = []
-    if not path.exists():
-        return rows
-    with open(path, newline="") as f:
-        for raw in csv.DictReader(f):
-            try:
-                numbers = {c: float(raw[c]) for c in ("value", "residual_nm", "strehl_h", "seconds")}
-                row: dict = {**raw, **numbers, "seed": int(raw["seed"])}
-            except (TypeError, ValueError, KeyError):
-                continue
-            if _key(row) in wanted and math.isfinite(numbers["seconds"]):
-                rows.append(row)
-    return rows
+    raw_rows = read_csv_rows(path)
+    for raw in raw_rows:
+        try:
+            numbers = {c: float(raw[c]) for c in ("value", "residual_nm", "strehl_h", "seconds")}
+            row: dict = {**raw, **numbers, "seed": int(raw["seed"]), "diverged": int(raw["diverged"])}
+        except (TypeError, ValueError, KeyError):
+            continue
+        if _key(row) in wanted and _valid_row(row) and _key(row) not in {_key(r) for r in rows}:
+            rows.append(row)
+    return rows, len(raw_rows) - len(rows)
+
+
+def _valid_row(row: dict) -> bool:
+    residual, strehl, seconds = row["residual_nm"], row["strehl_h"], row["seconds"]
+    if not (math.isfinite(seconds) and seconds >= 0 and row["diverged"] >= -1):
+        return False
+    if row["diverged"] >= 0:
+        return math.isnan(residual) and math.isnan(strehl)
+    return math.isfinite(residual) and residual >= 0 and 0.0 <= strehl <= 1.0
 
 
 def run_loop_study(
@@ -262,38 +292,39 @@ def run_loop_study(
     strange = [k for k in knobs if k not in KNOBS]
     if strange or not knobs:
         raise StudyError(f"knobs: expected some of {', '.join(KNOBS)}, got {', '.join(knobs) or 'none'}")
+    screen_check(steps, knobs)
     started = time.perf_counter()
     csv_path = out / "results.csv"
-    meta = {
-        "study": "loop", "seeds": seeds, "steps": steps, "seed": seed,
-        "controllers": list(controllers), "knobs": list(knobs),
-    }  # fmt: skip
-    start_folder(out, meta, resume, marker=csv_path)
-    tasks = plan(seeds, controllers, knobs)
-    done = _read_rows(csv_path, {(c, k, float(v), s) for c, k, v, s in tasks})
-    have = {_key(r) for r in done}
-    todo = [t for t in tasks if (t[0], t[1], float(t[2]), t[3]) not in have]
-    # Rewrite the kept rows (drops junk lines), then append each new row as it completes.
-    _write_atomically(csv_path, _csv_text(done))
-    from .study import _progress
+    settings = {"seeds": seeds, "steps": steps, "seed": seed, "controllers": list(controllers), "knobs": list(knobs)}
+    start_folder(out, "loop", settings, OUTPUTS, resume)
+    with _FolderLock(out):
+        tasks = plan(seeds, controllers, knobs)
+        done, dropped = _read_rows(csv_path, {(c, k, float(v), s) for c, k, v, s in tasks})
+        if dropped:
+            import sys
 
-    bar = _progress(len(tasks), len(done), "loop", progress, unit="run")
-    try:
-        with open(csv_path, "a", newline="") as f:
-            writer = csv.DictWriter(f, COLUMNS)
-            for row in _execute(todo, steps, seed, workers, executor):
-                writer.writerow(row)
-                f.flush()
-                done.append(row)
-                bar.update(1)
-    finally:
-        bar.close()
-    base = {c: run_one(c, "gain", BASE_GAIN, 0, steps, seed, keep=True)[1] for c in controllers}
-    write_base(base, out)
-    seconds = time.perf_counter() - started
-    stats = aggregate(done)
-    figures = make_figures(stats, base, out)
-    summary = write_summary(stats, base, out, seeds, steps, seconds)
+            sys.stderr.write(f"loop: {csv_path}: dropped {dropped} line(s) that are not valid rows of this study\n")
+        have = {_key(r) for r in done}
+        todo = [t for t in tasks if (t[0], t[1], float(t[2]), t[3]) not in have]
+        # Rewrite the kept rows (drops junk lines), then append each new row as it completes.
+        _write_atomically(csv_path, _csv_text(done))
+        bar = _progress(len(tasks), len(done), "loop", progress, unit="run")
+        try:
+            with open(csv_path, "a", newline="") as f:
+                writer = csv.DictWriter(f, COLUMNS)
+                for _, (row, _) in execute(run_one, [(*t, steps, seed) for t in todo], workers, executor):
+                    writer.writerow(row)
+                    f.flush()
+                    done.append(row)
+                    bar.update(1)
+        finally:
+            bar.close()
+        base = {c: run_one(c, "gain", BASE_GAIN, 0, steps, seed, keep=True)[1] for c in controllers}
+        write_base(base, out)
+        seconds = time.perf_counter() - started
+        stats = aggregate(done)
+        figures = make_figures(stats, base, out)
+        summary = write_summary(stats, base, out, seeds, steps, seconds)
     return {"csv": csv_path, "figures": figures, "summary": summary, "seconds": seconds}
 
 
@@ -310,7 +341,7 @@ def write_base(base: dict, out: Path) -> None:
         for k, (nm, s) in enumerate(zip(result.residual_nm, result.strehl(SCIENCE), strict=True)):
             writer.writerow([k, c, f"{nm:.6g}", f"{s:.6g}"])
     _write_atomically(out / "timeseries.csv", buffer.getvalue())
-    psfs = {c: result.psf(SCIENCE, skip=SKIP).astype(np.float32) for c, result in base.items()}
+    psfs = {c: r.psf(SCIENCE, skip=SKIP).astype(np.float32) for c, r in base.items() if r.diverged is None}
     np.savez_compressed(out / "psf.npz", **psfs)
 
 
@@ -325,58 +356,25 @@ def _csv_text(rows: list[dict]) -> str:
     return buffer.getvalue()
 
 
-def _execute(tasks, steps, master, workers, executor):
-    for _, (row, _) in execute(run_one, [(*t, steps, master) for t in tasks], workers, executor):
-        yield row
-
-
-def execute(function, tasks, workers, executor):
-    """(task, function(*task)) for each task (a tuple of arguments), as they complete: in this
-    process for one worker or one task, else in local processes of one Rust and BLAS thread
-    each (``_init_worker``) or on ``executor``."""
-    if not tasks:
-        return
-    if executor is None and (workers == 1 or len(tasks) == 1):
-        for task in tasks:
-            yield task, function(*task)
-        return
-    own = executor is None
-    pool = executor or cf.ProcessPoolExecutor(
-        max_workers=workers or os.cpu_count(), initializer=_init_worker, initargs=(os.getpid(),)
-    )
-    try:
-        futures = {pool.submit(function, *task): task for task in tasks}
-        for future in cf.as_completed(futures):
-            yield futures[future], future.result()
-    finally:
-        if own:
-            pool.shutdown(cancel_futures=True)
-
-
-def _init_worker(parent: int) -> None:
-    """One thread per worker for Rust and BLAS: the processes fill the cores, and a loop
-    step's small products thrash when each process also spreads over both (measured: a gain
-    run 0.4 s alone, 4 s in each of two workers of two BLAS threads)."""
-    from threadpoolctl import threadpool_limits
-
-    from .study import _init_worker as study_worker
-
-    study_worker(parent)
-    threadpool_limits(1)
-
-
 def aggregate(rows: list[dict]) -> dict:
-    """{(controller, knob): (values, residual_nm, strehl_h)}: the rms residual and mean
-    Strehl over seeds at each knob value."""
+    """{(controller, knob): (values, residual_nm, strehl_h, diverged)}: the rms residual and
+    mean Strehl over seeds at each knob value, NaN where any seed diverged (``diverged`` True
+    there)."""
     groups: dict[tuple, dict[float, list[dict]]] = {}
     for r in rows:
         groups.setdefault((r["controller"], r["knob"]), {}).setdefault(float(r["value"]), []).append(r)
     stats = {}
     for key, by_value in groups.items():
         values = sorted(by_value)
+        diverged = np.array([any(int(r["diverged"]) >= 0 for r in by_value[v]) for v in values])
         residual = [math.sqrt(np.mean([r["residual_nm"] ** 2 for r in by_value[v]])) for v in values]
         strehl = [float(np.mean([r["strehl_h"] for r in by_value[v]])) for v in values]
-        stats[key] = (np.array(values), np.array(residual), np.array(strehl))
+        stats[key] = (
+            np.array(values),
+            np.where(diverged, np.nan, residual),
+            np.where(diverged, np.nan, strehl),
+            diverged,
+        )
     return stats
 
 
@@ -385,26 +383,39 @@ def make_figures(stats: dict, base: dict, out: Path) -> list[Path]:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.ticker import FormatStrFormatter
 
     paths = []
-    fig, axes = plt.subplots(1, 3, figsize=(15, 4.5))
+    knobs = [k for k in KNOBS if any((c, k) in stats for c in base)]
+    fig, axes = plt.subplots(1, len(knobs), figsize=(5 * len(knobs), 4.5), squeeze=False)
     titles = {"gain": "integrator gain", "photons": "photons per lenslet per frame", "wind": "wind speed (m/s)"}
-    for ax, knob in zip(axes, KNOBS, strict=True):
-        if not any((c, knob) in stats for c in base):
-            ax.set_visible(False)
-            continue
+    for ax, knob in zip(axes[0], knobs, strict=True):
+        marks = []  # (knob values, colour) of diverged points, drawn once the axis limits are known
         for c in base:
-            if (c, knob) in stats:
-                values, residual, _ = stats[(c, knob)]
-                ax.plot(values, residual, "o-", label=LABELS[c], ms=4)
+            if (c, knob) not in stats:
+                continue
+            values, residual, _, diverged = stats[(c, knob)]
+            (line,) = ax.plot(values, residual, "o-", label=LABELS[c], ms=4)
+            if diverged.any():
+                marks.append((values[diverged], line.get_color()))
         ax.set_xlabel(titles[knob])
         ax.set_ylabel("residual rms (nm)")
         if knob == "photons":
             ax.set_xscale("log")
         ax.set_yscale("log")
+        ax.yaxis.set_major_formatter(FormatStrFormatter("%g"))  # nanometres, not 1.35 x 10^2
+        ax.yaxis.set_minor_formatter(FormatStrFormatter("%g"))
         ax.grid(alpha=0.3, which="both")
-    axes[0].legend(fontsize="small")
-    fig.suptitle(f"{LENSLETS} x {LENSLETS} Fried SH, 8 m, r0 {R0} m at 500 nm, L0 {L0:g} m, 1 kHz, delay {DELAY}")
+        top = ax.get_ylim()[1]
+        for i, (x, colour) in enumerate(marks):
+            ax.plot(x, np.full(x.size, top), "x", color=colour, ms=8, mew=2, clip_on=False,
+                    label=None if i else "diverged (a seed's loop ran away)")  # fmt: skip
+        ax.set_ylim(top=top)
+        ax.legend(fontsize="small")
+    fig.suptitle(
+        f"{LENSLETS} x {LENSLETS} Fried SH, 8 m, r0 {R0} m at 500 nm,\nL0 {L0:g} m, 1 kHz, delay {DELAY}",
+        fontsize="medium",
+    )
     fig.tight_layout()
     paths.append(out / "loop.png")
     fig.savefig(paths[-1], dpi=100)
@@ -422,15 +433,30 @@ def make_figures(stats: dict, base: dict, out: Path) -> list[Path]:
     fig.savefig(paths[-1], dpi=100)
     plt.close(fig)
 
-    name = "im-tsvd" if "im-tsvd" in base else next(iter(base))
-    psf = base[name].psf(SCIENCE, skip=SKIP)
-    centre, half = psf.shape[0] // 2, min(psf.shape[0] // 2, 48)
-    fig, ax = plt.subplots(figsize=(5.5, 4.5))
-    crop = psf[centre - half : centre + half, centre - half : centre + half]
-    image = ax.imshow(np.log10(np.maximum(crop, 1e-7)), vmin=-5, cmap="magma")
+    converged = [c for c, r in base.items() if r.diverged is None]
+    if not converged:
+        return paths
+    name = "im-tsvd" if "im-tsvd" in converged else converged[0]
+    result = base[name]
+    psf = result.psf(SCIENCE, skip=SKIP)
+    # Pixel = lambda / (psf_pad x the pupil box's side); in lambda / D with D the 8 m pupil.
+    box = max(result.pupil_box.shape) * DIAMETER / LENSLETS / OVERSAMPLE  # metres
+    pixel = DIAMETER / (result.psf_pad * box)  # lambda / D per pixel
+    centre = psf.shape[0] // 2  # the star (fftshift)
+    control = LENSLETS / 2  # lambda / (2 d) in lambda / D: a square of the actuators' pitch
+    half = min(centre, int(math.ceil(1.6 * control / pixel)))
+    crop = psf[centre - half : centre + half + 1, centre - half : centre + half + 1]
+    edge = (half + 0.5) * pixel
+    fig, ax = plt.subplots(figsize=(6, 5))
+    image = ax.imshow(np.log10(np.maximum(crop, 1e-7)), vmin=-5, cmap="magma", origin="lower",
+                      extent=(-edge, edge, -edge, edge))  # fmt: skip
+    ax.plot([-control, control, control, -control, -control], [-control, -control, control, control, -control],
+            "--", color="c", lw=1, label="control radius λ/2d")  # fmt: skip
     fig.colorbar(image, ax=ax, label="log10 PSF (perfect peak = 0)")
-    ax.set_title(f"{LABELS[name]}: long-exposure Strehl {psf.max():.3f} at 1.65 µm")
-    ax.set_xlabel("pixels of λ / 2D")
+    ax.set_title(f"{LABELS[name]}\nlong-exposure Strehl {psf.max():.3f} at 1.65 µm", fontsize="medium")
+    ax.set_xlabel("x (λ/D)")
+    ax.set_ylabel("y (λ/D)")
+    ax.legend(fontsize="small", loc="upper right")
     fig.tight_layout()
     paths.append(out / "psf.png")
     fig.savefig(paths[-1], dpi=100)
@@ -452,6 +478,9 @@ def write_summary(stats: dict, base: dict, out: Path, seeds: int, steps: int, se
         "|---|---|---|---|",
     ]
     for c, result in base.items():  # the numbers of timeseries.csv and psf.npz
+        if result.diverged is not None:
+            lines.append(f"| {LABELS[c]} | diverged at step {result.diverged} | - | - |")
+            continue
         strehl = float(result.strehl(SCIENCE)[SKIP:].mean())
         lines.append(
             f"| {LABELS[c]} | {result.mean_residual_nm(SKIP):.1f} | {strehl:.3f} | "
@@ -460,8 +489,11 @@ def write_summary(stats: dict, base: dict, out: Path, seeds: int, steps: int, se
     if any((c, "gain") in stats for c in base):
         lines += ["", "## Best gain", "", "| controller | best gain | residual (nm) |", "|---|---|---|"]
         for c in base:
-            values, residual, _ = stats[(c, "gain")]
-            i = int(np.argmin(residual))
+            values, residual, _, diverged = stats[(c, "gain")]
+            if diverged.all():
+                lines.append(f"| {LABELS[c]} | (every gain diverged) | - |")
+                continue
+            i = int(np.nanargmin(residual))
             lines.append(f"| {LABELS[c]} | {values[i]:g} | {residual[i]:.1f} |")
     for knob, title, unit in (
         ("photons", "Photons (diffractive sensor, gain 0.5)", "ph"),
@@ -473,8 +505,9 @@ def write_summary(stats: dict, base: dict, out: Path, seeds: int, steps: int, se
         lines.append("| controller | " + " | ".join(f"{v:g} {unit}" for v in KNOBS[knob]) + " |")
         lines.append("|---|" + "---|" * len(KNOBS[knob]))
         for c in base:
-            _, residual, _ = stats[(c, knob)]
-            lines.append(f"| {LABELS[c]} | " + " | ".join(f"{v:.0f}" for v in residual) + " |")
+            _, residual, _, diverged = stats[(c, knob)]
+            cells = ("diverged" if d else f"{v:.0f}" for v, d in zip(residual, diverged, strict=True))
+            lines.append(f"| {LABELS[c]} | " + " | ".join(cells) + " |")
     lines += ["", f"Ran in {seconds:.0f} s. Figures: loop.png, strehl_time.png, psf.png; every row in results.csv.", ""]
     path = out / "summary.md"
     _write_atomically(path, "\n".join(lines))

@@ -330,11 +330,15 @@ def write_summary(stats, mismatch, estimates, out: Path, trials: int, seconds: f
     return path
 
 
+#: The files of the report besides results.csv and meta.json.
+OUTPUTS = ("mismatch.csv", "estimates.csv", "noise.png", "aliasing.png", "mismatch.png", "estimate.png", "summary.md")
+
+
 def run_noise(out, *, trials=100, seed=0, progress=True, **run) -> dict:
     """Studies 1-3 into `out`; `run`: run_study's workers, executor, resume."""
     out = Path(out)
     started = time.perf_counter()
-    csv_path = run_study(sweeps(trials), out, seed=seed, progress=progress, label="noise", **run)
+    csv_path = run_study(sweeps(trials), out, seed=seed, progress=progress, label="noise", outputs=OUTPUTS, **run)
     mismatch_path, estimates_path, fits = run_mismatch(out, trials, seed, progress)
     seconds = time.perf_counter() - started
     stats = aggregate(read_results(csv_path))

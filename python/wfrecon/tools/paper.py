@@ -266,6 +266,10 @@ def write_summary(stats: dict, out: Path, trials: int, seconds: float, workers_n
     return path
 
 
+#: The files of the report besides results.csv and meta.json.
+OUTPUTS = ("fig3.png", "fig4.png", "fig5.png", "fig6.png", "summary.md")
+
+
 def run_paper(out, *, trials=100, seed=0, workers=None, executor=None, resume=False, progress=True) -> dict:
     out = Path(out)
     started = time.perf_counter()
@@ -278,6 +282,7 @@ def run_paper(out, *, trials=100, seed=0, workers=None, executor=None, resume=Fa
         resume=resume,
         progress=progress,
         label="paper",
+        outputs=OUTPUTS,
     )
     seconds = time.perf_counter() - started
     stats = aggregate(read_results(csv_path))

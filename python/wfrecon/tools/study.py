@@ -489,8 +489,13 @@ PARENT_POLL_SECONDS = 0.5
 
 
 def _init_worker(parent: int | None = None):
-    # One Rust thread per worker process: the processes already fill the cores.
+    """One Rust and one BLAS thread per worker process: the processes fill the cores, and a
+    loop step's small products thrash when each process also spreads over both (measured: a
+    gain run 0.4 s alone, 4 s in each of two workers of two BLAS threads)."""
     os.environ.setdefault("RAYON_NUM_THREADS", "1")
+    from threadpoolctl import threadpool_limits
+
+    threadpool_limits(1)
     # A worker outlives a parent killed with SIGKILL (no chance to shut the pool down): it
     # would be reparented and go on computing for nobody. It exits when its parent is not
     # the study's any more (the study's pid is passed: a parent killed while this worker
@@ -650,25 +655,96 @@ def _human(b: float) -> str:
     return f"{b:.2f} PiB"
 
 
-def start_folder(out: Path, meta: dict, resume: bool, marker: Path) -> None:
-    """A report study's folder: refused if ``marker`` (its results) exists without ``resume``,
-    or if ``resume`` finds a meta.json of other settings; then made, with ``meta`` written."""
+def claim_folder(out: Path, study: str, settings: dict, outputs, resume: bool) -> None:
+    """Checks that ``out`` is this study's to write, before anything is made or computed.
+
+    The rule, for every study: a folder's meta.json says which study wrote it and with which
+    settings. A folder holding a meta.json of another study, or of this one with other
+    settings, is refused; one of this study and these settings is refused without ``resume``
+    (it holds a run: complete it or choose another folder). A folder without a meta.json that
+    holds any of the study's ``outputs`` (names or glob patterns: results.csv, summary.md, the
+    figures) is refused with or without ``resume``: those files are someone else's.
+
+    Parameters
+    ----------
+    out : pathlib.Path
+        The output folder (need not exist).
+    study : str
+        The study's name ("paper", "loop", ...).
+    settings : dict
+        What makes a run of it (JSON values); compared with the folder's.
+    outputs : sequence of str
+        The files the study writes, as names or glob patterns relative to ``out``.
+    resume : bool
+        Whether the caller means to complete a run in ``out``.
+
+    Raises
+    ------
+    StudyError
+        A file where the folder should be, a folder that is not this study's, or one holding a
+        run of it without ``resume``.
+    """
+    if out.exists() and not out.is_dir():
+        raise StudyError(f"{out} is a file: expected a folder for the study's results")
     meta_path = out / "meta.json"
-    if marker.exists() and not resume:
-        raise StudyError(f"{marker} exists: add --resume to complete it, or choose another --out")
-    if resume and meta_path.exists():
+    if meta_path.exists() or meta_path.is_symlink():
         previous = _read_meta(meta_path)
-        if previous != meta:
-            raise StudyError(f"{meta_path}: made with other settings ({previous}); use another --out")
+        owner, theirs = _owner(previous)
+        if owner != study:
+            raise StudyError(
+                f"{out} holds the results of {'a ' + repr(owner) if owner else 'another'} study ({meta_path}), not "
+                f"of {study!r}: choose another --out"
+            )
+        if theirs != _jsonable_tree(settings):
+            raise StudyError(
+                f"{meta_path}: made with other settings ({theirs}); resume with the same ones or use another --out"
+            )
+        if not resume:
+            raise StudyError(f"{out} holds a run of this study: add --resume to complete it, or choose another --out")
+        return
+    if out.is_dir():
+        present = sorted({p.name for pattern in outputs for p in out.glob(pattern)})
+        if present:
+            raise StudyError(
+                f"{out / present[0]} exists and no meta.json says {study!r} wrote it"
+                + (f" (nor {len(present) - 1} more of its files)" if len(present) > 1 else "")
+                + ": it is kept; choose another --out"
+            )
+
+
+def _owner(meta: dict) -> tuple[str | None, object]:
+    """(study, settings) of a meta.json (the sweeps' older files name them label and parameters)."""
+    if "study" in meta:
+        return meta.get("study"), meta.get("settings")
+    parameters = meta.get("parameters")
+    if isinstance(parameters, dict):
+        return parameters.get("label"), parameters
+    return None, None
+
+
+def _jsonable_tree(value):
+    """``value`` as json.loads(json.dumps(value)) gives it back (tuples as lists, inf as inf)."""
+    return json.loads(json.dumps(value))
+
+
+def start_folder(out: Path, study: str, settings: dict, outputs, resume: bool) -> None:
+    """``claim_folder``, then the folder made and its meta.json written (study and settings)."""
+    claim_folder(out, study, settings, outputs, resume)
     out.mkdir(parents=True, exist_ok=True)
-    _write_atomically(meta_path, json.dumps(meta, indent=1) + "\n")
+    meta = {"study": study, "settings": settings, "versions": versions(), "command": sys.argv}
+    _write_atomically(out / "meta.json", json.dumps(meta, indent=1) + "\n")
 
 
 def _read_meta(meta_path: Path) -> dict:
     try:
-        return json.loads(meta_path.read_text())
+        meta = json.loads(meta_path.read_text())
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
         raise StudyError(f"{meta_path}: not a readable study description ({e}); remove it to start over") from None
+    if not isinstance(meta, dict):
+        raise StudyError(
+            f"{meta_path}: not a study description (a JSON {type(meta).__name__}); remove it to start over"
+        )
+    return meta
 
 
 def run_study(
@@ -681,12 +757,15 @@ def run_study(
     resume: bool = False,
     progress: bool = True,
     label: str = "study",
+    outputs=(),
 ) -> Path:
     """Runs the sweeps into ``out/results.csv`` (+ ``meta.json``); returns the CSV path.
 
     ``workers``: local processes (default: all cores; 1 runs in this process).
     ``executor``: any concurrent.futures.Executor instead, e.g. a dask.distributed
     ``client.get_executor()``. ``resume``: complete an interrupted run in ``out``.
+    ``outputs``: the report's other files (names or glob patterns), which a folder not
+    written by this study must not hold (``claim_folder``).
     """
     sweeps = [sweeps] if isinstance(sweeps, Sweep) else list(sweeps)
     if _not_int(seed) or seed < 0:
@@ -696,19 +775,17 @@ def run_study(
     _check_screen_memory(sweeps)
     _check_map_memory(sweeps)
     out = Path(out)
-    if out.exists() and not out.is_dir():
-        raise StudyError(f"{out} is a file: expected a folder for results.csv and meta.json")
-    out.mkdir(parents=True, exist_ok=True)
     csv_path, meta_path = out / "results.csv", out / "meta.json"
     parameters = {"label": label, "seed": seed, "sweeps": [_jsonable(asdict(s)) for s in sweeps]}
+    files = ("results.csv", *outputs)
+    claim_folder(out, label, parameters, files, resume)  # before the folder is made
+    out.mkdir(parents=True, exist_ok=True)
     with _FolderLock(out):
-        if csv_path.exists() and not resume:
-            raise StudyError(f"{csv_path} already exists: pass --resume to complete it, or choose another --out")
-        if resume and meta_path.exists():
-            if _read_meta(meta_path).get("parameters") != parameters:
-                raise StudyError(
-                    f"{out} holds a study with other parameters (see {meta_path}); resume with the same ones"
-                )
+        claim_folder(out, label, parameters, files, resume)  # again, now that no other run can start
+        if csv_path.exists() and not csv_path.is_file():
+            raise StudyError(
+                f"{csv_path} is not a file: expected the study's results (remove it or choose another --out)"
+            )
         units = plan_units(sweeps, seed)
         order = {u.key(c): i for i, (u, c) in enumerate((u, c) for u in units for c in u.combos)}
         done, dropped = _valid_lines(csv_path, order)
@@ -723,7 +800,8 @@ def run_study(
             if missing:
                 todo.append(Unit(u.screen, u.n, u.m, u.r0, u.trial, missing, u.settings))
         meta = {
-            "parameters": parameters,
+            "study": label,
+            "settings": parameters,
             "versions": versions(),
             "command": sys.argv,
             "units": len(units),
@@ -767,29 +845,87 @@ def _execute(units: list[Unit], workers: int | None, executor: cf.Executor | Non
     """Yields (rows, units done) as chunks finish."""
     if not units:
         return
-    if executor is None and (workers or os.cpu_count() or 1) <= 1:
-        for u in units:
-            yield run_unit(u), 1
-        return
     n_workers = workers or os.cpu_count() or 1
     size = max(1, min(MAX_CHUNK_UNITS, len(units) // (n_workers * CHUNKS_PER_WORKER) or 1))
     # Keep units of one N together: a worker then reuses its reconstructors.
     units = sorted(units, key=lambda u: (u.n, str(u.m), str(u.r0), u.trial))
     chunks = [units[i : i + size] for i in range(0, len(units), size)]
+    if executor is None and n_workers <= 1:
+        chunks = [[u] for u in units]
+    for (chunk,), rows in execute(run_units, [(c,) for c in chunks], workers, executor, local=n_workers <= 1):
+        yield rows, len(chunk)
+
+
+def execute(function, tasks, workers, executor, *, local: bool | None = None):
+    """The one task runner of every study: (task, function(*task)) for each task (a tuple of
+    arguments) as they complete. In this process for one worker or one task (``local``), else in
+    local processes (spawned, each with one Rust and one BLAS thread: ``_init_worker``), or on
+    ``executor`` (a dask client's, say).
+
+    Parameters
+    ----------
+    function : callable
+        A module-level function (the workers import it).
+    tasks : list of tuple
+        Its arguments, one tuple per call.
+    workers : int or None
+        Local worker processes (None: all cores).
+    executor : concurrent.futures.Executor or None
+        Where to run instead.
+    local : bool, optional
+        Run in this process (default: for one worker or one task without an executor).
+
+    Yields
+    ------
+    tuple
+        (task, result).
+    """
+    if not tasks:
+        return
+    if local is None:
+        local = executor is None and (workers == 1 or len(tasks) == 1)
+    if local and executor is None:
+        for task in tasks:
+            yield task, function(*task)
+        return
     own = executor is None
     pool = executor or cf.ProcessPoolExecutor(
-        max_workers=n_workers,
+        max_workers=workers or os.cpu_count(),
         mp_context=multiprocessing.get_context("spawn"),
         initializer=_init_worker,
         initargs=(os.getpid(),),
     )
     try:
-        futures = {pool.submit(run_units, c): len(c) for c in chunks}
-        for fut in cf.as_completed(futures):
-            yield fut.result(), futures[fut]
+        futures = {pool.submit(function, *task): task for task in tasks}
+        for future in cf.as_completed(futures):
+            yield futures[future], future.result()
     finally:
         if own:
             pool.shutdown(wait=False, cancel_futures=True)
+
+
+def read_csv_rows(path: Path) -> list[dict]:
+    """The rows of a CSV file as dicts, whatever it holds: bytes that are not UTF-8 are
+    replaced, NUL bytes and broken quoting end in fewer rows, never an exception; a missing
+    file is no rows.
+
+    Raises
+    ------
+    StudyError
+        ``path`` is a folder (or another thing that is not a file).
+    """
+    if not path.exists():
+        return []
+    if not path.is_file():
+        raise StudyError(f"{path} is not a file: expected the study's results (remove it or choose another --out)")
+    text = path.read_bytes().decode("utf-8", errors="replace").replace("\x00", "")
+    rows: list[dict] = []
+    try:
+        for row in csv.DictReader(text.splitlines()):
+            rows.append(row)
+    except csv.Error:
+        pass
+    return rows
 
 
 class _NoBar:

@@ -1,0 +1,1 @@
+"""The system's description: what every stage checks its inputs against (``validation``)."""

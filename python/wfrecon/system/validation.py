@@ -1,0 +1,199 @@
+"""The checks every public function runs on what it is given, written once.
+
+Each returns the value in its canonical type (``int``, ``float``, a float64 array, a
+``numpy.random.Generator``) or raises with a message that names the argument, what was
+expected and what came: ``TypeError`` for a value of the wrong kind (a bool, a complex
+number, a string where a number goes), ``ValueError`` for one of the right kind out of range.
+numpy scalars count as the Python numbers they hold (``np.float32(0.05)`` is a number,
+``np.bool_`` is not); complex values are refused rather than cut to their real part.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+_INTEGERS = (int, np.integer)
+_NUMBERS = (int, float, np.integer, np.floating)
+
+
+def _is_bool(value) -> bool:
+    return isinstance(value, (bool, np.bool_))
+
+
+def integer(value, name: str, minimum: int | None = None, maximum: int | None = None, *, what: str = "") -> int:
+    """``value`` as an int in [minimum, maximum] (either bound optional).
+
+    Parameters
+    ----------
+    value : object
+        What the caller gave.
+    name : str
+        The argument's name, for the message.
+    minimum, maximum : int, optional
+        Inclusive bounds.
+    what : str
+        What the integer counts (", frames", say), added to the message.
+
+    Returns
+    -------
+    int
+
+    Raises
+    ------
+    TypeError
+        Not an integer (a bool, a float, a string).
+    ValueError
+        Out of the bounds.
+    """
+    bounds = _bounds_text(minimum, maximum, "")
+    expected = f"an integer{bounds}{f' ({what})' if what else ''}"
+    if _is_bool(value) or not isinstance(value, _INTEGERS):
+        raise TypeError(f"{name}: expected {expected}, got {_describe(value)}")
+    v = int(value)
+    if (minimum is not None and v < minimum) or (maximum is not None and v > maximum):
+        raise ValueError(f"{name}: expected {expected}, got {v}")
+    return v
+
+
+def number(
+    value,
+    name: str,
+    what: str = "",
+    *,
+    minimum: float | None = None,
+    maximum: float | None = None,
+    strict: bool = False,
+    strict_maximum: bool = False,
+    allow_inf: bool = False,
+) -> float:
+    """``value`` as a float, finite (or +inf with ``allow_inf``), within the bounds.
+
+    Parameters
+    ----------
+    value : object
+        What the caller gave.
+    name : str
+        The argument's name.
+    what : str
+        What it is, with its unit ("a frame rate in Hz"), for the message.
+    minimum, maximum : float, optional
+        Bounds; inclusive unless ``strict`` (for the minimum) or ``strict_maximum``.
+    allow_inf : bool
+        Accept +inf (an outer scale, a natural star's altitude).
+
+    Returns
+    -------
+    float
+
+    Raises
+    ------
+    TypeError
+        Not a real number.
+    ValueError
+        NaN, infinite (unless allowed) or out of the bounds.
+    """
+    if minimum is not None and maximum is not None:
+        bounds = f"in {'(' if strict else '['}{minimum:g}, {maximum:g}{')' if strict_maximum else ']'}"
+    elif minimum is not None:
+        bounds = f"> {minimum:g}" if strict else f">= {minimum:g}"
+    elif maximum is not None:
+        bounds = f"< {maximum:g}" if strict_maximum else f"<= {maximum:g}"
+    else:
+        bounds = ""
+    finite = "" if allow_inf or what else "finite "
+    expected = (what or f"a {finite}number") + (f" {bounds}" if bounds else "") + (" or inf" if allow_inf else "")
+    if _is_bool(value) or not isinstance(value, _NUMBERS):
+        raise TypeError(f"{name}: expected {expected}, got {_describe(value)}")
+    v = float(value)
+    ok = not math.isnan(v) and (math.isfinite(v) or (allow_inf and v == math.inf))
+    if ok and minimum is not None:
+        ok = v > minimum if strict else v >= minimum
+    if ok and maximum is not None:
+        ok = v < maximum if strict_maximum else v <= maximum
+    if not ok:
+        raise ValueError(f"{name}: expected {expected}, got {value!r}")
+    return v
+
+
+def positive(value, name: str, what: str = "", *, allow_inf: bool = False) -> float:
+    """``number`` > 0 (finite unless ``allow_inf``)."""
+    return number(value, name, what or "a number", minimum=0.0, strict=True, allow_inf=allow_inf)
+
+
+def boolean(value, name: str) -> bool:
+    """True or False (numpy's bool too); anything else is a TypeError."""
+    if not _is_bool(value):
+        raise TypeError(f"{name}: expected True or False, got {_describe(value)}")
+    return bool(value)
+
+
+def choice(value, name: str, allowed) -> str:
+    """One of ``allowed`` (strings)."""
+    if not isinstance(value, str) or value not in allowed:
+        raise ValueError(f"{name}: expected one of {', '.join(map(repr, allowed))}, got {value!r}")
+    return value
+
+
+def real_array(value, what: str, units: str = "") -> np.ndarray:
+    """``value`` as a float64 array: complex, boolean, string and object arrays are a
+    TypeError naming ``what`` (numpy alone would drop an imaginary part with only a
+    ComplexWarning)."""
+    a = np.asarray(value)
+    if a.dtype.kind not in "fiu":
+        kind = "complex numbers" if a.dtype.kind == "c" else f"dtype {a.dtype}"
+        raise TypeError(f"{what}: expected real numbers{f' ({units})' if units else ''}, got {kind}")
+    return a.astype(float, copy=False)
+
+
+def finite_array(value, what: str, units: str = "") -> np.ndarray:
+    """``real_array`` whose every value is finite."""
+    a = real_array(value, what, units)
+    bad = int(a.size - np.count_nonzero(np.isfinite(a)))
+    if bad:
+        raise ValueError(f"{what}: expected finite values{f' ({units})' if units else ''}, got {bad} NaN or infinite")
+    return a
+
+
+def generator(rng) -> np.random.Generator:
+    """A numpy Generator from None, a seed >= 0, a SeedSequence or a Generator."""
+    if isinstance(rng, np.random.Generator):
+        return rng
+    if isinstance(rng, _INTEGERS) and not _is_bool(rng) and rng < 0:
+        raise ValueError(f"rng: expected a seed >= 0 (or None, or a numpy Generator), got {rng}")
+    if rng is None or isinstance(rng, np.random.SeedSequence) or (isinstance(rng, _INTEGERS) and not _is_bool(rng)):
+        return np.random.default_rng(rng)
+    raise TypeError(f"rng: expected None, an integer seed >= 0 or a numpy Generator, got {type(rng).__name__}")
+
+
+def memory_limit(value, name: str = "memory_limit") -> int:
+    """A byte count >= 0 (an integer, or a float holding a whole number: 4e9)."""
+    if isinstance(value, _NUMBERS) and not _is_bool(value) and not isinstance(value, _INTEGERS):
+        v = float(value)
+        if math.isfinite(v) and v == math.floor(v):
+            value = int(v)
+    return integer(value, name, 0, what="bytes")
+
+
+def same_geometry(a, b) -> bool:
+    """Whether two ``Geometry`` objects describe the same grid: kind, N, pitch and mask."""
+    return a.kind == b.kind and a.n == b.n and a.pitch == b.pitch and np.array_equal(a.mask, b.mask)
+
+
+def _bounds_text(minimum, maximum, unit: str) -> str:
+    if minimum is not None and maximum is not None:
+        return f" from {minimum} to {maximum}{unit}"
+    if minimum is not None:
+        return f" >= {minimum}{unit}"
+    if maximum is not None:
+        return f" <= {maximum}{unit}"
+    return ""
+
+
+def _describe(value) -> str:
+    if isinstance(value, (str, bytes)):
+        return f"{type(value).__name__} {value!r}"[:80]
+    if _is_bool(value) or isinstance(value, (complex, np.complexfloating)):
+        return f"{type(value).__name__} {value!r}"
+    return type(value).__name__
