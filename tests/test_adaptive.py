@@ -136,3 +136,94 @@ def test_adaptive_study_end_to_end(tmp_path):
     assert again.returncode == 2 and "--resume" in again.stderr
     resumed = subprocess.run([*cmd, "--resume"], capture_output=True, text=True, timeout=600)
     assert resumed.returncode == 0, resumed.stderr
+
+
+def _loop_geometry():
+    from wfrecon.tools import loop_study
+
+    return loop_study._geometry()  # 20 x 20 Fried lenslets on the 8 m pupil
+
+
+def test_the_tracker_is_right_on_frozen_flow():
+    """The issue's scenario: 20 x 20 Fried lenslets (8 m), 8 rad/m of slope noise, one layer at
+    10 m/s, 1 kHz, a window of 200 frames, L0 held at 25 m, the noise from consecutive frames;
+    r0 0.15 and 0.08 m, six atmospheres each. The window's frames share their large scales (the
+    flow moves 2 m in 200 frames), so the mean over them holds turbulence: removed (as before),
+    r0 came out 40-60 % high; kept, the mean over atmospheres is within 10 % of the truth (an 8 m
+    pupil's one realisation scatters each estimate by about 10 %: each within 30 %)."""
+    g = _loop_geometry()
+    for r0 in (0.15, 0.08):
+        kept, removed = [], []
+        for seed in range(6):
+            sensor = wfr.ShackHartmann(g, oversample=8, noise=8.0, rng=100 + seed)
+            atm = wfr.FrozenFlow(sensor, r0=r0, L0=25.0, layers=[(1.0, 10.0, 0.3)], rate=1000.0, rng=seed, steps=200)
+            frames = [sensor.slopes(atm.screen(k)) for k in range(200)]
+            sx, sy = np.stack([f[0] for f in frames]), np.stack([f[1] for f in frames])
+            for out, static in ((kept, False), (removed, True)):
+                tracker = wfr.TurbulenceTracker(g, window=200, L0=25.0, noise="temporal", remove_static=static)
+                tracker.update(sx, sy)
+                out.append(tracker.estimate().r0 / r0)
+        assert abs(np.mean(kept) - 1) < 0.10 and max(abs(np.array(kept) - 1)) < 0.30, kept
+        assert np.mean(removed) > 1.3, removed  # what the test guards against
+
+
+def test_frames_that_never_change_are_refused():
+    """30 copies of one frame hold no moving turbulence: estimate_turbulence gave r0 = 1.4e18 m
+    with the static part removed; now a clear error, from the tracker too (an Adaptive keeps its
+    reconstructor)."""
+    g = wfr.Geometry("fried", 9, pitch=0.15)
+    sensor = wfr.ShackHartmann(g, oversample=4)
+    screen = wfr.screens.von_karman(sensor.lattice_size, pixel_scale=0.15 / 4, r0=0.1, rng=1)
+    sx, sy = (np.repeat(a[None], 30, axis=0) for a in sensor.slopes(screen))
+    with pytest.raises(ValueError, match="do not change"):
+        wfr.estimate_turbulence(sx, sy, g)
+    wfr.estimate_turbulence(sx, sy, g, remove_static=False)  # one frame's spatial fit, honestly
+    tracker = wfr.TurbulenceTracker(g, window=30, noise="temporal")
+    tracker.update(sx, sy)
+    with pytest.raises(ValueError, match="do not change"):
+        tracker.estimate()
+
+
+@pytest.fixture(scope="module")
+def r0_step():
+    """The closed loop of `benches/adaptive_step.py`, shortened: r0 0.15 -> 0.08 m at frame 300,
+    a fixed MAP (0.15 m), the adaptive one and the oracle (0.08 m), under the integrator and
+    pseudo-open-loop control; the mean residual variance from frame 500 to 900 (nm²)."""
+    from wfrecon.tools import loop_study as ls
+
+    g = _loop_geometry()
+    steps, at, settle, noise = 900, 300, 200, 8.0
+    dm = wfr.DeformableMirror(g)
+    seeing = np.where(np.arange(steps) < at, 0.15, 0.08)
+
+    def build(r0, sigma):
+        return wfr.MAP(g, r0=r0, L0=25.0, noise=sigma, method="dense")
+
+    fixed, oracle = build(0.15, noise), build(0.08, noise)
+    out = {}
+    for control in ("integrator", "polc"):
+        for name in ("fixed", "adaptive", "oracle"):
+            sensor = wfr.ShackHartmann(g, 8, noise=noise, rng=7)
+            atm = wfr.FrozenFlow(sensor, r0=0.15, L0=25.0, layers=[(1.0, 10.0, 0.3)], rate=1000.0, rng=3,
+                                 steps=steps, seeing=seeing)  # fmt: skip
+            rec = {"fixed": fixed, "oracle": oracle}.get(name) or wfr.Adaptive(
+                build, g, r0=0.15, noise=noise, tracker=wfr.TurbulenceTracker(g, window=200, L0=25.0, noise="temporal")
+            )
+            r = wfr.Loop(atm, sensor, rec, dm, gain=0.5, delay=2, control=control, pupil=ls._pupil(sensor)).run(steps)
+            out[(control, name)] = (float(np.mean(r.residual_nm[at + settle :] ** 2)), rec)
+    return out
+
+
+def test_tracking_r0_pays_under_pseudo_open_loop_control_only(r0_step):
+    """The integrator's reconstructor sees the residual's slopes, whose statistics are not the
+    turbulence's: the MAP built for the wrong r0 does as well as the right one (within 1 %), and
+    so tracking pays nothing. Under polc it sees the turbulence's: the fixed MAP is worse than
+    the oracle by more than 5 %, and the adaptive one, which finds r0 within 10 %, is within 3 %
+    of the oracle."""
+    integ = {k: r0_step[("integrator", k)][0] for k in ("fixed", "adaptive", "oracle")}
+    polc = {k: r0_step[("polc", k)][0] for k in ("fixed", "adaptive", "oracle")}
+    assert abs(integ["fixed"] / integ["oracle"] - 1) < 0.02, integ
+    assert polc["fixed"] / polc["oracle"] > 1.05, polc
+    assert abs(polc["adaptive"] / polc["oracle"] - 1) < 0.03, polc
+    adaptive = r0_step[("polc", "adaptive")][1]
+    assert abs(adaptive.r0 / 0.08 - 1) < 0.10, adaptive.history

@@ -7,12 +7,15 @@ import signal
 import subprocess
 import sys
 import time
+import warnings
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+import wfrecon as wfr
 from wfrecon.tools import cli
+from wfrecon.tools.cli import main
 
 SWEEP = ["sweep", "--method", "lsq,fourier", "--n", "4:9", "--m", "6", "--trials", "2", "--no-progress"]
 
@@ -326,3 +329,82 @@ def test_bench_quick_sections_and_the_plot_run(tmp_path):
     for needle in ("diffractive frame", "centroids cog", "CuReD per frame", "jitter, CuReD", "plot: CuReD"):
         assert needle in done.stdout, needle
     assert (tmp_path / "b.png").read_bytes()[:4] == b"\x89PNG"
+
+
+LINUX = pytest.mark.skipif(not sys.platform.startswith("linux"), reason="RLIMIT_AS and /proc are Linux's")
+
+
+# An output that names an input is refused (exit 2) and the input is left as it was.
+@pytest.mark.parametrize("case", ["npy", "fits-images", "reference"])
+def test_an_output_that_is_an_input_is_refused_and_the_input_kept(tmp_path, case, capsys):
+    g = wfr.Geometry("southwell", 4)
+    if case == "npy":
+        path = tmp_path / "in.npy"
+        np.save(path, np.random.default_rng(0).normal(size=g.n_slopes))
+        args = [str(path), "--geometry", "southwell", "--n", "4", "--out", str(path)]
+    else:
+        from astropy.io import fits
+
+        path = tmp_path / "frames.fits"
+        frames = np.random.default_rng(0).random((2, 32, 32)).astype(np.float32)
+        fits.PrimaryHDU(frames).writeto(path)
+        ref = tmp_path / "ref.fits"
+        fits.PrimaryHDU(frames[0]).writeto(ref)
+        out = path if case == "fits-images" else ref
+        args = [str(path), "--images", "--lenslet-pixels", "8", "--geometry", "southwell", "--out", str(out)]
+        args += ["--reference", str(ref)]
+        path = out
+    before = path.read_bytes()
+    assert main(["reconstruct", *args]) == 2
+    assert "is the" in capsys.readouterr().err
+    assert path.read_bytes() == before
+
+
+# Warnings and errors that name the real cause.
+def test_warnings_name_the_real_cause(tmp_path, capsys):
+    spot = np.zeros((8, 8))
+    spot[3:5, 3:5] = 1.0
+    with pytest.warns(RuntimeWarning, match="weight"):
+        wfr.centroids(spot, 8, method="wcog", fwhm=1e-3)
+    for bad in (np.zeros((8, 8)), -np.ones((8, 8))):
+        with pytest.raises(ValueError, match="template: expected a spot image with positive values"):
+            wfr.centroids(spot, 8, method="correlation", template=bad)
+    big = (spot * 1e38).astype(np.float32)  # the float32 sums overflow: measured in float64
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        np.testing.assert_allclose(wfr.centroids(big, 8), wfr.centroids(spot, 8), atol=1e-12)
+    frames = np.ones((3, 16, 16))
+    frames[1, 5, 5] = np.nan
+    with pytest.raises(ValueError, match="NaN or infinite pixel"):
+        wfr.valid_lenslets(frames, 8)
+    path = tmp_path / "frames.npy"
+    np.save(path, frames)
+    args = [str(path), "--images", "--lenslet-pixels", "8", "--geometry", "southwell", "--out", str(tmp_path / "p.npy")]
+    assert main(["reconstruct", *args]) == 2
+    assert "NaN or infinite pixel" in capsys.readouterr().err
+
+
+# Exit 2 for bad input, found before any work or file.
+@LINUX
+def test_bad_cli_input_exits_2_before_any_work(tmp_path, capsys):
+    frames = tmp_path / "f.npy"
+    np.save(frames, np.ones((2, 16, 16)))
+    cases = [
+        ["reconstruct", str(frames), "--images", "--lenslet-pixels", "8", "--geometry", "southwell",
+         "--centroid", "brightest", "--window", "99", "--out", str(tmp_path / "a.npy")],
+        ["sweep", "--optics", "diffractive", "--geometry", "southwell", "--n", "8", "--photons", "1e300",
+         "--out", str(tmp_path / "b")],
+        ["sweep", "--optics", "diffractive", "--geometry", "southwell", "--n", "8", "--read-noise", "3",
+         "--out", str(tmp_path / "c")],
+        ["reconstruct", str(frames), "--images", "--lenslet-pixels", "8", "--geometry", "southwell",
+         "--out", "/proc/wfrecon-phase.npy"],
+        ["sweep", "--n", "4", "--trials", "1", "--out", "/proc/wfrecon-sweep"],
+        ["paper", "--trials", "1", "--out", "/proc/wfrecon-paper"],
+        ["bench", "--quick", "--plot", "/proc/wfrecon-bench.png"],
+    ]  # fmt: skip
+    for args in cases:
+        start = time.perf_counter()
+        assert main(args) == 2, args
+        assert time.perf_counter() - start < 10, args
+        assert capsys.readouterr().err.count("\n") == 1
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["f.npy"]  # nothing written

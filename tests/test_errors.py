@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 import wfrecon as wfr
+from wfrecon.tools.cli import main
 
 G = wfr.Geometry("hudgin", 5)  # sx (5, 4), sy (4, 5)
 SX, SY = np.zeros((5, 4)), np.zeros((4, 5))
@@ -218,3 +219,59 @@ def test_sparse_method_names_non_finite_slopes(mask):
     with pytest.raises(ValueError, match=r"sy \(inside the mask\): expected finite values, got 1"):
         lsq.reconstruct(sx[0], bad_y, out=out[0])
     assert (out == 7.0).all()
+
+
+# Arguments that would be ignored or misread are errors.
+def test_ignored_or_misread_arguments_are_errors(tmp_path, capsys):
+    g = wfr.Geometry("fried", 8)
+    with pytest.raises(TypeError, match="kind"):
+        wfr.Geometry(None, 8)
+    with pytest.raises(TypeError, match="r0"):
+        wfr.MAP(g, r0=True, noise=1.0)
+    with pytest.raises(TypeError, match="r0"):
+        wfr.Fourier(g, r0=True)
+    with pytest.raises(ValueError, match="r0: expected a Fried parameter"):
+        wfr.Fourier(g, L0=float("nan"))  # an L0 without r0 is not ignored, whatever its value
+    with pytest.raises(ValueError, match="L0: expected a number > 0"):
+        wfr.Fourier(g, r0=0.1, L0=-1.0)  # checked once, in the core
+    with pytest.raises(TypeError, match="per_point"):
+        wfr.expected_error(wfr.LeastSquares(g), g, r0=0.1, per_point="no")
+    box = np.ones((8, 8))
+    for options in ({"threshold": 0.1}, {"template": box}, {"window": 3}, {"fwhm": 2.0}):
+        with pytest.raises(ValueError, match="applies to method"):
+            wfr.centroids(box, 8, method="cog", **options)
+    with pytest.raises(ValueError, match="camera spots"):
+        wfr.ShackHartmann(g, centroid="tcog", threshold=0.1)
+    slopes = tmp_path / "s.npy"
+    np.save(slopes, np.zeros(wfr.Geometry("southwell", 4).n_slopes))
+    frames = tmp_path / "f.npy"
+    np.save(frames, np.ones((16, 16)))
+    out = str(tmp_path / "p.npy")
+    for args in (
+        ["reconstruct", str(frames), "--images", "--lenslet-pixels", "8", "--geometry", "southwell", "--threshold",
+         "0.1", "--out", out],
+        ["reconstruct", str(slopes), "--geometry", "southwell", "--n", "4", "--boundary", "mirror", "--out", out],
+        ["reconstruct", str(frames), "--images", "--lenslet-pixels", "8", "--geometry", "southwell", "--n", "3",
+         "--out", out],
+        ["sweep", "--optics", "diffractive", "--geometry", "southwell", "--n", "8", "--fwhm", "2",
+         "--out", str(tmp_path / "w")],
+    ):  # fmt: skip
+        assert main(args) == 2, args
+        assert "applies to" in capsys.readouterr().err
+
+
+# Complex input is a TypeError everywhere.
+def test_complex_input_is_a_type_error_everywhere():
+    g = wfr.Geometry("southwell", 4)
+    (xr, xc), (yr, yc) = g.slope_shapes
+    box = np.ones((8, 8))
+    sensor = wfr.ShackHartmann(g)
+    for call in [
+        lambda: wfr.LeastSquares(g, noise=(np.ones((xr, xc)) * 1j, np.ones((yr, yc)))),
+        lambda: wfr.MAP(g, r0=0.1, noise=1j),
+        lambda: wfr.centroids(box, 8, method="correlation", template=box * 1j),
+        lambda: sensor.slopes(np.zeros((sensor.lattice_size,) * 2, complex)),
+        lambda: wfr.zernike.fit(np.zeros((4, 4), complex), np.ones((4, 4), bool), 3),
+    ]:
+        with pytest.raises(TypeError, match="complex"):
+            call()

@@ -4,6 +4,9 @@ PNG read back and checked against the Python pipeline and the screens' truth."""
 
 import json
 import math
+import os
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -310,3 +313,23 @@ def test_the_pipeline_refuses_what_it_cannot_do(cube):
         wfr.pipeline.reconstruct(slopes, "map")
     with pytest.raises(ValueError, match="method: expected one of"):
         wfr.pipeline.reconstruct(slopes, "wiener")
+
+
+# --images without optics: a short BUNIT, the full units in UNITS, no astropy warning.
+def test_fits_units_fit_their_cards(tmp_path):
+    from astropy.io import fits
+
+    frames = tmp_path / "f.npy"
+    spots = np.zeros((32, 32))
+    spots[3::8, 3::8] = spots[4::8, 4::8] = 1.0
+    np.save(frames, spots)
+    out = tmp_path / "p.fits"
+    done = subprocess.run(
+        [sys.executable, "-W", "error::astropy.io.fits.verify.VerifyWarning", "-m", "wfrecon.tools.cli", "reconstruct",
+         str(frames), "--images", "--lenslet-pixels", "8", "--geometry", "southwell", "--out", str(out)],
+        capture_output=True, text=True, env={**os.environ, "PYTHONWARNINGS": ""},
+    )  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    header = fits.getheader(out)
+    assert header["BUNIT"] == "pixel pitch" and header["UNITS"].startswith("centroid px x pitch")
+    assert "wavelength" in header["UNITS"]

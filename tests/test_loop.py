@@ -427,3 +427,215 @@ def test_the_rust_residual_kernel_is_the_numpy_surface():
     )
     lin = dm._interpolant(8)
     np.testing.assert_allclose(dm._interpolate(commands, 8), lin @ commands @ lin.T, atol=1e-12)
+
+
+# --- hardening: the control law, divergence, the stable range, the mirror's inputs ------------
+
+
+def test_stable_gain_is_the_schur_cohn_test_and_fast_at_any_delay():
+    """Schur-Cohn against numpy's roots on random polynomials, the integrator's exact limit
+    2 sin(pi / (2 (2D - 1))) at D = 3000 (np.roots took minutes there), gain 0 counted stable
+    (nothing moves), and the optical gain scales the integrator's limit."""
+    from wfrecon.loop import _schur_stable
+
+    rng = np.random.default_rng(0)
+    for _ in range(500):
+        d = int(rng.integers(1, 9))
+        p = np.concatenate([[1.0], rng.normal(size=d) * rng.choice([0.3, 1.0, 3.0])])
+        assert _schur_stable(p) == bool(np.all(np.abs(np.roots(p)) < 1))
+    limit = 2 * math.sin(math.pi / (2 * (2 * 3000 - 1)))
+    assert stable_gain(0.999 * limit, 1.0, 3000) and not stable_gain(1.001 * limit, 1.0, 3000)
+    assert stable_gain(0.0, 1.0, 2) and stable_gain(0.4, 1.0, 2, optical_gain=2.4)
+    assert not stable_gain(0.5, 1.0, 2, optical_gain=2.1)
+    assert stable_gain(1.9, 1.0, 2, control="polc") and not stable_gain(2.1, 1.0, 2, control="polc")
+    for bad in (dict(delay=-1), dict(leak=2.0), dict(leak=0.0), dict(gain=math.nan)):
+        args = {"gain": 0.5, "leak": 1.0, "delay": 2, **bad}
+        with pytest.raises(ValueError):
+            stable_gain(args["gain"], args["leak"], args["delay"])
+
+
+def test_the_stable_range_knows_the_loops_optical_gain():
+    """Least squares then the mirror's fit has modes of optical gain 1.39 on this loop (the fit
+    overshoots): at gain 0.8 with delay 2 it diverges, and the loop warns; the TSVD's modes are at
+    1 and it does not; gain 0 (an open loop, nothing moves) is not a warning."""
+    g, sensor, dm, rec, atm, loop = small_loop(steps=50)
+    assert loop.optical_gain() == pytest.approx(1.0, abs=0.02)
+    with pytest.warns(RuntimeWarning, match=r"optical gain 1\.[3-4]"):
+        wfr.Loop(atm, sensor, wfr.LeastSquares(g), dm, gain=0.8, delay=2)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        wfr.Loop(atm, sensor, rec, dm, gain=0.8, delay=2)
+        wfr.Loop(atm, sensor, rec, dm, gain=0.0, delay=2)
+
+
+def test_a_diverging_loop_stops_and_says_when():
+    """Gain 1.5 with delay 2 runs away: the run ends at the first step whose residual is over
+    DIVERGENCE_FACTOR times the turbulence's (no crash thousands of steps later), warns, and
+    returns the steps done; a NaN in the turbulence stops it the same way (it scored 0 before)."""
+    g, sensor, dm, rec, atm, _ = small_loop(steps=400)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        r = wfr.Loop(atm, sensor, rec, dm, gain=1.5, delay=2).run(400)
+    assert r.diverged is not None and r.steps == r.diverged + 1 < 400
+    assert r.residual[-1] > wfr.loop.DIVERGENCE_FACTOR * r.turbulence[-1]
+    assert np.all(r.residual[:-1] <= wfr.loop.DIVERGENCE_FACTOR * r.turbulence[:-1])
+    assert any(f"diverged at step {r.diverged}" in str(w.message) for w in caught)
+    screen = atm.screen
+
+    def poisoned(step, out=None):
+        s = screen(step, out)
+        if step == 30:
+            s[10, 10] = np.nan
+        return s
+
+    atm.screen = poisoned
+    with pytest.warns(RuntimeWarning, match="diverged at step 30"):
+        r = wfr.Loop(atm, sensor, rec, dm, gain=0.5, delay=2).run(100)
+    assert r.diverged == 30 and np.isnan(r.residual[-1])
+
+
+def test_summaries_refuse_a_skip_they_cannot_honour():
+    *_, loop = small_loop(steps=40)
+    r = loop.run(40)
+    assert r.mean_residual_nm(39) == pytest.approx(r.residual_nm[39])
+    for skip, kind in ((-1, ValueError), (40, ValueError), (1.5, TypeError), (True, TypeError)):
+        with pytest.raises(kind, match="skip"):
+            r.mean_residual_nm(skip)
+        with pytest.raises(kind, match="skip"):
+            r.long_exposure_strehl(1.65e-6, skip)
+    huge = wfr.LoopResult(np.array([1e300, 2e300]), 500e-9, np.ones(2), r.kept, r.kept_steps, r.pupil_box, 2)
+    assert math.isfinite(huge.mean_residual_nm()) and huge.mean_residual_nm() > 1e300
+
+
+def test_commands_reconstructors_keep_their_output_when_wrapped():
+    """Adaptive and ModalGains around a command matrix: the loop takes their output as commands
+    (it read them as a phase and fitted the mirror to it: 1.4e42 nm), so the residual is the
+    command matrix's own."""
+    from wfrecon.modal import ModalGains
+
+    g, sensor, dm, rec, atm, loop = small_loop(steps=150)
+    plain = loop.run(150).mean_residual_nm(50)
+    ones = ModalGains(rec, np.full((g.n, g.n), 0.5), loop_gain=0.5)
+    adaptive = wfr.Adaptive(lambda r0, noise: rec, g, r0=0.2, noise=1.0, every=10_000)
+    for wrapped in (ones, adaptive):
+        assert wrapped.output == "commands"
+        got = wfr.Loop(atm, sensor, wrapped, dm, gain=0.5, delay=2).run(150).mean_residual_nm(50)
+        assert got == pytest.approx(plain, rel=1e-6)
+
+
+def test_pseudo_open_loop_control_reconstructs_the_turbulence():
+    """polc: the reconstructor sees s + IM c, which for the geometric sensor is the slopes of the
+    turbulence itself (IM c is the slopes of the mirror's surface, exactly); the commands relax
+    to the estimate, c[k+1] = (1 - g) c[k] + g M (s + IM c)[k+1-d] (from the telemetry). It
+    corrects as well as the integrator here (within 10 %), and refuses a leak."""
+    g, sensor, dm, rec, atm, loop = small_loop(steps=200)
+    polc = wfr.Loop(atm, sensor, rec, dm, gain=0.5, delay=2, control="polc")
+    r = polc.run(60, telemetry=True)
+    m, im = rec.matrix(), polc.interaction
+    for k in range(5, 58):
+        estimate = m @ (r.slopes[k - 1] + im @ r.commands[k - 1])
+        np.testing.assert_allclose(r.commands[k + 1], 0.5 * r.commands[k] + 0.5 * estimate, atol=1e-9)
+    k = 20
+    commands = np.zeros((g.n, g.n))
+    commands[g.mask] = r.commands[k]
+    open_slopes = g.stack_slopes(*sensor.slopes(atm.screen(k)))
+    np.testing.assert_allclose(r.slopes[k] + im @ r.commands[k], open_slopes, atol=1e-9 * np.abs(open_slopes).max())
+    ratio = polc.run(200).mean_residual_nm(50) / loop.run(200).mean_residual_nm(50)
+    assert 0.9 < ratio < 1.1, ratio
+    with pytest.raises(ValueError, match="no leak"):
+        wfr.Loop(atm, sensor, rec, dm, leak=0.99, control="polc")
+
+
+def test_modes_that_use_no_reconstructor_refuse_one():
+    g, sensor, dm, rec, atm, _ = small_loop()
+    for mode in ("open", "fitting"):
+        with pytest.raises(ValueError, match=f"mode='{mode}' uses none"):
+            wfr.Loop(atm, sensor, rec, dm, mode=mode)
+    with pytest.raises(ValueError, match="control: expected one of"):
+        wfr.Loop(atm, sensor, rec, dm, control="pid")
+
+
+def test_the_fitting_floor_leaves_the_piston_free():
+    """The fitting mode's residual is the piston-removed one; fitting the screen's piston too
+    spends the actuators on it (28 % more fitting error for Hudgin and Southwell, whose
+    actuators cannot make a piston at the pupil's edge); the loop never goes below its floor."""
+    for kind in ("hudgin", "southwell"):
+        g = wfr.Geometry(kind, 13, pitch=0.5)
+        sensor = wfr.ShackHartmann(g, oversample=4)
+        dm = wfr.DeformableMirror(g)
+        atm = FrozenFlow(sensor, r0=0.2, L0=25.0, layers=[(1.0, 5.0, 0.0)], rate=500.0, rng=2, steps=120)
+        pupil = lattice_pupil(g, 4)
+        free = wfr.Loop(atm, sensor, None, dm, mode="fitting", pupil=pupil).run(120)
+        with_piston = [
+            np.std(
+                (atm.screen(k) - dm.surface(dm.fit_surface(atm.screen(k), sensor, pupil, piston=True), sensor))[pupil]
+            )
+            for k in range(0, 120, 20)
+        ]
+        assert np.all(free.residual[::20] < np.array(with_piston)), kind
+        closed = wfr.Loop(atm, sensor, wfr.LeastSquares(g), dm, gain=0.5, delay=2, pupil=pupil).run(120)
+        assert closed.mean_residual_nm(40) > free.mean_residual_nm(40), kind
+
+
+def test_mirror_inputs_are_checked():
+    g = wfr.Geometry("fried", 9, mask=wfr.circular_mask(9), pitch=0.5)
+    sensor = wfr.ShackHartmann(g, oversample=4)
+    dm = wfr.DeformableMirror(g)
+    c = np.where(g.mask, 0.1, np.nan)
+    dm.surface(c, sensor)  # NaN outside the mask: ignored
+    c[4, 4] = np.nan
+    with pytest.raises(ValueError, match="commands: expected finite values at the"):
+        dm.surface(c, sensor)
+    screen = np.zeros((sensor.lattice_size,) * 2)
+    pupil = lattice_pupil(g, 4)
+    for bad, match in ((None, "got None"), (np.zeros_like(pupil), "empty mask"), (pupil[:-1], "lattice mask")):
+        with pytest.raises(ValueError, match=match):
+            dm.fit_surface(screen, sensor, bad)
+    with pytest.raises(ValueError, match="finite values on the pupil"):
+        dm.fit_surface(np.where(pupil, np.nan, 0.0), sensor, pupil)
+    with pytest.raises(ValueError, match="pupil: expected a boolean"):
+        small_loop()[5].__class__(*small_loop()[4:5], *small_loop()[1:2], None, small_loop()[2], mode="open",
+                                  pupil=np.ones((3, 3), bool))  # fmt: skip
+
+
+def test_costs_that_will_not_fit_are_refused_before_they_start():
+    """A coupling near 1 makes every actuator see every other: the lattice fit's band is then the
+    whole matrix (minutes, gigabytes); the SVD of an ELT-size interaction matrix likewise."""
+    g = wfr.Geometry("fried", 81, pitch=0.1)
+    sensor = wfr.ShackHartmann(g, oversample=2)
+    dm = wfr.DeformableMirror(g, coupling=0.999)
+    with pytest.raises(wfr.MemoryLimitError, match="smaller coupling"):
+        dm.fit_surface(np.zeros((sensor.lattice_size,) * 2), sensor, lattice_pupil(g, 2))
+    im = sp.csr_array((g.n_slopes, g.n_phase))
+    with pytest.raises(wfr.MemoryLimitError, match="SVD of a 12800 x 6561"):
+        wfr.Linear.from_interaction_matrix(im, g)
+
+
+def test_modal_gains_refuse_degenerate_telemetry_and_are_scale_free():
+    """All NaN, all zero, complex: a clear error (they gave gains of 0); telemetry times 1e-150
+    gives the same gains (the PSDs of 1e-300 were rounding); a leak of 2 or a delay of -1 are
+    refused."""
+    from wfrecon.modal import ModalGains, optimize_modal_gains
+
+    g, sensor, dm, _, atm, _ = small_loop(noise=2.0, steps=1100)
+    fourier = wfr.Fourier(g, boundary="extension")
+    r = wfr.Loop(atm, sensor, fourier, dm, gain=0.3, delay=2).run(1100, telemetry=True)
+    gains = optimize_modal_gains(r.slopes, fourier, gain=0.3, delay=2, rate=500.0)
+    tiny = optimize_modal_gains(r.slopes * 1e-150, fourier, gain=0.3, delay=2, rate=500.0)
+    seen = np.ones(gains.shape, bool)
+    seen[0, 0] = False  # piston: removed by the reconstructor, its PSD is rounding at any scale
+    np.testing.assert_allclose(tiny[seen], gains[seen])
+    for bad, kind, match in (
+        (np.full_like(r.slopes, np.nan), ValueError, "finite telemetry"),
+        (np.zeros_like(r.slopes), ValueError, "all zero"),
+        (r.slopes * (1 + 1j), TypeError, "complex"),
+    ):
+        with pytest.raises(kind, match=match):
+            optimize_modal_gains(bad, fourier, gain=0.3, delay=2, rate=500.0)
+    for options, match in ((dict(leak=2.0), "leak"), (dict(delay=-1), "delay"), (dict(rate=0.0), "rate")):
+        with pytest.raises(ValueError, match=match):
+            optimize_modal_gains(r.slopes, fourier, gain=0.3, **{"delay": 2, "rate": 500.0, **options})
+    with pytest.raises(ValueError, match="loop_gain"):
+        ModalGains(fourier, gains, loop_gain=math.inf)
+    with pytest.raises(TypeError, match="complex"):
+        ModalGains(fourier, gains * (1 + 1j), loop_gain=0.3)

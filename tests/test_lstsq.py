@@ -316,3 +316,29 @@ def test_float32_sparse_copy_counts_against_the_memory_limit():
     assert wfr.LeastSquares(g, method="sparse", memory_limit=limit).dtype == "float64"
     with pytest.raises(wfr.MemoryLimitError, match=r"float32 copy of the sparse factor"):
         wfr.LeastSquares(g, method="sparse", memory_limit=limit, dtype="float32")
+
+
+def exact_slopes(g, rng):
+    a, _ = g.operators()
+    truth = rng.normal(size=g.n_phase)
+    return g.split_slopes(a @ truth), a
+
+
+# The ridge tends to least squares as alpha -> 0, and equals the brute-force solve.
+@pytest.mark.parametrize("method", ["dense", "sparse"])
+@pytest.mark.parametrize("kind,mask", [("hudgin", None), ("fried", "annulus")])
+def test_the_ridge_is_exact_and_tends_to_least_squares(method, kind, mask, rng):
+    g = wfr.Geometry(kind, 10, mask=None if mask is None else wfr.circular_mask(10, obstruction=0.3))
+    (sx, sy), a = exact_slopes(g, rng)
+    dense_a = a.toarray()
+    s = g.stack_slopes(sx, sy)
+    lsq = np.linalg.pinv(dense_a) @ s
+    for alpha in (1e-300, 1e-16):
+        phase = wfr.LeastSquares(g, method=method, regularization=alpha).reconstruct(sx, sy)[g.mask]
+        np.testing.assert_allclose(phase, lsq, atol=1e-10)
+    for alpha in (1e-3, 0.1, 10.0):
+        phase = wfr.LeastSquares(g, method=method, regularization=alpha).reconstruct(sx, sy)[g.mask]
+        brute = np.linalg.solve(dense_a.T @ dense_a + alpha * np.eye(g.n_phase), dense_a.T @ s)
+        np.testing.assert_allclose(phase, brute, atol=1e-10)
+    r = wfr.LeastSquares(g, method=method, regularization=0.5)
+    assert r.noise_propagation() == pytest.approx(np.sum(r.matrix() ** 2) / g.n_phase, rel=1e-10)

@@ -505,3 +505,155 @@ def test_map_has_every_reconstructors_face(method, rng):
     np.testing.assert_allclose(m.reconstruct(sx.astype(np.float32), sy.astype(np.float32)), out, rtol=1e-5, atol=1e-4)
     with pytest.raises(AttributeError):
         m.geometry = wfr.Geometry("southwell", 10)
+
+
+@pytest.mark.parametrize(
+    ("name", "options", "needle"),
+    [
+        ("lsq", dict(r0=0.1), "r0: reconstructor 'lsq' does not use it"),
+        ("lsq", dict(noise=1.0), "noise: reconstructor 'lsq' does not use it"),
+        ("lsq", dict(boundary="mirror"), "boundary: reconstructor 'lsq'"),
+        ("cured", dict(L0=25.0), "L0: reconstructor 'cured'"),
+        ("fourier", dict(iterations=5), "iterations: apply to boundary='gerchberg'"),
+        ("fourier", dict(r0=0.1), "r0: reconstructor 'fourier'"),
+        ("map", dict(r0=0.1, boundary="mirror"), "boundary: reconstructor 'map'"),
+        ("map-sparse", dict(r0=0.1, aliasing=True), "aliasing: reconstructor 'map-sparse'"),
+    ],
+)
+def test_the_registry_refuses_what_it_would_ignore(name, options, needle):
+    g = wfr.Geometry("fried", 6, pitch=0.15)
+    with pytest.raises(ValueError, match=needle):
+        wfr.reconstructors.build_reconstructor(name, g, **options)
+
+
+def test_arguments_a_reconstructor_would_ignore_are_refused():
+    """MAP's fine lattice belongs to the sparse lenslet model; the pipeline's boundary to Fourier."""
+    g = wfr.Geometry("fried", 6, pitch=0.15)
+    for options in (dict(method="dense"), dict(aliasing=False, method="sparse")):
+        with pytest.raises(ValueError, match="lattice: the fine lattice"):
+            wfr.MAP(g, r0=0.1, noise=1.0, lattice=2, **options)
+    wfr.MAP(g, r0=0.1, noise=1.0, lattice=3, method="sparse")
+    sx, sy = (np.zeros(s) for s in g.slope_shapes)
+    slopes = wfr.pipeline.Slopes(sx, sy, g, "rad")
+    with pytest.raises(ValueError, match="boundary: applies to method 'fourier'"):
+        wfr.pipeline.reconstruct(slopes, "lsq", boundary="mirror")
+    with pytest.raises(TypeError, match="memory_limit: expected an integer"):
+        wfr.MAP(g, r0=0.1, noise=1.0, memory_limit="x")
+
+
+def test_weighted_least_squares_is_scale_free_in_the_noise():
+    """Weights are relative: a noise of 1e300 or 1e-300 (whose squares are not floats) gives the
+    solution of a noise of 1 (it was refused naming "weights", which the user never passed); with
+    a prior the system is scaled as a whole, and a prior the noise swamps beyond the floats is
+    said."""
+    g = wfr.Geometry("southwell", 9, mask=wfr.circular_mask(9), pitch=0.2)
+    rng = np.random.default_rng(5)
+    sx, sy = (rng.normal(size=s) for s in g.slope_shapes)
+    nx, ny = (rng.uniform(0.5, 2.0, size=s) for s in g.slope_shapes)
+    base = wfr.LeastSquares(g, method="sparse", noise=(nx, ny)).reconstruct(sx, sy)
+    for scale in (1e300, 1e-300):
+        got = wfr.LeastSquares(g, method="sparse", noise=(nx * scale, ny * scale)).reconstruct(sx, sy)
+        np.testing.assert_allclose(got[g.mask], base[g.mask], rtol=1e-9, atol=1e-12)
+    prior = wfr.LeastSquares(g, method="sparse", noise=(nx, ny), biharmonic=3.0).reconstruct(sx, sy)
+    scaled = wfr.LeastSquares(g, method="sparse", noise=(nx * 1e100, ny * 1e100), biharmonic=3e-200)
+    np.testing.assert_allclose(scaled.reconstruct(sx, sy)[g.mask], prior[g.mask], rtol=1e-9, atol=1e-12)
+    with pytest.raises(ValueError, match="noise: expected standard deviations the prior can be weighed against"):
+        wfr.LeastSquares(g, method="sparse", noise=1e300, biharmonic=1.0)
+
+
+def exact_slopes(g, rng):
+    a, _ = g.operators()
+    truth = rng.normal(size=g.n_phase)
+    return g.split_slopes(a @ truth), a
+
+
+def _turbulent_slopes(frames, seed, noise=20.0):
+    g = wfr.Geometry("fried", 9, pitch=0.15)
+    sensor = wfr.ShackHartmann(g, noise=noise, rng=seed)
+    screens = np.stack(
+        [wfr.screens.von_karman(sensor.lattice_size, pixel_scale=0.15 / 8, r0=0.15, L0=25.0, rng=seed * 1000 + i)
+         for i in range(frames)]
+    )  # fmt: skip
+    return g, *sensor.slopes(screens)
+
+
+# Few frames: the estimate, and no error bar a jackknife cannot honestly give.
+def test_few_frames_give_an_estimate_without_dishonest_error_bars():
+    for frames in (2, 5, wfr.turbulence.MIN_ERROR_FRAMES - 1):
+        g, sx, sy = _turbulent_slopes(frames, 3)
+        est = wfr.estimate_turbulence(sx, sy, g, L0=25.0)
+        assert np.isfinite(est.r0) and math.isnan(est.r0_error) and math.isnan(est.noise_error)
+    g, sx, sy = _turbulent_slopes(wfr.turbulence.MIN_ERROR_FRAMES, 3)
+    est = wfr.estimate_turbulence(sx, sy, g, L0=25.0)
+    assert np.isfinite(est.r0_error) and est.r0_error > 0
+
+
+# Degenerate geometries: a clear error naming the geometry, or the right answer.
+def test_degenerate_geometries_get_a_clear_error_or_an_answer():
+    with pytest.raises(ValueError, match=r"Geometry\(\"fried\", 2"):
+        wfr.estimate_turbulence(np.ones((3, 1, 1)), np.ones((3, 1, 1)), wfr.Geometry("fried", 2))
+    row = np.zeros((8, 8), bool)
+    row[3] = True
+    g = wfr.Geometry("hudgin", 8, mask=row)  # x-slopes only
+    c = wfr.turbulence.slope_covariance(g, 0.1)
+    assert c.shape == (7, 7) and np.all(np.linalg.eigvalsh(c) > 0)
+    m = wfr.MAP(g, r0=0.1, noise=1.0)
+    assert (
+        0 < wfr.expected_error(m, g, r0=0.1, noise=1.0) < wfr.expected_error(wfr.LeastSquares(g), g, r0=0.1, noise=1.0)
+    )
+
+
+# Extreme scales: scale-free algorithms, or a clear error where the result overflows.
+def test_extreme_scales_give_the_scaled_answer_or_a_clear_error(rng):
+    g, sx, sy = _turbulent_slopes(30, 4)
+    base = wfr.estimate_turbulence(sx, sy, g, L0=25.0)
+    for k in (1e160, 1e-160):
+        est = wfr.estimate_turbulence(sx * k, sy * k, g, L0=25.0)
+        assert est.r0 * k ** (6 / 5) == pytest.approx(base.r0, rel=1e-9)  # D ∝ r0^(-5/3)
+        assert est.noise / k == pytest.approx(base.noise, rel=1e-9)
+    # MAP at absurd scales: built, finite, and the limits it tends to.
+    assert np.isfinite(wfr.MAP(g, r0=1e-300, noise=1.0).matrix()).all()
+    assert np.abs(wfr.MAP(g, r0=0.15, noise=1e200).matrix()).max() == 0.0  # noise drowns all: R = 0
+    assert np.abs(wfr.MAP(g, r0=0.15, noise=1e200, aliasing=False).matrix()).max() == 0.0
+    tiny = wfr.Geometry("fried", 9, pitch=1e-200)
+    np.testing.assert_allclose(
+        wfr.MAP(tiny, r0=0.15 * 1e-200 / 0.15, noise=1.0 * 1e200).matrix() / 1e-200,
+        wfr.MAP(wfr.Geometry("fried", 9), r0=1.0, noise=1.0).matrix(),
+        rtol=1e-9, atol=1e-12,
+    )  # fmt: skip
+    # Reconstructors on slopes near 1e307: 1e307 times the phase of the unit slopes.
+    for kind in ("hudgin", "fried"):
+        h = wfr.Geometry(kind, 16)
+        (ux, uy), _ = exact_slopes(h, rng)
+        recs = [wfr.LeastSquares(h, method="dense"), wfr.LeastSquares(h, method="sparse"), wfr.Fourier(h),
+                wfr.Fourier(h, dtype="float32"), wfr.Fourier(h, boundary="gerchberg")]  # fmt: skip
+        if kind == "fried":
+            recs.append(wfr.CuReD(h))
+        for rec in recs:
+            unit = rec.reconstruct(ux, uy)
+            big = rec.reconstruct(ux * 1e307, uy * 1e307)
+            single = getattr(rec, "dtype", "float64") == "float32"  # its own rounding of other values
+            np.testing.assert_allclose(big / 1e307, unit, rtol=0, atol=(1e-5 if single else 1e-12) * np.abs(unit).max())
+    h = wfr.Geometry("hudgin", 16)
+    (ux, uy), _ = exact_slopes(h, rng)
+    r = wfr.LeastSquares(h).matrix()
+    with pytest.raises(ValueError, match="overflows float64"):
+        wfr.Linear(h, r * 1e307 / np.abs(r).max()).reconstruct(ux * 1e10, uy * 1e10)
+
+
+# The turbulence helpers validate their arguments.
+def test_the_turbulence_helpers_validate():
+    t = wfr.turbulence
+    g = wfr.Geometry("fried", 4)
+    for call, exc in [
+        (lambda: t.structure_function(1.0, 0.1, -5.0), ValueError),
+        (lambda: t.structure_function(1.0, 0.0), ValueError),
+        (lambda: t.structure_function(-1.0, 0.1), ValueError),
+        (lambda: t.structure_function(1j, 0.1), TypeError),
+        (lambda: t.laplacian_variance(0.0, 0.1), ValueError),
+        (lambda: t.slope_covariance(g, 0.1, nodes=0), ValueError),
+        (lambda: t.slope_covariance("fried", 0.1), TypeError),
+        (lambda: t.point_structure("fried", 0.1), TypeError),
+    ]:
+        with pytest.raises(exc):
+            call()

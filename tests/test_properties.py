@@ -3,6 +3,7 @@ random N, masks (several pieces, single points), pitches, dtypes, memory orders 
 strides; and bad input of every kind raising ValueError or TypeError, never a crash."""
 
 import numpy as np
+import pytest
 from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
@@ -158,28 +159,39 @@ anything = st.one_of(
 def test_bad_geometry_arguments_raise_value_or_type_errors(kind, n, mask, pitch):
     if isinstance(mask, int) and not isinstance(mask, bool) and mask >= 0 and type(n) is int and 0 < n < 40:
         mask = np.random.default_rng(mask).random((n, n)) < 0.5  # a random mask of the right shape
-    valid = (
-        isinstance(kind, str)
-        and kind in wfr.GEOMETRIES
-        and type(n) is int
-        and 2 <= n < 40
-        and mask is None
-        and (pitch is None or (type(pitch) is float and np.isfinite(pitch) and pitch > 0))
-    )
-    outcome(valid, lambda: wfr.Geometry(kind, n, mask=mask, pitch=pitch))
+    good_kind = isinstance(kind, str) and kind in wfr.GEOMETRIES
+    good_n = type(n) is int and 2 <= n < 40
+    good_pitch = pitch is None or (type(pitch) in (int, float) and np.isfinite(pitch) and pitch > 0)
+    valid = good_kind and good_n and mask is None and good_pitch
+    # Refused for certain: a kind, N or pitch of the wrong kind or out of range, or a mask that
+    # is not an (N, N) boolean array. (A random mask may or may not leave a slope.)
+    shaped_mask = isinstance(mask, np.ndarray) and mask.dtype == bool and good_n and mask.shape == (n, n)
+    invalid = not (good_kind and good_n and good_pitch) or not (mask is None or shaped_mask)
+    outcome(True if valid else (False if invalid else None), lambda: wfr.Geometry(kind, n, mask=mask, pitch=pitch))
 
 
-def outcome(valid: bool, call):
-    """A call that must succeed when its arguments are valid (a fuzzer that only catches
-    errors would pass if every call were refused), and otherwise raise ValueError or
-    TypeError."""
-    if valid:
+def outcome(expected: bool | None, call):
+    """A call that must succeed when ``expected`` is True (a fuzzer that only catches errors
+    would pass if every call were refused), must raise ValueError or TypeError when it is False
+    (invalid input accepted fails the test), and may do either when None (inputs whose validity
+    the test does not model); any other exception fails it in every case."""
+    if expected is True:
         call()
         return
     try:
         call()
     except (ValueError, TypeError):
-        pass
+        return
+    if expected is False:
+        pytest.fail("invalid arguments were accepted")
+
+
+def _clearly_not_a_byte_count(v) -> bool:
+    return (
+        v is not None
+        and not (isinstance(v, (int, np.integer)) and not isinstance(v, bool) and v >= 0)
+        and not (isinstance(v, float) and np.isfinite(v) and v >= 0 and v == int(v))
+    )
 
 
 @settings(max_examples=300, deadline=None)
@@ -195,11 +207,26 @@ def test_bad_reconstructor_arguments_raise_value_or_type_errors(
     method, memory_limit, dtype, boundary, iterations, filter
 ):
     g = wfr.Geometry("fried", 5)
-    named = memory_limit is None and isinstance(method, str) and method in wfr.reconstructors.METHODS
-    outcome(named and dtype is None, lambda: wfr.LeastSquares(g, method=method, memory_limit=memory_limit, dtype=dtype))
-    plain = memory_limit is None and iterations is None and filter is None
+    # None is each option's default (the Rust layer's "not given").
+    good_method = method is None or (isinstance(method, str) and method in wfr.reconstructors.METHODS)
+    bad_dtype = dtype is not None and not isinstance(dtype, (str, type, np.dtype))
+    lsq_valid = good_method and memory_limit is None and dtype is None
+    lsq_invalid = not good_method or _clearly_not_a_byte_count(memory_limit) or bad_dtype
     outcome(
-        plain and isinstance(boundary, str) and boundary in wfr.reconstructors.BOUNDARIES,
+        True if lsq_valid else (False if lsq_invalid else None),
+        lambda: wfr.LeastSquares(g, method=method, memory_limit=memory_limit, dtype=dtype),
+    )
+    good_boundary = boundary is None or (isinstance(boundary, str) and boundary in wfr.reconstructors.BOUNDARIES)
+    fourier_valid = good_boundary and memory_limit is None and iterations is None and filter is None
+    fourier_invalid = (
+        not good_boundary
+        or _clearly_not_a_byte_count(memory_limit)
+        or (iterations is not None and boundary != "gerchberg")
+        or (iterations is not None and not isinstance(iterations, (int, np.integer)))
+        or (filter is not None and not (isinstance(filter, str) and filter in wfr.reconstructors.FILTERS))
+    )
+    outcome(
+        True if fourier_valid else (False if fourier_invalid else None),
         lambda: wfr.Fourier(g, boundary=boundary, iterations=iterations, filter=filter, memory_limit=memory_limit),
     )
 
@@ -240,9 +267,19 @@ def test_bad_slopes_raise_value_or_type_errors(sx, sy, out, nan):
         and np.isfinite(sx[mx]).all()
         and np.isfinite(sy[my]).all()
     )
+
+    def plainly_wrong(a, shape) -> bool:  # not a real array of the slopes' shape (or a stack of it)
+        return (
+            not isinstance(a, np.ndarray) or a.dtype.kind not in "fiu" or a.ndim not in (2, 3) or a.shape[-2:] != shape
+        )
+
+    (xs, ys) = g.slope_shapes
+    malformed = plainly_wrong(sx, xs) or plainly_wrong(sy, ys) or sx.shape[:-2] != sy.shape[:-2]
+    # A NaN at a valid slope is refused by the reconstructors; stack_slopes carries it along.
+    invalid = malformed or (sx.dtype.kind == "f" and not np.isfinite(sx[..., mx]).all())
     for rec in [wfr.LeastSquares(g, method="dense"), wfr.LeastSquares(g, method="sparse"), wfr.Fourier(g)]:
-        outcome(valid, lambda rec=rec: rec.reconstruct(sx, sy, out=out))
-    outcome(valid, lambda: g.stack_slopes(sx, sy))
+        outcome(True if valid else (False if invalid else None), lambda rec=rec: rec.reconstruct(sx, sy, out=out))
+    outcome(True if valid else (False if malformed else None), lambda: g.stack_slopes(sx, sy))
     try:
         g.split_slopes(sx)
     except (ValueError, TypeError):

@@ -277,9 +277,9 @@ def test_a_large_fourier_frame_split_over_two_threads_is_the_same_frame(boundary
     """N = 512 (P² at the split threshold): one frame runs its transforms, transposes and
     filter on two threads (each half of the rows), a stack one frame per thread; the same
     arithmetic, so the same phase bit for bit, whatever the boundary or precision."""
-    assert 512 * 512 >= 1 << 18  # FOURIER_SPLIT_MIN (src/core/tuning.rs)
     g = wfr.Geometry("hudgin", 512, mask=None if boundary == "periodic" else wfr.circular_mask(512))
     f = wfr.Fourier(g, boundary=boundary, dtype=dtype, iterations=2 if boundary == "gerchberg" else None)
+    assert f.grid**2 >= wfr._core.FOURIER_SPLIT_MIN  # the frame is split (else the test proves nothing)
     (xr, xc), (yr, yc) = g.slope_shapes
     rng = np.random.default_rng(9)
     sx, sy = rng.standard_normal((2, xr, xc)), rng.standard_normal((2, yr, yc))

@@ -1,5 +1,7 @@
 """Screens: reproducibility, the paper's phase randomness, von Kármán statistics."""
 
+import math
+
 import numpy as np
 import pytest
 
@@ -124,3 +126,80 @@ def test_metrics():
     assert wfr.correlation(np.stack([t, t]), np.stack([e, -e])).shape == (2,)
     with pytest.raises(ValueError, match="estimate"):
         wfr.correlation(t, t[:4])
+
+
+def test_screens_are_scale_free():
+    """The screen depends on pitch, r0 and L0 only through their ratios: all three scaled by
+    1e-100 or 1e100 give the same screen to rounding (they gave all zeros and NaN), and extreme
+    outer scales or Fried parameters give screens, not OverflowError or ZeroDivisionError."""
+    base = screens.von_karman(48, pixel_scale=0.01, r0=0.1, L0=25.0, rng=3)
+    for scale in (1e-100, 1e100):
+        other = screens.von_karman(48, pixel_scale=0.01 * scale, r0=0.1 * scale, L0=25.0 * scale, rng=3)
+        np.testing.assert_allclose(other, base, rtol=0, atol=1e-12 * np.abs(base).max())
+    assert np.isfinite(screens.von_karman(16, pixel_scale=0.01, r0=0.1, L0=1e300, rng=1)).all()
+    tiny = screens.von_karman(16, pixel_scale=1e-300, r0=1e-300, L0=1.0, rng=1)
+    assert np.isfinite(tiny).all() and tiny.std() > 0
+    sensor = wfr.ShackHartmann(wfr.Geometry("fried", 5, pitch=0.1), oversample=2)
+    for r0, L0 in ((0.1, 1e300), (1e-300, 25.0)):
+        atm = wfr.FrozenFlow(sensor, r0=r0, L0=L0, steps=3)
+        assert np.isfinite(atm.screen(2)).all()
+    with pytest.raises(ValueError, match="beyond the float range"):
+        screens.von_karman(16, pixel_scale=1e300, r0=1e-300, rng=1)
+    psd = screens.von_karman_psd(np.array([1.0, 1e200]), 1e-100, 1e300)  # L0**2 raised OverflowError
+    assert psd[0] == pytest.approx(0.023 * 1e-100 ** (-5 / 3), rel=1e-12) and psd[1] == 0.0
+
+
+def test_seeing_walks_refuse_what_would_hang():
+    """A NaN or zero rate made the walk's reflection loop forever or divide by zero."""
+    walk = wfr.SeeingWalk(0.08, 0.2, rng=0)
+    for rate, kind in ((math.nan, ValueError), (0.0, ValueError), (-1.0, ValueError), ("1", TypeError)):
+        with pytest.raises(kind, match="rate"):
+            walk.sample(10, rate)
+    with pytest.raises(ValueError, match="steps"):
+        walk.sample(-1, 100.0)
+    r0 = wfr.SeeingWalk(0.08, 0.2, tau=1e-9, rng=0).sample(1000, 1e3)  # kicks of many ranges fold back
+    assert r0.min() >= 0.08 and r0.max() <= 0.2
+    with pytest.raises(TypeError, match="seeing: expected real numbers"):
+        wfr.FrozenFlow(wfr.ShackHartmann(wfr.Geometry("fried", 5)), r0=0.1, steps=2, seeing=np.ones(2) * (1 + 1j))
+
+
+def test_screen_rng_errors_say_what_a_seed_is():
+    with pytest.raises(ValueError, match=r"rng: expected a seed >= 0.*got -1"):
+        wfr.screens.phase_randomness(4, 9, rng=-1)
+    with pytest.raises(TypeError, match=r"rng: expected None, an integer seed"):
+        wfr.screens.von_karman(8, pixel_scale=0.1, r0=0.1, rng=True)
+
+
+# The von Karman structure function against mpmath, for every outer scale.
+def test_the_von_karman_structure_function_is_exact_at_every_outer_scale():
+    mp = pytest.importorskip("mpmath")
+    mp.mp.dps = 40
+
+    def reference(r, r0, L0):
+        r, r0, L0 = mp.mpf(r), mp.mpf(r0), mp.mpf(L0)
+        nu = mp.mpf(5) / 6
+        b = (
+            2**-nu
+            * mp.gamma(mp.mpf(11) / 6)
+            / mp.pi ** (mp.mpf(8) / 3)
+            * (mp.mpf(24) / 5 * mp.gamma(mp.mpf(6) / 5)) ** nu
+        )
+        x = 2 * mp.pi * r / L0
+        return 2 * (L0 / r0) ** (mp.mpf(5) / 3) * b * (2 ** (nu - 1) * mp.gamma(nu) - x**nu * mp.besselk(nu, x))
+
+    r = np.array([1e-7, 1e-3, 0.05, 0.3, 1.0, 3.0, 10.0, 100.0, 1e4])
+    for L0 in (1e-3, 0.1, 1.0, 25.0, 1e3, 1e5, 1e8):
+        got = wfr.turbulence.structure_function(r, 0.1, L0)
+        want = np.array([float(reference(v, 0.1, L0)) for v in r])
+        np.testing.assert_allclose(got, want, rtol=1e-12)
+        assert np.all(got <= wfr.turbulence.structure_function(r, 0.1))  # never above Kolmogorov
+    np.testing.assert_allclose(
+        wfr.turbulence.structure_function(r, 0.1, 1e300), wfr.turbulence.structure_function(r, 0.1), rtol=1e-13
+    )
+    tiny = wfr.turbulence.structure_function(r, 0.1, 1e-300)
+    assert np.all(np.isfinite(tiny)) and np.all(tiny >= 0)
+    # Consumers at large L0 run and approach Kolmogorov.
+    g = wfr.Geometry("fried", 9, pitch=0.15)
+    lsq = wfr.LeastSquares(g)
+    assert wfr.expected_error(lsq, g, r0=0.15, L0=1e8) == pytest.approx(wfr.expected_error(lsq, g, r0=0.15), rel=1e-3)
+    assert np.isfinite(wfr.MAP(g, r0=0.15, L0=1e4, noise=1.0).matrix()).all()

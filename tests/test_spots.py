@@ -2,6 +2,7 @@
 Shack-Hartmann images (against the numpy model, the tilt law, the geometric sensor),
 detector noise statistics, valid lenslets and their phase masks, Zernike fits."""
 
+import time
 import warnings
 from pathlib import Path
 
@@ -12,9 +13,8 @@ from hypothesis import strategies as st
 from scipy.special import erf
 
 import wfrecon as wfr
-from wfrecon import zernike
 from wfrecon.screens import von_karman
-from wfrecon.tools.cli import load_bench
+from wfrecon.tools.cli import load_bench, main
 
 # The numpy models the bench times wfrecon against (benches/compare.py, not installed).
 _bench = load_bench(Path(__file__).resolve().parents[1] / "benches" / "compare.py")
@@ -392,42 +392,48 @@ def test_a_notch_in_a_fried_pupil_drops_a_corner_not_a_dark_slope():
 # --- Zernike ---------------------------------------------------------------------------
 
 
-def test_noll_indices_follow_noll_1976():
-    table = [(0, 0), (1, 1), (1, -1), (2, 0), (2, -2), (2, 2), (3, -1), (3, 1), (3, -3), (3, 3), (4, 0)]
-    assert [zernike.noll_indices(j) for j in range(1, 12)] == table
-    assert zernike.noll_indices(22) == (6, 0)
-    with pytest.raises(ValueError, match="Noll index >= 1"):
-        zernike.noll_indices(0)
-
-
-def test_modes_are_orthonormal_on_the_unit_disk_and_x_is_columns():
-    n = 300
-    disk = wfr.circular_mask(n)
-    z = zernike.basis(disk, 21)[:, disk]
-    gram = z @ z.T / disk.sum()
-    assert np.abs(gram - np.eye(21)).max() < 5e-3  # sampling of the disk's edge
-    tilt_x = zernike.basis(np.ones((4, 4), bool), 3)[1]
-    np.testing.assert_allclose(tilt_x[0], 2 * (np.arange(4) - 1.5) / 2)  # Z2 = 2 rho cos(theta) = 2 x
-    np.testing.assert_allclose(zernike.basis(np.ones((4, 4), bool), 3)[2][:, 0], 2 * (np.arange(4) - 1.5) / 2)
-
-
-def test_fit_recovers_the_coefficients_of_sampled_zernikes():
-    mask = wfr.circular_mask(24)
-    rng = np.random.default_rng(2)
-    coef = rng.normal(size=(3, 21))
-    z = zernike.basis(mask, 21)
-    phase = np.einsum("fj,jyx->fyx", coef, np.nan_to_num(z))
-    phase[:, ~mask] = np.nan
-    np.testing.assert_allclose(zernike.fit(phase, mask, 21), coef, atol=1e-10)
-    np.testing.assert_allclose(zernike.fit(phase[1], mask, 21), coef[1], atol=1e-10)
-    with pytest.raises(ValueError, match="finite values inside the mask"):
-        zernike.fit(np.full((24, 24), np.nan), mask, 3)
-    with pytest.raises(ValueError, match="at most the 4 valid points"):
-        zernike.fit(np.zeros((2, 2)), np.ones((2, 2), bool), 5)
-
-
 def test_no_warning_from_a_lit_pupil():
     sensor = diffractive(n=6, p=8)
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         sensor.slopes(np.zeros((sensor.lattice_size,) * 2))
+
+
+# A spot transform beyond the limit is refused at construction (and by sweep), at once.
+def test_a_runaway_spot_transform_is_refused_at_once(tmp_path, capsys):
+    g = wfr.Geometry("southwell", 8)
+    with pytest.raises(ValueError, match="at most 32768"):
+        wfr.ShackHartmann(g, optics="diffractive", lenslet_pixels=8, sampling=1e6)
+    start = time.perf_counter()
+    code = main(["sweep", "--optics", "diffractive", "--geometry", "southwell", "--n", "8", "--sampling", "1e6",
+                 "--trials", "1", "--out", str(tmp_path / "s"), "--no-progress"])  # fmt: skip
+    assert code == 2 and time.perf_counter() - start < 10
+    assert not (tmp_path / "s").exists()
+
+
+# A centroid outside its box is NaN, with a warning; within the box as before.
+def test_centroids_outside_their_box_are_nan_and_said():
+    box = np.zeros((8, 8))
+    box[0, 0], box[7, 7] = 1.0, -0.999
+    for method, options in [("cog", {}), ("brightest", {"window": 8})]:
+        with pytest.warns(RuntimeWarning, match="outside the box"):
+            cx, cy = wfr.centroids(box, 8, method=method, **options)
+        assert np.isnan(cx).all() and np.isnan(cy).all()
+    noise = np.random.default_rng(1).normal(0.0, 1.0, (100, 8, 8)) + 0.05  # dark-subtracted noise boxes
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        cx, cy = wfr.centroids(noise, 8)
+    finite = np.isfinite(cx)
+    assert np.all(np.abs(cx[finite]) <= 4) and np.all(np.abs(cy[finite]) <= 4)
+    spot = np.zeros((8, 8))
+    spot[3:5, 4:6] = 1.0
+    assert wfr.centroids(spot, 8) == (pytest.approx(1.0), pytest.approx(0.0))
+
+
+# Detector extremes are refused, naming the parameter.
+@pytest.mark.parametrize("option", [{"photons": 1e300}, {"photons": 100.0, "background": 1e20},
+                                    {"photons": 100.0, "read_noise": 1e300}])  # fmt: skip
+def test_detector_extremes_are_refused(option):
+    name = "background" if "background" in option else "read_noise" if "read_noise" in option else "photons"
+    with pytest.raises(ValueError, match=rf"{name}: expected .* at most"):
+        wfr.ShackHartmann(wfr.Geometry("southwell", 4), optics="diffractive", lenslet_pixels=8, **option)

@@ -10,7 +10,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+import wfrecon as wfr
 from wfrecon.tools import study
+from wfrecon.tools.cli import main
 from wfrecon.tools.study import Sweep, Unit, read_results, run_study
 
 SMALL = Sweep(methods=("lsq", "fourier"), boundaries=("periodic", "extension"), n=(4, 9, 16), m=(6, 12), trials=3)
@@ -243,10 +245,10 @@ def test_cli_bad_arguments_one_line_exit_2(args, message, tmp_path):
     assert done.returncode == 2
     assert message in done.stderr
     assert "Traceback" not in done.stderr and len(done.stderr.strip().splitlines()) == 1, done.stderr
+    assert not (tmp_path / "o").exists()  # refused before the folder was made (dask: before it connects)
 
 
 def test_cli_reconstruct_npz_and_npy(tmp_path):
-    import wfrecon as wfr
 
     g = wfr.Geometry("hudgin", 6)
     A, _ = g.operators()
@@ -335,3 +337,41 @@ def test_cli_noise_end_to_end_and_its_summary_is_the_data(tmp_path):
     )
     worst = max(abs(float(e["r0"]) / float(e["r0_true"]) - 1) for e in estimates)
     assert f"r0 {worst:.1%}" in summary
+
+
+LINUX = pytest.mark.skipif(not sys.platform.startswith("linux"), reason="RLIMIT_AS and /proc are Linux's")
+
+
+# --resume on a results.csv of random bytes drops them as junk.
+def test_resume_drops_a_file_of_random_bytes(tmp_path, capsys):
+    out = tmp_path / "s"
+    args = ["sweep", "--n", "4", "--trials", "1", "--geometry", "hudgin", "--out", str(out), "--no-progress"]
+    assert main(args) == 0
+    good = (out / "results.csv").read_bytes()
+    (out / "results.csv").write_bytes(np.random.default_rng(0).bytes(4000) + b"\x00\r\n")
+    assert main([*args, "--resume"]) == 0
+    assert "dropped" in capsys.readouterr().err
+    assert (out / "results.csv").read_bytes() == good
+
+
+# Workers exit when their parent is killed.
+@LINUX
+def test_workers_exit_when_the_study_is_killed(tmp_path):
+    psutil = pytest.importorskip("psutil")
+    parent = subprocess.Popen(
+        [sys.executable, "-m", "wfrecon.tools.cli", "sweep", "--n", "8:30", "--trials", "400", "--workers", "2",
+         "--out", str(tmp_path / "s"), "--no-progress"],
+        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+    )  # fmt: skip
+    deadline = time.time() + 60
+    workers = []
+    while time.time() < deadline and len(workers) < 2:
+        time.sleep(0.5)
+        workers = [
+            c for c in psutil.Process(parent.pid).children(recursive=True) if "spawn_main" in " ".join(c.cmdline())
+        ]
+    assert len(workers) >= 2
+    parent.kill()
+    parent.wait()
+    gone, alive = psutil.wait_procs(workers, timeout=10)
+    assert not alive

@@ -29,6 +29,7 @@ __all__ = [
     "Reconstructor",
     "SPOT_BINS_PER_PIXEL",
     "MAX_SPOT_TRANSFORM",
+    "FOURIER_SPLIT_MIN",
     "__version__",
     "centroid_boxes",
     "mirror_project",
@@ -49,6 +50,7 @@ CENTROID_METHODS: Final[tuple[str, ...]]
 SPOT_BINS_PER_PIXEL: Final[int]
 MAX_SPOT_TRANSFORM: Final[int]
 DEFAULT_CURED_DOMAIN: Final[int]
+FOURIER_SPLIT_MIN: Final[int]
 
 def centroid_boxes(
     frames: npt.NDArray[Any],
@@ -191,6 +193,7 @@ class Linear(Reconstructor):
         cutoff: float | None = None,
         alpha: float | None = None,
         dtype: object = "float64",
+        memory_limit: int | None = None,
     ) -> Linear: ...
     @property
     def output(self) -> Literal["phase", "commands"]: ...

@@ -21,6 +21,7 @@ import numpy as np
 
 from . import _core
 from .screens import real_array
+from .system import validation
 
 #: The centroiding methods ``centroids`` accepts.
 CENTROID_METHODS: tuple[str, ...] = tuple(_core.CENTROID_METHODS)
@@ -41,8 +42,7 @@ def _frames(frames, lenslet_pixels, what: str = "frames") -> np.ndarray:
         raise TypeError(f"{what}: expected real pixel values (float or integer), got an array of dtype {a.dtype}")
     if a.ndim < 2:
         raise ValueError(f"{what}: expected a frame (rows, cols) or a stack (..., rows, cols), got shape {a.shape}")
-    if isinstance(lenslet_pixels, bool) or not isinstance(lenslet_pixels, (int, np.integer)) or lenslet_pixels < 1:
-        raise ValueError(f"lenslet_pixels: expected an integer >= 1 (pixels per lenslet side), got {lenslet_pixels!r}")
+    lenslet_pixels = validation.integer(lenslet_pixels, "lenslet_pixels", 1, what="pixels per lenslet side")
     rows, cols = a.shape[-2:]
     if rows % lenslet_pixels or cols % lenslet_pixels or rows == 0 or cols == 0:
         raise ValueError(
@@ -249,7 +249,7 @@ def valid_lenslets(frames, lenslet_pixels: int, fraction: float = 0.5) -> np.nda
     ValueError
         NaN or infinite pixels, no light, or a fraction out of range.
     """
-    if isinstance(fraction, bool) or not isinstance(fraction, (int, float)) or not (0.0 <= fraction <= 1.0):
+    if not validation.is_real(fraction) or not (0.0 <= fraction <= 1.0):
         raise ValueError(f"fraction: expected a fraction of the brightest lenslet's flux in [0, 1], got {fraction!r}")
     a = _frames(frames, lenslet_pixels)
     bad = ~np.isfinite(a)

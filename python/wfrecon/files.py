@@ -138,7 +138,7 @@ def write_phase(out: Path, phase: np.ndarray, header: dict[str, tuple[object, st
 
         hdu = fits.PrimaryHDU(np.asarray(phase, dtype=np.float64))
         for key, (value, comment) in header.items():
-            hdu.header[key] = (value, comment)
+            hdu.header[key] = (fits_value(value), None if comment is None else fits_value(comment))
         hdu.writeto(out, overwrite=True)
     else:
         np.save(out, phase)
@@ -146,7 +146,9 @@ def write_phase(out: Path, phase: np.ndarray, header: dict[str, tuple[object, st
 
 def phase_report(phase: np.ndarray, mask: np.ndarray, n_modes: int = REPORT_MODES) -> list[dict[str, object]]:
     """Per frame: rms (piston removed) and peak-to-valley over ``mask``, and the Zernike
-    coefficients (Noll 1 .. n_modes, ``wfrecon.zernike`` conventions, the phase's units).
+    coefficients (Noll 1 .. n_modes, ``wfrecon.zernike`` conventions, the phase's units; fewer
+    when the mask's points cannot tell that many apart). Any finite scale (1e-200 to 1e200 rad)
+    gives its own numbers.
 
     Parameters
     ----------
@@ -162,18 +164,59 @@ def phase_report(phase: np.ndarray, mask: np.ndarray, n_modes: int = REPORT_MODE
     list of dict
         One {"rms", "pv", "zernike"} per frame, in the phase's units.
     """
+    from .screens import to_unit
+
     frames = phase.reshape(-1, *phase.shape[-2:])
+    if frames.shape[0] == 0:
+        return []
     modes = min(n_modes, int(mask.sum()))
-    coefs = zernike.fit(frames, mask, modes)
+    while modes > 1:  # the modes the mask's points can tell apart (zernike.fit refuses more)
+        try:
+            zernike.fit(np.zeros(mask.shape), mask, modes)
+            break
+        except ValueError:
+            modes -= 1
+    # Each frame by a power of two first (exact): the squares of 1e200 overflow and those of
+    # 1e-200 underflow; the report is in the phase's own scale.
     report = []
-    for frame, c in zip(frames, coefs, strict=True):
-        v = frame[mask]
-        report.append({"rms": float(np.std(v)), "pv": float(v.max() - v.min()), "zernike": [float(x) for x in c]})
+    for frame in frames:
+        v, exponent = to_unit(frame[mask])
+        c = zernike.fit(np.where(mask, np.ldexp(np.nan_to_num(frame), -exponent), np.nan), mask, modes)
+        with np.errstate(over="ignore"):
+            report.append({
+                "rms": float(np.ldexp(np.std(v), exponent)),
+                "pv": float(np.ldexp(v.max() - v.min(), exponent)),
+                "zernike": [float(x) for x in np.ldexp(c, exponent)],
+            })  # fmt: skip
     return report
 
 
 def write_report(path: Path, report: dict[str, object]) -> None:
-    path.write_text(json.dumps(report, indent=1) + "\n")
+    """The report as standard JSON: a number that is not finite (an outer scale of inf, a score
+    of NaN) is written as the string "inf", "-inf" or "nan" (JSON has no such numbers; Python's
+    ``Infinity`` is not JSON)."""
+    path.write_text(json.dumps(_json_safe(report), indent=1, allow_nan=False) + "\n")
+
+
+def _json_safe(value):
+    if isinstance(value, float) and not np.isfinite(value):
+        return "nan" if np.isnan(value) else ("inf" if value > 0 else "-inf")
+    if isinstance(value, dict):
+        return {k: _json_safe(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_json_safe(v) for v in value]
+    return value
+
+
+def fits_value(value):
+    """A FITS card's value: floats that are not finite as the strings "inf", "-inf", "nan" (FITS
+    has no such numbers), text as ASCII (FITS cards hold no other; other characters as
+    backslash escapes)."""
+    if isinstance(value, float) and not np.isfinite(value):
+        return "nan" if np.isnan(value) else ("inf" if value > 0 else "-inf")
+    if isinstance(value, str):
+        return value.encode("ascii", "backslashreplace").decode("ascii")
+    return value
 
 
 def plot_phase(path: Path, phase: np.ndarray, units: str, title: str) -> None:

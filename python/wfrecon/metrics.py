@@ -19,6 +19,7 @@ from . import turbulence
 from ._core import DEFAULT_MEMORY_LIMIT, Geometry, MemoryLimitError
 from .reconstructors import noise_ratio, noise_vector
 from .screens import to_unit
+from .system import validation
 
 
 def _real(a, what: str) -> np.ndarray:
@@ -160,6 +161,7 @@ def reconstructor_matrix(reconstructor, geometry: Geometry, memory_limit: int = 
         The matrix would exceed ``memory_limit``.
     """
     n, m = geometry.n_phase, geometry.n_slopes
+    memory_limit = validation.memory_limit(memory_limit)
     if isinstance(reconstructor, np.ndarray):
         r = _real(reconstructor, "reconstructor")
     else:

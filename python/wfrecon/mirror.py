@@ -456,14 +456,18 @@ class DeformableMirror:
         from .system.interrupt import interruptible
 
         n = self.geometry.n
-        # The band: actuator rows within 2 x support pitches of each other couple (C order).
+        # What the build holds: H (a value and an index per pupil sample and actuator it sees,
+        # the actuators within the support along each axis) and the band of HᵀH (actuator rows
+        # within 2 x support pitches of each other couple, in C order), with LAPACK's factor of it.
+        seen = min(n, int(2 * self.support) + 1) ** 2
         band = min(self.n_actuators, int(math.ceil(2 * self.support + 1)) * n + n)
-        need = 8 * (band + 1) * self.n_actuators * 2  # the band and LAPACK's factor of it
+        need = 16 * int(p.sum()) * seen + 16 * (band + 1) * self.n_actuators
         if need > FIT_MEMORY_LIMIT:
             raise MemoryLimitError(
-                f"the lattice fit of {self.n_actuators} actuators of support {self.support:.3g} pitches would factor a "
-                f"band of {band} diagonals ({need} bytes), above {FIT_MEMORY_LIMIT} bytes: a smaller coupling "
-                f"(now {self.coupling}) or fewer actuators"
+                f"the lattice fit of {self.n_actuators} actuators of support {self.support:.3g} pitches would need "
+                f"about {need} bytes (each of {int(p.sum())} samples sees {seen} actuators; a band of {band} "
+                f"diagonals), above {FIT_MEMORY_LIMIT} bytes: a smaller coupling (now {self.coupling}) or fewer "
+                "actuators"
             )
         h = self.influence_matrix(sensor, p)
         normal = h.T @ h
@@ -608,7 +612,9 @@ def interaction_matrix(sensor: ShackHartmann, dm: DeformableMirror, amplitude: f
     return im
 
 
-def command_matrix(im, geometry: Geometry, *, method: str = "tsvd", cutoff=None, alpha=None) -> np.ndarray:
+def command_matrix(
+    im, geometry: Geometry, *, method: str = "tsvd", cutoff=None, alpha=None, memory_limit=None
+) -> np.ndarray:
     """A regularised pseudo-inverse of an interaction matrix: commands from slopes.
 
     Parameters
@@ -624,6 +630,11 @@ def command_matrix(im, geometry: Geometry, *, method: str = "tsvd", cutoff=None,
         tsvd's relative cut-off, 0 <= cutoff < 1 (default ``DEFAULT_CUTOFF``).
     alpha : float, optional
         tikhonov's relative weight, > 0 (default ``DEFAULT_ALPHA``).
+    memory_limit : int, optional
+        Bytes the SVD may take (default ``DEFAULT_MEMORY_LIMIT``): the matrix, its factors, the
+        workspace and the result, about 8 (2 m n + m k + k n + 4 k²) for an m x n matrix,
+        k = min(m, n); refused before anything is allocated. The SVD runs on a worker thread:
+        Ctrl-C stops the wait at once (the thread finishes in the background).
 
     Returns
     -------
@@ -635,6 +646,8 @@ def command_matrix(im, geometry: Geometry, *, method: str = "tsvd", cutoff=None,
     ValueError
         A matrix whose shape is not the geometry's (n_slopes, n_phase), an unknown method,
         or a parameter of the other method or out of range.
+    MemoryLimitError
+        An SVD over ``memory_limit``.
     """
     if method not in COMMAND_METHODS:
         raise ValueError(f"method: expected one of {', '.join(map(repr, COMMAND_METHODS))}, got {method!r}")
@@ -642,8 +655,26 @@ def command_matrix(im, geometry: Geometry, *, method: str = "tsvd", cutoff=None,
         raise ValueError("alpha: a Tikhonov weight; the truncated SVD takes cutoff= (or method='tikhonov')")
     if method == "tikhonov" and cutoff is not None:
         raise ValueError("cutoff: a truncated-SVD cut-off; Tikhonov takes alpha= (or method='tsvd')")
-    a = im.toarray() if sp.issparse(im) else real_array(im, "im", "slopes per radian of command")
+    limit = _core.DEFAULT_MEMORY_LIMIT if memory_limit is None else validation.memory_limit(memory_limit)
     expected = (geometry.n_slopes, geometry.n_phase)
+    m, n = expected
+    k = min(m, n)
+    need = 8 * (2 * m * n + m * k + k * n + 4 * k * k)
+    if need > limit:
+        raise MemoryLimitError(
+            f"the SVD of a {m} x {n} interaction matrix would need about {need} bytes, above the memory limit of "
+            f"{limit} bytes: raise memory_limit=, or reconstruct then fit the mirror (a phase reconstructor in the "
+            "Loop needs no command matrix)"
+        )
+    if sp.issparse(im):
+        if im.dtype.kind not in "fiu":
+            raise TypeError(f"im: expected real numbers (slopes per radian of command), got dtype {im.dtype}")
+        if im.shape != expected:
+            raise ValueError(
+                f"im: expected shape {expected} (the geometry's valid slopes x its valid phase points, the mirror's "
+                f"actuators), got {im.shape}: a matrix measured with another sensor or mirror?"
+            )
+    a = im.toarray() if sp.issparse(im) else real_array(im, "im", "slopes per radian of command")
     if a.shape != expected:
         raise ValueError(
             f"im: expected shape {expected} (the geometry's valid slopes x its valid phase points, the mirror's "
@@ -651,7 +682,9 @@ def command_matrix(im, geometry: Geometry, *, method: str = "tsvd", cutoff=None,
         )
     if not np.isfinite(a).all():
         raise ValueError("im: expected finite values, got NaN or infinite entries")
-    u, sv, vt = np.linalg.svd(a, full_matrices=False)
+    from .system.interrupt import interruptible
+
+    u, sv, vt = interruptible(np.linalg.svd, a, full_matrices=False)
     if sv.size == 0 or sv[0] == 0:
         raise ValueError("im: the interaction matrix is zero (no slope sees any actuator)")
     if method == "tsvd":

@@ -42,6 +42,7 @@ import numpy as np
 from ._core import Geometry
 from .centroiding import METHOD_PARAMETERS, centroids, lenslet_boxes, phase_mask, valid_lenslets
 from .reconstructors import MAP, Reconstructor, build_reconstructor
+from .system import validation
 
 #: Radians of angle per arcsecond.
 ARCSEC = math.pi / (180 * 3600)
@@ -191,7 +192,7 @@ def slopes_from_frames(
     if 0 < len(missing) < 3:
         raise ValueError(f"pitch, wavelength and pixel_scale go together: missing {', '.join(missing)}")
     for name, value in optics.items():
-        if value is not None and not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+        if value is not None and not (validation.is_real(value) and math.isfinite(value) and value > 0):
             raise ValueError(f"{name}: expected a finite number > 0, got {value!r}")
     own = {"threshold": threshold, "fwhm": fwhm, "window": window}
     needed = {method: name for name, method in METHOD_PARAMETERS.items() if name in own}
@@ -201,9 +202,10 @@ def slopes_from_frames(
     p = lenslet_pixels
     if data.ndim not in (2, 3):
         raise ValueError(f"{source}: expected a frame (rows, cols) or a cube (frames, rows, cols), got {data.shape}")
+    if data.ndim == 3 and data.shape[0] == 0:
+        raise ValueError(f"{source}: expected at least one frame, got a cube of 0 frames")
     rows, cols = data.shape[-2:]
-    if isinstance(p, bool) or not isinstance(p, (int, np.integer)) or p < 2:
-        raise ValueError(f"lenslet_pixels: expected an integer >= 2, got {p!r}")
+    p = validation.integer(p, "lenslet_pixels", 2, what="pixels per lenslet side")
     if rows % p or cols % p:
         raise ValueError(
             f"{source}: a frame of {rows} x {cols} pixels is not a whole number of {p} x {p}-pixel lenslets"
@@ -254,7 +256,7 @@ def slopes_from_frames(
     return Slopes(cx * scale, cy * scale, g, units, lit=lit, frames_shape=tuple(data.shape))
 
 
-def reconstruct(slopes: Slopes, method: str = "lsq", *, boundary: str = "extension", n_modes: int | None = None):
+def reconstruct(slopes: Slopes, method: str = "lsq", *, boundary: str | None = None, n_modes: int | None = None):
     """The phase and report of measured slopes.
 
     Parameters
@@ -265,8 +267,8 @@ def reconstruct(slopes: Slopes, method: str = "lsq", *, boundary: str = "extensi
         The reconstructor (``reconstructors.build_reconstructor``). "map" estimates r0, L0
         and the noise from the slopes' frames (``estimate_turbulence``): a stack of frames in
         rad/m is needed.
-    boundary : str
-        The Fourier boundary, for "fourier".
+    boundary : str, optional
+        The Fourier boundary, for "fourier" only (default "extension").
     n_modes : int, optional
         Noll Zernike modes in the report (default 21).
 
@@ -280,13 +282,16 @@ def reconstruct(slopes: Slopes, method: str = "lsq", *, boundary: str = "extensi
     Raises
     ------
     ValueError
-        An unknown method, or "map" without a stack of frames in rad/m.
+        An unknown method, "map" without a stack of frames in rad/m, or a boundary for another
+        method than "fourier".
     """
     from .files import REPORT_MODES, phase_report
     from .turbulence import estimate_turbulence
 
     if method not in PIPELINE_METHODS:
         raise ValueError(f"method: expected one of {', '.join(map(repr, PIPELINE_METHODS))}, got {method!r}")
+    if boundary is not None and method != "fourier":
+        raise ValueError(f"boundary: applies to method 'fourier', got method {method!r}; drop it")
     g, sx, sy = slopes.geometry, slopes.sx, slopes.sy
     turbulence = None
     rec: Reconstructor
@@ -300,7 +305,9 @@ def reconstruct(slopes: Slopes, method: str = "lsq", *, boundary: str = "extensi
         # "auto": dense (the lenslet model) where it fits, else sparse with a warning.
         rec = MAP(g, r0=est.r0, L0=est.L0, noise=max(est.noise, 0.0), aliasing=True, method="auto")
     else:
-        rec = build_reconstructor(method, g, boundary=boundary)
+        rec = (
+            build_reconstructor(method, g, boundary=boundary) if method == "fourier" else build_reconstructor(method, g)
+        )
     phase = rec.reconstruct(sx, sy)
     report = phase_report(phase, g.mask, REPORT_MODES if n_modes is None else n_modes)
     return Reconstruction(phase, g, method, slopes.units, report, turbulence, rec)

@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from .system import validation
+
 
 def circular_mask(n: int, diameter: float | None = None, obstruction: float = 0.0) -> np.ndarray:
     """Boolean (n, n) mask of phase points inside a circular pupil.
@@ -37,8 +39,7 @@ def circular_mask(n: int, diameter: float | None = None, obstruction: float = 0.
     ValueError
         A size, diameter or obstruction out of range.
     """
-    if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 2:
-        raise ValueError(f"n: expected an integer >= 2, got {n!r}")
+    n = validation.integer(n, "n", 2, what="phase points per side")
     d = float(n if diameter is None else diameter)
     if not np.isfinite(d) or d <= 0:
         raise ValueError(f"diameter: expected a finite number > 0, got {diameter!r}")

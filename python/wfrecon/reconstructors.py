@@ -63,6 +63,7 @@ from ._core import (
 )
 from ._core import LatticeMap as _LatticeMap
 from .screens import real_array
+from .system import validation
 
 __all__ = [
     "BOUNDARIES",
@@ -232,8 +233,10 @@ class MAP(Reconstructor):
         Model the lenslets' averaging (and so the aliasing).
     method : {"auto", "dense", "sparse"}
         How the estimate is computed.
-    lattice : int
-        The sparse lenslet-aware MAP's fine samples per pitch q >= 1 (even for Southwell).
+    lattice : int, optional
+        The sparse lenslet-aware MAP's fine samples per pitch q >= 1 (even for Southwell;
+        default ``wfrecon.lattice.DEFAULT_LATTICE``); only with aliasing=True and a sparse (or
+        "auto") method.
     memory_limit : int
         Bytes the build may take.
     dtype : {"float64", "float32"}
@@ -267,12 +270,13 @@ class MAP(Reconstructor):
         method: str = "auto",
         memory_limit: int = DEFAULT_MEMORY_LIMIT,
         dtype="float64",
-        lattice: int = _lattice.DEFAULT_LATTICE,
+        lattice: int | None = None,
     ) -> MAP:
         if not isinstance(geometry, Geometry):
             raise TypeError(f"geometry: expected a wfrecon.Geometry, got {type(geometry).__name__}")
         r0, L0 = turbulence._check_turbulence(r0, L0)
         sigma = noise_vector(geometry, noise)
+        memory_limit = validation.memory_limit(memory_limit)
         if method not in METHODS:
             raise ValueError(f"unknown MAP method {method!r}: expected one of {', '.join(map(repr, METHODS))}")
         if not isinstance(aliasing, (bool, np.bool_)):
@@ -282,6 +286,13 @@ class MAP(Reconstructor):
                 "aliasing: expected False for a sparse Hudgin MAP (the lenslet-aware sparse MAP needs Fried or "
                 "Southwell lenslets), got True"
             )
+        if lattice is not None and (method == "dense" or not aliasing):
+            why = "method='dense'" if method == "dense" else "aliasing=False (the point model)"
+            raise ValueError(
+                f"lattice: the fine lattice is the sparse lenslet-aware MAP's; with {why} it is not used: drop it"
+            )
+        if lattice is None:
+            lattice = _lattice.DEFAULT_LATTICE
         q = _lattice.check_lattice(lattice, geometry) if geometry.kind != "hudgin" else None
         n, m = geometry.n_phase, geometry.n_slopes
         dense_bytes = 8 * (2 * m * m + 3 * n * m)
@@ -362,23 +373,26 @@ def build_reconstructor(
     name: str,
     geometry: Geometry,
     *,
-    boundary: str = "extension",
+    boundary: str | None = None,
     iterations: int | None = None,
     r0: float | None = None,
-    L0: float = math.inf,
-    noise=0.0,
-    aliasing: bool = True,
+    L0: float | None = None,
+    noise=None,
+    aliasing: bool | None = None,
 ) -> Reconstructor:
     """The one registry from a name to a reconstructor of ``geometry``, for the command line,
-    the studies and the pipeline:
+    the studies and the pipeline. Each takes only what it uses; an argument it would ignore is
+    an error (a reconstructor silently built without the r0 a user gave is not the one asked
+    for):
 
-    * ``"lsq"``: ``LeastSquares``; ``"cured"``: ``CuReD`` (Fried);
-    * ``"fourier"``: ``Fourier`` with ``boundary`` (and ``iterations`` for gerchberg; ignored
-      by the other boundaries, where the study passes one for all);
-    * ``"map"``: the dense ``MAP`` (``aliasing``: lenslet model or the point model);
-      ``"map-sparse"``: the sparse point-model MAP; ``"wiener"``: ``Fourier`` with the
-      Wiener filter. These three need ``r0`` (metres) and take ``L0`` (metres) and ``noise``
-      (slope-noise standard deviation, rad per metre, or a pair of arrays).
+    * ``"lsq"``: ``LeastSquares``; ``"cured"``: ``CuReD`` (Fried): no options;
+    * ``"fourier"``: ``Fourier`` with ``boundary`` (default "extension"; ``iterations`` with
+      "gerchberg" only);
+    * ``"map"``: the dense ``MAP`` (``aliasing``: the lenslet model, default, or the point
+      model); ``"map-sparse"``: the sparse point-model MAP; ``"wiener"``: ``Fourier`` with the
+      Wiener filter (``boundary``, ``iterations``, ``aliasing`` as above). These three need
+      ``r0`` (metres) and take ``L0`` (metres, default inf) and ``noise`` (slope-noise standard
+      deviation, rad per metre, or a pair of arrays; default 0).
 
     Parameters
     ----------
@@ -386,18 +400,18 @@ def build_reconstructor(
         The reconstructor (``RECONSTRUCTORS``).
     geometry : Geometry
         Its geometry.
-    boundary : str
-        Fourier's boundary.
+    boundary : str, optional
+        Fourier's and Wiener's boundary.
     iterations : int, optional
         Gerchberg iterations.
     r0 : float, optional
         Fried parameter, metres (MAP and Wiener).
-    L0 : float
+    L0 : float, optional
         Outer scale, metres.
-    noise : float or tuple of array-like
+    noise : float or tuple of array-like, optional
         Slope-noise standard deviation, rad per metre.
-    aliasing : bool
-        The dense MAP's lenslet model.
+    aliasing : bool, optional
+        The lenslet model (dense MAP, Wiener).
 
     Returns
     -------
@@ -407,11 +421,25 @@ def build_reconstructor(
     Raises
     ------
     ValueError
-        An unknown name, or MAP/Wiener without ``r0``.
+        An unknown name, MAP/Wiener without ``r0``, or an argument the reconstructor does not take.
     """
     if name not in RECONSTRUCTORS:
         raise ValueError(f"unknown reconstructor {name!r}: expected one of {', '.join(map(repr, RECONSTRUCTORS))}")
-    iterations = iterations if boundary == "gerchberg" else None
+    given = {
+        "boundary": boundary, "iterations": iterations, "r0": r0, "L0": L0, "noise": noise, "aliasing": aliasing,
+    }  # fmt: skip
+    takes = {
+        "lsq": (), "cured": (), "fourier": ("boundary", "iterations"),
+        "map": ("r0", "L0", "noise", "aliasing"), "map-sparse": ("r0", "L0", "noise"),
+        "wiener": ("boundary", "iterations", "r0", "L0", "noise", "aliasing"),
+    }[name]  # fmt: skip
+    extra = [k for k, v in given.items() if v is not None and k not in takes]
+    if extra:
+        uses = f"takes {', '.join(takes)}" if takes else "takes no options"
+        raise ValueError(f"{extra[0]}: reconstructor {name!r} does not use it ({name} {uses}); drop it")
+    if iterations is not None and boundary != "gerchberg":
+        raise ValueError(f"iterations: apply to boundary='gerchberg', got boundary={boundary!r}; drop iterations")
+    boundary = "extension" if boundary is None else boundary
     if name == "lsq":
         return LeastSquares(geometry)
     if name == "fourier":
@@ -422,6 +450,9 @@ def build_reconstructor(
         return CuReD(geometry)
     if r0 is None:
         raise ValueError(f"reconstructor {name!r}: expected r0= (metres): it knows the turbulence")
+    L0 = math.inf if L0 is None else L0
+    noise = 0.0 if noise is None else noise
+    aliasing = True if aliasing is None else aliasing
     if name == "map":
         return MAP(geometry, r0=r0, L0=L0, noise=noise, aliasing=aliasing, method="dense")
     if name == "map-sparse":

@@ -42,6 +42,7 @@ from . import _core
 from ._core import Geometry
 from .centroiding import CENTROID_METHODS, centroids, lenslet_boxes
 from .screens import _generator, real_array
+from .system import validation
 
 OPTICS = ("geometric", "diffractive")
 #: Largest mean count a detector pixel or lenslet may be asked for (photons per lenslet,
@@ -146,17 +147,10 @@ class ShackHartmann:
     ):
         if not isinstance(geometry, Geometry):
             raise TypeError(f"geometry: expected a wfrecon.Geometry, got {type(geometry).__name__}")
-        if (
-            isinstance(oversample, bool)
-            or not isinstance(oversample, (int, np.integer))
-            or oversample < 2
-            or oversample % 2
-        ):
+        oversample = validation.integer(oversample, "oversample", 2, what="screen samples per pitch, even")
+        if oversample % 2:
             raise ValueError(f"oversample: expected an even integer >= 2, got {oversample!r}")
-        if isinstance(noise, bool) or not isinstance(noise, (int, float, np.floating, np.integer)):
-            raise TypeError(f"noise: expected a number (slope-noise standard deviation), got {type(noise).__name__}")
-        if not (np.isfinite(noise) and noise >= 0):
-            raise ValueError(f"noise: expected a finite number >= 0, got {noise!r}")
+        noise = validation.number(noise, "noise", "a slope-noise standard deviation", minimum=0.0)
         n, q = geometry.n, int(oversample)
         half = q // 2
         # Lenslet boxes (sample-index ranges) for x- and y-slopes, per geometry: (x0, x1)
@@ -423,18 +417,9 @@ def lattice_pupil(geometry: Geometry, oversample: int) -> np.ndarray:
     return pupil
 
 
-def _number(value, what: str, expected: str, minimum: float = 0.0, strict: bool = False) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
-        raise TypeError(f"{what}: expected {expected}, got {type(value).__name__}")
-    v = float(value)
-    if not (np.isfinite(v) and (v > minimum if strict else v >= minimum)):
-        raise ValueError(f"{what}: expected {expected}, got {value!r}")
-    return v
-
-
 def _electrons(value, what: str, expected: str, strict: bool = False) -> float:
-    """A detector count (``_number``) at most ``MAX_ELECTRONS``."""
-    v = _number(value, what, expected, strict=strict)
+    """A detector count (a number >= 0, > 0 with ``strict``) at most ``MAX_ELECTRONS``."""
+    v = validation.number(value, what, expected, minimum=0.0, strict=strict)
     if v > MAX_ELECTRONS:
         raise ValueError(f"{what}: expected {expected} and at most {MAX_ELECTRONS:g} electrons, got {value!r}")
     return v
@@ -463,9 +448,8 @@ def _detector(geometry, q, optics, lenslet_pixels, sampling, photons, read_noise
             "optics='diffractive': expected a 'fried' or 'southwell' geometry (Hudgin's x and y slopes come from "
             "different points, no lenslet array measures them), got 'hudgin'"
         )
-    if isinstance(lenslet_pixels, bool) or not isinstance(lenslet_pixels, (int, np.integer)) or lenslet_pixels < 2:
-        raise ValueError(f"lenslet_pixels: expected an integer >= 2 (pixels per lenslet side), got {lenslet_pixels!r}")
-    s = _number(sampling, "sampling", "detector pixels per lambda/d, > 0", strict=True)
+    lenslet_pixels = validation.integer(lenslet_pixels, "lenslet_pixels", 2, what="pixels per lenslet side")
+    s = validation.positive(sampling, "sampling", "detector pixels per lambda/d")
     bins = _core.SPOT_BINS_PER_PIXEL
     k = q * s * bins
     if abs(k - round(k)) > 1e-9:
@@ -491,9 +475,9 @@ def _detector(geometry, q, optics, lenslet_pixels, sampling, photons, read_noise
         sampling=s,
         photons=None
         if photons is None
-        else _electrons(photons, "photons", "photons per lenslet per frame, > 0", strict=True),
-        read_noise=_electrons(read_noise, "read_noise", "electrons rms, >= 0"),
-        background=_electrons(background, "background", "photo-electrons per pixel, >= 0"),
+        else _electrons(photons, "photons", "photons per lenslet per frame", strict=True),
+        read_noise=_electrons(read_noise, "read_noise", "electrons rms"),
+        background=_electrons(background, "background", "photo-electrons per pixel"),
         _fft_size=int(round(k)),
         _origins=np.arange(geometry.n) * q if geometry.kind == "southwell" else np.arange(geometry.n - 1) * q + q // 2,
         _lit=np.ascontiguousarray(geometry.slope_masks()[0]),

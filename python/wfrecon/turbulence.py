@@ -89,9 +89,7 @@ def _check_geometry(geometry) -> Geometry:
 
 
 def _check_nodes(nodes) -> int:
-    if isinstance(nodes, bool) or not isinstance(nodes, (int, np.integer)) or nodes < 1:
-        raise ValueError(f"nodes: expected an integer >= 1 (Gauss-Legendre nodes per half-pitch panel), got {nodes!r}")
-    return int(nodes)
+    return validation.integer(nodes, "nodes", 1, what="Gauss-Legendre nodes per half-pitch panel")
 
 
 @functools.lru_cache(maxsize=8)

@@ -20,6 +20,7 @@ from __future__ import annotations
 import numpy as np
 
 from .screens import real_array
+from .system import validation
 
 
 def noll_indices(j: int) -> tuple[int, int]:
@@ -35,8 +36,7 @@ def noll_indices(j: int) -> tuple[int, int]:
     tuple of int
         The radial order n and the azimuthal frequency m.
     """
-    if isinstance(j, bool) or not isinstance(j, (int, np.integer)) or j < 1:
-        raise ValueError(f"j: expected a Noll index >= 1, got {j!r}")
+    j = validation.integer(j, "j", 1, what="a Noll index")
     n = int((np.sqrt(8 * j - 7) - 1) // 2)
     k = j - n * (n + 1) // 2  # position in row n, 1-based
     m = 2 * (k // 2) if n % 2 == 0 else 2 * ((k - 1) // 2) + 1
@@ -77,6 +77,9 @@ def _radial(n: int, m: int, rho: np.ndarray, cache: dict) -> np.ndarray:
 #: polynomials are defined on the unit disk and grow as rho^n outside it (a square pupil's
 #: corners sit at 1.41 with the default radius).
 MAX_RHO = 2.0
+#: ``fit`` refuses a mask on which the modes' smallest singular value is below this fraction
+#: of the largest (they are not independent there: the fit would be one of many).
+RANK_TOLERANCE = 1e-8
 
 
 def _check_mask(mask) -> np.ndarray:
@@ -89,9 +92,7 @@ def _check_mask(mask) -> np.ndarray:
 
 
 def _check_modes(n_modes) -> int:
-    if isinstance(n_modes, bool) or not isinstance(n_modes, (int, np.integer)) or n_modes < 1:
-        raise ValueError(f"n_modes: expected an integer >= 1 (Noll modes 1 .. n_modes), got {n_modes!r}")
-    return int(n_modes)
+    return validation.integer(n_modes, "n_modes", 1, what="Noll modes 1 .. n_modes")
 
 
 def basis(mask, n_modes: int, *, radius: float | None = None) -> np.ndarray:
@@ -179,5 +180,13 @@ def fit(phase, mask, n_modes: int, *, radius: float | None = None) -> np.ndarray
     if not np.isfinite(values).all():
         raise ValueError("phase: expected finite values inside the mask, got NaN or infinity")
     z = basis(m, count, radius=radius)[:, m]  # (modes, points)
-    coef, *_ = np.linalg.lstsq(z.T, values.reshape(-1, values.shape[-1]).T, rcond=None)
+    coef, _, rank, singular = np.linalg.lstsq(z.T, values.reshape(-1, values.shape[-1]).T, rcond=None)
+    # The modes must be independent on the mask's points (three points in a row cannot tell
+    # tilt along y from piston, say): else the coefficients are one of infinitely many.
+    conditioned = singular.size == count and singular[-1] > RANK_TOLERANCE * singular[0]
+    if rank < count or not conditioned:
+        raise ValueError(
+            f"mask: its {int(m.sum())} points cannot tell Noll modes 1 .. {count} apart (the modes sampled there "
+            f"have rank {int(rank)}{'' if rank < count else ', or are nearly dependent'}): fewer modes or more points"
+        )
     return coef.T.reshape(*p.shape[:-2], count)

@@ -89,10 +89,14 @@ impl Sums {
         }
     }
 
-    /// The piston-removed rms of the residual and of the screen over the pupil.
+    /// The piston-removed rms of the residual and of the screen over the pupil; NaN where a
+    /// value was not finite (f64::max would take 0 for NaN: a NaN screen would score 0).
     pub fn rms(&self) -> (f64, f64) {
         let w = self.weight.max(f64::MIN_POSITIVE);
-        let spread = |s: f64, s2: f64| (s2 / w - (s / w) * (s / w)).max(0.0).sqrt();
+        let spread = |s: f64, s2: f64| {
+            let variance = s2 / w - (s / w) * (s / w);
+            if variance.is_nan() { f64::NAN } else { variance.max(0.0).sqrt() }
+        };
         (spread(self.residual, self.residual_squared), spread(self.screen, self.screen_squared))
     }
 }
@@ -221,6 +225,10 @@ mod tests {
             }
         }
         assert!((sums.weight - sw).abs() < 1e-9 && (sums.residual - sr).abs() < 1e-9);
+        let mut nan_screen = screen.clone();
+        nan_screen[s * (s / 2) + s / 2] = f64::NAN;
+        let (rho, turbulence) = residual(&band, &c, &nan_screen, &pupil, &mut out).unwrap().rms();
+        assert!(rho.is_nan() && turbulence.is_nan(), "a NaN screen scores NaN, not 0");
         let mut p = vec![0.0; n * n];
         project(&band, &screen, &mut p).unwrap();
         for i in 0..n {

@@ -24,6 +24,42 @@ pub fn check(stop: Stop) -> Result<()> {
     if stop() { Err(WfError::Interrupted) } else { Ok(()) }
 }
 
+/// Runs `work` on a thread of its own while this one asks `stop` every `DETACHED_POLL`:
+/// for calls that cannot be stopped half-way (faer's ordering and factorization, the
+/// assembly before them). On Ctrl-C this returns `Interrupted` at once and the abandoned
+/// work finishes in the background, its memory freed when it does. A panic in `work` is
+/// raised here (the binding turns it into a RuntimeError).
+pub fn detached<T: Send + 'static>(stop: Stop, work: impl FnOnce() -> Result<T> + Send + 'static) -> Result<T> {
+    if stop() {
+        return Err(WfError::Interrupted);
+    }
+    let (send, receive) = std::sync::mpsc::channel();
+    let spawned = std::thread::Builder::new().name("wfrecon-build".into()).spawn(move || {
+        let result = std::panic::catch_unwind(std::panic::AssertUnwindSafe(work));
+        let _ = send.send(result); // the caller may have gone (interrupted): nothing to tell
+    });
+    if spawned.is_err() {
+        return Err(WfError::OutOfMemory { what: "a thread for the build".into(), bytes: 0 });
+    }
+    loop {
+        match receive.recv_timeout(DETACHED_POLL) {
+            Ok(Ok(result)) => return result,
+            Ok(Err(panic)) => std::panic::resume_unwind(panic),
+            Err(std::sync::mpsc::RecvTimeoutError::Timeout) => {
+                if stop() {
+                    return Err(WfError::Interrupted);
+                }
+            }
+            Err(std::sync::mpsc::RecvTimeoutError::Disconnected) => {
+                return Err(WfError::Numerical("the build thread ended without a result".into()));
+            }
+        }
+    }
+}
+
+/// How often `detached` asks `stop` while the work runs.
+const DETACHED_POLL: std::time::Duration = std::time::Duration::from_millis(20);
+
 /// Runs `first` on this thread and `second` on a rayon worker, and returns when both are
 /// done. Unlike rayon::join called from outside the pool (Python's thread), this wakes one
 /// worker, not two, and keeps the caller busy.

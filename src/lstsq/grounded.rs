@@ -22,7 +22,7 @@
 //! connected piece of the mask (L1 = 0 on each; Aφ = 0 and Lφ = 0 only for those).
 
 use crate::core::error::{Result, WfError, faer_error, human_bytes, probe, try_filled, try_reserve};
-use crate::core::par::Stop;
+use crate::core::par::{Stop, detached};
 use crate::geometry::null_space::NullSpace;
 use crate::geometry::{Csr, Geometry};
 use faer::Par;
@@ -89,6 +89,48 @@ pub enum Prior {
     Laplacian(f64),
 }
 
+impl Terms {
+    /// The weights of slope-noise standard deviations `sigma` (one per valid slope, the
+    /// slopes' units) with `prior`, scale-free: the weights are those of σ / σ_min (the largest
+    /// is 1, or Southwell's equation weights of them) and the prior is multiplied by σ_min²,
+    /// which scales the whole system by σ_min² and leaves its solution as it was, while
+    /// σ = 1e300 (whose 1/σ² underflows to 0) or 1e-300 (overflows) stay in range.
+    pub fn from_noise(g: &Geometry, sigma: Option<&[f64]>, prior: Prior) -> Result<Terms> {
+        let Some(sigma) = sigma else { return Ok(Terms { weights: None, prior }) };
+        let smallest = sigma.iter().copied().fold(f64::INFINITY, f64::min);
+        if sigma.is_empty() || !(smallest.is_finite() && smallest > 0.0) || sigma.iter().any(|s| !s.is_finite()) {
+            return g.equation_weights(sigma).map(|weights| Terms { weights: Some(weights), prior });
+        }
+        let relative: Vec<f64> = sigma.iter().map(|s| s / smallest).collect();
+        let weights = g.equation_weights(&relative)?;
+        if weights.iter().any(|w| !(w.is_finite() && *w > 0.0)) {
+            let largest = sigma.iter().copied().fold(0.0, f64::max);
+            return Err(WfError::invalid(
+                "noise",
+                "standard deviations within a ratio of about 1e154 of each other (their weights are squares)",
+                format!("{smallest:e} to {largest:e}"),
+            ));
+        }
+        let scale = smallest * smallest;
+        let scaled = |v: f64| if v == 0.0 { Ok(0.0) } else {
+            let out = v * scale;
+            if out.is_finite() && out > 0.0 { Ok(out) } else {
+                Err(WfError::invalid(
+                    "noise",
+                    "standard deviations the prior can be weighed against (the prior times σ² must be a float)",
+                    format!("σ = {smallest:e} against a prior of {v:e}"),
+                ))
+            }
+        };
+        let prior = match prior {
+            Prior::None => Prior::None,
+            Prior::Ridge(alpha) => Prior::Ridge(scaled(alpha)?),
+            Prior::Laplacian(p) => Prior::Laplacian(scaled(p)?),
+        };
+        Ok(Terms { weights: Some(weights), prior })
+    }
+}
+
 /// The memory-limit error for `what`, with the alternative to suggest.
 pub fn over_limit(what: String, needed: u64, limit: u64, alternative: &str) -> WfError {
     WfError::MemoryLimit { what, needed, limit, alternative: alternative.to_string() }
@@ -130,6 +172,14 @@ impl GroundedNormal {
         float32_copy: bool,
         stop: Stop,
     ) -> Result<Self> {
+        // The whole build (assembly, ordering, factorization) on a thread of its own: the
+        // assembly alone takes seconds at N = 1800, and a call into faer cannot be stopped.
+        let (g, terms) = (g.clone(), terms.clone());
+        detached(stop, move || Self::assemble(&g, per_frame, memory_limit, &terms, float32_copy))
+    }
+
+    /// `with_terms`' work, on the calling thread.
+    fn assemble(g: &Geometry, per_frame: bool, memory_limit: u64, terms: &Terms, float32_copy: bool) -> Result<Self> {
         let needed = sparse_build_bytes(g);
         if needed > memory_limit {
             return Err(over_limit(
@@ -212,7 +262,7 @@ impl GroundedNormal {
         let normal = SparseColMat::<usize, f64>::try_new_from_triplets(n_free, n_free, &triplets)
             .map_err(|e| faer_error("assembling the normal matrix", &e))?;
         drop(triplets);
-        let (symbolic, values) = factorize_interruptibly(normal, per_frame, memory_limit, n, float32_copy, stop)?;
+        let (symbolic, values) = factorize(normal, per_frame, memory_limit, n, float32_copy)?;
         let null_space = NullSpace::from_groups(&groups, n);
         let mut normal = GroundedNormal { order, n_free, groups, null_space, aw, d, symbolic, values, ridge: None };
         if let Prior::Ridge(alpha) = terms.prior
@@ -252,8 +302,7 @@ impl GroundedNormal {
 }
 
 /// Orders and factorizes `normal` (n_free x n_free, lower triangle) on a thread of its
-/// own while this one asks `stop` (see `with_terms`); the factor's size is checked against
-/// `memory_limit` between the two steps and the factor and workspace allocated fallibly.
+/// own while this one asks `stop` (see `with_terms`).
 pub(crate) fn factorize_interruptibly(
     normal: SparseColMat<usize, f64>,
     per_frame: bool,
@@ -262,97 +311,79 @@ pub(crate) fn factorize_interruptibly(
     float32_copy: bool,
     stop: Stop,
 ) -> Result<(SymbolicCholesky<usize>, Vec<f64>)> {
-    let work = move || -> Result<(SymbolicCholesky<usize>, Vec<f64>)> {
-        let symbolic = factorize_symbolic_cholesky(
-            normal.symbolic(),
-            Side::Lower,
-            SymmetricOrdering::Amd,
-            CholeskySymbolicParams {
-                supernodal_flop_ratio_threshold: if per_frame {
-                    SupernodalThreshold::FORCE_SUPERNODAL
-                } else {
-                    SupernodalThreshold::AUTO
-                },
-                // Relaxed supernodes (faer's default) pad the factor with zeros to make
-                // bigger dense blocks, which pays for blocks of right-hand sides (the
-                // dense build) but not for one: 15-20 % more entries to read per frame,
-                // 5-20 % slower per-frame solves at N = 64..256 here.
-                supernodal_params: SymbolicSupernodalParams {
-                    relax: if per_frame { None } else { SymbolicSupernodalParams::default().relax },
-                },
-                ..Default::default()
-            },
-        )
-        .map_err(|e| faer_error("ordering the normal matrix", &e))?;
-        // The exact factor size is known now: the same total checked again with it, then
-        // the factor reserved fallibly (a refused allocation is a MemoryError, not an abort).
-        let entries = symbolic.len_val();
-        let needed = 8 * entries as u64 + BUILD_BYTES_PER_POINT * n as u64;
-        if needed > memory_limit {
-            return Err(over_limit(
-                format!("the sparse Cholesky factor ({entries} entries) for {n} phase points"),
-                needed,
-                memory_limit,
-                "wfrecon.Fourier (no factorization)",
-            ));
-        }
-        if float32_copy && needed + 4 * entries as u64 > memory_limit {
-            return Err(over_limit(
-                format!("the float32 copy of the sparse factor beside the float64 one ({entries} entries each)"),
-                needed + 4 * entries as u64,
-                memory_limit,
-                "dtype='float64' (no copy)",
-            ));
-        }
-        let mut values = try_filled(entries, 0.0, "the sparse Cholesky factor")?;
-        let par = Par::rayon(0);
-        let scratch = symbolic.factorize_numeric_llt_scratch::<f64>(par, Default::default());
-        let mut mem = MemBuffer::try_new(scratch).map_err(|_| WfError::OutOfMemory {
-            what: format!("the factorization's workspace ({})", human_bytes(scratch.size_bytes() as u64)),
-            bytes: scratch.size_bytes() as u64,
-        })?;
-        symbolic
-            .factorize_numeric_llt(
-                &mut values,
-                normal.as_ref(),
-                Side::Lower,
-                Default::default(),
-                par,
-                MemStack::new(&mut mem),
-                Default::default(),
-            )
-            .map_err(|e| faer_error("Cholesky of the grounded normal matrix", &e))?;
-        Ok((symbolic, values))
-    };
-    if stop() {
-        return Err(WfError::Interrupted);
-    }
-    let (send, receive) = std::sync::mpsc::channel();
-    let spawned = std::thread::Builder::new().name("wfrecon-factorize".into()).spawn(move || {
-        let result = std::panic::catch_unwind(std::panic::AssertUnwindSafe(work));
-        let _ = send.send(result); // the caller may have gone (interrupted): nothing to tell
-    });
-    if spawned.is_err() {
-        return Err(WfError::OutOfMemory { what: "a thread for the factorization".into(), bytes: 0 });
-    }
-    loop {
-        match receive.recv_timeout(FACTORIZE_POLL) {
-            Ok(Ok(result)) => return result,
-            Ok(Err(panic)) => std::panic::resume_unwind(panic),
-            Err(std::sync::mpsc::RecvTimeoutError::Timeout) => {
-                if stop() {
-                    return Err(WfError::Interrupted);
-                }
-            }
-            Err(std::sync::mpsc::RecvTimeoutError::Disconnected) => {
-                return Err(WfError::Numerical("the factorization thread ended without a result".into()));
-            }
-        }
-    }
+    detached(stop, move || factorize(normal, per_frame, memory_limit, n, float32_copy))
 }
 
-/// How often the caller asks `stop` while the factorization runs.
-const FACTORIZE_POLL: std::time::Duration = std::time::Duration::from_millis(20);
+/// Orders and factorizes `normal`; the factor's size is checked against `memory_limit`
+/// between the two steps and the factor and workspace allocated fallibly.
+fn factorize(
+    normal: SparseColMat<usize, f64>,
+    per_frame: bool,
+    memory_limit: u64,
+    n: usize,
+    float32_copy: bool,
+) -> Result<(SymbolicCholesky<usize>, Vec<f64>)> {
+    let symbolic = factorize_symbolic_cholesky(
+        normal.symbolic(),
+        Side::Lower,
+        SymmetricOrdering::Amd,
+        CholeskySymbolicParams {
+            supernodal_flop_ratio_threshold: if per_frame {
+                SupernodalThreshold::FORCE_SUPERNODAL
+            } else {
+                SupernodalThreshold::AUTO
+            },
+            // Relaxed supernodes (faer's default) pad the factor with zeros to make
+            // bigger dense blocks, which pays for blocks of right-hand sides (the
+            // dense build) but not for one: 15-20 % more entries to read per frame,
+            // 5-20 % slower per-frame solves at N = 64..256 here.
+            supernodal_params: SymbolicSupernodalParams {
+                relax: if per_frame { None } else { SymbolicSupernodalParams::default().relax },
+            },
+            ..Default::default()
+        },
+    )
+    .map_err(|e| faer_error("ordering the normal matrix", &e))?;
+    // The exact factor size is known now: the same total checked again with it, then
+    // the factor reserved fallibly (a refused allocation is a MemoryError, not an abort).
+    let entries = symbolic.len_val();
+    let needed = 8 * entries as u64 + BUILD_BYTES_PER_POINT * n as u64;
+    if needed > memory_limit {
+        return Err(over_limit(
+            format!("the sparse Cholesky factor ({entries} entries) for {n} phase points"),
+            needed,
+            memory_limit,
+            "wfrecon.Fourier (no factorization)",
+        ));
+    }
+    if float32_copy && needed + 4 * entries as u64 > memory_limit {
+        return Err(over_limit(
+            format!("the float32 copy of the sparse factor beside the float64 one ({entries} entries each)"),
+            needed + 4 * entries as u64,
+            memory_limit,
+            "dtype='float64' (no copy)",
+        ));
+    }
+    let mut values = try_filled(entries, 0.0, "the sparse Cholesky factor")?;
+    let par = Par::rayon(0);
+    let scratch = symbolic.factorize_numeric_llt_scratch::<f64>(par, Default::default());
+    let mut mem = MemBuffer::try_new(scratch).map_err(|_| WfError::OutOfMemory {
+        what: format!("the factorization's workspace ({})", human_bytes(scratch.size_bytes() as u64)),
+        bytes: scratch.size_bytes() as u64,
+    })?;
+    symbolic
+        .factorize_numeric_llt(
+            &mut values,
+            normal.as_ref(),
+            Side::Lower,
+            Default::default(),
+            par,
+            MemStack::new(&mut mem),
+            Default::default(),
+        )
+        .map_err(|e| faer_error("Cholesky of the grounded normal matrix", &e))?;
+    Ok((symbolic, values))
+}
 
 /// Tikhonov least squares on the grounded system, exactly.
 ///

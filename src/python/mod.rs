@@ -24,8 +24,8 @@ use crate::core::names::{Boundary, CentroidMethod, Filter, Kind, Method};
 use crate::core::par::Stop;
 use crate::core::reconstructor::{Reconstructor, scaled};
 use crate::core::tuning::{
-    DEFAULT_CURED_DOMAIN, DEFAULT_ITERATIONS, DEFAULT_MEMORY_LIMIT, MAX_ITERATIONS, MAX_N, MAX_SPOT_TRANSFORM,
-    SPOT_BINS_PER_PIXEL,
+    DEFAULT_CURED_DOMAIN, DEFAULT_ITERATIONS, DEFAULT_MEMORY_LIMIT, FOURIER_SPLIT_MIN, MAX_ITERATIONS, MAX_N,
+    MAX_SPOT_TRANSFORM, SPOT_BINS_PER_PIXEL,
 };
 use crate::cured::CuReD;
 use crate::fourier::{self, Fourier};
@@ -75,6 +75,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("SPOT_BINS_PER_PIXEL", SPOT_BINS_PER_PIXEL)?;
     m.add("MAX_SPOT_TRANSFORM", MAX_SPOT_TRANSFORM)?;
     m.add("DEFAULT_CURED_DOMAIN", DEFAULT_CURED_DOMAIN)?;
+    m.add("FOURIER_SPLIT_MIN", FOURIER_SPLIT_MIN)?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     Ok(())
 }

@@ -196,7 +196,6 @@ impl PyLeastSquares {
         let geometry = extract_geometry(geometry)?;
         let g = geometry.get().inner.clone();
         let sigma = extract_noise(noise, &g)?;
-        let weights = sigma.map(|s| g.equation_weights(&s)).transpose()?;
         let regularization =
             extract_number(regularization, "regularization", "a finite number >= 0 (dimensionless)", false)?;
         let biharmonic =
@@ -214,7 +213,7 @@ impl PyLeastSquares {
             method: extract_name(method, "method", Method::NAMES, Method::Auto)?,
             memory_limit: extract_bytes(memory_limit)?,
             single: extract_single(dtype)?,
-            terms: lstsq::Terms { weights, prior },
+            terms: lstsq::Terms::from_noise(&g, sigma.as_deref(), prior)?,
         };
         let inner = Arc::new(run_detached(py, move |stop| LeastSquares::build(&g, &options, stop))?);
         let base = PyReconstructor { rec: inner.clone(), geometry: geometry.unbind() };
@@ -347,6 +346,8 @@ impl PyLinear {
     ///     tikhonov: R = (imᵀ im + alpha s_max² I)⁻¹ imᵀ (default 1e-2).
     /// dtype : {"float64", "float32"}
     ///     The precision R is kept in.
+    /// memory_limit : int, optional
+    ///     Bytes the SVD may take (`command_matrix`'s estimate; default 2 GiB).
     ///
     /// Returns
     /// -------
@@ -357,9 +358,12 @@ impl PyLinear {
     /// ------
     /// ValueError
     ///     A matrix that does not match the geometry, or a cut-off out of range.
+    /// MemoryLimitError
+    ///     An SVD over `memory_limit`.
     #[classmethod]
-    #[pyo3(signature = (im, geometry, *, method=None, cutoff=None, alpha=None, dtype=None),
-           text_signature = "(im, geometry, *, method='tsvd', cutoff=None, alpha=None, dtype='float64')")]
+    #[pyo3(signature = (im, geometry, *, method=None, cutoff=None, alpha=None, dtype=None, memory_limit=None),
+           text_signature = "(im, geometry, *, method='tsvd', cutoff=None, alpha=None, dtype='float64', memory_limit=None)")]
+    #[allow(clippy::too_many_arguments)]
     fn from_interaction_matrix<'py>(
         cls: &Bound<'py, pyo3::types::PyType>,
         im: &Bound<'py, PyAny>,
@@ -368,6 +372,7 @@ impl PyLinear {
         cutoff: Option<&Bound<'py, PyAny>>,
         alpha: Option<&Bound<'py, PyAny>>,
         dtype: Option<&Bound<'py, PyAny>>,
+        memory_limit: Option<&Bound<'py, PyAny>>,
     ) -> PyResult<Bound<'py, PyAny>> {
         let py = cls.py();
         let geometry = extract_geometry(geometry)?;
@@ -377,6 +382,7 @@ impl PyLinear {
         }
         kwargs.set_item("cutoff", cutoff)?;
         kwargs.set_item("alpha", alpha)?;
+        kwargs.set_item("memory_limit", memory_limit)?;
         let matrix = py.import("wfrecon.mirror")?.getattr("command_matrix")?.call((im, &geometry), Some(&kwargs))?;
         let kwargs = pyo3::types::PyDict::new(py);
         kwargs.set_item("dtype", dtype)?;

@@ -22,6 +22,16 @@ def _is_bool(value) -> bool:
     return isinstance(value, (bool, np.bool_))
 
 
+def is_integer(value) -> bool:
+    """An int or numpy integer, not a bool."""
+    return isinstance(value, _INTEGERS) and not _is_bool(value)
+
+
+def is_real(value) -> bool:
+    """A real number (int, float, numpy integer or floating), not a bool."""
+    return isinstance(value, _NUMBERS) and not _is_bool(value)
+
+
 def integer(value, name: str, minimum: int | None = None, maximum: int | None = None, *, what: str = "") -> int:
     """``value`` as an int in [minimum, maximum] (either bound optional).
 

@@ -694,15 +694,20 @@ def check_outputs_are_not_inputs(outputs, inputs) -> None:
 
 
 def check_writable(path: Path, *, folder: bool = False) -> None:
-    """That `path` (a file, or with `folder` a folder, made if missing) can be written, by
-    trying: the checks run before any work, so that no run ends in a PermissionError after
-    its computing or leaves a result without its report. Nothing is left behind."""
+    """That `path` (a file, or with `folder` a folder, which need not exist) can be written, by
+    trying in it (or in its nearest existing parent): the checks run before any work, so that no
+    run ends in a PermissionError after its computing or leaves a result without its report.
+    Nothing is left behind, not even the folder (a run refused later must not leave one)."""
     import tempfile
 
     try:
         if folder:
-            path.mkdir(parents=True, exist_ok=True)
-            with tempfile.TemporaryFile(dir=path):
+            if path.exists() and not path.is_dir():
+                raise UsageError(f"{path} is a file: expected a folder for the results; choose another --out")
+            existing = path
+            while not existing.exists() and existing != existing.parent:
+                existing = existing.parent
+            with tempfile.TemporaryFile(dir=existing):
                 pass
         elif path.exists():
             with open(path, "ab"):
@@ -844,12 +849,14 @@ def cmd_reconstruct(args):
     g, units = slopes.geometry, slopes.units
     if args.method == "cured" and g.kind != "fried":
         raise UsageError(f"--method cured: expected --geometry fried, got {g.kind}")
+    if slopes.sx.ndim == 3 and slopes.sx.shape[0] == 0:
+        raise UsageError(f"{args.slopes}: holds no frame (a stack of 0): nothing to reconstruct")
     if args.method == "map" and (slopes.sx.ndim != 3 or slopes.sx.shape[0] < 2):
         raise UsageError("--method map estimates r0, L0 and the noise from the frames: expected a stack of frames")
     if args.method == "map" and args.pitch is None and g.pitch == 1.0:
         raise UsageError("--method map needs slopes in rad/m: give --pitch in metres (and with --images the optics)")
     try:
-        result = reconstruct(slopes, args.method, boundary=args.boundary)
+        result = reconstruct(slopes, args.method, boundary=args.boundary if args.method == "fourier" else None)
     except (ValueError, TypeError) as e:  # estimate_turbulence, MAP or the reconstructor refusing these slopes
         raise UsageError(f"{args.slopes}: --method {args.method}: {e}") from None
     phase, turbulence = result.phase, result.turbulence

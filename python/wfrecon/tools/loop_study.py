@@ -319,6 +319,10 @@ def run_loop_study(
                     bar.update(1)
         finally:
             bar.close()
+        # The plan's order, whatever order the runs finished in: the same settings give the same rows.
+        order = {(c, k, float(v), s): i for i, (c, k, v, s) in enumerate(tasks)}
+        done.sort(key=lambda r: order[_key(r)])
+        _write_atomically(csv_path, _csv_text(done))
         base = {c: run_one(c, "gain", BASE_GAIN, 0, steps, seed, keep=True)[1] for c in controllers}
         write_base(base, out)
         seconds = time.perf_counter() - started

@@ -139,18 +139,16 @@ def run_mismatch(out: Path, trials: int, seed: int, progress: bool) -> tuple[Pat
         )  # fmt: skip
         if kind not in assumed:
             assumed[kind] = {
-                name: build_reconstructor(name, g, boundary=BOUNDARY, r0=R0, L0=L0, noise=sigma)
-                for name in ("map", "wiener")
+                "map": build_reconstructor("map", g, r0=R0, L0=L0, noise=sigma),
+                "wiener": build_reconstructor("wiener", g, boundary=BOUNDARY, r0=R0, L0=L0, noise=sigma),
             }
         recs: dict[str, _core.Reconstructor] = {
             "lsq": build_reconstructor("lsq", g),
             **assumed[kind],
-            **{
-                f"{name}-estimated": build_reconstructor(
-                    name, g, boundary=BOUNDARY, r0=est.r0, L0=est.L0, noise=est.noise
-                )
-                for name in ("map", "wiener")
-            },
+            "map-estimated": build_reconstructor("map", g, r0=est.r0, L0=est.L0, noise=est.noise),
+            "wiener-estimated": build_reconstructor(
+                "wiener", g, boundary=BOUNDARY, r0=est.r0, L0=est.L0, noise=est.noise
+            ),
         }
         for method, rec in recs.items():
             rms = metrics.residual_rms(truth, rec.reconstruct(sx, sy))

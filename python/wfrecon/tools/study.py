@@ -51,6 +51,7 @@ import numpy as np
 from .. import _core, metrics, screens
 from ..centroiding import METHOD_PARAMETERS
 from ..sensor import ShackHartmann
+from ..system import validation
 
 try:
     import fcntl
@@ -139,7 +140,7 @@ class Sweep:
         return (self.lenslet_pixels, self.sampling, self.read_noise, self.threshold, self.fwhm, self.window)
 
     def __post_init__(self):
-        if isinstance(self.noise, (int, float)):  # one level
+        if validation.is_real(self.noise):  # one level
             object.__setattr__(self, "noise", (self.noise,))
         for name, values, allowed in [
             ("method", self.methods, METHODS),
@@ -162,9 +163,7 @@ class Sweep:
             raise ValueError(f"r0: expected finite numbers > 0 (metres), got {list(self.r0)}")
         if _not_int(self.trials) or self.trials < 1:
             raise ValueError(f"trials: expected an integer >= 1, got {self.trials!r}")
-        if not self.noise or not all(
-            isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and v >= 0 for v in self.noise
-        ):
+        if not self.noise or not all(validation.is_real(v) and math.isfinite(v) and v >= 0 for v in self.noise):
             raise ValueError(
                 f"noise: expected finite numbers >= 0 (slope noise, rad per pitch), got {list(self.noise)!r}"
             )
@@ -180,7 +179,7 @@ class Sweep:
             raise ValueError(f"oversample: expected an even integer >= 2, got {self.oversample!r}")
         if not _positive(self.aperture):
             raise ValueError(f"aperture: expected a finite number > 0 (metres), got {self.aperture!r}")
-        if not (isinstance(self.L0, (int, float)) and self.L0 > 0 and not math.isnan(self.L0)):
+        if not (validation.is_real(self.L0) and self.L0 > 0 and not math.isnan(self.L0)):
             raise ValueError(f"L0: expected a number > 0 or inf (metres), got {self.L0!r}")
         if _not_int(self.gerchberg_iterations) or not 0 <= self.gerchberg_iterations <= _core.MAX_ITERATIONS:
             raise ValueError(
@@ -194,10 +193,7 @@ class Sweep:
     def _check_detector(self) -> None:
         if "hudgin" in self.geometries:
             raise ValueError("optics 'diffractive': expected fried and southwell geometries (Hudgin has no lenslets)")
-        if not self.photons or not all(
-            isinstance(v, (int, float)) and not isinstance(v, bool) and v > 0 and not math.isnan(v)
-            for v in self.photons
-        ):
+        if not self.photons or not all(validation.is_real(v) and v > 0 and not math.isnan(v) for v in self.photons):
             raise ValueError(
                 f"photons: expected numbers > 0 per lenslet per frame (inf: noiseless), got {self.photons}"
             )
@@ -275,11 +271,11 @@ class Unit:
 
 
 def _not_int(v) -> bool:
-    return isinstance(v, bool) or not isinstance(v, (int, np.integer))
+    return not validation.is_integer(v)
 
 
 def _positive(v) -> bool:
-    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and v > 0
+    return validation.is_real(v) and math.isfinite(v) and v > 0
 
 
 def row_key(method, geometry, boundary, model, screen, n, m, r0, noise, optics, centroid, photons, trial) -> tuple:
@@ -344,12 +340,14 @@ def _reconstructor(method, kind, n, pitch, boundary, model, iterations, r0, L0, 
     from ..reconstructors import build_reconstructor
 
     g = _core.Geometry(kind, n, pitch=pitch)
-    if method not in PRIOR_METHODS:
-        return build_reconstructor(method, g, boundary=boundary, iterations=iterations)
-    return build_reconstructor(
-        method, g, boundary=boundary, iterations=iterations, r0=r0, L0=L0, noise=noise / pitch,
-        aliasing=model == "lenslet",
-    )  # fmt: skip
+    options: dict = {}
+    if method in BOUNDED_METHODS:
+        options.update(boundary=boundary, iterations=iterations if boundary == "gerchberg" else None)
+    if method in PRIOR_METHODS:
+        options.update(r0=r0, L0=L0, noise=noise / pitch)
+        if method != "map-sparse":
+            options["aliasing"] = model == "lenslet"
+    return build_reconstructor(method, g, **options)
 
 
 def run_unit(unit: Unit) -> list[dict]:
@@ -551,7 +549,7 @@ def _valid_lines(path: Path, wanted: dict[tuple, int]) -> tuple[dict[tuple, str]
         ok = len(fields) == len(COLUMNS) and key in wanted and key not in kept
         if ok:
             try:
-                [float(v) for v in fields[len(KEY_COLUMNS) :]]
+                ok = _valid_scores(*(float(v) for v in fields[len(KEY_COLUMNS) :]))
             except ValueError:
                 ok = False
         if ok:
@@ -559,6 +557,13 @@ def _valid_lines(path: Path, wanted: dict[tuple, int]) -> tuple[dict[tuple, str]
         elif line:
             dropped += 1
     return kept, dropped
+
+
+def _valid_scores(correlation: float, rms: float, strehl: float) -> bool:
+    """Scores a trial can have: a correlation in [-1, 1] (NaN when a side has no variation), a
+    finite rms >= 0, and a Strehl in [0, 1] (exp(-rms²))."""
+    corr_ok = math.isnan(correlation) or abs(correlation) <= 1.0 + 1e-12  # rounding of a perfect fit
+    return corr_ok and math.isfinite(rms) and rms >= 0 and 0.0 <= strehl <= 1.0
 
 
 def _write_atomically(path: Path, text: str) -> None:

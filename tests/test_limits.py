@@ -1,6 +1,5 @@
-"""Bad input and misuse, class by class: huge sizes, runaway work, empty stacks, extreme
-pitches, threads sharing one reconstructor, immutable objects, and the metrics' inputs.
-Every case gets an exception that names what was expected, never a crash or a hang."""
+"""Resource limits: memory (refused before allocating, or a MemoryError, never an abort), work
+that Ctrl-C must stop, and threads sharing one reconstructor."""
 
 import signal
 import subprocess
@@ -154,32 +153,6 @@ def reconstructors(g):
             yield wfr.Fourier(g, boundary=boundary)
 
 
-@pytest.mark.parametrize("kind", KINDS)
-def test_zero_frames_give_an_empty_stack(kind):
-    g = wfr.Geometry(kind, 6)
-    (xr, xc), (yr, yc) = g.slope_shapes
-    for rec in reconstructors(g):
-        out = rec.reconstruct(np.zeros((0, xr, xc)), np.zeros((0, yr, yc)))
-        assert out.shape == (0, 6, 6), rec
-        assert rec.reconstruct(np.zeros((0, xr, xc)), np.zeros((0, yr, yc)), out=np.empty((0, 6, 6))).shape == (0, 6, 6)
-    assert g.stack_slopes(np.zeros((0, xr, xc)), np.zeros((0, yr, yc))).shape == (0, g.n_slopes)
-
-
-@pytest.mark.parametrize("kind", KINDS)
-@pytest.mark.parametrize("pitch", [1e-300, 1e200])
-def test_extreme_pitches_scale_the_phase(kind, pitch, rng):
-    """A slope times the pitch is a phase difference: the same phase differences at any
-    pitch give the same phase (no overflow, no failed factorization)."""
-    unit = wfr.Geometry(kind, 7)
-    g = wfr.Geometry(kind, 7, pitch=pitch)
-    (xr, xc), (yr, yc) = g.slope_shapes
-    dx, dy = rng.normal(size=(xr, xc)), rng.normal(size=(yr, yc))
-    for ref, rec in zip(reconstructors(unit), reconstructors(g), strict=True):
-        want = ref.reconstruct(dx, dy)
-        got = rec.reconstruct(dx / pitch, dy / pitch)
-        np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-12, err_msg=repr(rec))
-
-
 @pytest.mark.parametrize(
     "make",
     [
@@ -203,107 +176,62 @@ def test_threads_sharing_one_reconstructor_get_their_own_answers(make, rng):
                 np.testing.assert_array_equal(a, b)
 
 
-def test_objects_are_immutable():
-    g = wfr.Geometry("hudgin", 8, pitch=0.5)
-    for name, value in [("kind", "fried"), ("n", 9), ("pitch", 1.0)]:
-        with pytest.raises(AttributeError):
-            setattr(g, name, value)
-    sh = wfr.ShackHartmann(g, oversample=4, noise=0.1, rng=1)
-    for name, value in [("oversample", 8), ("lattice_size", 3), ("noise", 0.0), ("geometry", g)]:
-        with pytest.raises(AttributeError):
-            setattr(sh, name, value)
-    assert (sh.oversample, sh.lattice_size, sh.noise) == (4, 33, 0.1)
+LINUX = pytest.mark.skipif(not sys.platform.startswith("linux"), reason="RLIMIT_AS and /proc are Linux's")
 
 
-@pytest.mark.parametrize(
-    "dtype,single",
-    [
-        ("float32", True),
-        (np.float32, True),
-        (np.dtype("f4"), True),
-        ("f4", True),
-        ("float64", False),
-        (float, False),
-        (np.float64, False),
-        (None, False),
-    ],
-)
-def test_dtype_is_understood_as_numpy_does(dtype, single):
-    lsq = wfr.LeastSquares(wfr.Geometry("hudgin", 6), method="dense", dtype=dtype)
-    assert lsq.dtype == ("float32" if single else "float64")
+# A sparse build whose peak the system cannot give is a MemoryError, never an abort.
+@LINUX
+def test_a_sparse_build_beyond_the_address_space_is_a_memory_error():
+    done = run_python(
+        CAPPED.replace("(1 << 30)", "(600 << 20)")
+        + """
+try:
+    wfr.LeastSquares(wfr.Geometry('fried', 1024), method='sparse', memory_limit=2**34)
+    print("built")
+except MemoryError as e:
+    print("MemoryError:", e)
+"""
+    )
+    assert done.returncode == 0, (done.returncode, done.stderr[-2000:])
+    assert "MemoryError:" in done.stdout and "refused" in done.stdout, done.stdout
 
 
-def test_dtype_errors():
-    g = wfr.Geometry("hudgin", 6)
-    with pytest.raises(ValueError, match=r"dtype: expected 'float64' or 'float32'.*got 'float16'"):
-        wfr.LeastSquares(g, dtype=np.float16)
-    with pytest.raises(ValueError, match=r"dtype: expected 'float64' or 'float32'.*'not a dtype'"):
-        wfr.LeastSquares(g, dtype="not a dtype")
+# An output stack that cannot be allocated: MemoryError before any work, every family.
+@LINUX
+def test_an_output_stack_that_cannot_be_had_is_a_memory_error_for_every_family():
+    done = run_python(
+        CAPPED
+        + """
+g = wfr.Geometry('fried', 64)
+(xr, xc), (yr, yc) = g.slope_shapes
+sx = np.broadcast_to(np.zeros((xr, xc)), (200000, xr, xc))   # a 6.5 GB phase stack out
+sy = np.broadcast_to(np.zeros((yr, yc)), (200000, yr, yc))
+for rec in [wfr.LeastSquares(g, method='sparse'), wfr.Fourier(g), wfr.CuReD(g),
+            wfr.MAP(g, r0=0.15, noise=1.0, method='sparse', aliasing=False)]:
+    try:
+        rec.reconstruct(sx, sy)
+    except MemoryError as e:
+        print("MemoryError", type(rec).__name__)
+"""
+    )
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert done.stdout.count("MemoryError") == 4, done.stdout
 
 
-def test_metrics_refuse_what_they_cannot_score():
-    t = np.random.default_rng(0).normal(size=(6, 6))
-    bad = t.copy()
-    bad[2, 3] = np.inf
-    with pytest.raises(ValueError, match=r"estimate: expected finite values \(NaN outside a mask\), got 1 infinite"):
-        wfr.correlation(t, bad)
-    with pytest.raises(TypeError, match=r"truth: expected a real array.*complex128"):
-        wfr.residual_rms(t + 1j, t)
-    with pytest.raises(TypeError, match=r"mask: expected a boolean array"):
-        wfr.correlation(t, t, mask=np.ones((6, 6)))
-    # 1-D: one set of points, one score (not one NaN per point)
-    a, b = t.ravel(), 2 * t.ravel() + 1
-    assert wfr.correlation(a, b) == pytest.approx(1.0)
-    assert isinstance(wfr.residual_rms(a, a + 3), float)
-    # Stacks with any leading axes give one score per frame.
-    stack = np.stack([t, -t, t]).reshape(3, 1, 6, 6)
-    np.testing.assert_allclose(wfr.correlation(stack, np.broadcast_to(t, stack.shape)), [[1.0], [-1.0], [1.0]])
-
-
-def test_screen_rng_errors_say_what_a_seed_is():
-    with pytest.raises(ValueError, match=r"rng: expected a seed >= 0.*got -1"):
-        wfr.screens.phase_randomness(4, 9, rng=-1)
-    with pytest.raises(TypeError, match=r"rng: expected None, an integer seed"):
-        wfr.screens.von_karman(8, pixel_scale=0.1, r0=0.1, rng=True)
-
-
-def test_stack_and_split_slopes_are_inverse_and_validate(rng):
-    for kind in KINDS:
-        g = wfr.Geometry(kind, 7, mask=wfr.circular_mask(7))
-        v = rng.normal(size=(3, g.n_slopes))
-        sx, sy = g.split_slopes(v)
-        mx, my = g.slope_masks()
-        assert np.isnan(sx[:, ~mx]).all() and np.isnan(sy[:, ~my]).all()
-        np.testing.assert_array_equal(g.stack_slopes(sx, sy), v)
-        np.testing.assert_array_equal(g.stack_slopes(sx[1], sy[1]), v[1])
-        A, D = g.operators()
-        assert A.shape[1] == g.n_phase and D.shape[1] == g.n_slopes
-    with pytest.raises(ValueError, match=r"slopes: expected shape \(\d+,\) or \(frames, \d+\)"):
-        g.split_slopes(np.zeros(5))
-    with pytest.raises(ValueError, match=r"sx \(southwell, N=7\): expected shape \(7, 7\)"):
-        g.stack_slopes(np.zeros((6, 6)), np.zeros((7, 7)))
-
-
-@pytest.mark.parametrize(
-    "make",
-    [
-        lambda g: wfr.LeastSquares(g, method="dense"),
-        lambda g: wfr.LeastSquares(g, method="sparse"),
-        lambda g: wfr.LeastSquares(g, method="sparse", dtype="float32"),
-        lambda g: wfr.Linear(g, wfr.LeastSquares(g, method="dense").matrix()),
-        lambda g: wfr.CuReD(g, domain=4),
-        lambda g: wfr.Fourier(g),
-    ],
-)
-def test_float32_slopes_give_the_phase_of_their_float64_values(make, rng):
-    """float32 slope arrays go to the reconstructor as they are (each makes its own float64
-    copy, or reads them directly): the phase of the same values given as float64, exactly."""
-    g = wfr.Geometry("fried", 12, mask=wfr.circular_mask(12))
-    rec = make(g)
-    sx, sy = rng.normal(size=(2, 3, 11, 11)).astype(np.float32)
-    want = rec.reconstruct(sx.astype(np.float64), sy.astype(np.float64))
-    np.testing.assert_array_equal(rec.reconstruct(sx, sy), want)
-    np.testing.assert_array_equal(rec.reconstruct(sx[:, ::-1][:, ::-1], np.asfortranarray(sy)), want)
-    out = np.empty((12, 12))
-    assert rec.reconstruct(sx[2], sy[2], out=out) is out  # one frame (its own path in some)
-    np.testing.assert_array_equal(out, rec.reconstruct(sx[2].astype(np.float64), sy[2].astype(np.float64)))
+# Ctrl-C during a large sparse factorization returns promptly.
+@LINUX
+def test_ctrl_c_stops_a_sparse_build_promptly():
+    child = subprocess.Popen(
+        [sys.executable, "-c", "import wfrecon as w, sys\n"
+         "print('go', flush=True)\n"
+         "try:\n    w.LeastSquares(w.Geometry('hudgin', 1400), method='sparse', memory_limit=2**34)\n    print('built')\n"
+         "except KeyboardInterrupt:\n    print('interrupted', flush=True)\n"],
+        stdout=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    assert child.stdout.readline().strip() == "go"
+    time.sleep(2.5)  # into the ordering and factorization (about 8 s here)
+    sent = time.perf_counter()
+    child.send_signal(signal.SIGINT)
+    out, _ = child.communicate(timeout=60)
+    assert "interrupted" in out
+    assert time.perf_counter() - sent < 2.0
