@@ -11,7 +11,8 @@ from pathlib import Path
 import wfrecon as wfr
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
-from test_scale import L0, R0, pupil_residuals  # noqa: E402  (the tests' own set-up)
+from test_optimal import maps  # noqa: E402  (the tests' own set-up)
+from test_scale import pupil_residuals  # noqa: E402
 
 
 def main():
@@ -21,13 +22,7 @@ def main():
     for kind in ["fried", "southwell"]:
         g = wfr.Geometry(kind, 33, mask=wfr.circular_mask(33, obstruction=0.14), pitch=0.15)
         for noise in [0.0, 1.0, 4.0]:
-            sigma = noise / 0.15
-            recs = {
-                "lsq": wfr.LeastSquares(g),
-                "dense": wfr.MAP(g, r0=R0, L0=L0, noise=sigma, aliasing=True, method="dense"),
-                "lattice": wfr.MAP(g, r0=R0, L0=L0, noise=sigma, aliasing=True, method="sparse"),
-                "point": wfr.MAP(g, r0=R0, L0=L0, noise=sigma, aliasing=False, method="sparse"),
-            }
+            recs = maps(g, noise, dense=(True, "dense"), lattice=(True, "sparse"), point=(False, "sparse"))
             v = pupil_residuals(kind, recs, noise)
             cells = " | ".join(f"{v[k]:.3f} ({v[k] / v['lsq']:.2f})" for k in ["dense", "lattice", "point"])
             print(f"| {kind} | {noise:g} | {v['lsq']:.3f} | {cells} | {v['lattice'] / v['dense']:.3f} |", flush=True)

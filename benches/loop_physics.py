@@ -15,27 +15,21 @@ error's growth with the wind.
 from __future__ import annotations
 
 import argparse
+import sys
 import warnings
+from pathlib import Path
 
 import numpy as np
 
 import wfrecon as wfr
 from wfrecon.tools import loop_study as ls
 
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
+from test_loop import fitting_coefficient  # noqa: E402  (the test's own measurement)
+
 
 def kappa(coupling: float, seeds: int) -> float:
-    n, q, d, r0 = 25, 6, 0.25, 0.1
-    g = wfr.Geometry("fried", n, pitch=d)
-    sensor = wfr.ShackHartmann(g, oversample=q)
-    size = sensor.lattice_size
-    yy, xx = np.mgrid[:size, :size] - (size - 1) / 2
-    pupil = yy**2 + xx**2 <= ((n - 5) * q / 2) ** 2
-    dm = wfr.DeformableMirror(g, coupling=coupling)
-    variances = []
-    for seed in range(6 * seeds):
-        atm = wfr.FrozenFlow(sensor, r0=r0, L0=np.inf, layers=[(1.0, 0.0, 0.0)], rng=seed, steps=1)
-        variances.append(wfr.Loop(atm, sensor, None, dm, mode="fitting", pupil=pupil).run(1).residual[0] ** 2)
-    return float(np.mean(variances) / (d / r0) ** (5 / 3))
+    return fitting_coefficient(coupling, 6 * seeds)
 
 
 def servo(gain: float, winds, seeds: int, steps: int = 600) -> np.ndarray:

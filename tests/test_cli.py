@@ -408,3 +408,40 @@ def test_bad_cli_input_exits_2_before_any_work(tmp_path, capsys):
         assert time.perf_counter() - start < 10, args
         assert capsys.readouterr().err.count("\n") == 1
     assert sorted(p.name for p in tmp_path.iterdir()) == ["f.npy"]  # nothing written
+
+
+def test_a_stack_of_no_frames_writes_nothing(tmp_path):
+    """A 0-frame stack wrote out.fits and out.json, then failed with an IndexError (exit 1)."""
+    g = wfr.Geometry("hudgin", 6)
+    (xr, xc), (yr, yc) = g.slope_shapes
+    np.savez(tmp_path / "empty.npz", sx=np.zeros((0, xr, xc)), sy=np.zeros((0, yr, yc)))
+    done = wfrecon("reconstruct", tmp_path / "empty.npz", "--geometry", "hudgin", "--out", tmp_path / "o.fits")
+    one_line_exit_2(done, "holds no frame")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["empty.npz"]
+
+
+def test_what_fits_and_json_cannot_hold_is_written_as_they_can(tmp_path):
+    """An outer scale of inf (what MAP estimates when Kolmogorov fits best) in a FITS header and
+    the JSON report (FITS refused it; the JSON held Python's non-standard Infinity), and an input
+    file named in other than ASCII (exit 1 before)."""
+    import json
+
+    from astropy.io import fits
+
+    from wfrecon.files import write_phase, write_report
+
+    write_phase(
+        tmp_path / "p.fits", np.zeros((3, 3)), {"L0": (np.inf, "estimated L0 (m)"), "INPUT": ("frånk.npz", "x")}
+    )
+    header = fits.getheader(tmp_path / "p.fits")
+    assert header["L0"] == "inf" and header["INPUT"] == "fr\\xe5nk.npz"
+    write_report(tmp_path / "r.json", {"turbulence": {"L0": np.inf, "r0": 0.1}, "bad": [np.nan, -np.inf]})
+    text = (tmp_path / "r.json").read_text()
+    assert json.loads(text) == {"turbulence": {"L0": "inf", "r0": 0.1}, "bad": ["nan", "-inf"]}
+    assert "Infinity" not in text and "NaN" not in text
+    g = wfr.Geometry("hudgin", 6)
+    sx, sy = g.split_slopes(np.random.default_rng(1).normal(size=g.n_slopes))
+    np.savez(tmp_path / "ångström.npz", sx=sx, sy=sy)
+    done = wfrecon("reconstruct", tmp_path / "ångström.npz", "--geometry", "hudgin", "--out", tmp_path / "a.fits")
+    assert done.returncode == 0, done.stderr
+    assert fits.getheader(tmp_path / "a.fits")["INPUT"].startswith("\\xe5ngstr")

@@ -145,14 +145,6 @@ def test_ctrl_c_stops_long_rust_work(work):
     assert "KeyboardInterrupt" in err and "finished" not in out, err[-1500:]
 
 
-def reconstructors(g):
-    yield wfr.LeastSquares(g, method="dense")
-    yield wfr.LeastSquares(g, method="sparse")
-    for boundary in wfr.reconstructors.BOUNDARIES:
-        if g.mask.all() or boundary in ("extension", "gerchberg"):
-            yield wfr.Fourier(g, boundary=boundary)
-
-
 @pytest.mark.parametrize(
     "make",
     [

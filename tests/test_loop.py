@@ -299,22 +299,28 @@ def test_a_flat_wavefront_has_strehl_one():
     assert psf.shape == (2 * 33, 2 * 33) and psf.argmax() == np.ravel_multi_index((33, 33), psf.shape)
 
 
-def test_fitting_error_coefficient():
-    """sigma² = kappa (d / r0)^(5/3) for the mirror's least-squares fit alone (Kolmogorov,
-    scored two pitches inside the actuators): kappa for 15 % coupling within the published
-    0.23-0.35 for Gaussian influence functions (Hudgin 1977: 0.28)."""
+def fitting_coefficient(coupling: float, screens: int) -> float:
+    """kappa in sigma² = kappa (d / r0)^(5/3) for the mirror's least-squares fit alone
+    (Kolmogorov, 24 x 24 actuators at d = 0.25 m, r0 = 0.1 m, scored two pitches inside the
+    actuators), over ``screens`` screens (``benches/loop_physics.py`` prints it per coupling)."""
     n, q, d, r0 = 25, 6, 0.25, 0.1
     g = wfr.Geometry("fried", n, pitch=d)
     sensor = wfr.ShackHartmann(g, oversample=q)
     size = sensor.lattice_size
     yy, xx = np.mgrid[:size, :size] - (size - 1) / 2
     pupil = yy**2 + xx**2 <= ((n - 5) * q / 2) ** 2
-    dm = wfr.DeformableMirror(g, coupling=0.15)
+    dm = wfr.DeformableMirror(g, coupling=coupling)
     variances = []
-    for seed in range(12):
+    for seed in range(screens):
         atm = FrozenFlow(sensor, r0=r0, L0=np.inf, layers=[(1.0, 0.0, 0.0)], rng=seed, steps=1)
         variances.append(wfr.Loop(atm, sensor, None, dm, mode="fitting", pupil=pupil).run(1).residual[0] ** 2)
-    kappa = np.mean(variances) / (d / r0) ** (5 / 3)
+    return float(np.mean(variances) / (d / r0) ** (5 / 3))
+
+
+def test_fitting_error_coefficient():
+    """kappa for 15 % coupling within the published 0.23-0.35 for Gaussian influence functions
+    (Hudgin 1977: 0.28)."""
+    kappa = fitting_coefficient(0.15, 12)
     assert 0.23 <= kappa <= 0.35, kappa
 
 

@@ -114,6 +114,16 @@ def residuals(g, recs, pitch, r0, noise_rad, trials=60, seed=0):
     return {k: float(np.sqrt(np.mean(np.square(v)))) for k, v in out.items()}
 
 
+def maps(g, noise_rad, **kinds):
+    """Least squares and the MAPs ``name=(aliasing, method)`` of ``g`` for r0 = R0, L0 and a
+    white slope noise of ``noise_rad`` rad per pitch: the families the accuracy tests compare."""
+    sigma = noise_rad / g.pitch
+    out = {"lsq": wfr.LeastSquares(g)}
+    for name, (aliasing, method) in kinds.items():
+        out[name] = wfr.MAP(g, r0=R0, L0=L0, noise=sigma, aliasing=aliasing, method=method)
+    return out
+
+
 def test_map_beats_least_squares_under_noise():
     """Hudgin N = 20, pitch = r0 = 0.15 m, L0 = 25 m: 22 % and 37 % lower residual at 4 and
     8 rad of slope noise per pitch (measured 21.8 % and 37.4 % over 100 screens), no worse
@@ -148,12 +158,7 @@ def test_sparse_map_is_close_to_the_dense_point_map(kind, within):
     diagonal of (D Cn Dᵀ)⁻¹); Hudgin ≥ 10 % better than least squares at 4 rad."""
     g = wfr.Geometry(kind, 20, pitch=0.15)
     for noise in [1.0, 4.0, 8.0]:
-        sigma = noise / 0.15
-        recs = {
-            "lsq": wfr.LeastSquares(g),
-            "dense": wfr.MAP(g, r0=R0, L0=L0, noise=sigma, aliasing=False, method="dense"),
-            "sparse": wfr.MAP(g, r0=R0, L0=L0, noise=sigma, aliasing=False, method="sparse"),
-        }
+        recs = maps(g, noise, dense=(False, "dense"), sparse=(False, "sparse"))
         v = residuals(g, recs, 0.15, R0, noise, trials=40)
         assert v["sparse"] < (1 + within) * v["dense"], (noise, v)
         if kind == "hudgin" and noise == 4.0:

@@ -95,15 +95,11 @@ def test_sparse_lenslet_map_is_within_five_percent_of_the_dense_one(kind):
     """The issue's pupil at 0, 1 and 4 rad per pitch, 30 screens: the sparse lenslet-aware
     MAP (q = 2) within 5 % of the dense lenslet MAP (measured 1.3-2.6 %), and at zero noise
     it keeps the aliasing gain the point model loses (Fried: < 0.6 x least squares)."""
+    from test_optimal import maps
+
     g = wfr.Geometry(kind, 33, mask=wfr.circular_mask(33, obstruction=0.14), pitch=0.15)
     for noise in [0.0, 1.0, 4.0]:
-        sigma = noise / 0.15
-        recs = {
-            "lsq": wfr.LeastSquares(g),
-            "dense": wfr.MAP(g, r0=R0, L0=L0, noise=sigma, aliasing=True, method="dense"),
-            "sparse": wfr.MAP(g, r0=R0, L0=L0, noise=sigma, aliasing=True, method="sparse"),
-        }
-        v = pupil_residuals(kind, recs, noise)
+        v = pupil_residuals(kind, maps(g, noise, dense=(True, "dense"), sparse=(True, "sparse")), noise)
         assert v["sparse"] < 1.05 * v["dense"], (noise, v)
         if kind == "fried" and noise == 0.0:
             assert v["sparse"] < 0.6 * v["lsq"], v

@@ -18,6 +18,7 @@ phase per unit length (a slope times the pitch is a phase difference); NaN outsi
 """
 
 from . import (
+    aot,
     atmosphere,
     centroiding,
     files,
@@ -33,6 +34,7 @@ from . import (
 )
 from ._core import GEOMETRIES, MAX_N, Geometry, __version__
 from .adaptive import Adaptive
+from .aot import read_aot, write_aot
 from .atmosphere import FrozenFlow, SeeingWalk
 from .centroiding import centroids, lenslet_boxes, lenslet_flux, phase_mask, valid_lenslets
 from .loop import Loop, LoopResult
@@ -74,6 +76,7 @@ __all__ = [
     "TurbulenceEstimate",
     "TurbulenceTracker",
     "__version__",
+    "aot",
     "atmosphere",
     "circular_mask",
     "centroiding",
@@ -91,11 +94,13 @@ __all__ = [
     "modal",
     "phase_mask",
     "pipeline",
+    "read_aot",
     "reconstructors",
     "residual_rms",
     "screens",
     "strehl",
     "turbulence",
     "valid_lenslets",
+    "write_aot",
     "zernike",
 ]

@@ -81,6 +81,8 @@ def _rms(t, e):
         return float(np.ldexp(np.sqrt(np.mean(d**2)), scale + inner))
 
 
+# The public functions below document their shared parameters (truth, estimate, mask; r0, L0, noise) each in its own
+# numpydoc block, which the docs build validates per function: declared boilerplate.
 def correlation(truth, estimate, mask=None):
     """Pearson correlation coefficient between truth and estimate (the paper's score):
     dimensionless, blind to scale and offset. NaN when either has no variation.

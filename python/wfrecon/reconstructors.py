@@ -181,6 +181,8 @@ def _sparse_engine(g: Geometry, r0: float, L0: float, sigma: np.ndarray, memory_
     return LeastSquares(g, method="sparse", memory_limit=memory_limit, noise=(sx, sy), biharmonic=precision)
 
 
+# The public functions below document their shared parameters (geometry, r0, L0, noise) each in its own
+# numpydoc block, which the docs build validates per function: declared boilerplate.
 class MAP(Reconstructor):
     """Minimum-variance (maximum a posteriori, for Gaussian statistics) reconstructor.
 

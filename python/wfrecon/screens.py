@@ -151,6 +151,8 @@ def _distances(r) -> np.ndarray:
     return a
 
 
+# The public functions below document their shared parameters (r0, L0) each in its own
+# numpydoc block, which the docs build validates per function: declared boilerplate.
 def von_karman_structure_function(r, r0: float, L0: float = np.inf) -> np.ndarray:
     """Phase structure function D(r) = 2 [B(0) - B(r)] in rad² of von Kármán turbulence
     (r, r0, L0 in metres): Kolmogorov's 6.88 (r/r0)^(5/3) times the ratio f(2π r / L0) in

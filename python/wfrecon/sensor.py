@@ -213,6 +213,8 @@ class ShackHartmann:
             )
         return s
 
+    # The public functions below document their shared parameters (the screen) each in its own
+    # numpydoc block, which the docs build validates per function: declared boilerplate.
     def truth(self, screen) -> np.ndarray:
         """The screen at the phase points, (N, N) (or a stack).
 

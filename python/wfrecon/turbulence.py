@@ -57,24 +57,9 @@ FAR_NODES = 4
 NEAR = 3.0
 
 
-def structure_function(r, r0: float, L0: float = np.inf) -> np.ndarray:
-    """Phase structure function D(r) in rad², r in metres (von Kármán; Kolmogorov for L0 = inf).
-
-    Parameters
-    ----------
-    r : float or array-like
-        Separations, metres.
-    r0 : float
-        Fried parameter, metres.
-    L0 : float
-        Outer scale, metres (inf: Kolmogorov).
-
-    Returns
-    -------
-    numpy.ndarray
-        D(r), rad².
-    """
-    return von_karman_structure_function(r, r0, L0)
+#: The phase structure function D(r), rad² (r, r0, L0 in metres): ``screens.von_karman_structure_function``
+#: itself, under the name the covariances here use.
+structure_function = von_karman_structure_function
 
 
 def _check_turbulence(r0, L0) -> tuple[float, float]:
@@ -235,6 +220,8 @@ def _scale(geometry: Geometry, r0: float, power: int) -> float:
         return float(np.exp(5 / 3 * (log_h - math.log(r0)) - power * log_h))
 
 
+# The public functions below document their shared parameters (geometry, r0, L0, nodes) each in its own
+# numpydoc block, which the docs build validates per function: declared boilerplate.
 def slope_covariance(geometry: Geometry, r0: float, L0: float = np.inf, *, nodes: int = QUADRATURE_NODES) -> np.ndarray:
     """Covariance (n_slopes, n_slopes) of the lenslet-mean slopes of `geometry`'s valid
     slopes (stacked order), in (rad/m)², for turbulence of Fried parameter r0 and outer scale

@@ -95,6 +95,8 @@ def _check_modes(n_modes) -> int:
     return validation.integer(n_modes, "n_modes", 1, what="Noll modes 1 .. n_modes")
 
 
+# The public functions below document their shared parameters (mask, n_modes, radius) each in its own
+# numpydoc block, which the docs build validates per function: declared boilerplate.
 def basis(mask, n_modes: int, *, radius: float | None = None) -> np.ndarray:
     """Zernike modes 1 .. n_modes sampled on the phase points, (n_modes, N, N), NaN outside
     ``mask``. ``radius`` is the unit radius in pitches (default N/2).

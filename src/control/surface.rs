@@ -229,6 +229,8 @@ mod tests {
         nan_screen[s * (s / 2) + s / 2] = f64::NAN;
         let (rho, turbulence) = residual(&band, &c, &nan_screen, &pupil, &mut out).unwrap().rms();
         assert!(rho.is_nan() && turbulence.is_nan(), "a NaN screen scores NaN, not 0");
+        // The projection's brute force: the same nested loops over the other contraction
+        // (declared boilerplate of the two reference products).
         let mut p = vec![0.0; n * n];
         project(&band, &screen, &mut p).unwrap();
         for i in 0..n {

@@ -112,14 +112,20 @@ impl Terms {
             ));
         }
         let scale = smallest * smallest;
-        let scaled = |v: f64| if v == 0.0 { Ok(0.0) } else {
-            let out = v * scale;
-            if out.is_finite() && out > 0.0 { Ok(out) } else {
-                Err(WfError::invalid(
-                    "noise",
-                    "standard deviations the prior can be weighed against (the prior times σ² must be a float)",
-                    format!("σ = {smallest:e} against a prior of {v:e}"),
-                ))
+        let scaled = |v: f64| {
+            if v == 0.0 {
+                Ok(0.0)
+            } else {
+                let out = v * scale;
+                if out.is_finite() && out > 0.0 {
+                    Ok(out)
+                } else {
+                    Err(WfError::invalid(
+                        "noise",
+                        "standard deviations the prior can be weighed against (the prior times σ² must be a float)",
+                        format!("σ = {smallest:e} against a prior of {v:e}"),
+                    ))
+                }
             }
         };
         let prior = match prior {

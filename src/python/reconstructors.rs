@@ -172,6 +172,8 @@ impl PyReconstructor {
 ///     A build over ``memory_limit``.
 /// MemoryError
 ///     Memory the system refuses.
+// Each constructor takes its options as `Option<&Bound<PyAny>>` so that the binding checks
+// every one with its own message: the signatures share their shape (declared boilerplate).
 #[pyclass(name = "LeastSquares", module = "wfrecon", extends = PyReconstructor, frozen)]
 pub struct PyLeastSquares {
     inner: Arc<LeastSquares>,

@@ -40,7 +40,7 @@ from ..pupil import circular_mask
 from ..reconstructors import MAP
 from ..sensor import ShackHartmann
 from ..turbulence import TurbulenceTracker
-from .study import StudyError, _FolderLock, _progress, _write_atomically, execute, start_folder
+from .study import StudyError, _FolderLock, _write_atomically, run_tasks, start_folder
 
 LENSLETS = 16  # Fried: N = 17 phase points per side
 PITCH, L0 = 0.15, 25.0  # metres
@@ -149,16 +149,14 @@ def run_adaptive_study(
         loaded = {s: _load_seed(out / f"seed_{s}.npz", steps) for s in range(seeds)}
         runs = {s: run for s, run in loaded.items() if run is not None}
         todo = [s for s in range(seeds) if s not in runs]
-        bar = _progress(seeds, seeds - len(todo), "adaptive", progress, unit="atmosphere")
-        try:
-            for (s, _, _), result in execute(run_seed, [(s, steps, seed) for s in todo], workers, executor):
-                tmp = out / f"seed_{s}.tmp.npz"
-                np.savez_compressed(tmp, **result)
-                os.replace(tmp, out / f"seed_{s}.npz")
-                runs[s] = result
-                bar.update(1)
-        finally:
-            bar.close()
+        for (s, _, _), result in run_tasks(
+            run_seed, [(s, steps, seed) for s in todo], total=seeds, done=seeds - len(todo), label="adaptive",
+            progress=progress, unit="atmosphere", workers=workers, executor=executor,
+        ):  # fmt: skip
+            tmp = out / f"seed_{s}.tmp.npz"
+            np.savez_compressed(tmp, **result)
+            os.replace(tmp, out / f"seed_{s}.npz")
+            runs[s] = result
         runs = dict(sorted(runs.items()))
         csv_path = write_results(runs, out)
         seconds = time.perf_counter() - started

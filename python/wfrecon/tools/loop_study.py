@@ -47,7 +47,7 @@ from ..mirror import DeformableMirror, interaction_matrix
 from ..pupil import circular_mask
 from ..reconstructors import MAP, CuReD, Fourier, LeastSquares, Linear
 from ..sensor import ShackHartmann
-from .study import StudyError, _FolderLock, _progress, _write_atomically, execute, start_folder
+from .study import StudyError, _FolderLock, _write_atomically, run_tasks, start_folder
 
 LENSLETS = 20
 DIAMETER = 8.0  # metres
@@ -235,6 +235,8 @@ def _valid_row(row: dict) -> bool:
     return math.isfinite(residual) and residual >= 0 and 0.0 <= strehl <= 1.0
 
 
+# Every study's entry point takes the same run options (out, seed, workers, executor, resume,
+# progress) with the same numpydoc lines, and passes them to the one runner: declared boilerplate.
 def run_loop_study(
     out,
     *,
@@ -308,17 +310,16 @@ def run_loop_study(
         todo = [t for t in tasks if (t[0], t[1], float(t[2]), t[3]) not in have]
         # Rewrite the kept rows (drops junk lines), then append each new row as it completes.
         _write_atomically(csv_path, _csv_text(done))
-        bar = _progress(len(tasks), len(done), "loop", progress, unit="run")
-        try:
-            with open(csv_path, "a", newline="") as f:
-                writer = csv.DictWriter(f, COLUMNS)
-                for _, (row, _) in execute(run_one, [(*t, steps, seed) for t in todo], workers, executor):
-                    writer.writerow(row)
-                    f.flush()
-                    done.append(row)
-                    bar.update(1)
-        finally:
-            bar.close()
+        runs = run_tasks(
+            run_one, [(*t, steps, seed) for t in todo], total=len(tasks), done=len(done), label="loop",
+            progress=progress, unit="run", workers=workers, executor=executor,
+        )  # fmt: skip
+        with open(csv_path, "a", newline="") as f:
+            writer = csv.DictWriter(f, COLUMNS)
+            for _, (row, _) in runs:
+                writer.writerow(row)
+                f.flush()
+                done.append(row)
         # The plan's order, whatever order the runs finished in: the same settings give the same rows.
         order = {(c, k, float(v), s): i for i, (c, k, v, s) in enumerate(tasks)}
         done.sort(key=lambda r: order[_key(r)])

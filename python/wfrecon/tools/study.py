@@ -909,6 +909,18 @@ def execute(function, tasks, workers, executor, *, local: bool | None = None):
             pool.shutdown(wait=False, cancel_futures=True)
 
 
+def run_tasks(function, tasks, *, total: int, done: int, label: str, progress: bool, unit: str, workers, executor):
+    """``execute`` with the study's progress bar (``total`` tasks, ``done`` of them already on
+    disk): what every report study's main loop is. Yields (task, result) as they complete."""
+    bar = _progress(total, done, label, progress, unit=unit)
+    try:
+        for task, result in execute(function, tasks, workers, executor):
+            yield task, result
+            bar.update(1)
+    finally:
+        bar.close()
+
+
 def read_csv_rows(path: Path) -> list[dict]:
     """The rows of a CSV file as dicts, whatever it holds: bytes that are not UTF-8 are
     replaced, NUL bytes and broken quoting end in fewer rows, never an exception; a missing
