@@ -26,7 +26,7 @@ import warnings
 import numpy as np
 
 import wfrecon as wfr
-from wfrecon.tools import loop_study as ls
+from wfrecon.studies import loop as ls
 
 NOISE = 8.0  # rad per metre of white slope noise (3.2 rad per pitch)
 R0_BEFORE, R0_AFTER = 0.15, 0.08  # metres
@@ -34,7 +34,7 @@ STEP_AT, SETTLE = 500, 300  # frames
 
 
 def run(seeds: int, steps: int) -> dict:
-    g = ls._geometry()
+    g = ls.system_geometry()
     dm = wfr.DeformableMirror(g, influence="gaussian", coupling=0.35)
     seeing = np.where(np.arange(steps) < STEP_AT, R0_BEFORE, R0_AFTER)
 
@@ -55,7 +55,7 @@ def run(seeds: int, steps: int) -> dict:
             for name, rec in (("fixed", fixed), ("adaptive", adaptive), ("oracle", oracle)):
                 sensor = wfr.ShackHartmann(g, ls.OVERSAMPLE, noise=NOISE, rng=1000 + seed)  # the same noise draws
                 loop = wfr.Loop(atm, sensor, rec, dm, gain=ls.BASE_GAIN, delay=ls.DELAY, control=control,
-                                interaction=im, pupil=ls._pupil(sensor))  # fmt: skip
+                                interaction=im, pupil=ls.scoring_pupil(sensor))  # fmt: skip
                 with warnings.catch_warnings():
                     warnings.simplefilter("ignore", RuntimeWarning)
                     result = loop.run(steps, progress=False)

@@ -318,7 +318,7 @@ def bench_sparse(quick: bool) -> None:
 def bench_cured(quick: bool) -> None:
     """CuReD per frame against sparse least squares and Fourier (extension), Fried; its
     residual on noiseless von Kármán slopes (pitch = r0) and its noise propagation."""
-    from wfrecon.screens import von_karman
+    from wfrecon.atmosphere.screens import von_karman
 
     rng = np.random.default_rng(3)
     for n in [64, 128] if quick else [64, 128, 256]:
@@ -588,7 +588,7 @@ def numpy_cog(frame: np.ndarray, p: int) -> tuple[np.ndarray, np.ndarray]:
 
 
 def bench_spots(quick: bool) -> None:
-    from wfrecon.screens import von_karman
+    from wfrecon.atmosphere.screens import von_karman
 
     lenslets = 32 if quick else 64
     frame = None

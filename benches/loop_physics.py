@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 
 import wfrecon as wfr
-from wfrecon.tools import loop_study as ls
+from wfrecon.studies import loop as ls
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
 from test_loop import fitting_coefficient  # noqa: E402  (the test's own measurement)
@@ -33,9 +33,9 @@ def kappa(coupling: float, seeds: int) -> float:
 
 
 def servo(gain: float, winds, seeds: int, steps: int = 600) -> np.ndarray:
-    g, sensor, dm, im = ls._system(None)
+    g, sensor, dm, im = ls.system_parts(None)
     rec = wfr.Linear.from_interaction_matrix(im, g)
-    pupil = ls._pupil(sensor)
+    pupil = ls.scoring_pupil(sensor)
     out = np.zeros(len(winds))
     for seed in range(seeds):
         for i, v in enumerate(winds):

@@ -18,8 +18,8 @@ import warnings
 import numpy as np
 
 import wfrecon as wfr
-from wfrecon.modal import ModalGains, optical_gain, optimize_modal_gains
-from wfrecon.tools import loop_study as ls
+from wfrecon.control.modal import ModalGains, optical_gain, optimize_modal_gains
+from wfrecon.studies import loop as ls
 
 SINGLE = (0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 1.0)
 TELEMETRY_GAIN = 0.3
@@ -47,9 +47,9 @@ def main(argv=None) -> None:
     print("| photons | optical gain | modal gains (nm) | best single gain | its residual (nm) | variance ratio |")
     print("|---|---|---|---|---|---|")
     for photons in (float(p) for p in args.photons.split(",")):
-        g, sensor, dm, _ = ls._system(photons)
+        g, sensor, dm, _ = ls.system_parts(photons)
         rec = wfr.Fourier(g, boundary="extension")
-        pupil = ls._pupil(sensor)
+        pupil = ls.scoring_pupil(sensor)
 
         system = (sensor, dm, pupil, args.steps)
 

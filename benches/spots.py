@@ -17,7 +17,7 @@ import warnings
 import numpy as np
 
 import wfrecon as wfr
-from wfrecon.screens import von_karman
+from wfrecon.atmosphere.screens import von_karman
 
 PITCH = 0.1  # metres
 CASES = [  # (q, p, sampling)

@@ -121,7 +121,7 @@ def test_closed_loop_tracker_sees_the_open_loop_slopes():
 def test_adaptive_study_end_to_end(tmp_path):
     """`wfrecon adaptive` on disk: the files, the summary's numbers from results.csv, resume."""
     out = tmp_path / "adaptive"
-    cmd = [sys.executable, "-m", "wfrecon.tools.cli", "adaptive", "--steps", "700", "--seeds", "1", "--out", str(out),
+    cmd = [sys.executable, "-m", "wfrecon.cli", "adaptive", "--steps", "700", "--seeds", "1", "--out", str(out),
            "--no-progress", "--workers", "1"]  # fmt: skip
     run = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
     assert run.returncode == 0, run.stderr
@@ -139,9 +139,9 @@ def test_adaptive_study_end_to_end(tmp_path):
 
 
 def _loop_geometry():
-    from wfrecon.tools import loop_study
+    from wfrecon.studies import loop as loop_study
 
-    return loop_study._geometry()  # 20 x 20 Fried lenslets on the 8 m pupil
+    return loop_study.system_geometry()  # 20 x 20 Fried lenslets on the 8 m pupil
 
 
 def test_the_tracker_is_right_on_frozen_flow():
@@ -189,7 +189,7 @@ def r0_step():
     """The closed loop of `benches/adaptive_step.py`, shortened: r0 0.15 -> 0.08 m at frame 300,
     a fixed MAP (0.15 m), the adaptive one and the oracle (0.08 m), under the integrator and
     pseudo-open-loop control; the mean residual variance from frame 500 to 900 (nm²)."""
-    from wfrecon.tools import loop_study as ls
+    from wfrecon.studies import loop as ls
 
     g = _loop_geometry()
     steps, at, settle, noise = 900, 300, 200, 8.0
@@ -209,7 +209,9 @@ def r0_step():
             rec = {"fixed": fixed, "oracle": oracle}.get(name) or wfr.Adaptive(
                 build, g, r0=0.15, noise=noise, tracker=wfr.TurbulenceTracker(g, window=200, L0=25.0, noise="temporal")
             )
-            r = wfr.Loop(atm, sensor, rec, dm, gain=0.5, delay=2, control=control, pupil=ls._pupil(sensor)).run(steps)
+            r = wfr.Loop(atm, sensor, rec, dm, gain=0.5, delay=2, control=control, pupil=ls.scoring_pupil(sensor)).run(
+                steps
+            )
             out[(control, name)] = (float(np.mean(r.residual_nm[at + settle :] ** 2)), rec)
     return out
 

@@ -12,7 +12,7 @@ import pytest
 import wfrecon as wfr
 
 aotpy = pytest.importorskip("aotpy")
-from wfrecon.aot import index_map, read_aot, write_aot  # noqa: E402
+from wfrecon.io.aot import index_map, read_aot, write_aot  # noqa: E402
 
 
 def small_run(g, steps=40):
@@ -101,7 +101,7 @@ def test_reconstruct_reads_an_aot_file(tmp_path):
 
     def run(*args):
         return subprocess.run(
-            [sys.executable, "-m", "wfrecon.tools.cli", "reconstruct", *map(str, args)], capture_output=True, text=True
+            [sys.executable, "-m", "wfrecon.cli", "reconstruct", *map(str, args)], capture_output=True, text=True
         )
 
     done = run(path, "--aot", "--geometry", "fried", "--out", out)

@@ -14,15 +14,15 @@ import numpy as np
 import pytest
 
 import wfrecon as wfr
-from wfrecon.tools import cli
-from wfrecon.tools.cli import main
+from wfrecon import cli
+from wfrecon.cli import main
 
 SWEEP = ["sweep", "--method", "lsq,fourier", "--n", "4:9", "--m", "6", "--trials", "2", "--no-progress"]
 
 
 def wfrecon(*args, cwd=None, timeout=300):
     return subprocess.run(
-        [sys.executable, "-m", "wfrecon.tools.cli", *map(str, args)],
+        [sys.executable, "-m", "wfrecon.cli", *map(str, args)],
         capture_output=True,
         text=True,
         cwd=cwd,
@@ -191,9 +191,9 @@ def test_bench_runs_the_checkouts_harness_and_checks_its_sections(tmp_path):
     from one); outside a checkout it says why it cannot, before any work."""
     root = Path(__file__).resolve().parents[1]
     one_line_exit_2(wfrecon("bench", "--only", "foo", cwd=root), "unknown section 'foo'", "expected some of lsq,")
-    assert cli.find_bench_script((root / "tests",)) == root / "benches" / "compare.py"
-    with pytest.raises(cli.UsageError, match="source checkout, which the installed package does not include"):
-        cli.find_bench_script((tmp_path,))
+    assert cli.bench.find_bench_script((root / "tests",)) == root / "benches" / "compare.py"
+    with pytest.raises(cli.common.UsageError, match="source checkout, which the installed package does not include"):
+        cli.bench.find_bench_script((tmp_path,))
 
 
 def test_corrupt_meta_json_on_resume_names_the_file(tmp_path):
@@ -239,7 +239,7 @@ def test_two_runs_cannot_share_an_output_folder(tmp_path):
         out,
     ]
     first = subprocess.Popen(
-        [sys.executable, "-m", "wfrecon.tools.cli", *map(str, slow)],
+        [sys.executable, "-m", "wfrecon.cli", *map(str, slow)],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
@@ -263,14 +263,14 @@ def test_a_failure_that_is_not_bad_input_exits_1_and_debug_shows_the_traceback(m
     def broken(args):
         raise TypeError("a bug, not your input")
 
-    monkeypatch.setitem(cli.COMMANDS, "bench", broken)
+    monkeypatch.setattr(cli.bench, "run", broken)
     assert cli.main(["bench"]) == 1
     err = capsys.readouterr().err
     assert "failed: TypeError: a bug, not your input" in err and "--debug" in err and "Traceback" not in err
     with pytest.raises(TypeError, match="a bug"):
         cli.main(["--debug", "bench"])
     # A ValueError from deep inside is a failure too, not a usage error.
-    monkeypatch.setitem(cli.COMMANDS, "bench", lambda a: int("x"))
+    monkeypatch.setattr(cli.bench, "run", lambda a: int("x"))
     assert cli.main(["bench"]) == 1
 
 
@@ -428,7 +428,7 @@ def test_what_fits_and_json_cannot_hold_is_written_as_they_can(tmp_path):
 
     from astropy.io import fits
 
-    from wfrecon.files import write_phase, write_report
+    from wfrecon.io.files import write_phase, write_report
 
     write_phase(
         tmp_path / "p.fits", np.zeros((3, 3)), {"L0": (np.inf, "estimated L0 (m)"), "INPUT": ("frånk.npz", "x")}

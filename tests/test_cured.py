@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 import wfrecon as wfr
-from wfrecon.screens import von_karman
+from wfrecon.atmosphere.screens import von_karman
 
 
 def numpy_cured(sx, sy, h=1.0):

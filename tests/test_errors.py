@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 import wfrecon as wfr
-from wfrecon.tools.cli import main
+from wfrecon.cli import main
 
 G = wfr.Geometry("hudgin", 5)  # sx (5, 4), sy (4, 5)
 SX, SY = np.zeros((5, 4)), np.zeros((4, 5))

@@ -14,7 +14,7 @@ from astropy.io import fits
 from test_cli import one_line_exit_2, wfrecon
 
 import wfrecon as wfr
-from wfrecon.screens import von_karman
+from wfrecon.atmosphere.screens import von_karman
 
 N, Q, P, PITCH, WAVELENGTH = 10, 8, 8, 0.1, 500e-9
 SAMPLING = 2.0
@@ -216,7 +216,7 @@ def test_a_sweep_on_diffractive_spots_against_photons(tmp_path):
     done = wfrecon(*args)
     assert done.returncode == 0, done.stderr
     assert "photons.png" in done.stdout and (tmp_path / "sw" / "photons.png").read_bytes()[:4] == b"\x89PNG"
-    from wfrecon.tools.study import read_results
+    from wfrecon.studies.sweep import read_results
 
     rows = read_results(tmp_path / "sw" / "results.csv")
     assert len(rows) == 2 * 2 * 2 * 2 * 3  # photons x centroids x methods x geometries x trials
@@ -325,7 +325,7 @@ def test_fits_units_fit_their_cards(tmp_path):
     np.save(frames, spots)
     out = tmp_path / "p.fits"
     done = subprocess.run(
-        [sys.executable, "-W", "error::astropy.io.fits.verify.VerifyWarning", "-m", "wfrecon.tools.cli", "reconstruct",
+        [sys.executable, "-W", "error::astropy.io.fits.verify.VerifyWarning", "-m", "wfrecon.cli", "reconstruct",
          str(frames), "--images", "--lenslet-pixels", "8", "--geometry", "southwell", "--out", str(out)],
         capture_output=True, text=True, env={**os.environ, "PYTHONWARNINGS": ""},
     )  # fmt: skip

@@ -12,8 +12,9 @@ import scipy.sparse as sp
 
 import wfrecon as wfr
 from wfrecon.atmosphere import FrozenFlow
-from wfrecon.loop import lattice_pupil, stable_gain
-from wfrecon.mirror import command_matrix, interaction_matrix
+from wfrecon.control.stability import stable_gain
+from wfrecon.correction import command_matrix, interaction_matrix
+from wfrecon.system import lattice_pupil
 
 
 def one_at_a_time(sensor, dm):
@@ -41,7 +42,7 @@ def test_gaussian_surface_is_the_2d_gaussian_of_each_actuator():
     want = np.zeros_like(got)
     for i, j in np.argwhere(g.mask):
         want += c[i, j] * np.exp(math.log(0.3) * ((k[None, :] - j - 0.5) ** 2 + (k[:, None] - i - 0.5) ** 2))
-    assert np.abs(got - want).max() < 2 * wfr.mirror.INFLUENCE_FLOOR * np.abs(c).sum()
+    assert np.abs(got - want).max() < 2 * wfr.correction.mirror.INFLUENCE_FLOOR * np.abs(c).sum()
     # The neighbour's surface per unit command is the coupling, exactly.
     one = np.zeros((9, 9))
     one[4, 4] = 1.0
@@ -361,7 +362,7 @@ def test_loop_bad_input_and_interruption(monkeypatch):
 
 
 def test_modal_transfer_functions_and_the_identity_weights():
-    from wfrecon.modal import ModalGains, optical_gain, transfer_functions
+    from wfrecon.control.modal import ModalGains, optical_gain, transfer_functions
 
     f = np.linspace(1, 499, 50)
     for delay in (1, 2, 3):
@@ -380,7 +381,7 @@ def test_modal_transfer_functions_and_the_identity_weights():
 def test_modal_gains_follow_the_noise():
     """Telemetry of a noise-free loop gives high gains; the same loop with noise far above
     the turbulence's slopes gives low ones (the optimum moves towards 0 as noise dominates)."""
-    from wfrecon.modal import optimize_modal_gains
+    from wfrecon.control.modal import optimize_modal_gains
 
     means = []
     for noise in (0.0, 20.0):
@@ -395,7 +396,7 @@ def test_modal_gains_follow_the_noise():
 
 
 def test_interaction_matrix_files_round_trip(tmp_path):
-    from wfrecon.files import FileProblem, read_interaction_matrix, write_interaction_matrix
+    from wfrecon.io.files import FileProblem, read_interaction_matrix, write_interaction_matrix
 
     g = wfr.Geometry("fried", 9, mask=wfr.circular_mask(9), pitch=0.5)
     im = interaction_matrix(wfr.ShackHartmann(g, oversample=2), wfr.DeformableMirror(g))
@@ -425,7 +426,7 @@ def test_the_rust_residual_kernel_is_the_numpy_surface():
     screen = rng.normal(size=(sensor.lattice_size,) * 2)
     pupil = lattice_pupil(g, 8)
     out = np.empty_like(screen)
-    rms, screen_rms = dm._residual(commands, 8, screen, pupil.astype(float), out)
+    rms, screen_rms = dm.residual_into(commands, 8, screen, pupil.astype(float), out)
     want = screen - dm.surface(commands, sensor)
     np.testing.assert_allclose(out, want, atol=1e-12)
     assert rms == pytest.approx(want[pupil].std(), rel=1e-12) and screen_rms == pytest.approx(
@@ -442,13 +443,13 @@ def test_stable_gain_is_the_schur_cohn_test_and_fast_at_any_delay():
     """Schur-Cohn against numpy's roots on random polynomials, the integrator's exact limit
     2 sin(pi / (2 (2D - 1))) at D = 3000 (np.roots took minutes there), gain 0 counted stable
     (nothing moves), and the optical gain scales the integrator's limit."""
-    from wfrecon.loop import _schur_stable
+    from wfrecon.control.stability import schur_stable
 
     rng = np.random.default_rng(0)
     for _ in range(500):
         d = int(rng.integers(1, 9))
         p = np.concatenate([[1.0], rng.normal(size=d) * rng.choice([0.3, 1.0, 3.0])])
-        assert _schur_stable(p) == bool(np.all(np.abs(np.roots(p)) < 1))
+        assert schur_stable(p) == bool(np.all(np.abs(np.roots(p)) < 1))
     limit = 2 * math.sin(math.pi / (2 * (2 * 3000 - 1)))
     assert stable_gain(0.999 * limit, 1.0, 3000) and not stable_gain(1.001 * limit, 1.0, 3000)
     assert stable_gain(0.0, 1.0, 2) and stable_gain(0.4, 1.0, 2, optical_gain=2.4)
@@ -517,7 +518,7 @@ def test_commands_reconstructors_keep_their_output_when_wrapped():
     """Adaptive and ModalGains around a command matrix: the loop takes their output as commands
     (it read them as a phase and fitted the mirror to it: 1.4e42 nm), so the residual is the
     command matrix's own."""
-    from wfrecon.modal import ModalGains
+    from wfrecon.control.modal import ModalGains
 
     g, sensor, dm, rec, atm, loop = small_loop(steps=150)
     plain = loop.run(150).mean_residual_nm(50)
@@ -621,7 +622,7 @@ def test_modal_gains_refuse_degenerate_telemetry_and_are_scale_free():
     """All NaN, all zero, complex: a clear error (they gave gains of 0); telemetry times 1e-150
     gives the same gains (the PSDs of 1e-300 were rounding); a leak of 2 or a delay of -1 are
     refused."""
-    from wfrecon.modal import ModalGains, optimize_modal_gains
+    from wfrecon.control.modal import ModalGains, optimize_modal_gains
 
     g, sensor, dm, _, atm, _ = small_loop(noise=2.0, steps=1100)
     fourier = wfr.Fourier(g, boundary="extension")

@@ -26,7 +26,7 @@ SMALL = [
 
 def wfrecon(*args, timeout=600):
     return subprocess.run(
-        [sys.executable, "-m", "wfrecon.tools.cli", *map(str, args)], capture_output=True, text=True, timeout=timeout
+        [sys.executable, "-m", "wfrecon.cli", *map(str, args)], capture_output=True, text=True, timeout=timeout
     )
 
 
@@ -105,7 +105,11 @@ def test_loop_bad_arguments_exit_2(tmp_path):
 
 
 def _studies():
-    from wfrecon.tools import adaptive_study, loop_study, noise_study, paper, study
+    from wfrecon.studies import adaptive as adaptive_study
+    from wfrecon.studies import loop as loop_study
+    from wfrecon.studies import noise as noise_study
+    from wfrecon.studies import paper
+    from wfrecon.studies import sweep as study
 
     small = study.Sweep(methods=("lsq",), geometries=("fried",), n=(4,), trials=1)
     return {
@@ -129,7 +133,7 @@ def test_no_study_writes_over_files_it_did_not_make(tmp_path, name):
     """A folder holding one of the study's outputs and no meta.json of it (a user's results.csv,
     summary.md; a sweep's photons.png) is refused, with or without resume, and the file is kept byte for byte; so is a
     folder another study's meta.json owns."""
-    from wfrecon.tools.study import StudyError
+    from wfrecon.studies.runner import StudyError
 
     run = _studies()[name]
     for foreign in ("results.csv", "photons.png" if name == "sweep" else "summary.md"):
@@ -155,8 +159,8 @@ def test_resume_survives_what_it_finds(tmp_path):
     rows with an infinite or negative residual or a Strehl of 7 are dropped, not summarised; a
     folder where results.csv should be is refused; the adaptive study recomputes a corrupt
     atmosphere file."""
-    from wfrecon.tools import loop_study
-    from wfrecon.tools.study import StudyError
+    from wfrecon.studies import loop as loop_study
+    from wfrecon.studies.runner import StudyError
 
     run = _studies()["loop"]
     out = tmp_path / "loop"

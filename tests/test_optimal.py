@@ -10,7 +10,7 @@ import pytest
 import scipy.special
 
 import wfrecon as wfr
-from wfrecon import screens, turbulence
+from wfrecon.atmosphere import screens, statistics
 
 R0, L0 = 0.15, 25.0
 
@@ -33,15 +33,15 @@ def vk_covariance(r, r0, L0):
 def test_slope_covariances_converge(kind, L0):
     """The quadrature against twice its nodes, near and far: < 1e-7 relative."""
     g = wfr.Geometry(kind, 8, mask=wfr.circular_mask(8), pitch=0.2)
-    c = turbulence.slope_covariance(g, R0, L0)
-    p = turbulence.phase_slope_covariance(g, R0, L0)
-    saved = turbulence.FAR_NODES
+    c = statistics.slope_covariance(g, R0, L0)
+    p = statistics.phase_slope_covariance(g, R0, L0)
+    saved = statistics.FAR_NODES
     try:
-        turbulence.FAR_NODES = 24
-        c2 = turbulence.slope_covariance(g, R0, L0, nodes=24)
-        p2 = turbulence.phase_slope_covariance(g, R0, L0, nodes=24)
+        statistics.FAR_NODES = 24
+        c2 = statistics.slope_covariance(g, R0, L0, nodes=24)
+        p2 = statistics.phase_slope_covariance(g, R0, L0, nodes=24)
     finally:
-        turbulence.FAR_NODES = saved
+        statistics.FAR_NODES = saved
     assert np.abs(c - c2).max() < 1e-7 * np.abs(c).max()
     assert np.abs(p - p2).max() < 1e-7 * np.abs(p).max()
     np.testing.assert_array_equal(c, c.T)
@@ -62,7 +62,7 @@ def test_slope_covariance_matches_the_sensor_on_screens(kind):
         screen = screens.von_karman(sensor.lattice_size, pixel_scale=0.2 / 8, r0=0.1, L0=20.0, rng=rng)
         slopes.append(g.stack_slopes(*sensor.slopes(screen)))
     empirical = np.cov(np.array(slopes).T)
-    theory = turbulence.slope_covariance(g, 0.1, 20.0)
+    theory = statistics.slope_covariance(g, 0.1, 20.0)
     ratio = np.diag(empirical) / np.diag(theory)
     assert abs(ratio.mean() - 1) < 0.02, ratio.mean()
     # Off the diagonal: the largest deviation is a few sampling standard errors.
@@ -73,8 +73,8 @@ def test_laplacian_variance_formula():
     """16 D(h) - 4 D(√2 h) - 2 D(2h); for Kolmogorov 6.88 (h/r0)^(5/3) (16 - 4·2^(5/6) - 2·2^(5/3))."""
     h = 0.3
     kolmogorov = 6.883877 * (h / R0) ** (5 / 3) * (16 - 4 * 2 ** (5 / 6) - 2 * 2 ** (5 / 3))
-    assert turbulence.laplacian_variance(h, R0) == pytest.approx(kolmogorov, rel=1e-6)
-    assert turbulence.laplacian_variance(h, R0, L0) < turbulence.laplacian_variance(h, R0)
+    assert statistics.laplacian_variance(h, R0) == pytest.approx(kolmogorov, rel=1e-6)
+    assert statistics.laplacian_variance(h, R0, L0) < statistics.laplacian_variance(h, R0)
 
 
 @pytest.mark.parametrize("kind", wfr.GEOMETRIES)
@@ -416,7 +416,7 @@ def test_bad_expected_error_input(call, exc, pattern):
 def gaussian_slopes(g, frames, rng, r0=R0, L0=L0, noise_fraction=1 / 3):
     """Frames of slopes drawn from the exact lenslet-mean covariance (no screens: the
     estimator's own errors), plus white noise `noise_fraction` of the turbulent slope rms."""
-    c = turbulence.slope_covariance(g, r0, L0)
+    c = statistics.slope_covariance(g, r0, L0)
     sigma = noise_fraction * np.sqrt(np.mean(np.diag(c)))
     s = rng.standard_normal((frames, g.n_slopes)) @ np.linalg.cholesky(c).T
     s += sigma * rng.standard_normal(s.shape)
@@ -584,11 +584,11 @@ def _turbulent_slopes(frames, seed, noise=20.0):
 
 # Few frames: the estimate, and no error bar a jackknife cannot honestly give.
 def test_few_frames_give_an_estimate_without_dishonest_error_bars():
-    for frames in (2, 5, wfr.turbulence.MIN_ERROR_FRAMES - 1):
+    for frames in (2, 5, wfr.atmosphere.MIN_ERROR_FRAMES - 1):
         g, sx, sy = _turbulent_slopes(frames, 3)
         est = wfr.estimate_turbulence(sx, sy, g, L0=25.0)
         assert np.isfinite(est.r0) and math.isnan(est.r0_error) and math.isnan(est.noise_error)
-    g, sx, sy = _turbulent_slopes(wfr.turbulence.MIN_ERROR_FRAMES, 3)
+    g, sx, sy = _turbulent_slopes(wfr.atmosphere.MIN_ERROR_FRAMES, 3)
     est = wfr.estimate_turbulence(sx, sy, g, L0=25.0)
     assert np.isfinite(est.r0_error) and est.r0_error > 0
 
@@ -600,7 +600,7 @@ def test_degenerate_geometries_get_a_clear_error_or_an_answer():
     row = np.zeros((8, 8), bool)
     row[3] = True
     g = wfr.Geometry("hudgin", 8, mask=row)  # x-slopes only
-    c = wfr.turbulence.slope_covariance(g, 0.1)
+    c = wfr.atmosphere.slope_covariance(g, 0.1)
     assert c.shape == (7, 7) and np.all(np.linalg.eigvalsh(c) > 0)
     m = wfr.MAP(g, r0=0.1, noise=1.0)
     assert (

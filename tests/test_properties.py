@@ -2,6 +2,8 @@
 random N, masks (several pieces, single points), pitches, dtypes, memory orders and
 strides; and bad input of every kind raising ValueError or TypeError, never a crash."""
 
+import math
+
 import numpy as np
 import pytest
 from hypothesis import HealthCheck, assume, given, settings
@@ -161,7 +163,7 @@ def test_bad_geometry_arguments_raise_value_or_type_errors(kind, n, mask, pitch)
         mask = np.random.default_rng(mask).random((n, n)) < 0.5  # a random mask of the right shape
     good_kind = isinstance(kind, str) and kind in wfr.GEOMETRIES
     good_n = type(n) is int and 2 <= n < 40
-    good_pitch = pitch is None or (type(pitch) in (int, float) and np.isfinite(pitch) and pitch > 0)
+    good_pitch = pitch is None or (type(pitch) in (int, float) and math.isfinite(pitch) and pitch > 0)
     valid = good_kind and good_n and mask is None and good_pitch
     # Refused for certain: a kind, N or pitch of the wrong kind or out of range, or a mask that
     # is not an (N, N) boolean array. (A random mask may or may not leave a slope.)

@@ -40,7 +40,7 @@ def test_lattice_stencil_is_the_mean_gradient_of_the_bilinear_phase(kind, q):
     lat = lattice.FineLattice(g, q)
     fine = np.random.default_rng(3).standard_normal(lat.shape)
     got = lat.b @ fine.ravel()[lat.points]
-    xc, yc = wfr.turbulence.lenslet_corners(g)
+    xc, yc = wfr.atmosphere.lenslet_corners(g)
     origin = 0.0 if kind == "fried" else -0.5
     want = []
     for corners, axis in [(xc, 0), (yc, 1)]:
@@ -59,7 +59,7 @@ def test_lattice_map_solves_its_normal_equations(kind):
     lam = wfr.reconstructors.noise_ratio(g, R0, np.full(g.n_slopes, sigma))
     lat = lattice.FineLattice(g, 2)
     b, lap = lat.b.toarray(), lat.laplacian().toarray()
-    v1 = wfr.turbulence.laplacian_variance(1.0, 1.0, L0 / g.pitch)
+    v1 = wfr.atmosphere.laplacian_variance(1.0, 1.0, L0 / g.pitch)
     m = b.T @ np.diag(1 / lam) @ b + 4 * lap.T @ lap / v1  # q² LᵀL / V(h), q = 2
     rhs = b.T @ np.diag(1 / lam)
     x = np.linalg.lstsq(m, rhs, rcond=None)[0]  # singular only in the piston

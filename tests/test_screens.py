@@ -189,14 +189,14 @@ def test_the_von_karman_structure_function_is_exact_at_every_outer_scale():
 
     r = np.array([1e-7, 1e-3, 0.05, 0.3, 1.0, 3.0, 10.0, 100.0, 1e4])
     for L0 in (1e-3, 0.1, 1.0, 25.0, 1e3, 1e5, 1e8):
-        got = wfr.turbulence.structure_function(r, 0.1, L0)
+        got = wfr.atmosphere.structure_function(r, 0.1, L0)
         want = np.array([float(reference(v, 0.1, L0)) for v in r])
         np.testing.assert_allclose(got, want, rtol=1e-12)
-        assert np.all(got <= wfr.turbulence.structure_function(r, 0.1))  # never above Kolmogorov
+        assert np.all(got <= wfr.atmosphere.structure_function(r, 0.1))  # never above Kolmogorov
     np.testing.assert_allclose(
-        wfr.turbulence.structure_function(r, 0.1, 1e300), wfr.turbulence.structure_function(r, 0.1), rtol=1e-13
+        wfr.atmosphere.structure_function(r, 0.1, 1e300), wfr.atmosphere.structure_function(r, 0.1), rtol=1e-13
     )
-    tiny = wfr.turbulence.structure_function(r, 0.1, 1e-300)
+    tiny = wfr.atmosphere.structure_function(r, 0.1, 1e-300)
     assert np.all(np.isfinite(tiny)) and np.all(tiny >= 0)
     # Consumers at large L0 run and approach Kolmogorov.
     g = wfr.Geometry("fried", 9, pitch=0.15)

@@ -13,8 +13,9 @@ from hypothesis import strategies as st
 from scipy.special import erf
 
 import wfrecon as wfr
-from wfrecon.screens import von_karman
-from wfrecon.tools.cli import load_bench, main
+from wfrecon.atmosphere.screens import von_karman
+from wfrecon.cli import main
+from wfrecon.cli.bench import load_bench
 
 # The numpy models the bench times wfrecon against (benches/compare.py, not installed).
 _bench = load_bench(Path(__file__).resolve().parents[1] / "benches" / "compare.py")

@@ -11,9 +11,9 @@ import numpy as np
 import pytest
 
 import wfrecon as wfr
-from wfrecon.tools import study
-from wfrecon.tools.cli import main
-from wfrecon.tools.study import Sweep, Unit, read_results, run_study
+from wfrecon.cli import main
+from wfrecon.studies import sweep as study
+from wfrecon.studies.sweep import Sweep, Unit, read_results, run_study
 
 SMALL = Sweep(methods=("lsq", "fourier"), boundaries=("periodic", "extension"), n=(4, 9, 16), m=(6, 12), trials=3)
 
@@ -90,7 +90,7 @@ def test_resume_repairs_a_torn_line_and_fills_gaps(tmp_path):
 
 
 def wfrecon_cmd(*args):
-    return [sys.executable, "-m", "wfrecon.tools.cli", *args]
+    return [sys.executable, "-m", "wfrecon.cli", *args]
 
 
 def test_kill_and_resume_a_real_run(tmp_path):
@@ -281,7 +281,7 @@ def test_cli_noise_end_to_end_and_its_summary_is_the_data(tmp_path):
     import csv
     import re
 
-    from wfrecon.tools import noise_study as ns
+    from wfrecon.studies import noise as ns
 
     out = tmp_path / "noise"
     done = subprocess.run(
@@ -359,7 +359,7 @@ def test_resume_drops_a_file_of_random_bytes(tmp_path, capsys):
 def test_workers_exit_when_the_study_is_killed(tmp_path):
     psutil = pytest.importorskip("psutil")
     parent = subprocess.Popen(
-        [sys.executable, "-m", "wfrecon.tools.cli", "sweep", "--n", "8:30", "--trials", "400", "--workers", "2",
+        [sys.executable, "-m", "wfrecon.cli", "sweep", "--n", "8:30", "--trials", "400", "--workers", "2",
          "--out", str(tmp_path / "s"), "--no-progress"],
         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
     )  # fmt: skip

@@ -71,7 +71,7 @@ def test_fit_recovers_the_coefficients_of_sampled_zernikes():
 def test_zernike_fits_refuse_a_mask_that_cannot_tell_the_modes_apart():
     """Three points in a row cannot tell tilt along y from piston: the fit said nothing and gave
     one of infinitely many answers; the report then lists only the modes the points determine."""
-    from wfrecon.files import phase_report
+    from wfrecon.io.files import phase_report
 
     mask = np.zeros((5, 5), bool)
     mask[2, 1:4] = True
@@ -85,7 +85,7 @@ def test_zernike_fits_refuse_a_mask_that_cannot_tell_the_modes_apart():
 def test_phase_reports_hold_any_finite_scale():
     """rms, PV and Zernike coefficients of 1e200 and 1e-200 rad phases are the unit phase's times
     the scale (the rms was inf and 0)."""
-    from wfrecon.files import phase_report
+    from wfrecon.io.files import phase_report
 
     mask = wfr.circular_mask(10)
     phase = np.where(mask, np.random.default_rng(2).normal(size=(10, 10)), np.nan)

@@ -1,58 +1,102 @@
-"""wfrecon: wavefront reconstruction from slope measurements.
+"""wfrecon: wavefront reconstruction from slope measurements, and the adaptive-optics loop.
 
-The package follows the data, the physics first: ``screens`` (random phase, radians) ->
-``Geometry`` and ``pupil`` (where phase and slopes sit) -> ``sensor`` (slopes, or camera
-images, from a screen) -> ``centroiding`` (frames -> centroids -> valid lenslets) ->
-``reconstructors`` (slopes -> phase, in Rust; ``turbulence`` gives MAP its statistics) ->
-``metrics`` (scores) and ``zernike`` (modes, fits) -> ``files`` (FITS and reports);
-the loop: ``atmosphere`` (frozen-flow turbulence) -> ``mirror`` (deformable mirror,
-interaction matrices) -> ``loop`` (the integrator, residuals, Strehl, PSF) -> ``modal``
-(per-frequency gains from telemetry);
-``pipeline`` joins frames -> slopes -> phase -> report in two calls. The tools are apart,
-in ``wfrecon.tools``: ``study`` and ``paper``, ``noise_study`` (Monte Carlo studies),
-and ``cli`` (the ``wfrecon`` command).
+The package follows the light; each subpackage imports only from those before it:
+
+* ``system`` -- the telescope (aperture, simulation lattice), sources, pupils, input checks;
+* ``atmosphere`` -- phase screens, von Kármán layers at altitudes in frozen flow, the
+  turbulence's statistics, and r0, L0 and the noise estimated (once, or tracked);
+* ``sensing`` -- the sensor protocol, the Shack-Hartmann (geometric and diffractive), the pyramid,
+  the centroiders;
+* ``correction`` -- the deformable mirror and its interaction and command matrices;
+* ``reconstruction`` -- slopes -> phase (or commands): least squares, Fourier, MAP, the lattice
+  MAP, CuReD, the one registry, the adaptive reconstructor (in Rust, ``_core``, where it counts);
+* ``control`` -- the loop, its stability, modal gains;
+* ``metrics`` and ``zernike`` -- scores and modes; ``io`` -- files (FITS, npz, AOT telemetry,
+  slopes, system descriptions); ``pipeline`` -- camera frames to a phase and a report in two calls;
+* ``studies`` and ``cli`` -- the Monte Carlo studies and the ``wfrecon`` command.
 
 Conventions: arrays ``[row, col] = [y, x]`` in C order; phase (N, N); slopes ``sx`` along x
 (axis 1) and ``sy`` along y (axis 0) with the shapes of ``Geometry.slope_shapes``; slopes in
 phase per unit length (a slope times the pitch is a phase difference); NaN outside the mask.
+The modules of earlier versions (``wfrecon.screens``, ``wfrecon.loop``, ``wfrecon.mirror``, ...)
+are still importable under their old names: each is the module it became.
 """
 
+import sys as _sys
+
 from . import (
-    aot,
     atmosphere,
-    centroiding,
-    files,
-    loop,
+    control,
+    correction,
+    io,
     metrics,
-    mirror,
-    modal,
     pipeline,
-    reconstructors,
-    screens,
-    turbulence,
+    reconstruction,
+    sensing,
+    system,
     zernike,
 )
 from ._core import GEOMETRIES, MAX_N, Geometry, __version__
-from .adaptive import Adaptive
-from .aot import read_aot, write_aot
-from .atmosphere import FrozenFlow, SeeingWalk
-from .centroiding import centroids, lenslet_boxes, lenslet_flux, phase_mask, valid_lenslets
-from .loop import Loop, LoopResult
+from .atmosphere import (
+    FrozenFlow,
+    SeeingWalk,
+    TurbulenceEstimate,
+    TurbulenceTracker,
+    estimate_turbulence,
+    screens,
+)
+from .control import Loop, LoopResult, modal
+from .control import loop as _loop
+from .correction import DeformableMirror, interaction_matrix
+from .io import aot, files, read_aot, read_slopes, write_aot
 from .metrics import correlation, expected_error, residual_rms, strehl
-from .mirror import DeformableMirror, interaction_matrix
-from .pupil import circular_mask
-from .reconstructors import (
+from .reconstruction import (
     DEFAULT_MEMORY_LIMIT,
     MAP,
+    Adaptive,
     CuReD,
     Fourier,
     LeastSquares,
     Linear,
     MemoryLimitError,
     Reconstructor,
+    lattice,
 )
-from .sensor import ShackHartmann
-from .turbulence import TurbulenceEstimate, TurbulenceTracker, estimate_turbulence
+from .reconstruction import adaptive as _adaptive
+from .sensing import ShackHartmann, centroids, lenslet_boxes, lenslet_flux, phase_mask, valid_lenslets
+from .sensing import centroiding as _centroiding
+from .sensing import shack_hartmann as _shack_hartmann
+from .system import Source, Telescope, circular_mask
+from .system import pupil as _pupil
+
+# The modules of earlier versions, under their old names (``import wfrecon.loop``, ``from
+# wfrecon.sensor import ShackHartmann`` keep working): each is the module or package its public
+# names went to (``turbulence`` -> ``atmosphere``, ``mirror`` -> ``correction``,
+# ``reconstructors`` -> ``reconstruction``: packages that re-export them).
+_OLD_NAMES = {
+    "screens": screens,
+    "atmosphere": atmosphere,
+    "turbulence": atmosphere,
+    "sensor": _shack_hartmann,
+    "centroiding": _centroiding,
+    "pupil": _pupil,
+    "mirror": correction,
+    "reconstructors": reconstruction,
+    "adaptive": _adaptive,
+    "loop": _loop,
+    "modal": modal,
+    "files": files,
+    "aot": aot,
+}
+for _name, _module in _OLD_NAMES.items():
+    _sys.modules.setdefault(f"{__name__}.{_name}", _module)
+turbulence = atmosphere
+sensor = _shack_hartmann
+centroiding = _centroiding
+mirror = correction
+reconstructors = reconstruction
+loop = _loop
+del _name, _module
 
 __all__ = [
     "Adaptive",
@@ -73,19 +117,25 @@ __all__ = [
     "MemoryLimitError",
     "Reconstructor",
     "ShackHartmann",
+    "Source",
+    "Telescope",
     "TurbulenceEstimate",
     "TurbulenceTracker",
     "__version__",
     "aot",
     "atmosphere",
-    "circular_mask",
     "centroiding",
     "centroids",
+    "circular_mask",
+    "control",
+    "correction",
     "correlation",
     "estimate_turbulence",
     "expected_error",
     "files",
     "interaction_matrix",
+    "io",
+    "lattice",
     "lenslet_boxes",
     "lenslet_flux",
     "loop",
@@ -95,10 +145,15 @@ __all__ = [
     "phase_mask",
     "pipeline",
     "read_aot",
+    "read_slopes",
+    "reconstruction",
     "reconstructors",
     "residual_rms",
     "screens",
+    "sensing",
+    "sensor",
     "strehl",
+    "system",
     "turbulence",
     "valid_lenslets",
     "write_aot",

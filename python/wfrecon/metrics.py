@@ -15,11 +15,11 @@ import math
 
 import numpy as np
 
-from . import turbulence
 from ._core import DEFAULT_MEMORY_LIMIT, Geometry, MemoryLimitError
-from .reconstructors import noise_ratio, noise_vector
-from .screens import to_unit
+from .atmosphere import statistics
+from .reconstruction.optimal import noise_ratio, noise_vector
 from .system import validation
+from .system.validation import to_unit
 
 
 def _real(a, what: str) -> np.ndarray:
@@ -206,7 +206,7 @@ def expected_error(reconstructor, geometry: Geometry, *, r0: float, L0: float = 
 
         Cov(e) = P (C_φφ - R C_sφ - C_φs Rᵀ + R (C_ss + Cn) Rᵀ) P,   P C_φφ P = -P D P / 2,
 
-    the covariances of ``wfrecon.turbulence`` (exact quadrature; only the structure function
+    the covariances of ``wfrecon.atmosphere.statistics`` (exact quadrature; only the structure function
     D enters, so Kolmogorov needs nothing special). Returns trace(Cov e)/n, or with
     ``per_point=True`` the (N, N) map of its diagonal (NaN outside the mask). Dense: for
     small N (the covariances are n_slopes²). Strehl ≈ exp(-expected_error).
@@ -238,7 +238,7 @@ def expected_error(reconstructor, geometry: Geometry, *, r0: float, L0: float = 
     """
     if not isinstance(geometry, Geometry):
         raise TypeError(f"geometry: expected a wfrecon.Geometry, got {type(geometry).__name__}")
-    r0, L0 = turbulence._check_turbulence(r0, L0)
+    r0, L0 = statistics.check_turbulence(r0, L0)
     if not isinstance(per_point, (bool, np.bool_)):
         raise TypeError(f"per_point: expected True or False, got {type(per_point).__name__}")
     sigma = noise_vector(geometry, noise)
@@ -246,14 +246,14 @@ def expected_error(reconstructor, geometry: Geometry, *, r0: float, L0: float = 
     # R1 = R/h, Cov(e) = s Cov1(e; R1, λ), λ = σ² h²/s; so no product of extreme scales
     # is formed before the last one.
     r = reconstructor_matrix(reconstructor, geometry) / geometry.pitch
-    unit, L0_pitches = turbulence._unit_geometry(geometry), L0 / geometry.pitch
-    css = turbulence._slope_covariance_unit(unit, L0_pitches, turbulence.QUADRATURE_NODES)
+    unit, L0_pitches = statistics.unit_geometry(geometry), L0 / geometry.pitch
+    css = statistics.slope_covariance_unit(unit, L0_pitches, statistics.QUADRATURE_NODES)
     css[np.diag_indices_from(css)] += noise_ratio(geometry, r0, sigma)
-    cross = r @ turbulence._phase_slope_covariance_unit(unit, L0_pitches, turbulence.QUADRATURE_NODES).T
-    cov = -0.5 * turbulence._point_structure_unit(unit, L0_pitches) - cross - cross.T + r @ css @ r.T
+    cross = r @ statistics.phase_slope_covariance_unit(unit, L0_pitches, statistics.QUADRATURE_NODES).T
+    cov = -0.5 * statistics.point_structure_unit(unit, L0_pitches) - cross - cross.T + r @ css @ r.T
     cov -= cov.mean(axis=0, keepdims=True)
     cov -= cov.mean(axis=1, keepdims=True)
-    scale = turbulence._scale(geometry, r0, 0)
+    scale = statistics.covariance_scale(geometry, r0, 0)
     if not per_point:
         return float(np.trace(cov) / geometry.n_phase) * scale
     out = np.full((geometry.n, geometry.n), np.nan)

@@ -39,9 +39,11 @@ from pathlib import Path
 
 import numpy as np
 
-from ._core import Geometry
-from .centroiding import METHOD_PARAMETERS, centroids, lenslet_boxes, phase_mask, valid_lenslets
-from .reconstructors import MAP, Reconstructor, build_reconstructor
+from ._core import Geometry, Reconstructor
+from .io.slopes import Slopes
+from .reconstruction.optimal import MAP
+from .reconstruction.registry import REGISTRY, build_reconstructor
+from .sensing.centroiding import METHOD_PARAMETERS, centroids, lenslet_boxes, phase_mask, valid_lenslets
 from .system import validation
 
 #: Radians of angle per arcsecond.
@@ -49,44 +51,11 @@ ARCSEC = math.pi / (180 * 3600)
 #: Lenslets used: flux at least this fraction of the brightest lenslet's.
 DEFAULT_VALID_FRACTION = 0.5
 #: The reconstructors ``reconstruct`` takes by name (the command line's --method).
-PIPELINE_METHODS = ("lsq", "fourier", "map", "cured")
+#: The registry's phase reconstructors that need no prior, and "map" with the turbulence
+#: estimated from the frames.
+PIPELINE_METHODS = (*(n for n, e in REGISTRY.items() if e.output == "phase" and not e.prior), "map")
 #: Units of slopes and phase without the optics (pixel scale, wavelength, pitch).
 PIXEL_UNITS = "centroid px x pitch (x 2 pi pixel_scale pitch / wavelength for rad)"
-
-
-@dataclasses.dataclass(frozen=True)
-class Slopes:
-    """What ``slopes_from_frames`` measured. ``sx``, ``sy``: the geometry's shapes, with a
-    leading frame axis for a cube, in rad/m (``units`` "rad") or in centroid pixels per pitch
-    without the optics; ``geometry``: the valid lenslets' (pitch in metres with the
-    optics, else 1); ``lit``: the valid-lenslet mask (lenslet rows, cols); ``frames_shape``:
-    the frames' shape.
-
-    Parameters
-    ----------
-    sx, sy : numpy.ndarray
-        The slopes, rad/m (or centroid pixels per pitch).
-    geometry : Geometry
-        The valid lenslets' geometry.
-    units : str
-        "rad" with the optics, else ``PIXEL_UNITS``.
-    lit : numpy.ndarray, optional
-        Valid-lenslet mask.
-    frames_shape : tuple of int, optional
-        The frames' shape.
-    """
-
-    sx: np.ndarray
-    sy: np.ndarray
-    geometry: Geometry
-    units: str
-    lit: np.ndarray | None = None
-    frames_shape: tuple[int, ...] | None = None
-
-    @property
-    def valid_lenslets(self) -> int:
-        """Valid lenslets used (slopes of the geometry)."""
-        return int(self.geometry.slope_masks()[0].sum())
 
 
 @dataclasses.dataclass(frozen=True)
@@ -126,7 +95,7 @@ class Reconstruction:
 def _frames_of(frames, what: str) -> tuple[np.ndarray, str]:
     """An array of frames and a name for messages, from a path or an array."""
     if isinstance(frames, (str, Path)):
-        from .files import read_frames
+        from .io.files import read_frames
 
         path = Path(frames)
         return read_frames(path), str(path)
@@ -285,8 +254,8 @@ def reconstruct(slopes: Slopes, method: str = "lsq", *, boundary: str | None = N
         An unknown method, "map" without a stack of frames in rad/m, or a boundary for another
         method than "fourier".
     """
-    from .files import REPORT_MODES, phase_report
-    from .turbulence import estimate_turbulence
+    from .atmosphere.estimation import estimate_turbulence
+    from .io.files import REPORT_MODES, phase_report
 
     if method not in PIPELINE_METHODS:
         raise ValueError(f"method: expected one of {', '.join(map(repr, PIPELINE_METHODS))}, got {method!r}")

@@ -19,8 +19,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from .screens import real_array
 from .system import validation
+from .system.validation import real_array
 
 
 def noll_indices(j: int) -> tuple[int, int]:

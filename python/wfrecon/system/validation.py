@@ -23,12 +23,32 @@ def _is_bool(value) -> bool:
 
 
 def is_integer(value) -> bool:
-    """An int or numpy integer, not a bool."""
+    """Whether ``value`` is an int or a numpy integer, not a bool.
+
+    Parameters
+    ----------
+    value : object
+        What the caller gave.
+
+    Returns
+    -------
+    bool
+    """
     return isinstance(value, _INTEGERS) and not _is_bool(value)
 
 
 def is_real(value) -> bool:
-    """A real number (int, float, numpy integer or floating), not a bool."""
+    """Whether ``value`` is a real number (int, float, numpy integer or floating), not a bool.
+
+    Parameters
+    ----------
+    value : object
+        What the caller gave.
+
+    Returns
+    -------
+    bool
+    """
     return isinstance(value, _NUMBERS) and not _is_bool(value)
 
 
@@ -90,6 +110,8 @@ def number(
         What it is, with its unit ("a frame rate in Hz"), for the message.
     minimum, maximum : float, optional
         Bounds; inclusive unless ``strict`` (for the minimum) or ``strict_maximum``.
+    strict, strict_maximum : bool
+        Whether the minimum, the maximum, is excluded.
     allow_inf : bool
         Accept +inf (an outer scale, a natural star's altitude).
 
@@ -128,19 +150,66 @@ def number(
 
 
 def positive(value, name: str, what: str = "", *, allow_inf: bool = False) -> float:
-    """``number`` > 0 (finite unless ``allow_inf``)."""
+    """``number`` > 0 (finite unless ``allow_inf``).
+
+    Parameters
+    ----------
+    value : object
+        What the caller gave.
+    name : str
+        The argument's name.
+    what : str
+        What it is, with its unit.
+    allow_inf : bool
+        Accept +inf.
+
+    Returns
+    -------
+    float
+
+    Raises
+    ------
+    TypeError, ValueError
+        As ``number``.
+    """
     return number(value, name, what or "a number", minimum=0.0, strict=True, allow_inf=allow_inf)
 
 
 def boolean(value, name: str) -> bool:
-    """True or False (numpy's bool too); anything else is a TypeError."""
+    """True or False (numpy's bool too); anything else is a TypeError.
+
+    Parameters
+    ----------
+    value : object
+        What the caller gave.
+    name : str
+        The argument's name.
+
+    Returns
+    -------
+    bool
+    """
     if not _is_bool(value):
         raise TypeError(f"{name}: expected True or False, got {_describe(value)}")
     return bool(value)
 
 
 def choice(value, name: str, allowed) -> str:
-    """One of ``allowed`` (strings)."""
+    """``value`` if it is one of ``allowed`` (strings), else a ValueError listing them.
+
+    Parameters
+    ----------
+    value : object
+        What the caller gave.
+    name : str
+        The argument's name.
+    allowed : sequence of str
+        The names accepted.
+
+    Returns
+    -------
+    str
+    """
     if not isinstance(value, str) or value not in allowed:
         raise ValueError(f"{name}: expected one of {', '.join(map(repr, allowed))}, got {value!r}")
     return value
@@ -149,7 +218,22 @@ def choice(value, name: str, allowed) -> str:
 def real_array(value, what: str, units: str = "") -> np.ndarray:
     """``value`` as a float64 array: complex, boolean, string and object arrays are a
     TypeError naming ``what`` (numpy alone would drop an imaginary part with only a
-    ComplexWarning)."""
+    ComplexWarning).
+
+    Parameters
+    ----------
+    value : array-like
+        What the caller gave.
+    what : str
+        The argument's name.
+    units : str
+        Its units, for the message.
+
+    Returns
+    -------
+    numpy.ndarray
+        float64 (no copy when it already is).
+    """
     a = np.asarray(value)
     if a.dtype.kind not in "fiu":
         kind = "complex numbers" if a.dtype.kind == "c" else f"dtype {a.dtype}"
@@ -157,8 +241,48 @@ def real_array(value, what: str, units: str = "") -> np.ndarray:
     return a.astype(float, copy=False)
 
 
+def to_unit(a) -> tuple[np.ndarray, int]:
+    """(a x 2^-e, e) with e = frexp(max abs(a))[1]: the largest magnitude brought to [1/2, 1)
+    by a power of two, exactly, so that sums of squares neither overflow nor underflow; every
+    scale-free computation here (scores, the turbulence fit) goes through it. (a, 0) for
+    zeros or no values.
+
+    Parameters
+    ----------
+    a : array-like
+        Numbers.
+
+    Returns
+    -------
+    scaled : numpy.ndarray
+        float64.
+    exponent : int
+        e, with ``a == numpy.ldexp(scaled, e)``.
+    """
+    a = np.asarray(a, dtype=float)
+    largest = float(np.max(np.abs(a))) if a.size else 0.0
+    if not (largest > 0 and math.isfinite(largest)):
+        return a, 0
+    e = math.frexp(largest)[1]
+    return np.ldexp(a, -e), e
+
+
 def finite_array(value, what: str, units: str = "") -> np.ndarray:
-    """``real_array`` whose every value is finite."""
+    """``real_array`` whose every value is finite.
+
+    Parameters
+    ----------
+    value : array-like
+        What the caller gave.
+    what : str
+        The argument's name.
+    units : str
+        Its units, for the message.
+
+    Returns
+    -------
+    numpy.ndarray
+    """
     a = real_array(value, what, units)
     bad = int(a.size - np.count_nonzero(np.isfinite(a)))
     if bad:
@@ -167,7 +291,17 @@ def finite_array(value, what: str, units: str = "") -> np.ndarray:
 
 
 def generator(rng) -> np.random.Generator:
-    """A numpy Generator from None, a seed >= 0, a SeedSequence or a Generator."""
+    """A numpy Generator from None, a seed >= 0, a SeedSequence or a Generator.
+
+    Parameters
+    ----------
+    rng : None, int, numpy.random.SeedSequence or numpy.random.Generator
+        The seed or generator.
+
+    Returns
+    -------
+    numpy.random.Generator
+    """
     if isinstance(rng, np.random.Generator):
         return rng
     if isinstance(rng, _INTEGERS) and not _is_bool(rng) and rng < 0:
@@ -178,7 +312,19 @@ def generator(rng) -> np.random.Generator:
 
 
 def memory_limit(value, name: str = "memory_limit") -> int:
-    """A byte count >= 0 (an integer, or a float holding a whole number: 4e9)."""
+    """A byte count >= 0 (an integer, or a float holding a whole number: 4e9).
+
+    Parameters
+    ----------
+    value : object
+        What the caller gave.
+    name : str
+        The argument's name.
+
+    Returns
+    -------
+    int
+    """
     if isinstance(value, _NUMBERS) and not _is_bool(value) and not isinstance(value, _INTEGERS):
         v = float(value)
         if math.isfinite(v) and v == math.floor(v):
@@ -187,7 +333,17 @@ def memory_limit(value, name: str = "memory_limit") -> int:
 
 
 def same_geometry(a, b) -> bool:
-    """Whether two ``Geometry`` objects describe the same grid: kind, N, pitch and mask."""
+    """Whether two ``Geometry`` objects describe the same grid: kind, N, pitch and mask.
+
+    Parameters
+    ----------
+    a, b : Geometry
+        The geometries.
+
+    Returns
+    -------
+    bool
+    """
     return a.kind == b.kind and a.n == b.n and a.pitch == b.pitch and np.array_equal(a.mask, b.mask)
 
 

@@ -1,0 +1,20 @@
+"""Control: the loop (integrator or pseudo-open-loop control, any sensor, the mirror, the
+residual, Strehl and PSF), its stability, and optimised modal gains from its telemetry."""
+
+from . import modal
+from .loop import DIVERGENCE_FACTOR, LOOP_MODES, Loop, LoopResult
+from .modal import ModalGains, optimize_modal_gains
+from .stability import CONTROLS, stable_gain, transfer_functions
+
+__all__ = [
+    "CONTROLS",
+    "DIVERGENCE_FACTOR",
+    "LOOP_MODES",
+    "Loop",
+    "LoopResult",
+    "ModalGains",
+    "modal",
+    "optimize_modal_gains",
+    "stable_gain",
+    "transfer_functions",
+]

@@ -1,0 +1,18 @@
+"""Wavefront sensing: the protocol every sensor keeps, the Shack-Hartmann (geometric and
+diffractive), the pyramid, and the centroiders that turn camera frames into spot positions."""
+
+from .centroiding import CENTROID_METHODS, centroids, lenslet_boxes, lenslet_flux, phase_mask, valid_lenslets
+from .protocol import Sensor, check_sensor
+from .shack_hartmann import ShackHartmann
+
+__all__ = [
+    "CENTROID_METHODS",
+    "Sensor",
+    "ShackHartmann",
+    "centroids",
+    "check_sensor",
+    "lenslet_boxes",
+    "lenslet_flux",
+    "phase_mask",
+    "valid_lenslets",
+]
