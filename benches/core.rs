@@ -11,10 +11,12 @@ use ndarray::Array3;
 use std::hint::black_box;
 use std::time::Duration;
 use wfrecon::core::par::NEVER;
-use wfrecon::core::tuning::{DEFAULT_CURED_DOMAIN, DEFAULT_MEMORY_LIMIT, SPOT_BINS_PER_PIXEL};
+use wfrecon::core::reconstructor::DEFAULT_MEMORY_LIMIT;
 use wfrecon::cured::CuReD;
+use wfrecon::cured::DEFAULT_CURED_DOMAIN;
 use wfrecon::fourier::Options;
 use wfrecon::sensor::centroid::{BoxLayout, Centroider};
+use wfrecon::sensor::spots::SPOT_BINS_PER_PIXEL;
 use wfrecon::sensor::spots::{LensletArray, SpotModel};
 use wfrecon::{Boundary, Fourier, Geometry, Kind, LeastSquares, Method, Reconstructor};
 

@@ -1,10 +1,10 @@
 //! wfrecon: wavefront reconstruction from slope measurements.
 //!
 //! Pure Rust core, a folder per concept, each `mod.rs` a short map, in the order the data
-//! flows: `core` (names, tuning constants, the error type, the Reconstructor trait,
-//! interruptible parallel loops), `geometry` (grids, masks, operators, null space),
+//! flows: `core` (names, the error type, the Reconstructor trait, interruptible
+//! parallel loops), `geometry` (grids, masks, operators, null space),
 //! `lstsq` (grounded normal equations, dense and sparse least squares, Linear), `fourier`
-//! (filters, boundaries, the engine, Wiener), `cured` (the cumulative reconstructor) and
+//! (filters, plans and boundaries, the engine, Wiener), `cured` (the cumulative reconstructor) and
 //! `sensor` (centroiding, diffractive spots), `control` (the loop's mirror kernels). The optional `python` feature adds the PyO3
 //! binding module (`python`) that maturin builds into `wfrecon._core`.
 

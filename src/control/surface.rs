@@ -18,7 +18,10 @@
 
 use crate::core::error::{Result, WfError};
 use crate::core::par::both;
-use crate::core::tuning::SURFACE_PARALLEL_MIN;
+
+/// The mirror's surface kernel (control/surface.rs) shares its output rows between two threads
+/// from this many lattice samples (a 256 x 256 lattice; below it a pass is ~100 µs or less).
+pub const SURFACE_PARALLEL_MIN: usize = 1 << 16;
 
 /// F (rows x cols) as one band per row: row k's nonzeros lie in columns start[k] .. start[k] + width.
 pub struct Band {

@@ -11,6 +11,10 @@ use ndarray::{ArrayViewMut3, Axis};
 use std::sync::Mutex;
 use std::sync::atomic::{AtomicBool, Ordering};
 
+/// Stacks of frames are split over the threads once frames * n_phase (sparse) or
+/// frames * P² (Fourier) reaches this: a solve or transform at N = 32 is ~10-40 µs.
+pub const STACK_PARALLEL_MIN: usize = 1 << 13;
+
 /// Asked between items of long work (frames, Gerchberg iterations, build batches): true
 /// means "stop now", and the work returns `WfError::Interrupted`. Must be cheap: it is
 /// called once per frame.

@@ -6,6 +6,10 @@ use crate::core::par::{NEVER, Stop};
 use crate::geometry::Geometry;
 use ndarray::{Array3, ArrayView3, ArrayViewMut3};
 
+/// Default ceiling on what a reconstructor may allocate (its matrix, factor or FFT
+/// buffers): 2 GiB. Raised with `memory_limit=`.
+pub const DEFAULT_MEMORY_LIMIT: u64 = 2 << 30;
+
 /// A float64 or float32 number read as float64: slopes given in either precision, the
 /// sparse factor's entries (accumulation is in float64 either way).
 pub trait Value: Copy + Send + Sync + 'static {

@@ -2,8 +2,7 @@
 //! geometry's own operator, and the reference answers tests compare with.
 
 use crate::core::names::Method;
-use crate::core::reconstructor::Reconstructor;
-use crate::core::tuning::DEFAULT_MEMORY_LIMIT;
+use crate::core::reconstructor::{DEFAULT_MEMORY_LIMIT, Reconstructor};
 use crate::geometry::Geometry;
 use crate::lstsq::LeastSquares;
 use ndarray::{Array2, Array3, Axis};

@@ -35,10 +35,10 @@
 //! after all bands; so the bands of one frame can be pulled by two threads in any order
 //! (`split`), then the last pass likewise, and the result does not depend on it.
 
-use super::Coarse;
 use crate::core::par;
 use crate::core::pool::Pool;
 use crate::core::reconstructor::Value;
+use crate::cured::coarse::Coarse;
 use crate::geometry::Geometry;
 use crate::geometry::null_space::NullSpace;
 use faer::dyn_stack::MemBuffer;

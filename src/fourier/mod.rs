@@ -1,9 +1,16 @@
-//! Fourier reconstructors: the filters of each geometry's periodic model, the boundaries
-//! (periodic, extension, mirror, Gerchberg) as plans of where slopes go on the torus, and
-//! the float64/float32 engine (`engine`); the Wiener and anti-aliasing Wiener filters
-//! (`wiener`).
+//! Fourier reconstructors (rustfft): O(N² log N) per frame. By stage: the filters of each
+//! geometry's periodic model (`filters`) and the Wiener ones (`wiener`); the boundaries
+//! (periodic, extension, mirror, Gerchberg) as plans of where slopes go on the torus
+//! (`plan`) and laying a frame by its plan (`lay`); the float64/float32 transforms and
+//! scratch (`engine`); the reconstructor that builds them once and runs frames
+//! (`reconstructor`).
 
 mod engine;
+mod filters;
+mod lay;
+mod plan;
+mod reconstructor;
 pub mod wiener;
 
-pub use engine::*;
+pub use engine::Real;
+pub use reconstructor::*;

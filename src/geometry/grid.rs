@@ -27,9 +27,12 @@
 use crate::core::error::{Result, WfError, try_collect, try_filled, try_reserve};
 pub use crate::core::names::Kind;
 use crate::core::reconstructor::Value;
-use crate::core::tuning::MAX_N;
 use crate::geometry::null_space::{NullSpace, UnionFind};
 use ndarray::{ArrayView2, ArrayView3, ArrayViewMut2, ArrayViewMut3, Axis};
+
+/// Largest N accepted (phase points per side): 16384² points already take gigabytes in
+/// the geometry alone, and every reconstructor checks its own memory before allocating.
+pub const MAX_N: usize = 16384;
 
 /// A sparse matrix in compressed sparse row form (the layout of scipy's csr_array).
 #[derive(Clone, Debug, Default)]

@@ -5,12 +5,25 @@ use crate::core::error::{Result, WfError, try_filled};
 use crate::core::par::{self, Stop};
 use crate::core::pool::Pool;
 use crate::core::reconstructor::{Frames, FramesMut};
-use crate::core::tuning::{BUILD_BATCH, DENSE_CHUNK_FRAMES, DENSE_PARALLEL_MIN, DENSE32_PARALLEL_MIN};
 use crate::geometry::Geometry;
 use crate::lstsq::grounded::{GroundedNormal, over_limit};
 use faer::dyn_stack::{MemBuffer, MemStack};
 use faer::linalg::matmul::matmul;
 use faer::{Accum, MatMut, MatRef, Par};
+
+/// Right-hand sides solved together while building a dense R (faer's blocked solve).
+pub const BUILD_BATCH: usize = 128;
+
+/// Dense per-frame product R @ s: two threads once n_phase * n_slopes * frames exceeds
+/// this (memory-bound; below it the second thread's wake-up costs more than it saves).
+pub const DENSE_PARALLEL_MIN: usize = 1 << 20;
+
+/// The same for the float32 R (half the bytes per entry).
+pub const DENSE32_PARALLEL_MIN: usize = 1 << 18;
+
+/// The dense method multiplies a stack in chunks of this many frames: one matrix product
+/// each (plenty for the product's blocking), bounded scratch, a Ctrl-C check between.
+pub const DENSE_CHUNK_FRAMES: usize = 64;
 
 /// Bytes of the dense reconstructor R (n_phase x n_slopes float64) plus the build's
 /// per-thread batches; the sparse factorization is small beside it.

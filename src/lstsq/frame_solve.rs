@@ -6,11 +6,10 @@
 //! Everything is at unit pitch (see grounded.rs, beside this file) and the phase is scaled by h at the end.
 
 use crate::core::error::{Result, WfError, try_filled, try_reserve};
-use crate::core::par::{self, Stop};
+use crate::core::par::{self, STACK_PARALLEL_MIN, Stop};
 use crate::core::pool::Pool;
 use crate::core::reconstructor::Value;
 use crate::core::reconstructor::{Frames, FramesMut};
-use crate::core::tuning::{SPLIT_SOLVE_MIN_PHASE, STACK_PARALLEL_MIN};
 use crate::geometry::Geometry;
 use crate::geometry::null_space::NullSpace;
 use crate::lstsq::grounded::{GroundedNormal, RidgeCorrection};
@@ -18,6 +17,11 @@ use crate::lstsq::supernodal::SupernodalFactor;
 use faer::sparse::linalg::cholesky::SymbolicCholesky;
 use ndarray::{ArrayView2, ArrayView3, Axis, CowArray, Ix2};
 use std::ops::Range;
+
+/// Sparse per-frame solve: one frame's substitution is split over two threads from this
+/// many phase points (N ≈ 91): below it the hand-off costs more than it saves
+/// (measured: docs/benchmarks.md, "Thread cut-offs").
+pub const SPLIT_SOLVE_MIN_PHASE: usize = 1 << 13;
 
 /// A sparse matrix by rows, every row padded to the same length with zero weights (the
 /// rows of A_gᵀ D have 2 to 8 entries): no row pointers to read, 32-bit column indices.
@@ -385,7 +389,7 @@ impl FrameSolve {
         };
         let mut partial = try_filled(nf.div_ceil(K), 0.0, "the noise propagation's partial sums")?;
         let buffers: Pool<(Vec<f64>, Vec<f64>, Vec<f64>)> = Pool::default();
-        let threads = par::threads_for(nf, crate::core::tuning::STACK_PARALLEL_MIN, partial.len());
+        let threads = par::threads_for(nf, crate::core::par::STACK_PARALLEL_MIN, partial.len());
         par::for_each(partial.iter_mut().enumerate(), threads, stop, |(b, sum)| {
             buffers.with(
                 || (vec![0.0; nf * K], vec![0.0; nx + ny], Vec::new()),

@@ -21,8 +21,7 @@
 use crate::core::error::{Result, WfError, try_reserve};
 pub use crate::core::names::Method;
 use crate::core::par::{NEVER, Stop};
-use crate::core::reconstructor::{Frames, FramesMut, Reconstructor};
-use crate::core::tuning::DEFAULT_MEMORY_LIMIT;
+use crate::core::reconstructor::{DEFAULT_MEMORY_LIMIT, Frames, FramesMut, Reconstructor};
 use crate::geometry::Geometry;
 use crate::lstsq::dense::{self, DenseMatrix, DenseReconstruction, check_dense_memory, dense_build_bytes};
 use crate::lstsq::frame_solve::FrameSolve;

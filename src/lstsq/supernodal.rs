@@ -12,9 +12,15 @@
 use crate::core::error::{Result, WfError, try_filled, try_reserve};
 use crate::core::par::both;
 use crate::core::reconstructor::Value;
-use crate::core::tuning::{SPLIT_MAX_TIME_FRACTION, SPLIT_SEARCH_STEPS};
 use faer::sparse::linalg::cholesky::{SymbolicCholesky, SymbolicCholeskyRaw};
 use std::ops::Range;
+
+/// The elimination-tree split is used only if it promises at most this fraction of the
+/// one-thread time (in factor entries read).
+pub const SPLIT_MAX_TIME_FRACTION: f64 = 0.8;
+
+/// Subtrees opened while searching for a balanced split (a few dozen suffice on grids).
+pub const SPLIT_SEARCH_STEPS: usize = 256;
 
 /// The structure of L (L Lᵀ = P M Pᵀ) in supernodal form; the values stay in faer's own
 /// array (shared with the dense build's solves, not copied). Supernode s holds `width`

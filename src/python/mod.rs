@@ -22,18 +22,14 @@ use sensor::*;
 use crate::core::error::WfError;
 use crate::core::names::{Boundary, CentroidMethod, Filter, Kind, Method};
 use crate::core::par::Stop;
-use crate::core::reconstructor::{Reconstructor, scaled};
-use crate::core::tuning::{
-    DEFAULT_CURED_DOMAIN, DEFAULT_ITERATIONS, DEFAULT_MEMORY_LIMIT, FOURIER_SPLIT_MIN, MAX_ITERATIONS, MAX_N,
-    MAX_SPOT_TRANSFORM, SPOT_BINS_PER_PIXEL,
-};
-use crate::cured::CuReD;
-use crate::fourier::{self, Fourier};
-use crate::geometry::{Csr, Geometry, fmt_shape};
+use crate::core::reconstructor::{DEFAULT_MEMORY_LIMIT, Reconstructor, scaled};
+use crate::cured::{CuReD, DEFAULT_CURED_DOMAIN};
+use crate::fourier::{self, DEFAULT_ITERATIONS, FOURIER_SPLIT_MIN, Fourier, MAX_ITERATIONS};
+use crate::geometry::{Csr, Geometry, MAX_N, fmt_shape};
 use crate::lstsq::linear::Linear;
 use crate::lstsq::{self, LeastSquares};
 use crate::sensor::centroid::{BoxLayout, Centroider, centroids};
-use crate::sensor::spots::{LensletArray, SpotModel};
+use crate::sensor::spots::{LensletArray, MAX_SPOT_TRANSFORM, SPOT_BINS_PER_PIXEL, SpotModel};
 use ndarray::{Array2, Array3, ArrayView3, ArrayViewD, Axis, Ix3};
 use numpy::{
     PyArray1, PyArray2, PyArray3, PyArrayDescrMethods, PyArrayDyn, PyArrayMethods, PyReadonlyArrayDyn, PyUntypedArray,

@@ -38,8 +38,16 @@
 use crate::core::error::{Result, WfError};
 use crate::core::names::CentroidMethod;
 use crate::core::par::{self, Stop};
-use crate::core::tuning::{CENTROID_PARALLEL_MIN, WCOG_ITERATIONS, WCOG_TOLERANCE};
 use std::sync::atomic::{AtomicUsize, Ordering};
+
+/// Centroiding splits the lenslet rows of a stack over the threads from this many pixels
+/// (a 256 x 256 frame; a pass over it is ~20 µs, a worker's wake-up a few µs).
+pub const CENTROID_PARALLEL_MIN: usize = 1 << 16;
+
+/// Weighted CoG: at most this many re-centrings of the weight, stopping once the
+/// estimate moves less than `WCOG_TOLERANCE` pixels.
+pub const WCOG_ITERATIONS: usize = 50;
+pub const WCOG_TOLERANCE: f64 = 1e-7;
 
 /// A camera pixel type: frames come as float64, float32, uint16 or uint8. `Sum` is what the
 /// streaming CoG adds them up in over one lenslet row (p frame rows): float32 for the narrow

@@ -32,10 +32,23 @@
 
 use crate::core::error::{Result, WfError};
 use crate::core::par::{self, Stop};
-use crate::core::tuning::{MAX_SPOT_TRANSFORM, SPOTS_PARALLEL_MIN};
 use rustfft::num_complex::Complex32;
 use rustfft::{Fft, FftPlanner};
 use std::sync::Arc;
+
+/// Diffractive spots: two threads from this many transform points (frames x lenslets x
+/// K²): 64 lenslets of K = 32, ~0.1 ms of transforms.
+pub const SPOTS_PARALLEL_MIN: usize = 1 << 16;
+
+/// Largest spot transform K = oversample x sampling x bins accepted: each lit lenslet costs
+/// q + p b transforms of K points (about 7 ms per lenslet at K = 2^15), so beyond this a
+/// frame takes minutes and its buffers gigabytes (sampling = 1e6 asked K = 1.6e7: more
+/// than 120 s and 6.5 GB before this limit).
+pub const MAX_SPOT_TRANSFORM: usize = 1 << 15;
+
+/// DFT bins per detector pixel per axis: each pixel sums b x b samples of the spot's
+/// intensity (the detector integrates over its pixels instead of sampling at a point).
+pub const SPOT_BINS_PER_PIXEL: usize = 2;
 
 /// Detector pixels per lenslet and the transform that forms them.
 pub struct SpotModel {
