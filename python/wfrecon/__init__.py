@@ -63,7 +63,16 @@ from .reconstruction import (
     lattice,
 )
 from .reconstruction import adaptive as _adaptive
-from .sensing import ShackHartmann, centroids, lenslet_boxes, lenslet_flux, phase_mask, valid_lenslets
+from .sensing import (
+    Pyramid,
+    ShackHartmann,
+    centroids,
+    lenslet_boxes,
+    lenslet_flux,
+    lit_lenslets,
+    phase_mask,
+    valid_lenslets,
+)
 from .sensing import centroiding as _centroiding
 from .sensing import shack_hartmann as _shack_hartmann
 from .system import Source, Telescope, circular_mask
@@ -115,6 +124,7 @@ __all__ = [
     "LoopResult",
     "MAP",
     "MemoryLimitError",
+    "Pyramid",
     "Reconstructor",
     "ShackHartmann",
     "Source",
@@ -138,6 +148,7 @@ __all__ = [
     "lattice",
     "lenslet_boxes",
     "lenslet_flux",
+    "lit_lenslets",
     "loop",
     "metrics",
     "mirror",

@@ -26,6 +26,7 @@ __all__ = [
     "MAX_N",
     "METHODS",
     "MemoryLimitError",
+    "PyramidOptics",
     "Reconstructor",
     "SPOT_BINS_PER_PIXEL",
     "MAX_SPOT_TRANSFORM",
@@ -206,6 +207,27 @@ class CuReD(Reconstructor):
     def __new__(cls, geometry: Geometry, domain: int | None = None) -> Self: ...
     @property
     def domain(self) -> int: ...
+
+@final
+class PyramidOptics:
+    def __new__(
+        cls,
+        cells: int,
+        size: int,
+        offset: int,
+        pixel: int,
+        samples: int,
+        origin: int,
+        amplitude: npt.NDArray[np.float64],
+        shifts: npt.NDArray[np.float64],
+        flux: float,
+        single: bool,
+    ) -> Self: ...
+    @property
+    def pixels(self) -> int: ...
+    @property
+    def points(self) -> int: ...
+    def frames(self, screens: npt.NDArray[np.float64], out: npt.NDArray[np.float64]) -> None: ...
 
 @final
 class LatticeMap(Reconstructor):

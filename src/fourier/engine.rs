@@ -131,7 +131,7 @@ impl<T: Real> Engine<T> {
 
 /// `fft` over the rows (P long) of `buf`, on two threads with `two` (each half of the rows
 /// with its own scratch: rustfft's plans are shared, read-only).
-fn rows_fft<T: FftNum>(
+pub fn rows_fft<T: FftNum>(
     fft: &dyn Fft<T>,
     buf: &mut [Complex<T>],
     p: usize,

@@ -12,5 +12,5 @@ mod plan;
 mod reconstructor;
 pub mod wiener;
 
-pub use engine::Real;
+pub use engine::{Real, rows_fft};
 pub use reconstructor::*;

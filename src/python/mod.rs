@@ -29,6 +29,7 @@ use crate::geometry::{Csr, Geometry, MAX_N, fmt_shape};
 use crate::lstsq::linear::Linear;
 use crate::lstsq::{self, LeastSquares};
 use crate::sensor::centroid::{BoxLayout, Centroider, centroids};
+use crate::sensor::pyramid::Pyramid;
 use crate::sensor::spots::{LensletArray, MAX_SPOT_TRANSFORM, SPOT_BINS_PER_PIXEL, SpotModel};
 use ndarray::{Array2, Array3, ArrayView3, ArrayViewD, Axis, Ix3};
 use numpy::{
@@ -53,6 +54,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<PyLinear>()?;
     m.add_class::<PyCuReD>()?;
     m.add_class::<PyLatticeMap>()?;
+    m.add_class::<PyPyramidOptics>()?;
     m.add_function(wrap_pyfunction!(centroid_boxes, m)?)?;
     m.add_function(wrap_pyfunction!(spot_images, m)?)?;
     m.add_function(wrap_pyfunction!(mirror_residual, m)?)?;

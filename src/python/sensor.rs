@@ -125,3 +125,79 @@ pub(super) fn spot_images<'py>(
         Array3::from_shape_vec((shape[0], ny * p, nx * p), out).map_err(|e| PyRuntimeError::new_err(e.to_string()))?;
     Ok(PyArray3::from_owned_array(py, out))
 }
+
+/// The modulated pyramid's optics (crate::sensor::pyramid), built once: `frames(screens,
+/// out)` fills (F, 2m, 2m) tiled pupil images from (F, S, S) lattice screens, the GIL
+/// released. wfrecon.Pyramid is the public face (it validates what it passes here).
+#[pyclass(name = "PyramidOptics", module = "wfrecon._core", frozen)]
+pub struct PyPyramidOptics {
+    inner: Arc<Pyramid>,
+}
+
+#[pymethods]
+impl PyPyramidOptics {
+    #[new]
+    #[pyo3(signature = (cells, size, offset, pixel, samples, origin, amplitude, shifts, flux, single))]
+    #[allow(clippy::too_many_arguments)]
+    fn new(
+        py: Python<'_>,
+        cells: usize,
+        size: usize,
+        offset: usize,
+        pixel: usize,
+        samples: usize,
+        origin: usize,
+        amplitude: numpy::PyReadonlyArray2<'_, f64>,
+        shifts: numpy::PyReadonlyArray2<'_, f64>,
+        flux: f64,
+        single: bool,
+    ) -> PyResult<Self> {
+        let a: Vec<f64> = amplitude.as_array().iter().copied().collect();
+        if shifts.shape()[1] != 2 {
+            return Err(WfError::shape("shifts", "(K, 2) modulation points in bins", fmt_shape(shifts.shape())).into());
+        }
+        let s: Vec<[f64; 2]> = shifts.as_array().outer_iter().map(|p| [p[0], p[1]]).collect();
+        let inner =
+            run_detached(py, |_| Pyramid::new(cells, size, offset, pixel, samples, origin, &a, &s, flux, single))?;
+        Ok(PyPyramidOptics { inner: Arc::new(inner) })
+    }
+
+    /// Pixels per image side, m.
+    #[getter]
+    fn pixels(&self) -> usize {
+        self.inner.pixels()
+    }
+
+    /// Modulation points.
+    #[getter]
+    fn points(&self) -> usize {
+        self.inner.points()
+    }
+
+    /// Tiled pupil images (F, 2m, 2m) of C-contiguous screens (F, S, S) into `out`.
+    #[pyo3(signature = (screens, out))]
+    fn frames<'py>(
+        &self,
+        py: Python<'py>,
+        screens: numpy::PyReadonlyArray3<'py, f64>,
+        mut out: numpy::PyReadwriteArray3<'py, f64>,
+    ) -> PyResult<()> {
+        let m2 = 2 * self.inner.pixels();
+        let (f, shape) = (screens.shape()[0], out.shape().to_vec());
+        if shape != [f, m2, m2] {
+            return Err(WfError::shape("out", format!("({f}, {m2}, {m2})"), fmt_shape(&shape)).into());
+        }
+        let s = screens.as_slice().map_err(|_| PyErr::from(WfError::invalid("screens", "C-contiguous", "strided")))?;
+        let o = out.as_slice_mut().map_err(|_| PyErr::from(WfError::invalid("out", "C-contiguous", "strided")))?;
+        let inner = &self.inner;
+        if s.len() != f * inner.samples() * inner.samples() {
+            return Err(WfError::shape(
+                "screens",
+                format!("(F, {0}, {0})", inner.samples()),
+                fmt_shape(screens.shape()),
+            )
+            .into());
+        }
+        run_detached(py, |stop| inner.frames(s, o, stop))
+    }
+}

@@ -4,6 +4,7 @@ residual, Strehl and PSF), its stability, and optimised modal gains from its tel
 from . import modal
 from .loop import DIVERGENCE_FACTOR, LOOP_MODES, Loop, LoopResult
 from .modal import ModalGains, optimize_modal_gains
+from .optical_gains import OpticalGains
 from .stability import CONTROLS, stable_gain, transfer_functions
 
 __all__ = [
@@ -13,6 +14,7 @@ __all__ = [
     "Loop",
     "LoopResult",
     "ModalGains",
+    "OpticalGains",
     "modal",
     "optimize_modal_gains",
     "stable_gain",

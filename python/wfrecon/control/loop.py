@@ -112,6 +112,9 @@ class LoopResult:
     slopes, commands : numpy.ndarray or None
         Telemetry when asked: (steps, n_slopes) stacked valid slopes (rad/m) and (steps,
         n_actuators) commands applied at each step (radians).
+    screens : numpy.ndarray or None
+        When asked: the residual on the whole lattice at ``kept_steps``, (K, S, S) float32,
+        radians (what a sensor saw: e.g. to measure a pyramid's optical gains about it).
     timing : dict
         Seconds spent per stage over the run.
     interrupted : bool
@@ -133,6 +136,7 @@ class LoopResult:
     psf_pad: int
     slopes: np.ndarray | None = None
     commands: np.ndarray | None = None
+    screens: np.ndarray | None = None
     timing: dict = field(default_factory=dict)
     interrupted: bool = False
     dropped_slopes: int = 0
@@ -438,7 +442,9 @@ class Loop:
         out[~self.sensor.geometry.mask] = 0.0
         return out
 
-    def run(self, steps: int, *, telemetry: bool = False, progress: bool | None = None) -> LoopResult:
+    def run(
+        self, steps: int, *, telemetry: bool = False, screens: bool = False, progress: bool | None = None
+    ) -> LoopResult:
         """Run the loop from a flat mirror.
 
         Parameters
@@ -447,6 +453,8 @@ class Loop:
             Frames, at most the atmosphere's ``steps``.
         telemetry : bool
             Keep the slopes and commands of every step.
+        screens : bool
+            Keep the residual on the whole lattice at the kept steps (``LoopResult.screens``).
         progress : bool, optional
             Show a progress bar (default: from ``PROGRESS_FROM_STEPS`` steps).
 
@@ -468,6 +476,7 @@ class Loop:
                 f"(make the FrozenFlow with steps={steps} or more)"
             )
         telemetry = validation.boolean(telemetry, "telemetry")
+        keep_screens = validation.boolean(screens, "screens")
         g, dm, sensor, rec = self.sensor.geometry, self.dm, self.sensor, self.reconstructor
         valid, q, size = g.mask, sensor.oversample, sensor.lattice_size
         closed, polc = self.mode == "closed", self.control == "polc"
@@ -477,6 +486,7 @@ class Loop:
         residual, turbulence = np.empty(steps), np.empty(steps)
         kept_steps = np.arange(0, steps, self.psf_every)
         kept = np.empty((kept_steps.size, *pupil_box.shape), np.float32)
+        lattices = np.empty((kept_steps.size, size, size), np.float32) if keep_screens else None
         slopes = np.empty((steps, g.n_slopes)) if telemetry else None
         commands_log = np.empty((steps, int(valid.sum()))) if telemetry else None
         # Commands are kept zero outside the mask (what the mirror ignores) and returned NaN there.
@@ -561,6 +571,8 @@ class Loop:
                 done = k + 1
                 if k % self.psf_every == 0:
                     kept[k // self.psf_every] = rho[box]
+                    if lattices is not None:
+                        lattices[k // self.psf_every] = rho
                 if not (math.isfinite(scores[0]) and scores[0] <= DIVERGENCE_FACTOR * max(scores[1], 1e-300)):
                     diverged = k
                     break
@@ -596,6 +608,7 @@ class Loop:
             psf_pad=self.psf_pad,
             slopes=None if slopes is None else slopes[:done],
             commands=None if commands_log is None else commands_log[:done],
+            screens=None if lattices is None else lattices[:nkept],
             timing=timing,
             interrupted=interrupted,
             dropped_slopes=dropped,

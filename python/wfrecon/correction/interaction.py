@@ -7,7 +7,9 @@ axes (spacing = the least integer > 2 (support + 1/2) pitches: no lenslet sees t
 so a group's slopes split exactly into its actuators' columns, each lenslet taken by the
 group actuator nearest it. ``spacing²`` pokes measure the whole matrix at any N (64 for the
 Gaussian at 0.35): exact for the geometric sensor (it is linear), and for the diffractive one
-the same as one actuator at a time (each lenslet sees only one poked actuator).
+the same as one actuator at a time (each lenslet sees only one poked actuator). That holds for
+a sensor whose measurements are ``local``; a pyramid's are not (its signals are Fourier-filtered),
+and its actuators are poked one at a time, ``POKE_BATCH`` per call of the sensor model.
 
 ``command_matrix(im, geometry)``: a regularised pseudo-inverse of the interaction matrix, commands
 from slopes: the truncated SVD, or Tikhonov, both from one SVD (run on a worker thread so that
@@ -94,6 +96,8 @@ def interaction_matrix(sensor, dm: DeformableMirror, amplitude: float | None = N
     ):
         raise ValueError(f"amplitude: expected a positive finite number (radians of command), got {amplitude!r}")
     g, quiet = dm.geometry, sensor.noiseless()
+    if not getattr(sensor, "local", True):
+        return _one_at_a_time(quiet, dm, float(amp))
     n, s = g.n, dm.spacing
     reach = dm.support + 0.5
     actuator = np.full((n, n), -1)
@@ -123,6 +127,23 @@ def interaction_matrix(sensor, dm: DeformableMirror, amplitude: float | None = N
     im = sp.csr_array((np.concatenate(values), (np.concatenate(rows), np.concatenate(cols))), shape=shape)
     im.sum_duplicates()
     return im
+
+
+def _one_at_a_time(quiet, dm: DeformableMirror, amp: float) -> sp.csr_array:
+    """The interaction matrix of a sensor whose measurements are not local (a pyramid): each
+    actuator poked alone, push-pull, ``POKE_BATCH`` pokes per call of the sensor model."""
+    g = dm.geometry
+    rows, cols = np.nonzero(g.mask)
+    columns = []
+    for start in range(0, rows.size, POKE_BATCH):
+        count = min(POKE_BATCH, rows.size - start)
+        pokes = np.zeros((count, g.n, g.n))
+        pokes[np.arange(count), rows[start : start + count], cols[start : start + count]] = amp
+        surfaces = dm.surface(pokes, quiet)
+        plus = g.stack_slopes(*quiet.slopes(surfaces))
+        minus = g.stack_slopes(*quiet.slopes(-surfaces))
+        columns.append(((plus - minus) / (2 * amp)).T)
+    return sp.csr_array(np.nan_to_num(np.concatenate(columns, axis=1)))
 
 
 def command_matrix(

@@ -3,16 +3,20 @@ diffractive), the pyramid, and the centroiders that turn camera frames into spot
 
 from .centroiding import CENTROID_METHODS, centroids, lenslet_boxes, lenslet_flux, phase_mask, valid_lenslets
 from .protocol import Sensor, check_sensor
+from .pyramid import Pyramid, lit_lenslets, modulation_points
 from .shack_hartmann import ShackHartmann
 
 __all__ = [
     "CENTROID_METHODS",
+    "Pyramid",
     "Sensor",
     "ShackHartmann",
     "centroids",
     "check_sensor",
     "lenslet_boxes",
     "lenslet_flux",
+    "lit_lenslets",
+    "modulation_points",
     "phase_mask",
     "valid_lenslets",
 ]

@@ -16,6 +16,9 @@ wavelength). It gives:
   interaction matrix is measured with;
 * ``linear`` and ``slope_matrix()``: whether its measurements are linear in the screen, and then
   the sparse matrix that makes them (the loop's fast path, the loop's optical-gain estimate);
+* ``local``: whether each measurement sees only the phase over its own lenslet (a
+  Shack-Hartmann's), so that an interaction matrix may poke actuators far apart at once; a
+  pyramid's are not (its signals are Fourier-filtered);
 * ``noise``, ``oversample`` (lattice samples per pitch) and ``lattice_size`` (samples per side).
 
 ``ShackHartmann`` and ``Pyramid`` implement it; ``FrozenFlow``, ``DeformableMirror``,
@@ -34,8 +37,8 @@ from ..system.telescope import Telescope
 
 #: What ``check_sensor`` asks of an object.
 SENSOR_ATTRIBUTES = (
-    "geometry", "telescope", "source", "oversample", "lattice_size", "noise", "linear", "calibration_amplitude",
-    "measure", "slopes", "truth", "noiseless", "slope_matrix",
+    "geometry", "telescope", "source", "oversample", "lattice_size", "noise", "linear", "local",
+    "calibration_amplitude", "measure", "slopes", "truth", "noiseless", "slope_matrix",
 )  # fmt: skip
 
 
@@ -57,6 +60,7 @@ class Sensor(Protocol):
     lattice_size: int
     noise: float
     linear: bool
+    local: bool
     calibration_amplitude: float
 
     def measure(self, screen) -> np.ndarray: ...

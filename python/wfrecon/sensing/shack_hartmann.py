@@ -49,10 +49,6 @@ OPTICS = ("geometric", "diffractive")
 #: exact for the geometric sensor (linear); for the diffractive one, small enough to keep every
 #: spot within its linear range and large against rounding.
 CALIBRATION_AMPLITUDE = {"geometric": 1.0, "diffractive": 0.1}
-#: Largest mean count a detector pixel or lenslet may be asked for (photons per lenslet,
-#: background per pixel) and largest read noise, electrons: numpy's Poisson draws stop near
-#: 9.2e18, and 1e15 e- is far past any camera's full well.
-MAX_ELECTRONS = 1e15
 
 
 class ShackHartmann:
@@ -342,6 +338,11 @@ class ShackHartmann:
         return self.optics == "geometric"
 
     @property
+    def local(self) -> bool:
+        """True: each slope sees only the screen over its own lenslet."""
+        return True
+
+    @property
     def calibration_amplitude(self) -> float:
         """Push-pull amplitude of its interaction matrix, radians of command (``CALIBRATION_AMPLITUDE``)."""
         return CALIBRATION_AMPLITUDE[self.optics]
@@ -446,14 +447,6 @@ class ShackHartmann:
         return matrix
 
 
-def _electrons(value, what: str, expected: str, strict: bool = False) -> float:
-    """A detector count (a number >= 0, > 0 with ``strict``) at most ``MAX_ELECTRONS``."""
-    v = validation.number(value, what, expected, minimum=0.0, strict=strict)
-    if v > MAX_ELECTRONS:
-        raise ValueError(f"{what}: expected {expected} and at most {MAX_ELECTRONS:g} electrons, got {value!r}")
-    return v
-
-
 def _detector(geometry, q, optics, lenslet_pixels, sampling, photons, read_noise, background, centroid) -> dict:
     """The validated detector attributes of a sensor."""
     if optics not in OPTICS:
@@ -504,9 +497,9 @@ def _detector(geometry, q, optics, lenslet_pixels, sampling, photons, read_noise
         sampling=s,
         photons=None
         if photons is None
-        else _electrons(photons, "photons", "photons per lenslet per frame", strict=True),
-        read_noise=_electrons(read_noise, "read_noise", "electrons rms"),
-        background=_electrons(background, "background", "photo-electrons per pixel"),
+        else validation.electrons(photons, "photons", "photons per lenslet per frame", strict=True),
+        read_noise=validation.electrons(read_noise, "read_noise", "electrons rms"),
+        background=validation.electrons(background, "background", "photo-electrons per pixel"),
         _fft_size=int(round(k)),
         _origins=np.arange(geometry.n) * q if geometry.kind == "southwell" else np.arange(geometry.n - 1) * q + q // 2,
         _lit=np.ascontiguousarray(geometry.slope_masks()[0]),

@@ -110,6 +110,7 @@ class Telescope:
         mask = mask.copy()
         mask.setflags(write=False)
         self.pupil = mask
+        self._circular = pupil is None
 
     @classmethod
     def for_geometry(cls, geometry: Geometry, oversample: int, pupil=None) -> Telescope:
@@ -140,6 +141,44 @@ class Telescope:
             pixel_scale=geometry.pitch / q,
             pupil=lattice_pupil(geometry, q) if pupil is None else pupil,
         )
+
+    def cell_pupil(self, origin: int, cells: int) -> np.ndarray:
+        """The lattice cells whose light enters the aperture: cell [i, j] spans samples
+        ``origin + i .. origin + i + 1`` (rows) and ``origin + j .. origin + j + 1`` (columns).
+        For a telescope made from its diameter, a cell is open when its centre is inside the
+        annulus (as a pupil sampled at pixel centres); for a given pupil mask, when its four corner
+        samples are in the mask. What a sensor sampling the field per cell (the pyramid) lets in.
+
+        Parameters
+        ----------
+        origin : int
+            The lattice sample at the first cell's corner.
+        cells : int
+            Cells per side.
+
+        Returns
+        -------
+        numpy.ndarray
+            Boolean (cells, cells).
+
+        Raises
+        ------
+        ValueError
+            Cells outside the lattice.
+        """
+        origin = validation.integer(origin, "origin", 0, what="the first cell's lattice sample")
+        cells = validation.integer(cells, "cells", 1, what="cells per side")
+        if origin + cells >= self.lattice_size:
+            raise ValueError(
+                f"cells: expected cells inside the lattice ({self.lattice_size} samples), got {cells} cells from "
+                f"sample {origin}"
+            )
+        if self._circular:
+            c = (origin + np.arange(cells) + 0.5 - (self.lattice_size - 1) / 2) * self.pixel_scale
+            r = np.hypot(c[None, :], c[:, None])
+            return (r <= self.diameter / 2 * (1 + 1e-12)) & (r >= self.obstruction * self.diameter / 2 * (1 - 1e-12))
+        p = self.pupil[origin : origin + cells + 1, origin : origin + cells + 1]
+        return p[:-1, :-1] & p[1:, :-1] & p[:-1, 1:] & p[1:, 1:]
 
     @property
     def extent(self) -> float:

@@ -311,6 +311,36 @@ def generator(rng) -> np.random.Generator:
     raise TypeError(f"rng: expected None, an integer seed >= 0 or a numpy Generator, got {type(rng).__name__}")
 
 
+#: Largest mean count a detector pixel or lenslet may be asked for (photons, background) and
+#: largest read noise, electrons: numpy's Poisson draws stop near 9.2e18, and 1e15 e- is far past
+#: any camera's full well.
+MAX_ELECTRONS = 1e15
+
+
+def electrons(value, name: str, expected: str, strict: bool = False) -> float:
+    """A detector count: a number >= 0 (> 0 with ``strict``) at most ``MAX_ELECTRONS``.
+
+    Parameters
+    ----------
+    value : object
+        What the caller gave.
+    name : str
+        The argument's name.
+    expected : str
+        What it is, for the message (its unit).
+    strict : bool
+        Refuse 0.
+
+    Returns
+    -------
+    float
+    """
+    v = number(value, name, expected, minimum=0.0, strict=strict)
+    if v > MAX_ELECTRONS:
+        raise ValueError(f"{name}: expected {expected} and at most {MAX_ELECTRONS:g} electrons, got {value!r}")
+    return v
+
+
 def memory_limit(value, name: str = "memory_limit") -> int:
     """A byte count >= 0 (an integer, or a float holding a whole number: 4e9).
 

@@ -1,0 +1,207 @@
+"""wfrecon's pyramid loop against OOPAO's, on the same SCAO configuration, and the pyramid's
+measurement timed in both in one process.
+
+    pip install oopao==1.0.0   (not a wfrecon dependency; a separate venv with wfrecon too)
+    python benches/peer_oopao_pyramid.py [--steps 1000] [--seeds 3]
+
+The configuration (issue 29): an 8 m circular pupil, a pyramid of 40 x 40 pixels (4 x 4 pupil
+samples each: 160 across), modulation 3 lambda/D (20 points), the pupil images 2 pixels apart and 1
+from the edge (a 336-point transform: 2.1 samples per lambda/D), slopes maps normalised by their
+mean over the valid pixels (OOPAO's "slopesMaps"; its valid pixels, lightRatio 0.5, are wfrecon's
+lenslets), no detector noise; a Gaussian DM of 41 x 41 actuators (Fried, coupling 0.35); r0 =
+0.15 m at 500 nm, L0 = 25 m, one layer at 10 m/s, 1 kHz; an integrator of gain 0.5 with OOPAO's
+timing (wfrecon's delay=2); a truncated-SVD command matrix of each simulator's own zonal
+interaction matrix. The cut-off is 1e-3 of the largest singular value, not the Shack-Hartmann
+bench's 1e-2: a modulated pyramid sees the low orders least (its response to a mode grows with
+the mode's spatial frequency up to the modulation radius), so a 1e-2 cut drops tip, tilt and
+focus in both simulators (measured here: 192 nm against 95 at 20 x 20).
+
+The score: the residual's rms over the pupil in nm, each step's variance averaged after the first
+100, over ``--seeds`` atmospheres. wfrecon also runs least squares on its slopes then the mirror
+fit, and the fit alone (the fitting floor). Where the models differ: OOPAO's modulation tilts the
+pupil field and transforms it once per point, wfrecon shifts the pyramid's mask instead (one
+transform per frame; the same optics, sampled at shifted points: equal for whole-bin shifts);
+OOPAO's modulation radius is r (n / (n - 1)) lambda/D (its tilt spans pi over n - 1 pixels), 0.6 %
+larger; the valid actuators are each simulator's own; OOPAO's screen is an infinite screen, wfrecon's a
+von Kármán screen on its lattice moved by bilinear interpolation.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import io
+import time
+
+import numpy as np
+
+import wfrecon as wfr
+
+N_SUBAP = 40
+DIAMETER = 8.0
+OVERSAMPLE = 4
+MODULATION = 3.0
+R0, L0, WIND, RATE, GAIN = 0.15, 25.0, 10.0, 1000.0, 0.5
+CUTOFF = 1e-3
+SKIP = 100
+TIMED = 30  # measurements timed per simulator and precision
+
+
+def quiet(fn, *args, **kwargs):
+    with contextlib.redirect_stdout(io.StringIO()):
+        return fn(*args, **kwargs)
+
+
+def tsvd(d: np.ndarray) -> np.ndarray:
+    u, s, vt = np.linalg.svd(d, full_matrices=False)
+    keep = s >= CUTOFF * s[0]
+    return (vt[keep].T / s[keep]) @ u[:, keep].T
+
+
+def median_ms(fn) -> float:
+    fn()
+    times = []
+    for _ in range(TIMED):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return 1e3 * float(np.median(times))
+
+
+def oopao_system():
+    from OOPAO.calibration.InteractionMatrix import InteractionMatrix
+    from OOPAO.DeformableMirror import DeformableMirror
+    from OOPAO.Pyramid import Pyramid
+    from OOPAO.Source import Source
+    from OOPAO.Telescope import Telescope
+
+    res = N_SUBAP * OVERSAMPLE
+    tel = quiet(Telescope, resolution=res, diameter=DIAMETER, samplingTime=1 / RATE, centralObstruction=0.0)
+    ngs = quiet(Source, optBand="V", magnitude=0)
+    quiet(ngs.__mul__, tel)
+    wfs = quiet(Pyramid, nSubap=N_SUBAP, telescope=tel, modulation=MODULATION, lightRatio=0.5, n_pix_separation=2,
+                n_pix_edge=1, postProcessing="slopesMaps")  # fmt: skip
+    wfs.compute_focal_plane = False  # the loop does not read the modulation camera
+    dm = quiet(DeformableMirror, telescope=tel, nSubap=N_SUBAP, mechCoupling=0.35)
+    quiet(lambda: ngs * tel * dm * wfs)
+    t0 = time.perf_counter()
+    calib = quiet(InteractionMatrix, ngs=ngs, tel=tel, dm=dm, wfs=wfs, M2C=np.eye(dm.nValidAct), stroke=1e-9,
+                  nMeasurements=50, noise="off", invert=False, single_pass=False)  # fmt: skip
+    im_seconds = time.perf_counter() - t0
+    return tel, ngs, wfs, dm, tsvd(calib.D), im_seconds
+
+
+def oopao_loop(system, steps: int, seed: int):
+    from OOPAO.Atmosphere import Atmosphere
+
+    tel, ngs, wfs, dm, reconstructor, _ = system
+    quiet(ngs.__pow__, tel)  # reset the light path
+    atm = quiet(Atmosphere, telescope=tel, r0=R0, L0=L0, windSpeed=[WIND], fractionalR0=[1.0], windDirection=[0],
+                altitude=[0])  # fmt: skip
+    quiet(atm.initializeAtmosphere, tel)
+    quiet(atm.generateNewPhaseScreen, seed=seed)
+    quiet(tel.__add__, atm)
+    dm.coefs = 0
+    quiet(lambda: ngs * tel * dm * wfs)
+    pupil = tel.pupil > 0
+    residual = np.empty(steps)
+    signal = np.zeros(wfs.nSignal)
+    t0 = time.perf_counter()
+    for k in range(steps):
+        atm.update()
+        tel * dm * wfs  # noqa: B018 (OOPAO propagates by operators)
+        residual[k] = np.std(tel.OPD[pupil]) * 1e9
+        dm.coefs = dm.coefs - GAIN * reconstructor @ signal
+        signal = wfs.signal.copy()
+    step_seconds = (time.perf_counter() - t0) / steps
+    return residual, step_seconds
+
+
+def wfrecon_system(lenslets: np.ndarray, dtype: str = "float32"):
+    size = (N_SUBAP + 1) * OVERSAMPLE + 1
+    telescope = wfr.Telescope(DIAMETER, lattice_size=size, pixel_scale=DIAMETER / N_SUBAP / OVERSAMPLE)
+    g = wfr.Geometry("fried", N_SUBAP + 1, mask=wfr.phase_mask("fried", lenslets), pitch=DIAMETER / N_SUBAP)
+    sensor = wfr.Pyramid(g, OVERSAMPLE, modulation=MODULATION, separation=2, edge=1, telescope=telescope, dtype=dtype)
+    return g, telescope, sensor
+
+
+def wfrecon_loops(steps: int, seed: int, lenslets: np.ndarray):
+    g, telescope, sensor = wfrecon_system(lenslets)
+    dm = wfr.DeformableMirror(g, influence="gaussian", coupling=0.35)
+    t0 = time.perf_counter()
+    im = wfr.interaction_matrix(sensor, dm)
+    im_seconds = time.perf_counter() - t0
+    rec = wfr.Linear.from_interaction_matrix(im, g, method="tsvd", cutoff=CUTOFF)
+    atm = wfr.FrozenFlow(sensor, r0=R0, L0=L0, layers=[(1.0, WIND, 0.0)], rate=RATE, rng=seed, steps=steps)
+    size = sensor.lattice_size
+    yy, xx = np.mgrid[:size, :size]
+    centre = (size - 1) / 2
+    pupil = (yy - centre) ** 2 + (xx - centre) ** 2 <= (DIAMETER / 2 / telescope.pixel_scale) ** 2
+    out = {}
+    t0 = time.perf_counter()
+    out["interaction-matrix TSVD"] = wfr.Loop(atm, sensor, rec, dm, gain=GAIN, delay=2, pupil=pupil).run(steps)
+    step_seconds = (time.perf_counter() - t0) / steps
+    out["least squares, then the mirror fit"] = wfr.Loop(
+        atm, sensor, wfr.LeastSquares(g), dm, gain=GAIN, delay=2, pupil=pupil
+    ).run(steps)
+    out["the mirror's fit alone (floor)"] = wfr.Loop(atm, sensor, None, dm, mode="fitting", pupil=pupil).run(steps)
+    return out, im_seconds, step_seconds, g
+
+
+def measurement_speed(wfs, lenslets: np.ndarray) -> None:
+    """One measurement of a random screen in each simulator (medians of ``TIMED``)."""
+    rng = np.random.default_rng(0)
+    phase = 0.3 * rng.standard_normal((N_SUBAP * OVERSAMPLE, N_SUBAP * OVERSAMPLE))
+    peer = median_ms(lambda: wfs.wfs_measure(phase_in=phase))
+    wfs.compute_focal_plane = True
+    peer_default = median_ms(lambda: wfs.wfs_measure(phase_in=phase))
+    wfs.compute_focal_plane = False
+    print(f"\none measurement (40 x 40, modulation {MODULATION:g}, {wfs.nTheta} points), medians of {TIMED}:")
+    print(f"  OOPAO wfs_measure: {peer:.2f} ms ({peer_default:.2f} ms computing its modulation camera, its default)")
+    for dtype in ("float32", "float64"):
+        _, _, sensor = wfrecon_system(lenslets, dtype)
+        screen = 0.3 * rng.standard_normal((sensor.lattice_size, sensor.lattice_size))
+        frame = median_ms(lambda: sensor._images(screen[None]))  # noqa: B023
+        measure = median_ms(lambda: sensor.measure(screen))  # noqa: B023
+        print(f"  wfrecon {dtype}: measure {measure:.2f} ms ({peer / measure:.1f}x OOPAO), of which the optics "
+              f"{frame:.2f} ms")  # fmt: skip
+
+
+def main(argv=None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--steps", type=int, default=1000)
+    ap.add_argument("--seeds", type=int, default=3)
+    args = ap.parse_args(argv)
+    system = oopao_system()
+    wfs = system[2]
+    lenslets = np.asarray(wfs.validI4Q, bool)
+    measurement_speed(wfs, lenslets)
+    peer, ours, timings = [], {}, []
+    for seed in range(args.seeds):
+        residual, peer_step = oopao_loop(system, args.steps, seed)
+        peer.append(np.mean(residual[SKIP:] ** 2))
+        runs, im_s, step_s, g = wfrecon_loops(args.steps, seed, lenslets)
+        for name, r in runs.items():
+            ours.setdefault(name, []).append(np.mean(r.residual_nm[SKIP:] ** 2))
+        timings.append((peer_step, im_s, step_s))
+    t = np.median(np.array(timings), axis=0)
+    print(f"\nOOPAO 1.0.0 vs wfrecon {wfr.__version__}: pyramid {N_SUBAP} x {N_SUBAP} ({int(lenslets.sum())} valid), "
+          f"modulation {MODULATION:g} lambda/D, DM {N_SUBAP + 1}² ({system[3].nValidAct} valid in OOPAO, {g.n_phase} "
+          f"in wfrecon), r0 {R0} m, L0 {L0} m, {WIND} m/s, {RATE:g} Hz, gain {GAIN}, delay 2, TSVD cut-off {CUTOFF:g}, "
+          f"{args.seeds} x {args.steps} steps\n")  # fmt: skip
+    peer_nm = float(np.sqrt(np.mean(peer)))
+    print("| loop | mean residual after 100 steps (nm) | / OOPAO |")
+    print("|---|---|---|")
+    print(f"| OOPAO, its interaction-matrix TSVD | {peer_nm:.1f} | 1 |")
+    for name, values in ours.items():
+        nm = float(np.sqrt(np.mean(values)))
+        print(f"| wfrecon, {name} | {nm:.1f} | {nm / peer_nm:.3f} |")
+    print("\nper seed (nm): OOPAO " + ", ".join(f"{np.sqrt(v):.1f}" for v in peer))
+    for name, values in ours.items():
+        print(f"  wfrecon {name}: " + ", ".join(f"{np.sqrt(v):.1f}" for v in values))
+    print(f"\ninteraction matrix: OOPAO {system[5]:.1f} s, wfrecon {t[1]:.1f} s; one loop step (medians of runs): "
+          f"OOPAO {t[0] * 1e3:.2f} ms, wfrecon {t[2] * 1e3:.2f} ms ({t[0] / t[2]:.1f}x)")  # fmt: skip
+
+
+if __name__ == "__main__":
+    main()
