@@ -68,8 +68,8 @@ def median_ms(fn) -> float:
     return 1e3 * float(np.median(times))
 
 
-def oopao_system():
-    from OOPAO.calibration.InteractionMatrix import InteractionMatrix
+def oopao_parts():
+    """OOPAO's telescope, star, pyramid and mirror, made anew (each seed's loop starts from them)."""
     from OOPAO.DeformableMirror import DeformableMirror
     from OOPAO.Pyramid import Pyramid
     from OOPAO.Source import Source
@@ -84,18 +84,25 @@ def oopao_system():
     wfs.compute_focal_plane = False  # the loop does not read the modulation camera
     dm = quiet(DeformableMirror, telescope=tel, nSubap=N_SUBAP, mechCoupling=0.35)
     quiet(lambda: ngs * tel * dm * wfs)
+    return tel, ngs, wfs, dm
+
+
+def oopao_calibration():
+    """OOPAO's interaction matrix (zonal, push-pull) and its TSVD, measured once: every seed's
+    system is made the same way."""
+    from OOPAO.calibration.InteractionMatrix import InteractionMatrix
+
+    tel, ngs, wfs, dm = oopao_parts()
     t0 = time.perf_counter()
     calib = quiet(InteractionMatrix, ngs=ngs, tel=tel, dm=dm, wfs=wfs, M2C=np.eye(dm.nValidAct), stroke=1e-9,
                   nMeasurements=50, noise="off", invert=False, single_pass=False)  # fmt: skip
-    im_seconds = time.perf_counter() - t0
-    return tel, ngs, wfs, dm, tsvd(calib.D), im_seconds
+    return tsvd(calib.D), time.perf_counter() - t0, wfs, dm.nValidAct
 
 
-def oopao_loop(system, steps: int, seed: int):
+def oopao_loop(reconstructor, steps: int, seed: int):
     from OOPAO.Atmosphere import Atmosphere
 
-    tel, ngs, wfs, dm, reconstructor, _ = system
-    quiet(ngs.__pow__, tel)  # reset the light path
+    tel, ngs, wfs, dm = oopao_parts()
     atm = quiet(Atmosphere, telescope=tel, r0=R0, L0=L0, windSpeed=[WIND], fractionalR0=[1.0], windDirection=[0],
                 altitude=[0])  # fmt: skip
     quiet(atm.initializeAtmosphere, tel)
@@ -172,21 +179,22 @@ def main(argv=None) -> None:
     ap.add_argument("--steps", type=int, default=1000)
     ap.add_argument("--seeds", type=int, default=3)
     args = ap.parse_args(argv)
-    system = oopao_system()
-    wfs = system[2]
+    reconstructor, peer_im, wfs, peer_actuators = oopao_calibration()
     lenslets = np.asarray(wfs.validI4Q, bool)
     measurement_speed(wfs, lenslets)
-    peer, ours, timings = [], {}, []
+    peer, ours, timings, halves = [], {}, [], []
     for seed in range(args.seeds):
-        residual, peer_step = oopao_loop(system, args.steps, seed)
+        residual, peer_step = oopao_loop(reconstructor, args.steps, seed)
         peer.append(np.mean(residual[SKIP:] ** 2))
+        half = SKIP + (args.steps - SKIP) // 2
+        halves.append((np.sqrt(np.mean(residual[SKIP:half] ** 2)), np.sqrt(np.mean(residual[half:] ** 2))))
         runs, im_s, step_s, g = wfrecon_loops(args.steps, seed, lenslets)
         for name, r in runs.items():
             ours.setdefault(name, []).append(np.mean(r.residual_nm[SKIP:] ** 2))
         timings.append((peer_step, im_s, step_s))
     t = np.median(np.array(timings), axis=0)
     print(f"\nOOPAO 1.0.0 vs wfrecon {wfr.__version__}: pyramid {N_SUBAP} x {N_SUBAP} ({int(lenslets.sum())} valid), "
-          f"modulation {MODULATION:g} lambda/D, DM {N_SUBAP + 1}² ({system[3].nValidAct} valid in OOPAO, {g.n_phase} "
+          f"modulation {MODULATION:g} lambda/D, DM {N_SUBAP + 1}² ({peer_actuators} valid in OOPAO, {g.n_phase} "
           f"in wfrecon), r0 {R0} m, L0 {L0} m, {WIND} m/s, {RATE:g} Hz, gain {GAIN}, delay 2, TSVD cut-off {CUTOFF:g}, "
           f"{args.seeds} x {args.steps} steps\n")  # fmt: skip
     peer_nm = float(np.sqrt(np.mean(peer)))
@@ -196,10 +204,11 @@ def main(argv=None) -> None:
     for name, values in ours.items():
         nm = float(np.sqrt(np.mean(values)))
         print(f"| wfrecon, {name} | {nm:.1f} | {nm / peer_nm:.3f} |")
-    print("\nper seed (nm): OOPAO " + ", ".join(f"{np.sqrt(v):.1f}" for v in peer))
+    print("\nper seed (nm): OOPAO " + ", ".join(f"{np.sqrt(v):.1f}" for v in peer) + " (first and second halves: "
+          + ", ".join(f"{a:.1f}/{b:.1f}" for a, b in halves) + ")")  # fmt: skip
     for name, values in ours.items():
         print(f"  wfrecon {name}: " + ", ".join(f"{np.sqrt(v):.1f}" for v in values))
-    print(f"\ninteraction matrix: OOPAO {system[5]:.1f} s, wfrecon {t[1]:.1f} s; one loop step (medians of runs): "
+    print(f"\ninteraction matrix: OOPAO {peer_im:.1f} s, wfrecon {t[1]:.1f} s; one loop step (medians of runs): "
           f"OOPAO {t[0] * 1e3:.2f} ms, wfrecon {t[2] * 1e3:.2f} ms ({t[0] / t[2]:.1f}x)")  # fmt: skip
 
 

@@ -5,7 +5,8 @@
 An 8 m pupil, a pyramid of ``--lenslets`` lenslets (4 x 4 pupil samples each) sensing at 800 nm (I
 band, where pyramids usually work), a Gaussian DM in the Fried geometry (coupling 0.35), one layer at
 15 m/s, 1 kHz, an integrator of gain 0.5 and delay 2 on the truncated SVD of the interaction matrix
-(cut-off 1e-2); r0 is given at 500 nm (and scaled as lambda^(6/5)). For each configuration (seeing, modulation,
+(cut-off 1e-2); r0 is given at 500 nm (the loop takes the turbulence as the sensor's 800 nm star
+sees it). For each configuration (seeing, modulation,
 wind): the plain loop (its residual screens kept), the optical gains measured about them
 (``OpticalGains``: random modal probes), the loop with the compensated command matrix (each mode
 divided by its optical gain, the boost bounded for stability), the gains re-measured about that
@@ -33,7 +34,7 @@ def system(lenslets: int, modulation: float):
     telescope = wfr.Telescope(DIAMETER, lattice_size=(lenslets + 1) * q + 1, pixel_scale=DIAMETER / lenslets / q)
     lit = wfr.lit_lenslets(telescope, lenslets, q, q // 2)
     g = wfr.Geometry("fried", lenslets + 1, mask=wfr.phase_mask("fried", lit), pitch=DIAMETER / lenslets)
-    sensor = wfr.Pyramid(g, q, modulation=modulation, telescope=telescope)
+    sensor = wfr.Pyramid(g, q, modulation=modulation, telescope=telescope, source=wfr.Source(wavelength=WAVELENGTH))
     dm = wfr.DeformableMirror(g, influence="gaussian", coupling=0.35)
     size = sensor.lattice_size
     yy, xx = np.mgrid[:size, :size]
@@ -64,13 +65,10 @@ def main(argv=None) -> None:
         )
         scores: dict[str, list[float]] = {}
         for seed in range(args.seeds):
-            r0_sensing = r0 * (WAVELENGTH / 500e-9) ** 1.2
-            atm = wfr.FrozenFlow(sensor, r0=r0_sensing, L0=25.0, layers=[(1.0, WIND, 0.0)], rate=1000.0, rng=seed,
-                                 steps=steps, wavelength=WAVELENGTH)  # fmt: skip
+            atm = wfr.FrozenFlow(sensor, r0=r0, L0=25.0, layers=[(1.0, WIND, 0.0)], rate=1000.0, rng=seed, steps=steps)
 
             def run(rec, **kw):
-                loop = wfr.Loop(atm, sensor, rec, dm, gain=GAIN, delay=DELAY, pupil=pupil, wavelength=WAVELENGTH)  # noqa: B023
-                return loop.run(steps, **kw)
+                return wfr.Loop(atm, sensor, rec, dm, gain=GAIN, delay=DELAY, pupil=pupil).run(steps, **kw)  # noqa: B023
 
             def score(result) -> float:
                 return float(np.mean(result.residual_nm[SKIP:] ** 2))
@@ -80,7 +78,7 @@ def main(argv=None) -> None:
             compensated = run(og.reconstructor(GAIN, DELAY), screens=True)
             again = wfr.control.OpticalGains(sensor, dm, im, compensated.screens[SKIP // 10 :], cutoff=CUTOFF, rng=seed)
             second = run(again.reconstructor(GAIN, DELAY))
-            floor = wfr.Loop(atm, sensor, None, dm, mode="fitting", pupil=pupil, wavelength=WAVELENGTH).run(steps)
+            floor = wfr.Loop(atm, sensor, None, dm, mode="fitting", pupil=pupil).run(steps)
             for name, value in (("plain", score(plain)), ("og", float(np.median(og.gains))),
                                 ("compensated", score(compensated)), ("og2", float(np.median(again.gains))),
                                 ("second", score(second)), ("floor", score(floor))):  # fmt: skip

@@ -348,11 +348,11 @@ def test_loop_bad_input_and_interruption(monkeypatch):
     calls = {"n": 0}
     screen = atm.screen
 
-    def interrupted(step, out=None):
+    def interrupted(step, out=None, source=None):
         calls["n"] += 1
         if calls["n"] > 7:
             raise KeyboardInterrupt
-        return screen(step, out)
+        return screen(step, out, source)
 
     monkeypatch.setattr(atm, "screen", interrupted)
     with warnings.catch_warnings(record=True) as caught:
@@ -489,8 +489,8 @@ def test_a_diverging_loop_stops_and_says_when():
     assert any(f"diverged at step {r.diverged}" in str(w.message) for w in caught)
     screen = atm.screen
 
-    def poisoned(step, out=None):
-        s = screen(step, out)
+    def poisoned(step, out=None, source=None):
+        s = screen(step, out, source)
         if step == 30:
             s[10, 10] = np.nan
         return s

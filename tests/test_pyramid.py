@@ -278,9 +278,9 @@ def test_lit_lenslets_are_the_half_lit_ones():
         wfr.lit_lenslets(tel, 8, 4, 0, fraction=0.0)
 
 
-def optical_gain_system(lenslets=10, modulation=2.0):
+def optical_gain_system(lenslets=10, modulation=2.0, wavelength=500e-9):
     tel, g = pupil_system(lenslets=lenslets, h=0.4)
-    sensor = wfr.Pyramid(g, 4, modulation=modulation, telescope=tel)
+    sensor = wfr.Pyramid(g, 4, modulation=modulation, telescope=tel, source=wfr.Source(wavelength=wavelength))
     dm = wfr.DeformableMirror(g, influence="gaussian", coupling=0.35)
     return sensor, dm, wfr.interaction_matrix(sensor, dm)
 
@@ -318,18 +318,16 @@ def test_optical_gains_are_one_about_a_flat_wavefront_and_below_it_about_a_resid
 def test_compensating_the_optical_gains_lowers_a_bad_seeing_loops_residual():
     # Sensing at 800 nm, r0 0.08 m at 500 nm, 15 m/s (benches/pyramid_optical_gains.py: 7 % lower
     # at 20 x 20 for every seed); here 10 x 10 lenslets on 4 m (5 % lower, 4-6 % over seeds).
-    sensor, dm, im = optical_gain_system(modulation=3.0)
-    lam = 800e-9
-    atm = wfr.FrozenFlow(sensor, r0=0.08 * (lam / 500e-9) ** 1.2, L0=25.0, layers=[(1.0, 15.0, 0.0)], rate=1000.0,
-                         rng=4, steps=500, wavelength=lam)  # fmt: skip
+    sensor, dm, im = optical_gain_system(modulation=3.0, wavelength=800e-9)
+    atm = wfr.FrozenFlow(sensor, r0=0.08, L0=25.0, layers=[(1.0, 15.0, 0.0)], rate=1000.0, rng=4, steps=500)
     size = sensor.lattice_size
     plain_rec = wfr.control.OpticalGains(sensor, dm, im, np.zeros((size, size)), cutoff=1e-2).reconstructor(
         0.5, compensate=False
     )
-    plain = wfr.Loop(atm, sensor, plain_rec, dm, gain=0.5, delay=2, wavelength=lam).run(500, screens=True)
+    plain = wfr.Loop(atm, sensor, plain_rec, dm, gain=0.5, delay=2).run(500, screens=True)
     assert plain.screens.shape == (50, size, size)
     og = wfr.control.OpticalGains(sensor, dm, im, plain.screens[20:], cutoff=1e-2)
-    compensated = wfr.Loop(atm, sensor, og.reconstructor(0.5), dm, gain=0.5, delay=2, wavelength=lam).run(500)
+    compensated = wfr.Loop(atm, sensor, og.reconstructor(0.5), dm, gain=0.5, delay=2).run(500)
     a, b = (np.sqrt(np.mean(r.residual[200:] ** 2)) for r in (plain, compensated))
     assert np.median(og.gains) < 0.9
     assert b < 0.98 * a

@@ -2,7 +2,8 @@
 
 Timing (``delay`` d, frames from an exposure to the mirror that corrects it). Step k:
 
-1. the turbulence moves: phi_k = ``atmosphere.screen(k)`` (radians at the sensing wavelength);
+1. the turbulence moves: phi_k = ``atmosphere.screen(k, source=sensor.source)``, what the sensor's
+   star sees (radians at its wavelength, the sensing wavelength);
 2. the residual is rho_k = phi_k - ``dm.surface(c_k)``; its rms over the pupil (piston removed)
    is the step's residual, and every ``psf_every``-th residual is kept for the long-exposure PSF;
 3. the sensor measures s_k = ``sensor.slopes(rho_k)`` (a slope the diffractive sensor cannot
@@ -270,8 +271,9 @@ class Loop:
         The integrator's leak factor, 0 < leak <= 1 (1: a pure integrator; polc takes none).
     delay : int
         Frames from an exposure to the mirror that corrects it, >= 0.
-    wavelength : float
-        The sensing wavelength, metres (where r0 is given; phases are radians there).
+    wavelength : float, optional
+        The sensing wavelength, metres: the sensor's source's (the default), where the phases are
+        radians; another is refused (give the sensor a ``Source(wavelength=...)`` instead).
     mode : {"closed", "open", "fitting"}
         Closed loop, open loop (mirror off) or the mirror's fit alone.
     control : {"integrator", "polc"}
@@ -313,7 +315,7 @@ class Loop:
         gain: float = 0.5,
         leak: float = 1.0,
         delay: int = 2,
-        wavelength: float = 500e-9,
+        wavelength: float | None = None,
         *,
         mode: str = "closed",
         control: str = "integrator",
@@ -363,7 +365,13 @@ class Loop:
                 f"leak: pseudo-open-loop control has no leak (its commands relax to the estimate), got {leak}"
             )
         self.delay = validation.integer(delay, "delay", 0, what="frames from exposure to correction")
-        self.wavelength = _wavelength(wavelength)
+        sensing = float(sensor.source.wavelength)
+        if wavelength is not None and not math.isclose(_wavelength(wavelength), sensing, rel_tol=1e-12):
+            raise ValueError(
+                f"wavelength: the loop senses at its sensor's source wavelength, {sensing * 1e9:g} nm (the phases are "
+                f"radians there), got {wavelength!r} m: make the sensor with source=Source(wavelength=...)"
+            )
+        self.wavelength = sensing
         self.psf_every = validation.integer(psf_every, "psf_every", 1, what="steps")
         self.psf_pad = validation.integer(psf_pad, "psf_pad", 1)
         size = sensor.lattice_size
@@ -527,7 +535,7 @@ class Loop:
         try:
             for k in range(steps):
                 t0 = clock()
-                phi = self.atmosphere.screen(k, out=screen)
+                phi = self.atmosphere.screen(k, out=screen, source=sensor.source)
                 t1 = clock()
                 timing["turbulence"] += t1 - t0
                 if self.mode == "fitting":

@@ -211,7 +211,9 @@ class Pyramid:
         validation.choice(dtype, "dtype", ("float32", "float64"))
         if photons is None and (read_noise or background):
             raise ValueError("read_noise and background are in photo-electrons: give photons= (per lenslet per frame)")
-        photons = None if photons is None else validation.electrons(photons, "photons", "photons per lenslet", strict=True)
+        photons = (
+            None if photons is None else validation.electrons(photons, "photons", "photons per lenslet", strict=True)
+        )
         read_noise = validation.electrons(read_noise, "read_noise", "electrons rms")
         background = validation.electrons(background, "background", "photo-electrons per pixel")
         if source is not None and not isinstance(source, Source):
