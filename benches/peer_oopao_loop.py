@@ -74,7 +74,14 @@ def oopao_loop(steps: int, seed: int):
     calib = quiet(InteractionMatrix, ngs=ngs, tel=tel, dm=dm, wfs=wfs, M2C=np.eye(dm.nValidAct), stroke=1e-8,
                   nMeasurements=50, noise="off", invert=False)  # fmt: skip
     im_seconds = time.perf_counter() - t0
-    reconstructor = tsvd(calib.D)
+    residual, step_seconds = run_oopao(atm, tel, ngs, wfs, dm, tsvd(calib.D), steps, seed)
+    return residual, im_seconds, step_seconds, int(wfs.nValidSubaperture), int(dm.nValidAct), wfs
+
+
+def run_oopao(atm, tel, ngs, wfs, dm, reconstructor, steps: int, seed: int):
+    """OOPAO's integrator (its SCAO timing: the mirror seen at step k + 1 holds the signal of step
+    k - 1) from a flat mirror on a new screen of ``seed``: the residual per step (nm) and the
+    seconds per step. Shared by the pyramid bench."""
     quiet(atm.generateNewPhaseScreen, seed=seed)
     quiet(tel.__add__, atm)
     dm.coefs = 0
@@ -89,8 +96,7 @@ def oopao_loop(steps: int, seed: int):
         residual[k] = np.std(tel.OPD[pupil]) * 1e9
         dm.coefs = dm.coefs - GAIN * reconstructor @ signal
         signal = wfs.signal.copy()
-    step_seconds = (time.perf_counter() - t0) / steps
-    return residual, im_seconds, step_seconds, int(wfs.nValidSubaperture), int(dm.nValidAct), wfs
+    return residual, (time.perf_counter() - t0) / steps
 
 
 def wfrecon_loops(steps: int, seed: int, lenslets: np.ndarray):

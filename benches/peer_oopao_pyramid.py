@@ -11,10 +11,10 @@ mean over the valid pixels (OOPAO's "slopesMaps"; its valid pixels, lightRatio 0
 lenslets), no detector noise; a Gaussian DM of 41 x 41 actuators (Fried, coupling 0.35); r0 =
 0.15 m at 500 nm, L0 = 25 m, one layer at 10 m/s, 1 kHz; an integrator of gain 0.5 with OOPAO's
 timing (wfrecon's delay=2); a truncated-SVD command matrix of each simulator's own zonal
-interaction matrix. The cut-off is 1e-3 of the largest singular value, not the Shack-Hartmann
-bench's 1e-2: a modulated pyramid sees the low orders least (its response to a mode grows with
-the mode's spatial frequency up to the modulation radius), so a 1e-2 cut drops tip, tilt and
-focus in both simulators (measured here: 192 nm against 95 at 20 x 20).
+interaction matrix, at the cut-offs 1e-3, 3e-3 and 1e-2 of the largest singular value (the
+Shack-Hartmann bench's 1e-2 is the coarsest: a modulated pyramid sees its low orders least, its
+response to a mode growing with the mode's spatial frequency up to the modulation radius; too
+fine a cut keeps modes that run away).
 
 The score: the residual's rms over the pupil in nm, each step's variance averaged after the first
 100, over ``--seeds`` atmospheres. wfrecon also runs least squares on its slopes then the mirror
@@ -29,11 +29,10 @@ von Kármán screen on its lattice moved by bilinear interpolation.
 from __future__ import annotations
 
 import argparse
-import contextlib
-import io
 import time
 
 import numpy as np
+from peer_oopao_loop import quiet, run_oopao  # the same OOPAO loop as the Shack-Hartmann bench
 
 import wfrecon as wfr
 
@@ -42,20 +41,19 @@ DIAMETER = 8.0
 OVERSAMPLE = 4
 MODULATION = 3.0
 R0, L0, WIND, RATE, GAIN = 0.15, 25.0, 10.0, 1000.0, 0.5
-CUTOFF = 1e-3
+CUTOFFS = (1e-3, 3e-3, 1e-2)
 SKIP = 100
 TIMED = 30  # measurements timed per simulator and precision
 
 
-def quiet(fn, *args, **kwargs):
-    with contextlib.redirect_stdout(io.StringIO()):
-        return fn(*args, **kwargs)
-
-
-def tsvd(d: np.ndarray) -> np.ndarray:
+def tsvd(d: np.ndarray, cutoffs=CUTOFFS) -> dict:
+    """The truncated-SVD command matrix of ``d`` at each relative cut-off."""
     u, s, vt = np.linalg.svd(d, full_matrices=False)
-    keep = s >= CUTOFF * s[0]
-    return (vt[keep].T / s[keep]) @ u[:, keep].T
+    out = {}
+    for c in cutoffs:
+        keep = s >= c * s[0]
+        out[c] = (vt[keep].T / s[keep]) @ u[:, keep].T
+    return out
 
 
 def median_ms(fn) -> float:
@@ -96,7 +94,8 @@ def oopao_calibration():
     t0 = time.perf_counter()
     calib = quiet(InteractionMatrix, ngs=ngs, tel=tel, dm=dm, wfs=wfs, M2C=np.eye(dm.nValidAct), stroke=1e-9,
                   nMeasurements=50, noise="off", invert=False, single_pass=False)  # fmt: skip
-    return tsvd(calib.D), time.perf_counter() - t0, wfs, dm.nValidAct
+    seconds = time.perf_counter() - t0
+    return tsvd(calib.D), seconds, wfs, dm.nValidAct
 
 
 def oopao_loop(reconstructor, steps: int, seed: int):
@@ -106,22 +105,7 @@ def oopao_loop(reconstructor, steps: int, seed: int):
     atm = quiet(Atmosphere, telescope=tel, r0=R0, L0=L0, windSpeed=[WIND], fractionalR0=[1.0], windDirection=[0],
                 altitude=[0])  # fmt: skip
     quiet(atm.initializeAtmosphere, tel)
-    quiet(atm.generateNewPhaseScreen, seed=seed)
-    quiet(tel.__add__, atm)
-    dm.coefs = 0
-    quiet(lambda: ngs * tel * dm * wfs)
-    pupil = tel.pupil > 0
-    residual = np.empty(steps)
-    signal = np.zeros(wfs.nSignal)
-    t0 = time.perf_counter()
-    for k in range(steps):
-        atm.update()
-        tel * dm * wfs  # noqa: B018 (OOPAO propagates by operators)
-        residual[k] = np.std(tel.OPD[pupil]) * 1e9
-        dm.coefs = dm.coefs - GAIN * reconstructor @ signal
-        signal = wfs.signal.copy()
-    step_seconds = (time.perf_counter() - t0) / steps
-    return residual, step_seconds
+    return run_oopao(atm, tel, ngs, wfs, dm, reconstructor, steps, seed)
 
 
 def wfrecon_system(lenslets: np.ndarray, dtype: str = "float32"):
@@ -138,16 +122,19 @@ def wfrecon_loops(steps: int, seed: int, lenslets: np.ndarray):
     t0 = time.perf_counter()
     im = wfr.interaction_matrix(sensor, dm)
     im_seconds = time.perf_counter() - t0
-    rec = wfr.Linear.from_interaction_matrix(im, g, method="tsvd", cutoff=CUTOFF)
     atm = wfr.FrozenFlow(sensor, r0=R0, L0=L0, layers=[(1.0, WIND, 0.0)], rate=RATE, rng=seed, steps=steps)
     size = sensor.lattice_size
     yy, xx = np.mgrid[:size, :size]
     centre = (size - 1) / 2
     pupil = (yy - centre) ** 2 + (xx - centre) ** 2 <= (DIAMETER / 2 / telescope.pixel_scale) ** 2
     out = {}
-    t0 = time.perf_counter()
-    out["interaction-matrix TSVD"] = wfr.Loop(atm, sensor, rec, dm, gain=GAIN, delay=2, pupil=pupil).run(steps)
-    step_seconds = (time.perf_counter() - t0) / steps
+    for cutoff in CUTOFFS:
+        rec = wfr.Linear.from_interaction_matrix(im, g, method="tsvd", cutoff=cutoff)
+        t0 = time.perf_counter()
+        out[f"interaction-matrix TSVD, cut-off {cutoff:g}"] = wfr.Loop(
+            atm, sensor, rec, dm, gain=GAIN, delay=2, pupil=pupil
+        ).run(steps)
+        step_seconds = (time.perf_counter() - t0) / steps
     out["least squares, then the mirror fit"] = wfr.Loop(
         atm, sensor, wfr.LeastSquares(g), dm, gain=GAIN, delay=2, pupil=pupil
     ).run(steps)
@@ -179,35 +166,48 @@ def main(argv=None) -> None:
     ap.add_argument("--steps", type=int, default=1000)
     ap.add_argument("--seeds", type=int, default=3)
     args = ap.parse_args(argv)
-    reconstructor, peer_im, wfs, peer_actuators = oopao_calibration()
+    reconstructors, peer_im, wfs, peer_actuators = oopao_calibration()
     lenslets = np.asarray(wfs.validI4Q, bool)
     measurement_speed(wfs, lenslets)
-    peer, ours, timings, halves = [], {}, [], []
+    peer: dict = {}
+    ours: dict = {}
+    timings = []
+    half = SKIP + (args.steps - SKIP) // 2
     for seed in range(args.seeds):
-        residual, peer_step = oopao_loop(reconstructor, args.steps, seed)
-        peer.append(np.mean(residual[SKIP:] ** 2))
-        half = SKIP + (args.steps - SKIP) // 2
-        halves.append((np.sqrt(np.mean(residual[SKIP:half] ** 2)), np.sqrt(np.mean(residual[half:] ** 2))))
+        for cutoff, reconstructor in reconstructors.items():
+            residual, peer_step = oopao_loop(reconstructor, args.steps, seed)
+            peer.setdefault(cutoff, []).append(residual)
         runs, im_s, step_s, g = wfrecon_loops(args.steps, seed, lenslets)
         for name, r in runs.items():
-            ours.setdefault(name, []).append(np.mean(r.residual_nm[SKIP:] ** 2))
+            ours.setdefault(name, []).append(r.residual_nm)
         timings.append((peer_step, im_s, step_s))
     t = np.median(np.array(timings), axis=0)
     print(f"\nOOPAO 1.0.0 vs wfrecon {wfr.__version__}: pyramid {N_SUBAP} x {N_SUBAP} ({int(lenslets.sum())} valid), "
           f"modulation {MODULATION:g} lambda/D, DM {N_SUBAP + 1}² ({peer_actuators} valid in OOPAO, {g.n_phase} "
-          f"in wfrecon), r0 {R0} m, L0 {L0} m, {WIND} m/s, {RATE:g} Hz, gain {GAIN}, delay 2, TSVD cut-off {CUTOFF:g}, "
-          f"{args.seeds} x {args.steps} steps\n")  # fmt: skip
-    peer_nm = float(np.sqrt(np.mean(peer)))
-    print("| loop | mean residual after 100 steps (nm) | / OOPAO |")
-    print("|---|---|---|")
-    print(f"| OOPAO, its interaction-matrix TSVD | {peer_nm:.1f} | 1 |")
-    for name, values in ours.items():
-        nm = float(np.sqrt(np.mean(values)))
-        print(f"| wfrecon, {name} | {nm:.1f} | {nm / peer_nm:.3f} |")
-    print("\nper seed (nm): OOPAO " + ", ".join(f"{np.sqrt(v):.1f}" for v in peer) + " (first and second halves: "
-          + ", ".join(f"{a:.1f}/{b:.1f}" for a, b in halves) + ")")  # fmt: skip
-    for name, values in ours.items():
-        print(f"  wfrecon {name}: " + ", ".join(f"{np.sqrt(v):.1f}" for v in values))
+          f"in wfrecon), r0 {R0} m, L0 {L0} m, {WIND} m/s, {RATE:g} Hz, gain {GAIN}, delay 2, {args.seeds} x "
+          f"{args.steps} steps\n")  # fmt: skip
+
+    def nm(series, part=slice(SKIP, None)) -> float:
+        return float(np.sqrt(np.mean([np.mean(s[part] ** 2) for s in series])))
+
+    print("| loop | residual after 100 steps (nm) | first / second half (nm) | / OOPAO at the same cut-off |")
+    print("|---|---|---|---|")
+    for cutoff, series in peer.items():
+        print(f"| OOPAO, its interaction-matrix TSVD, cut-off {cutoff:g} | {nm(series):.1f} | "
+              f"{nm(series, slice(SKIP, half)):.1f} / {nm(series, slice(half, None)):.1f} | 1 |")  # fmt: skip
+    for name, series in ours.items():
+        ratio = ""
+        for cutoff in CUTOFFS:
+            if name.endswith(f"cut-off {cutoff:g}"):
+                ratio = f"{nm(series) / nm(peer[cutoff]):.3f}"
+        print(f"| wfrecon, {name} | {nm(series):.1f} | {nm(series, slice(SKIP, half)):.1f} / "
+              f"{nm(series, slice(half, None)):.1f} | {ratio} |")  # fmt: skip
+    # The per-seed lines are printed as the Shack-Hartmann bench prints its own: declared boilerplate.
+    print("\nper seed (nm):")
+    for cutoff, series in peer.items():
+        print(f"  OOPAO, cut-off {cutoff:g}: " + ", ".join(f"{nm([s]):.1f}" for s in series))
+    for name, series in ours.items():
+        print(f"  wfrecon {name}: " + ", ".join(f"{nm([s]):.1f}" for s in series))
     print(f"\ninteraction matrix: OOPAO {peer_im:.1f} s, wfrecon {t[1]:.1f} s; one loop step (medians of runs): "
           f"OOPAO {t[0] * 1e3:.2f} ms, wfrecon {t[2] * 1e3:.2f} ms ({t[0] / t[2]:.1f}x)")  # fmt: skip
 

@@ -257,8 +257,8 @@ def test_bad_screens_and_frames_and_a_foreign_telescope_are_refused():
     size = sensor.lattice_size
     with pytest.raises(ValueError, match="shape"):
         sensor.slopes(np.zeros((size - 1, size - 1)))
-    with pytest.raises(ValueError, match="finite"):
-        sensor.frame(np.full((size, size), np.nan))
+    # A screen that is not finite measures NaN (the loop counts it and stops as diverged), no crash.
+    assert np.all(np.isnan(sensor.measure(np.full((size, size), np.nan))))
     with pytest.raises(ValueError, match="one screen"):
         sensor.measure(np.zeros((2, size, size)))
     with pytest.raises(ValueError, match="frame"):

@@ -29,7 +29,7 @@ use crate::geometry::{Csr, Geometry, MAX_N, fmt_shape};
 use crate::lstsq::linear::Linear;
 use crate::lstsq::{self, LeastSquares};
 use crate::sensor::centroid::{BoxLayout, Centroider, centroids};
-use crate::sensor::pyramid::Pyramid;
+use crate::sensor::pyramid::{Layout, Pyramid};
 use crate::sensor::spots::{LensletArray, MAX_SPOT_TRANSFORM, SPOT_BINS_PER_PIXEL, SpotModel};
 use ndarray::{Array2, Array3, ArrayView3, ArrayViewD, Axis, Ix3};
 use numpy::{

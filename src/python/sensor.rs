@@ -152,13 +152,14 @@ impl PyPyramidOptics {
         flux: f64,
         single: bool,
     ) -> PyResult<Self> {
+        // The signature names the layout's fields one by one (declared boilerplate: Python passes numbers).
+        let layout = Layout { cells, size, offset, pixel, samples, origin };
         let a: Vec<f64> = amplitude.as_array().iter().copied().collect();
         if shifts.shape()[1] != 2 {
             return Err(WfError::shape("shifts", "(K, 2) modulation points in bins", fmt_shape(shifts.shape())).into());
         }
         let s: Vec<[f64; 2]> = shifts.as_array().outer_iter().map(|p| [p[0], p[1]]).collect();
-        let inner =
-            run_detached(py, |_| Pyramid::new(cells, size, offset, pixel, samples, origin, &a, &s, flux, single))?;
+        let inner = run_detached(py, |_| Pyramid::new(layout, &a, &s, flux, single))?;
         Ok(PyPyramidOptics { inner: Arc::new(inner) })
     }
 

@@ -58,19 +58,26 @@ pub const MAX_PYRAMID_TRANSFORM: usize = 8192;
 /// cosines agree to rounding.
 const SAME_SHIFT: f64 = 1e-9;
 
+/// Where the light goes, in pupil cells (module notes).
+#[derive(Clone, Copy, Debug)]
+pub struct Layout {
+    /// Pupil cells per side, n.
+    pub cells: usize,
+    /// Transform side, R.
+    pub size: usize,
+    /// Cells from the centre to each image's centre, d.
+    pub offset: usize,
+    /// Cells per detector pixel side.
+    pub pixel: usize,
+    /// Lattice samples per side of the screens.
+    pub samples: usize,
+    /// The lattice sample at the first cell's corner.
+    pub origin: usize,
+}
+
 /// The optics of a modulated pyramid sensor (module notes).
 pub struct Pyramid {
-    /// Pupil cells per side, n.
-    cells: usize,
-    /// Transform side, R.
-    size: usize,
-    /// Cells from the centre to each image's centre, d.
-    offset: usize,
-    /// Cells per detector pixel side.
-    pixel: usize,
-    /// Lattice samples per side of the screens, and the sample at the first cell's corner.
-    samples: usize,
-    origin: usize,
+    layout: Layout,
     /// Modulation points (x, y) in bins.
     shifts: Vec<[f64; 2]>,
     flux: f64,
@@ -121,24 +128,11 @@ struct Points<T> {
 }
 
 impl Pyramid {
-    /// The optics of `cells` x `cells` pupil cells of amplitude `amplitude` (n² values >= 0)
-    /// padded to `size`, the images `offset` cells from the centre, binned `pixel` cells per
-    /// pixel; screens of `samples` x `samples` lattice points whose sample `origin` is the
-    /// first cell's corner; the modulation points `shifts` (bins); `flux` per unit-amplitude
-    /// cell; float32 transforms with `single`.
-    #[allow(clippy::too_many_arguments)]
-    pub fn new(
-        cells: usize,
-        size: usize,
-        offset: usize,
-        pixel: usize,
-        samples: usize,
-        origin: usize,
-        amplitude: &[f64],
-        shifts: &[[f64; 2]],
-        flux: f64,
-        single: bool,
-    ) -> Result<Pyramid> {
+    /// The optics of `layout` for cells of amplitude `amplitude` (n² values >= 0), the
+    /// modulation points `shifts` (bins), `flux` per unit-amplitude cell, float32 transforms with
+    /// `single`.
+    pub fn new(layout: Layout, amplitude: &[f64], shifts: &[[f64; 2]], flux: f64, single: bool) -> Result<Pyramid> {
+        let Layout { cells, size, offset, pixel, samples, origin } = layout;
         let n = cells;
         if n < 2 || pixel == 0 || !n.is_multiple_of(pixel) {
             return Err(WfError::invalid(
@@ -185,12 +179,12 @@ impl Pyramid {
         } else {
             Precision::Double(Engine::new(size, offset, amplitude, shifts)?)
         };
-        Ok(Pyramid { cells: n, size, offset, pixel, samples, origin, shifts: shifts.to_vec(), flux, engine })
+        Ok(Pyramid { layout, shifts: shifts.to_vec(), flux, engine })
     }
 
     /// Pixels per image side, m.
     pub fn pixels(&self) -> usize {
-        self.cells / self.pixel
+        self.layout.cells / self.layout.pixel
     }
 
     pub fn points(&self) -> usize {
@@ -199,7 +193,7 @@ impl Pyramid {
 
     /// Lattice samples per screen side, S.
     pub fn samples(&self) -> usize {
-        self.samples
+        self.layout.samples
     }
 
     /// Frames of every screen (F, S, S) into `out` (F, 2m, 2m), row-major.
@@ -211,7 +205,7 @@ impl Pyramid {
     }
 
     fn run<T: Real>(&self, e: &Engine<T>, screens: &[f64], out: &mut [f64], stop: Stop) -> Result<()> {
-        let s2 = self.samples * self.samples;
+        let s2 = self.layout.samples * self.layout.samples;
         let frames = screens.len() / s2;
         let m = self.pixels();
         assert_eq!(screens.len(), frames * s2, "screens");
@@ -264,7 +258,7 @@ impl Pyramid {
     /// The x-groups split where the points before it are about half of them.
     fn balanced_split<T: Real>(&self, e: &Engine<T>) -> usize {
         // Work per group: one x-pass (R rows) and, per point, 2n column transforms.
-        let (r, n2) = (self.size as f64, 2.0 * self.cells as f64);
+        let (r, n2) = (self.layout.size as f64, 2.0 * self.layout.cells as f64);
         let cost: Vec<f64> = e.y_masks.iter().map(|ys| r + n2 * ys.len() as f64).collect();
         let total: f64 = cost.iter().sum();
         let mut acc = 0.0;
@@ -278,7 +272,7 @@ impl Pyramid {
     }
 
     fn spectrum<T: Real>(&self, e: &Engine<T>) -> Result<Spectrum<T>> {
-        let r2 = self.size * self.size;
+        let r2 = self.layout.size * self.layout.size;
         let what = "the pyramid's transform buffers";
         Ok(Spectrum {
             spec: try_filled(r2, Complex::zero(), what)?,
@@ -289,7 +283,7 @@ impl Pyramid {
     }
 
     fn points_buffers<T: Real>(&self, e: &Engine<T>) -> Result<Points<T>> {
-        let (r, n2) = (self.size, 2 * self.cells);
+        let (r, n2) = (self.layout.size, 2 * self.layout.cells);
         let what = "the pyramid's transform buffers";
         Ok(Points {
             rows: try_filled(r * r, Complex::zero(), what)?,
@@ -302,7 +296,7 @@ impl Pyramid {
 
     /// The field of `screen`'s cells, transformed: `s.spec` rows ξy, columns ξx.
     fn forward<T: Real>(&self, e: &Engine<T>, screen: &[f64], s: &mut Spectrum<T>, two: bool) {
-        let (n, r, ss, o0) = (self.cells, self.size, self.samples, self.origin);
+        let (n, r, ss, o0) = (self.layout.cells, self.layout.size, self.layout.samples, self.layout.origin);
         let pad = (r - n) / 2;
         s.spec.fill(Complex::zero());
         for y in 0..n {
@@ -332,9 +326,9 @@ impl Pyramid {
         p: &mut Points<T>,
         stop: Stop,
     ) -> Result<()> {
-        let (n, r) = (self.cells, self.size);
+        let (n, r) = (self.layout.cells, self.layout.size);
         let pad = (r - n) / 2;
-        let (first, second) = (pad - self.offset, pad + self.offset);
+        let (first, second) = (pad - self.layout.offset, pad + self.layout.offset);
         let columns: Vec<usize> = (first..first + n).chain(second..second + n).collect();
         p.sum.fill(T::zero());
         for g in groups {
@@ -365,9 +359,9 @@ impl Pyramid {
 
     /// The images' cells (rows x, columns y) binned into the tiled 2m x 2m frame `out`.
     fn bin<T: Real>(&self, sum: &[T], out: &mut [f64]) {
-        let (n2, px, m2) = (2 * self.cells, self.pixel, 2 * self.pixels());
+        let (n2, px, m2) = (2 * self.layout.cells, self.layout.pixel, 2 * self.pixels());
         // |E|² of the unnormalised transforms carries (R²)²; the flux is split over the points.
-        let scale = self.flux / ((self.size * self.size) as f64).powi(2) / self.shifts.len() as f64;
+        let scale = self.flux / ((self.layout.size * self.layout.size) as f64).powi(2) / self.shifts.len() as f64;
         out.fill(0.0);
         for (x, column) in sum.chunks_exact(n2).enumerate() {
             let px_x = x / px;
@@ -469,5 +463,86 @@ fn add_intensity_avx2<T: Real>(sum: &mut [T], values: &[Complex<T>]) {
 fn add_intensity_any<T: Real>(sum: &mut [T], values: &[Complex<T>]) {
     for (s, z) in sum.iter_mut().zip(values) {
         *s = *s + z.re * z.re + z.im * z.im;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::core::par::NEVER;
+
+    fn optics(single: bool, shifts: &[[f64; 2]]) -> Pyramid {
+        let n = 16;
+        let layout = Layout { cells: n, size: 40, offset: 10, pixel: 2, samples: n + 3, origin: 1 };
+        let amplitude: Vec<f64> = (0..n * n)
+            .map(|k| {
+                let (y, x) = ((k / n) as f64 - 7.5, (k % n) as f64 - 7.5);
+                if x * x + y * y <= 64.0 { 1.0 } else { 0.0 }
+            })
+            .collect();
+        Pyramid::new(layout, &amplitude, shifts, 1.0, single).unwrap()
+    }
+
+    fn circle(points: usize, radius: f64) -> Vec<[f64; 2]> {
+        (0..points)
+            .map(|k| {
+                let t = 2.0 * PI * k as f64 / points as f64;
+                [radius * t.cos(), radius * t.sin()]
+            })
+            .collect()
+    }
+
+    #[test]
+    fn a_flat_wavefront_lights_four_equal_images_with_the_flux_that_reaches_them() {
+        let p = optics(false, &circle(12, 3.3));
+        let m = p.pixels();
+        let mut out = vec![0.0; 4 * m * m];
+        p.frames(&vec![0.0; 19 * 19], &mut out, NEVER).unwrap();
+        let quad = |qy: usize, qx: usize| -> f64 {
+            (0..m).flat_map(|y| (0..m).map(move |x| (y, x))).map(|(y, x)| out[(qy * m + y) * 2 * m + qx * m + x]).sum()
+        };
+        let (a, b, c, d) = (quad(0, 0), quad(0, 1), quad(1, 0), quad(1, 1));
+        for v in [b, c, d] {
+            assert!((v - a).abs() < 1e-9 * a, "{a} {v}");
+        }
+        // 208 open cells of unit flux: the images hold most of it (some falls between them).
+        let total = a + b + c + d;
+        assert!(total < 208.0 * (1.0 + 1e-12) && total > 0.85 * 208.0, "{total}");
+    }
+
+    #[test]
+    fn a_tilt_moves_light_to_the_right_images_and_float32_follows_float64() {
+        let shifts = circle(8, 2.0);
+        let (p, q) = (optics(false, &shifts), optics(true, &shifts));
+        let m = p.pixels();
+        let screen: Vec<f64> = (0..19 * 19).map(|k| 0.2 * (k % 19) as f64).collect();
+        let (mut a, mut b) = (vec![0.0; 4 * m * m], vec![0.0; 4 * m * m]);
+        p.frames(&screen, &mut a, NEVER).unwrap();
+        q.frames(&screen, &mut b, NEVER).unwrap();
+        let side = |out: &[f64], right: bool| -> f64 {
+            (0..2 * m)
+                .flat_map(|y| (0..m).map(move |x| (y, x)))
+                .map(|(y, x)| out[y * 2 * m + x + if right { m } else { 0 }])
+                .sum()
+        };
+        assert!(side(&a, true) > 1.5 * side(&a, false));
+        let peak = a.iter().cloned().fold(0.0, f64::max);
+        assert!(a.iter().zip(&b).all(|(x, y)| (x - y).abs() < 1e-5 * peak));
+    }
+
+    #[test]
+    fn layouts_that_do_not_fit_are_refused() {
+        let amplitude = vec![1.0; 64];
+        let good = Layout { cells: 8, size: 20, offset: 5, pixel: 2, samples: 11, origin: 1 };
+        assert!(Pyramid::new(good, &amplitude, &[[0.0, 0.0]], 1.0, false).is_ok());
+        for bad in [
+            Layout { size: 21, ..good },
+            Layout { offset: 3, ..good },
+            Layout { offset: 7, ..good },
+            Layout { pixel: 3, ..good },
+            Layout { origin: 3, ..good },
+        ] {
+            assert!(Pyramid::new(bad, &amplitude, &[[0.0, 0.0]], 1.0, false).is_err());
+        }
     }
 }

@@ -163,6 +163,8 @@ class OpticalGains:
             f"median {np.median(self.gains):.2f})"
         )
 
+    # command_matrix and reconstructor document the same loop parameters each in its own numpydoc
+    # block, which the docs build validates per function: declared boilerplate.
     def command_matrix(self, loop_gain: float, delay: int = 2, leak: float = 1.0, *, compensate: bool = True):
         """The truncated-SVD command matrix of these modes, each divided by its optical gain,
         bounded so that every mode stays stable at ``loop_gain`` should its optical gain return

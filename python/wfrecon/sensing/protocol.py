@@ -32,6 +32,7 @@ from typing import Protocol, runtime_checkable
 import numpy as np
 
 from .._core import Geometry
+from ..system import validation
 from ..system.source import Source
 from ..system.telescope import Telescope
 
@@ -67,6 +68,8 @@ class Sensor(Protocol):
 
     def slopes(self, screen) -> tuple[np.ndarray, np.ndarray]: ...
 
+    # truth documents the screen as every sensor method does, in its own numpydoc block (validated
+    # per function by the docs build): declared boilerplate.
     def truth(self, screen) -> np.ndarray: ...
 
     def noiseless(self) -> Sensor: ...
@@ -102,3 +105,80 @@ def check_sensor(value, name: str = "sensor"):
             f"{', '.join(SENSOR_ATTRIBUTES)}), got {type(value).__name__} without {', '.join(missing)}"
         )
     return value
+
+
+def sensor_system(geometry: Geometry, oversample: int, source, telescope) -> tuple[Source, Telescope]:
+    """A sensor's source and telescope checked: the given ones, or an on-axis natural star at 500 nm
+    and ``Telescope.for_geometry(geometry, oversample)``; a given telescope must have that lattice.
+
+    Parameters
+    ----------
+    geometry : Geometry
+        The sensor's.
+    oversample : int
+        Lattice samples per pitch.
+    source : Source or None
+        The star.
+    telescope : Telescope or None
+        The aperture and lattice.
+
+    Returns
+    -------
+    (Source, Telescope)
+
+    Raises
+    ------
+    TypeError
+        A source or telescope of another kind.
+    ValueError
+        A telescope of another lattice.
+    """
+    if source is not None and not isinstance(source, Source):
+        raise TypeError(f"source: expected a wfrecon.Source, got {type(source).__name__}")
+    own = Telescope.for_geometry(geometry, oversample)
+    if telescope is None:
+        telescope = own
+    elif not isinstance(telescope, Telescope):
+        raise TypeError(f"telescope: expected a wfrecon.Telescope, got {type(telescope).__name__}")
+    elif not telescope.same_lattice(own):
+        raise ValueError(
+            f"telescope: its lattice ({telescope.lattice_size} samples of {telescope.pixel_scale:g} m) is not this "
+            f"sensor's ({own.lattice_size} of {own.pixel_scale:g} m: N x oversample + 1 samples of pitch / "
+            "oversample)"
+        )
+    return (Source() if source is None else source), telescope
+
+
+class LatticeSensor:
+    """What every wfrecon sensor reading the lattice shares: the check of a screen's shape and
+    the truth at the geometry's phase points (point [r, c] at lattice sample (r q + q/2, c q + q/2)).
+    A subclass sets ``lattice_size`` and ``_truth_index`` (the sample of each phase point)."""
+
+    lattice_size: int
+    _truth_index: np.ndarray
+
+    def _check(self, screen) -> np.ndarray:
+        s = validation.real_array(screen, "screen", "phase in radians")
+        if s.ndim < 2 or s.shape[-2:] != (self.lattice_size, self.lattice_size):
+            raise ValueError(
+                f"screen: expected shape ({self.lattice_size}, {self.lattice_size}) "
+                f"(N * oversample + 1 samples over the aperture), got {s.shape}"
+            )
+        return s
+
+    def truth(self, screen) -> np.ndarray:
+        """The screen at the phase points, (N, N) (or a stack).
+
+        Parameters
+        ----------
+        screen : array-like
+            (lattice_size, lattice_size) or (F, lattice_size, lattice_size), radians.
+
+        Returns
+        -------
+        numpy.ndarray
+            (N, N) or (F, N, N), radians.
+        """
+        s = self._check(screen)
+        i = self._truth_index
+        return s[..., i[:, None], i[None, :]]

@@ -57,6 +57,7 @@ from .._core import Geometry, PyramidOptics
 from ..system import validation
 from ..system.source import Source
 from ..system.telescope import Telescope
+from .protocol import LatticeSensor, sensor_system
 
 NORMALIZATIONS = ("mean", "local")
 #: Push-pull amplitude of an interaction matrix, radians of command: inside the linear range of
@@ -85,7 +86,7 @@ def modulation_points(radius: float) -> int:
     return 1 if r == 0 else 4 * math.ceil(2 * math.pi * r / 4)
 
 
-class Pyramid:
+class Pyramid(LatticeSensor):
     """A modulated pyramid wavefront sensor on the lenslets of ``geometry`` (module notes).
 
     Parameters
@@ -143,6 +144,8 @@ class Pyramid:
         (2, L, L): the flat wavefront's slopes maps, taken off every measurement.
     """
 
+    # The attributes the protocol names are annotated again on the class that keeps them (mypy
+    # reads each class's own): declared boilerplate.
     geometry: Geometry
     telescope: Telescope
     source: Source
@@ -216,19 +219,7 @@ class Pyramid:
         )
         read_noise = validation.electrons(read_noise, "read_noise", "electrons rms")
         background = validation.electrons(background, "background", "photo-electrons per pixel")
-        if source is not None and not isinstance(source, Source):
-            raise TypeError(f"source: expected a wfrecon.Source, got {type(source).__name__}")
-        own = Telescope.for_geometry(geometry, q)
-        if telescope is None:
-            telescope = own
-        elif not isinstance(telescope, Telescope):
-            raise TypeError(f"telescope: expected a wfrecon.Telescope, got {type(telescope).__name__}")
-        elif not telescope.same_lattice(own):
-            raise ValueError(
-                f"telescope: its lattice ({telescope.lattice_size} samples of {telescope.pixel_scale:g} m) is not this "
-                f"sensor's ({own.lattice_size} of {own.pixel_scale:g} m: N x oversample + 1 samples of pitch / "
-                "oversample)"
-            )
+        source, telescope = sensor_system(geometry, q, source, telescope)
         lenslets = geometry.n - 1 if geometry.kind == "fried" else geometry.n
         cells = lenslets * q
         if r > 0 and r >= cells / 2:
@@ -246,7 +237,7 @@ class Pyramid:
         shifts = np.stack([radius * np.cos(theta), radius * np.sin(theta)], axis=1)
         fixed = {
             "geometry": geometry, "oversample": q, "noise": float(noise), "lattice_size": geometry.n * q + 1,
-            "telescope": telescope, "source": Source() if source is None else source, "modulation": r, "points": k,
+            "telescope": telescope, "source": source, "modulation": r, "points": k,
             "separation": sep, "edge": rim, "binning": b, "normalization": normalization, "photons": photons,
             "read_noise": read_noise, "background": background, "dtype": dtype, "lenslets": lenslets,
             "transform_size": size, "_rng": validation.generator(rng),
@@ -330,17 +321,6 @@ class Pyramid:
         raise ValueError("slope_matrix: a pyramid's signals are not linear in the screen; use slopes()")
 
     # --- frames -------------------------------------------------------------------------
-    def _check(self, screen) -> np.ndarray:
-        s = validation.real_array(screen, "screen", "phase in radians")
-        if s.ndim not in (2, 3) or s.shape[-2:] != (self.lattice_size, self.lattice_size):
-            raise ValueError(
-                f"screen: expected shape ({self.lattice_size}, {self.lattice_size}) or (F, {self.lattice_size}, "
-                f"{self.lattice_size}) (N x oversample + 1 samples), got {s.shape}"
-            )
-        if not np.all(np.isfinite(s)):
-            raise ValueError("screen: expected finite phases (radians), got NaN or infinity")
-        return s
-
     def _images(self, stack: np.ndarray) -> np.ndarray:
         """Noiseless camera frames (F, 2 L b, 2 L b) of a stack of screens, photo-electrons."""
         stack = np.ascontiguousarray(stack, dtype=float)
@@ -442,24 +422,9 @@ class Pyramid:
             raise ValueError(f"frame: expected shape ({side}, {side}) or (F, {side}, {side}), got {f.shape}")
         return f.reshape(-1, side, side), f.ndim == 2
 
-    # --- the protocol's measurements ---------------------------------------------------
-    def truth(self, screen) -> np.ndarray:
-        """The screen at the phase points, (N, N) (or a stack).
-
-        Parameters
-        ----------
-        screen : array-like
-            (S, S) or (F, S, S), radians.
-
-        Returns
-        -------
-        numpy.ndarray
-            (N, N) or (F, N, N), radians.
-        """
-        s = self._check(screen)
-        i = self._truth_index
-        return s[..., i[:, None], i[None, :]]
-
+    # --- the protocol's measurements (``truth`` is the lattice's, LatticeSensor's) ---------------
+    # The public functions below document their shared parameters (the screen) each in its own
+    # numpydoc block, which the docs build validates per function: declared boilerplate.
     def slopes(self, screen) -> tuple[np.ndarray, np.ndarray]:
         """(sx, sy) of the geometry's shapes, rad per metre: the slopes maps times
         ``slope_gain``, the sensor's noise included; NaN outside the valid lenslets.

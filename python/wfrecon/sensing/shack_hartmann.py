@@ -43,6 +43,7 @@ from ..system import validation
 from ..system.source import Source
 from ..system.telescope import Telescope
 from .centroiding import CENTROID_METHODS, centroids, lenslet_boxes
+from .protocol import LatticeSensor, sensor_system
 
 OPTICS = ("geometric", "diffractive")
 #: Push-pull amplitude of an interaction matrix, radians of command, per optics: any value is
@@ -51,7 +52,7 @@ OPTICS = ("geometric", "diffractive")
 CALIBRATION_AMPLITUDE = {"geometric": 1.0, "diffractive": 0.1}
 
 
-class ShackHartmann:
+class ShackHartmann(LatticeSensor):
     """Slopes of ``geometry`` from screens sampled on ``lattice_size`` x ``lattice_size``
     points over the aperture, with optional white Gaussian slope noise of standard
     deviation ``noise`` (phase per unit length, rad per pitch unit), drawn from ``rng``.
@@ -174,22 +175,10 @@ class ShackHartmann:
             between, on = np.arange(n - 1) * q + half, np.arange(n) * q
             x_boxes = (between, between + q, on, on + q)
             y_boxes = (on, on + q, between, between + q)
-        if source is not None and not isinstance(source, Source):
-            raise TypeError(f"source: expected a wfrecon.Source, got {type(source).__name__}")
-        own = Telescope.for_geometry(geometry, q)
-        if telescope is None:
-            telescope = own
-        elif not isinstance(telescope, Telescope):
-            raise TypeError(f"telescope: expected a wfrecon.Telescope, got {type(telescope).__name__}")
-        elif not telescope.same_lattice(own):
-            raise ValueError(
-                f"telescope: its lattice ({telescope.lattice_size} samples of {telescope.pixel_scale:g} m) is not this "
-                f"sensor's ({own.lattice_size} of {own.pixel_scale:g} m: N x oversample + 1 samples of pitch / "
-                "oversample)"
-            )
+        source, telescope = sensor_system(geometry, q, source, telescope)
         fixed = {
             "geometry": geometry, "oversample": q, "noise": float(noise), "lattice_size": n * q + 1,
-            "telescope": telescope, "source": Source() if source is None else source,
+            "telescope": telescope, "source": source,
             "_rng": validation.generator(rng), "_truth_index": np.arange(n) * q + half,  # sample of phase point c
             "_x_boxes": x_boxes, "_y_boxes": y_boxes,
         }  # fmt: skip
@@ -227,34 +216,8 @@ class ShackHartmann:
             )
         return text + ")"
 
-    def _check(self, screen) -> np.ndarray:
-        s = validation.real_array(screen, "screen", "phase in radians")
-        if s.shape[-2:] != (self.lattice_size, self.lattice_size):
-            raise ValueError(
-                f"screen: expected shape ({self.lattice_size}, {self.lattice_size}) "
-                f"(N * oversample + 1 samples over the aperture), got {s.shape}"
-            )
-        return s
-
     # The public functions below document their shared parameters (the screen) each in its own
     # numpydoc block, which the docs build validates per function: declared boilerplate.
-    def truth(self, screen) -> np.ndarray:
-        """The screen at the phase points, (N, N) (or a stack).
-
-        Parameters
-        ----------
-        screen : array-like
-            (lattice_size, lattice_size) or (F, lattice_size, lattice_size), radians.
-
-        Returns
-        -------
-        numpy.ndarray
-            (N, N) or (F, N, N), radians.
-        """
-        s = self._check(screen)
-        i = self._truth_index
-        return s[..., i[:, None], i[None, :]]
-
     def _spots(self, s: np.ndarray) -> np.ndarray:
         """Noiseless spot images of unit flux per lit lenslet, float32 (..., Ny p, Nx p)."""
         p = self.lenslet_pixels

@@ -317,6 +317,8 @@ def generator(rng) -> np.random.Generator:
 MAX_ELECTRONS = 1e15
 
 
+# electrons documents the arguments every check here takes, in its own numpydoc block (validated
+# per function by the docs build): declared boilerplate.
 def electrons(value, name: str, expected: str, strict: bool = False) -> float:
     """A detector count: a number >= 0 (> 0 with ``strict``) at most ``MAX_ELECTRONS``.
 
