@@ -11,10 +11,10 @@ mean over the valid pixels (OOPAO's "slopesMaps"; its valid pixels, lightRatio 0
 lenslets), no detector noise; a Gaussian DM of 41 x 41 actuators (Fried, coupling 0.35); r0 =
 0.15 m at 500 nm, L0 = 25 m, one layer at 10 m/s, 1 kHz; an integrator of gain 0.5 with OOPAO's
 timing (wfrecon's delay=2); a truncated-SVD command matrix of each simulator's own zonal
-interaction matrix, at the cut-offs 1e-3, 3e-3 and 1e-2 of the largest singular value (the
-Shack-Hartmann bench's 1e-2 is the coarsest: a modulated pyramid sees its low orders least, its
-response to a mode growing with the mode's spatial frequency up to the modulation radius; too
-fine a cut keeps modes that run away).
+interaction matrix, at the cut-offs 1e-3, 3e-3 and 1e-2 of the largest singular value. Measured
+(3 x 1000 steps): OOPAO's loop runs away at 1e-3 and 3e-3 (its residual grows through the second
+half of the run for two seeds of three), wfrecon's does not; at 1e-2, the Shack-Hartmann bench's
+cut-off, both are steady, and that is the comparison (wfrecon 52.1 nm, OOPAO 56.9: 0.92).
 
 The score: the residual's rms over the pupil in nm, each step's variance averaged after the first
 100, over ``--seeds`` atmospheres. wfrecon also runs least squares on its slopes then the mirror

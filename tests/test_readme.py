@@ -117,3 +117,15 @@ def test_the_large_n_block_runs():
     rec, adaptive = space["rec"], space["adaptive"]
     assert (rec.method, rec.aliasing, rec.lattice) == ("sparse", True, 2)
     assert adaptive.current.lattice == 2 and adaptive.tracker.noise == "temporal"
+
+
+def test_the_pyramid_and_system_file_block_runs(capsys, monkeypatch):
+    """The README's pyramid loop, its optical gains compensated, and a system file, as written
+    (from the repository's root, where docs/systems/ is)."""
+    monkeypatch.chdir(README.parent)
+    blocks = re.findall(r"```python\n(.*?)```", README.read_text(), flags=re.S)
+    exec(compile(blocks[3], "README pyramid", "exec"), {})
+    lines = capsys.readouterr().out.strip().splitlines()
+    plain, compensated = (float(v) for v in lines[0].split())
+    assert 20 < compensated < 1.02 * plain < 150  # nm at 800 nm; compensation is not worse
+    assert lines[1].startswith("8 m telescope") and 10 < float(lines[1].split()[-1]) < 200

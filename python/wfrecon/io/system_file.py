@@ -186,9 +186,9 @@ class SystemFileError(ValueError):
 
 @dataclass
 class System:
-    """A single-conjugate AO system read from a file (module notes).
+    """A single-conjugate AO system read from a file (module notes; ``load_system`` makes it).
 
-    Attributes
+    Parameters
     ----------
     telescope, geometry, source, sensor, dm
         The parts, built.
