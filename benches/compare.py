@@ -18,6 +18,7 @@ import os
 import platform
 import statistics
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -730,6 +731,17 @@ def bench_plot(path: str, quick: bool) -> None:
     print(f"wrote {path}")
 
 
+def bench_rtc(quick: bool) -> None:
+    """The real-time pipeline's latency (benches/rtc.py, which draws the figure with --plot)."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("wfrecon_bench_rtc", Path(__file__).with_name("rtc.py"))
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    module.bench_rtc(quick)
+
+
 SECTIONS = {
     "lsq": bench_lsq,
     "dense": bench_dense_vs_scipy,
@@ -741,6 +753,7 @@ SECTIONS = {
     "spots": bench_spots,
     "cured": bench_cured,
     "jitter": bench_jitter,
+    "rtc": bench_rtc,
 }
 
 

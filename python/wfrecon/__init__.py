@@ -45,7 +45,7 @@ from .atmosphere import (
     estimate_turbulence,
     screens,
 )
-from .control import Loop, LoopResult, modal
+from .control import Loop, LoopResult, RealTime, modal
 from .control import loop as _loop
 from .correction import DeformableMirror, interaction_matrix
 from .io import aot, files, read_aot, read_slopes, write_aot
@@ -125,6 +125,7 @@ __all__ = [
     "MAP",
     "MemoryLimitError",
     "Pyramid",
+    "RealTime",
     "Reconstructor",
     "ShackHartmann",
     "Source",

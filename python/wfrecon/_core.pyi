@@ -27,6 +27,7 @@ __all__ = [
     "METHODS",
     "MemoryLimitError",
     "PyramidOptics",
+    "RealTime",
     "Reconstructor",
     "SPOT_BINS_PER_PIXEL",
     "MAX_SPOT_TRANSFORM",
@@ -228,6 +229,31 @@ class PyramidOptics:
     @property
     def points(self) -> int: ...
     def frames(self, screens: npt.NDArray[np.float64], out: npt.NDArray[np.float64]) -> None: ...
+
+@final
+class RealTime:
+    def __new__(
+        cls,
+        height: int,
+        width: int,
+        p: int,
+        threshold: float | None,
+        reconstructor: Reconstructor,
+        commands_out: bool,
+        boxes: Sequence[int],
+        slopes: Sequence[int],
+        reference: npt.NDArray[np.float64],
+        scale: float,
+        influence: tuple[Sequence[int], Sequence[int], Sequence[float]] | None,
+        gain: float,
+        leak: float,
+        clip: float,
+        record: int,
+    ) -> Self: ...
+    def step(self, frame: npt.NDArray[Any], out: npt.NDArray[np.float64]) -> None: ...
+    def commands(self) -> npt.NDArray[np.float64]: ...
+    def latency(self) -> npt.NDArray[np.float64]: ...
+    def reset(self) -> None: ...
 
 @final
 class LatticeMap(Reconstructor):

@@ -55,6 +55,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<PyCuReD>()?;
     m.add_class::<PyLatticeMap>()?;
     m.add_class::<PyPyramidOptics>()?;
+    m.add_class::<PyRealTime>()?;
     m.add_function(wrap_pyfunction!(centroid_boxes, m)?)?;
     m.add_function(wrap_pyfunction!(spot_images, m)?)?;
     m.add_function(wrap_pyfunction!(mirror_residual, m)?)?;

@@ -84,7 +84,7 @@ pub(super) fn write_phases<'py>(
 ///     The reconstructor whose engine is shared.
 #[pyclass(name = "Reconstructor", module = "wfrecon", subclass, frozen)]
 pub struct PyReconstructor {
-    rec: Arc<dyn Reconstructor + Send + Sync>,
+    pub(super) rec: Arc<dyn Reconstructor + Send + Sync>,
     geometry: Py<PyGeometry>,
 }
 

@@ -20,7 +20,8 @@ def add_parser(sub) -> None:
         "--only",
         default=None,
         metavar="SECTIONS",
-        help="comma-separated sections: lsq,dense,sparse,fourier,screens,optimal,spots,cured,jitter (default all)",
+        help="comma-separated sections: lsq,dense,sparse,fourier,screens,optimal,lattice,spots,cured,jitter,rtc "
+        "(default all)",
     )
     p.add_argument(
         "--plot",

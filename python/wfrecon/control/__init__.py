@@ -5,6 +5,7 @@ from . import modal
 from .loop import DIVERGENCE_FACTOR, LOOP_MODES, Loop, LoopResult
 from .modal import ModalGains, optimize_modal_gains
 from .optical_gains import OpticalGains
+from .realtime import RealTime
 from .stability import CONTROLS, stable_gain, transfer_functions
 
 __all__ = [
@@ -15,6 +16,7 @@ __all__ = [
     "LoopResult",
     "ModalGains",
     "OpticalGains",
+    "RealTime",
     "modal",
     "optimize_modal_gains",
     "stable_gain",

@@ -382,14 +382,22 @@ class DeformableMirror:
             c = values
         else:
             if self._point_fit is None:
-                self._point_fit = spla.splu(self._point_matrix().tocsc())
+                self._point_fit = spla.splu(self.point_matrix().tocsc())
             c = self._point_fit.solve(values.reshape(-1, values.shape[-1]).T).T.reshape(values.shape)
         out = np.full(p.shape, np.nan)
         out[..., self._valid] = c
         return out
 
-    def _point_matrix(self) -> sp.csr_array:
-        """F (n_valid, n_valid): actuator k's surface at valid point i (sparse)."""
+    def point_matrix(self) -> sp.csr_array:
+        """The mirror at its own actuators: entry (i, k) is actuator k's surface at valid point i
+        (the actuators are the valid points, so it is symmetric); ``fit(phase)`` without a
+        sensor solves it.
+
+        Returns
+        -------
+        scipy.sparse.csr_array
+            (n_actuators, n_actuators), radians of surface per radian of command.
+        """
         n = self.geometry.n
         f1 = sp.csr_array(self.profile(np.arange(n)[:, None] - np.arange(n)[None, :]))
         index = np.flatnonzero(self._valid.ravel())

@@ -301,6 +301,11 @@ class ShackHartmann(LatticeSensor):
         return self.optics == "geometric"
 
     @property
+    def centroid_options(self) -> dict:
+        """The centroider's parameters (threshold, fwhm, window), a copy."""
+        return dict(self._centroid_options)
+
+    @property
     def local(self) -> bool:
         """True: each slope sees only the screen over its own lenslet."""
         return True
