@@ -104,6 +104,7 @@ class RealTime:
             )
         clip = np.inf if clip is None else validation.positive(clip, "clip", "the largest |command| in radians")
         record = validation.integer(record, "record", 1, what="frame times kept")
+        assert sensor.lenslet_pixels is not None, "a diffractive sensor has its pixels"
         p = int(sensor.lenslet_pixels)
         mask = np.asarray(g.slope_masks()[0])
         ny, nx = mask.shape
