@@ -463,7 +463,10 @@ class DeformableMirror:
                 f"screen: expected shape ({size}, {size}) (the sensor's lattice) or a stack, got {s.shape}"
             )
         p = self._pupil(pupil, size)
-        if not np.isfinite(s[..., p]).all():
+        # The screen on the pupil, zero elsewhere, checked whole (a boolean gather of the pupil's
+        # samples took 0.9 ms of a 2.8 ms fit at 64 x 64).
+        masked = np.where(p, s, 0.0)
+        if not np.isfinite(masked).all():
             raise ValueError("screen: expected finite values on the pupil, got NaN or infinite values")
         key = (sensor.oversample, np.packbits(p).tobytes())
         if key not in self._surface_fits:
@@ -471,7 +474,6 @@ class DeformableMirror:
             self._surface_fits[key] = self._surface_fit(sensor, p)
         factor, u, w, denominator = self._surface_fits[key]
         f = self._lattice_profile(sensor.oversample)
-        masked = np.where(p, s, 0.0)
         if masked.ndim == 2:  # H^T P screen through the banded profile (control/surface.rs)
             rhs = np.empty((self.geometry.n, self.geometry.n))
             mirror_project(f, masked, rhs)
