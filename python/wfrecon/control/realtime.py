@@ -56,7 +56,7 @@ class RealTime:
     delay : int
         Frames from an exposure to the mirror, for the stability check.
     clip : float, optional
-        Largest |command|, radians (default none).
+        Largest absolute command, radians (default none).
     reference : array-like, optional
         (Ny, Nx, 2) reference centroids (x, y) in pixels from each box's centre (default: the
         sensor's noiseless flat-wavefront frame's).
@@ -102,7 +102,7 @@ class RealTime:
                 f"gain: {gain} with delay {delay} and leak {leak} is outside the integrator's stable range (a pole "
                 "outside the unit circle)"
             )
-        clip = np.inf if clip is None else validation.positive(clip, "clip", "the largest |command| in radians")
+        clip = np.inf if clip is None else validation.positive(clip, "clip", "the largest absolute command in radians")
         record = validation.integer(record, "record", 1, what="frame times kept")
         assert sensor.lenslet_pixels is not None, "a diffractive sensor has its pixels"
         p = int(sensor.lenslet_pixels)
