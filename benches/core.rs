@@ -5,6 +5,8 @@
 //! 64..256). `cargo bench`, or e.g. `cargo bench -- sparse/hudgin` for one group.
 //! `fourier-floor`: a periodic Hudgin frame beside the bare transforms it calls (the
 //! floor of this design with rustfft's kernels), float64 and float32, N = 64..512.
+//! `rtc`: the real-time pipeline's frame (16 x 16 px lenslets, uint16) to commands with CuReD
+//! and the mirror's fit, 40 to 80 lenslets (benches/rtc.py measures latency and jitter).
 
 use criterion::{BenchmarkId, Criterion, criterion_group, criterion_main};
 use ndarray::Array3;
@@ -260,5 +262,52 @@ fn cured(c: &mut Criterion) {
     group.finish();
 }
 
-criterion_group!(benches, assembly, build, reconstruct, sparse, fourier, fourier_floor, centroids, spots, cured);
+fn rtc(c: &mut Criterion) {
+    use std::sync::Arc;
+    use wfrecon::control::realtime::{Controller, Lenslets, MirrorFit, RealTime};
+    let mut group = c.benchmark_group("rtc");
+    let p = 16;
+    for lenslets in [40, 64, 80] {
+        let n = lenslets + 1;
+        let g = Geometry::new(Kind::Fried, n, None, 0.1).unwrap();
+        // A spot per box: a Gaussian of 2 px sigma, moved by a smooth pattern of up to 1 px.
+        let side = lenslets * p;
+        let frame: Vec<u16> = (0..side * side)
+            .map(|k| {
+                let (y, x) = (k / side, k % side);
+                let (ly, lx) = (y / p, x / p);
+                let dx = (ly as f64 * 0.3).sin() + 7.5;
+                let dy = (lx as f64 * 0.2).cos() + 7.5;
+                let (u, v) = ((x % p) as f64 - dx, (y % p) as f64 - dy);
+                (4000.0 * (-(u * u + v * v) / 8.0).exp()) as u16
+            })
+            .collect();
+        let all: Vec<u32> = (0..(lenslets * lenslets) as u32).collect();
+        let lens =
+            Lenslets { boxes: all.clone(), slopes: all, reference: vec![[0.0, 0.0]; lenslets * lenslets], scale: 1.0 };
+        // The Gaussian mirror's influence between actuators (coupling 0.35), within 3 pitches.
+        let f = |d: usize| if d > 3 { 0.0 } else { 0.35f64.powi((d * d) as i32) };
+        let mut triplets = Vec::new();
+        for a in 0..n * n {
+            for b in 0..n * n {
+                let (dy, dx) = ((a / n).abs_diff(b / n), (a % n).abs_diff(b % n));
+                if dy <= 3 && dx <= 3 {
+                    triplets.push((a, b, f(dy) * f(dx)));
+                }
+            }
+        }
+        let fit = MirrorFit::new(n * n, &triplets).unwrap();
+        let rec: Arc<dyn Reconstructor + Send + Sync> = Arc::new(CuReD::new(&g, DEFAULT_CURED_DOMAIN).unwrap());
+        let controller = Controller { gain: 0.5, leak: 1.0, clip: f64::INFINITY };
+        let mut rt =
+            RealTime::new(side, side, p, Centroider::Cog, rec, false, lens, Some(fit), controller, 1 << 16).unwrap();
+        let mut out = vec![0.0; n * n];
+        group.bench_function(BenchmarkId::new("cured+fit", lenslets), |b| {
+            b.iter(|| rt.step(black_box(&frame[..]), &mut out).unwrap())
+        });
+    }
+    group.finish();
+}
+
+criterion_group!(benches, assembly, build, reconstruct, sparse, fourier, fourier_floor, centroids, spots, cured, rtc);
 criterion_main!(benches);
