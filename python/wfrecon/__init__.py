@@ -38,7 +38,9 @@ from . import (
 )
 from ._core import GEOMETRIES, MAX_N, Geometry, __version__
 from .atmosphere import (
+    PROFILES,
     FrozenFlow,
+    Profile,
     SeeingWalk,
     TurbulenceEstimate,
     TurbulenceTracker,
@@ -60,6 +62,7 @@ from .reconstruction import (
     Linear,
     MemoryLimitError,
     Reconstructor,
+    Tomography,
     lattice,
 )
 from .reconstruction import adaptive as _adaptive
@@ -75,7 +78,7 @@ from .sensing import (
 )
 from .sensing import centroiding as _centroiding
 from .sensing import shack_hartmann as _shack_hartmann
-from .system import Source, Telescope, circular_mask
+from .system import Source, Telescope, asterism, circular_mask
 from .system import pupil as _pupil
 
 # The modules of earlier versions, under their old names (``import wfrecon.loop``, ``from
@@ -130,6 +133,10 @@ __all__ = [
     "ShackHartmann",
     "Source",
     "Telescope",
+    "Tomography",
+    "Profile",
+    "PROFILES",
+    "asterism",
     "TurbulenceEstimate",
     "TurbulenceTracker",
     "__version__",

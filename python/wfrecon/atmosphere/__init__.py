@@ -1,8 +1,9 @@
 """The turbulence: random phase screens, von Kármán layers at altitudes carried by the wind
-(frozen flow) and the seeing that changes, the statistics minimum-variance reconstructors need,
-and r0, L0 and the noise estimated from the slopes (once, or tracked over a stream)."""
+(frozen flow) and the seeing that changes, turbulence profiles (theta0, the cone's d0,
+compression), the statistics minimum-variance reconstructors need, and r0, L0 and the noise
+estimated from the slopes (once, or tracked over a stream)."""
 
-from . import screens, statistics
+from . import profiles, screens, statistics
 from .estimation import (
     JACKKNIFE_BLOCKS,
     MIN_ERROR_FRAMES,
@@ -21,6 +22,7 @@ from .frozen_flow import (
     SeeingWalk,
     screen_side,
 )
+from .profiles import PROFILES, Profile, profile
 from .statistics import (
     QUADRATURE_NODES,
     laplacian_variance,
@@ -32,6 +34,10 @@ from .statistics import (
 )
 
 __all__ = [
+    "PROFILES",
+    "Profile",
+    "profile",
+    "profiles",
     "DEFAULT_FLOW_STEPS",
     "JACKKNIFE_BLOCKS",
     "MIN_ERROR_FRAMES",

@@ -36,7 +36,8 @@ Cholesky through scipy), and shares the engine of the Linear or LeastSquares it 
 
 The registry (``build_reconstructor``, ``REGISTRY``) names every reconstructor and loop
 controller; ``lattice`` assembles the sparse lenslet-aware MAP; ``adaptive`` rebuilds one from the
-tracked r0 and noise.
+tracked r0 and noise; ``tomography`` estimates layers in altitude from many guide stars and fits
+mirrors at altitudes over a field (:class:`Tomography`).
 """
 
 from .._core import (
@@ -54,10 +55,11 @@ from .._core import (
     MemoryLimitError,
     Reconstructor,
 )
-from . import lattice
+from . import lattice, tomography
 from .adaptive import Adaptive
 from .optimal import MAP, noise_ratio, noise_vector
 from .registry import PHASE_RECONSTRUCTORS, RECONSTRUCTORS, REGISTRY, build_reconstructor
+from .tomography import Tomography
 
 __all__ = [
     "Adaptive",
@@ -80,6 +82,8 @@ __all__ = [
     "Reconstructor",
     "build_reconstructor",
     "lattice",
+    "tomography",
+    "Tomography",
     "noise_ratio",
     "noise_vector",
 ]

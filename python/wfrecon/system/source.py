@@ -116,3 +116,39 @@ class Source:
                 "its light does not cross it"
             )
         return 1.0 - altitude / self.altitude
+
+
+def asterism(count: int, radius: float, *, altitude: float = math.inf, wavelength: float = DEFAULT_WAVELENGTH,
+             angle: float = 0.0, centre: bool = False, flux: float | None = None) -> tuple[Source, ...]:  # fmt: skip
+    """Guide stars on a ring: ``count`` sources at ``radius`` arcsec, the first at ``angle``
+    (radians from +x towards +y), evenly spaced, with an optional one on axis first.
+
+    Parameters
+    ----------
+    count : int
+        Stars on the ring (>= 1; with radius 0 they all sit on axis).
+    radius : float
+        Arcsec (>= 0).
+    altitude : float
+        Metres (inf: natural stars; ~90e3 for sodium laser stars).
+    wavelength : float
+        Metres.
+    angle : float
+        The first star's position angle, radians.
+    centre : bool
+        Put one more star on axis, first.
+    flux : float, optional
+        Photons per second per m² at the telescope.
+
+    Returns
+    -------
+    tuple of Source
+    """
+    count = validation.integer(count, "count", 1, what="stars on the ring")
+    radius = validation.number(radius, "radius", "a ring radius in arcsec", minimum=0.0)
+    angle = validation.number(angle, "angle", "a position angle in radians")
+    stars = [Source((0.0, 0.0), wavelength, altitude, flux)] if validation.boolean(centre, "centre") else []
+    for k in range(count):
+        a = angle + 2 * math.pi * k / count
+        stars.append(Source((radius * math.cos(a), radius * math.sin(a)), wavelength, altitude, flux))
+    return tuple(stars)

@@ -1,0 +1,306 @@
+"""Tomography: profiles (theta0, the cone's d0, compression), the ray tracing, the layered
+minimum-variance estimate (sparse against the dense covariance one), the fit, and the laws of
+anisoplanatism and of the cone effect on simulated turbulence."""
+
+import math
+
+import numpy as np
+import pytest
+
+import wfrecon as wfr
+from wfrecon.atmosphere.profiles import PROFILES, Profile
+from wfrecon.reconstruction.tomography import Grid, Tomography, lattice_points, mirror_matrix
+from wfrecon.system.pupil import circular_mask
+from wfrecon.system.source import ARCSEC, Source, asterism
+
+N, PITCH, Q = 9, 0.5, 4  # a 4 m aperture of 8 x 8 Fried lenslets
+TWO_LAYERS = [(0.6, 0.0), (0.4, 8000.0)]
+FLOW_LAYERS = [(0.6, 10.0, 0.0, 0.0), (0.4, 10.0, 1.0, 8000.0)]
+
+
+def geometry(n=N):
+    return wfr.Geometry("fried", n, mask=circular_mask(n), pitch=PITCH)
+
+
+def sensors(stars, noise=0.0, n=N):
+    g = geometry(n)
+    return [wfr.ShackHartmann(g, oversample=Q, source=s, noise=noise) for s in stars]
+
+
+def pupil_residual(e, pupil, tilt=False):
+    e = e[pupil]
+    yy, xx = np.nonzero(pupil)
+    basis = np.column_stack([np.ones(e.size), xx, yy]) if tilt else np.ones((e.size, 1))
+    e = e - basis @ np.linalg.lstsq(basis, e, rcond=None)[0]
+    return float(np.mean(e**2))
+
+
+def mean_residual(tomo, ss, seeds, *, science=None, field=21.0, layers=FLOW_LAYERS, tilt=False,
+                  mirrors=False, L0=25.0):  # fmt: skip
+    """The tomography's residual in ``science`` (rad², piston or tip/tilt removed) over frozen
+    screens, each sensor's noise (the one the tomography knows) drawn from a fixed seed."""
+    science = Source() if science is None else science
+    out = []
+    pupil = ss[0].telescope.pupil
+    for seed in range(seeds):
+        atm = wfr.FrozenFlow(ss[0], r0=0.15, L0=L0, layers=layers, rng=100 + seed, steps=1, field=field)
+        rng = np.random.default_rng(seed)
+        slopes = []
+        for s, noise in zip(ss, tomo.noise, strict=True):
+            clean = s.noiseless().measure(atm.screen(0, source=s.source))
+            slopes.append(clean + noise * rng.standard_normal(clean.size))
+        if mirrors:
+            correction = tomo.correction(tomo.reconstruct(slopes), science)
+        else:
+            correction = tomo.phase(tomo.estimate(slopes), science)
+        out.append(pupil_residual(atm.screen(0, source=science) - correction, pupil, tilt))
+    return float(np.mean(out))
+
+
+# -- profiles ---------------------------------------------------------------------------------
+
+
+def test_isoplanatic_angle_is_fried_formula():
+    # One layer: theta0 = 6.88^(-3/5) r0 / h exactly; the mean altitude of two is the 5/3 moment.
+    p = Profile((5000.0,), (1.0,), r0=0.1)
+    assert p.isoplanatic_angle() == pytest.approx(6.88387718**-0.6 * 0.1 / 5000 / ARCSEC, rel=1e-8)
+    two = Profile((0.0, 10000.0), (0.6, 0.4))
+    assert two.mean_altitude == pytest.approx((0.4 * 10000 ** (5 / 3)) ** 0.6, rel=1e-12)
+    # r0 grows as wavelength^(6/5), and theta0 with it.
+    assert two.isoplanatic_angle(1e-6) / two.isoplanatic_angle() == pytest.approx(2**1.2, rel=1e-12)
+    assert Profile((0.0,), (1.0,)).isoplanatic_angle() == math.inf
+
+
+def test_compression_keeps_theta0_and_the_fractions():
+    mk = PROFILES["mk13n50"]
+    assert sum(mk.fractions) == pytest.approx(1.0, abs=1e-12)
+    for count in (1, 2, 3, 6):
+        c = mk.compress(count)
+        assert len(c) == count
+        assert sum(c.fractions) == pytest.approx(1.0, abs=1e-12)
+        assert c.isoplanatic_angle() == pytest.approx(mk.isoplanatic_angle(), rel=1e-12)
+        assert list(c.altitudes) == sorted(c.altitudes)
+    assert mk.compress(7) is mk
+    # Two layers far apart and two close together: the close ones are merged.
+    p = Profile((0.0, 100.0, 10000.0), (0.5, 0.2, 0.3)).compress(2)
+    assert p.fractions == pytest.approx((0.7, 0.3))
+    assert p.altitudes[0] == pytest.approx((0.2 * 100 ** (5 / 3) / 0.7) ** 0.6)
+
+
+def test_cone_variance_scales_as_five_thirds_and_vanishes_at_the_ground():
+    p = Profile((0.0, 8000.0), (0.7, 0.3), L0=math.inf)
+    v4, v8 = p.cone_variance(90e3, 4.0), p.cone_variance(90e3, 8.0)
+    assert v8 / v4 == pytest.approx(2 ** (5 / 3), rel=1e-9)  # Kolmogorov: d0 independent of D
+    assert p.cone_diameter(90e3, diameter=4.0) == pytest.approx(p.cone_diameter(90e3, diameter=8.0), rel=1e-9)
+    assert Profile((0.0,), (1.0,)).cone_variance(90e3, 8.0) == 0.0
+    # Removing the tilt too leaves less; a higher laser star leaves less.
+    assert p.cone_variance(90e3, 8.0, tilt=True) < v8
+    assert p.cone_variance(180e3, 8.0) < v8
+    with pytest.raises(ValueError, match="above every layer"):
+        p.cone_variance(5000.0, 8.0)
+
+
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        ({"altitudes": (0.0, 1e3), "fractions": (0.5, 0.4)}, "summing to 1"),
+        ({"altitudes": (0.0,), "fractions": (0.5, 0.5)}, "one per altitude"),
+        ({"altitudes": (-1.0,), "fractions": (1.0,)}, ">= 0"),
+        ({"altitudes": (0.0,), "fractions": (1.0,), "speeds": (-1.0,)}, "speeds"),
+    ],
+)
+def test_profile_refuses_bad_layers(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        Profile(**kwargs)
+
+
+def test_asterism_ring():
+    stars = asterism(4, 30.0, altitude=90e3, centre=True)
+    assert len(stars) == 5 and stars[0].direction == (0.0, 0.0)
+    assert all(s.laser for s in stars)
+    radii = [math.hypot(*s.direction) for s in stars[1:]]
+    assert radii == pytest.approx([30.0] * 4)
+    assert stars[2].direction == pytest.approx((0.0, 30.0), abs=1e-12)
+
+
+# -- ray tracing and the mirrors ------------------------------------------------------------------
+
+
+def test_bilinear_is_exact_on_planes_and_the_laplacian_kills_constants():
+    grid = Grid(-2.0, -1.5, 0.25, (15, 17))
+    x, y = grid.nodes()
+    plane = 0.3 + 1.7 * x - 0.4 * y
+    rng = np.random.default_rng(0)
+    px, py = rng.uniform(-2, 2, 200), rng.uniform(-1.5, 2, 200)
+    assert np.max(np.abs(grid.bilinear(px, py) @ plane - (0.3 + 1.7 * px - 0.4 * py))) < 1e-12
+    assert np.max(np.abs(grid.laplacian() @ np.ones(grid.size))) < 1e-12
+    # Inside, the Laplacian of x² + y² is 4 spacing² at every node.
+    inner = grid.laplacian() @ (x**2 + y**2)
+    assert np.allclose(inner.reshape(grid.shape)[1:-1, 1:-1], 4 * 0.25**2, atol=1e-12)
+    with pytest.raises(ValueError, match="outside its layer's grid"):
+        grid.bilinear(np.array([5.0]), np.array([0.0]))
+
+
+def test_mirror_matrix_is_the_mirrors_own_surface_on_axis():
+    ss = sensors([Source()])
+    dm = wfr.DeformableMirror(geometry(), coupling=0.3)
+    commands = np.where(dm.geometry.mask, np.random.default_rng(1).standard_normal((N, N)), 0.0)
+    xs, ys = lattice_points(ss[0].telescope)
+    mine = (mirror_matrix(dm, Source(), xs, ys) @ commands[dm.geometry.mask]).reshape(ss[0].lattice_size, -1)
+    theirs = dm.lattice_surface(commands, Q)
+    assert np.max(np.abs(mine - theirs)) < 1e-12
+
+
+def test_layers_seen_through_the_cone_and_the_shift():
+    # A plane on a layer at h seen by a laser star at H towards theta: slope scaled by 1 - h/H,
+    # offset by the plane at h theta.
+    ss = sensors([Source()])
+    src = Source((10.0, -5.0), altitude=90e3)
+    tomo = Tomography(ss, r0=0.15, profile=[(1.0, 9000.0)], fit=[src])
+    x, y = tomo.grids[0].nodes()
+    seen = tomo.phase([(2.0 * x + 3.0 * y).reshape(tomo.grids[0].shape)], src)
+    px, py = lattice_points(ss[0].telescope)
+    c = 1 - 9000 / 90e3
+    dx, dy = 9000 * 10 * ARCSEC, -9000 * 5 * ARCSEC
+    assert np.max(np.abs(seen.ravel() - (2 * (c * px + dx) + 3 * (c * py + dy)))) < 1e-12
+
+
+# -- the estimate -----------------------------------------------------------------------------------
+
+
+def test_sparse_tomography_within_three_percent_of_the_dense_one():
+    ss = sensors(asterism(3, 20.0), noise=0.5)
+    sparse = Tomography(ss, r0=0.15, L0=25.0, profile=TWO_LAYERS)
+    dense = Tomography(ss, r0=0.15, L0=25.0, profile=TWO_LAYERS, method="dense")
+    a = mean_residual(sparse, ss, 12)
+    b = mean_residual(dense, ss, 12)
+    assert b < a < 1.03 * b, (a, b)
+    # ... and both far below the turbulence (74 rad² on this pupil, piston removed).
+    assert a < 0.05 * 74
+
+
+def test_laser_stars_tip_tilt_is_not_used():
+    # Adding any tip/tilt to a laser star's slopes changes nothing.
+    ss = sensors(asterism(3, 20.0, altitude=90e3), noise=0.5)
+    tomo = Tomography(ss, r0=0.15, profile=TWO_LAYERS)
+    rng = np.random.default_rng(3)
+    slopes = [rng.standard_normal(s.geometry.n_slopes) for s in ss]
+    nx = int(ss[0].geometry.slope_masks()[0].sum())
+    moved = [v.copy() for v in slopes]
+    moved[1][:nx] += 5.0
+    moved[2][nx:] -= 3.0
+    assert np.max(np.abs(tomo.estimate(slopes) - tomo.estimate(moved))) < 1e-10 * np.max(np.abs(tomo.estimate(slopes)))
+
+
+def test_one_ground_layer_reduces_every_mode_to_scao():
+    ground = [(1.0, 10.0, 0.0, 0.0)]
+    scao_sensors = sensors([Source()], noise=0.05)
+    dm = wfr.DeformableMirror(geometry(), coupling=0.3)
+    scao = Tomography(scao_sensors, [dm], r0=0.15, profile=[(1.0, 0.0)])
+    ref = mean_residual(scao, scao_sensors, 6, layers=ground, mirrors=True)
+    ring = sensors(asterism(4, 20.0), noise=0.05)
+    high = wfr.DeformableMirror(wfr.Geometry("fried", 13, pitch=PITCH), coupling=0.3, altitude=6000.0)
+    for mirrors, fit in (
+        ([dm], list(asterism(4, 20.0))),
+        ([dm], None),
+        ([dm, high], list(asterism(4, 15.0, centre=True))),
+    ):
+        tomo = Tomography(ring, mirrors, r0=0.15, profile=[(1.0, 0.0)], fit=fit)
+        got = mean_residual(tomo, ring, 6, layers=ground, mirrors=True)
+        assert got == pytest.approx(ref, rel=0.05), (len(mirrors), fit is None, got, ref)
+
+
+def test_tomographic_error_falls_with_the_number_of_guide_stars():
+    errors = []
+    for count in (1, 3, 6):
+        ss = sensors(asterism(count, 20.0), noise=0.3)
+        tomo = Tomography(ss, r0=0.15, profile=TWO_LAYERS)
+        errors.append(mean_residual(tomo, ss, 6))
+    assert errors[0] > 2 * errors[1] and errors[1] > 1.1 * errors[2], errors
+
+
+def test_mcao_corrects_the_field_where_ltao_does_not():
+    ss = sensors(asterism(4, 25.0), noise=0.3)
+    dm0 = wfr.DeformableMirror(geometry(), coupling=0.3)
+    high = wfr.DeformableMirror(wfr.Geometry("fried", 15, pitch=PITCH), coupling=0.3, altitude=8000.0)
+    ltao = Tomography(ss, [dm0], r0=0.15, profile=TWO_LAYERS)
+    mcao = Tomography(ss, [dm0, high], r0=0.15, profile=TWO_LAYERS, fit=list(asterism(4, 15.0, centre=True)))
+    edge = Source((15.0, 0.0))
+    on_l = mean_residual(ltao, ss, 4, mirrors=True, field=26.0)
+    edge_l = mean_residual(ltao, ss, 4, mirrors=True, field=26.0, science=edge)
+    edge_m = mean_residual(mcao, ss, 4, mirrors=True, field=26.0, science=edge)
+    assert edge_m < 0.5 * edge_l, (edge_m, edge_l)
+    assert on_l < edge_l
+
+
+# -- the laws ---------------------------------------------------------------------------------
+
+
+def test_anisoplanatism_follows_fried_law():
+    # An ideal on-axis correction seen theta away: <(phi_theta - phi_0)²> = sum_l D_l(h_l theta)
+    # (piston included), (theta / theta0)^(5/3) in Kolmogorov's limit (test_isoplanatic_angle...).
+    # With L0 = 25 m (Kolmogorov's increments are correlated over the whole screen: 40 % scatter per
+    # 30 m screen, measured) on a 30 m lattice; theta chosen so that h theta is a whole number of
+    # samples on each layer (no interpolation).
+    tel = wfr.Telescope(30.0, lattice_size=241)
+    profile = Profile((5000.0, 10000.0), (0.5, 0.5), r0=0.15, L0=25.0)
+    theta = 4 * tel.pixel_scale / 5000.0 / ARCSEC  # 4 samples at 5 km, 8 at 10 km
+    law = sum(
+        wfr.screens.von_karman_structure_function(h * theta * ARCSEC, 0.15 * f**-0.6, 25.0)
+        for f, h in zip(profile.fractions, profile.altitudes, strict=True)
+    )
+    values = []
+    for seed in range(40):
+        atm = wfr.FrozenFlow(tel, r0=0.15, L0=25.0, layers=profile.layers(), rng=seed, steps=1, field=theta)
+        d = atm.screen(0, source=Source((theta, 0.0))) - atm.screen(0)
+        values.append(np.mean(d[tel.pupil] ** 2))
+    assert np.mean(values) == pytest.approx(law, rel=0.05), (np.mean(values), law)
+
+
+def test_cone_effect_follows_the_quadrature_law():
+    # One layer at 10 km, a laser star at 90 km: the residual of its ideal correction on axis,
+    # tip/tilt removed, against (D / d0)^(5/3) with d0 from the profile. Oversample 8: the laser
+    # star's compressed view is bilinear between samples, which lowers it 5 % at 4 samples per
+    # pitch (computed from D with the interpolation's weights) and ~2 % at 8.
+    g = wfr.Geometry("fried", 17, pitch=0.5)
+    s = wfr.ShackHartmann(g, oversample=8)
+    profile = Profile((10000.0,), (1.0,), r0=0.15, L0=25.0)
+    laser = Source(altitude=90e3)
+    xs, ys = lattice_points(s.telescope)
+    pupil = (np.hypot(xs, ys) <= 4.0).reshape(s.telescope.pupil.shape)  # the 8 m disc
+    expected = (8.0 / profile.cone_diameter(90e3, tilt=True, diameter=8.0)) ** (5 / 3)
+    values = []
+    for seed in range(20):
+        atm = wfr.FrozenFlow(s, r0=0.15, L0=25.0, layers=profile.layers(), rng=seed, steps=1)
+        values.append(pupil_residual(atm.screen(0) - atm.screen(0, source=laser), pupil, tilt=True))
+    assert np.mean(values) == pytest.approx(expected, rel=0.10), (np.mean(values), expected)
+
+
+# -- bad input ----------------------------------------------------------------------------------------
+
+
+def test_bad_input_gets_clear_errors():
+    ss = sensors(asterism(2, 10.0, altitude=90e3))
+    with pytest.raises(ValueError, match="at or below the layer"):
+        Tomography(ss, r0=0.15, profile=[(0.5, 0.0), (0.5, 95e3)])
+    with pytest.raises(ValueError, match="sum to 1"):
+        Tomography(ss, r0=0.15, profile=[(0.5, 0.0), (0.4, 8e3)])
+    small = wfr.DeformableMirror(wfr.Geometry("fried", 9, pitch=PITCH), altitude=8000.0)
+    with pytest.raises(ValueError, match="spans"):
+        Tomography(ss, [small], r0=0.15, profile=TWO_LAYERS, fit=[Source((60.0, 0.0))])
+    tomo = Tomography(ss, r0=0.15, profile=TWO_LAYERS)
+    with pytest.raises(ValueError, match="one vector per sensor"):
+        tomo.estimate([np.zeros(ss[0].geometry.n_slopes)])
+    with pytest.raises(ValueError, match="stacked valid slopes"):
+        tomo.estimate([np.zeros(3), np.zeros(3)])
+    with pytest.raises(ValueError, match="finite"):
+        tomo.estimate([np.full(ss[0].geometry.n_slopes, np.nan)] * 2)
+    with pytest.raises(ValueError, match="outside its layer's grid"):
+        tomo.phase(tomo.estimate([np.zeros(ss[0].geometry.n_slopes)] * 2), Source((300.0, 0.0)))
+    with pytest.raises(ValueError, match="without mirrors"):
+        tomo.reconstruct([np.zeros(ss[0].geometry.n_slopes)] * 2)
+    with pytest.raises(ValueError, match="finite outer scale"):
+        Tomography(ss, r0=0.15, L0=math.inf, profile=TWO_LAYERS, method="dense")
+    diffractive = wfr.ShackHartmann(geometry(), oversample=Q, optics="diffractive", lenslet_pixels=8)
+    with pytest.raises(ValueError, match="geometric"):
+        Tomography([diffractive], r0=0.15, profile=TWO_LAYERS)
