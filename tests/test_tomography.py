@@ -304,3 +304,46 @@ def test_bad_input_gets_clear_errors():
     diffractive = wfr.ShackHartmann(geometry(), oversample=Q, optics="diffractive", lenslet_pixels=8)
     with pytest.raises(ValueError, match="geometric"):
         Tomography([diffractive], r0=0.15, profile=TWO_LAYERS)
+
+
+# -- the study --------------------------------------------------------------------------------------
+
+
+def test_tomography_study_end_to_end(tmp_path):
+    """`wfrecon tomography` on disk: the files, the summary's numbers from results.csv, resume, a
+    foreign folder kept, bad modes refused."""
+    import csv
+    import subprocess
+    import sys
+
+    out = tmp_path / "tomo"
+    cmd = [sys.executable, "-m", "wfrecon.cli", "tomography", "--trials", "1", "--modes", "scao,ltao", "--no-sweep",
+           "--out", str(out), "--no-progress", "--workers", "1"]  # fmt: skip
+    run = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+    assert run.returncode == 0, run.stderr
+    for name in ["results.csv", "strehl_maps.png", "sweep.png", "summary.md", "meta.json"]:
+        assert (out / name).exists(), name
+    rows = list(csv.DictReader(open(out / "results.csv")))
+    assert len(rows) == 2 * 49 and {r["mode"] for r in rows} == {"SCAO", "LTAO"}
+    summary = (out / "summary.md").read_text()
+    for mode in ("SCAO", "LTAO"):
+        centre = [float(r["residual_nm"]) for r in rows if r["mode"] == mode and float(r["x"]) == 0 == float(r["y"])]
+        assert f"| {mode} |" in summary and f"{math.sqrt(np.mean(np.square(centre))):.1f}" in summary
+    scao = {(float(r["x"]), float(r["y"])): float(r["residual_nm"]) for r in rows if r["mode"] == "SCAO"}
+    ltao = {(float(r["x"]), float(r["y"])): float(r["residual_nm"]) for r in rows if r["mode"] == "LTAO"}
+    # SCAO is best on its star and degrades off axis; LTAO's laser stars (cone, 4 of them) do worse
+    # on axis than the natural star but no worse at the field's edge.
+    assert scao[(0.0, 0.0)] < ltao[(0.0, 0.0)] and scao[(0.0, 0.0)] < 0.5 * scao[(30.0, 30.0)]
+    again = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+    assert again.returncode == 2 and "--resume" in again.stderr
+    before = (out / "results.csv").read_text()
+    resumed = subprocess.run([*cmd, "--resume"], capture_output=True, text=True, timeout=600)
+    assert resumed.returncode == 0, resumed.stderr
+    assert (out / "results.csv").read_text() == before  # complete cases are not computed again
+    foreign = tmp_path / "foreign"
+    foreign.mkdir()
+    (foreign / "summary.md").write_text("mine")
+    kept = subprocess.run([*cmd[:-5], "--out", str(foreign), "--no-progress"], capture_output=True, text=True)
+    assert kept.returncode == 2 and (foreign / "summary.md").read_text() == "mine"
+    bad = subprocess.run([*cmd[:4], "--modes", "scao,xao"], capture_output=True, text=True)
+    assert bad.returncode == 2 and "--modes" in bad.stderr

@@ -1,4 +1,4 @@
-"""The `wfrecon` command: paper | noise | sweep | loop | adaptive | reconstruct | bench, one module
+"""The `wfrecon` command: paper | noise | sweep | loop | adaptive | tomography | reconstruct | bench, one module
 each (its arguments, its run); ``common`` holds what they share.
 
 Exit codes: 0 done; 2 bad input (arguments, files, parameters that cannot work), with one
@@ -12,7 +12,7 @@ import argparse
 import sys
 
 from .._core import __version__
-from . import adaptive, bench, loop, noise, paper, reconstruct, sweep
+from . import adaptive, bench, loop, noise, paper, reconstruct, sweep, tomography
 from .common import Parser, UsageError
 
 #: The subcommands, in the order --help lists them: each module's add_parser and run.
@@ -22,6 +22,7 @@ COMMANDS = {
     "sweep": sweep,
     "loop": loop,
     "adaptive": adaptive,
+    "tomography": tomography,
     "reconstruct": reconstruct,
     "bench": bench,
 }
