@@ -129,3 +129,16 @@ def test_the_pyramid_and_system_file_block_runs(capsys, monkeypatch):
     plain, compensated = (float(v) for v in lines[0].split())
     assert 20 < compensated < 1.02 * plain < 150  # nm at 800 nm; compensation is not worse
     assert lines[1].startswith("8 m telescope") and 10 < float(lines[1].split()[-1]) < 200
+
+
+def test_the_tomography_block_runs(capsys):
+    """The README's LTAO block, as written: theta0 of the profile it names, and a residual far
+    below the turbulence (the on-axis correction of four stars 20" out)."""
+    blocks = re.findall(r"```python\n(.*?)```", README.read_text(), flags=re.S)
+    exec(compile(blocks[4], "README tomography", "exec"), {})
+    theta0, residual, turbulence = (float(v) for v in capsys.readouterr().out.split())
+    f = np.array([0.4557, 0.1295, 0.0442, 0.0506, 0.1167, 0.0926, 0.1107])  # MAOS's atm_mk13n50p.conf
+    h = np.array([0.0, 500.0, 1000.0, 2000.0, 4000.0, 8000.0, 16000.0])
+    hbar = float(f @ h ** (5 / 3)) ** 0.6
+    assert abs(theta0 - 6.8839 ** -0.6 * 0.186 / hbar * 206264.8) < 1e-3  # arcsec
+    assert residual < 0.2 * turbulence, (residual, turbulence)

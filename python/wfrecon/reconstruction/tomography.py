@@ -135,7 +135,13 @@ class Grid:
         return cls(lo_x * spacing, lo_y * spacing, spacing, (hi_y - lo_y + 1, hi_x - lo_x + 1))
 
     def nodes(self) -> tuple[np.ndarray, np.ndarray]:
-        """(x, y) of every node, C order, metres."""
+        """(x, y) of every node, C order.
+
+        Returns
+        -------
+        tuple of numpy.ndarray
+            (size,) each, metres.
+        """
         y, x = np.meshgrid(self.y0 + self.spacing * np.arange(self.shape[0]),
                            self.x0 + self.spacing * np.arange(self.shape[1]), indexing="ij")  # fmt: skip
         return x.ravel(), y.ravel()
