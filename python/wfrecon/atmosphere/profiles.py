@@ -143,6 +143,8 @@ class Profile:
         """h̄ = (sum f h^(5/3))^(3/5), metres: the altitude the isoplanatic angle sees."""
         return float(sum(f * h ** (5 / 3) for f, h in zip(self.fractions, self.altitudes, strict=True)) ** 0.6)
 
+    # isoplanatic_angle and r0_at take the same optional wavelength, each documented in its own
+    # numpydoc block (validated per method by the docs build): declared boilerplate.
     def isoplanatic_angle(self, wavelength: float | None = None) -> float:
         """theta0 = 0.314 r0 / h̄ (module notes), arcsec, at ``wavelength`` (r0 scales as λ^(6/5)).
 

@@ -565,6 +565,8 @@ class Tomography:
             raise ValueError("slopes: expected finite values")
         return s
 
+    # phase and correction document the same (source, telescope) in their own numpydoc blocks, validated
+    # per method by the docs build: declared boilerplate.
     def phase(self, layers, source: Source, telescope: Telescope | None = None) -> np.ndarray:
         """What ``source`` sees of estimated layers on a telescope's lattice: sum_l x_l(c x + h theta).
 

@@ -160,6 +160,8 @@ def _mirrors(tomo: Tomography, source: Source, xs, ys):
     return sp.csr_array(sp.hstack([mirror_matrix(m, source, xs, ys) for m in tomo.mirrors], format="csr"))
 
 
+# The run options (workers, executor, resume, progress) are documented in each study's own numpydoc
+# block, which the docs build validates per function: declared boilerplate.
 def run_tomography_study(out, *, trials: int = 8, modes=MODES, sweep: bool = True, seed: int = 0,
                          workers: int | None = None, executor: cf.Executor | None = None, resume: bool = False,
                          progress: bool = True) -> dict:  # fmt: skip
@@ -317,32 +319,13 @@ def sweep_figure(table: dict, out: Path) -> Path:
 
     fig, (a, b) = plt.subplots(1, 2, figsize=(11, 4), constrained_layout=True)
     for mode, colour in zip(MODES[1:], ("C1", "C2", "C3"), strict=True):
-        counts = [c for c in COUNTS if (mode, c, MAIN_RADIUS) in table]
-        a.plot(
-            counts,
-            [table[(mode, c, MAIN_RADIUS)]["field_nm"] for c in counts],
-            "o-",
-            color=colour,
-            label=f"{mode} field",
-        )
-        a.plot(
-            counts,
-            [table[(mode, c, MAIN_RADIUS)]["on_axis_nm"] for c in counts],
-            "s--",
-            color=colour,
-            label=f"{mode} on axis",
-        )
-        radii = [r for r in RADII if (mode, MAIN_COUNT, r) in table]
-        b.plot(
-            radii, [table[(mode, MAIN_COUNT, r)]["field_nm"] for r in radii], "o-", color=colour, label=f"{mode} field"
-        )
-        b.plot(
-            radii,
-            [table[(mode, MAIN_COUNT, r)]["on_axis_nm"] for r in radii],
-            "s--",
-            color=colour,
-            label=f"{mode} on axis",
-        )
+        by_count = [(mode, c, MAIN_RADIUS) for c in COUNTS]
+        by_radius = [(mode, MAIN_COUNT, r) for r in RADII]
+        for ax, keys, axis in ((a, by_count, 1), (b, by_radius, 2)):
+            keys = [k for k in keys if k in table]
+            x = [k[axis] for k in keys]
+            ax.plot(x, [table[k]["field_nm"] for k in keys], "o-", color=colour, label=f"{mode} field")
+            ax.plot(x, [table[k]["on_axis_nm"] for k in keys], "s--", color=colour, label=f"{mode} on axis")
     if ("SCAO", 1, 0.0) in table:
         for ax in (a, b):
             ax.axhline(table[("SCAO", 1, 0.0)]["on_axis_nm"], color="k", lw=0.8, ls=":", label="SCAO on axis")
