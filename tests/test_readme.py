@@ -140,5 +140,5 @@ def test_the_tomography_block_runs(capsys):
     f = np.array([0.4557, 0.1295, 0.0442, 0.0506, 0.1167, 0.0926, 0.1107])  # MAOS's atm_mk13n50p.conf
     h = np.array([0.0, 500.0, 1000.0, 2000.0, 4000.0, 8000.0, 16000.0])
     hbar = float(f @ h ** (5 / 3)) ** 0.6
-    assert abs(theta0 - 6.8839 ** -0.6 * 0.186 / hbar * 206264.8) < 1e-3  # arcsec
+    assert abs(theta0 - 6.8839**-0.6 * 0.186 / hbar * 206264.8) < 1e-3  # arcsec
     assert residual < 0.2 * turbulence, (residual, turbulence)

@@ -347,3 +347,77 @@ def test_tomography_study_end_to_end(tmp_path):
     assert kept.returncode == 2 and (foreign / "summary.md").read_text() == "mine"
     bad = subprocess.run([*cmd[:4], "--modes", "scao,xao"], capture_output=True, text=True)
     assert bad.returncode == 2 and "--modes" in bad.stderr
+
+
+# -- the loop ---------------------------------------------------------------------------------------
+
+
+def _loop_system(noise=0.0, stars=None):
+    ss = sensors(asterism(3, 15.0) if stars is None else stars, noise=noise)
+    dm = wfr.DeformableMirror(geometry(), coupling=0.3)
+    high = wfr.DeformableMirror(wfr.Geometry("fried", 13, pitch=PITCH), coupling=0.3, altitude=8000.0)
+    return ss, [dm, high]
+
+
+def test_polc_at_zero_delay_and_unit_gain_is_the_snapshot_tomography():
+    # Each step's commands are then the tomography of that step's open-loop slopes (s + IM c is
+    # the turbulence's slopes exactly for geometric sensors): the science residual equals the
+    # one of fitting the snapshot, to rounding.
+    ss, mirrors = _loop_system()
+    tomo = Tomography(ss, mirrors, r0=0.15, profile=TWO_LAYERS, noise=0.3, fit=list(asterism(3, 8.0, centre=True)))
+    atm = wfr.FrozenFlow(ss[0], r0=0.15, L0=25.0, layers=FLOW_LAYERS, rng=4, steps=5, field=16.0)
+    science = [Source(), Source((10.0, 5.0))]
+    loop = wfr.Loop(atm, ss, tomo, mirrors, gain=1.0, delay=0, science=science)
+    assert isinstance(loop, wfr.TomographicLoop)
+    result = loop.run(5)
+    pupil = ss[0].telescope.pupil
+    for k in range(5):
+        commands = tomo.reconstruct([s.measure(atm.screen(k, source=s.source)) for s in ss])
+        for j, src in enumerate(science):
+            e = (atm.screen(k, source=src) - tomo.correction(commands, src))[pupil]
+            assert result.residual[k, j] == pytest.approx(np.std(e), rel=1e-9, abs=1e-12)
+
+
+def test_tomographic_loop_converges_and_polc_beats_the_integrator():
+    # LTAO (one ground mirror): both laws converge, pseudo-open-loop control lower. MCAO (two
+    # mirrors fit on four directions): the tomography and fit give up to 3.06 x the commands back
+    # for some mirror modes (the eigenvalues of R IM, measured: 99 of them above 1), so the
+    # integrator at gain 0.5 and delay 2 diverges, while polc, whose slopes are the turbulence's
+    # whatever the mirrors do, does not (why MAOS's tomography uses it).
+    ss, mirrors = _loop_system(noise=0.3)
+    atm = wfr.FrozenFlow(ss[0], r0=0.15, L0=25.0, layers=FLOW_LAYERS, rng=5, steps=120, rate=500.0, field=16.0)
+    science = [Source(), Source((8.0, 0.0))]
+    ltao = Tomography(ss, mirrors[:1], r0=0.15, profile=TWO_LAYERS)
+    polc = wfr.Loop(atm, ss, ltao, mirrors[:1], gain=0.5, delay=2, science=science).run(120)
+    inte = wfr.Loop(atm, ss, ltao, mirrors[:1], gain=0.5, delay=2, science=science, control="integrator").run(120)
+    turbulence = np.sqrt(np.mean(polc.turbulence[20:] ** 2, axis=0)) * 500 / (2 * np.pi)
+    assert polc.diverged is None and inte.diverged is None
+    assert np.all(polc.mean_residual_nm(20) < [0.25, 0.5] * turbulence), (polc.mean_residual_nm(20), turbulence)
+    assert polc.mean_residual_nm(20)[0] < inte.mean_residual_nm(20)[0], (polc.mean_residual_nm(20),
+                                                                          inte.mean_residual_nm(20))  # fmt: skip
+    assert polc.residual.shape == (120, 2) and np.all(polc.residual_ho <= polc.residual + 1e-12)
+    assert np.all((0 < polc.strehl(1.65e-6, 20)) & (polc.strehl(1.65e-6, 20) < 1))
+    mcao = Tomography(ss, mirrors, r0=0.15, profile=TWO_LAYERS, fit=list(asterism(3, 8.0, centre=True)))
+    steady = wfr.Loop(atm, ss, mcao, mirrors, gain=0.5, delay=2, science=science).run(120)
+    assert steady.diverged is None and steady.mean_residual_nm(20)[1] < polc.mean_residual_nm(20)[1]
+    with pytest.warns(RuntimeWarning, match="diverged"):
+        runaway = wfr.Loop(atm, ss, mcao, mirrors, gain=0.5, delay=2, science=science, control="integrator").run(120)
+    assert runaway.diverged is not None and runaway.residual.shape[0] == runaway.diverged + 1
+
+
+def test_tomographic_loop_refuses_what_does_not_fit():
+    ss, mirrors = _loop_system()
+    tomo = Tomography(ss, mirrors, r0=0.15, profile=TWO_LAYERS, fit=[Source()])
+    atm = wfr.FrozenFlow(ss[0], r0=0.15, L0=25.0, layers=FLOW_LAYERS, rng=4, steps=5, field=16.0)
+    with pytest.raises(ValueError, match="tomography's own sensors"):
+        wfr.Loop(atm, sensors(asterism(3, 15.0)), tomo, mirrors)
+    with pytest.raises(ValueError, match="tomography's own mirrors"):
+        wfr.Loop(atm, ss, tomo, mirrors[:1])
+    with pytest.raises(ValueError, match="outside the atmosphere's field"):
+        wfr.Loop(atm, ss, tomo, mirrors, science=[Source((30.0, 0.0))])
+    with pytest.raises(ValueError, match="gain"):
+        wfr.Loop(atm, ss, tomo, mirrors, gain=1.5)
+    with pytest.raises(ValueError, match="steps"):
+        wfr.Loop(atm, ss, tomo, mirrors).run(6)
+    with pytest.raises(TypeError, match="by keyword"):
+        wfr.Loop(atm, ss, tomo, mirrors, 0.5, 2)

@@ -47,7 +47,7 @@ from .atmosphere import (
     estimate_turbulence,
     screens,
 )
-from .control import Loop, LoopResult, RealTime, modal
+from .control import Loop, LoopResult, RealTime, TomographicLoop, TomographyResult, modal
 from .control import loop as _loop
 from .correction import DeformableMirror, interaction_matrix
 from .io import aot, files, read_aot, read_slopes, write_aot
@@ -134,6 +134,8 @@ __all__ = [
     "Source",
     "Telescope",
     "Tomography",
+    "TomographicLoop",
+    "TomographyResult",
     "Profile",
     "PROFILES",
     "asterism",

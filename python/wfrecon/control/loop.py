@@ -251,7 +251,10 @@ class LoopResult:
 
 
 class Loop:
-    """A single-conjugate adaptive-optics loop (module notes).
+    """A single-conjugate adaptive-optics loop (module notes). Given a list of sensors, a
+    ``wfrecon.Tomography`` and a list of mirrors, it is a ``TomographicLoop`` instead
+    (``wfrecon.control.tomographic_loop``: many guide stars, mirrors at altitude, science
+    directions).
 
     Parameters
     ----------
@@ -305,6 +308,22 @@ class Loop:
     RuntimeWarning
         A gain outside the stable range for this delay, leak and the loop's optical gain.
     """
+
+    def __new__(cls, atmosphere=None, sensor=None, reconstructor=None, dm=None, *args, **kwargs):
+        """A ``TomographicLoop`` when ``reconstructor`` is a ``Tomography`` (then ``sensor`` and
+        ``dm`` are its lists of sensors and mirrors; the keywords gain, delay, science, control are
+        that loop's); a single-conjugate ``Loop`` otherwise."""
+        from ..reconstruction.tomography import Tomography
+
+        if isinstance(reconstructor, Tomography):
+            from .tomographic_loop import TomographicLoop
+
+            if len(args) > 1:
+                raise TypeError("Loop with a Tomography: give gain, delay, science and control by keyword")
+            if args:
+                kwargs["gain"] = args[0]
+            return TomographicLoop(atmosphere, sensor, reconstructor, dm, **kwargs)
+        return super().__new__(cls)
 
     def __init__(
         self,

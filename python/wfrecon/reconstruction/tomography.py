@@ -33,11 +33,15 @@ Solving. For a natural star P = I and the normal matrix A = Mᵀ N⁻¹ M + C⁻
 touches ~16 nodes per layer). A laser star adds a rank-2 term: Mᵀ P N⁻¹ P M = Mᵀ N⁻¹ M - U_g U_gᵀ
 with U_g's two columns Mᵀ t_a / (sigma_g sqrt(n_a)) (t_a the indicator of its slopes along axis
 a). So A = S - U Uᵀ with S sparse and U of two columns per laser star: S is factorized once
-(SuperLU, minimum-degree ordering of AᵀA + A: scipy's, for S is symmetric positive definite),
-Z = S⁻¹ U and K = (I - Uᵀ Z)⁻¹ made once, and a frame costs one sparse solve:
-x̂ = y + Z K (Uᵀ y), y = S⁻¹ b (Woodbury). Why a factorization and not conjugate gradients:
-the unknowns here are a few thousand to a few ten thousand and the factor is built in seconds;
-a solve is then one pass over it, where CG needs tens of iterations of two sparse products.
+(SuperLU with the COLAMD ordering: 11 M factor entries for 7.8 k unknowns on the 8 m, 4-star,
+4-layer system of ``wfrecon tomography``, against 14 M with minimum degree on A + Aᵀ; the layers'
+couplings at every star's shift make the fronts wide), Z = S⁻¹ U and K = (I - Uᵀ Z)⁻¹ made once,
+and a frame costs one sparse solve: x̂ = y + Z K (Uᵀ y), y = S⁻¹ b (Woodbury). Why a factorization
+and not conjugate gradients: at these sizes the factor builds in seconds and a solve is one pass
+over it; conjugate gradients preconditioned by each layer's own block (measured on the same
+system) were still 36 % off after 40 iterations, the layers being coupled more strongly than
+they are each conditioned. (At ELT scale the factor would not fit: that is where a
+Fourier-domain preconditioner, MAOS's FDPCG, belongs; not built yet.)
 
 The dense reference (``method="dense"``) is the same estimate with the true covariance:
 C_l[i, j] = f_l (B(0) - D(r_ij) / 2) at r0 (von Kármán, finite L0),
@@ -478,7 +482,7 @@ class Tomography:
     def _build_sparse(self) -> None:
         m, w = self.model, self._weights
         s = sp.csc_array(m.T @ (m * w[:, None]) + self._prior())
-        self._lu = spla.splu(s, permc_spec="MMD_AT_PLUS_A")
+        self._lu = spla.splu(s, permc_spec="COLAMD")
         self._woodbury: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
         if self._tilt:
             u = m.T @ (self._projector_columns() * np.sqrt(w)[:, None])

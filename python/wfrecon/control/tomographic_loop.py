@@ -1,0 +1,337 @@
+"""The loop over many sensors and mirrors: turbulence -> mirrors -> every guide star's sensor ->
+tomography -> fit -> every mirror, scored in any number of science directions.
+
+Step k (``delay`` d frames from an exposure to the mirrors that correct it):
+
+1. each sensor g sees phi_g = ``atmosphere.screen(k, source=g's star)`` (through the cone for a
+   laser star) minus the mirrors' phase along its light, A_g c (``mirror_matrix``: each mirror's
+   surface at the footprint of g's lattice on its conjugation altitude; radians at the
+   tomography's wavelength scaled to g's);
+2. it measures s_g (its noise included);
+3. pseudo-open-loop control (``control="polc"``, the default): the tomography is given the slopes
+   the turbulence alone would give, s_g + G_g A_g c (G_g the sensor's geometric model, so for a
+   geometric sensor this is exact up to the noise), estimates the layers and fits the mirrors:
+   Delta = ``tomography.reconstruct(s + IM c)``; the commands relax to it, c_{k+1} = (1 - gain)
+   c_k + gain Delta_{k+1-d}. A minimum-variance tomography needs the open-loop slopes: its prior
+   is the turbulence's, not a residual's (MAOS's default). ``control="integrator"`` instead
+   integrates the estimate from the closed-loop slopes, c_{k+1} = c_k + gain Delta(s)_{k+1-d}.
+4. in each science direction the residual is the turbulence seen there minus the mirrors' phase
+   along it, over the telescope's pupil: its rms with the piston removed, and with tip/tilt removed
+   too ("high order": what laser stars alone can correct).
+
+Timing as in ``wfrecon.Loop``: d = 2 applies the slopes measured at step k at step k + 2.
+Divergence: a step whose science residual is not finite or exceeds ``DIVERGENCE_FACTOR`` x the
+turbulence's ends the run with a warning; the result holds the steps done.
+"""
+
+from __future__ import annotations
+
+import collections
+import math
+import time
+import warnings
+from dataclasses import dataclass, field
+
+import numpy as np
+import scipy.sparse as sp
+
+from ..atmosphere.frozen_flow import FrozenFlow
+from ..reconstruction.tomography import Tomography, lattice_points, mirror_matrix
+from ..system import validation
+from ..system.source import Source
+from .loop import DIVERGENCE_FACTOR, PROGRESS_FROM_STEPS
+from .stability import CONTROLS
+
+
+@dataclass
+class TomographyResult:
+    """What a ``TomographicLoop`` run gives.
+
+    Attributes
+    ----------
+    residual : numpy.ndarray
+        (steps, n_science) piston-removed residual rms, radians at ``wavelength``.
+    residual_ho : numpy.ndarray
+        (steps, n_science) the same with tip/tilt removed too.
+    turbulence : numpy.ndarray
+        (steps, n_science) the turbulence's piston-removed rms.
+    science : tuple of Source
+        The science directions.
+    wavelength : float
+        Metres.
+    timing : dict
+        Seconds spent per stage.
+    diverged : int or None
+        The step at which the run stopped, if it diverged.
+    interrupted : bool
+        Whether Ctrl-C ended it.
+    """
+
+    residual: np.ndarray
+    residual_ho: np.ndarray
+    turbulence: np.ndarray
+    science: tuple
+    wavelength: float
+    timing: dict = field(default_factory=dict)
+    diverged: int | None = None
+    interrupted: bool = False
+
+    @property
+    def residual_nm(self) -> np.ndarray:
+        """(steps, n_science) residual rms, nm of optical path."""
+        return self.residual * self.wavelength * 1e9 / (2 * math.pi)
+
+    @property
+    def residual_ho_nm(self) -> np.ndarray:
+        """(steps, n_science) high-order (tip/tilt removed) residual rms, nm."""
+        return self.residual_ho * self.wavelength * 1e9 / (2 * math.pi)
+
+    def mean_residual_nm(self, skip: int = 0, *, high_order: bool = False) -> np.ndarray:
+        """The residual's rms over steps ``skip`` onwards per science direction, nm
+        (sqrt of the mean of the squares, as MAOS's "Mean").
+
+        Parameters
+        ----------
+        skip : int
+            Steps left out at the start (the loop converging), 0 <= skip < steps.
+        high_order : bool
+            Tip/tilt removed.
+
+        Returns
+        -------
+        numpy.ndarray
+            (n_science,) nm.
+        """
+        skip = validation.integer(skip, "skip", 0, self.residual.shape[0] - 1, what="steps left out")
+        r = (self.residual_ho_nm if high_order else self.residual_nm)[skip:]
+        return np.sqrt(np.mean(r**2, axis=0))
+
+    def strehl(self, wavelength: float, skip: int = 0, *, high_order: bool = False) -> np.ndarray:
+        """Maréchal's Strehl per direction, exp(-sigma²) with sigma the mean residual at ``wavelength``.
+
+        Parameters
+        ----------
+        wavelength : float
+            Metres.
+        skip : int
+            Steps left out at the start.
+        high_order : bool
+            Tip/tilt removed.
+
+        Returns
+        -------
+        numpy.ndarray
+            (n_science,).
+        """
+        wavelength = validation.positive(wavelength, "wavelength", "metres")
+        sigma = self.mean_residual_nm(skip, high_order=high_order) * 1e-9 * 2 * math.pi / wavelength
+        return np.exp(-(sigma**2))
+
+
+class TomographicLoop:
+    """A loop over many sensors and mirrors (module notes); ``wfrecon.Loop`` makes one when given
+    a list of sensors, a ``Tomography`` and a list of mirrors.
+
+    Parameters
+    ----------
+    atmosphere : FrozenFlow
+        The turbulence, on the sensors' lattice, with a ``field`` covering every guide star and
+        science direction, at the tomography's wavelength.
+    sensors : sequence of ShackHartmann
+        The tomography's sensors (the same objects).
+    tomography : Tomography
+        Made with ``mirrors``.
+    mirrors : sequence of DeformableMirror
+        The tomography's mirrors (the same objects).
+    gain : float
+        Loop gain, in (0, 1] for polc.
+    delay : int
+        Frames from an exposure to the mirrors that correct it, >= 0.
+    science : sequence of Source, optional
+        Where the residual is scored (default on axis).
+    control : {"polc", "integrator"}
+        The control law (module notes).
+
+    Raises
+    ------
+    ValueError
+        Sensors or mirrors that are not the tomography's, an atmosphere of another lattice or
+        wavelength, a gain or delay out of range.
+    TypeError
+        Arguments of the wrong kind.
+    """
+
+    def __init__(self, atmosphere, sensors, tomography, mirrors, gain: float = 0.5, delay: int = 2, *,
+                 science=None, control: str = "polc"):  # fmt: skip
+        if not isinstance(atmosphere, FrozenFlow):
+            raise TypeError(f"atmosphere: expected a wfrecon.FrozenFlow, got {type(atmosphere).__name__}")
+        if not isinstance(tomography, Tomography):
+            raise TypeError(f"tomography: expected a wfrecon.Tomography, got {type(tomography).__name__}")
+        sensors, mirrors = tuple(sensors), tuple(mirrors)
+        if len(sensors) != len(tomography.sensors) or any(
+            a is not b for a, b in zip(sensors, tomography.sensors, strict=True)
+        ):
+            raise ValueError("sensors: expected the tomography's own sensors, in its order")
+        if (
+            not mirrors
+            or len(mirrors) != len(tomography.mirrors)
+            or any(a is not b for a, b in zip(mirrors, tomography.mirrors, strict=True))
+        ):
+            raise ValueError("mirrors: expected the tomography's own mirrors (make it with them), in its order")
+        for k, s in enumerate(sensors):
+            if not atmosphere.telescope.same_lattice(s.telescope):
+                raise ValueError(f"sensors[{k}]: its lattice is not the atmosphere's (make the FrozenFlow with it)")
+        if not math.isclose(atmosphere.wavelength, tomography.wavelength, rel_tol=1e-12):
+            raise ValueError(
+                f"atmosphere: its phases are radians at {atmosphere.wavelength * 1e9:g} nm, the tomography's at "
+                f"{tomography.wavelength * 1e9:g} nm: give them the same wavelength"
+            )
+        self.control = validation.choice(control, "control", CONTROLS)
+        self.gain = validation.number(gain, "gain", "a loop gain", minimum=0.0, strict=True,
+                                      maximum=1.0 if self.control == "polc" else 2.0)  # fmt: skip
+        self.delay = validation.integer(delay, "delay", 0, what="frames from exposure to correction")
+        self.science = (Source(),) if science is None else tuple(science)
+        for k, s in enumerate(self.science):
+            if not isinstance(s, Source):
+                raise TypeError(f"science[{k}]: expected a wfrecon.Source, got {type(s).__name__}")
+            if math.hypot(*s.direction) > atmosphere.field * (1 + 1e-12):
+                raise ValueError(
+                    f"science[{k}]: {s.direction} arcsec is outside the atmosphere's field of {atmosphere.field:g} "
+                    "arcsec (make the FrozenFlow with field=)"
+                )
+        for k, s in enumerate(sensors):
+            if math.hypot(*s.source.direction) > atmosphere.field * (1 + 1e-12):
+                raise ValueError(f"sensors[{k}]: its star is outside the atmosphere's field of {atmosphere.field:g}\"")
+        self.atmosphere, self.sensors, self.tomography, self.mirrors = atmosphere, sensors, tomography, mirrors
+        xs, ys = lattice_points(sensors[0].telescope)
+        # The mirrors along each sensor's light (radians at the sensor's wavelength per command)
+        # and its interaction matrix G A; along each science direction (at the atmosphere's).
+        self._seen = []
+        self._im = []
+        for s in sensors:
+            a = sp.csr_array(sp.hstack([mirror_matrix(m, s.source, xs, ys) for m in mirrors], format="csr"))
+            a = a * (tomography.wavelength / s.source.wavelength)
+            self._seen.append(a)
+            self._im.append(sp.csr_array(sp.csr_array(s.slope_matrix()) @ a))
+        self._science = [
+            sp.csr_array(sp.hstack([mirror_matrix(m, s, xs, ys) for m in mirrors], format="csr")) for s in self.science
+        ]
+        pupil = sensors[0].telescope.pupil
+        self._pupil = np.flatnonzero(pupil.ravel())
+        yy, xx = np.nonzero(pupil)
+        basis = np.column_stack([np.ones(xx.size), xx, yy])
+        self._tilt = (basis, np.linalg.pinv(basis))
+        self.n_commands = sum(m.n_actuators for m in mirrors)
+
+    def run(self, steps: int, *, progress: bool | None = None) -> TomographyResult:
+        """Run from flat mirrors.
+
+        Parameters
+        ----------
+        steps : int
+            Frames, at most the atmosphere's.
+        progress : bool, optional
+            Show a progress bar (default from ``PROGRESS_FROM_STEPS`` steps).
+
+        Returns
+        -------
+        TomographyResult
+            The steps done (all, unless it diverged or was interrupted: then a RuntimeWarning).
+
+        Raises
+        ------
+        ValueError
+            More steps than the atmosphere covers.
+        """
+        steps = validation.integer(steps, "steps", 1, what="frames")
+        if steps > self.atmosphere.steps:
+            raise ValueError(
+                f"steps: {steps} frames, but the atmosphere covers {self.atmosphere.steps} (make the FrozenFlow with "
+                f"steps={steps} or more)"
+            )
+        n_sci = len(self.science)
+        residual, residual_ho, turbulence = (np.empty((steps, n_sci)) for _ in range(3))
+        commands = np.zeros(self.n_commands)
+        pending: collections.deque = collections.deque()
+        polc = self.control == "polc"
+        timing = dict.fromkeys(("turbulence", "sensing", "tomography", "scoring"), 0.0)
+        basis, pinv = self._tilt
+        size = self.sensors[0].lattice_size
+        show = steps >= PROGRESS_FROM_STEPS if progress is None else bool(progress)
+        bar = None
+        if show:
+            from tqdm import tqdm
+
+            bar = tqdm(total=steps, desc="tomographic loop", unit="step", mininterval=0.5)
+        done, diverged, interrupted = 0, None, False
+        clock = time.perf_counter
+
+        def scores(values: np.ndarray) -> tuple[float, float]:
+            e = values[self._pupil]
+            e = e - e.mean()
+            ho = e - basis @ (pinv @ e)
+            return math.sqrt(float(np.mean(e * e))), math.sqrt(float(np.mean(ho * ho)))
+
+        try:
+            for k in range(steps):
+                t0 = clock()
+                slopes = []
+                screens = [self.atmosphere.screen(k, source=s.source).ravel() for s in self.sensors]
+                t1 = clock()
+                for s, phi, seen, im in zip(self.sensors, screens, self._seen, self._im, strict=True):
+                    v = s.measure((phi - seen @ commands).reshape(size, size))
+                    v[~np.isfinite(v)] = 0.0
+                    slopes.append(v + im @ commands if polc else v)
+                t2 = clock()
+                delta = np.concatenate(
+                    [c[m.geometry.mask] for m, c in zip(self.mirrors, self.tomography.reconstruct(slopes), strict=True)]
+                )
+                pending.append(delta)
+                if self.delay == 0:
+                    commands = self._update(commands, pending.popleft(), polc)
+                t3 = clock()
+                for j, (src, seen) in enumerate(zip(self.science, self._science, strict=True)):
+                    phi = self.atmosphere.screen(k, source=src).ravel()
+                    residual[k, j], residual_ho[k, j] = scores(phi - seen @ commands)
+                    turbulence[k, j] = scores(phi)[0]
+                done = k + 1
+                worst = residual[k] / np.maximum(turbulence[k], 1e-300)
+                if not (np.all(np.isfinite(residual[k])) and worst.max() <= DIVERGENCE_FACTOR):
+                    diverged = k
+                    break
+                if self.delay >= 1 and len(pending) == self.delay:
+                    commands = self._update(commands, pending.popleft(), polc)
+                timing["turbulence"] += t1 - t0
+                timing["sensing"] += t2 - t1
+                timing["tomography"] += t3 - t2
+                timing["scoring"] += clock() - t3
+                if bar is not None:
+                    bar.update(1)
+        except KeyboardInterrupt:
+            interrupted = True
+            warnings.warn(
+                f"loop interrupted after {done} of {steps} steps: returning those", RuntimeWarning, stacklevel=2
+            )
+        finally:
+            if bar is not None:
+                bar.close()
+        if diverged is not None:
+            warnings.warn(
+                f"loop diverged at step {diverged} of {steps}: a science residual above {DIVERGENCE_FACTOR:g} x the "
+                f"turbulence's, or not finite; returning the {done} steps done (a lower gain)",
+                RuntimeWarning,
+                stacklevel=2,
+            )
+        return TomographyResult(residual[:done], residual_ho[:done], turbulence[:done], self.science,
+                                self.tomography.wavelength, timing, diverged, interrupted)  # fmt: skip
+
+    def _update(self, commands: np.ndarray, delta: np.ndarray, polc: bool) -> np.ndarray:
+        if polc:
+            return (1.0 - self.gain) * commands + self.gain * delta
+        return commands + self.gain * delta
+
+    def __repr__(self) -> str:
+        return (
+            f"TomographicLoop({len(self.sensors)} sensors, {len(self.mirrors)} mirrors, {len(self.science)} science "
+            f"directions, gain={self.gain}, delay={self.delay}, control={self.control!r})"
+        )
