@@ -51,7 +51,8 @@ Fitting. Mirror m (a ``DeformableMirror`` at conjugation altitude a_m, actuators
 geometry's phase points, centred on the axis, pitch from its geometry) makes the phase
 sum_k c_k f((u - u_k) / pitch) at a point u of its plane; direction d sees it at x + a_m theta_d.
 The commands minimise sum_d w_d |Π (F_d c - H_d x̂)|² + eps |c|² over the pupil samples of each
-fit direction d (the telescope's pupil at ``fit_spacing``), Π removing the piston of each
+fit direction d (the telescope's pupil at ``fit_spacing``, a quarter pitch by default: coarser, the
+mirror rings between the samples it is fit on), Π removing the piston of each
 direction (a piston costs nothing; a mirror that spends its stroke on it fits the rest worse):
 (sum_d w_d F_dᵀ Π F_d + eps I) c = sum_d w_d F_dᵀ Π H_d x̂. Π = I - 1 1ᵀ / n_d is again a rank-one
 update per direction, solved by Woodbury on the sparse factor. The fit matrix
@@ -83,6 +84,11 @@ from ..system.source import ARCSEC, DEFAULT_WAVELENGTH, Source
 from ..system.telescope import Telescope
 
 METHODS = ("sparse", "dense")
+#: The fit's pupil samples per sensor pitch: at 2 a Gaussian mirror (coupling 0.223, actuators at
+#: the pitch) rings between the samples it is fit on, 151 nm of residual against 94 at 4 and 95 at 8
+#: (measured on MAOS's D = 5 m NGS SCAO case, one frame of the estimate fit on axis; the best fit of the
+#: truth itself is 81 nm).
+FIT_SAMPLES = 4
 #: Relative ridge of the mirrors' fit (keeps actuators no direction sees finite).
 FIT_RIDGE = 1e-6
 #: The dense reference refuses systems above this many layer nodes (an n² covariance).
@@ -328,7 +334,7 @@ class Tomography:
     spacing : float, optional
         The layers' node spacing, metres (default the first sensor's pitch / 2).
     fit_spacing : float, optional
-        The fit's pupil sampling, metres (default the first sensor's pitch / 2).
+        The fit's pupil sampling, metres (default the first sensor's pitch / ``FIT_SAMPLES``).
     telescope : Telescope, optional
         The aperture the fit is scored on (default the first sensor's).
     method : {"sparse", "dense"}
@@ -378,7 +384,9 @@ class Tomography:
         pitch = first.geometry.pitch
         self._pitch = pitch
         self.spacing = validation.positive(pitch / 2 if spacing is None else spacing, "spacing", "metres")
-        fit_spacing = validation.positive(pitch / 2 if fit_spacing is None else fit_spacing, "fit_spacing", "metres")
+        fit_spacing = validation.positive(
+            pitch / FIT_SAMPLES if fit_spacing is None else fit_spacing, "fit_spacing", "metres"
+        )
         self.telescope = first.telescope if telescope is None else telescope
         if not isinstance(self.telescope, Telescope):
             raise TypeError(f"telescope: expected a wfrecon.Telescope, got {type(self.telescope).__name__}")
@@ -753,4 +761,4 @@ def _noise(noise, sensors) -> tuple[float, ...]:
     return tuple(float(v) for v in values)
 
 
-__all__ = ["ARCSEC", "METHODS", "Grid", "Tomography", "footprint", "lattice_points", "mirror_matrix"]
+__all__ = ["ARCSEC", "FIT_SAMPLES", "METHODS", "Grid", "Tomography", "footprint", "lattice_points", "mirror_matrix"]
