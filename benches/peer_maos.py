@@ -188,12 +188,22 @@ def main() -> None:
         peer = run_maos(args.maos, case, args.seeds)
         mine = run_wfrecon(case, args.seeds)
         ratio = mine["ho_nm"] / peer["ho_nm"]
-        print(f"{case:18s} {peer['pr_nm']:8.1f} {peer['ho_nm']:7.1f} {mine['pr_nm']:10.1f} {mine['ho_nm']:7.1f} "
-              f"{ratio:8.3f}  MAOS {peer['seconds']:.1f} s for {args.seeds} x {STEPS} steps, step {peer['step_ms']:.1f} ms; wfrecon "
-              f"build {mine['build_s']:.1f} s, step {mine['step_ms']:.1f} ms")  # fmt: skip
-        report[case] = {"wfrecon_nm": mine["pr_nm"], "wfrecon_ho_nm": mine["ho_nm"], "peer_nm": peer["pr_nm"],
-                        "peer_ho_nm": peer["ho_nm"], "seeds": args.seeds, "peer_seconds": peer["seconds"],
-                        "peer_step_ms": peer["step_ms"], "wfrecon_build_s": mine["build_s"], "wfrecon_step_ms": mine["step_ms"]}  # fmt: skip
+        print(
+            f"{case:18s} {peer['pr_nm']:8.1f} {peer['ho_nm']:7.1f} {mine['pr_nm']:10.1f} {mine['ho_nm']:7.1f} "
+            f"{ratio:8.3f}  MAOS {peer['seconds']:.1f} s for {args.seeds} x {STEPS} steps, step "
+            f"{peer['step_ms']:.1f} ms; wfrecon build {mine['build_s']:.1f} s, step {mine['step_ms']:.1f} ms"
+        )
+        report[case] = {
+            "wfrecon_nm": mine["pr_nm"],
+            "wfrecon_ho_nm": mine["ho_nm"],
+            "peer_nm": peer["pr_nm"],
+            "peer_ho_nm": peer["ho_nm"],
+            "seeds": args.seeds,
+            "peer_seconds": peer["seconds"],
+            "peer_step_ms": peer["step_ms"],
+            "wfrecon_build_s": mine["build_s"],
+            "wfrecon_step_ms": mine["step_ms"],
+        }
     if args.json:
         print(json.dumps(report))
 
