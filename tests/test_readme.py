@@ -132,13 +132,11 @@ def test_the_pyramid_and_system_file_block_runs(capsys, monkeypatch):
 
 
 def test_the_tomography_block_runs(capsys):
-    """The README's LTAO block, as written: theta0 of the profile it names, and a residual far
-    below the turbulence (the on-axis correction of four stars 20" out)."""
+    """The README's MCAO loop, as written: it converges in every science direction, and its
+    Strehls are Maréchal's of its residuals (exp(-(2 pi sigma / lambda)²), derived)."""
     blocks = re.findall(r"```python\n(.*?)```", README.read_text(), flags=re.S)
     exec(compile(blocks[4], "README tomography", "exec"), {})
-    theta0, residual, turbulence = (float(v) for v in capsys.readouterr().out.split())
-    f = np.array([0.4557, 0.1295, 0.0442, 0.0506, 0.1167, 0.0926, 0.1107])  # MAOS's atm_mk13n50p.conf
-    h = np.array([0.0, 500.0, 1000.0, 2000.0, 4000.0, 8000.0, 16000.0])
-    hbar = float(f @ h ** (5 / 3)) ** 0.6
-    assert abs(theta0 - 6.8839**-0.6 * 0.186 / hbar * 206264.8) < 1e-3  # arcsec
-    assert residual < 0.2 * turbulence, (residual, turbulence)
+    values = np.array([float(v) for v in re.findall(r"[\d.]+(?:e[+-]?\d+)?", capsys.readouterr().out)])
+    residual, strehl = values[:3], values[3:]
+    assert residual.shape == (3,) and np.all((50 < residual) & (residual < 200)), residual  # nm; 1.2 um open
+    assert np.allclose(strehl, np.exp(-((2 * np.pi * residual / 1650) ** 2)), rtol=1e-6)
