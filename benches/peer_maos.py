@@ -17,17 +17,19 @@ config), with ``powfs.phystep=[-1]`` (geometric sensors, noise from ``powfs.near
 * mirrors: actuators every 0.5 m with a guard ring (dm.guard), coupling 0.223 (dm.iac; MAOS's
   cubic influence, a Gaussian of that coupling here), the upper one at 11.8 km offset by half a
   pitch (dm_dual.conf);
+* the natural tip/tilt stars of the laser cases (wfs_lgs_ttf_tt.conf: at (20, 0), (-20, 20) and
+  (-20, -20)", Z-tilt, 0.05 mas): ``TipTiltSensor``;
 * reconstruction: minimum variance on the cases' reconstruction layers (one at the ground for SCAO,
-  atm_mk13n50p.conf's six otherwise, at half the pitch), the fit on the evaluation directions
+  the seven layers for the laser cases as MAOS's log says, at half the pitch), the fit on the evaluation directions
   (on axis; MCAO: fov_sq34's nine with their weights), pseudo-open-loop control, gain 0.5
   (sim.ephi), delay 2;
 * the score: MAOS's "Mean" (sqrt of the mean variance, piston removed, tip/tilt removed for the
   high-order column, the directions weighted by evl.wt, from the step its own rule finds converged).
 
 Where the models differ (so the comparison is of the reconstruction and control, not of
-everything): MAOS's laser stars also lose focus (powfs.frs) and natural tip/tilt and
-tip/tilt/focus sensors measure those (wfs_lgs_ttf_tt.conf); wfrecon has no such sensors here, so the
-laser cases are compared on the high-order column only (tip/tilt removed; focus stays in both);
+everything): MAOS's laser stars also lose focus (powfs.frs), which its TTF star measures; wfrecon's
+laser stars keep focus and its tip/tilt stars measure tip/tilt only; MAOS's winds are scaled by
+cos(zenith) (its log says so) and so are wfrecon's here;
 MAOS weights partial lenslets by their illuminated area, wfrecon's geometric lenslets are whole;
 the influence functions differ in shape at equal coupling. The screens are each code's own: one
 seed of 100 steps moves by ~10 %, so several seeds are averaged on each side.
@@ -58,9 +60,11 @@ R0 = 0.186 * math.cos(ZENITH) ** 0.6
 L0 = 30.0
 HEIGHTS = np.array([0, 500, 1000, 2000, 4000, 8000, 16000]) / math.cos(ZENITH)
 WEIGHTS = [0.4557, 0.1295, 0.0442, 0.0506, 0.1167, 0.0926, 0.1107]
-SPEEDS = [5.6, 5.77, 6.25, 7.57, 13.31, 19.06, 12.14]
-RECON_HEIGHTS = np.array([0, 1000, 2000, 4000, 8000, 16000]) / math.cos(ZENITH)
-RECON_WEIGHTS = [0.5248, 0.1136, 0.0416, 0.1167, 0.0926, 0.1107]
+# MAOS scales the winds by cos(zenith) too (its log: 4.8 ... 10.5 m/s at 30 degrees).
+SPEEDS = [v * math.cos(ZENITH) for v in (5.6, 5.77, 6.25, 7.57, 13.31, 19.06, 12.14)]
+# The laser cases reconstruct on the seven layers themselves (MAOS's log: "Reconstruction: ... 7 layers").
+TT_STARS = [(20.0, 0.0), (-20.0, 20.0), (-20.0, -20.0)]  # wfs_lgs_ttf_tt.conf: a TTF and two TT stars
+TT_NEA = 0.05e-3 / 206264.806  # radians (powfs.nearecon 0.05 mas)
 RATE, STEPS, GAIN, DELAY = 600.0, 100, 0.5, 2
 NEA = 20e-3 / 206264.806  # radians (20 mas)
 LASER_ALTITUDE = (90e3 - 4e3) / math.cos(ZENITH)
@@ -130,7 +134,7 @@ def run_wfrecon(case: str, seeds: int) -> dict:
     laser = case.startswith("LGS")
     if laser:
         stars = [wfr.Source((x, y), altitude=LASER_ALTITUDE) for x, y in zip(LGS_X, LGS_Y, strict=True)]
-        profile = list(zip(RECON_WEIGHTS, RECON_HEIGHTS, strict=True))
+        profile = list(zip(WEIGHTS, HEIGHTS, strict=True))
     else:
         stars = [wfr.Source()]
         profile = [(1.0, 0.0)]
@@ -145,7 +149,7 @@ def run_wfrecon(case: str, seeds: int) -> dict:
         weights = np.array(FOV34[1])
     else:
         science, weights = [wfr.Source()], np.array([1.0])
-    field = max(35.0, 34 * math.sqrt(0.5)) * 1.01 if laser else 1.0
+    field = max(35.0, 34 * math.sqrt(0.5), math.hypot(20, 20)) * 1.01 if laser else 1.0
     out = {"pr": [], "ho": [], "build": [], "step": []}
     for seed in range(seeds):
         rng = np.random.default_rng(seed)
@@ -153,6 +157,10 @@ def run_wfrecon(case: str, seeds: int) -> dict:
         layers = list(zip(WEIGHTS, SPEEDS, directions, HEIGHTS, strict=True))
         sensors = [wfr.ShackHartmann(g, oversample=OVERSAMPLE, source=s, noise=noise, rng=100 * seed + k, telescope=tel)
                    for k, s in enumerate(stars)]  # fmt: skip
+        if laser:  # the natural tip/tilt stars (MAOS's TTF star measures focus too: not modelled)
+            tt_noise = 2 * math.pi / 500e-9 * TT_NEA
+            sensors += [wfr.TipTiltSensor(tel, wfr.Source(d), noise=tt_noise, rng=100 * seed + 50 + k)
+                        for k, d in enumerate(TT_STARS)]  # fmt: skip
         start = time.perf_counter()
         tomo = wfr.Tomography(sensors, mirrors, r0=R0, L0=L0, profile=profile, fit=science, fit_weights=weights,
                               telescope=tel)  # fmt: skip

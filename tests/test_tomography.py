@@ -174,7 +174,7 @@ def test_sparse_tomography_within_three_percent_of_the_dense_one():
     dense = Tomography(ss, r0=0.15, L0=25.0, profile=TWO_LAYERS, method="dense")
     a = mean_residual(sparse, ss, 12)
     b = mean_residual(dense, ss, 12)
-    assert b < a < 1.03 * b, (a, b)
+    assert abs(a / b - 1) < 0.03, (a, b)  # measured 1.001 over 30 screens (docs/guide.md)
     # ... and both far below the turbulence (74 rad² on this pupil, piston removed).
     assert a < 0.05 * 74
 
@@ -421,3 +421,24 @@ def test_tomographic_loop_refuses_what_does_not_fit():
         wfr.Loop(atm, ss, tomo, mirrors).run(6)
     with pytest.raises(TypeError, match="by keyword"):
         wfr.Loop(atm, ss, tomo, mirrors, 0.5, 2)
+
+
+def test_tip_tilt_sensor_measures_planes_and_completes_laser_tomography():
+    ss, mirrors = _loop_system(stars=asterism(3, 15.0, altitude=90e3))
+    tel = ss[0].telescope
+    tt = wfr.TipTiltSensor(tel, Source((10.0, 0.0)))
+    xs, ys = lattice_points(tel)
+    plane = (0.4 + 1.5 * xs - 0.7 * ys).reshape(tel.lattice_size, -1)
+    assert np.allclose(tt.measure(plane), [1.5, -0.7], atol=1e-12)
+    with pytest.raises(ValueError, match="natural star"):
+        wfr.TipTiltSensor(tel, Source(altitude=90e3))
+    # Laser stars alone leave the turbulence's tip/tilt; one natural tip/tilt star takes it out.
+    atm = wfr.FrozenFlow(ss[0], r0=0.15, L0=25.0, layers=FLOW_LAYERS, rng=6, steps=100, rate=500.0, field=16.0)
+    lasers = Tomography(ss, mirrors[:1], r0=0.15, profile=TWO_LAYERS, noise=0.3)
+    alone = wfr.Loop(atm, ss, lasers, mirrors[:1], gain=0.5, delay=2).run(100)
+    both = Tomography([*ss, tt], mirrors[:1], r0=0.15, profile=TWO_LAYERS, noise=[0.3] * 3 + [0.01])
+    completed = wfr.Loop(atm, [*ss, tt], both, mirrors[:1], gain=0.5, delay=2).run(100)
+    assert completed.mean_residual_nm(20)[0] < 0.5 * alone.mean_residual_nm(20)[0], (
+        completed.mean_residual_nm(20), alone.mean_residual_nm(20))  # fmt: skip
+    ho = completed.mean_residual_nm(20, high_order=True)[0]
+    assert ho < completed.mean_residual_nm(20)[0] < 1.3 * ho

@@ -69,6 +69,7 @@ from .reconstruction import adaptive as _adaptive
 from .sensing import (
     Pyramid,
     ShackHartmann,
+    TipTiltSensor,
     centroids,
     lenslet_boxes,
     lenslet_flux,
@@ -131,6 +132,7 @@ __all__ = [
     "RealTime",
     "Reconstructor",
     "ShackHartmann",
+    "TipTiltSensor",
     "Source",
     "Telescope",
     "Tomography",

@@ -11,10 +11,17 @@ Step k (``delay`` d frames from an exposure to the mirrors that correct it):
 3. pseudo-open-loop control (``control="polc"``, the default): the tomography is given the slopes
    the turbulence alone would give, s_g + G_g A_g c (G_g the sensor's geometric model, so for a
    geometric sensor this is exact up to the noise), estimates the layers and fits the mirrors:
-   Delta = ``tomography.reconstruct(s + IM c)``; the commands relax to it, c_{k+1} = (1 - gain)
-   c_k + gain Delta_{k+1-d}. A minimum-variance tomography needs the open-loop slopes: its prior
-   is the turbulence's, not a residual's (MAOS's default). ``control="integrator"`` instead
-   integrates the estimate from the closed-loop slopes, c_{k+1} = c_k + gain Delta(s)_{k+1-d}.
+   Delta_j = ``tomography.reconstruct(s_j + IM c_j)`` from the exposure j with the commands c_j on the
+   mirrors; the error is Delta_j - c_j (what the turbulence needs beyond what the mirrors held during
+   that exposure) and it is integrated d frames later: c_{k+1} = c_k + gain (Delta_j - c_j), j =
+   k + 1 - d (Ellerbroek & Vogel 2003; MAOS's form: its error is the reconstruction minus the
+   commands the pseudo-open-loop slopes were made with). A minimum-variance tomography needs the
+   open-loop slopes: its prior is the turbulence's, not a residual's. With R IM = I on the mirrors'
+   modes this is an integrator of delay d on the residual (stable for gain < 1 at d = 2); at d = 0 it
+   is c = (1 - gain) c + gain Delta. (wfrecon's single-conjugate ``Loop`` uses (1 - gain) c_k + gain
+   Delta_j instead, the same at d <= 1 and a slower low-pass at d = 2: measured on MAOS's NGS SCAO case,
+   tip/tilt 59 nm against MAOS's 19 with it.) ``control="integrator"`` integrates the estimate from
+   the closed-loop slopes, c_{k+1} = c_k + gain Delta(s_j).
 4. in each science direction the residual is the turbulence seen there minus the mirrors' phase
    along it, over the telescope's pupil: its rms with the piston removed, and with tip/tilt removed
    too ("high order": what laser stars alone can correct).
@@ -286,9 +293,9 @@ class TomographicLoop:
                 delta = np.concatenate(
                     [c[m.geometry.mask] for m, c in zip(self.mirrors, self.tomography.reconstruct(slopes), strict=True)]
                 )
-                pending.append(delta)
+                pending.append((delta, commands))  # with the commands of its exposure
                 if self.delay == 0:
-                    commands = self._update(commands, pending.popleft(), polc)
+                    commands = self._update(commands, *pending.popleft(), polc)
                 t3 = clock()
                 for j, (src, seen) in enumerate(zip(self.science, self._science, strict=True)):
                     phi = self.atmosphere.screen(k, source=src).ravel()
@@ -300,7 +307,7 @@ class TomographicLoop:
                     diverged = k
                     break
                 if self.delay >= 1 and len(pending) == self.delay:
-                    commands = self._update(commands, pending.popleft(), polc)
+                    commands = self._update(commands, *pending.popleft(), polc)
                 timing["turbulence"] += t1 - t0
                 timing["sensing"] += t2 - t1
                 timing["tomography"] += t3 - t2
@@ -325,9 +332,11 @@ class TomographicLoop:
         return TomographyResult(residual[:done], residual_ho[:done], turbulence[:done], self.science,
                                 self.tomography.wavelength, timing, diverged, interrupted)  # fmt: skip
 
-    def _update(self, commands: np.ndarray, delta: np.ndarray, polc: bool) -> np.ndarray:
+    def _update(self, commands: np.ndarray, delta: np.ndarray, exposed: np.ndarray, polc: bool) -> np.ndarray:
+        """The commands after integrating one reconstruction (module notes): ``exposed`` are the
+        commands of its exposure."""
         if polc:
-            return (1.0 - self.gain) * commands + self.gain * delta
+            return commands + self.gain * (delta - exposed)
         return commands + self.gain * delta
 
     def __repr__(self) -> str:

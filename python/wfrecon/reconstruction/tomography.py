@@ -23,11 +23,17 @@ sensor), the estimate is x̂ = (Mᵀ P N⁻¹ P M + C⁻¹)⁻¹ Mᵀ P N⁻¹ s
 + eps_l I, L the 5-point Laplacian on the layer's grid with free edges, V_l the variance of the
 Laplacian of von Kármán turbulence of r0_l = r0 f_l^(-3/5) on a grid of the sensors' pitch h
 (``laplacian_variance``: MAOS's scaling, derived) and q = h / spacing: the strength matched at the
-pitch, the lattice MAP's rule (measured here too: at q = 2 and moderate noise, 1.2 % from the
-dense estimate against 2.0 % with V at the node spacing, module ``lattice``), and eps_l
-= 1 / Var(x_l), the variance of the layer's phase over its grid (von Kármán, capped by L0), which
-pins the piston and the tilts LᵀL does not see. A layer's weight in the prior is then 1 / f_l:
-a weak layer is held near zero.
+pitch, the lattice MAP's rule (module ``lattice``; here at q = 2, 30 screens, 1.001 and 1.005 x the
+dense estimate's residual at 0.5 and 2 rad/m of noise, against 1.004 and 1.003 with V at the node
+spacing: the rule matters little once the diagonal term below is right), and eps_l =
+1 / (n_l Var(x_l)), n_l the layer's nodes and Var(x_l) = D(grid's side) / 2 its phase's variance
+over the grid (von Kármán). LᵀL does not see the piston, so something must pin it; on its own this
+term gives the grid's mean the phase's variance and a tilt across it 12 Var / side² (rad/m)²,
+above the turbulence's, so the slopes decide the tilt. Measured: eps_l = 1 / Var(x_l) (every node
+an independent Var) shrank the estimate's tilt by a few per cent, which pseudo-open-loop control
+leaves on the mirror: 65 nm of tip/tilt on MAOS's NGS SCAO case against MAOS's 19; with 1 / (n Var),
+18 nm (and 1e-4 / Var the same: the tilt is then the data's). A layer's weight in the prior is
+1 / f_l: a weak layer is held near zero.
 
 Solving. For a natural star P = I and the normal matrix A = Mᵀ N⁻¹ M + C⁻¹ is sparse (each slope
 touches ~16 nodes per layer). A laser star adds a rank-2 term: Mᵀ P N⁻¹ P M = Mᵀ N⁻¹ M - U_g U_gᵀ
@@ -314,9 +320,9 @@ class Tomography:
 
     Parameters
     ----------
-    sensors : sequence of ShackHartmann
-        Geometric Shack-Hartmann sensors, each with its source (``sensor.source``); laser stars'
-        tip/tilt is removed.
+    sensors : sequence of ShackHartmann or TipTiltSensor
+        Geometric Shack-Hartmann sensors, each with its source (``sensor.source``; laser stars'
+        tip/tilt is removed), and natural stars' ``TipTiltSensor`` on the same lattice.
     mirrors : sequence of DeformableMirror, optional
         Mirrors at their altitudes (none: only the layers are estimated).
     r0 : float
@@ -332,9 +338,9 @@ class Tomography:
     noise : float or sequence of float, optional
         Slope noise per sensor, rad per metre (default each sensor's ``noise``).
     spacing : float, optional
-        The layers' node spacing, metres (default the first sensor's pitch / 2).
+        The layers' node spacing, metres (default the sensors' smallest pitch / 2).
     fit_spacing : float, optional
-        The fit's pupil sampling, metres (default the first sensor's pitch / ``FIT_SAMPLES``).
+        The fit's pupil sampling, metres (default the sensors' smallest pitch / ``FIT_SAMPLES``).
     telescope : Telescope, optional
         The aperture the fit is scored on (default the first sensor's).
     method : {"sparse", "dense"}
@@ -381,7 +387,7 @@ class Tomography:
                     f"{max(self.altitudes):g} m"
                 )
         first = self.sensors[0]
-        pitch = first.geometry.pitch
+        pitch = min(s.geometry.pitch for s in self.sensors)  # the high-order sensors' (a tip/tilt one's is D)
         self._pitch = pitch
         self.spacing = validation.positive(pitch / 2 if spacing is None else spacing, "spacing", "metres")
         fit_spacing = validation.positive(
@@ -473,7 +479,7 @@ class Tomography:
         return s
 
     def _prior(self) -> sp.csr_array:
-        """C⁻¹ ≈ blockdiag(LᵀL / Var(L x_l) + I / Var(x_l)) (module notes)."""
+        """C⁻¹ ≈ blockdiag(q² LᵀL / V_l + eps_l I) (module notes)."""
         blocks = []
         for grid, f in zip(self.grids, self.fractions, strict=True):
             r0_l = self.r0 * f ** (-3 / 5)
@@ -484,7 +490,8 @@ class Tomography:
             var_lap = laplacian_variance(self._pitch, r0_l, self.L0) / q**2
             extent = grid.spacing * max(grid.shape)
             var_phase = 0.5 * float(von_karman_structure_function(extent, r0_l, self.L0))
-            blocks.append(sp.csr_array(lap.T @ lap) / var_lap + sp.eye_array(grid.size) / var_phase)
+            eps = 1.0 / (grid.size * var_phase)  # module notes: pins the piston, leaves the tilt to the data
+            blocks.append(sp.csr_array(lap.T @ lap) / var_lap + eps * sp.eye_array(grid.size))
         return sp.csr_array(sp.block_diag(blocks, format="csr"))
 
     def _build_sparse(self) -> None:
