@@ -19,8 +19,9 @@ Step k (``delay`` d frames from an exposure to the mirrors that correct it):
    open-loop slopes: its prior is the turbulence's, not a residual's. With R IM = I on the mirrors'
    modes this is an integrator of delay d on the residual (stable for gain < 1 at d = 2); at d = 0 it
    is c = (1 - gain) c + gain Delta. (wfrecon's single-conjugate ``Loop`` uses (1 - gain) c_k + gain
-   Delta_j instead, the same at d <= 1 and a slower low-pass at d = 2: measured on MAOS's NGS SCAO case,
-   tip/tilt 59 nm against MAOS's 19 with it.) ``control="integrator"`` integrates the estimate from
+   Delta_j instead, the same at d <= 1 and a slower low-pass at d = 2; on MAOS's NGS SCAO case this
+   form took the total residual from 115.6 to 113.3 nm, measured before the prior's fix that took it
+   to 99.) ``control="integrator"`` integrates the estimate from
    the closed-loop slopes, c_{k+1} = c_k + gain Delta(s_j).
 4. in each science direction the residual is the turbulence seen there minus the mirrors' phase
    along it, over the telescope's pupil: its rms with the piston removed, and with tip/tilt removed

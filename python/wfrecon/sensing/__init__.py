@@ -1,6 +1,6 @@
 """Wavefront sensing: the protocol every sensor keeps, the Shack-Hartmann (geometric and
 diffractive), the pyramid, a natural star's tip/tilt sensor (for laser-star tomography), and the
-centroiders that turn camera frames into spot positions"""
+centroiders that turn camera frames into spot positions."""
 
 from .centroiding import CENTROID_METHODS, centroids, lenslet_boxes, lenslet_flux, phase_mask, valid_lenslets
 from .protocol import Sensor, check_sensor
