@@ -296,7 +296,8 @@ class TomographicLoop:
                 )
                 pending.append((delta, commands))  # with the commands of its exposure
                 if self.delay == 0:
-                    commands = self._update(commands, *pending.popleft(), polc)
+                    delta, exposed = pending.popleft()
+                    commands = self._update(commands, delta, exposed, polc)
                 t3 = clock()
                 for j, (src, seen) in enumerate(zip(self.science, self._science, strict=True)):
                     phi = self.atmosphere.screen(k, source=src).ravel()
@@ -308,7 +309,8 @@ class TomographicLoop:
                     diverged = k
                     break
                 if self.delay >= 1 and len(pending) == self.delay:
-                    commands = self._update(commands, *pending.popleft(), polc)
+                    delta, exposed = pending.popleft()
+                    commands = self._update(commands, delta, exposed, polc)
                 timing["turbulence"] += t1 - t0
                 timing["sensing"] += t2 - t1
                 timing["tomography"] += t3 - t2
