@@ -59,6 +59,7 @@ at 2), averaged over the kept residuals.
 from __future__ import annotations
 
 import collections
+import inspect
 import math
 import time
 import warnings
@@ -658,3 +659,11 @@ def _interaction_matrix(value, geometry: Geometry):
 
 def _wavelength(value) -> float:
     return validation.positive(value, "wavelength", "a wavelength in metres")
+
+
+# Loop.__new__ dispatches to the tomographic loop; the signature users see (help, the docs) is the
+# single-conjugate loop's own.
+Loop.__signature__ = inspect.signature(Loop.__init__).replace(  # type: ignore[attr-defined]
+    parameters=list(inspect.signature(Loop.__init__).parameters.values())[1:]
+)
+

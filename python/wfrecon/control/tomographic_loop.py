@@ -55,7 +55,7 @@ from .stability import CONTROLS
 class TomographyResult:
     """What a ``TomographicLoop`` run gives.
 
-    Attributes
+    Parameters
     ----------
     residual : numpy.ndarray
         (steps, n_science) piston-removed residual rms, radians at ``wavelength``.
