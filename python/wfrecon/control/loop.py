@@ -663,7 +663,8 @@ def _wavelength(value) -> float:
 
 # Loop.__new__ dispatches to the tomographic loop; the signature users see (help, the docs) is the
 # single-conjugate loop's own.
-Loop.__signature__ = inspect.signature(Loop.__init__).replace(  # type: ignore[attr-defined]
+Loop.__signature__ = inspect.signature(
+    Loop.__init__
+).replace(  # type: ignore[attr-defined]
     parameters=list(inspect.signature(Loop.__init__).parameters.values())[1:]
 )
-

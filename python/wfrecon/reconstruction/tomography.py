@@ -86,7 +86,7 @@ import scipy.sparse.linalg as spla
 from ..atmosphere.screens import von_karman_structure_function
 from ..atmosphere.statistics import laplacian_variance
 from ..system import validation
-from ..system.source import ARCSEC, DEFAULT_WAVELENGTH, Source
+from ..system.source import DEFAULT_WAVELENGTH, Source
 from ..system.telescope import Telescope
 
 METHODS = ("sparse", "dense")
@@ -768,4 +768,4 @@ def _noise(noise, sensors) -> tuple[float, ...]:
     return tuple(float(v) for v in values)
 
 
-__all__ = ["ARCSEC", "FIT_SAMPLES", "METHODS", "Grid", "Tomography", "footprint", "lattice_points", "mirror_matrix"]
+__all__ = ["FIT_SAMPLES", "METHODS", "Grid", "Tomography", "footprint", "lattice_points", "mirror_matrix"]

@@ -40,6 +40,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .._core import Geometry
 from ..atmosphere.frozen_flow import FrozenFlow
 from ..atmosphere.profiles import PROFILES
 from ..correction.mirror import DeformableMirror
@@ -108,15 +109,11 @@ def build(mode: str, count: int, radius: float) -> Tomography:
     return Tomography(sensors, mirrors, r0=profile.r0, L0=profile.L0, profile=profile.compress(RECON_LAYERS), fit=fit)
 
 
-def _geometry():
-    from .._core import Geometry
-
+def _geometry() -> Geometry:
     return Geometry("fried", LENSLETS + 1, mask=circular_mask(LENSLETS + 1), pitch=PITCH)
 
 
-def _high_geometry(n: int):
-    from .._core import Geometry
-
+def _high_geometry(n: int) -> Geometry:
     return Geometry("fried", n, pitch=PITCH)
 
 
