@@ -663,8 +663,5 @@ def _wavelength(value) -> float:
 
 # Loop.__new__ dispatches to the tomographic loop; the signature users see (help, the docs) is the
 # single-conjugate loop's own.
-Loop.__signature__ = inspect.signature(
-    Loop.__init__
-).replace(  # type: ignore[attr-defined]
-    parameters=list(inspect.signature(Loop.__init__).parameters.values())[1:]
-)
+_SIGNATURE = inspect.signature(Loop.__init__)
+Loop.__signature__ = _SIGNATURE.replace(parameters=list(_SIGNATURE.parameters.values())[1:])  # type: ignore[attr-defined]
