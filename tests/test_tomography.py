@@ -299,6 +299,8 @@ def test_bad_input_gets_clear_errors():
         tomo.phase(tomo.estimate([np.zeros(ss[0].geometry.n_slopes)] * 2), Source((300.0, 0.0)))
     with pytest.raises(ValueError, match="without mirrors"):
         tomo.reconstruct([np.zeros(ss[0].geometry.n_slopes)] * 2)
+    with pytest.raises(ValueError, match="layer nodes, more than the sparse factor"):
+        Tomography(ss, r0=0.15, profile=TWO_LAYERS, spacing=0.02)
     with pytest.raises(ValueError, match="finite outer scale"):
         Tomography(ss, r0=0.15, L0=math.inf, profile=TWO_LAYERS, method="dense")
     diffractive = wfr.ShackHartmann(geometry(), oversample=Q, optics="diffractive", lenslet_pixels=8)

@@ -97,6 +97,10 @@ METHODS = ("sparse", "dense")
 FIT_SAMPLES = 4
 #: Relative ridge of the mirrors' fit (keeps actuators no direction sees finite).
 FIT_RIDGE = 1e-6
+#: The sparse factor refuses systems above this many layer nodes, before factorizing (SuperLU cannot
+#: be interrupted or bounded): its fill grows as nodes^2.5 (measured with 6 laser stars, 10 layers:
+#: 31.5 M entries at 13.9 k nodes, 234 M and 5.6 GB peak at 30.7 k), so 60 k nodes would need ~15 GB.
+SPARSE_MAX_NODES = 60000
 #: The dense reference refuses systems above this many layer nodes (an n² covariance).
 DENSE_MAX_NODES = 12000
 #: An exact sensor (noise 0) is weighted as one of this slope noise, rad per metre: the data then
@@ -495,6 +499,12 @@ class Tomography:
         return sp.csr_array(sp.block_diag(blocks, format="csr"))
 
     def _build_sparse(self) -> None:
+        if self.n_nodes > SPARSE_MAX_NODES:
+            raise ValueError(
+                f"method: {self.n_nodes} layer nodes, more than the sparse factor's {SPARSE_MAX_NODES} (its fill grows "
+                "as nodes^2.5: tens of GB beyond): fewer layers, a coarser spacing= or a smaller field (an iterative "
+                "solver for ELT-size systems is not built yet)"
+            )
         m, w = self.model, self._weights
         s = sp.csc_array(m.T @ (m * w[:, None]) + self._prior())
         self._lu = spla.splu(s, permc_spec="COLAMD")
@@ -768,4 +778,13 @@ def _noise(noise, sensors) -> tuple[float, ...]:
     return tuple(float(v) for v in values)
 
 
-__all__ = ["FIT_SAMPLES", "METHODS", "Grid", "Tomography", "footprint", "lattice_points", "mirror_matrix"]
+__all__ = [
+    "FIT_SAMPLES",
+    "METHODS",
+    "SPARSE_MAX_NODES",
+    "Grid",
+    "Tomography",
+    "footprint",
+    "lattice_points",
+    "mirror_matrix",
+]
