@@ -542,12 +542,7 @@ class Loop:
                 return (1.0 - self.gain) * commands + self.gain * correction
             return self.leak * commands + self.gain * correction
 
-        show = steps >= PROGRESS_FROM_STEPS if progress is None else bool(progress)
-        bar = None
-        if show:
-            from tqdm import tqdm
-
-            bar = tqdm(total=steps, desc=f"loop ({self.mode})", unit="step", mininterval=0.5)
+        bar = progress_bar(steps, progress, f"loop ({self.mode})")
         done = 0
         interrupted = False
         diverged: int | None = None
@@ -611,9 +606,7 @@ class Loop:
                     bar.update(1)
         except KeyboardInterrupt:
             interrupted = True
-            warnings.warn(
-                f"loop interrupted after {done} of {steps} steps: returning those", RuntimeWarning, stacklevel=2
-            )
+            warn_interrupted(done, steps)
         finally:
             if bar is not None:
                 bar.close()
@@ -642,6 +635,40 @@ class Loop:
             dropped_slopes=dropped,
             diverged=diverged,
         )
+
+
+def progress_bar(steps: int, progress: bool | None, label: str):
+    """A tqdm bar over a run of ``steps`` (shown by default from ``PROGRESS_FROM_STEPS``), or None.
+
+    Parameters
+    ----------
+    steps : int
+        The run's steps.
+    progress : bool or None
+        Show it (None: by the run's length).
+    label : str
+        Its description.
+
+    Returns
+    -------
+    tqdm.tqdm or None
+    """
+    if not (steps >= PROGRESS_FROM_STEPS if progress is None else bool(progress)):
+        return None
+    from tqdm import tqdm
+
+    return tqdm(total=steps, desc=label, unit="step", mininterval=0.5)
+
+
+def warn_interrupted(done: int, steps: int) -> None:
+    """The warning of a run Ctrl-C ended: what it returns.
+
+    Parameters
+    ----------
+    done, steps : int
+        Steps done, and asked for.
+    """
+    warnings.warn(f"loop interrupted after {done} of {steps} steps: returning those", RuntimeWarning, stacklevel=3)
 
 
 def _interaction_matrix(value, geometry: Geometry):

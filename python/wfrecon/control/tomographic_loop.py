@@ -47,7 +47,7 @@ from ..atmosphere.frozen_flow import FrozenFlow
 from ..reconstruction.tomography import Tomography, lattice_points, mirror_matrix
 from ..system import validation
 from ..system.source import Source
-from .loop import DIVERGENCE_FACTOR, PROGRESS_FROM_STEPS
+from .loop import DIVERGENCE_FACTOR, progress_bar, warn_interrupted
 from .stability import CONTROLS
 
 
@@ -265,12 +265,7 @@ class TomographicLoop:
         timing = dict.fromkeys(("turbulence", "sensing", "tomography", "scoring"), 0.0)
         basis, pinv = self._tilt
         size = self.sensors[0].lattice_size
-        show = steps >= PROGRESS_FROM_STEPS if progress is None else bool(progress)
-        bar = None
-        if show:
-            from tqdm import tqdm
-
-            bar = tqdm(total=steps, desc="tomographic loop", unit="step", mininterval=0.5)
+        bar = progress_bar(steps, progress, "tomographic loop")
         done, diverged, interrupted = 0, None, False
         clock = time.perf_counter
 
@@ -319,9 +314,7 @@ class TomographicLoop:
                     bar.update(1)
         except KeyboardInterrupt:
             interrupted = True
-            warnings.warn(
-                f"loop interrupted after {done} of {steps} steps: returning those", RuntimeWarning, stacklevel=2
-            )
+            warn_interrupted(done, steps)
         finally:
             if bar is not None:
                 bar.close()
