@@ -59,12 +59,16 @@ pub(super) fn run_detached<T: Send>(py: Python<'_>, f: impl FnOnce(Stop) -> Resu
         }
     };
     let result = py.detach(|| catch_unwind(AssertUnwindSafe(|| f(&stop))));
+    // A Ctrl-C the check consumed (Python's handler has run) must reach Python even when the work
+    // finished or failed otherwise before it looked again: the signal is gone, only `raised` holds it.
+    let raised = raised.into_inner().unwrap_or_else(|e| e.into_inner());
     match result {
-        Ok(Ok(v)) => Ok(v),
-        Ok(Err(WfError::Interrupted)) => {
-            Err(raised.into_inner().unwrap_or_else(|e| e.into_inner()).unwrap_or_else(|| WfError::Interrupted.into()))
-        }
-        Ok(Err(e)) => Err(e.into()),
+        Ok(Ok(v)) => match raised {
+            Some(interrupt) => Err(interrupt),
+            None => Ok(v),
+        },
+        Ok(Err(WfError::Interrupted)) => Err(raised.unwrap_or_else(|| WfError::Interrupted.into())),
+        Ok(Err(e)) => Err(raised.unwrap_or_else(|| e.into())),
         Err(payload) => {
             let msg = payload
                 .downcast_ref::<String>()
