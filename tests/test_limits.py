@@ -214,17 +214,17 @@ for rec in [wfr.LeastSquares(g, method='sparse'), wfr.Fourier(g), wfr.CuReD(g),
 @LINUX
 def test_ctrl_c_stops_a_sparse_build_promptly():
     child = subprocess.Popen(
-        [sys.executable, "-c", "import wfrecon as w, sys\n"
+        # SIGINT's default handler restored: a child of a background job inherits it ignored, and Python
+        # then never raises KeyboardInterrupt (how this test failed in a CI run started with nohup ... &).
+        [sys.executable, "-c", "import signal, sys\nsignal.signal(signal.SIGINT, signal.default_int_handler)\n"
+         "import wfrecon as w\n"
          "print('go', flush=True)\n"
-         "try:\n    w.LeastSquares(w.Geometry('hudgin', 2000), method='sparse', memory_limit=2**34)\n    print('built')\n"
+         "try:\n    w.LeastSquares(w.Geometry('hudgin', 1400), method='sparse', memory_limit=2**34)\n    print('built')\n"
          "except KeyboardInterrupt:\n    print('interrupted', flush=True)\n"],
         stdout=subprocess.PIPE, text=True,
     )  # fmt: skip
     assert child.stdout.readline().strip() == "go"
-    # Into the assembly, ordering and factorization (16 s for N = 2000 on this machine). At N = 1400
-    # (5 s) one CI run printed 'built' with the signal sent at 2.5 s, though 10 of 10 runs here were
-    # interrupted then (signals after 4.2 s came 0.3-1.2 s late).
-    time.sleep(2.5)
+    time.sleep(2.5)  # into the ordering and factorization (about 5 s here)
     sent = time.perf_counter()
     child.send_signal(signal.SIGINT)
     out, _ = child.communicate(timeout=60)
