@@ -44,7 +44,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from ..atmosphere.frozen_flow import FrozenFlow
-from ..reconstruction.tomography import Tomography, lattice_points, mirror_matrix
+from ..reconstruction.tomography import Tomography, lattice_points, mirrors_matrix
 from ..system import validation
 from ..system.source import Source
 from .loop import DIVERGENCE_FACTOR, progress_bar, warn_interrupted
@@ -217,13 +217,10 @@ class TomographicLoop:
         self._seen = []
         self._im = []
         for s in sensors:
-            a = sp.csr_array(sp.hstack([mirror_matrix(m, s.source, xs, ys) for m in mirrors], format="csr"))
-            a = a * (tomography.wavelength / s.source.wavelength)
+            a = mirrors_matrix(mirrors, s.source, xs, ys) * (tomography.wavelength / s.source.wavelength)
             self._seen.append(a)
             self._im.append(sp.csr_array(sp.csr_array(s.slope_matrix()) @ a))
-        self._science = [
-            sp.csr_array(sp.hstack([mirror_matrix(m, s, xs, ys) for m in mirrors], format="csr")) for s in self.science
-        ]
+        self._science = [mirrors_matrix(mirrors, s, xs, ys) for s in self.science]
         pupil = sensors[0].telescope.pupil
         self._pupil = np.flatnonzero(pupil.ravel())
         yy, xx = np.nonzero(pupil)

@@ -305,6 +305,24 @@ def mirror_matrix(mirror, source: Source, xs: np.ndarray, ys: np.ndarray) -> sp.
     return sp.csr_array(full[:, np.flatnonzero(g.mask.ravel())])
 
 
+def mirrors_matrix(mirrors, source: Source, xs: np.ndarray, ys: np.ndarray) -> sp.csr_array:
+    """Every mirror's phase at pupil points seen towards ``source``, side by side: (points, all valid
+    actuators in the mirrors' order), what the stacked commands multiply.
+
+    Parameters
+    ----------
+    mirrors : sequence of DeformableMirror
+    source : Source
+    xs, ys : numpy.ndarray
+        Metres.
+
+    Returns
+    -------
+    scipy.sparse.csr_array
+    """
+    return sp.csr_array(sp.hstack([mirror_matrix(m, source, xs, ys) for m in mirrors], format="csr"))
+
+
 def _covers(mirror, sources, xs, ys) -> None:
     """Refuse a mirror whose actuators do not reach every fit footprint (half a pitch of slack)."""
     g = mirror.geometry
@@ -648,7 +666,7 @@ class Tomography:
         for s, w in zip(self.fit, self.fit_weights, strict=True):
             if w == 0:
                 continue
-            f = sp.hstack([mirror_matrix(m, s, xs, ys) for m in self.mirrors], format="csr")
+            f = mirrors_matrix(self.mirrors, s, xs, ys)
             h = self.ray_matrix(s, xs, ys)
             normal.append(w * (f.T @ f))
             rhs.append(w * (f.T @ h))
@@ -731,11 +749,10 @@ class Tomography:
             (S, S), radians at ``wavelength``.
         """
         tel = self.telescope if telescope is None else telescope
-        xs, ys = lattice_points(tel)
-        total = np.zeros(xs.size)
-        for m, c in zip(self.mirrors, commands, strict=True):
-            total += mirror_matrix(m, source, xs, ys) @ np.asarray(c)[m.geometry.mask]
-        return total.reshape(tel.lattice_size, tel.lattice_size)
+        stacked = np.concatenate([np.asarray(c)[m.geometry.mask] for m, c in zip(self.mirrors, commands, strict=True)])
+        return (mirrors_matrix(self.mirrors, source, *lattice_points(tel)) @ stacked).reshape(
+            tel.lattice_size, tel.lattice_size
+        )
 
     def __repr__(self) -> str:
         lasers = sum(s.source.laser for s in self.sensors)
@@ -787,4 +804,5 @@ __all__ = [
     "footprint",
     "lattice_points",
     "mirror_matrix",
+    "mirrors_matrix",
 ]

@@ -44,7 +44,7 @@ from .._core import Geometry
 from ..atmosphere.frozen_flow import FrozenFlow
 from ..atmosphere.profiles import PROFILES
 from ..correction.mirror import DeformableMirror
-from ..reconstruction.tomography import Tomography, lattice_points, mirror_matrix
+from ..reconstruction.tomography import Tomography, lattice_points, mirrors_matrix
 from ..sensing.shack_hartmann import ShackHartmann
 from ..system.pupil import circular_mask
 from ..system.source import ARCSEC, Source, asterism
@@ -128,7 +128,7 @@ def run_case(mode: str, count: int, radius: float, trials: int, seed: int) -> li
     projector = np.linalg.pinv(basis)
     sci = science()
     profile = PROFILES["mk13n50"]
-    corrections = [(s, _mirrors(tomo, s, xs, ys)) for s in sci]
+    corrections = [(s, mirrors_matrix(tomo.mirrors, s, xs, ys)) for s in sci]
     rows = []
     nm = profile.wavelength * 1e9 / (2 * math.pi)
     for trial in range(trials):
@@ -149,12 +149,6 @@ def run_case(mode: str, count: int, radius: float, trials: int, seed: int) -> li
             strehl = math.exp(-((2 * math.pi * rms * 1e-9 / SCIENCE_WAVELENGTH) ** 2))
             rows.append([mode, count, radius, trial, s.direction[0], s.direction[1], rms, strehl])
     return rows
-
-
-def _mirrors(tomo: Tomography, source: Source, xs, ys):
-    import scipy.sparse as sp
-
-    return sp.csr_array(sp.hstack([mirror_matrix(m, source, xs, ys) for m in tomo.mirrors], format="csr"))
 
 
 # The run options (workers, executor, resume, progress) are documented in each study's own numpydoc
