@@ -120,6 +120,8 @@ def pupil_telescope() -> tuple[wfr.Geometry, wfr.Telescope]:
     n = int(round(D / PITCH))
     # The Fried geometry's lattice: N = n + 1 points, (N q + 1) samples spanning n + 1 pitches.
     tel = wfr.Telescope(D, lattice_size=(n + 1) * OVERSAMPLE + 1, pixel_scale=PITCH / OVERSAMPLE)
+    # The lit share sampled 16 x 16 per lenslet, not wfr.lit_lenslets on the 8-cell lattice: that gives
+    # the edge lenslets 0.297 (< 0.3) and 80 valid, MAOS (32 samples per lenslet) 88, as here.
     fine = 16
     c = (np.arange(n * fine) + 0.5) / fine * PITCH - D / 2
     inside = (np.hypot(c[None, :], c[:, None]) <= D / 2).reshape(n, fine, n, fine).mean(axis=(1, 3))
