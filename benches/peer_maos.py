@@ -130,7 +130,7 @@ def pupil_telescope() -> tuple[wfr.Geometry, wfr.Telescope]:
     return g, tel
 
 
-def run_wfrecon(case: str, seeds: int) -> dict:
+def run_wfrecon(case: str, seeds: int, method: str = "sparse") -> dict:
     g, tel = pupil_telescope()
     noise = 2 * math.pi / 500e-9 * NEA  # rad of phase at 500 nm per metre
     laser = case.startswith("LGS")
@@ -165,7 +165,7 @@ def run_wfrecon(case: str, seeds: int) -> dict:
                         for k, d in enumerate(TT_STARS)]  # fmt: skip
         start = time.perf_counter()
         tomo = wfr.Tomography(sensors, mirrors, r0=R0, L0=L0, profile=profile, fit=science, fit_weights=weights,
-                              telescope=tel)  # fmt: skip
+                              telescope=tel, method=method)  # fmt: skip
         out["build"].append(time.perf_counter() - start)
         atm = wfr.FrozenFlow(sensors[0], r0=R0, L0=L0, layers=layers, rate=RATE, rng=seed, steps=STEPS, field=field)
         loop = wfr.Loop(atm, sensors, tomo, mirrors, gain=GAIN, delay=DELAY, science=science)
@@ -190,30 +190,34 @@ def main() -> None:
     parser.add_argument("--maos", default=os.environ.get("MAOS", "maos"), help="the maos executable")
     parser.add_argument("--seeds", type=int, default=3)
     parser.add_argument("--cases", default=",".join(CASES), help="comma-separated case names")
+    parser.add_argument("--methods", default="sparse,cg", help="wfrecon's tomography solvers, comma-separated")
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args()
     report = {}
-    print(f"{'case':18s} {'MAOS PR':>8s} {'HO':>7s} {'wfrecon PR':>10s} {'HO':>7s} {'HO ratio':>8s}  times")
+    header = f"{'case':18s} {'method':6s} {'MAOS PR':>8s} {'HO':>7s} {'wfrecon PR':>10s} {'HO':>7s} {'HO ratio':>8s}"
+    print(header + "  times")
     for case in args.cases.split(","):
         peer = run_maos(args.maos, case, args.seeds)
-        mine = run_wfrecon(case, args.seeds)
-        ratio = mine["ho_nm"] / peer["ho_nm"]
-        print(
-            f"{case:18s} {peer['pr_nm']:8.1f} {peer['ho_nm']:7.1f} {mine['pr_nm']:10.1f} {mine['ho_nm']:7.1f} "
-            f"{ratio:8.3f}  MAOS {peer['seconds']:.1f} s for {args.seeds} x {STEPS} steps, step "
-            f"{peer['step_ms']:.1f} ms; wfrecon build {mine['build_s']:.1f} s, step {mine['step_ms']:.1f} ms"
-        )
-        report[case] = {
-            "wfrecon_nm": mine["pr_nm"],
-            "wfrecon_ho_nm": mine["ho_nm"],
-            "peer_nm": peer["pr_nm"],
-            "peer_ho_nm": peer["ho_nm"],
-            "seeds": args.seeds,
-            "peer_seconds": peer["seconds"],
-            "peer_step_ms": peer["step_ms"],
-            "wfrecon_build_s": mine["build_s"],
-            "wfrecon_step_ms": mine["step_ms"],
-        }
+        for method in args.methods.split(","):
+            mine = run_wfrecon(case, args.seeds, method)
+            ratio = mine["ho_nm"] / peer["ho_nm"]
+            print(
+                f"{case:18s} {method:6s} {peer['pr_nm']:8.1f} {peer['ho_nm']:7.1f} {mine['pr_nm']:10.1f} "
+                f"{mine['ho_nm']:7.1f} {ratio:8.3f}  MAOS {peer['seconds']:.1f} s for {args.seeds} x {STEPS} steps, "
+                f"step {peer['step_ms']:.1f} ms; wfrecon build {mine['build_s']:.1f} s, step {mine['step_ms']:.1f} ms",
+                flush=True,
+            )
+            report[f"{case} {method}"] = {
+                "wfrecon_nm": mine["pr_nm"],
+                "wfrecon_ho_nm": mine["ho_nm"],
+                "peer_nm": peer["pr_nm"],
+                "peer_ho_nm": peer["ho_nm"],
+                "seeds": args.seeds,
+                "peer_seconds": peer["seconds"],
+                "peer_step_ms": peer["step_ms"],
+                "wfrecon_build_s": mine["build_s"],
+                "wfrecon_step_ms": mine["step_ms"],
+            }
     if args.json:
         print(json.dumps(report))
 

@@ -444,3 +444,92 @@ def test_tip_tilt_sensor_measures_planes_and_completes_laser_tomography():
         completed.mean_residual_nm(20), alone.mean_residual_nm(20))  # fmt: skip
     ho = completed.mean_residual_nm(20, high_order=True)[0]
     assert ho < completed.mean_residual_nm(20)[0] < 1.3 * ho
+
+
+# -- conjugate gradients (method="cg") --------------------------------------------------------
+
+
+def _cg_system():
+    ss = [s.noiseless() for s in sensors(asterism(3, 15.0, altitude=90e3))]
+    dm = wfr.DeformableMirror(geometry(), coupling=0.3)
+    high = wfr.DeformableMirror(wfr.Geometry("fried", 13, pitch=PITCH), coupling=0.3, altitude=8000.0)
+    return ss, [dm, high], list(asterism(3, 8.0, centre=True))
+
+
+def test_laser_rays_fall_on_each_layers_lattice_shifted():
+    # The layers' nodes are closer by the cone factor (MAOS's choice): a laser star's lattice then
+    # lands on every layer as the node grid shifted by a constant, so the bilinear weights are the
+    # same at every sample (a shift-invariant model, what the Fourier preconditioner assumes).
+    ss, mirrors, fit = _cg_system()
+    tomo = Tomography(ss, mirrors, r0=0.15, profile=TWO_LAYERS, fit=fit, noise=0.3)
+    x, y = lattice_points(ss[0].telescope)
+    for grid, h in zip(tomo.grids, tomo.altitudes, strict=True):
+        assert grid.spacing == pytest.approx(tomo.spacing * (1 - h / 90e3), rel=1e-12)
+        for s in ss:
+            u, v = wfr.reconstruction.tomography.footprint(s.source, h, x, y)
+            fu = (u - grid.x0) / grid.spacing - x / tomo.spacing
+            fv = (v - grid.y0) / grid.spacing - y / tomo.spacing
+            assert np.ptp(fu) < 1e-9 and np.ptp(fv) < 1e-9
+
+
+def test_fourier_preconditioner_is_symmetric_and_positive():
+    ss, mirrors, fit = _cg_system()
+    tomo = Tomography(ss, mirrors, r0=0.15, profile=TWO_LAYERS, fit=fit, noise=0.3, method="cg")
+    rng = np.random.default_rng(3)
+    u, v = rng.standard_normal((2, tomo.n_nodes))
+    pu, pv = tomo._precondition(u), tomo._precondition(v)
+    assert u @ pv == pytest.approx(v @ pu, rel=1e-10)
+    assert u @ pu > 0 and v @ pv > 0
+
+
+def test_cg_converges_to_the_sparse_estimate():
+    # From zero on noiseless slopes of a frozen screen: the on-axis and off-axis high-order phase
+    # (tip/tilt removed: laser stars do not see it) of the iterate against the factor's solution.
+    # Measured: 0.122 / 0.134 after 20 iterations, 0.018 / 0.020 after 100, 0.006 / 0.007 after 200.
+    ss, mirrors, fit = _cg_system()
+    atm = wfr.FrozenFlow(ss[0], r0=0.15, L0=25.0, layers=FLOW_LAYERS, rng=5, steps=1, field=16.0)
+    slopes = [s.measure(atm.screen(0, source=s.source)) for s in ss]
+    direct = Tomography(ss, mirrors, r0=0.15, profile=TWO_LAYERS, fit=fit, noise=0.3)
+    exact = direct.estimate(slopes)
+    pupil = ss[0].telescope.pupil
+    errors = []
+    for iterations in (20, 100):
+        cg = Tomography(ss, mirrors, r0=0.15, profile=TWO_LAYERS, fit=fit, noise=0.3, method="cg",
+                        iterations=iterations)  # fmt: skip
+        assert cg.iterations == (max(100, iterations), iterations)
+        cg.iterations = (iterations, iterations)
+        x = cg.estimate(slopes)
+        errors.append([
+            math.sqrt(pupil_residual(direct.phase(exact, s) - cg.phase(x, s), pupil, True)
+                      / pupil_residual(direct.phase(exact, s), pupil, True))
+            for s in (Source(), Source((8.0, 0.0)))
+        ])  # fmt: skip
+    assert np.all(np.array(errors[1]) < 0.03), errors
+    assert np.all(np.array(errors[1]) < 0.5 * np.array(errors[0])), errors
+
+
+def test_cg_loop_matches_the_factor_and_repeats():
+    # Warm-started from the previous frame, 20 iterations a frame close the loop within 3 % of the
+    # factor (measured 0.8 %); 5 do not (measured +23 %); a second run repeats the first bit for bit
+    # (run() forgets the last estimate).
+    ss, mirrors, fit = _cg_system()
+    atm = wfr.FrozenFlow(ss[0], r0=0.15, L0=25.0, layers=FLOW_LAYERS, rng=5, steps=150, rate=500.0, field=16.0)
+    science = [Source(), Source((8.0, 0.0))]
+    results = {}
+    for method, iterations in (("sparse", None), ("cg", 20), ("cg", 5)):
+        tomo = Tomography(ss, mirrors, r0=0.15, profile=TWO_LAYERS, fit=fit, noise=0.3, method=method,
+                          iterations=iterations)  # fmt: skip
+        loop = wfr.Loop(atm, ss, tomo, mirrors, gain=0.5, delay=2, science=science)
+        first = loop.run(150)
+        results[method, iterations] = first.mean_residual_nm(30, high_order=True)
+        if method == "cg" and iterations == 20:
+            assert np.array_equal(loop.run(150).residual, first.residual)
+    assert np.all(np.abs(results["cg", 20] / results["sparse", None] - 1) < 0.03), results
+    assert np.all(results["cg", 5] > 1.1 * results["sparse", None]), results
+
+
+def test_cg_refuses_bad_iterations():
+    ss, mirrors, fit = _cg_system()
+    for bad in (0, 2.5, "many"):
+        with pytest.raises((ValueError, TypeError), match="iterations"):
+            Tomography(ss, mirrors, r0=0.15, profile=TWO_LAYERS, fit=fit, noise=0.3, method="cg", iterations=bad)

@@ -254,6 +254,7 @@ class TomographicLoop:
                 f"steps: {steps} frames, but the atmosphere covers {self.atmosphere.steps} (make the FrozenFlow with "
                 f"steps={steps} or more)"
             )
+        self.tomography.reset()  # method="cg" starts cold: a run does not depend on the one before
         n_sci = len(self.science)
         residual, residual_ho, turbulence = (np.empty((steps, n_sci)) for _ in range(3))
         commands = np.zeros(self.n_commands)

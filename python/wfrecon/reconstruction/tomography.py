@@ -4,16 +4,21 @@ commands that correct it over a field.
 Model
 -----
 Reconstruction layer l (altitude h_l, share f_l of Cn²) is a phase on a square grid of nodes
-``spacing`` metres apart with a node on the axis, wide enough for every footprint (the layer's
-meta-pupil). Sensor g (a geometric Shack-Hartmann: its lattice of S x S samples p_g apart,
-its source at direction theta_g and altitude H_g, wavelength λ_g) sees at lattice sample x
+``spacing`` c_l metres apart with a node on the axis, wide enough for every footprint (the layer's
+meta-pupil); c_l = 1 - h_l / H with H the laser stars' altitude (1 without laser stars). Sensor g (a
+geometric Shack-Hartmann: its lattice of S x S samples p_g apart, its source at direction theta_g
+and altitude H_g, wavelength λ_g) sees at lattice sample x
 
     phi_g(x) = (λ / λ_g) sum_l x_l(c_gl x + h_l theta_g),   c_gl = 1 - h_l / H_g (1 for a star),
 
 the layers bilinear between their nodes (the ray-tracing matrix H_gl, sparse: four nodes per
-sample), and measures s_g = G_g phi_g + n_g: G_g is the sensor's own geometric model
-(``slope_matrix``: trapezoid edge means of the lattice), so the model is the simulated sensor's,
-not a second approximation. Stacking every sensor, s = M x + n with M_g = G_g [H_g1 ... H_gL].
+sample). The nodes closer by c_l (MAOS's choice, ``recon_geom.c``) make a laser star's lattice land
+on every layer as that layer's node grid shifted by a constant, c_gl x / (c_l spacing) = x / spacing:
+the same bilinear weights at every sample, a shift-invariant model (what the Fourier
+preconditioner of ``method="cg"`` assumes; with one spacing for all layers it failed, below).
+The sensor measures s_g = G_g phi_g + n_g: G_g is its own geometric model (``slope_matrix``:
+trapezoid edge means of the lattice), so the model is the simulated sensor's, not a second
+approximation. Stacking every sensor, s = M x + n with M_g = G_g [H_g1 ... H_gL].
 A laser star's tip/tilt is not measured (the uplink moves the spot): P_g removes the mean of
 its x slopes and of its y slopes, from the data and from the model.
 
@@ -46,8 +51,22 @@ and a frame costs one sparse solve: x̂ = y + Z K (Uᵀ y), y = S⁻¹ b (Woodbu
 and not conjugate gradients: at these sizes the factor builds in seconds and a solve is one pass
 over it; conjugate gradients preconditioned by each layer's own block (measured on the same
 system) were still 36 % off after 40 iterations, the layers being coupled more strongly than
-they are each conditioned. (At ELT scale the factor would not fit: that is where a
-Fourier-domain preconditioner, MAOS's FDPCG, belongs; not built yet.)
+they are each conditioned. At ELT scale the factor does not fit: its fill grows as nodes^2.5
+(``SPARSE_MAX_NODES``).
+
+``method="cg"``: no factor. Conjugate gradients on A x = b with A applied as Mᵀ(W(M x)) + C⁻¹ x -
+U (Uᵀ x) (two sparse products and the prior's), preconditioned in the Fourier domain (``fdpcg``:
+per spatial frequency, the layers' L x L normal matrix of a periodic, edgeless, shift-invariant
+model), each estimate started from the previous one (a loop's open-loop turbulence moves a few
+centimetres a frame). Measured on the README's 8 m MCAO loop (``CG_WARM_ITERATIONS``): 20
+iterations a frame give 111.8 nm on axis against the factor's 108.1; on MAOS's D = 5 m LTAO and
+MCAO cases 101.5 / 139.9 nm against the factor's 102.5 / 140.7 (three seeds). From zero it
+converges to the factor's estimate (tested: the high-order phase within 2 % after 100
+iterations). With one node spacing on every layer (the cone left to the bilinear weights) the
+same preconditioner made the loop 4x worse than no preconditioner (425 against 167 nm at 6
+iterations): a laser star's footprint on a layer at 16 km is 18 % smaller, so its shifts drift
+across the pupil by up to 2.5 nodes and the model's cross-layer phases are wrong above ~0.2
+cycles per node.
 
 The dense reference (``method="dense"``) is the same estimate with the true covariance:
 C_l[i, j] = f_l (B(0) - D(r_ij) / 2) at r0 (von Kármán, finite L0),
@@ -88,8 +107,15 @@ from ..atmosphere.statistics import laplacian_variance
 from ..system import validation
 from ..system.source import DEFAULT_WAVELENGTH, Source
 from ..system.telescope import Telescope
+from .fdpcg import FourierPreconditioner, conjugate_gradients
 
-METHODS = ("sparse", "dense")
+METHODS = ("sparse", "cg", "dense")
+#: Conjugate-gradient iterations of ``method="cg"``: from zero on the first frame, and from the
+#: previous frame's estimate after it (a loop's open-loop turbulence moves little per frame). Measured
+#: on the README's 8 m MCAO loop (4 laser stars, 4 layers, 500 Hz, 200 steps), high-order residual on
+#: axis against the sparse factor's 108.1 nm: 3 warm iterations 143.3, 6 124.2, 10 117.4, 20 111.8,
+#: 60 109.2.
+CG_COLD_ITERATIONS, CG_WARM_ITERATIONS = 100, 20
 #: The fit's pupil samples per sensor pitch: at 2 a Gaussian mirror (coupling 0.223, actuators at
 #: the pitch) rings between the samples it is fit on, 151 nm of residual against 94 at 4 and 95 at 8
 #: (measured on MAOS's D = 5 m NGS SCAO case, one frame of the estimate fit on axis; the best fit of the
@@ -365,8 +391,13 @@ class Tomography:
         The fit's pupil sampling, metres (default the sensors' smallest pitch / ``FIT_SAMPLES``).
     telescope : Telescope, optional
         The aperture the fit is scored on (default the first sensor's).
-    method : {"sparse", "dense"}
-        The prior and solver (module notes).
+    method : {"sparse", "cg", "dense"}
+        The solver (module notes): the sparse factor; conjugate gradients with the Fourier-domain
+        preconditioner (``fdpcg``), each estimate started from the previous one (``reset`` forgets
+        it): no factor, for systems the factor does not fit; the dense covariance reference.
+    iterations : int, optional
+        ``method="cg"``: iterations per estimate after the first (default ``CG_WARM_ITERATIONS``;
+        the first, from zero, takes at least ``CG_COLD_ITERATIONS``).
     wavelength : float
         Where r0 is given and the layers are in radians, metres.
 
@@ -381,7 +412,8 @@ class Tomography:
 
     def __init__(self, sensors, mirrors=(), *, r0: float, L0: float = 25.0, profile, fit=None, fit_weights=None,
                  noise=None, spacing: float | None = None, fit_spacing: float | None = None, telescope=None,
-                 method: str = "sparse", wavelength: float = DEFAULT_WAVELENGTH):  # fmt: skip
+                 method: str = "sparse", iterations: int | None = None,
+                 wavelength: float = DEFAULT_WAVELENGTH):  # fmt: skip
         t0 = time.perf_counter()
         self.sensors = tuple(sensors)
         if not self.sensors:
@@ -396,6 +428,9 @@ class Tomography:
                 )
         self.mirrors = tuple(mirrors)
         self.method = validation.choice(method, "method", METHODS)
+        warm = CG_WARM_ITERATIONS if iterations is None else validation.integer(iterations, "iterations", minimum=1)
+        #: (first frame, later frames) conjugate-gradient iterations of ``method="cg"``.
+        self.iterations = (max(CG_COLD_ITERATIONS, warm), warm)
         self.wavelength = validation.positive(wavelength, "wavelength", "metres (where r0 is given)")
         self.r0 = validation.positive(r0, "r0", "a Fried parameter in metres")
         self.L0 = validation.positive(L0, "L0", "an outer scale in metres", allow_inf=True)
@@ -436,8 +471,11 @@ class Tomography:
         keep &= self.telescope.pupil
         self._fit_points = (px[keep.ravel()], py[keep.ravel()])
 
-        # The layers' grids: every sensor's lattice and every fit point, seen from its direction.
+        # The layers' grids: every sensor's lattice and every fit point, seen from its direction; a
+        # layer's nodes closer by the laser stars' cone factor (module notes).
         sensor_points = [lattice_points(s.telescope) for s in self.sensors]
+        lasers = [s.source.altitude for s in self.sensors if s.source.laser]
+        self.cone_altitude = min(lasers) if lasers else math.inf
         self.grids = []
         for h in self.altitudes:
             xs, ys = [], []
@@ -449,7 +487,8 @@ class Tomography:
                 u, v = footprint(s, h, *self._fit_points)
                 xs.append(u)
                 ys.append(v)
-            self.grids.append(Grid.covering(np.concatenate(xs), np.concatenate(ys), self.spacing))
+            scale = 1.0 - h / self.cone_altitude
+            self.grids.append(Grid.covering(np.concatenate(xs), np.concatenate(ys), self.spacing * scale))
         self.n_nodes = sum(g.size for g in self.grids)
         self._offsets = np.cumsum([0] + [g.size for g in self.grids])
 
@@ -472,8 +511,11 @@ class Tomography:
         )
         self._weights = 1.0 / sigma**2
         self._tilt = tilt  # (first row, x slopes, y slopes) of each laser star
+        self._previous: np.ndarray | None = None  # method="cg": the last estimate, the next one's start
         if self.method == "sparse":
             self._build_sparse()
+        elif self.method == "cg":
+            self._build_cg()
         else:
             self._build_dense()
         self.mirror_slices: list[slice] = []
@@ -503,6 +545,7 @@ class Tomography:
     def _prior(self) -> sp.csr_array:
         """C⁻¹ ≈ blockdiag(q² LᵀL / V_l + eps_l I) (module notes)."""
         blocks = []
+        self._prior_terms: list[tuple[float, float]] = []
         for grid, f in zip(self.grids, self.fractions, strict=True):
             r0_l = self.r0 * f ** (-3 / 5)
             lap = grid.laplacian()
@@ -514,14 +557,15 @@ class Tomography:
             var_phase = 0.5 * float(von_karman_structure_function(extent, r0_l, self.L0))
             eps = 1.0 / (grid.size * var_phase)  # module notes: pins the piston, leaves the tilt to the data
             blocks.append(sp.csr_array(lap.T @ lap) / var_lap + eps * sp.eye_array(grid.size))
+            self._prior_terms.append((1.0 / var_lap, eps))
         return sp.csr_array(sp.block_diag(blocks, format="csr"))
 
     def _build_sparse(self) -> None:
         if self.n_nodes > SPARSE_MAX_NODES:
             raise ValueError(
                 f"method: {self.n_nodes} layer nodes, more than the sparse factor's {SPARSE_MAX_NODES} (its fill grows "
-                "as nodes^2.5: tens of GB beyond): fewer layers, a coarser spacing= or a smaller field (an iterative "
-                "solver for ELT-size systems is not built yet)"
+                "as nodes^2.5: tens of GB beyond): method='cg' (conjugate gradients, no factor), fewer layers, a "
+                "coarser spacing= or a smaller field"
             )
         m, w = self.model, self._weights
         s = sp.csc_array(m.T @ (m * w[:, None]) + self._prior())
@@ -532,6 +576,32 @@ class Tomography:
             z = self._lu.solve(np.asarray(u))
             self._woodbury = (u, z, np.linalg.inv(np.eye(u.shape[1]) - u.T @ z))
         self.factor_nnz = int(self._lu.L.nnz + self._lu.U.nnz)
+
+    def _build_cg(self) -> None:
+        """The operator and the Fourier-domain preconditioner of ``method="cg"`` (``fdpcg``): no factor."""
+        prior = self._prior()
+        m, w = self.model, self._weights
+        u = None
+        if self._tilt:
+            u = np.asarray(m.T @ (self._projector_columns() * np.sqrt(w)[:, None]))
+
+        m_t = sp.csr_array(m.T)  # rows of Mᵀ: a gather per node, not a scatter per slope
+
+        def apply(x: np.ndarray) -> np.ndarray:
+            y = m_t @ (w * (m @ x)) + prior @ x
+            return y - u @ (u.T @ x) if u is not None else y
+
+        self._apply = apply
+        weights = [1.0 / max(n, NOISE_FLOOR) ** 2 for n in self.noise]
+        self._precondition = FourierPreconditioner(
+            self.grids, self.altitudes, self.sensors, weights, self._prior_terms, self.spacing
+        )
+        self.factor_nnz = 0
+
+    def reset(self) -> None:
+        """Forget the previous frame's estimate: ``method="cg"`` starts the next one from zero, with
+        ``iterations[0]`` iterations (the other methods keep no state)."""
+        self._previous = None
 
     def _build_dense(self) -> None:
         if self.n_nodes > DENSE_MAX_NODES:
@@ -589,6 +659,12 @@ class Tomography:
         if self.method == "dense":
             return self._dense @ self._project(s)
         b = self.model.T @ (self._project(s) * self._weights)
+        if self.method == "cg":
+            cold = self._previous is None
+            start = np.zeros(self.n_nodes) if self._previous is None else self._previous
+            x = conjugate_gradients(self._apply, b, start, self._precondition, self.iterations[0 if cold else 1])
+            self._previous = x
+            return x.copy()
         y = self._lu.solve(b)
         if self._woodbury is not None:
             u, z, k = self._woodbury
