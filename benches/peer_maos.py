@@ -77,8 +77,18 @@ FOV34 = (
 COUPLING = 0.223
 HIGH_DM = 11800.0
 
+# glao.conf: four laser stars at (+-4.6, +-5.6) x 30", two natural TTF stars at (-+4.6 x 30, 0), the
+# adaptive secondary conjugated 280 m below the telescope (dm.ht=[-280]), six evaluation directions
+# weighted alike, the fit on axis (fit_oa.conf), the slopes of each kind averaged (recon.glao=1: one
+# reconstruction layer at the mirror, as if one star on axis).
+GLAO_LGS = [(138.0, 168.0), (-138.0, 168.0), (-138.0, -168.0), (138.0, -168.0)]
+GLAO_TT = [(-138.0, 0.0), (138.0, 0.0)]
+GLAO_SCIENCE = [(0.0, 0.0), (0.0, 124.5), (0.0, 249.0), (90.0, 0.0), (90.0, 124.5), (90.0, 249.0)]
+GLAO_MIRROR = -280.0
+
 CASES = {
     "NGS SCAO (inte)": "-cscao_ngs.conf recon.split=0",
+    "LGS GLAO (inte)": "-cglao.conf recon.split=0 evl.psfmean=0",
     "LGS LTAO (inte)": "-cmcao_lgs.conf dm_single.conf fov_oa.conf recon.split=0",
     "LGS MCAO (inte)": "-cmcao_lgs.conf recon.split=0",
 }
@@ -134,13 +144,22 @@ def run_wfrecon(case: str, seeds: int, method: str = "sparse") -> dict:
     g, tel = pupil_telescope()
     noise = 2 * math.pi / 500e-9 * NEA  # rad of phase at 500 nm per metre
     laser = case.startswith("LGS")
-    if laser:
+    glao = case.startswith("LGS GLAO")
+    tt_stars = GLAO_TT if glao else TT_STARS
+    if glao:  # one reconstruction layer at the ground: every laser star sees it alike (MAOS's recon.glao)
+        stars = [wfr.Source(d, altitude=LASER_ALTITUDE) for d in GLAO_LGS]
+        profile = [(1.0, 0.0)]
+    elif laser:
         stars = [wfr.Source((x, y), altitude=LASER_ALTITUDE) for x, y in zip(LGS_X, LGS_Y, strict=True)]
         profile = list(zip(WEIGHTS, HEIGHTS, strict=True))
     else:
         stars = [wfr.Source()]
         profile = [(1.0, 0.0)]
-    mirrors = [wfr.DeformableMirror(wfr.Geometry("fried", g.n + 2, pitch=PITCH), coupling=COUPLING)]
+    mirrors = [
+        wfr.DeformableMirror(
+            wfr.Geometry("fried", g.n + 2, pitch=PITCH), coupling=COUPLING, altitude=GLAO_MIRROR if glao else 0.0
+        )
+    ]
     if case.startswith("LGS MCAO"):
         reach = D / 2 + HIGH_DM * 17 * math.sqrt(2) / 206264.8
         n_high = 2 * math.ceil(reach / PITCH) + 2  # even: an actuator half a pitch from the axis
@@ -149,9 +168,15 @@ def run_wfrecon(case: str, seeds: int, method: str = "sparse") -> dict:
         )
         science = [wfr.Source((34 * x, 34 * y)) for x, y in FOV34[0]]
         weights = np.array(FOV34[1])
+    elif glao:
+        science = [wfr.Source(d) for d in GLAO_SCIENCE]
+        weights = np.full(len(science), 1 / len(science))
     else:
         science, weights = [wfr.Source()], np.array([1.0])
+    fit = [wfr.Source()] if glao else science
     field = max(35.0, 34 * math.sqrt(0.5), math.hypot(20, 20)) * 1.01 if laser else 1.0
+    if glao:
+        field = max(math.hypot(*d) for d in GLAO_SCIENCE + GLAO_LGS) * 1.01
     out = {"pr": [], "ho": [], "build": [], "step": []}
     for seed in range(seeds):
         rng = np.random.default_rng(seed)
@@ -162,10 +187,10 @@ def run_wfrecon(case: str, seeds: int, method: str = "sparse") -> dict:
         if laser:  # the natural tip/tilt stars (MAOS's TTF star measures focus too: not modelled)
             tt_noise = 2 * math.pi / 500e-9 * TT_NEA
             sensors += [wfr.TipTiltSensor(tel, wfr.Source(d), noise=tt_noise, rng=100 * seed + 50 + k)
-                        for k, d in enumerate(TT_STARS)]  # fmt: skip
+                        for k, d in enumerate(tt_stars)]  # fmt: skip
         start = time.perf_counter()
-        tomo = wfr.Tomography(sensors, mirrors, r0=R0, L0=L0, profile=profile, fit=science, fit_weights=weights,
-                              telescope=tel, method=method)  # fmt: skip
+        tomo = wfr.Tomography(sensors, mirrors, r0=R0, L0=L0, profile=profile, fit=fit,
+                              fit_weights=None if glao else weights, telescope=tel, method=method)  # fmt: skip
         out["build"].append(time.perf_counter() - start)
         atm = wfr.FrozenFlow(sensors[0], r0=R0, L0=L0, layers=layers, rate=RATE, rng=seed, steps=STEPS, field=field)
         loop = wfr.Loop(atm, sensors, tomo, mirrors, gain=GAIN, delay=DELAY, science=science)

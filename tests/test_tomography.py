@@ -151,6 +151,21 @@ def test_mirror_matrix_is_the_mirrors_own_surface_on_axis():
     assert np.max(np.abs(mine - theirs)) < 1e-12
 
 
+def test_a_mirror_below_the_telescope_is_seen_shifted_against_the_direction():
+    # An adaptive secondary conjugated 280 m below (TMT's AM2, MAOS's GLAO case): a star theta away
+    # sees its surface at x - 280 theta, the ground mirror's at those points, exactly.
+    g = wfr.Geometry("fried", N + 2, pitch=PITCH)
+    below = wfr.DeformableMirror(g, coupling=0.3, altitude=-280.0)
+    ground = wfr.DeformableMirror(g, coupling=0.3)
+    xs, ys = lattice_points(sensors([Source()])[0].telescope)
+    star = Source((150.0, -90.0), altitude=90e3)
+    cone = 1 + 280.0 / 90e3
+    shifted = mirror_matrix(ground, Source(), cone * xs - 280.0 * 150.0 * ARCSEC, cone * ys + 280.0 * 90.0 * ARCSEC)
+    assert abs(mirror_matrix(below, star, xs, ys) - shifted).max() < 1e-12
+    with pytest.raises(ValueError, match="altitude"):
+        wfr.DeformableMirror(g, altitude=float("nan"))
+
+
 def test_layers_seen_through_the_cone_and_the_shift():
     # A plane on a layer at h seen by a laser star at H towards theta: slope scaled by 1 - h/H,
     # offset by the plane at h theta.

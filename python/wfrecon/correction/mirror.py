@@ -102,13 +102,14 @@ class DeformableMirror:
         (default 0.35, OOPAO's). Not taken by "linear".
     altitude : float
         Conjugation altitude, metres above the telescope (0: the pupil; the loop takes 0, a
-        mirror at altitude is the tomography's).
+        mirror at altitude is the tomography's; negative: conjugated below the telescope, as an
+        adaptive secondary is, TMT's AM2 at -280 m).
 
     Raises
     ------
     ValueError
-        An unknown influence, a coupling out of range or given with "linear", or an altitude below the
-        ground (< 0).
+        An unknown influence, a coupling out of range or given with "linear", or an altitude that is
+        not a finite number.
     TypeError
         A geometry that is not a ``wfrecon.Geometry``.
 
@@ -144,7 +145,7 @@ class DeformableMirror:
             coupling = float(coupling)
             support = math.sqrt(math.log(INFLUENCE_FLOOR) / math.log(coupling))
         self.altitude = validation.number(
-            altitude, "altitude", "a conjugation altitude in metres above the telescope (0: the pupil)", minimum=0.0
+            altitude, "altitude", "a conjugation altitude in metres above the telescope (0: the pupil)"
         )
         self.geometry = geometry
         self.influence = influence

@@ -581,15 +581,12 @@ class Tomography:
         """The operator and the Fourier-domain preconditioner of ``method="cg"`` (``fdpcg``): no factor."""
         prior = self._prior()
         m, w = self.model, self._weights
-        u = None
-        if self._tilt:
-            u = np.asarray(m.T @ (self._projector_columns() * np.sqrt(w)[:, None]))
-
         m_t = sp.csr_array(m.T)  # rows of Mᵀ: a gather per node, not a scatter per slope
 
         def apply(x: np.ndarray) -> np.ndarray:
-            y = m_t @ (w * (m @ x)) + prior @ x
-            return y - u @ (u.T @ x) if u is not None else y
+            # Mᵀ P W P M x = Mᵀ W P M x (w uniform over each sensor's slopes): the laser stars' tip/tilt
+            # removed from M x itself, not as the low-rank U Uᵀ the factor needs.
+            return m_t @ (w * self._project(m @ x)) + prior @ x
 
         self._apply = apply
         weights = [1.0 / max(n, NOISE_FLOOR) ** 2 for n in self.noise]
