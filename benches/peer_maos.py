@@ -17,8 +17,9 @@ config), with ``powfs.phystep=[-1]`` (geometric sensors, noise from ``powfs.near
 * mirrors: actuators every 0.5 m with a guard ring (dm.guard), coupling 0.223 (dm.iac; MAOS's
   cubic influence, a Gaussian of that coupling here), the upper one at 11.8 km offset by half a
   pitch (dm_dual.conf);
-* the natural tip/tilt stars of the laser cases (wfs_lgs_ttf_tt.conf: at (20, 0), (-20, 20) and
-  (-20, -20)", Z-tilt, 0.05 mas): ``TipTiltSensor``;
+* the natural stars of the laser cases (wfs_lgs_ttf_tt.conf: a tip/tilt/focus star at (20, 0)" and
+  tip/tilt stars at (-20, 20) and (-20, -20)", Z-tilt, 0.05 mas): ``TipTiltSensor``, the first with
+  ``focus=True``; GLAO's two at (+-138, 0)" both tip/tilt/focus;
 * reconstruction: minimum variance on the cases' reconstruction layers (one at the ground for SCAO,
   the seven layers for the laser cases as MAOS's log says, at half the pitch), the fit on the evaluation directions
   (on axis; MCAO: fov_sq34's nine with their weights), pseudo-open-loop control, gain 0.5
@@ -27,9 +28,10 @@ config), with ``powfs.phystep=[-1]`` (geometric sensors, noise from ``powfs.near
   high-order column, the directions weighted by evl.wt, from the step its own rule finds converged).
 
 Where the models differ (so the comparison is of the reconstruction and control, not of
-everything): MAOS's laser stars also lose focus (powfs.frs), which its TTF star measures; wfrecon's
-laser stars keep focus and its tip/tilt stars measure tip/tilt only; MAOS's winds are scaled by
-cos(zenith) (its log says so) and so are wfrecon's here;
+everything): the laser stars lose tip/tilt and focus in both (MAOS's powfs.frs, wfrecon's
+``laser_focus=False``) and the TTF star measures focus in both, but MAOS's is a 2 x 2 Shack-Hartmann
+and wfrecon's the least-squares tip/tilt/focus of the pupil (``TipTiltSensor(focus=True)``) with
+the tip/tilt's noise; MAOS's winds are scaled by cos(zenith) (its log says so) and so are wfrecon's here;
 MAOS weights partial lenslets by their illuminated area, wfrecon's geometric lenslets are whole;
 the influence functions differ in shape at equal coupling. The screens are each code's own: one
 seed of 100 steps moves by ~10 %, so several seeds are averaged on each side.
@@ -91,6 +93,12 @@ CASES = {
     "LGS GLAO (inte)": "-cglao.conf recon.split=0 evl.psfmean=0",
     "LGS LTAO (inte)": "-cmcao_lgs.conf dm_single.conf fov_oa.conf recon.split=0",
     "LGS MCAO (inte)": "-cmcao_lgs.conf recon.split=0",
+    # Split tomography (MAOS's "ad hoc split"): the high orders from the laser stars, tip/tilt (focus,
+    # plate scale) from the natural stars (wfrecon: Loop(..., natural=)); maos_check.sh's LTAO split
+    # case draws the natural stars ten times closer (powfs.astscale).
+    "LGS GLAO (ahst)": "-cglao.conf recon.split=1 evl.psfmean=0",
+    "LGS LTAO (ahst)": "-cmcao_lgs.conf dm_single.conf fov_oa.conf recon.split=1 powfs.astscale=[1 0.1 0.1]",
+    "LGS MCAO (ahst)": "-cmcao_lgs.conf recon.split=1",
 }
 
 
@@ -145,7 +153,10 @@ def run_wfrecon(case: str, seeds: int, method: str = "sparse") -> dict:
     noise = 2 * math.pi / 500e-9 * NEA  # rad of phase at 500 nm per metre
     laser = case.startswith("LGS")
     glao = case.startswith("LGS GLAO")
+    split = case.endswith("(ahst)")
     tt_stars = GLAO_TT if glao else TT_STARS
+    if case.startswith("LGS LTAO (ahst)"):
+        tt_stars = [(0.1 * x, 0.1 * y) for x, y in TT_STARS]
     if glao:  # one reconstruction layer at the ground: every laser star sees it alike (MAOS's recon.glao)
         stars = [wfr.Source(d, altitude=LASER_ALTITUDE) for d in GLAO_LGS]
         profile = [(1.0, 0.0)]
@@ -184,16 +195,21 @@ def run_wfrecon(case: str, seeds: int, method: str = "sparse") -> dict:
         layers = list(zip(WEIGHTS, SPEEDS, directions, HEIGHTS, strict=True))
         sensors = [wfr.ShackHartmann(g, oversample=OVERSAMPLE, source=s, noise=noise, rng=100 * seed + k, telescope=tel)
                    for k, s in enumerate(stars)]  # fmt: skip
-        if laser:  # the natural tip/tilt stars (MAOS's TTF star measures focus too: not modelled)
+        natural = []
+        if laser:  # the natural stars: tip/tilt/focus (MAOS's TTF: the first, or GLAO's both) and tip/tilt
             tt_noise = 2 * math.pi / 500e-9 * TT_NEA
-            sensors += [wfr.TipTiltSensor(tel, wfr.Source(d), noise=tt_noise, rng=100 * seed + 50 + k)
-                        for k, d in enumerate(tt_stars)]  # fmt: skip
+            natural = [wfr.TipTiltSensor(tel, wfr.Source(d), noise=tt_noise, rng=100 * seed + 50 + k,
+                                         focus=glao or k == 0)
+                       for k, d in enumerate(tt_stars)]  # fmt: skip
+        if not split:
+            sensors, natural = sensors + natural, []
         start = time.perf_counter()
         tomo = wfr.Tomography(sensors, mirrors, r0=R0, L0=L0, profile=profile, fit=fit,
-                              fit_weights=None if glao else weights, telescope=tel, method=method)  # fmt: skip
+                              fit_weights=None if glao else weights, telescope=tel, method=method,
+                              laser_focus=not laser)  # fmt: skip
         out["build"].append(time.perf_counter() - start)
         atm = wfr.FrozenFlow(sensors[0], r0=R0, L0=L0, layers=layers, rate=RATE, rng=seed, steps=STEPS, field=field)
-        loop = wfr.Loop(atm, sensors, tomo, mirrors, gain=GAIN, delay=DELAY, science=science)
+        loop = wfr.Loop(atm, sensors, tomo, mirrors, gain=GAIN, delay=DELAY, science=science, natural=natural)
         start = time.perf_counter()
         result = loop.run(STEPS)
         out["step"].append((time.perf_counter() - start) / STEPS)

@@ -461,6 +461,39 @@ def test_tip_tilt_sensor_measures_planes_and_completes_laser_tomography():
     assert ho < completed.mean_residual_nm(20)[0] < 1.3 * ho
 
 
+@pytest.mark.parametrize("method", ["sparse", "cg", "dense"])
+def test_without_laser_focus_a_laser_stars_focus_changes_nothing(method):
+    # laser_focus=False: a focus (and tip/tilt) added to a laser star's slopes is not used; the
+    # natural star's focus is (a tip/tilt/focus sensor measures a R for a r², R the radius).
+    ss = sensors(asterism(3, 20.0, altitude=90e3), noise=0.5)
+    tel = ss[0].telescope
+    ttf = wfr.TipTiltSensor(tel, Source((10.0, 0.0)), noise=0.01, focus=True)
+    xs, ys = lattice_points(tel)
+    focus = (0.4 + 1.5 * xs - 0.7 * ys + 0.3 * (xs**2 + ys**2)).reshape(tel.lattice_size, -1)
+    assert np.allclose(ttf.noiseless().measure(focus), [1.5, -0.7, 0.3 * tel.diameter / 2], atol=1e-12)
+    assert wfr.TipTiltSensor(tel).measure(focus).shape == (2,)
+    tomo = Tomography([*ss, ttf], r0=0.15, profile=TWO_LAYERS, laser_focus=False, method=method)
+    keeps = Tomography([*ss, ttf], r0=0.15, profile=TWO_LAYERS, method=method)
+    rng = np.random.default_rng(3)
+    slopes = [rng.standard_normal(s.geometry.n_slopes) for s in ss] + [rng.standard_normal(3)]
+    moved = [v.copy() for v in slopes]
+    moved[1] = moved[1] + 4.0 * ss[1].noiseless().measure(focus)
+    natural = [v.copy() for v in slopes]
+    natural[3][2] += 1.0
+
+    def change(t, other):  # each estimate from zero (cg: the same iterations on the same right-hand side)
+        t.reset()
+        first = t.estimate(slopes)
+        t.reset()
+        return np.max(np.abs(first - t.estimate(other))) / np.max(np.abs(first))
+
+    # cg: the right-hand sides differ by rounding (the focus removed to 1e-15 of itself), which 100
+    # iterations on a system this ill-conditioned (the layers' pistons and tilts pinned only by the
+    # prior's diagonal) amplify to 2e-4 of the estimate (measured; the factor 3e-12, dense 1e-15).
+    assert change(tomo, moved) < (1e-3 if method == "cg" else 1e-9)
+    assert change(keeps, moved) > 1e-3 and change(tomo, natural) > 1e-3
+
+
 # -- conjugate gradients (method="cg") --------------------------------------------------------
 
 
@@ -548,3 +581,67 @@ def test_cg_refuses_bad_iterations():
     for bad in (0, 2.5, "many"):
         with pytest.raises((ValueError, TypeError), match="iterations"):
             Tomography(ss, mirrors, r0=0.15, profile=TWO_LAYERS, fit=fit, noise=0.3, method="cg", iterations=bad)
+
+
+# -- split tomography ---------------------------------------------------------------------------
+
+
+def _split_system():
+    ss = sensors(asterism(3, 15.0, altitude=90e3), noise=0.3)
+    tel = ss[0].telescope
+    natural = [wfr.TipTiltSensor(tel, Source(d), noise=0.01, rng=k, focus=k == 0)
+               for k, d in enumerate([(12.0, 0.0), (-10.0, 10.0), (-10.0, -10.0)])]  # fmt: skip
+    dm = wfr.DeformableMirror(geometry(), coupling=0.3)
+    high = wfr.DeformableMirror(wfr.Geometry("fried", 13, pitch=PITCH), coupling=0.3, altitude=8000.0)
+    return ss, natural, [dm, high], list(asterism(3, 8.0, centre=True))
+
+
+def test_low_order_modes_and_their_removal():
+    from wfrecon.reconstruction.low_order import LowOrder
+
+    ss, natural, mirrors, fit = _split_system()
+    tomo = Tomography(ss, mirrors, r0=0.15, profile=TWO_LAYERS, fit=fit, noise=0.3, laser_focus=False)
+    lo = LowOrder(natural, tomo)
+    assert lo.names == ("tip", "tilt", "focus", "plate scale r²", "plate scale x²-y²", "plate scale 2xy")
+    c = np.random.default_rng(2).standard_normal(lo.modes.shape[0])
+    cleared = lo.remove(c)
+    # Removed in the fit's metric: nothing of the modes is left there, and removing again does nothing.
+    assert np.max(np.abs(lo.modes.T @ tomo.fit_metric(cleared))) < 1e-10 * np.max(
+        np.abs(lo.modes.T @ tomo.fit_metric(c))
+    )
+    assert np.max(np.abs(lo.remove(cleared) - cleared)) < 1e-12 * np.max(np.abs(c))
+    # The natural stars see the modes they are made for: the reconstructor inverts its interaction.
+    assert np.allclose(lo.reconstructor @ lo.interaction, np.eye(len(lo.names)), atol=1e-6)
+    # A plate-scale mode is (nearly) nothing on axis and a tip/tilt growing with the field.
+    xs, ys = lattice_points(ss[0].telescope)
+    pupil = ss[0].telescope.pupil
+    views = [(wfr.reconstruction.tomography.mirrors_matrix(mirrors, s, xs, ys) @ lo.modes[:, 3]).reshape(pupil.shape)
+             for s in (Source(), Source((8.0, 0.0)))]  # fmt: skip
+    assert pupil_residual(views[0], pupil) < 0.02 * pupil_residual(views[1], pupil)
+    assert pupil_residual(views[1], pupil, tilt=True) < 0.05 * pupil_residual(views[1], pupil)
+    with pytest.raises(ValueError, match="3 measurements see 3 of the 6"):
+        LowOrder(natural[:1], tomo)
+    with pytest.raises(ValueError, match="laser star"):
+        LowOrder(ss[:1], tomo)
+
+
+def test_split_tomography_closes_the_loop_near_the_integrated_one():
+    # MCAO, 3 laser stars without tip/tilt and focus, 3 natural stars (one measuring focus): the
+    # integrated tomography uses all six; split uses the lasers for the high orders and the natural
+    # stars for the six low-order modes. Measured: 105.0 / 102.1 nm against 102.0 / 101.4 (on axis, 8"
+    # out); the lasers alone leave their tip/tilt (243 nm over these 150 steps).
+    ss, natural, mirrors, fit = _split_system()
+    atm = wfr.FrozenFlow(ss[0], r0=0.15, L0=25.0, layers=FLOW_LAYERS, rng=5, steps=150, rate=500.0, field=16.0)
+    science = [Source(), Source((8.0, 0.0))]
+    both = Tomography([*ss, *natural], mirrors, r0=0.15, profile=TWO_LAYERS, fit=fit, noise=[0.3] * 3 + [0.01] * 3,
+                      laser_focus=False)  # fmt: skip
+    integrated = wfr.Loop(atm, [*ss, *natural], both, mirrors, gain=0.5, delay=2, science=science).run(150)
+    lasers = Tomography(ss, mirrors, r0=0.15, profile=TWO_LAYERS, fit=fit, noise=0.3, laser_focus=False)
+    loop = wfr.Loop(atm, ss, lasers, mirrors, gain=0.5, delay=2, science=science, natural=natural)
+    split = loop.run(150)
+    alone = wfr.Loop(atm, ss, lasers, mirrors, gain=0.5, delay=2, science=science).run(150)
+    ratio = split.mean_residual_nm(30) / integrated.mean_residual_nm(30)
+    assert np.all((0.95 < ratio) & (ratio < 1.06)), ratio
+    assert np.all(alone.mean_residual_nm(30) > 2 * split.mean_residual_nm(30))
+    with pytest.raises(ValueError, match="already one of the tomography's sensors"):
+        wfr.Loop(atm, [*ss, *natural], both, mirrors, natural=natural[:1])

@@ -23,6 +23,13 @@ Step k (``delay`` d frames from an exposure to the mirrors that correct it):
    form took the total residual from 115.6 to 113.3 nm, measured before the prior's fix that took it
    to 99.) ``control="integrator"`` integrates the estimate from
    the closed-loop slopes, c_{k+1} = c_k + gain Delta(s_j).
+   Split tomography (``natural=``: MAOS's "ad hoc split"): the tomography is the laser stars' alone; its
+   Delta_j is cleared of the low-order modes (``LowOrder.remove``: tip/tilt, focus if a natural star
+   measures it, plate scale with two mirrors or more) before the update above, and the natural stars'
+   closed-loop measurements m_j (the turbulence's low orders minus the mirrors', along each star)
+   drive the modes' amplitudes a by their own integrator, a_{k+1} = a_k + ``low_order_gain``
+   ``LowOrder.estimate``(m_j), at the same delay. The mirrors hold c + Psi a; the laser stars' pseudo-
+   open-loop slopes are made with all of it.
 4. in each science direction the residual is the turbulence seen there minus the mirrors' phase
    along it, over the telescope's pupil: its rms with the piston removed, and with tip/tilt removed
    too ("high order": what laser stars alone can correct).
@@ -44,6 +51,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from ..atmosphere.frozen_flow import FrozenFlow
+from ..reconstruction.low_order import LowOrder
 from ..reconstruction.tomography import Tomography, lattice_points, mirrors_matrix
 from ..system import validation
 from ..system.source import Source
@@ -159,6 +167,12 @@ class TomographicLoop:
         Where the residual is scored (default on axis).
     control : {"polc", "integrator"}
         The control law (module notes).
+    natural : sequence of TipTiltSensor, optional
+        Split tomography (module notes): the natural stars' sensors, not the tomography's, that
+        drive the low-order modes (``LowOrder``: tip/tilt, focus if one measures it, plate scale
+        with two mirrors or more); the tomography's output is then cleared of those modes.
+    low_order_gain : float, optional
+        The low-order integrator's gain (default ``gain``).
 
     Raises
     ------
@@ -170,7 +184,7 @@ class TomographicLoop:
     """
 
     def __init__(self, atmosphere, sensors, tomography, mirrors, gain: float = 0.5, delay: int = 2, *,
-                 science=None, control: str = "polc"):  # fmt: skip
+                 science=None, control: str = "polc", natural=None, low_order_gain: float | None = None):  # fmt: skip
         if not isinstance(atmosphere, FrozenFlow):
             raise TypeError(f"atmosphere: expected a wfrecon.FrozenFlow, got {type(atmosphere).__name__}")
         if not isinstance(tomography, Tomography):
@@ -210,6 +224,19 @@ class TomographicLoop:
         for k, s in enumerate(sensors):
             if math.hypot(*s.source.direction) > atmosphere.field * (1 + 1e-12):
                 raise ValueError(f"sensors[{k}]: its star is outside the atmosphere's field of {atmosphere.field:g}\"")
+        self.natural = () if natural is None else tuple(natural)
+        for k, s in enumerate(self.natural):
+            if any(s is t for t in sensors):
+                raise ValueError(f"natural[{k}]: already one of the tomography's sensors (split: the high orders from "
+                                 "the tomography's, the low orders from these)")  # fmt: skip
+            if not atmosphere.telescope.same_lattice(s.telescope):
+                raise ValueError(f"natural[{k}]: its lattice is not the atmosphere's (make the FrozenFlow with it)")
+            if math.hypot(*s.source.direction) > atmosphere.field * (1 + 1e-12):
+                raise ValueError(f"natural[{k}]: its star is outside the atmosphere's field of {atmosphere.field:g}\"")
+        self.low_order = LowOrder(self.natural, tomography) if self.natural else None
+        self.low_order_gain = self.gain if low_order_gain is None else validation.number(
+            low_order_gain, "low_order_gain", "a loop gain", minimum=0.0, strict=True, maximum=2.0
+        )  # fmt: skip
         self.atmosphere, self.sensors, self.tomography, self.mirrors = atmosphere, sensors, tomography, mirrors
         xs, ys = lattice_points(sensors[0].telescope)
         # The mirrors along each sensor's light (radians at the sensor's wavelength per command)
@@ -220,6 +247,10 @@ class TomographicLoop:
             a = mirrors_matrix(mirrors, s.source, xs, ys) * (tomography.wavelength / s.source.wavelength)
             self._seen.append(a)
             self._im.append(sp.csr_array(sp.csr_array(s.slope_matrix()) @ a))
+        self._natural_seen = [
+            mirrors_matrix(mirrors, s.source, xs, ys) * (tomography.wavelength / s.source.wavelength)
+            for s in self.natural
+        ]
         self._science = [mirrors_matrix(mirrors, s, xs, ys) for s in self.science]
         pupil = sensors[0].telescope.pupil
         self._pupil = np.flatnonzero(pupil.ravel())
@@ -257,7 +288,9 @@ class TomographicLoop:
         self.tomography.reset()  # method="cg" starts cold: a run does not depend on the one before
         n_sci = len(self.science)
         residual, residual_ho, turbulence = (np.empty((steps, n_sci)) for _ in range(3))
-        commands = np.zeros(self.n_commands)
+        high = np.zeros(self.n_commands)  # the tomography's commands (all of them without split)
+        low = np.zeros(0 if self.low_order is None else len(self.low_order.names))  # split: the modes' amplitudes
+        commands = high.copy()
         pending: collections.deque = collections.deque()
         polc = self.control == "polc"
         timing = dict.fromkeys(("turbulence", "sensing", "tomography", "scoring"), 0.0)
@@ -278,19 +311,29 @@ class TomographicLoop:
                 t0 = clock()
                 slopes = []
                 screens = [self.atmosphere.screen(k, source=s.source).ravel() for s in self.sensors]
+                natural = [self.atmosphere.screen(k, source=s.source).ravel() for s in self.natural]
                 t1 = clock()
                 for s, phi, seen, im in zip(self.sensors, screens, self._seen, self._im, strict=True):
                     v = s.measure((phi - seen @ commands).reshape(size, size))
                     v[~np.isfinite(v)] = 0.0
                     slopes.append(v + im @ commands if polc else v)
+                measured = [
+                    s.measure((phi - seen @ commands).reshape(size, size))
+                    for s, phi, seen in zip(self.natural, natural, self._natural_seen, strict=True)
+                ]
                 t2 = clock()
                 delta = np.concatenate(
                     [c[m.geometry.mask] for m, c in zip(self.mirrors, self.tomography.reconstruct(slopes), strict=True)]
                 )
-                pending.append((delta, commands))  # with the commands of its exposure
+                modes = low
+                if self.low_order is not None:
+                    delta = self.low_order.remove(delta)
+                    modes = self.low_order.estimate([np.nan_to_num(v) for v in measured])
+                pending.append((delta, high, modes))  # with the commands of its exposure
                 if self.delay == 0:
-                    delta, exposed = pending.popleft()
-                    commands = self._update(commands, delta, exposed, polc)
+                    delta, exposed, modes = pending.popleft()
+                    high, low = self._update(high, low, delta, exposed, modes, polc)
+                    commands = self._total(high, low)
                 t3 = clock()
                 for j, (src, seen) in enumerate(zip(self.science, self._science, strict=True)):
                     phi = self.atmosphere.screen(k, source=src).ravel()
@@ -302,8 +345,9 @@ class TomographicLoop:
                     diverged = k
                     break
                 if self.delay >= 1 and len(pending) == self.delay:
-                    delta, exposed = pending.popleft()
-                    commands = self._update(commands, delta, exposed, polc)
+                    delta, exposed, modes = pending.popleft()
+                    high, low = self._update(high, low, delta, exposed, modes, polc)
+                    commands = self._total(high, low)
                 timing["turbulence"] += t1 - t0
                 timing["sensing"] += t2 - t1
                 timing["tomography"] += t3 - t2
@@ -326,12 +370,19 @@ class TomographicLoop:
         return TomographyResult(residual[:done], residual_ho[:done], turbulence[:done], self.science,
                                 self.tomography.wavelength, timing, diverged, interrupted)  # fmt: skip
 
-    def _update(self, commands: np.ndarray, delta: np.ndarray, exposed: np.ndarray, polc: bool) -> np.ndarray:
-        """The commands after integrating one reconstruction (module notes): ``exposed`` are the
-        commands of its exposure."""
-        if polc:
-            return commands + self.gain * (delta - exposed)
-        return commands + self.gain * delta
+    def _update(self, high: np.ndarray, low: np.ndarray, delta: np.ndarray, exposed: np.ndarray, modes: np.ndarray,
+                polc: bool) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+        """The tomography's commands and the low-order amplitudes after integrating one
+        reconstruction (module notes): ``exposed`` are the tomography's commands of its exposure,
+        ``modes`` the low-order residual the natural stars measured then (split only)."""
+        high = high + self.gain * (delta - exposed) if polc else high + self.gain * delta
+        if self.low_order is not None:
+            low = low + self.low_order_gain * modes
+        return high, low
+
+    def _total(self, high: np.ndarray, low: np.ndarray) -> np.ndarray:
+        """The mirrors' commands: the tomography's plus the low-order modes (split)."""
+        return high if self.low_order is None else high + self.low_order.modes @ low
 
     def __repr__(self) -> str:
         return (

@@ -55,8 +55,9 @@ from .._core import (
     MemoryLimitError,
     Reconstructor,
 )
-from . import lattice, tomography
+from . import fdpcg, lattice, low_order, tomography
 from .adaptive import Adaptive
+from .low_order import LowOrder
 from .optimal import MAP, noise_ratio, noise_vector
 from .registry import PHASE_RECONSTRUCTORS, RECONSTRUCTORS, REGISTRY, build_reconstructor
 from .tomography import Tomography
@@ -81,8 +82,11 @@ __all__ = [
     "REGISTRY",
     "Reconstructor",
     "build_reconstructor",
+    "fdpcg",
     "lattice",
+    "low_order",
     "tomography",
+    "LowOrder",
     "Tomography",
     "noise_ratio",
     "noise_vector",

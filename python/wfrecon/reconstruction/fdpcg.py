@@ -78,8 +78,8 @@ class FourierPreconditioner:
         n_layers = len(self.grids)
         a = np.zeros(kx.shape + (n_layers, n_layers), complex)
         for s, w in zip(sensors, weights, strict=True):
-            if s.geometry.n_slopes <= 2:
-                continue  # a tip/tilt sensor: two slopes, nothing a per-frequency model holds
+            if not getattr(s, "local", True):
+                continue  # a tip/tilt (focus) sensor: a few global numbers, nothing a per-frequency model holds
             q = s.geometry.pitch / spacing
             # x slope: a difference across the lenslet along x, averaged along its side in y (sinc).
             d2 = (

@@ -398,6 +398,10 @@ class Tomography:
     iterations : int, optional
         ``method="cg"``: iterations per estimate after the first (default ``CG_WARM_ITERATIONS``;
         the first, from zero, takes at least ``CG_COLD_ITERATIONS``).
+    laser_focus : bool
+        Whether the laser stars' focus is used (default True). False removes it from their slopes
+        as their tip/tilt is (the sodium layer's altitude drifts: what real laser systems and MAOS
+        do), so a natural star must measure it: ``TipTiltSensor(..., focus=True)``.
     wavelength : float
         Where r0 is given and the layers are in radians, metres.
 
@@ -412,7 +416,7 @@ class Tomography:
 
     def __init__(self, sensors, mirrors=(), *, r0: float, L0: float = 25.0, profile, fit=None, fit_weights=None,
                  noise=None, spacing: float | None = None, fit_spacing: float | None = None, telescope=None,
-                 method: str = "sparse", iterations: int | None = None,
+                 method: str = "sparse", iterations: int | None = None, laser_focus: bool = True,
                  wavelength: float = DEFAULT_WAVELENGTH):  # fmt: skip
         t0 = time.perf_counter()
         self.sensors = tuple(sensors)
@@ -492,17 +496,17 @@ class Tomography:
         self.n_nodes = sum(g.size for g in self.grids)
         self._offsets = np.cumsum([0] + [g.size for g in self.grids])
 
-        # The measurement model M (stacked slopes x nodes) and the laser stars' tip/tilt columns.
-        blocks, self._slices, tilt = [], [], []
+        # The measurement model M (stacked slopes x nodes) and the laser stars' unmeasured modes.
+        self.laser_focus = validation.boolean(laser_focus, "laser_focus")
+        blocks, self._slices, unmeasured = [], [], []
         row = 0
         for s, (x, y) in zip(self.sensors, sensor_points, strict=True):
             g_matrix = sp.csr_array(s.slope_matrix()) * (self.wavelength / s.source.wavelength)
             m = sp.csr_array(g_matrix @ self.ray_matrix(s.source, x, y))
             blocks.append(m)
-            n_x = int(s.geometry.slope_masks()[0].sum())
             self._slices.append(slice(row, row + m.shape[0]))
             if s.source.laser:
-                tilt.append((row, n_x, m.shape[0] - n_x))
+                unmeasured.append((slice(row, row + m.shape[0]), self._laser_modes(s, g_matrix, x, y)))
             row += m.shape[0]
         self.model = sp.csr_array(sp.vstack(blocks, format="csr"))
         self.n_slopes = row
@@ -510,7 +514,7 @@ class Tomography:
             [np.full(b.shape[0], max(n, NOISE_FLOOR)) for b, n in zip(blocks, self.noise, strict=True)]
         )
         self._weights = 1.0 / sigma**2
-        self._tilt = tilt  # (first row, x slopes, y slopes) of each laser star
+        self._tilt = unmeasured  # per laser star: (its rows, orthonormal columns of the slopes it loses)
         self._previous: np.ndarray | None = None  # method="cg": the last estimate, the next one's start
         if self.method == "sparse":
             self._build_sparse()
@@ -525,21 +529,34 @@ class Tomography:
 
     # -- the estimate -------------------------------------------------------------------------
 
+    def _laser_modes(self, sensor, g_matrix, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """Orthonormal columns of the slopes a laser star does not measure: its mean x and mean y
+        slope (tip/tilt: the uplink moves the spot) and, with ``laser_focus=False``, the slopes of
+        a focus on its lattice (the sodium layer's altitude drifts), orthogonal to those."""
+        n = g_matrix.shape[0]
+        n_x = int(sensor.geometry.slope_masks()[0].sum())
+        columns = np.zeros((n, 2))
+        columns[:n_x, 0] = 1.0
+        columns[n_x:, 1] = 1.0
+        if not self.laser_focus:
+            columns = np.column_stack([columns, g_matrix @ (x**2 + y**2)])
+        return np.linalg.qr(columns)[0]
+
     def _projector_columns(self) -> np.ndarray:
-        """The columns T of the laser stars' tip/tilt (unit vectors of each axis's slopes) as a
-        dense (slopes, 2 x lasers) array."""
-        t = np.zeros((self.n_slopes, 2 * len(self._tilt)))
-        for k, (row, nx, ny) in enumerate(self._tilt):
-            t[row : row + nx, 2 * k] = 1 / math.sqrt(nx)
-            t[row + nx : row + nx + ny, 2 * k + 1] = 1 / math.sqrt(ny)
+        """The columns T of every laser star's unmeasured slopes (``_laser_modes``), stacked as a
+        dense (slopes, columns) array: P = I - T Tᵀ."""
+        t = np.zeros((self.n_slopes, sum(q.shape[1] for _, q in self._tilt)))
+        k = 0
+        for rows, q in self._tilt:
+            t[rows, k : k + q.shape[1]] = q
+            k += q.shape[1]
         return t
 
     def _project(self, s: np.ndarray) -> np.ndarray:
-        """P s: each laser star's mean x and y slope removed (s: (slopes,) or (slopes, k))."""
+        """P s: each laser star's unmeasured slopes removed (s: (slopes,) or (slopes, k))."""
         s = s.copy()
-        for row, nx, ny in self._tilt:
-            for a, b in ((row, row + nx), (row + nx, row + nx + ny)):
-                s[a:b] -= s[a:b].mean(axis=0)
+        for rows, q in self._tilt:
+            s[rows] -= q @ (q.T @ s[rows])
         return s
 
     def _prior(self) -> sp.csr_array:
@@ -754,6 +771,7 @@ class Tomography:
         # The piston terms: normal - Uf Ufᵀ and rhs - Uf Uhᵀ (a rank-one update per direction).
         uf = np.column_stack([p[0] for p in piston])
         self._fit_piston = (uf, np.column_stack([p[1] for p in piston]))
+        self._fit_normal = sp.csr_array(normal)
         zf = self._fit_lu.solve(uf)
         self._fit_woodbury = (uf, zf, np.linalg.inv(np.eye(uf.shape[1]) - uf.T @ zf))
 
@@ -789,6 +807,66 @@ class Tomography:
             a[m.geometry.mask] = c[sl]
             out.append(a)
         return out
+
+    def fit_phase(self, target) -> np.ndarray:
+        """The mirrors' commands that best make a given phase in every fit direction: the fit
+        (module notes) of ``target(source, x, y)`` in place of the layers' view H_d x̂.
+
+        Parameters
+        ----------
+        target : callable
+            ``target(source, x, y)`` -> the phase wanted towards ``source`` at pupil points (x, y)
+            (metres), radians.
+
+        Returns
+        -------
+        numpy.ndarray
+            (n_actuators,) stacked valid commands, radians.
+
+        Raises
+        ------
+        ValueError
+            A tomography made without mirrors, or a target of the wrong shape.
+        """
+        if not self.mirrors:
+            raise ValueError("fit_phase: this Tomography was made without mirrors")
+        xs, ys = self._fit_points
+        b = np.zeros(sum(m.n_actuators for m in self.mirrors))
+        for src, w in zip(self.fit, self.fit_weights, strict=True):
+            if w == 0:
+                continue
+            t = np.asarray(target(src, xs, ys), dtype=float)
+            if t.shape != xs.shape:
+                raise ValueError(f"target: expected {xs.shape} values towards {src.direction}, got {t.shape}")
+            b += w * (mirrors_matrix(self.mirrors, src, xs, ys).T @ (t - t.mean()))
+        c = self._fit_lu.solve(b)
+        u, z, k = self._fit_woodbury
+        return c + z @ (k @ (u.T @ c))
+
+    def fit_metric(self, commands: np.ndarray) -> np.ndarray:
+        """W c: the fit's quadratic form on stacked commands, sum_d w_d F_dᵀ Π F_d c (module notes):
+        the residual it leaves over the fit directions is cᵀ W c. What split tomography removes its
+        low-order modes in (``LowOrder``).
+
+        Parameters
+        ----------
+        commands : numpy.ndarray
+            (n_actuators,) or (n_actuators, k) stacked valid commands, radians.
+
+        Returns
+        -------
+        numpy.ndarray
+            The same shape, radians per radian of command.
+
+        Raises
+        ------
+        ValueError
+            A tomography made without mirrors.
+        """
+        if not self.mirrors:
+            raise ValueError("fit_metric: this Tomography was made without mirrors")
+        uf, _ = self._fit_piston
+        return self._fit_normal @ commands - uf @ (uf.T @ commands)
 
     def reconstruct(self, slopes) -> list[np.ndarray]:
         """Slopes to the mirrors' commands: ``commands(estimate(slopes))``.
