@@ -487,10 +487,11 @@ def test_without_laser_focus_a_laser_stars_focus_changes_nothing(method):
         t.reset()
         return np.max(np.abs(first - t.estimate(other))) / np.max(np.abs(first))
 
-    # cg: the right-hand sides differ by rounding (the focus removed to 1e-15 of itself), which 100
+    # cg: the right-hand sides differ by rounding (the focus removed to 1e-15 of itself), which
     # iterations on a system this ill-conditioned (the layers' pistons and tilts pinned only by the
-    # prior's diagonal) amplify to 2e-4 of the estimate (measured; the factor 3e-12, dense 1e-15).
-    assert change(tomo, moved) < (1e-3 if method == "cg" else 1e-9)
+    # prior's diagonal) amplify: to 2e-4-7e-3 of the estimate after 100 (measured), 2e-10 after 10.
+    tomo.iterations = keeps.iterations = (10, 10)
+    assert change(tomo, moved) < (1e-8 if method == "cg" else 1e-9)
     assert change(keeps, moved) > 1e-3 and change(tomo, natural) > 1e-3
 
 

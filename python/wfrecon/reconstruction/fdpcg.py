@@ -17,9 +17,12 @@ taken as the whole plane,
 
 D(k) the slope operator's symbol: the x slope a difference over one lenslet pitch h = q s along x,
 averaged along the lenslet's side in y, |D|² = sum over the two axes of (2 sin(pi k_a q) / h)²
-sinc²(k_b q), times the slopes per node (1 / q²), the density inside the sensors' footprints
-(averaging it over the whole array instead, by the fraction the footprint covers, made the symbol
-3-4x below the operator's diagonal there, measured, and the iterations worse than none). Then,
+T(k_b)², T the side's mean (``edge_mean``: the trapezoid over the q node spacings, cos²(pi k) at
+q = 2, what the geometric model's edge mean of the bilinear layers is; a continuous sinc(k q)
+instead changed the convergence by under 1 %), times the slopes per node (1 / q²), the density
+inside the sensors' footprints (averaging it over the whole array instead, by the fraction the
+footprint covers, made the symbol 3-4x below the operator's diagonal there, measured, and the
+iterations worse than none). Then,
 per spatial frequency k, an L x L Hermitian matrix
 
     A_lm(k) = sum_g w_g |D(k)|² / q² exp(-2 pi i k . t_gl) exp(2 pi i k . t_gm) + delta_lm p_l(k),
@@ -36,7 +39,10 @@ high-order on-axis phase against the factor's from zero): the laser stars' tip/t
 preconditioner by Woodbury on the Fourier inverse (0.146 against 0.149 relative error after 40
 iterations: no gain for 2 columns a star); the lenslets' sampling comb (frequencies k and
 k + (a, b) / q alias onto the same slopes, so the data term couples them: (q² L)² blocks per
-alias group) converged slower (0.80 against 0.47 after 5 iterations, 0.16 against 0.15 after 40).
+alias group; checked against the operator on a 32 x 32 lenslet natural-star system, its couplings
+within 0.03-0.08 of the measured 1-3.5) converged slower (0.83 against 0.45 after 5 iterations,
+0.155 against 0.145 after 40): the directions it makes exactly null (aliases whose slopes cancel on
+the infinite comb) are not null in the real operator near the pupil's edges, and it amplifies them.
 """
 
 from __future__ import annotations
@@ -81,10 +87,11 @@ class FourierPreconditioner:
             if not getattr(s, "local", True):
                 continue  # a tip/tilt (focus) sensor: a few global numbers, nothing a per-frequency model holds
             q = s.geometry.pitch / spacing
-            # x slope: a difference across the lenslet along x, averaged along its side in y (sinc).
+            # x slope: a difference across the lenslet along x, averaged along its side in y.
+            n = int(round(q))
             d2 = (
-                (2 * np.sin(np.pi * kx * q)) ** 2 * np.sinc(ky * q) ** 2
-                + (2 * np.sin(np.pi * ky * q)) ** 2 * np.sinc(kx * q) ** 2
+                (2 * np.sin(np.pi * kx * q)) ** 2 * edge_mean(ky, n) ** 2
+                + (2 * np.sin(np.pi * ky * q)) ** 2 * edge_mean(kx, n) ** 2
             ) / s.geometry.pitch**2
             data = w * d2 / q**2  # the density inside the footprint (module notes)
             phases = []
@@ -159,3 +166,13 @@ def conjugate_gradients(apply, b: np.ndarray, x0: np.ndarray, precondition, iter
         p = z + (rz_new / rz) * p
         rz = rz_new
     return x
+
+
+def edge_mean(k: np.ndarray, q: int) -> np.ndarray:
+    """The transfer of a lenslet side's mean (the trapezoid over q node spacings, what the geometric
+    model's edge mean of the bilinear layers is when the lattice holds the nodes): (1/q) [sin(pi k
+    (q + 1)) / sin(pi k) - cos(pi k q)], cos²(pi k) at q = 2; k in cycles per node."""
+    s = np.sin(np.pi * k)
+    safe = np.where(np.abs(s) < 1e-12, 1.0, s)
+    out = (np.sin(np.pi * k * (q + 1)) / safe - np.cos(np.pi * k * q)) / q
+    return np.where(np.abs(s) < 1e-12, 1.0, out)
