@@ -318,9 +318,11 @@ def test_bad_input_gets_clear_errors():
         Tomography(ss, r0=0.15, profile=TWO_LAYERS, spacing=0.02)
     with pytest.raises(ValueError, match="finite outer scale"):
         Tomography(ss, r0=0.15, L0=math.inf, profile=TWO_LAYERS, method="dense")
+    # A diffractive sensor is modelled by its geometric twin, exactly (a noiseless one needs no noise=).
     diffractive = wfr.ShackHartmann(geometry(), oversample=Q, optics="diffractive", lenslet_pixels=8)
-    with pytest.raises(ValueError, match="geometric"):
-        Tomography([diffractive], r0=0.15, profile=TWO_LAYERS)
+    twin = wfr.ShackHartmann(geometry(), oversample=Q)
+    a, b = (Tomography([s], r0=0.15, profile=TWO_LAYERS).model for s in (diffractive, twin))
+    assert abs(a - b).max() == 0
 
 
 # -- the study --------------------------------------------------------------------------------------
@@ -646,3 +648,30 @@ def test_split_tomography_closes_the_loop_near_the_integrated_one():
     assert np.all(alone.mean_residual_nm(30) > 2 * split.mean_residual_nm(30))
     with pytest.raises(ValueError, match="already one of the tomography's sensors"):
         wfr.Loop(atm, [*ss, *natural], both, mirrors, natural=natural[:1])
+
+
+def test_diffractive_laser_sensors_close_the_loop_through_their_geometric_model():
+    # Camera spots (16 lambda/d of field, 500 photons and 1 e- a lenslet): the tomography models each
+    # by its geometric twin, the loop senses with the spots. Measured: 134.7 nm on axis against the
+    # geometric sensors' 127.8 (their noise 0.3 rad/m, the spots' 1.96, measured on a flat screen).
+    g = geometry()
+    stars = asterism(3, 15.0, altitude=90e3)
+    spots = [wfr.ShackHartmann(g, oversample=16, source=s, optics="diffractive", lenslet_pixels=16, sampling=1.0,
+                               photons=500.0, read_noise=1.0, rng=k) for k, s in enumerate(stars)]  # fmt: skip
+    plain = [wfr.ShackHartmann(g, oversample=16, source=s, noise=0.3, rng=k) for k, s in enumerate(stars)]
+    tel = plain[0].telescope
+    tip_tilt = [wfr.TipTiltSensor(tel, Source((12.0, 0.0)), noise=0.01, rng=9)]
+    dm = wfr.DeformableMirror(g, coupling=0.3)
+    atm = wfr.FrozenFlow(plain[0], r0=0.15, L0=25.0, layers=FLOW_LAYERS, rng=5, steps=150, rate=500.0, field=16.0)
+    flat = np.zeros((tel.lattice_size, tel.lattice_size))
+    noise = float(np.std(np.concatenate([spots[0].measure(flat) for _ in range(20)])))
+    results = []
+    for ss, sigma in ((plain, 0.3), (spots, noise)):
+        tomo = Tomography([*ss, *tip_tilt], [dm], r0=0.15, profile=TWO_LAYERS, noise=[sigma] * 3 + [0.01])
+        results.append(wfr.Loop(atm, [*ss, *tip_tilt], tomo, [dm], gain=0.5, delay=2).run(150).mean_residual_nm(30)[0])
+    assert results[1] < 1.2 * results[0], results
+    with pytest.raises(ValueError, match="give noise="):
+        Tomography(spots, [dm], r0=0.15, profile=TWO_LAYERS)
+    pyramid = wfr.Pyramid(g, 4, source=Source())
+    with pytest.raises(ValueError, match="not a Pyramid"):
+        Tomography([pyramid], r0=0.15, profile=TWO_LAYERS)

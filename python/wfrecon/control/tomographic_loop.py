@@ -52,7 +52,7 @@ import scipy.sparse as sp
 
 from ..atmosphere.frozen_flow import FrozenFlow
 from ..reconstruction.low_order import LowOrder
-from ..reconstruction.tomography import Tomography, lattice_points, mirrors_matrix
+from ..reconstruction.tomography import Tomography, geometric_model, lattice_points, mirrors_matrix
 from ..system import validation
 from ..system.source import Source
 from .loop import DIVERGENCE_FACTOR, progress_bar, warn_interrupted
@@ -246,7 +246,7 @@ class TomographicLoop:
         for s in sensors:
             a = mirrors_matrix(mirrors, s.source, xs, ys) * (tomography.wavelength / s.source.wavelength)
             self._seen.append(a)
-            self._im.append(sp.csr_array(sp.csr_array(s.slope_matrix()) @ a))
+            self._im.append(sp.csr_array(sp.csr_array(geometric_model(s).slope_matrix()) @ a))
         self._natural_seen = [
             mirrors_matrix(mirrors, s.source, xs, ys) * (tomography.wavelength / s.source.wavelength)
             for s in self.natural

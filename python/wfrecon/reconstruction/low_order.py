@@ -36,7 +36,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .tomography import NOISE_FLOOR, Tomography, lattice_points, mirrors_matrix
+from .tomography import NOISE_FLOOR, Tomography, geometric_model, lattice_points, mirrors_matrix
 
 #: Relative ridge of the low-order reconstructor (keeps a mode no natural star sees at zero).
 RIDGE = 1e-9
@@ -79,7 +79,7 @@ class LowOrder:
         blocks, sigma = [], []
         for s in self.sensors:
             seen = mirrors_matrix(tomography.mirrors, s.source, xs, ys) * (tomography.wavelength / s.source.wavelength)
-            d = np.asarray(s.slope_matrix() @ (seen @ self.modes))
+            d = np.asarray(geometric_model(s).slope_matrix() @ (seen @ self.modes))
             blocks.append(d)
             sigma.append(np.full(d.shape[0], max(float(getattr(s, "noise", 0.0)), NOISE_FLOOR)))
         self.interaction = np.vstack(blocks)  # (measurements, modes)

@@ -18,9 +18,14 @@ the same bilinear weights at every sample, a shift-invariant model (what the Fou
 preconditioner of ``method="cg"`` assumes; with one spacing for all layers it failed, below).
 The sensor measures s_g = G_g phi_g + n_g: G_g is its own geometric model (``slope_matrix``:
 trapezoid edge means of the lattice), so the model is the simulated sensor's, not a second
-approximation. Stacking every sensor, s = M x + n with M_g = G_g [H_g1 ... H_gL].
-A laser star's tip/tilt is not measured (the uplink moves the spot): P_g removes the mean of
-its x slopes and of its y slopes, from the data and from the model.
+approximation. A diffractive Shack-Hartmann (camera spots, centroids) is modelled by its geometric
+twin (``geometric_model``), as MAOS models its physical-optics sensors: right while the spots stay
+inside their pixels (on the tests' 4 m system a 4 lambda/d field saturated at the laser stars'
+residual, gain 0.45, and the loop stalled at 835 nm; 16 lambda/d closed it at 135 nm); its noise
+comes from photons, so the caller gives it (``noise=``). Stacking every sensor, s = M x + n with
+M_g = G_g [H_g1 ... H_gL]. A laser star's tip/tilt is not measured (the uplink moves the spot):
+P_g removes the mean of its x slopes and of its y slopes, from the data and from the model (and,
+with ``laser_focus=False``, the slopes of a focus: the sodium layer's altitude drifts).
 
 Minimum variance. With Gaussian turbulence x ~ N(0, C) and noise n ~ N(0, N) (white, sigma_g per
 sensor), the estimate is x̂ = (Mᵀ P N⁻¹ P M + C⁻¹)⁻¹ Mᵀ P N⁻¹ s. The prior's inverse is sparse
@@ -292,6 +297,40 @@ def footprint(source: Source, altitude: float, xs: np.ndarray, ys: np.ndarray) -
     return cone * xs + dx, cone * ys + dy
 
 
+def geometric_model(sensor, name: str = "sensor"):
+    """The sensor whose ``slope_matrix`` is the tomography's model of ``sensor``: itself for a
+    geometric Shack-Hartmann or a tip/tilt sensor, its geometric twin (the same lenslets, lattice and
+    star) for a diffractive one (module notes: the spots' centroids follow the mean gradient, slope
+    for slope, while the spot stays inside its lenslet's pixels).
+
+    Parameters
+    ----------
+    sensor : ShackHartmann or TipTiltSensor
+    name : str
+        How errors name it.
+
+    Returns
+    -------
+    ShackHartmann or TipTiltSensor
+
+    Raises
+    ------
+    ValueError
+        A pyramid (its signals are not slopes: no linear model here yet).
+    """
+    optics = getattr(sensor, "optics", None)
+    if optics == "diffractive":
+        from ..sensing.shack_hartmann import ShackHartmann
+
+        return ShackHartmann(sensor.geometry, sensor.oversample, source=sensor.source, telescope=sensor.telescope)
+    if optics != "geometric":
+        raise ValueError(
+            f"{name}: tomography models Shack-Hartmann (geometric or diffractive) and tip/tilt sensors, not a "
+            f"{type(sensor).__name__} (a pyramid's signals are not slopes)"
+        )
+    return sensor
+
+
 def mirror_matrix(mirror, source: Source, xs: np.ndarray, ys: np.ndarray) -> sp.csr_array:
     """A mirror's phase at pupil points (xs, ys) seen towards ``source``: (points, valid
     actuators), radians per unit command (module notes: separable influence, the actuators
@@ -369,8 +408,9 @@ class Tomography:
     Parameters
     ----------
     sensors : sequence of ShackHartmann or TipTiltSensor
-        Geometric Shack-Hartmann sensors, each with its source (``sensor.source``; laser stars'
-        tip/tilt is removed), and natural stars' ``TipTiltSensor`` on the same lattice.
+        Shack-Hartmann sensors (geometric, or diffractive: modelled by their geometric twin), each
+        with its source (``sensor.source``; laser stars' tip/tilt is removed), and natural stars'
+        ``TipTiltSensor`` on the same lattice.
     mirrors : sequence of DeformableMirror, optional
         Mirrors at their altitudes (none: only the layers are estimated).
     r0 : float
@@ -384,7 +424,8 @@ class Tomography:
     fit_weights : sequence of float, optional
         Their weights (default equal).
     noise : float or sequence of float, optional
-        Slope noise per sensor, rad per metre (default each sensor's ``noise``).
+        Slope noise per sensor, rad per metre (default each sensor's ``noise``; required with a
+        diffractive sensor that has photons).
     spacing : float, optional
         The layers' node spacing, metres (default the sensors' smallest pitch / 2).
     fit_spacing : float, optional
@@ -408,8 +449,9 @@ class Tomography:
     Raises
     ------
     ValueError
-        No sensor, a sensor that is not geometric, a laser star below a layer, a mirror that does
-        not cover the field, fractions that do not sum to 1, a dense system too large.
+        No sensor, a pyramid, a diffractive sensor without ``noise=``, a laser star below a layer,
+        a mirror that does not cover the field, fractions that do not sum to 1, a dense system too
+        large.
     TypeError
         Arguments of the wrong kind.
     """
@@ -425,10 +467,11 @@ class Tomography:
         for k, s in enumerate(self.sensors):
             if not isinstance(getattr(s, "source", None), Source) or not hasattr(s, "slope_matrix"):
                 raise TypeError(f"sensors[{k}]: expected a wfrecon sensor with a source, got {type(s).__name__}")
-            if getattr(s, "optics", "geometric") != "geometric":
+            geometric_model(s, f"sensors[{k}]")  # refuses what it cannot model
+            if noise is None and getattr(s, "optics", "geometric") == "diffractive" and s.photons is not None:
                 raise ValueError(
-                    f"sensors[{k}]: tomography models geometric Shack-Hartmann sensors; give "
-                    "ShackHartmann(..., optics='geometric') (a diffractive or pyramid sensor is not modelled yet)"
+                    f"noise: sensors[{k}] is a diffractive sensor with {s.photons:g} photons a lenslet, whose slope "
+                    "noise the tomography cannot know from its attributes: give noise= (rad/m, per sensor)"
                 )
         self.mirrors = tuple(mirrors)
         self.method = validation.choice(method, "method", METHODS)
@@ -501,7 +544,7 @@ class Tomography:
         blocks, self._slices, unmeasured = [], [], []
         row = 0
         for s, (x, y) in zip(self.sensors, sensor_points, strict=True):
-            g_matrix = sp.csr_array(s.slope_matrix()) * (self.wavelength / s.source.wavelength)
+            g_matrix = sp.csr_array(geometric_model(s).slope_matrix()) * (self.wavelength / s.source.wavelength)
             m = sp.csr_array(g_matrix @ self.ray_matrix(s.source, x, y))
             blocks.append(m)
             self._slices.append(slice(row, row + m.shape[0]))
@@ -953,6 +996,7 @@ __all__ = [
     "Grid",
     "Tomography",
     "footprint",
+    "geometric_model",
     "lattice_points",
     "mirror_matrix",
     "mirrors_matrix",
