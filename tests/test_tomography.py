@@ -536,7 +536,7 @@ def test_fourier_preconditioner_is_symmetric_and_positive():
 def test_cg_converges_to_the_sparse_estimate():
     # From zero on noiseless slopes of a frozen screen: the on-axis and off-axis high-order phase
     # (tip/tilt removed: laser stars do not see it) of the iterate against the factor's solution.
-    # Measured: 0.122 / 0.134 after 20 iterations, 0.018 / 0.020 after 100, 0.006 / 0.007 after 200.
+    # Measured: 0.135 / 0.149 after 20 iterations, 0.019 / 0.021 after 100, 0.008 / 0.010 after 200.
     ss, mirrors, fit = _cg_system()
     atm = wfr.FrozenFlow(ss[0], r0=0.15, L0=25.0, layers=FLOW_LAYERS, rng=5, steps=1, field=16.0)
     slopes = [s.measure(atm.screen(0, source=s.source)) for s in ss]
@@ -561,7 +561,7 @@ def test_cg_converges_to_the_sparse_estimate():
 
 def test_cg_loop_matches_the_factor_and_repeats():
     # Warm-started from the previous frame, 20 iterations a frame close the loop within 3 % of the
-    # factor (measured 0.8 %); 5 do not (measured +23 %); a second run repeats the first bit for bit
+    # factor (measured 0.9 %); 5 do not (measured +24 %); a second run repeats the first bit for bit
     # (run() forgets the last estimate).
     ss, mirrors, fit = _cg_system()
     atm = wfr.FrozenFlow(ss[0], r0=0.15, L0=25.0, layers=FLOW_LAYERS, rng=5, steps=150, rate=500.0, field=16.0)

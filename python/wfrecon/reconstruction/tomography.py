@@ -64,7 +64,7 @@ U (Uᵀ x) (two sparse products and the prior's), preconditioned in the Fourier 
 per spatial frequency, the layers' L x L normal matrix of a periodic, edgeless, shift-invariant
 model), each estimate started from the previous one (a loop's open-loop turbulence moves a few
 centimetres a frame). Measured on the README's 8 m MCAO loop (``CG_WARM_ITERATIONS``): 20
-iterations a frame give 111.8 nm on axis against the factor's 108.1; on MAOS's D = 5 m LTAO and
+iterations a frame give 111.6 nm on axis against the factor's 108.1; on MAOS's D = 5 m LTAO and
 MCAO cases 101.5 / 139.9 nm against the factor's 102.5 / 140.7 (three seeds). From zero it
 converges to the factor's estimate (tested: the high-order phase within 2 % after 100
 iterations). With one node spacing on every layer (the cone left to the bilinear weights) the
@@ -118,7 +118,7 @@ METHODS = ("sparse", "cg", "dense")
 #: Conjugate-gradient iterations of ``method="cg"``: from zero on the first frame, and from the
 #: previous frame's estimate after it (a loop's open-loop turbulence moves little per frame). Measured
 #: on the README's 8 m MCAO loop (4 laser stars, 4 layers, 500 Hz, 200 steps), high-order residual on
-#: axis against the sparse factor's 108.1 nm: 3 warm iterations 143.3, 6 124.2, 10 117.4, 20 111.8,
+#: axis against the sparse factor's 108.1 nm: 3 warm iterations 142.8, 6 124.0, 10 116.9, 20 111.6,
 #: 60 109.2.
 CG_COLD_ITERATIONS, CG_WARM_ITERATIONS = 100, 20
 #: The fit's pupil samples per sensor pitch: at 2 a Gaussian mirror (coupling 0.223, actuators at
