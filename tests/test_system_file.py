@@ -173,3 +173,133 @@ def test_wfrecon_loop_with_a_system_file_end_to_end(tmp_path):
         assert f"| {r['seed']} | {float(r['residual_nm']):.1f} |" in (out / "summary.md").read_text()
     again = subprocess.run(cmd[:-1] + ["--knobs", "gain"], capture_output=True, text=True, timeout=60)
     assert again.returncode == 2 and "--knobs" in again.stderr
+
+
+# -- tomographic files ----------------------------------------------------------------------------
+
+TOMOGRAPHIC = """
+[telescope]
+diameter = "4 m"
+
+[atmosphere]
+r0 = "15 cm"
+L0 = "25 m"
+[[atmosphere.layers]]
+fraction = 0.6
+speed = "10 m/s"
+altitude = "0 m"
+[[atmosphere.layers]]
+fraction = 0.4
+speed = "10 m/s"
+direction = "57.29578 deg"
+altitude = "8 km"
+
+[sensor]
+lenslets = 8
+oversample = 4
+noise = "0.3 rad/m"
+
+[[guide_stars]]
+direction = ["15 arcsec", "0 arcsec"]
+altitude = "90 km"
+[[guide_stars]]
+direction = ["-7.5 arcsec", "12.990381 arcsec"]
+altitude = "90 km"
+[[guide_stars]]
+direction = ["-7.5 arcsec", "-12.990381 arcsec"]
+altitude = "90 km"
+
+[[natural_stars]]
+direction = ["10 arcsec", "0 arcsec"]
+noise = "0.01 rad/m"
+
+[[mirrors]]
+altitude = "0 m"
+actuators = 9
+coupling = 0.3
+
+[tomography]
+method = "sparse"
+
+[controller]
+gain = 0.5
+rate = "500 Hz"
+
+[run]
+steps = 150
+seed = 5
+science = [["0 arcsec", "0 arcsec"], ["8 arcsec", "0 arcsec"]]
+"""
+
+
+def test_a_tomographic_file_is_the_loop_built_by_hand(tmp_path):
+    # The tests' LTAO system (three laser stars, a natural tip/tilt star, one ground mirror) from a
+    # file and by hand: the same residuals, bit for bit.
+    from wfrecon.reconstruction.tomography import Tomography
+
+    system = load_system(write(tmp_path, TOMOGRAPHIC))
+    assert "3 guide stars (3 laser)" in system.describe() and "tomography (sparse, polc)" in system.describe()
+    g = system.sensors[0].geometry
+    tel = system.telescope
+    stars = wfr.asterism(3, 15.0, altitude=90e3)
+    sensors = [wfr.ShackHartmann(g, 4, noise=0.3, rng=5 + k, source=s, telescope=tel) for k, s in enumerate(stars)]
+    tip_tilt = wfr.TipTiltSensor(tel, wfr.Source((10.0, 0.0)), noise=0.01, rng=105)
+    dm = wfr.DeformableMirror(wfr.Geometry("fried", 9, pitch=0.5), coupling=0.3)
+    layers = [(0.6, 10.0, 0.0, 0.0), (0.4, 10.0, 1.0, 8000.0)]
+    science = [wfr.Source(), wfr.Source((8.0, 0.0))]
+    atm = wfr.FrozenFlow(sensors[0], r0=0.15, L0=25.0, layers=layers, rate=500.0, rng=5, steps=150, field=15.0 * 1.01)
+    tomo = Tomography([*sensors, tip_tilt], [dm], r0=0.15, L0=25.0, profile=[(0.6, 0.0), (0.4, 8000.0)])
+    by_hand = wfr.Loop(atm, [*sensors, tip_tilt], tomo, [dm], gain=0.5, delay=2, science=science).run(150)
+    from_file = system.run(progress=False)
+    np.testing.assert_allclose(from_file.residual, by_hand.residual, rtol=1e-6)
+    assert from_file.mean_residual_nm(30)[0] < 130
+
+
+def test_the_documented_tomographic_example_loads():
+    system = load_system(SYSTEMS / "mcao_lasers.toml")
+    assert len(system.sensors) == 4 and len(system.natural) == 3 and [m.altitude for m in system.mirrors] == [0, 11e3]
+    assert system.natural[0].focus and not system.laser_focus and system.recon_layers == 4
+
+
+@pytest.mark.parametrize(
+    ("change", "needle"),
+    [
+        (('method = "sparse"', 'method = "lu"'), r"\[tomography\] method: expected one of"),
+        (('method = "sparse"', 'method = "sparse"\nsplit = true\nlayers = 1'), None),
+        (('method = "sparse"', 'method = "sparse"\nsplitting = true'), r"\[tomography\] splitting: not a key"),
+        (
+            ('r0 = "15 cm"', 'profile = "mk13n50"\nr0 = "15 cm"'),
+            "a named profile .* or \\[\\[atmosphere.layers\\]\\], not both",
+        ),
+        (("[sensor]", '[sensor]\ntype = "pyramid"'), "Shack-Hartmann sensors"),
+        (('altitude = "0 m"\nactuators = 9', 'altitude = "0 m"\nactuators = 1'), "actuators: expected at least 2"),
+        (("[run]", "[science]\n[run]"), r"\[science\]: not a section of a tomographic file"),
+    ],
+)
+def test_bad_tomographic_files_say_where_and_what(tmp_path, change, needle):
+    old, new = change
+    text = TOMOGRAPHIC.replace(old, new)
+    if needle is None:  # these are fine
+        load_system(write(tmp_path, text))
+        return
+    with pytest.raises(SystemFileError, match=needle):
+        load_system(write(tmp_path, text))
+
+
+def test_split_tomography_without_natural_stars_is_refused(tmp_path):
+    no_natural = TOMOGRAPHIC.split("[[natural_stars]]")[0] + "[[mirrors]]" + TOMOGRAPHIC.split("[[mirrors]]")[1]
+    with pytest.raises(SystemFileError, match="split tomography needs"):
+        load_system(write(tmp_path, no_natural.replace('method = "sparse"', 'method = "sparse"\nsplit = true')))
+
+
+def test_wfrecon_loop_with_a_tomographic_file_end_to_end(tmp_path):
+    path = write(tmp_path, TOMOGRAPHIC.replace("steps = 150", "steps = 130"))
+    out = tmp_path / "run"
+    cmd = [sys.executable, "-m", "wfrecon.cli", "loop", "--system", str(path), "--out", str(out), "--no-progress"]
+    done = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    rows = list(csv.DictReader((out / "results.csv").open()))
+    series = np.genfromtxt(out / "timeseries.csv", delimiter=",", names=True)
+    s = series[f"seed_{rows[0]['seed']}"]
+    assert float(rows[0]["residual_nm"]) == pytest.approx(math.sqrt(np.mean(s[100:] ** 2)), rel=1e-5)
+    assert "tomography (sparse, polc)" in (out / "summary.md").read_text()

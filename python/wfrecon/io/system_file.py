@@ -16,7 +16,7 @@ Two formats, one ``System``:
   (metres, arcsec, degrees, Hz). ``INI_KEYS`` says which keys are used and how; every other key is
   reported in ``System.ignored`` (the low-order and focus sensors, the science camera, static
   aberrations: what a single-conjugate loop does not simulate). Several high-order guide stars or
-  mirrors are refused (that is tomography, not yet here).
+  mirrors are refused here (tomography: a TOML file with a [tomography] section, ``tomography_file``).
 
 The ``System`` holds the parts built (telescope, geometry, source, sensor, mirror) and the rest as
 numbers; ``loop()`` builds the frozen flow and the ``Loop``, ``run()`` runs it. Without a
@@ -325,8 +325,9 @@ class System:
         )
 
 
-def load_system(path) -> System:
-    """Read a system description (TOML, or P3 / TIPTOP .ini by its suffix; module notes).
+def load_system(path):
+    """Read a system description (TOML, or P3 / TIPTOP .ini by its suffix; module notes); a TOML
+    file with a [tomography] section is a tomographic system (``tomography_file``).
 
     Parameters
     ----------
@@ -335,7 +336,7 @@ def load_system(path) -> System:
 
     Returns
     -------
-    System
+    System or TomographicSystem
 
     Raises
     ------
@@ -351,6 +352,10 @@ def load_system(path) -> System:
         data = tomllib.loads(p.read_text(encoding="utf-8"))
     except (UnicodeDecodeError, tomllib.TOMLDecodeError) as e:
         raise SystemFileError(f"{p}: not a TOML file ({e})") from None
+    if "tomography" in data:
+        from .tomography_file import from_toml
+
+        return from_toml(p, data)
     return _from_toml(p, data)
 
 
@@ -418,7 +423,38 @@ _SECTIONS = ("telescope", "atmosphere", "source", "sensor", "mirror", "controlle
 
 def _read(p: Path, table: dict, section: str, allowed: set | None = None) -> dict:
     """The section's values in SI units, defaults filled, unknown keys refused."""
-    keys = KEYS[section]
+    return read_section(p, table, section, KEYS[section], _REQUIRED.get(section, ()), allowed)
+
+
+def read_section(p: Path, table: dict, section: str, keys: dict, required=(), allowed: set | None = None) -> dict:
+    """A TOML table's values in SI units by ``keys`` (as ``KEYS[section]``: key -> (kind, default)),
+    defaults filled, unknown keys refused, ``required`` keys demanded.
+
+    Parameters
+    ----------
+    p : pathlib.Path
+        The file, for messages.
+    table : dict
+        What the file holds there.
+    section : str
+        Its name, for messages.
+    keys : dict
+        key -> (kind, default); kinds as ``KEYS``'s.
+    required : sequence of str
+        Keys without a default that must be given.
+    allowed : set, optional
+        The keys this table may hold (a subset of ``keys``).
+
+    Returns
+    -------
+    dict
+        key -> value (None where absent and without a default).
+
+    Raises
+    ------
+    SystemFileError
+        An unknown key, a missing required one, a value of the wrong kind or unit.
+    """
     unknown = sorted(set(table) - set(keys) - ({"layers"} if section == "atmosphere" else set()))
     if unknown:
         raise SystemFileError(f"{p}: [{section}] {unknown[0]}: not a key of [{section}] (expected {', '.join(keys)})")
@@ -433,7 +469,7 @@ def _read(p: Path, table: dict, section: str, allowed: set | None = None) -> dic
         where = f"{p}: [{section}] {key}"
         value = table.get(key, default)
         if value is None:
-            if key in table or default is None and key in _REQUIRED.get(section, ()):
+            if key in table or default is None and key in required:
                 raise SystemFileError(f"{where}: required (expected {kind})")
             out[key] = None
             continue
@@ -493,7 +529,27 @@ def _build(p, telescope, atmosphere, layers, source, kind, sensor, mirror, contr
         raise SystemFileError(f"{p}: {e}") from None
 
 
-def _assemble(p, telescope, atmosphere, layers, source, kind, sensor, mirror, controller, run, used, ignored):
+def lenslet_geometry(p: Path, telescope: dict, sensor: dict) -> tuple[Telescope, Geometry]:
+    """The telescope and the lenslets of a [telescope] and a [sensor] read by ``read_section``: the
+    array spans the diameter, lenslets at least ``valid`` lit (module notes).
+
+    Parameters
+    ----------
+    p : pathlib.Path
+        The file, for messages.
+    telescope, sensor : dict
+        The sections' values.
+
+    Returns
+    -------
+    tuple
+        (Telescope, Geometry).
+
+    Raises
+    ------
+    SystemFileError
+        An unknown geometry, fewer than 2 lenslets, fewer than two lit.
+    """
     lenslets, q = int(sensor["lenslets"]), int(sensor["oversample"])
     geometry_kind = sensor["geometry"]
     if geometry_kind not in ("fried", "southwell"):
@@ -509,15 +565,44 @@ def _assemble(p, telescope, atmosphere, layers, source, kind, sensor, mirror, co
     if lit.sum() < 2:
         raise SystemFileError(f"{p}: [sensor] valid: fewer than two lenslets are {sensor['valid']:g} lit")
     mask = phase_mask("fried", lit) if geometry_kind == "fried" else lit
-    g = Geometry(geometry_kind, n, mask=mask, pitch=pitch)
+    return tel, Geometry(geometry_kind, n, mask=mask, pitch=pitch)
+
+
+def shack_hartmann(sensor: dict, geometry: Geometry, telescope: Telescope, star: Source, seed) -> ShackHartmann:
+    """The Shack-Hartmann of a [sensor] read by ``read_section`` (geometric, or diffractive with its
+    detector), looking at ``star``.
+
+    Parameters
+    ----------
+    sensor : dict
+        The section's values.
+    geometry : Geometry
+    telescope : Telescope
+    star : Source
+    seed : int or None
+        Its noise's seed.
+
+    Returns
+    -------
+    ShackHartmann
+    """
+    common = {"noise": sensor["noise"], "rng": seed, "source": star, "telescope": telescope}
+    detector = {k: sensor[k] for k in ("photons", "read_noise", "background")}
+    optics = {k: sensor[k] for k in ("optics", "lenslet_pixels", "sampling", "centroid", "threshold")}
+    if optics["optics"] == "geometric":
+        return ShackHartmann(geometry, int(sensor["oversample"]), **common)
+    return ShackHartmann(geometry, int(sensor["oversample"]), **common, **optics, **detector)
+
+
+def _assemble(p, telescope, atmosphere, layers, source, kind, sensor, mirror, controller, run, used, ignored):
+    q = int(sensor["oversample"])
+    tel, g = lenslet_geometry(p, telescope, sensor)
+    pitch = g.pitch
     star = Source(direction=source["direction"], wavelength=source["wavelength"], altitude=source["altitude"])
     common = {"noise": sensor["noise"], "rng": run["seed"], "source": star, "telescope": tel}
     detector = {k: sensor[k] for k in ("photons", "read_noise", "background")}
     if kind == "shack-hartmann":
-        optics = {k: sensor[k] for k in ("optics", "lenslet_pixels", "sampling", "centroid", "threshold")}
-        if optics["optics"] == "geometric":
-            optics = {}
-        the_sensor: object = ShackHartmann(g, q, **common, **optics, **(detector if optics else {}))
+        the_sensor: object = shack_hartmann(sensor, g, tel, star, run["seed"])
     else:
         the_sensor = Pyramid(g, q, **common, **detector, modulation=sensor["modulation"], points=sensor["points"],
                              separation=sensor["separation"], binning=sensor["binning"],

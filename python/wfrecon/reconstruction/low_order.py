@@ -12,11 +12,12 @@ fight over the modes, and the natural stars' few numbers decide only what they m
 The modes Psi (stacked commands, one column each): tip x / R and tilt y / R, focus r² / R² when a
 natural sensor measures focus, and with two or more mirrors the three plate-scale modes (r², x² -
 y², 2 x y) / R² on the highest mirror minus the same on the lowest one, R the telescope's radius;
-each is the mirrors' best fit of the mode's phase over the fit directions (``Tomography.fit_phase``),
-not the polynomial at the actuators: a ramp of commands on a Gaussian mirror droops at the pupil's
-edge (1.2 % of its variance high order, measured on the tests' 4 m mirror); with the modes at the
-actuators the tests' one-mirror (LTAO) split loop left 121.3 nm of high-order residual on axis,
-with the fitted modes 104.8 (the integrated tomography 103.6).
+each is the mirrors' best fit of the mode's phase over the fit directions and the natural stars'
+(piston removed per direction, the fit's ridge), not the polynomial at the actuators: a ramp of
+commands on a Gaussian mirror droops at the pupil's edge (1.2 % of its variance high order,
+measured on the tests' 4 m mirror); with the modes at the actuators the tests' one-mirror (LTAO)
+split loop left 121.3 nm of high-order residual on axis, with the fitted modes 104.8 (the
+integrated tomography 103.6).
 
 The low-order reconstructor. Natural sensor k measures m_k = D_k a + n_k for mode amplitudes a,
 D_k its geometric model of the mirrors' phase along its star (``mirrors_matrix``) times Psi:
@@ -35,8 +36,11 @@ pupil's edge); measurements in the sensors' units.
 from __future__ import annotations
 
 import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
 
-from .tomography import NOISE_FLOOR, Tomography, geometric_model, lattice_points, mirrors_matrix
+from ..system.source import Source
+from .tomography import FIT_RIDGE, NOISE_FLOOR, Tomography, geometric_model, lattice_points, mirrors_matrix
 
 #: Relative ridge of the low-order reconstructor (keeps a mode no natural star sees at zero).
 RIDGE = 1e-9
@@ -100,7 +104,7 @@ class LowOrder:
 
     def _modes(self, focus: bool) -> tuple[tuple[str, ...], np.ndarray]:
         """(names, Psi): the modes as stacked commands, each the mirrors' best fit of it over the fit
-        directions (module notes)."""
+        directions and the natural stars' (module notes)."""
         tomo = self.tomography
         radius = self.sensors[0].telescope.diameter / 2
         top = max(m.altitude for m in tomo.mirrors)
@@ -123,7 +127,29 @@ class LowOrder:
             modes += [("plate scale r²", plate_scale(lambda x, y: x**2 + y**2)),
                       ("plate scale x²-y²", plate_scale(lambda x, y: x**2 - y**2)),
                       ("plate scale 2xy", plate_scale(lambda x, y: 2 * x * y))]  # fmt: skip
-        return tuple(name for name, _ in modes), np.column_stack([tomo.fit_phase(t) for _, t in modes])
+        # Fitted where the modes are scored and where they are measured: over the fit directions
+        # alone, a field along one line leaves a plate-scale mode free across it, and the natural
+        # stars off that line then see whatever the ridge left (measured: a loop diverging at its
+        # second step with the fit on a line and the stars around it).
+        directions = list(tomo.fit) + [Source(s.source.direction) for s in self.sensors]
+        # sum_d F_dᵀ Π F_d + ridge = S - U Uᵀ (Π: each direction's piston removed; U's columns
+        # F_dᵀ 1 / sqrt(n)): S factorized, U by Woodbury, as the tomography's own fit.
+        xs, ys = tomo.fit_points
+        seen = [mirrors_matrix(tomo.mirrors, d, xs, ys) for d in directions]
+        normal = sp.csr_array(seen[0].T @ seen[0])
+        for f in seen[1:]:
+            normal = normal + sp.csr_array(f.T @ f)
+        normal = sp.csc_array(normal + FIT_RIDGE * float(normal.diagonal().mean()) * sp.eye_array(normal.shape[0]))
+        u = np.column_stack([np.asarray(f.sum(axis=0)).ravel() / np.sqrt(xs.size) for f in seen])
+        rhs = np.zeros((normal.shape[0], len(modes)))
+        for f, d in zip(seen, directions, strict=True):
+            for k, (_, target) in enumerate(modes):
+                t = target(d, xs, ys)
+                rhs[:, k] += f.T @ (t - t.mean())
+        lu = spla.splu(normal, permc_spec="MMD_AT_PLUS_A")
+        z, y = lu.solve(u), lu.solve(rhs)
+        psi = y + z @ np.linalg.solve(np.eye(u.shape[1]) - u.T @ z, u.T @ y)
+        return tuple(name for name, _ in modes), psi
 
     def estimate(self, measurements) -> np.ndarray:
         """The modes' amplitudes from every natural sensor's measurement.

@@ -851,6 +851,11 @@ class Tomography:
             out.append(a)
         return out
 
+    @property
+    def fit_points(self) -> tuple[np.ndarray, np.ndarray]:
+        """(x, y) of the fit's pupil samples, metres from the axis (``fit_spacing`` apart)."""
+        return self._fit_points
+
     def fit_phase(self, target) -> np.ndarray:
         """The mirrors' commands that best make a given phase in every fit direction: the fit
         (module notes) of ``target(source, x, y)`` in place of the layers' view H_d x̂.

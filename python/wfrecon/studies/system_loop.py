@@ -7,7 +7,9 @@ variance averaged) and the mean Maréchal Strehl at the file's science wavelengt
 results.csv (one row per seed, appended as each completes; ``resume`` completes an interrupted
 folder), timeseries.csv (the residual of every step of every seed), loop.png (the residual against
 time) and summary.md (what the file describes, the numbers from results.csv, the keys of an .ini
-that were not used). A loop that diverges is a row with its step and no residual.
+that were not used). A loop that diverges is a row with its step and no residual. A tomographic
+system (a TOML file with [tomography]) is scored in its first science direction; its describe()
+lists them.
 """
 
 from __future__ import annotations
@@ -20,6 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..control.tomographic_loop import TomographyResult
 from ..io.system_file import System, load_system
 from .runner import FolderLock, StudyError, read_csv_rows, start_folder, write_atomically
 
@@ -100,11 +103,20 @@ def run_one(system: System, seed: int, steps: int, progress: bool) -> tuple[dict
         result = system.run(steps, seed, progress=progress)
     diverged = result.diverged is not None
     residual = np.full(steps, np.nan)
-    residual[: result.steps] = result.residual_nm
+    if isinstance(result, TomographyResult):  # a tomographic system: its first science direction
+        done = result.residual.shape[0]
+        residual[:done] = result.residual_nm[:, 0]
+        radians = residual[SKIP:done] * 1e-9 * 2 * math.pi / system.science_wavelength
+        score = math.sqrt(float(np.mean(residual[SKIP:done] ** 2))) if done > SKIP else math.nan
+        strehl = float(np.mean(np.exp(-(radians**2)))) if done > SKIP else math.nan
+    else:
+        residual[: result.steps] = result.residual_nm
+        score = result.mean_residual_nm(SKIP) if not diverged else math.nan
+        strehl = float(result.strehl(system.science_wavelength)[SKIP:].mean()) if not diverged else math.nan
     row = {
         "seed": seed,
-        "residual_nm": math.nan if diverged else result.mean_residual_nm(SKIP),
-        "strehl": math.nan if diverged else float(result.strehl(system.science_wavelength)[SKIP:].mean()),
+        "residual_nm": math.nan if diverged else score,
+        "strehl": math.nan if diverged else strehl,
         "diverged": result.diverged if diverged else -1,
         "seconds": time.perf_counter() - t0,
     }
