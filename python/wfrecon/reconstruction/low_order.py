@@ -44,6 +44,10 @@ from .tomography import FIT_RIDGE, NOISE_FLOOR, Tomography, geometric_model, lat
 
 #: Relative ridge of the low-order reconstructor (keeps a mode no natural star sees at zero).
 RIDGE = 1e-9
+#: The natural stars' interaction with the modes is refused above this condition number (a mode
+#: they barely see would be driven by noise and anisoplanatism; measured 1.6-1.8 on the tests' and
+#: the docs' systems).
+MAX_CONDITION = 1e4
 
 
 class LowOrder:
@@ -88,11 +92,13 @@ class LowOrder:
             sigma.append(np.full(d.shape[0], max(float(getattr(s, "noise", 0.0)), NOISE_FLOOR)))
         self.interaction = np.vstack(blocks)  # (measurements, modes)
         n_meas, n_modes = self.interaction.shape
-        if np.linalg.matrix_rank(self.interaction) < n_modes:
+        singular = np.linalg.svd(self.interaction, compute_uv=False)
+        seen_modes = int(np.sum(singular > singular[0] / MAX_CONDITION))
+        if seen_modes < n_modes:
             raise ValueError(
-                f"sensors: their {n_meas} measurements see {np.linalg.matrix_rank(self.interaction)} of the "
-                f"{n_modes} low-order modes ({', '.join(self.names)}): more natural stars, spread across the field "
-                "(plate scale needs at least two off axis), or a focus-measuring one"
+                f"sensors: their {n_meas} measurements see {seen_modes} of the {n_modes} low-order modes "
+                f"({', '.join(self.names)}; condition number {MAX_CONDITION:g} at most): more natural stars, spread "
+                "across the field (plate scale needs at least two off axis), or a focus-measuring one"
             )
         w = 1.0 / np.concatenate(sigma) ** 2
         normal = self.interaction.T @ (self.interaction * w[:, None])
@@ -127,10 +133,11 @@ class LowOrder:
             modes += [("plate scale r²", plate_scale(lambda x, y: x**2 + y**2)),
                       ("plate scale x²-y²", plate_scale(lambda x, y: x**2 - y**2)),
                       ("plate scale 2xy", plate_scale(lambda x, y: 2 * x * y))]  # fmt: skip
-        # Fitted where the modes are scored and where they are measured: over the fit directions
-        # alone, a field along one line leaves a plate-scale mode free across it, and the natural
-        # stars off that line then see whatever the ridge left (measured: a loop diverging at its
-        # second step with the fit on a line and the stars around it).
+        # Fitted where the modes are scored and where they are measured: fitted over the fit
+        # directions alone (three on a line, the natural stars around it: docs' mcao example with
+        # the stars 30" out), the stars' interaction with the six modes had a condition number of
+        # 7.8e9 (one mode they did not see) and the loop diverged at its second step; with their
+        # directions in the fit, 1.76.
         directions = list(tomo.fit) + [Source(s.source.direction) for s in self.sensors]
         # sum_d F_dᵀ Π F_d + ridge = S - U Uᵀ (Π: each direction's piston removed; U's columns
         # F_dᵀ 1 / sqrt(n)): S factorized, U by Woodbury, as the tomography's own fit.
@@ -197,4 +204,4 @@ class LowOrder:
         return f"LowOrder({len(self.sensors)} natural sensors, modes {', '.join(self.names)})"
 
 
-__all__ = ["RIDGE", "LowOrder"]
+__all__ = ["MAX_CONDITION", "RIDGE", "LowOrder"]
