@@ -631,8 +631,8 @@ def test_low_order_modes_and_their_removal():
 def test_split_tomography_closes_the_loop_near_the_integrated_one():
     # MCAO, 3 laser stars without tip/tilt and focus, 3 natural stars (one measuring focus): the
     # integrated tomography uses all six; split uses the lasers for the high orders and the natural
-    # stars for the six low-order modes. Measured: 105.0 / 102.1 nm against 102.0 / 101.4 (on axis, 8"
-    # out); the lasers alone leave their tip/tilt (243 nm over these 150 steps).
+    # stars for the six low-order modes. Measured: 105.3 / 102.4 nm against 101.9 / 101.3 (on axis, 8"
+    # out); the lasers alone leave their tip/tilt (242 nm over these 150 steps).
     ss, natural, mirrors, fit = _split_system()
     atm = wfr.FrozenFlow(ss[0], r0=0.15, L0=25.0, layers=FLOW_LAYERS, rng=5, steps=150, rate=500.0, field=16.0)
     science = [Source(), Source((8.0, 0.0))]

@@ -16,8 +16,8 @@ each is the mirrors' best fit of the mode's phase over the fit directions and th
 (piston removed per direction, the fit's ridge), not the polynomial at the actuators: a ramp of
 commands on a Gaussian mirror droops at the pupil's edge (1.2 % of its variance high order,
 measured on the tests' 4 m mirror); with the modes at the actuators the tests' one-mirror (LTAO)
-split loop left 121.3 nm of high-order residual on axis, with the fitted modes 104.8 (the
-integrated tomography 103.6).
+split loop left 121.3 nm of high-order residual on axis, with the fitted modes 104.7 (the
+integrated tomography 103.5).
 
 The low-order reconstructor. Natural sensor k measures m_k = D_k a + n_k for mode amplitudes a,
 D_k its geometric model of the mirrors' phase along its star (``mirrors_matrix``) times Psi:

@@ -5,7 +5,8 @@ Model
 -----
 Reconstruction layer l (altitude h_l, share f_l of Cn²) is a phase on a square grid of nodes
 ``spacing`` c_l metres apart with a node on the axis, wide enough for every footprint (the layer's
-meta-pupil); c_l = 1 - h_l / H with H the laser stars' altitude (1 without laser stars). Sensor g (a
+meta-pupil); c_l = 1 - h_l / H with H the laser stars' altitude (the lowest, if they differ; 1
+without laser stars). Sensor g (a
 geometric Shack-Hartmann: its lattice of S x S samples p_g apart, its source at direction theta_g
 and altitude H_g, wavelength λ_g) sees at lattice sample x
 
@@ -59,8 +60,9 @@ system) were still 36 % off after 40 iterations, the layers being coupled more s
 they are each conditioned. At ELT scale the factor does not fit: its fill grows as nodes^2.5
 (``SPARSE_MAX_NODES``).
 
-``method="cg"``: no factor. Conjugate gradients on A x = b with A applied as Mᵀ(W(M x)) + C⁻¹ x -
-U (Uᵀ x) (two sparse products and the prior's), preconditioned in the Fourier domain (``fdpcg``:
+``method="cg"``: no factor. Conjugate gradients on A x = b with A applied as Mᵀ W P (M x) + C⁻¹ x
+(two sparse products, the laser stars' projection of M x and the prior's: W is uniform over each
+sensor's slopes, so Mᵀ P W P M = Mᵀ W P M, no low-rank term), preconditioned in the Fourier domain (``fdpcg``:
 per spatial frequency, the layers' L x L normal matrix of a periodic, edgeless, shift-invariant
 model), each estimate started from the previous one (a loop's open-loop turbulence moves a few
 centimetres a frame). Measured on the README's 8 m MCAO loop (``CG_WARM_ITERATIONS``): 20
@@ -855,41 +857,6 @@ class Tomography:
     def fit_points(self) -> tuple[np.ndarray, np.ndarray]:
         """(x, y) of the fit's pupil samples, metres from the axis (``fit_spacing`` apart)."""
         return self._fit_points
-
-    def fit_phase(self, target) -> np.ndarray:
-        """The mirrors' commands that best make a given phase in every fit direction: the fit
-        (module notes) of ``target(source, x, y)`` in place of the layers' view H_d x̂.
-
-        Parameters
-        ----------
-        target : callable
-            ``target(source, x, y)`` -> the phase wanted towards ``source`` at pupil points (x, y)
-            (metres), radians.
-
-        Returns
-        -------
-        numpy.ndarray
-            (n_actuators,) stacked valid commands, radians.
-
-        Raises
-        ------
-        ValueError
-            A tomography made without mirrors, or a target of the wrong shape.
-        """
-        if not self.mirrors:
-            raise ValueError("fit_phase: this Tomography was made without mirrors")
-        xs, ys = self._fit_points
-        b = np.zeros(sum(m.n_actuators for m in self.mirrors))
-        for src, w in zip(self.fit, self.fit_weights, strict=True):
-            if w == 0:
-                continue
-            t = np.asarray(target(src, xs, ys), dtype=float)
-            if t.shape != xs.shape:
-                raise ValueError(f"target: expected {xs.shape} values towards {src.direction}, got {t.shape}")
-            b += w * (mirrors_matrix(self.mirrors, src, xs, ys).T @ (t - t.mean()))
-        c = self._fit_lu.solve(b)
-        u, z, k = self._fit_woodbury
-        return c + z @ (k @ (u.T @ c))
 
     def fit_metric(self, commands: np.ndarray) -> np.ndarray:
         """W c: the fit's quadratic form on stacked commands, sum_d w_d F_dᵀ Π F_d c (module notes):
