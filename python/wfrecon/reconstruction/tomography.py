@@ -67,7 +67,7 @@ per spatial frequency, the layers' L x L normal matrix of a periodic, edgeless, 
 model), each estimate started from the previous one (a loop's open-loop turbulence moves a few
 centimetres a frame). Measured on the README's 8 m MCAO loop (``CG_WARM_ITERATIONS``): 20
 iterations a frame give 111.6 nm on axis against the factor's 108.1; on MAOS's D = 5 m LTAO and
-MCAO cases 101.5 / 139.9 nm against the factor's 102.5 / 140.7 (three seeds). From zero it
+MCAO cases 103.5 / 140.3 nm of high order against the factor's 104.2 / 140.9 (three seeds). From zero it
 converges to the factor's estimate (tested: the high-order phase within 2 % after 100
 iterations). With one node spacing on every layer (the cone left to the bilinear weights) the
 same preconditioner made the loop 4x worse than no preconditioner (425 against 167 nm at 6
