@@ -148,7 +148,7 @@ def pupil_telescope() -> tuple[wfr.Geometry, wfr.Telescope]:
     return g, tel
 
 
-def run_wfrecon(case: str, seeds: int, method: str = "sparse") -> dict:
+def run_wfrecon(case: str, seeds: int, method: str = "sparse", iterations: int | None = None) -> dict:
     g, tel = pupil_telescope()
     noise = 2 * math.pi / 500e-9 * NEA  # rad of phase at 500 nm per metre
     laser = case.startswith("LGS")
@@ -206,7 +206,7 @@ def run_wfrecon(case: str, seeds: int, method: str = "sparse") -> dict:
         start = time.perf_counter()
         tomo = wfr.Tomography(sensors, mirrors, r0=R0, L0=L0, profile=profile, fit=fit,
                               fit_weights=None if glao else weights, telescope=tel, method=method,
-                              laser_focus=not laser)  # fmt: skip
+                              iterations=iterations, laser_focus=not laser)  # fmt: skip
         out["build"].append(time.perf_counter() - start)
         atm = wfr.FrozenFlow(sensors[0], r0=R0, L0=L0, layers=layers, rate=RATE, rng=seed, steps=STEPS, field=field)
         loop = wfr.Loop(atm, sensors, tomo, mirrors, gain=GAIN, delay=DELAY, science=science, natural=natural)
@@ -232,6 +232,7 @@ def main() -> None:
     parser.add_argument("--seeds", type=int, default=3)
     parser.add_argument("--cases", default=",".join(CASES), help="comma-separated case names")
     parser.add_argument("--methods", default="sparse,cg", help="wfrecon's tomography solvers, comma-separated")
+    parser.add_argument("--iterations", type=int, default=None, help="cg's iterations a frame (default the library's)")
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args()
     report = {}
@@ -240,7 +241,7 @@ def main() -> None:
     for case in args.cases.split(","):
         peer = run_maos(args.maos, case, args.seeds)
         for method in args.methods.split(","):
-            mine = run_wfrecon(case, args.seeds, method)
+            mine = run_wfrecon(case, args.seeds, method, args.iterations)
             ratio = mine["ho_nm"] / peer["ho_nm"]
             print(
                 f"{case:18s} {method:6s} {peer['pr_nm']:8.1f} {peer['ho_nm']:7.1f} {mine['pr_nm']:10.1f} "
