@@ -38,6 +38,7 @@ import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from .._core import Geometry
 from ..atmosphere.frozen_flow import FrozenFlow
 from ..atmosphere.profiles import PROFILES, Profile
 from ..control.stability import CONTROLS
@@ -371,7 +372,8 @@ def _assemble(p: Path, data: dict) -> TomographicSystem:
             n = int(m["actuators"])
         if n < 2:
             raise SystemFileError(f"{p}: [[mirrors]] {k}: actuators: expected at least 2 across, got {n}")
-        mirrors.append(DeformableMirror(_mirror_geometry(n, pitch), coupling=m["coupling"], altitude=m["altitude"]))
+        geometry = Geometry("fried", n, pitch=pitch)  # actuators at its phase points, centred on the axis
+        mirrors.append(DeformableMirror(geometry, coupling=m["coupling"], altitude=m["altitude"]))
 
     controller = _read(p, _table(p, data, "controller", False), "controller")
     if controller["control"] not in CONTROLS:
@@ -385,12 +387,6 @@ def _assemble(p: Path, data: dict) -> TomographicSystem:
         rate=controller["rate"], control=controller["control"], low_order_gain=controller["low_order_gain"],
         steps=int(run["steps"]), seed=int(run["seed"]), science_wavelength=run["science_wavelength"], path=p,
     )  # fmt: skip
-
-
-def _mirror_geometry(n: int, pitch: float):
-    from .._core import Geometry
-
-    return Geometry("fried", n, pitch=pitch)
 
 
 def _profile(p: Path, table: dict) -> Profile:

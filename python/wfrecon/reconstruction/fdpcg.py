@@ -52,8 +52,8 @@ import math
 import numpy as np
 import scipy.fft
 
-#: FFT threads (the machine's two cores).
-WORKERS = 2
+#: FFT threads: every core (scipy's -1; two on the machines the numbers here were measured on).
+WORKERS = -1
 
 
 class FourierPreconditioner:
@@ -158,7 +158,10 @@ def conjugate_gradients(apply, b: np.ndarray, x0: np.ndarray, precondition, iter
         if rz == 0 or not math.isfinite(rz):
             break
         ap = apply(p)
-        alpha = rz / float(p @ ap)
+        curvature = float(p @ ap)
+        if not curvature > 0:  # converged to rounding, or an operator that is not positive definite
+            break
+        alpha = rz / curvature
         x += alpha * p
         r -= alpha * ap
         z = precondition(r)

@@ -63,7 +63,8 @@ class LowOrder:
     Raises
     ------
     ValueError
-        No sensor, a laser star, a tomography without mirrors, fewer measurements than modes.
+        No sensor, a laser star, a tomography without mirrors, a mode the natural stars do not or
+        barely see (``MAX_CONDITION``).
     TypeError
         Arguments of the wrong kind.
     """
@@ -134,8 +135,8 @@ class LowOrder:
                       ("plate scale x²-y²", plate_scale(lambda x, y: x**2 - y**2)),
                       ("plate scale 2xy", plate_scale(lambda x, y: 2 * x * y))]  # fmt: skip
         # Fitted where the modes are scored and where they are measured: fitted over the fit
-        # directions alone (three on a line, the natural stars around it: docs' mcao example with
-        # the stars 30" out), the stars' interaction with the six modes had a condition number of
+        # directions alone (three on a line, the natural stars around it: the docs' 8 m MCAO file
+        # with its stars moved 30" out), the stars' interaction with the six modes had a condition number of
         # 7.8e9 (one mode they did not see) and the loop diverged at its second step; with their
         # directions in the fit, 1.76.
         directions = list(tomo.fit) + [Source(s.source.direction) for s in self.sensors]
