@@ -675,3 +675,28 @@ def test_diffractive_laser_sensors_close_the_loop_through_their_geometric_model(
     pyramid = wfr.Pyramid(g, 4, source=Source())
     with pytest.raises(ValueError, match="not a Pyramid"):
         Tomography([pyramid], r0=0.15, profile=TWO_LAYERS)
+
+
+def test_tomographic_loop_psf_per_science_direction():
+    # The long-exposure PSF of each science direction: a flat residual is the diffraction-limited
+    # PSF (peak 1); every PSF sums to P² / n_pupil (Parseval); a closed loop's long-exposure Strehl
+    # is near Maréchal's (exp(-sigma²) over the same kept steps) where the residual is small.
+    ss, mirrors = _loop_system(noise=0.3)
+    atm = wfr.FrozenFlow(ss[0], r0=0.15, L0=25.0, layers=FLOW_LAYERS, rng=5, steps=120, rate=500.0, field=16.0)
+    science = [Source(), Source((8.0, 0.0))]
+    tomo = Tomography(ss, mirrors, r0=0.15, profile=TWO_LAYERS, fit=list(asterism(3, 8.0, centre=True)))
+    result = wfr.Loop(atm, ss, tomo, mirrors, gain=0.5, delay=2, science=science, psf_every=5).run(120)
+    assert result.kept.shape[:2] == (2, 24) and np.array_equal(result.kept_steps, np.arange(0, 120, 5))
+    n_pupil = int(result.pupil_box.sum())
+    for j in range(2):
+        psf = result.psf(2.2e-6, 40, j)
+        assert psf.sum() == pytest.approx(psf.shape[0] ** 2 / n_pupil, rel=1e-10)
+        kept = result.kept_steps >= 40
+        marechal = np.mean(np.exp(-((result.residual[result.kept_steps[kept], j] * 500e-9 / 2.2e-6) ** 2)))
+        assert psf.max() == pytest.approx(marechal, rel=0.08), (psf.max(), marechal)
+    flat = wfr.TomographyResult(result.residual, result.residual_ho, result.turbulence, result.science, 500e-9,
+                                kept=np.zeros_like(result.kept), kept_steps=result.kept_steps,
+                                pupil_box=result.pupil_box)  # fmt: skip
+    assert flat.long_exposure_strehl(1.65e-6) == pytest.approx([1.0, 1.0], abs=1e-12)
+    with pytest.raises(ValueError, match="direction"):
+        result.psf(2.2e-6, 0, 2)

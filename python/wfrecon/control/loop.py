@@ -91,6 +91,36 @@ DEFAULT_PSF_PAD = 2
 PROGRESS_FROM_STEPS = 2000
 
 
+def long_exposure_psf(frames: np.ndarray, pupil_box: np.ndarray, pad: int, scale: float) -> np.ndarray:
+    """The mean PSF of residual phases over a pupil, normalised to the diffraction-limited peak
+    (module notes): |FFT(pupil exp(i scale rho))|² zero-padded to ``pad`` x the box's side.
+
+    Parameters
+    ----------
+    frames : numpy.ndarray
+        (K, rows, cols) residuals over the pupil's bounding box, radians.
+    pupil_box : numpy.ndarray
+        Boolean (rows, cols).
+    pad : int
+        Zero padding.
+    scale : float
+        Radians at the science wavelength per radian of ``frames``.
+
+    Returns
+    -------
+    numpy.ndarray
+        (P, P) centred (fftshift), P = pad x max(rows, cols).
+    """
+    side = pad * max(pupil_box.shape)
+    amplitude = pupil_box.astype(float)
+    peak = amplitude.sum() ** 2
+    total = np.zeros((side, side))
+    for frame in frames:
+        field_ = amplitude * np.exp(1j * scale * frame.astype(float))
+        total += np.abs(np.fft.fft2(field_, s=(side, side))) ** 2
+    return np.fft.fftshift(total / (frames.shape[0] * peak))
+
+
 @dataclass
 class LoopResult:
     """What ``Loop.run`` measured.
@@ -206,14 +236,7 @@ class LoopResult:
                 f"skip: no residual kept at or after step {skip} (kept every few steps up to {self.steps}): "
                 "a smaller skip"
             )
-        side = self.psf_pad * max(self.pupil_box.shape)
-        amplitude = self.pupil_box.astype(float)
-        peak = amplitude.sum() ** 2
-        total = np.zeros((side, side))
-        for frame in use:
-            field_ = amplitude * np.exp(1j * scale * frame.astype(float))
-            total += np.abs(np.fft.fft2(field_, s=(side, side))) ** 2
-        return np.fft.fftshift(total / (use.shape[0] * peak))
+        return long_exposure_psf(use, self.pupil_box, self.psf_pad, scale)
 
     def long_exposure_strehl(self, wavelength: float, skip: int = 0) -> float:
         """The long-exposure Strehl at a science wavelength: the peak of ``psf``.

@@ -55,7 +55,14 @@ from ..reconstruction.low_order import LowOrder
 from ..reconstruction.tomography import Tomography, geometric_model, lattice_points, mirrors_matrix
 from ..system import validation
 from ..system.source import Source
-from .loop import DIVERGENCE_FACTOR, progress_bar, warn_interrupted
+from .loop import (
+    DEFAULT_PSF_EVERY,
+    DEFAULT_PSF_PAD,
+    DIVERGENCE_FACTOR,
+    long_exposure_psf,
+    progress_bar,
+    warn_interrupted,
+)
 from .stability import CONTROLS
 
 
@@ -81,6 +88,15 @@ class TomographyResult:
         The step at which the run stopped, if it diverged.
     interrupted : bool
         Whether Ctrl-C ended it.
+    kept : numpy.ndarray or None
+        Residual phases kept for the PSF, (n_science, K, rows, cols) float32 over the pupil's box,
+        radians at ``wavelength``.
+    kept_steps : numpy.ndarray or None
+        Their step indices.
+    pupil_box : numpy.ndarray or None
+        Boolean (rows, cols): the pupil inside its bounding box.
+    psf_pad : int
+        Zero padding of the PSF's FFT.
     """
 
     residual: np.ndarray
@@ -91,6 +107,10 @@ class TomographyResult:
     timing: dict = field(default_factory=dict)
     diverged: int | None = None
     interrupted: bool = False
+    kept: np.ndarray | None = None
+    kept_steps: np.ndarray | None = None
+    pupil_box: np.ndarray | None = None
+    psf_pad: int = DEFAULT_PSF_PAD
 
     @property
     def residual_nm(self) -> np.ndarray:
@@ -121,6 +141,57 @@ class TomographyResult:
         skip = validation.integer(skip, "skip", 0, self.residual.shape[0] - 1, what="steps left out")
         r = (self.residual_ho_nm if high_order else self.residual_nm)[skip:]
         return np.sqrt(np.mean(r**2, axis=0))
+
+    def psf(self, wavelength: float, skip: int = 0, direction: int = 0) -> np.ndarray:
+        """The long-exposure PSF in one science direction at a science wavelength, normalised so
+        the diffraction-limited PSF's peak is 1 (its maximum is the long-exposure Strehl; as
+        ``LoopResult.psf``).
+
+        Parameters
+        ----------
+        wavelength : float
+            Science wavelength, metres.
+        skip : int
+            Steps left out at the start (the loop's convergence), 0 <= skip < steps.
+        direction : int
+            Index into ``science``.
+
+        Returns
+        -------
+        numpy.ndarray
+            (P, P) centred, P = psf_pad x the pupil box's side; pixel lambda / (psf_pad x box side).
+
+        Raises
+        ------
+        ValueError
+            A skip or direction out of range, or no residual kept at or after ``skip``.
+        """
+        wavelength = validation.positive(wavelength, "wavelength", "metres")
+        skip = validation.integer(skip, "skip", 0, self.residual.shape[0] - 1, what="steps left out")
+        direction = validation.integer(direction, "direction", 0, len(self.science) - 1, what="a science direction")
+        if self.kept is None or self.kept_steps is None or self.pupil_box is None:
+            raise ValueError("psf: this result kept no residual phases")
+        use = self.kept[direction][self.kept_steps >= skip]
+        if use.shape[0] == 0:
+            raise ValueError(f"skip: no residual kept at or after step {skip}: a smaller skip")
+        return long_exposure_psf(use, self.pupil_box, self.psf_pad, self.wavelength / wavelength)
+
+    def long_exposure_strehl(self, wavelength: float, skip: int = 0) -> np.ndarray:
+        """The long-exposure Strehl per science direction: the peak of each ``psf``.
+
+        Parameters
+        ----------
+        wavelength : float
+            Science wavelength, metres.
+        skip : int
+            Steps left out at the start.
+
+        Returns
+        -------
+        numpy.ndarray
+            (n_science,), in (0, 1].
+        """
+        return np.array([self.psf(wavelength, skip, j).max() for j in range(len(self.science))])
 
     def strehl(self, wavelength: float, skip: int = 0, *, high_order: bool = False) -> np.ndarray:
         """Maréchal's Strehl per direction, exp(-sigma²) with sigma the mean residual at ``wavelength``.
@@ -173,6 +244,10 @@ class TomographicLoop:
         with two mirrors or more); the tomography's output is then cleared of those modes.
     low_order_gain : float, optional
         The low-order integrator's gain (default ``gain``).
+    psf_every : int
+        Keep every this many science residuals for the long-exposure PSF.
+    psf_pad : int
+        Zero padding of the PSF's FFT (2: Nyquist at the science wavelength).
 
     Raises
     ------
@@ -184,7 +259,8 @@ class TomographicLoop:
     """
 
     def __init__(self, atmosphere, sensors, tomography, mirrors, gain: float = 0.5, delay: int = 2, *,
-                 science=None, control: str = "polc", natural=None, low_order_gain: float | None = None):  # fmt: skip
+                 science=None, control: str = "polc", natural=None, low_order_gain: float | None = None,
+                 psf_every: int = DEFAULT_PSF_EVERY, psf_pad: int = DEFAULT_PSF_PAD):  # fmt: skip
         if not isinstance(atmosphere, FrozenFlow):
             raise TypeError(f"atmosphere: expected a wfrecon.FrozenFlow, got {type(atmosphere).__name__}")
         if not isinstance(tomography, Tomography):
@@ -209,6 +285,8 @@ class TomographicLoop:
                 f"{tomography.wavelength * 1e9:g} nm: give them the same wavelength"
             )
         self.control = validation.choice(control, "control", CONTROLS)
+        self.psf_every = validation.integer(psf_every, "psf_every", 1, what="steps")
+        self.psf_pad = validation.integer(psf_pad, "psf_pad", 1)
         self.gain = validation.number(gain, "gain", "a loop gain", minimum=0.0, strict=True,
                                       maximum=1.0 if self.control == "polc" else 2.0)  # fmt: skip
         self.delay = validation.integer(delay, "delay", 0, what="frames from exposure to correction")
@@ -288,6 +366,11 @@ class TomographicLoop:
         self.tomography.reset()  # method="cg" starts cold: a run does not depend on the one before
         n_sci = len(self.science)
         residual, residual_ho, turbulence = (np.empty((steps, n_sci)) for _ in range(3))
+        pupil = self.sensors[0].telescope.pupil
+        rows, cols = np.nonzero(pupil)
+        box = (slice(rows.min(), rows.max() + 1), slice(cols.min(), cols.max() + 1))
+        kept_steps = np.arange(0, steps, self.psf_every)
+        kept = np.empty((n_sci, kept_steps.size, *pupil[box].shape), np.float32)
         high = np.zeros(self.n_commands)  # the tomography's commands (all of them without split)
         low = np.zeros(0 if self.low_order is None else len(self.low_order.names))  # split: the modes' amplitudes
         commands = high.copy()
@@ -337,8 +420,11 @@ class TomographicLoop:
                 t3 = clock()
                 for j, (src, seen) in enumerate(zip(self.science, self._science, strict=True)):
                     phi = self.atmosphere.screen(k, source=src).ravel()
-                    residual[k, j], residual_ho[k, j] = scores(phi - seen @ commands)
+                    rho = phi - seen @ commands
+                    residual[k, j], residual_ho[k, j] = scores(rho)
                     turbulence[k, j] = scores(phi)[0]
+                    if k % self.psf_every == 0:
+                        kept[j, k // self.psf_every] = rho.reshape(size, size)[box]
                 done = k + 1
                 worst = residual[k] / np.maximum(turbulence[k], 1e-300)
                 if not (np.all(np.isfinite(residual[k])) and worst.max() <= DIVERGENCE_FACTOR):
@@ -367,8 +453,10 @@ class TomographicLoop:
                 RuntimeWarning,
                 stacklevel=2,
             )
+        n_kept = int(np.count_nonzero(kept_steps < done))
         return TomographyResult(residual[:done], residual_ho[:done], turbulence[:done], self.science,
-                                self.tomography.wavelength, timing, diverged, interrupted)  # fmt: skip
+                                self.tomography.wavelength, timing, diverged, interrupted, kept[:, :n_kept],
+                                kept_steps[:n_kept], pupil[box], self.psf_pad)  # fmt: skip
 
     def _update(self, high: np.ndarray, low: np.ndarray, delta: np.ndarray, exposed: np.ndarray, modes: np.ndarray,
                 polc: bool) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
