@@ -75,50 +75,19 @@ from ..reconstruction.adaptive import Adaptive
 from ..sensing.protocol import check_sensor
 from ..system import validation
 from ..system.validation import to_unit
+from .runs import (
+    DEFAULT_PSF_EVERY,
+    DEFAULT_PSF_PAD,
+    DIVERGENCE_FACTOR,
+    long_exposure_psf,
+    progress_bar,
+    warn_interrupted,
+)
 from .stability import CONTROLS, stable_gain
 
 LOOP_MODES = ("closed", "open", "fitting")
-#: A residual this many times the turbulence's rms (or not finite) is a diverged loop.
-DIVERGENCE_FACTOR = 10.0
 #: Power iterations of the optical-gain estimate (commands -> slopes -> commands).
 OPTICAL_GAIN_ITERATIONS = 30
-#: Residual frames kept for the long-exposure PSF: one every this many steps (the mean PSF of
-#: a subsample is unbiased; it bounds the memory and the FFTs).
-DEFAULT_PSF_EVERY = 10
-#: Zero padding of the PSF's FFT (2: Nyquist-sampled at the science wavelength).
-DEFAULT_PSF_PAD = 2
-#: Steps from which a run shows a progress bar by default.
-PROGRESS_FROM_STEPS = 2000
-
-
-def long_exposure_psf(frames: np.ndarray, pupil_box: np.ndarray, pad: int, scale: float) -> np.ndarray:
-    """The mean PSF of residual phases over a pupil, normalised to the diffraction-limited peak
-    (module notes): |FFT(pupil exp(i scale rho))|² zero-padded to ``pad`` x the box's side.
-
-    Parameters
-    ----------
-    frames : numpy.ndarray
-        (K, rows, cols) residuals over the pupil's bounding box, radians.
-    pupil_box : numpy.ndarray
-        Boolean (rows, cols).
-    pad : int
-        Zero padding.
-    scale : float
-        Radians at the science wavelength per radian of ``frames``.
-
-    Returns
-    -------
-    numpy.ndarray
-        (P, P) centred (fftshift), P = pad x max(rows, cols).
-    """
-    side = pad * max(pupil_box.shape)
-    amplitude = pupil_box.astype(float)
-    peak = amplitude.sum() ** 2
-    total = np.zeros((side, side))
-    for frame in frames:
-        field_ = amplitude * np.exp(1j * scale * frame.astype(float))
-        total += np.abs(np.fft.fft2(field_, s=(side, side))) ** 2
-    return np.fft.fftshift(total / (frames.shape[0] * peak))
 
 
 @dataclass
@@ -658,40 +627,6 @@ class Loop:
             dropped_slopes=dropped,
             diverged=diverged,
         )
-
-
-def progress_bar(steps: int, progress: bool | None, label: str):
-    """A tqdm bar over a run of ``steps`` (shown by default from ``PROGRESS_FROM_STEPS``), or None.
-
-    Parameters
-    ----------
-    steps : int
-        The run's steps.
-    progress : bool or None
-        Show it (None: by the run's length).
-    label : str
-        Its description.
-
-    Returns
-    -------
-    tqdm.tqdm or None
-    """
-    if not (steps >= PROGRESS_FROM_STEPS if progress is None else bool(progress)):
-        return None
-    from tqdm import tqdm
-
-    return tqdm(total=steps, desc=label, unit="step", mininterval=0.5)
-
-
-def warn_interrupted(done: int, steps: int) -> None:
-    """The warning of a run Ctrl-C ended: what it returns.
-
-    Parameters
-    ----------
-    done, steps : int
-        Steps done, and asked for.
-    """
-    warnings.warn(f"loop interrupted after {done} of {steps} steps: returning those", RuntimeWarning, stacklevel=3)
 
 
 def _interaction_matrix(value, geometry: Geometry):

@@ -55,7 +55,7 @@ from ..reconstruction.low_order import LowOrder
 from ..reconstruction.tomography import Tomography, geometric_model, lattice_points, mirrors_matrix
 from ..system import validation
 from ..system.source import Source
-from .loop import (
+from .runs import (
     DEFAULT_PSF_EVERY,
     DEFAULT_PSF_PAD,
     DIVERGENCE_FACTOR,

@@ -47,7 +47,7 @@ from ..reconstruction.tomography import METHODS, Tomography
 from ..sensing.tip_tilt import TipTiltSensor
 from ..system.source import ARCSEC, Source
 from ..system.telescope import Telescope
-from .system_file import KEYS, SystemFileError, lenslet_geometry, quantity, read_section, shack_hartmann
+from .system_keys import KEYS, SystemFileError, lenslet_geometry, quantity, read_section, shack_hartmann
 
 #: The tomographic file's own sections (the others are the single-conjugate file's ``KEYS``).
 TOMOGRAPHY_KEYS: dict[str, dict[str, tuple[str, object]]] = {
@@ -125,6 +125,8 @@ class TomographicSystem:
     science_wavelength : float
         Metres.
     path : pathlib.Path
+    used, ignored : list of str
+        As ``System``'s (a TOML file uses every key it holds: both empty).
     """
 
     telescope: Telescope
