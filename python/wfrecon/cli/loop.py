@@ -31,7 +31,9 @@ def add_parser(sub) -> None:
         "loop.png, strehl_time.png, psf.png and summary.md (about 2 minutes on 2 cores at the defaults). "
         "With --system FILE (TOML, or a P3/TIPTOP .ini: see wfrecon.io.system_file), the system the file "
         "describes runs its own controller instead, --seeds atmospheres of --steps frames (default the file's): "
-        "results.csv, timeseries.csv, loop.png and summary.md.",
+        "results.csv, timeseries.csv, loop.png and summary.md. A TOML file with a [tomography] section is a "
+        "tomographic system (wfrecon.io.tomography_file: guide stars, mirrors at altitudes; scored in its first "
+        "science direction).",
     )
     p.add_argument(
         "--system",

@@ -8,8 +8,8 @@ results.csv (one row per seed, appended as each completes; ``resume`` completes 
 folder), timeseries.csv (the residual of every step of every seed), loop.png (the residual against
 time) and summary.md (what the file describes, the numbers from results.csv, the keys of an .ini
 that were not used). A loop that diverges is a row with its step and no residual. A tomographic
-system (a TOML file with [tomography]) is scored in its first science direction; its describe()
-lists them.
+system (a TOML file with [tomography]) is scored in its first science direction (the summary's
+description says how many it has and which is first).
 """
 
 from __future__ import annotations
