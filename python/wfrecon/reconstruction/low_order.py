@@ -37,10 +37,17 @@ from __future__ import annotations
 
 import numpy as np
 import scipy.sparse as sp
-import scipy.sparse.linalg as spla
 
 from ..system.source import Source
-from .tomography import FIT_RIDGE, NOISE_FLOOR, Tomography, geometric_model, lattice_points, mirrors_matrix
+from .tomography import (
+    FIT_RIDGE,
+    NOISE_FLOOR,
+    LowRankSolve,
+    Tomography,
+    geometric_model,
+    lattice_points,
+    mirrors_matrix,
+)
 
 #: Relative ridge of the low-order reconstructor (keeps a mode no natural star sees at zero).
 RIDGE = 1e-9
@@ -141,23 +148,20 @@ class LowOrder:
         # directions in the fit, 1.76.
         directions = list(tomo.fit) + [Source(s.source.direction) for s in self.sensors]
         # sum_d F_dᵀ Π F_d + ridge = S - U Uᵀ (Π: each direction's piston removed; U's columns
-        # F_dᵀ 1 / sqrt(n)): S factorized, U by Woodbury, as the tomography's own fit.
+        # F_dᵀ 1 / sqrt(n)), as the tomography's own fit.
         xs, ys = tomo.fit_points
         seen = [mirrors_matrix(tomo.mirrors, d, xs, ys) for d in directions]
         normal = sp.csr_array(seen[0].T @ seen[0])
         for f in seen[1:]:
             normal = normal + sp.csr_array(f.T @ f)
-        normal = sp.csc_array(normal + FIT_RIDGE * float(normal.diagonal().mean()) * sp.eye_array(normal.shape[0]))
+        normal = normal + FIT_RIDGE * float(normal.diagonal().mean()) * sp.eye_array(normal.shape[0])
         u = np.column_stack([np.asarray(f.sum(axis=0)).ravel() / np.sqrt(xs.size) for f in seen])
         rhs = np.zeros((normal.shape[0], len(modes)))
         for f, d in zip(seen, directions, strict=True):
             for k, (_, target) in enumerate(modes):
                 t = target(d, xs, ys)
                 rhs[:, k] += f.T @ (t - t.mean())
-        lu = spla.splu(normal, permc_spec="MMD_AT_PLUS_A")
-        z, y = lu.solve(u), lu.solve(rhs)
-        psi = y + z @ np.linalg.solve(np.eye(u.shape[1]) - u.T @ z, u.T @ y)
-        return tuple(name for name, _ in modes), psi
+        return tuple(name for name, _ in modes), LowRankSolve(normal, u, "MMD_AT_PLUS_A").solve(rhs)
 
     def estimate(self, measurements) -> np.ndarray:
         """The modes' amplitudes from every natural sensor's measurement.

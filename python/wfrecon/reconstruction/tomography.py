@@ -141,6 +141,54 @@ DENSE_MAX_NODES = 12000
 NOISE_FLOOR = 1e-4
 
 
+class LowRankSolve:
+    """Solves (S - U Uᵀ) x = b: S (sparse) factorized once by SuperLU, the rank-k term by Woodbury,
+    x = y + Z (I - Uᵀ Z)⁻¹ Uᵀ y with y = S⁻¹ b and Z = S⁻¹ U made once. What the estimate (the laser
+    stars' tip/tilt), the fit (each direction's piston) and split tomography's modes (``low_order``)
+    all need.
+
+    Parameters
+    ----------
+    s : scipy.sparse matrix
+        (n, n), symmetric positive definite.
+    u : numpy.ndarray or None
+        (n, k) columns of the low-rank term (None or k = 0: S alone).
+    permc_spec : str
+        SuperLU's column ordering.
+    """
+
+    def __init__(self, s, u: np.ndarray | None, permc_spec: str):
+        self._lu = spla.splu(sp.csc_array(s), permc_spec=permc_spec)
+        self._woodbury: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+        if u is not None and u.shape[1]:
+            u = np.asarray(u)
+            z = self._lu.solve(u)
+            self._woodbury = (u, z, np.linalg.inv(np.eye(u.shape[1]) - u.T @ z))
+
+    @property
+    def nnz(self) -> int:
+        """Entries of the factor (L and U)."""
+        return int(self._lu.L.nnz + self._lu.U.nnz)
+
+    def solve(self, b: np.ndarray) -> np.ndarray:
+        """x for a right-hand side b: (n,) or (n, m).
+
+        Parameters
+        ----------
+        b : numpy.ndarray
+
+        Returns
+        -------
+        numpy.ndarray
+            The same shape.
+        """
+        y = self._lu.solve(b)
+        if self._woodbury is not None:
+            u, z, k = self._woodbury
+            y = y + z @ (k @ (u.T @ y))
+        return y
+
+
 class Grid:
     """A layer's square grid: ``shape`` (rows, cols) nodes ``spacing`` metres apart, node [i, j]
     at x = x0 + j spacing, y = y0 + i spacing.
@@ -630,14 +678,10 @@ class Tomography:
                 "coarser spacing= or a smaller field"
             )
         m, w = self.model, self._weights
-        s = sp.csc_array(m.T @ (m * w[:, None]) + self._prior())
-        self._lu = spla.splu(s, permc_spec="COLAMD")
-        self._woodbury: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
-        if self._tilt:
-            u = m.T @ (self._projector_columns() * np.sqrt(w)[:, None])
-            z = self._lu.solve(np.asarray(u))
-            self._woodbury = (u, z, np.linalg.inv(np.eye(u.shape[1]) - u.T @ z))
-        self.factor_nnz = int(self._lu.L.nnz + self._lu.U.nnz)
+        s = m.T @ (m * w[:, None]) + self._prior()
+        u = m.T @ (self._projector_columns() * np.sqrt(w)[:, None]) if self._tilt else None
+        self._solver = LowRankSolve(s, u, "COLAMD")
+        self.factor_nnz = self._solver.nnz
 
     def _build_cg(self) -> None:
         """The operator and the Fourier-domain preconditioner of ``method="cg"`` (``fdpcg``): no factor."""
@@ -724,11 +768,7 @@ class Tomography:
             x = conjugate_gradients(self._apply, b, start, self._precondition, self.iterations[0 if cold else 1])
             self._previous = x
             return x.copy()
-        y = self._lu.solve(b)
-        if self._woodbury is not None:
-            u, z, k = self._woodbury
-            y = y + z @ (k @ (u.T @ y))
-        return y
+        return self._solver.solve(b)
 
     def _stack(self, slopes) -> np.ndarray:
         if isinstance(slopes, np.ndarray) and slopes.ndim == 1:
@@ -809,16 +849,12 @@ class Tomography:
             piston.append((np.asarray(f.sum(axis=0)).ravel() * scale, np.asarray(h.sum(axis=0)).ravel() * scale))
         normal, rhs = sum(normal[1:], normal[0]), sum(rhs[1:], rhs[0])
         ridge = FIT_RIDGE * float(normal.diagonal().mean())
-        self._fit_lu = spla.splu(
-            sp.csc_array(normal + ridge * sp.eye_array(normal.shape[0])), permc_spec="MMD_AT_PLUS_A"
-        )
         self._fit_rhs = sp.csr_array(rhs)
         # The piston terms: normal - Uf Ufᵀ and rhs - Uf Uhᵀ (a rank-one update per direction).
         uf = np.column_stack([p[0] for p in piston])
         self._fit_piston = (uf, np.column_stack([p[1] for p in piston]))
         self._fit_normal = sp.csr_array(normal)
-        zf = self._fit_lu.solve(uf)
-        self._fit_woodbury = (uf, zf, np.linalg.inv(np.eye(uf.shape[1]) - uf.T @ zf))
+        self._fit_solver = LowRankSolve(normal + ridge * sp.eye_array(normal.shape[0]), uf, "MMD_AT_PLUS_A")
 
     def commands(self, estimate) -> list[np.ndarray]:
         """The mirrors' commands that best fit an estimate over the fit directions (module notes).
@@ -843,9 +879,7 @@ class Tomography:
         x = np.concatenate([np.ravel(v) for v in estimate]) if isinstance(estimate, list) else np.asarray(estimate)
         uf, uh = self._fit_piston
         b = self._fit_rhs @ x - uf @ (uh.T @ x)
-        c = self._fit_lu.solve(b)
-        u, z, k = self._fit_woodbury
-        c = c + z @ (k @ (u.T @ c))
+        c = self._fit_solver.solve(b)
         out = []
         for m, sl in zip(self.mirrors, self.mirror_slices, strict=True):
             a = np.full((m.geometry.n, m.geometry.n), np.nan)
@@ -966,6 +1000,7 @@ __all__ = [
     "METHODS",
     "SPARSE_MAX_NODES",
     "Grid",
+    "LowRankSolve",
     "Tomography",
     "footprint",
     "geometric_model",
