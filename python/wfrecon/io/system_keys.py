@@ -32,7 +32,8 @@ UNITS = {
 _QUANTITY = re.compile(r"^\s*([-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?|inf)\s*([^\s\d].*?)?\s*$")
 
 #: The TOML keys: section -> key -> (kind, default). Kinds: a unit kind of ``UNITS``, "number",
-#: "integer", "text", "bool", "directions" (two direction quantities). ``None``: required.
+#: "integer", "text", "bool", "directions" (two direction quantities), "direction_list" (a list of
+#: such pairs). ``None``: required.
 KEYS: dict[str, dict[str, tuple[str, object]]] = {
     "telescope": {"diameter": ("length", None), "obstruction": ("number", 0.0)},
     "atmosphere": {
@@ -198,10 +199,21 @@ def read_section(p: Path, table: dict, section: str, keys: dict, required=(), al
             if not isinstance(value, str):
                 raise SystemFileError(f"{where}: expected text, got {value!r}")
             out[key] = value
+        elif kind == "bool":
+            if not isinstance(value, bool):
+                raise SystemFileError(f"{where}: expected true or false, got {value!r}")
+            out[key] = value
         elif kind == "directions":
             if not (isinstance(value, list) and len(value) == 2):
                 raise SystemFileError(f'{where}: expected two directions [x, y], e.g. ["10 arcsec", "0 arcsec"]')
             out[key] = tuple(quantity(v, "direction", where) for v in value)
+        elif kind == "direction_list":
+            if not (isinstance(value, list) and value and all(isinstance(v, list) and len(v) == 2 for v in value)):
+                raise SystemFileError(
+                    f'{where}: expected a list of directions [[x, y], ...], e.g. [["0 arcsec", "0 arcsec"]], got '
+                    f"{value!r}"
+                )
+            out[key] = [tuple(quantity(c, "direction", where) for c in v) for v in value]
         else:
             out[key] = quantity(value, kind, where)
     return out

@@ -47,7 +47,7 @@ from ..reconstruction.tomography import METHODS, Tomography
 from ..sensing.tip_tilt import TipTiltSensor
 from ..system.source import ARCSEC, Source
 from ..system.telescope import Telescope
-from .system_keys import KEYS, SystemFileError, lenslet_geometry, quantity, read_section, shack_hartmann
+from .system_keys import KEYS, SystemFileError, lenslet_geometry, read_section, shack_hartmann
 
 #: The tomographic file's own sections (the others are the single-conjugate file's ``KEYS``).
 TOMOGRAPHY_KEYS: dict[str, dict[str, tuple[str, object]]] = {
@@ -301,31 +301,8 @@ def _tables(p: Path, data: dict, name: str, required: bool) -> list:
 
 
 def _read(p: Path, table: dict, section: str, required=()) -> dict:
-    """``read_section`` with this file's kinds: "bool" and "direction_list" besides the shared ones."""
-    keys = TOMOGRAPHY_KEYS[section]
-    special = {k: v for k, v in keys.items() if v[0] in ("bool", "direction_list")}
-    plain = {k: v for k, v in keys.items() if k not in special}
-    out = read_section(p, {k: v for k, v in table.items() if k not in special}, section, plain, required)
-    unknown = sorted(set(table) - set(keys) - ({"layers"} if section == "atmosphere" else set()))
-    if unknown:
-        raise SystemFileError(f"{p}: [{section}] {unknown[0]}: not a key of [{section}] (expected {', '.join(keys)})")
-    for key, (kind, default) in special.items():
-        where = f"{p}: [{section}] {key}"
-        value = table.get(key, default)
-        if value is None:
-            out[key] = None
-        elif kind == "bool":
-            if not isinstance(value, bool):
-                raise SystemFileError(f"{where}: expected true or false, got {value!r}")
-            out[key] = value
-        else:
-            if not (isinstance(value, list) and value and all(isinstance(v, list) and len(v) == 2 for v in value)):
-                raise SystemFileError(
-                    f'{where}: expected a list of directions [[x, y], ...], e.g. [["0 arcsec", "0 arcsec"]], got '
-                    f"{value!r}"
-                )
-            out[key] = [tuple(quantity(c, "direction", where) for c in v) for v in value]
-    return out
+    """``read_section`` with this file's own keys (``TOMOGRAPHY_KEYS``)."""
+    return read_section(p, table, section, TOMOGRAPHY_KEYS[section], required)
 
 
 def _assemble(p: Path, data: dict) -> TomographicSystem:
