@@ -325,10 +325,7 @@ class TomographicLoop:
             a = mirrors_matrix(mirrors, s.source, xs, ys) * (tomography.wavelength / s.source.wavelength)
             self._seen.append(a)
             self._im.append(sp.csr_array(sp.csr_array(geometric_model(s).slope_matrix()) @ a))
-        self._natural_seen = [
-            mirrors_matrix(mirrors, s.source, xs, ys) * (tomography.wavelength / s.source.wavelength)
-            for s in self.natural
-        ]
+        self._natural_seen = [] if self.low_order is None else self.low_order.seen
         self._science = [mirrors_matrix(mirrors, s, xs, ys) for s in self.science]
         pupil = sensors[0].telescope.pupil
         self._pupil = np.flatnonzero(pupil.ravel())

@@ -93,8 +93,13 @@ class LowOrder:
         self.names, self.modes = self._modes(any(getattr(s, "focus", False) for s in self.sensors))
         xs, ys = lattice_points(self.sensors[0].telescope)
         blocks, sigma = [], []
-        for s in self.sensors:
-            seen = mirrors_matrix(tomography.mirrors, s.source, xs, ys) * (tomography.wavelength / s.source.wavelength)
+        #: Per natural sensor, the mirrors' phase on its lattice along its star (radians at its
+        #: wavelength per command): its interaction, and what a loop subtracts from its screen.
+        self.seen = [
+            mirrors_matrix(tomography.mirrors, s.source, xs, ys) * (tomography.wavelength / s.source.wavelength)
+            for s in self.sensors
+        ]
+        for s, seen in zip(self.sensors, self.seen, strict=True):
             d = np.asarray(geometric_model(s).slope_matrix() @ (seen @ self.modes))
             blocks.append(d)
             sigma.append(np.full(d.shape[0], max(float(getattr(s, "noise", 0.0)), NOISE_FLOOR)))
